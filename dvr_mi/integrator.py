@@ -1,0 +1,284 @@
+"""The ``dvr`` integrator: classical direct volume rendering by ray casting.
+
+Defined against the current Mitsuba variant when imported; :mod:`dvr_mi.plugins` re-imports it
+for each variant.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+from .compositing import alpha_from_optical_depth, over, under
+from .media import NO_MEDIUM, SceneMedia
+from .params import PropReader
+from .quadrature import RiemannRule
+from .shading import SHADING_MODES
+
+COMPOSITING = ("front_to_back", "back_to_front")
+
+#: A boundary query after a crossing starts this far past it (relative to the distance and the
+#: size of the coordinates), so the crossed surface is not found again. Distances along the ray
+#: are kept exact: the offset never shortens a segment.
+BOUNDARY_OFFSET = 1e-5
+
+
+@dataclass
+class RenderContext:
+    """What one render needs, resolved once before tracing (never per sample)."""
+    media: SceneMedia
+    step: float          # world units
+    dx: mi.Float         # the same, opaque (no recompilation when it changes)
+    tau_stop: mi.Float   # optical depth at which a ray counts as opaque (inf: never)
+    scene_bbox: mi.ScalarBoundingBox3f
+    diagonal: float      # of the scene's bounding box
+    background: bool     # evaluate I0 (an emitter can be seen)
+
+
+class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
+    r"""
+    .. _integrator-dvr:
+
+    Direct volume rendering (:monosp:`dvr`)
+    ---------------------------------------
+
+    .. pluginparameters::
+
+     * - step_size
+       - |float|
+       - Ray-marching step in world units. (Default: half the smallest voxel edge of the scene's
+         media; for homogeneous media the bounding-shape diagonal / 512)
+     * - compositing
+       - |string|
+       - ``front_to_back`` ('over', with early ray termination) or ``back_to_front`` ('under',
+         from the background towards the eye). Both give the same image. (Default:
+         ``front_to_back``)
+     * - shading
+       - |string|
+       - Sample shading: ``emission`` (the classified colour is emitted; classical DVR).
+         (Default: ``emission``)
+     * - termination
+       - |float|
+       - Accumulated opacity in (0, 1] at which a front-to-back ray stops; 1 disables early ray
+         termination. The bias is at most (1 - termination) times the radiance behind.
+         (Default: 0.999)
+     * - jitter
+       - |bool|
+       - Random offset of the samples within their steps, per ray (turns wood-grain artefacts into
+         noise that averages out over samples per pixel); ``false`` gives the deterministic Riemann
+         sum. (Default: |true|)
+     * - background
+       - |bool|
+       - Add the background term I0: the radiance of the environment emitter (or of an emitting
+         surface) where the ray ends, attenuated by the volume. (Default: |true|)
+     * - max_steps
+       - |int|
+       - Largest number of steps of one ray segment; a step size that would need more along the
+         scene's diagonal is an error, not a hang. (Default: 16777216)
+     * - max_segments
+       - |int|
+       - Largest number of medium boundaries one ray crosses. (Default: 256)
+
+    For each camera ray, the media along the ray (shapes with a ``null`` BSDF and an interior
+    medium, and the sensor's medium) are found, the ray is clipped to each and marched with a
+    fixed step: at each sample the medium gives an extinction sigma_t and a colour c
+    (``tfmedium``: from its transfer function; ``homogeneous``/``heterogeneous``: c = albedo),
+    alpha = 1 - exp(-sigma_t dx), and the samples are composited. A shape with any other BSDF is
+    opaque: the ray ends there and its emission (if any) is the background.
+
+    .. tabs::
+
+        .. code-tab:: xml
+
+            <integrator type="dvr">
+                <float name="step_size" value="0.004"/>
+                <boolean name="jitter" value="false"/>
+            </integrator>
+    """
+
+    def __init__(self, props):
+        super().__init__(props)
+        r = PropReader(props, "dvr", ignore=("max_depth", "rr_depth", "hide_emitters"))
+        self.step_size = r.float("step_size", None, minimum=0.0, exclusive_minimum=True)
+        self.compositing = r.enum("compositing", "front_to_back", COMPOSITING)
+        self.shading = r.enum("shading", "emission", tuple(SHADING_MODES))
+        self.termination = r.float("termination", 0.999, minimum=0.0, exclusive_minimum=True, maximum=1.0)
+        self.jitter = r.bool("jitter", True)
+        self.background = r.bool("background", True)
+        self.max_steps = r.int("max_steps", 1 << 24, minimum=1, maximum=1 << 31)
+        self.max_segments = r.int("max_segments", 256, minimum=1)
+        r.finish()
+        self.rule = RiemannRule()
+        self.shade = SHADING_MODES[self.shading]
+        self._sensor = None
+
+    # -- per render ----------------------------------------------------------------------------
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        return super().render(scene, sensor, seed, spp, develop, evaluate)
+
+    def prepare_context(self, scene, sensor=None) -> RenderContext:
+        media = SceneMedia(scene, sensor)
+        bbox = scene.bbox()
+        diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
+        step = self.step_size
+        if step is None:
+            step = media.default_step()
+            if not math.isfinite(step):
+                step = diag / 512.0 if diag > 0 else 1.0
+        if diag / step > self.max_steps:
+            raise ValueError(
+                f"dvr: parameter 'step_size' = {step:g} needs up to {diag / step:.3g} steps along the "
+                f"scene's diagonal ({diag:g}), more than max_steps = {self.max_steps}; use a larger "
+                "step_size or raise max_steps")
+        tau_stop = math.inf if self.termination >= 1.0 else -math.log1p(-self.termination)
+        return RenderContext(
+            media=media, step=step, dx=dr.opaque(mi.Float, step),
+            tau_stop=dr.opaque(mi.Float, tau_stop), scene_bbox=bbox, diagonal=diag,
+            background=self.background and len(scene.emitters()) > 0)
+
+    def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+        if mode != dr.ADMode.Primal:
+            raise NotImplementedError(
+                "dvr: differentiable rendering (forward/backward mode) is not supported yet; "
+                "render without gradient-enabled parameters")
+        ctx = self.prepare_context(scene, self._sensor)
+        ray = mi.Ray3f(ray)
+        active = mi.Bool(active)
+        u = sampler.next_1d(active) if self.jitter else mi.Float(0.0)
+        if self.compositing == "front_to_back":
+            L, tau, I0, _, _ = self.front_to_back(scene, ctx, ray, u, active, march=True)
+            L += dr.exp(-tau) * I0
+        else:
+            _, _, I0, t_end, medium_end = self.front_to_back(scene, ctx, ray, u, active, march=False)
+            L = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
+        return L, active, [], L
+
+    # -- the ray walk --------------------------------------------------------------------------
+    def next_boundary(self, scene, ray, t, offset, active):
+        """The next surface along ``ray`` after distance t (past it when ``offset``): (si, t_hit),
+        t_hit measured along ``ray`` (inf where nothing is hit)."""
+        eps = BOUNDARY_OFFSET * (t + dr.max(dr.abs(ray.o)))
+        start = dr.select(offset, t + eps, t)
+        query = mi.Ray3f(ray)
+        query.o = dr.fma(ray.d, start, ray.o)
+        query.maxt = dr.inf
+        si = scene.ray_intersect(query, active)
+        return si, dr.select(si.is_valid(), start + si.t, dr.inf)
+
+    def ray_end(self, ctx, ray):
+        """Distance at which ``ray`` leaves the scene's bounding box (0 if it misses it)."""
+        bb = mi.BoundingBox3f(ctx.scene_bbox.min, ctx.scene_bbox.max)
+        hit, _, t1 = bb.ray_intersect(ray)
+        return dr.select(hit & (t1 > 0), t1, 0.0)
+
+    @staticmethod
+    def crosses(si, active):
+        """Lanes whose hit is a medium boundary (null BSDF) the ray passes through."""
+        return active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+
+    def emitted_background(self, scene, ctx, si, active):
+        """I0: radiance of what the ray sees where it ends (environment or emitting surface)."""
+        if not ctx.background:
+            return mi.Spectrum(0.0)
+        return si.emitter(scene).eval(si, active)
+
+    @dr.syntax
+    def front_to_back(self, scene, ctx, ray, u, active, march):
+        """Walk the ray front to back through its media, marching each one ('over') when
+        ``march``. Returns (L, tau, I0, t_end, medium_end): radiance without background, optical
+        depth, the background radiance, and where / in which medium the ray ends (an opaque
+        surface, or just outside the scene's bounding box for rays that escape)."""
+        media = ctx.media
+        t_far = self.ray_end(ctx, ray)
+        t_out = t_far * (1.0 + BOUNDARY_OFFSET) + 1e-3 * ctx.diagonal  # clear of every shape
+        t = mi.Float(0.0)
+        idx = mi.UInt32(media.sensor_index())
+        L = mi.Spectrum(0.0)
+        tau = mi.Spectrum(0.0)
+        I0 = mi.Spectrum(0.0)
+        t_end = mi.Float(t_far)
+        segments = mi.UInt32(0)
+        alive = mi.Bool(active)
+        while dr.hint(alive, label="dvr: media along the ray (front to back)"):
+            si, t_hit = self.next_boundary(scene, ray, t, segments > 0, alive)
+            if dr.hint(march, mode="scalar"):
+                inside = alive & (idx != NO_MEDIUM)
+                a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
+                L, tau = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, inside)
+            crossing = self.crosses(si, alive)
+            ends = alive & ~crossing
+            I0[ends] = self.emitted_background(scene, ctx, si, ends)
+            t_end[ends] = dr.select(si.is_valid(), dr.minimum(t_hit, t_far), t_out)
+            idx[crossing] = media.index_of(si.target_medium(ray.d))
+            t[crossing] = t_hit
+            segments += 1
+            alive = crossing & (segments < self.max_segments) & (dr.min(tau) < ctx.tau_stop)
+        return L, tau, I0, t_end, idx
+
+    @dr.syntax
+    def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, active):
+        """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h."""
+        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        k = mi.UInt32(0)
+        active = active & (k < n) & (dr.min(tau) < ctx.tau_stop)
+        while dr.hint(active, label="dvr: march (front to back)"):
+            t_k, h = self.rule.step(a, b, ctx.dx, k, u)
+            p = ray(t_k)
+            sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
+            Le = self.shade(c, sigma, p, -ray.d, active)
+            tau_k = sigma * h
+            L = over(L, dr.exp(-tau), alpha_from_optical_depth(tau_k), Le)
+            tau += tau_k
+            k += 1
+            active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
+        return L, tau
+
+    @dr.syntax
+    def back_to_front(self, scene, ctx, ray, u, t_end, idx, I0, active):
+        """Walk the ray back from where it ends (t_end, in medium idx) to the eye, compositing
+        'under' from the background I0. Samples sit where the front-to-back walk puts them."""
+        media = ctx.media
+        back = mi.Ray3f(ray)
+        back.o = ray(t_end)
+        back.d = -ray.d
+        s = mi.Float(0.0)              # distance walked back from t_end
+        C = mi.Spectrum(I0)
+        segments = mi.UInt32(0)
+        alive = mi.Bool(active) & (t_end > 0)
+        while dr.hint(alive, label="dvr: media along the ray (back to front)"):
+            si, s_hit = self.next_boundary(scene, back, s, True, alive)
+            s_hit = dr.minimum(s_hit, t_end)
+            inside = alive & (idx != NO_MEDIUM)
+            a, b = media.clip(idx, ray, t_end - s_hit, t_end - s)
+            C = self.march_back_to_front(ctx, ray, idx, a, b, u, C, inside)
+            crossing = self.crosses(si, alive) & (s_hit < t_end)
+            idx[crossing] = media.index_of(si.target_medium(back.d))
+            s[crossing] = s_hit
+            segments += 1
+            alive = crossing & (segments < self.max_segments)
+        return C
+
+    @dr.syntax
+    def march_back_to_front(self, ctx, ray, idx, a, b, u, C, active):
+        """March [a, b] of one medium from b to a: C = alpha c + (1 - alpha) C."""
+        k = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        active = active & (k > 0)
+        while dr.hint(active, label="dvr: march (back to front)"):
+            k -= 1
+            t_k, h = self.rule.step(a, b, ctx.dx, k, u)
+            p = ray(t_k)
+            sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
+            Le = self.shade(c, sigma, p, -ray.d, active)
+            C = under(C, alpha_from_optical_depth(sigma * h), Le)
+            active &= k > 0
+        return C
+
+    def to_string(self):
+        return (f"DVRIntegrator[step_size={self.step_size}, compositing={self.compositing}, "
+                f"shading={self.shading}, termination={self.termination}, jitter={self.jitter}]")
+
+
+mi.register_integrator("dvr", lambda props: DVRIntegrator(props))

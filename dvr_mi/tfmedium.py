@@ -1,0 +1,196 @@
+"""The ``tfmedium`` plugin: a scalar field classified by a transfer function, as a Mitsuba medium.
+
+Defined against the current Mitsuba variant when imported; :mod:`dvr_mi.plugins` re-imports it
+for each variant.
+"""
+from __future__ import annotations
+
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+from .params import PropReader
+from .transfer_function import TransferFunctionError, load_transfer_function
+from .volume_io import VolumeData, VolumeFileError, load_volume
+
+#: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses), for mono variants.
+_LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
+
+
+def resolve_path(path: str) -> str:
+    """A file name as Mitsuba resolves it (relative to the scene file being loaded)."""
+    return str(mi.Thread.thread().file_resolver().resolve(path))
+
+
+def gridvolume_from(data: VolumeData, to_world=None):
+    """A trilinear ``gridvolume`` holding ``data`` over its box (then ``to_world``)."""
+    lo, hi = np.array(data.bbox_min), np.array(data.bbox_max)
+    box = mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())
+    return mi.load_dict({
+        "type": "gridvolume",
+        "data": mi.TensorXf(data.array[..., None]),
+        "filter_type": "trilinear",
+        "wrap_mode": "clamp",
+        "to_world": box if to_world is None else to_world @ box,
+    })
+
+
+class TFMedium(mi.Medium):
+    r"""
+    .. _medium-tfmedium:
+
+    Transfer-function medium (:monosp:`tfmedium`)
+    ---------------------------------------------
+
+    .. pluginparameters::
+
+     * - data
+       - |volume|
+       - Scalar field (one channel), e.g. a ``gridvolume``. Either this or ``filename``.
+     * - filename
+       - |string|
+       - Volume file loaded in Python with its physical spacing: ``.vol``, ``.npy``, ``.nii``,
+         ``.nii.gz``, InVesalius ``.inv3``, or ``marschner-lobb:N`` (generated). Files without an
+         explicit box are centred on the origin, extent = resolution x spacing (file units).
+     * - to_world
+       - |transform|
+       - Placement of a ``filename`` volume (default: none).
+     * - transfer_function
+       - |string|
+       - Path of a JSON file (ours or a ParaView preset), or inline control points
+         ``"x r g b a; ..."``: x in data units, r g b linear colour in [0, 1], a the extinction
+         per world unit. (Required)
+     * - opacity_unit_distance
+       - |float|
+       - ParaView presets only: the distance their opacity refers to (Default: 1).
+     * - scale
+       - |float|
+       - Multiplies the extinction. (Default: 1)
+     * - lut_size
+       - |int|
+       - Entries of the transfer-function lookup table. (Default: 4096)
+     * - (nested phase)
+       - |phase|
+       - Phase function for ``volpath``. (Default: isotropic)
+
+    Post-classification: the field is interpolated trilinearly, then looked up in the transfer
+    function (piecewise linear, through a lookup table). Outside the volume's bounding box the
+    medium is empty. Under ``volpath``/``prbvolpath`` the albedo is the transfer-function colour and
+    the majorant the transfer function's largest extinction times ``scale``.
+    """
+
+    def __init__(self, props):
+        mi.Medium.__init__(self, props)
+        r = PropReader(props, "tfmedium", ignore=("sample_emitters",))
+        data = r.object("data", mi.Volume, "a nested volume (e.g. gridvolume)")
+        filename = r.string("filename", None)
+        to_world = _transform(r, "to_world")
+        spec = r.string("transfer_function", None)
+        unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
+        self.scale_value = r.float("scale", 1.0, minimum=0.0)
+        self.lut_size = r.int("lut_size", 4096, minimum=2, maximum=1 << 20)
+        r.finish()
+
+        if (data is None) == (filename is None):
+            raise r.error("data", "or 'filename' must be given, exactly one of them "
+                                  "(a nested volume, or a volume file path)")
+        if spec is None:
+            raise r.error("transfer_function", "is required: a .json path or 'x r g b a; ...'")
+        if filename is not None:
+            path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
+            try:
+                data = gridvolume_from(load_volume(path), to_world)
+            except VolumeFileError as e:
+                raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
+        elif to_world is not None:
+            raise r.error("to_world", "applies to 'filename' volumes only; give a nested volume "
+                                      "its own to_world")
+        if data.channel_count() != 1:
+            raise r.error("data", f"must have 1 channel (a scalar field), got {data.channel_count()}")
+        try:
+            self.tf = load_transfer_function(spec, opacity_unit_distance=unit, resolve=resolve_path)
+        except TransferFunctionError as e:
+            raise TransferFunctionError(f"tfmedium: parameter 'transfer_function': {e}") from None
+
+        self.volume = data
+        bb = data.bbox()
+        self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
+        self.m_is_homogeneous = False
+        self.m_has_spectral_extinction = False
+        self.m_sample_emitters = True
+        self._build_lut()
+
+    # -- transfer-function table ---------------------------------------------------------------
+    def _build_lut(self):
+        n = self.lut_size
+        x0, x1, rgba = self.tf.table(n)
+        if mi.is_spectral:
+            coeff = [mi.srgb_model_fetch(mi.ScalarColor3f(*c)) for c in rgba[:, :3]]
+            rgba[:, :3] = np.array([[c[0], c[1], c[2]] for c in coeff])
+        elif mi.is_monochromatic:
+            rgba[:, 0] = rgba[:, :3] @ _LUMINANCE
+            rgba[:, 1:3] = 0.0
+        self.lut = mi.Texture1f(mi.TensorXf(rgba.astype(np.float32)), use_accel=False,
+                                filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
+        # centres at (i + 0.5) / n. Opaque, so a new transfer function does not recompile.
+        k = (n - 1) / (n * (x1 - x0))
+        self._lut_a = dr.opaque(mi.Float, k)
+        self._lut_b = dr.opaque(mi.Float, 0.5 / n - x0 * k)
+        self._scale = dr.opaque(mi.Float, self.scale_value)
+        self._majorant = dr.opaque(mi.Float, self.tf.max_sigma * self.scale_value)
+
+    # -- what the dvr integrator calls --------------------------------------------------------
+    def world_bbox(self):
+        return mi.BoundingBox3f(self._bbox.min, self._bbox.max)
+
+    def min_voxel_size(self) -> float:
+        ext = self._bbox.extents()
+        return min(float(ext[i]) / self.volume.resolution()[i] for i in range(3))
+
+    def eval_optics(self, p, wavelengths, active=True):
+        """(sigma_t, colour) at world points p, as ``mi.Spectrum``; zero outside the bbox."""
+        it = dr.zeros(mi.Interaction3f, dr.width(p))
+        it.p = p
+        active = mi.Bool(active) & self.world_bbox().contains(p)
+        s = self.volume.eval_1(it, active)
+        v = self.lut.eval(mi.Point1f(dr.fma(s, self._lut_a, self._lut_b)), active)
+        sigma = dr.select(active, v[3] * self._scale, 0.0)
+        if mi.is_spectral:
+            colour = mi.srgb_model_eval(mi.Array3f(v[0], v[1], v[2]), wavelengths)
+        elif mi.is_monochromatic:
+            colour = mi.Spectrum(v[0])
+        else:
+            colour = mi.Spectrum(mi.Color3f(v[0], v[1], v[2]))
+        return mi.Spectrum(sigma), colour
+
+    # -- the mi.Medium interface (volpath, prbvolpath) --------------------------------------
+    def get_majorant(self, mei, active=True):
+        return mi.Spectrum(self._majorant)
+
+    def intersect_aabb(self, ray):
+        return self.world_bbox().ray_intersect(ray)
+
+    def get_scattering_coefficients(self, mei, active=True):
+        sigma_t, colour = self.eval_optics(mei.p, mei.wavelengths, active)
+        sigma_n = dr.maximum(mi.Spectrum(self._majorant) - sigma_t, 0.0)
+        return sigma_t * colour, sigma_n, sigma_t
+
+    def traverse(self, cb):
+        cb.put("data", self.volume, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys=[]):
+        pass
+
+    def to_string(self):
+        x0, x1 = self.tf.x_range
+        return (f"TFMedium[bbox={self._bbox}, resolution={list(self.volume.resolution())}, "
+                f"tf=[{x0:g}, {x1:g}] max sigma {self.tf.max_sigma:g}, scale={self.scale_value:g}]")
+
+
+def _transform(reader, name):
+    value = reader.transform(name)
+    return None if value is None else mi.ScalarTransform4f(value.matrix)
+
+
+mi.register_medium("tfmedium", lambda props: TFMedium(props))

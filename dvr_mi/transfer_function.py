@@ -1,0 +1,269 @@
+"""Transfer functions: data value -> (linear RGB colour, extinction per world unit).
+
+A :class:`TransferFunction` is two piecewise-linear functions of the data value ``x`` (in data
+units): a colour with control points ``color_x -> color_rgb`` (linear RGB in [0, 1]) and an
+extinction ``sigma_x -> sigma`` (per world unit, >= 0). Outside the control points both are clamped
+to the end values, as ParaView does.
+
+Sources, all through :func:`load_transfer_function`:
+
+* inline text: ``"x r g b a; x r g b a; ..."`` (``a`` = extinction per world unit);
+* our JSON format (``{"format": "dvr-mi/transfer-function", ...}``, see README);
+* ParaView colour-map presets (``RGBPoints`` in sRGB, opacity ``Points`` per unit distance,
+  converted with sigma = -ln(1 - a) / unit).
+
+This module is numpy-only (float64): :meth:`TransferFunction.evaluate` is the exact reference, and
+:meth:`TransferFunction.table` the dense lookup table the Dr.Jit plugins interpolate.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class TransferFunctionError(ValueError):
+    """A transfer function is malformed (message says where and what is allowed)."""
+
+
+#: Opacity that ParaView's per-unit-distance opacity is clamped to before the -ln(1 - a)
+#: conversion (a = 1 would be an infinite extinction).
+MAX_OPACITY = 1.0 - 1e-6
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    color_x: np.ndarray      # (N,) increasing data values
+    color_rgb: np.ndarray    # (N, 3) linear RGB in [0, 1]
+    sigma_x: np.ndarray      # (M,) increasing data values
+    sigma: np.ndarray        # (M,) extinction per world unit, >= 0
+
+    def __post_init__(self):
+        _check_points("colour", self.color_x)
+        _check_points("extinction", self.sigma_x)
+        if self.color_rgb.shape != (len(self.color_x), 3):
+            raise TransferFunctionError("transfer function: colour points need 3 values (r g b)")
+        if np.any(~np.isfinite(self.color_rgb)) or np.any(self.color_rgb < 0) or np.any(self.color_rgb > 1):
+            raise TransferFunctionError(
+                "transfer function: colour values must be linear RGB in [0, 1], got "
+                f"min {self.color_rgb.min():g}, max {self.color_rgb.max():g}")
+        if np.any(~np.isfinite(self.sigma)) or np.any(self.sigma < 0):
+            bad = self.sigma[~(np.isfinite(self.sigma) & (self.sigma >= 0))][0]
+            raise TransferFunctionError(
+                f"transfer function: extinction (opacity) must be finite and >= 0, got {bad:g}")
+
+    # -- evaluation ----------------------------------------------------------------------------
+    @property
+    def x_range(self) -> tuple[float, float]:
+        """Data range covered by the control points (the lookup table spans it)."""
+        lo = min(self.color_x[0], self.sigma_x[0])
+        hi = max(self.color_x[-1], self.sigma_x[-1])
+        return float(lo), float(hi) if hi > lo else float(lo) + 1.0
+
+    @property
+    def max_sigma(self) -> float:
+        return float(self.sigma.max())
+
+    def evaluate(self, x):
+        """Exact piecewise-linear lookup in float64: returns (rgb (..., 3), sigma (...)).
+
+        >>> tf = parse_inline("0 0 0 0 0; 1 1 0.5 0 4")
+        >>> rgb, s = tf.evaluate(np.array([0.25, 2.0]))
+        >>> rgb.tolist(), s.tolist()
+        ([[0.25, 0.125, 0.0], [1.0, 0.5, 0.0]], [1.0, 4.0])
+        """
+        x = np.asarray(x, dtype=np.float64)
+        rgb = np.stack([_interp(x, self.color_x, self.color_rgb[:, c]) for c in range(3)], -1)
+        return rgb, _interp(x, self.sigma_x, self.sigma)
+
+    def table(self, size: int) -> tuple[float, float, np.ndarray]:
+        """Dense table of ``size`` entries at evenly spaced x over :attr:`x_range` (both ends
+        included): returns (x0, x1, rgba (size, 4)), column 3 the extinction."""
+        x0, x1 = self.x_range
+        x = np.linspace(x0, x1, size)
+        rgb, s = self.evaluate(x)
+        return x0, x1, np.concatenate([rgb, s[:, None]], axis=1)
+
+    def table_error(self, size: int) -> float:
+        """Largest relative extinction error of the ``size``-entry table between entries (it is
+        exact at entries; a step narrower than one entry is smeared over one entry)."""
+        x0, x1, rgba = self.table(size)
+        fine = np.linspace(x0, x1, 16 * (size - 1) + 1)
+        approx = np.interp(fine, np.linspace(x0, x1, size), rgba[:, 3])
+        exact = self.evaluate(fine)[1]
+        return float(np.max(np.abs(approx - exact)) / max(self.max_sigma, 1e-30))
+
+
+def _interp(x, xp, fp):
+    if len(xp) == 1:
+        return np.full(np.shape(x), fp[0], dtype=np.float64)
+    # np.interp takes the right value at duplicated x (a zero-width step): fine for a step.
+    return np.interp(x, xp, fp)
+
+
+def _check_points(what, xs):
+    if xs.ndim != 1 or len(xs) == 0:
+        raise TransferFunctionError(f"transfer function: no {what} control points")
+    if np.any(~np.isfinite(xs)):
+        raise TransferFunctionError(f"transfer function: {what} control point x values must be finite")
+    if np.any(np.diff(xs) < 0):
+        i = int(np.argmax(np.diff(xs) < 0))
+        raise TransferFunctionError(
+            f"transfer function: {what} control points must be sorted by x (non-decreasing); "
+            f"point {i + 1} has x={xs[i + 1]:g} after x={xs[i]:g}")
+
+
+# -- parsers ------------------------------------------------------------------------------------
+def parse_inline(text: str) -> TransferFunction:
+    """Parse ``"x r g b a; x r g b a; ..."`` (colour linear RGB in [0, 1], a = extinction).
+
+    >>> parse_inline("0 1 1 1 0.5").max_sigma
+    0.5
+    """
+    rows = [r for r in (s.strip() for s in text.replace("\n", ";").split(";")) if r]
+    if not rows:
+        raise TransferFunctionError("transfer function: empty string; expected 'x r g b a; ...'")
+    pts = []
+    for i, row in enumerate(rows):
+        fields = row.replace(",", " ").split()
+        if len(fields) != 5:
+            raise TransferFunctionError(
+                f"transfer function: control point {i + 1} ('{row}') has {len(fields)} values; "
+                "each point needs 5: x r g b a")
+        try:
+            pts.append([float(f) for f in fields])
+        except ValueError:
+            raise TransferFunctionError(
+                f"transfer function: control point {i + 1} ('{row}') is not numeric") from None
+    p = np.array(pts, dtype=np.float64)
+    return TransferFunction(p[:, 0], p[:, 1:4], p[:, 0].copy(), p[:, 4])
+
+
+def from_dict(doc, *, opacity_unit_distance: float = 1.0, source: str = "JSON") -> TransferFunction:
+    """Our JSON format or a ParaView preset (a dict, or a one-element list as ParaView exports)."""
+    if isinstance(doc, list):
+        if len(doc) != 1 or not isinstance(doc[0], dict):
+            raise TransferFunctionError(
+                f"transfer function {source}: a list must hold exactly one ParaView preset object")
+        doc = doc[0]
+    if not isinstance(doc, dict):
+        raise TransferFunctionError(f"transfer function {source}: expected a JSON object")
+    if "RGBPoints" in doc:
+        return _from_paraview(doc, opacity_unit_distance, source)
+    if "points" in doc:
+        p = _array(doc["points"], 5, "points", source)
+        return TransferFunction(p[:, 0], _colour(p[:, 1:4], doc, source), p[:, 0].copy(), p[:, 4])
+    if "color" in doc and "extinction" in doc:
+        c = _array(doc["color"], 4, "color", source)
+        e = _array(doc["extinction"], 2, "extinction", source)
+        return TransferFunction(c[:, 0], _colour(c[:, 1:4], doc, source), e[:, 0], e[:, 1])
+    raise TransferFunctionError(
+        f"transfer function {source}: expected 'points' ([[x, r, g, b, sigma], ...]), or 'color' "
+        "([[x, r, g, b], ...]) with 'extinction' ([[x, sigma], ...]), or a ParaView preset with "
+        "'RGBPoints'")
+
+
+def _array(value, width, key, source):
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TransferFunctionError(
+            f"transfer function {source}: '{key}' must be a list of numeric rows of {width}") from None
+    if a.ndim == 1 and len(a) % width == 0 and len(a) > 0:
+        a = a.reshape(-1, width)   # flat list, as ParaView writes
+    if a.ndim != 2 or a.shape[1] != width or len(a) == 0:
+        raise TransferFunctionError(
+            f"transfer function {source}: '{key}' must hold rows of {width} numbers, got shape "
+            f"{list(a.shape)}")
+    return a
+
+
+def _colour(rgb, doc, source):
+    space = doc.get("color_space", "linear")
+    if space == "linear":
+        return rgb
+    if space == "srgb":
+        return _srgb_to_linear(rgb)
+    raise TransferFunctionError(
+        f"transfer function {source}: 'color_space' is '{space}'; allowed: 'linear', 'srgb'")
+
+
+def _srgb_to_linear(rgb):
+    import colour
+    return np.clip(colour.models.eotf_sRGB(np.clip(rgb, 0.0, 1.0)), 0.0, 1.0)
+
+
+def _from_paraview(doc, unit, source):
+    rgb_pts = _array(doc["RGBPoints"], 4, "RGBPoints", source)
+    space = doc.get("ColorSpace", "RGB")
+    x = rgb_pts[:, 0]
+    srgb = rgb_pts[:, 1:4]
+    if space in ("Lab", "CIELAB") and len(x) > 1:
+        # ParaView interpolates these maps in CIE L*a*b*: resample densely, then decode.
+        import colour
+        fine = np.linspace(x[0], x[-1], 1024)
+        lab = colour.XYZ_to_Lab(colour.sRGB_to_XYZ(np.clip(srgb, 0, 1)))
+        lab_f = np.stack([np.interp(fine, x, lab[:, c]) for c in range(3)], -1)
+        linear = np.clip(colour.XYZ_to_RGB(colour.Lab_to_XYZ(lab_f), "sRGB", apply_cctf_encoding=False), 0, 1)
+        x, rgb = fine, linear
+    elif space in ("RGB", "Diverging", "HSV", "Step"):
+        # Diverging/HSV are interpolated as RGB here (documented approximation).
+        rgb = _srgb_to_linear(srgb)
+    else:
+        raise TransferFunctionError(
+            f"transfer function {source}: ParaView ColorSpace '{space}' is not supported; "
+            "supported: RGB, Lab, CIELAB, Diverging (as RGB), HSV (as RGB)")
+    if "Points" in doc:
+        op = _array(doc["Points"], 4, "Points", source)
+        if np.any(op[:, 3] != 0):
+            raise TransferFunctionError(
+                f"transfer function {source}: opacity 'Points' with sharpness != 0 are not supported "
+                "(each point is x, opacity, midpoint, sharpness; use sharpness 0)")
+        if np.any((op[:, 1] < 0) | (op[:, 1] > 1)):
+            raise TransferFunctionError(
+                f"transfer function {source}: opacity values in 'Points' must lie in [0, 1]")
+        ox, oa = _midpoint_resample(op)
+    else:
+        ox, oa = x[[0, -1]] if len(x) > 1 else x, np.ones(min(len(x), 2))
+    if not (unit > 0 and math.isfinite(unit)):
+        raise TransferFunctionError(
+            f"transfer function {source}: opacity unit distance must be > 0, got {unit}")
+    sigma = -np.log1p(-np.minimum(oa, MAX_OPACITY)) / unit
+    return TransferFunction(x, rgb, ox, sigma)
+
+
+def _midpoint_resample(op):
+    """vtkPiecewiseFunction segments with a midpoint m (sharpness 0): linear from a0 to the mean
+    at x0 + m (x1 - x0), then linear to a1. Returns explicit breakpoints."""
+    xs, as_ = [op[0, 0]], [op[0, 1]]
+    for (x0, a0, m, _), (x1, a1, _, _) in zip(op[:-1], op[1:]):
+        if not 0 < m < 1:
+            raise TransferFunctionError("transfer function: opacity midpoint must lie in (0, 1)")
+        if m != 0.5:
+            xs.append(x0 + m * (x1 - x0))
+            as_.append(0.5 * (a0 + a1))
+        xs.append(x1)
+        as_.append(a1)
+    return np.array(xs), np.array(as_)
+
+
+def load_transfer_function(spec: str, *, opacity_unit_distance: float = 1.0,
+                           resolve=None) -> TransferFunction:
+    """A transfer function from a JSON file path (``*.json``) or an inline control-point string."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise TransferFunctionError("transfer function: expected a .json path or 'x r g b a; ...'")
+    text = spec.strip()
+    if text.lower().endswith(".json"):
+        path = resolve(text) if resolve else text
+        if not os.path.isfile(path):
+            raise TransferFunctionError(f"transfer function file '{text}' not found")
+        try:
+            with open(path, encoding="utf-8") as f:
+                doc = json.load(f)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise TransferFunctionError(f"transfer function file '{text}' is not readable JSON: {e}") from None
+        return from_dict(doc, opacity_unit_distance=opacity_unit_distance, source=f"file '{text}'")
+    return parse_inline(text)

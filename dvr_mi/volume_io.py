@@ -1,0 +1,153 @@
+"""Scalar volumes from files, with their physical extent: ``.vol``, ``.npy``, NIfTI, InVesalius.
+
+:func:`load_volume` returns a :class:`VolumeData`: a float32 array in Mitsuba's (Z, Y, X) layout
+(x fastest) and the world-space box it fills. Files without an explicit box (``.npy``, NIfTI,
+``.inv3``) are centred on the origin with extent = resolution x voxel spacing, in the file's units
+(millimetres for the CT and MRI files). Values sit at cell centres, Mitsuba's convention.
+
+Pseudo-paths ``marschner-lobb:N`` generate the Marschner-Lobb signal on an N^3 grid over [-1, 1]^3
+(no file needed; see :mod:`dvr_mi.marschner_lobb`).
+"""
+from __future__ import annotations
+
+import os
+import plistlib
+import struct
+import tarfile
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class VolumeFileError(ValueError):
+    """A volume file is missing, of an unknown type or corrupt (the message says which)."""
+
+
+@dataclass(frozen=True)
+class VolumeData:
+    array: np.ndarray                  # (Z, Y, X) float32
+    bbox_min: tuple[float, float, float]
+    bbox_max: tuple[float, float, float]
+    source: str = ""
+
+    @property
+    def resolution(self):
+        """(X, Y, Z) voxel counts."""
+        z, y, x = self.array.shape
+        return x, y, z
+
+    @property
+    def voxel_size(self):
+        """(dx, dy, dz) world size of one voxel."""
+        return tuple((hi - lo) / n for lo, hi, n in zip(self.bbox_min, self.bbox_max, self.resolution))
+
+
+def centred(array, spacing=(1.0, 1.0, 1.0), source="") -> VolumeData:
+    """A (Z, Y, X) array as a volume of the given (x, y, z) voxel spacing, centred on the origin."""
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    if array.ndim != 3 or min(array.shape) < 1:
+        raise VolumeFileError(f"volume {source or ''}: expected a 3-D array, got shape {list(array.shape)}")
+    half = [0.5 * n * s for n, s in zip(array.shape[::-1], spacing)]
+    return VolumeData(array, tuple(-h for h in half), tuple(half), source)
+
+
+SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3")
+
+
+def load_volume(path: str) -> VolumeData:
+    """Load a scalar volume; raises :class:`VolumeFileError` with a clear message on bad input."""
+    if path.startswith("marschner-lobb:"):
+        from .marschner_lobb import marschner_lobb_volume
+        try:
+            n = int(path.split(":", 1)[1])
+        except ValueError:
+            raise VolumeFileError(f"volume '{path}': expected 'marschner-lobb:N' with an integer N") from None
+        if not 2 <= n <= 1024:
+            raise VolumeFileError(f"volume '{path}': N must lie in [2, 1024], got {n}")
+        return marschner_lobb_volume(n)
+    lower = path.lower()
+    loader = next((f for s, f in _LOADERS if lower.endswith(s)), None)
+    if loader is None:
+        raise VolumeFileError(
+            f"volume file '{path}': unknown extension; supported: {', '.join(SUFFIXES)} "
+            "and 'marschner-lobb:N'")
+    if not os.path.isfile(path):
+        raise VolumeFileError(f"volume file '{path}' not found")
+    try:
+        vol = loader(path)
+    except VolumeFileError:
+        raise
+    except Exception as e:  # corrupt archives, truncated data, wrong headers
+        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: {e}") from None
+    if vol.array.size == 0:
+        raise VolumeFileError(f"volume file '{path}' holds no voxels")
+    return vol
+
+
+def _load_vol(path):
+    with open(path, "rb") as f:
+        head = f.read(48)
+        if len(head) < 48 or head[:3] != b"VOL":
+            raise VolumeFileError(f"volume file '{path}': not a Mitsuba .vol file (bad header)")
+        version, enc, nx, ny, nz, nc = head[3], *struct.unpack("<5i", head[4:24])
+        bbox = struct.unpack("<6f", head[24:48])
+        if version != 3 or enc != 1:
+            raise VolumeFileError(
+                f"volume file '{path}': only .vol version 3 with float32 data (encoding 1) is "
+                f"supported, got version {version}, encoding {enc}")
+        if nc != 1:
+            raise VolumeFileError(f"volume file '{path}': has {nc} channels; a scalar field needs 1")
+        if min(nx, ny, nz) < 1:
+            raise VolumeFileError(f"volume file '{path}': resolution {nx}x{ny}x{nz} is empty")
+        data = np.frombuffer(f.read(), dtype="<f4")
+    if data.size != nx * ny * nz:
+        raise VolumeFileError(
+            f"volume file '{path}': truncated, header says {nx}x{ny}x{nz} = {nx * ny * nz} voxels, "
+            f"file holds {data.size}")
+    return VolumeData(data.reshape(nz, ny, nx).astype(np.float32), bbox[:3], bbox[3:], path)
+
+
+def _load_npy(path):
+    a = np.load(path, allow_pickle=False)
+    if a.ndim == 4 and a.shape[-1] == 1:
+        a = a[..., 0]
+    if a.ndim != 3:
+        raise VolumeFileError(f"volume file '{path}': expected a 3-D (Z, Y, X) array, got shape {list(a.shape)}")
+    return centred(a, source=path)
+
+
+def _load_nifti(path):
+    try:
+        import nibabel
+    except ImportError:
+        raise VolumeFileError(f"volume file '{path}': reading NIfTI needs nibabel (pip install nibabel)") from None
+    img = nibabel.load(path)
+    a = np.asarray(img.dataobj, dtype=np.float32)
+    if a.ndim == 4 and a.shape[-1] == 1:
+        a = a[..., 0]
+    if a.ndim != 3:
+        raise VolumeFileError(f"volume file '{path}': expected a 3-D image, got shape {list(a.shape)}")
+    spacing = tuple(float(s) for s in img.header.get_zooms()[:3])
+    return centred(np.transpose(a, (2, 1, 0)), spacing, path)   # NIfTI is (X, Y, Z)
+
+
+def _load_inv3(path):
+    with tarfile.open(path, "r:gz") as tar:
+        members = {os.path.basename(m.name): m for m in tar.getmembers() if m.isfile()}
+        if "main.plist" not in members:
+            raise VolumeFileError(f"volume file '{path}': no main.plist in the InVesalius archive")
+        meta = plistlib.loads(tar.extractfile(members["main.plist"]).read())
+        matrix = meta["matrix"]
+        raw = tar.extractfile(members[matrix["filename"]]).read()
+    shape = tuple(int(s) for s in matrix["shape"])
+    dtype = np.dtype(matrix["dtype"])
+    if len(raw) != int(np.prod(shape)) * dtype.itemsize:
+        raise VolumeFileError(
+            f"volume file '{path}': matrix truncated, expected {np.prod(shape)} voxels of "
+            f"{dtype}, found {len(raw)} bytes")
+    a = np.frombuffer(raw, dtype=dtype).reshape(shape)           # (Z, Y, X)
+    return centred(a, tuple(float(s) for s in meta["spacing"]), path)
+
+
+_LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
+            (".nii", _load_nifti), (".inv3", _load_inv3))
