@@ -38,7 +38,7 @@ def over(C, T, alpha, c):
     Worked numbers: C = 0, T = 1, two steps with alpha = 0.5 and c = 1 give C = 0.5 (T becomes
     0.5), then C = 0.75 (T becomes 0.25); a background I0 behind adds T I0 = 0.25 I0.
     """
-    return dr.fma(T * alpha, c, C)
+    return type(C)(dr.fma(T * alpha, c, C))
 
 
 def under(C, alpha, c):
@@ -47,4 +47,4 @@ def under(C, alpha, c):
     Worked numbers: background C = I0 = 1, then a step with alpha = 0.5 and c = 0 gives 0.5, then a
     step with alpha = 0.5 and c = 1 gives 0.75, equal to the 'over' result 0.5 + 0.25 * 1.
     """
-    return dr.fma(alpha, c - C, C)
+    return type(C)(dr.fma(alpha, c - C, C))

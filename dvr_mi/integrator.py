@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from .geometry import ray_box
 from .compositing import alpha_from_optical_depth, over, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
@@ -170,8 +171,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     def ray_end(self, ctx, ray):
         """Distance at which ``ray`` leaves the scene's bounding box (0 if it misses it)."""
-        bb = mi.BoundingBox3f(ctx.scene_bbox.min, ctx.scene_bbox.max)
-        hit, _, t1 = bb.ray_intersect(ray)
+        hit, _, t1 = ray_box(ray.o, ray.d, ctx.scene_bbox.min, ctx.scene_bbox.max)
         return dr.select(hit & (t1 > 0), t1, 0.0)
 
     @staticmethod

@@ -62,7 +62,7 @@ class SceneMedia:
         """Clip the segment [a, b] of each lane to where its medium can be non-zero."""
         for k, med in enumerate(self.media):
             if has_own_optics(med):
-                hit, t0, t1 = med.world_bbox().ray_intersect(ray)
+                hit, t0, t1 = med.intersect_aabb(ray)
                 sel = idx == k
                 a = dr.select(sel, dr.maximum(a, t0), a)
                 b = dr.select(sel, dr.select(hit, dr.minimum(b, t1), a), b)

@@ -9,6 +9,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .geometry import ray_box
 from .params import PropReader
 from .transfer_function import TransferFunctionError, load_transfer_function
 from .volume_io import VolumeData, VolumeFileError, load_volume
@@ -141,8 +142,10 @@ class TFMedium(mi.Medium):
         self._majorant = dr.opaque(mi.Float, self.tf.max_sigma * self.scale_value)
 
     # -- what the dvr integrator calls --------------------------------------------------------
-    def world_bbox(self):
-        return mi.BoundingBox3f(self._bbox.min, self._bbox.max)
+    def contains(self, p):
+        """Lanes whose world point p lies in the volume's bounding box."""
+        lo, hi = self._bbox.min, self._bbox.max
+        return dr.all((p >= lo) & (p <= hi))
 
     def min_voxel_size(self) -> float:
         ext = self._bbox.extents()
@@ -152,12 +155,12 @@ class TFMedium(mi.Medium):
         """(sigma_t, colour) at world points p, as ``mi.Spectrum``; zero outside the bbox."""
         it = dr.zeros(mi.Interaction3f, dr.width(p))
         it.p = p
-        active = mi.Bool(active) & self.world_bbox().contains(p)
+        active = mi.Bool(active) & self.contains(p)
         s = self.volume.eval_1(it, active)
         v = self.lut.eval(mi.Point1f(dr.fma(s, self._lut_a, self._lut_b)), active)
         sigma = dr.select(active, v[3] * self._scale, 0.0)
         if mi.is_spectral:
-            colour = mi.srgb_model_eval(mi.Array3f(v[0], v[1], v[2]), wavelengths)
+            colour = mi.Spectrum(mi.srgb_model_eval(mi.Array3f(v[0], v[1], v[2]), wavelengths))
         elif mi.is_monochromatic:
             colour = mi.Spectrum(v[0])
         else:
@@ -169,7 +172,7 @@ class TFMedium(mi.Medium):
         return mi.Spectrum(self._majorant)
 
     def intersect_aabb(self, ray):
-        return self.world_bbox().ray_intersect(ray)
+        return ray_box(ray.o, ray.d, self._bbox.min, self._bbox.max)
 
     def get_scattering_coefficients(self, mei, active=True):
         sigma_t, colour = self.eval_optics(mei.p, mei.wavelengths, active)
