@@ -1,0 +1,92 @@
+"""``dvr-mi``: command-line front end (render scenes with the plugins registered)."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+
+def _defines(pairs):
+    out = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise SystemExit(f"dvr-mi: -D expects key=value, got '{pair}'")
+        key, value = pair.split("=", 1)
+        out[key.strip()] = value
+    return out
+
+
+def write_image(img, path):
+    """Write a rendered tensor: linear EXR (``.exr``) or sRGB 8-bit PNG (``.png``). The file is
+    written under a temporary name and renamed, so a failure leaves no partial file."""
+    import mitsuba as mi
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".exr", ".png"):
+        raise SystemExit(f"dvr-mi: output '{path}': unsupported extension '{ext}'; use .exr or .png")
+    bmp = mi.Bitmap(img)
+    if ext == ".png":
+        bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB if bmp.channel_count() >= 3 else mi.Bitmap.PixelFormat.Y,
+                          mi.Struct.Type.UInt8, srgb_gamma=True)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=ext, dir=folder)
+    os.close(fd)
+    try:
+        bmp.write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def cmd_render(args):
+    import dvr_mi  # noqa: F401  (LLVM check, plugin registration)
+    import drjit as dr
+    import mitsuba as mi
+
+    if not os.path.isfile(args.scene):
+        raise SystemExit(f"dvr-mi: scene file '{args.scene}' not found")
+    try:
+        mi.set_variant(args.variant)
+    except Exception as e:
+        raise SystemExit(f"dvr-mi: cannot use variant '{args.variant}': {e}")
+    defines = _defines(args.define)
+    t0 = time.perf_counter()
+    try:
+        scene = mi.load_file(args.scene, **defines)
+    except Exception as e:
+        raise SystemExit(f"dvr-mi: could not load '{args.scene}':\n{e}")
+    t1 = time.perf_counter()
+    img = mi.render(scene, spp=args.spp or 0, seed=args.seed)
+    dr.eval(img)
+    dr.sync_thread()
+    t2 = time.perf_counter()
+    for out in args.output:
+        write_image(img, out)
+        print(f"wrote {out}")
+    print(f"load {t1 - t0:.2f} s, render {t2 - t1:.2f} s ({args.variant}, "
+          f"{img.shape[1]}x{img.shape[0]})")
+    return 0
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="dvr-mi", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a Mitsuba scene XML with the dvr-mi plugins")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", action="append", required=True,
+                   help="output image, .exr (linear) or .png (sRGB); repeat for both")
+    r.add_argument("--spp", type=int, default=0, help="samples per pixel (default: the scene's)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--variant", default="llvm_ad_rgb")
+    r.add_argument("-D", "--define", action="append", metavar="KEY=VALUE",
+                   help="fill an XML <default name=KEY>")
+    r.set_defaults(func=cmd_render)
+    args = ap.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

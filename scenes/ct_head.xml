@@ -1,0 +1,30 @@
+<scene version="3.0.0">
+    <!-- A real CT head (InVesalius example, 256x256x108, 0.957x0.957x1.5 mm), from the Debian
+         package invesalius-examples (apt-get install invesalius-examples). World units: mm. -->
+    <default name="volume" value="/usr/share/doc/invesalius-examples/examples/Cranium.inv3"/>
+    <default name="spp" value="4"/>
+    <default name="res" value="512"/>
+    <integrator type="dvr"/>
+    <sensor type="perspective">
+        <float name="fov" value="30"/>
+        <transform name="to_world">
+            <lookat origin="250, 560, 250" target="0, 0, 0" up="0, 0, 1"/>
+        </transform>
+        <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="$res"/>
+            <integer name="height" value="$res"/>
+            <string name="pixel_format" value="rgb"/>
+            <rfilter type="box"/>
+        </film>
+    </sensor>
+    <emitter type="constant"><rgb name="radiance" value="0.02, 0.02, 0.02"/></emitter>
+    <shape type="cube">
+        <transform name="to_world"><scale value="130"/></transform>
+        <bsdf type="null"/>
+        <medium type="tfmedium" name="interior">
+            <string name="filename" value="$volume"/>
+            <string name="transfer_function" value="tf/ct_bone_skin.json"/>
+        </medium>
+    </shape>
+</scene>
