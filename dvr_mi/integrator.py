@@ -281,4 +281,4 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 f"shading={self.shading}, termination={self.termination}, jitter={self.jitter}]")
 
 
-mi.register_integrator("dvr", lambda props: DVRIntegrator(props))
+mi.register_integrator("dvr", lambda props, cls=DVRIntegrator: cls(props))

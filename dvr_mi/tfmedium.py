@@ -20,7 +20,7 @@ _LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
 
 def resolve_path(path: str) -> str:
     """A file name as Mitsuba resolves it (relative to the scene file being loaded)."""
-    return str(mi.Thread.thread().file_resolver().resolve(path))
+    return str(mi.file_resolver().resolve(path))
 
 
 def gridvolume_from(data: VolumeData, to_world=None):
@@ -69,7 +69,9 @@ class TFMedium(mi.Medium):
        - Multiplies the extinction. (Default: 1)
      * - lut_size
        - |int|
-       - Entries of the transfer-function lookup table. (Default: 4096)
+       - Least number of entries of the transfer-function lookup table; more when that puts every
+         control point on an entry (control points on a common grid), which makes the table
+         exact. (Default: 4096)
      * - (nested phase)
        - |phase|
        - Phase function for ``volpath``. (Default: isotropic)
@@ -123,7 +125,7 @@ class TFMedium(mi.Medium):
 
     # -- transfer-function table ---------------------------------------------------------------
     def _build_lut(self):
-        n = self.lut_size
+        n = self.tf.table_size(self.lut_size)
         x0, x1, rgba = self.tf.table(n)
         if mi.is_spectral:
             coeff = [mi.srgb_model_fetch(mi.ScalarColor3f(*c)) for c in rgba[:, :3]]
@@ -196,4 +198,4 @@ def _transform(reader, name):
     return None if value is None else mi.ScalarTransform4f(value.matrix)
 
 
-mi.register_medium("tfmedium", lambda props: TFMedium(props))
+mi.register_medium("tfmedium", lambda props, cls=TFMedium: cls(props))

@@ -21,6 +21,7 @@ import json
 import math
 import os
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -78,6 +79,26 @@ class TransferFunction:
         x = np.asarray(x, dtype=np.float64)
         rgb = np.stack([_interp(x, self.color_x, self.color_rgb[:, c]) for c in range(3)], -1)
         return rgb, _interp(x, self.sigma_x, self.sigma)
+
+    def table_size(self, min_size: int, max_denominator: int = 1 << 16) -> int:
+        """Entries of the lookup table: at least ``min_size``, and if the control points lie on a
+        common grid over :attr:`x_range` (up to 2^16 cells) a multiple of it plus one, so that every
+        control point falls on an entry and the piecewise-linear table is exact.
+
+        >>> parse_inline("0 0 0 0 0; 0.5 1 1 1 1; 1 0 0 0 0").table_size(4096)
+        4097
+        """
+        x0, x1 = self.x_range
+        cells = 1
+        for x in np.concatenate([self.color_x, self.sigma_x]):
+            f = (x - x0) / (x1 - x0)
+            q = Fraction(f).limit_denominator(max_denominator)
+            if abs(float(q) - f) > 1e-12:
+                return min_size
+            cells = cells * q.denominator // math.gcd(cells, q.denominator)
+            if cells > max_denominator:
+                return min_size
+        return cells * -(-(min_size - 1) // cells) + 1
 
     def table(self, size: int) -> tuple[float, float, np.ndarray]:
         """Dense table of ``size`` entries at evenly spaced x over :attr:`x_range` (both ends

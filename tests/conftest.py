@@ -1,0 +1,73 @@
+import os
+
+import numpy as np
+import pytest
+
+import dvr_mi  # noqa: F401  (LLVM check + plugin registration, before mitsuba is used)
+import mitsuba as mi
+
+SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
+CT_HEAD = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
+MRI_HEAD = "/usr/share/mricron/templates/ch2.nii.gz"
+
+
+@pytest.fixture(autouse=True)
+def rgb_variant():
+    """Every test starts in llvm_ad_rgb (tests that switch variants get it back)."""
+    mi.set_variant("llvm_ad_rgb")
+    yield
+    mi.set_variant("llvm_ad_rgb")
+
+
+def scene_path(name):
+    return os.path.join(SCENES, name)
+
+
+def ortho_cube_scene(interior, *, integrator=None, background=0.5, res=48, spp=1, extra=None):
+    """Cube [-1,1]^3 seen along -z by an orthographic camera covering [-1.5, 1.5]^2: with res a
+    multiple of 3 * 2 pixel edges fall on the cube's edges, so each pixel is inside (D = 2) or out."""
+    d = {
+        "type": "scene",
+        "integrator": integrator or {"type": "dvr", "jitter": False, "termination": 1.0},
+        "sensor": {
+            "type": "orthographic",
+            "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]) @ mi.ScalarTransform4f().scale([1.5, 1.5, 1]),
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
+                     "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": spp},
+        },
+        "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": interior},
+    }
+    if background is not None:
+        d["env"] = {"type": "constant", "radiance": background}
+    d.update(extra or {})
+    return mi.load_dict(d)
+
+
+def inside_mask(res):
+    """Pixels of ortho_cube_scene wholly inside the cube's square."""
+    c = (np.arange(res) + 0.5) / res * 3.0 - 1.5
+    m = np.abs(c) < 1.0
+    return m[:, None] & m[None, :]
+
+
+def constant_grid(value, n=4):
+    return {"type": "gridvolume", "data": mi.TensorXf(np.full((n, n, n, 1), value, np.float32)),
+            "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}
+
+
+def emission_absorption(c, sigma, D, bg):
+    """Closed form for a constant medium: c (1 - exp(-sigma D)) + bg exp(-sigma D)."""
+    T = np.exp(-sigma * D)
+    return c * (1 - T) + bg * T
+
+
+def error_text(exc):
+    """All messages along an exception's cause/context chain (mi.render wraps the real error
+    from inside the integrator in a generic 'custom differentiable operation' RuntimeError)."""
+    parts, seen = [], set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        parts.append(str(exc))
+        exc = exc.__cause__ or exc.__context__
+    return "\n".join(parts)

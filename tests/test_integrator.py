@@ -1,0 +1,271 @@
+"""The dvr integrator against closed forms (constant media, several shapes, backgrounds)."""
+import re
+
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+from conftest import (constant_grid, error_text, emission_absorption, inside_mask, ortho_cube_scene,
+                      scene_path)
+from dvr_mi.rays import render_rays
+
+SIGMAS = [1e-3, 0.1, 1.0, 10.0, 50.0]
+BACKGROUNDS = [0.0, 0.5, 2.0]
+TOL = 1e-4   # relative, per ray, float32, jitter off
+
+
+def homogeneous(sigma, albedo=0.8):
+    return {"type": "homogeneous", "sigma_t": sigma, "albedo": albedo}
+
+
+def tf_constant(sigma, colour=(0.8, 0.8, 0.8), value=0.5):
+    """tfmedium over constant data (0.5) whose transfer function maps 0.5 to (colour, sigma)."""
+    r, g, b = colour
+    return {"type": "tfmedium", "data": constant_grid(value),
+            "transfer_function": f"0 0 0 0 0; 0.5 {r} {g} {b} {sigma}; 1 0 0 0 0"}
+
+
+def rel_err(a, ref):
+    return np.abs(a - ref) / np.maximum(np.abs(ref), 1e-30)
+
+
+@pytest.mark.parametrize("make_medium", [homogeneous, tf_constant], ids=["homogeneous", "tfmedium"])
+@pytest.mark.parametrize("sigma", SIGMAS)
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+def test_ortho_cube_matches_closed_form(make_medium, sigma, compositing):
+    res = 48
+    integ = {"type": "dvr", "jitter": False, "termination": 1.0, "compositing": compositing}
+    for bg in BACKGROUNDS:
+        img = np.array(mi.render(ortho_cube_scene(make_medium(sigma), integrator=integ,
+                                                  background=bg, res=res)), dtype=np.float64)
+        ref = emission_absorption(0.8, sigma, 2.0, bg)
+        inside = inside_mask(res)
+        assert rel_err(img[inside], ref).max() <= TOL, (sigma, bg)
+        assert np.abs(img[~inside] - bg).max() <= 1e-6 * max(bg, 1)   # rays that miss: background
+
+
+@pytest.mark.parametrize("make_medium", [homogeneous, tf_constant], ids=["homogeneous", "tfmedium"])
+@pytest.mark.parametrize("sigma", SIGMAS)
+def test_sphere_chords_per_ray(make_medium, sigma):
+    """Unit sphere, rays along -z at distance d from the centre: chord 2 sqrt(1 - d^2)."""
+    scene = mi.load_file(scene_path("constant_sphere.xml"))
+    params = {"type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
+              "env": {"type": "constant", "radiance": 0.5},
+              "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": make_medium(sigma)}}
+    scene = mi.load_dict(params)
+    d = np.concatenate([np.linspace(0, 0.99, 34), [0.999]])
+    phi = np.linspace(0, 2 * np.pi, len(d), endpoint=False)
+    o = np.stack([d * np.cos(phi), d * np.sin(phi), np.full_like(d, 4.0)], 1)
+    L = render_rays(scene, o, np.tile([0, 0, -1.0], (len(d), 1)))
+    ref = emission_absorption(0.8, sigma, 2 * np.sqrt(1 - d ** 2), 0.5)
+    assert rel_err(L[:, 0], ref).max() <= TOL
+
+
+def test_radiancemeter_through_sphere_centre_and_off_centre():
+    """Mitsuba's own radiancemeter sensor: exp-attenuated background plus emission."""
+    for d in (0.0, 0.6):
+        scene = mi.load_dict({
+            "type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
+            "sensor": {"type": "radiancemeter", "origin": [d, 0, 4], "direction": [0, 0, -1],
+                       "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"},
+                                "pixel_format": "rgb"},
+                       "sampler": {"type": "independent", "sample_count": 1}},
+            "env": {"type": "constant", "radiance": 0.5},
+            "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": homogeneous(1.5)}})
+        L = np.array(mi.render(scene))[0, 0, 0]
+        ref = emission_absorption(0.8, 1.5, 2 * np.sqrt(1 - d * d), 0.5)
+        assert abs(L / ref - 1) <= TOL
+
+
+def pixel_footprint_reference(res, fov_deg, dist, sigma, bg, sub=32):
+    """Per-pixel mean of the closed form over each pixel's footprint (sub x sub midpoints), and
+    the within-pixel standard deviation. Perspective camera on the axis of a unit sphere: only
+    the ray's distance from the centre matters, so the image's orientation does not."""
+    tan = np.tan(np.radians(fov_deg) / 2)
+    u = (np.arange(res * sub) + 0.5) / (res * sub) * 2 - 1
+    x, y = np.meshgrid(u * tan, u * tan)
+    dirs = np.stack([x, y, -np.ones_like(x)], -1)
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    o = np.array([0, 0, dist])
+    b = dirs @ o                     # ray o + t dirs, |p| = 1
+    disc = b * b - (dist * dist - 1)
+    chord = np.where(disc > 0, 2 * np.sqrt(np.maximum(disc, 0)), 0.0)
+    L = emission_absorption(0.8, sigma, chord, bg).reshape(res, sub, res, sub)
+    return L.mean(axis=(1, 3)), L.std(axis=(1, 3))
+
+
+@pytest.mark.parametrize("sigma", [1e-3, 1.0, 50.0])
+def test_perspective_sphere_pixel_footprints(sigma):
+    res, spp, fov = 24, 256, 35.0
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
+        "sensor": {"type": "perspective", "fov": fov,
+                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
+                            "pixel_format": "rgb"},
+                   "sampler": {"type": "stratified", "sample_count": spp}},
+        "env": {"type": "constant", "radiance": 0.5},
+        "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": homogeneous(sigma)}})
+    img = np.array(mi.render(scene), dtype=np.float64)[..., 0]
+    mean, std = pixel_footprint_reference(res, fov, 4.0, sigma, 0.5)
+    # Within-pixel variation makes each pixel a Monte Carlo estimate of the footprint mean:
+    # allow 5 standard errors (independent-sample bound; stratification only lowers it) + TOL.
+    tol = TOL * mean + 5 * std / np.sqrt(spp) + 1e-7
+    assert np.all(np.abs(img - mean) <= tol), np.abs(img - mean).max()
+    assert (std == 0).sum() > res * res // 4    # many pixels are exact (wholly in or out)
+
+
+def test_two_cubes_in_a_row_compose():
+    """Rays through two media one behind the other: c1 a1 + (1 - a1)(c2 a2 + (1 - a2) bg)."""
+    def cube(x, sigma, albedo):
+        return {"type": "cube", "bsdf": {"type": "null"},
+                "to_world": mi.ScalarTransform4f().translate([0, 0, x]) @ mi.ScalarTransform4f().scale(0.5),
+                "interior": homogeneous(sigma, albedo)}
+    for compositing in ("front_to_back", "back_to_front"):
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "jitter": False,
+                                                              "termination": 1.0, "compositing": compositing},
+                              "env": {"type": "constant", "radiance": 0.3},
+                              "near": cube(1.0, 2.0, 0.9), "far": cube(-1.0, 0.7, 0.2)})
+        o = np.array([[0.1, 0.2, 4.0], [0.3, -0.2, 4.0], [0.8, 0.0, 4.0]])
+        L = render_rays(scene, o, np.tile([0, 0, -1.0], (3, 1)))[:, 0]
+        a1, a2 = 1 - np.exp(-2.0), 1 - np.exp(-0.7)
+        ref = 0.9 * a1 + (1 - a1) * (0.2 * a2 + (1 - a2) * 0.3)
+        assert rel_err(L[:2], ref).max() <= TOL
+        assert abs(L[2] - 0.3) <= 1e-6            # misses both cubes
+
+
+def test_envmap_background_attenuated():
+    """I0 from an envmap: red above the horizon, blue below. Seen through the cube (albedo 0, no
+    emission) it is multiplied by exp(-sigma D); the environment's own eval is the reference."""
+    env = np.zeros((8, 16, 3), np.float32)
+    env[:4] = [1.0, 0.0, 0.0]
+    env[4:] = [0.0, 0.0, 1.0]
+    sigma = 0.7
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
+                          "env": {"type": "envmap", "bitmap": mi.Bitmap(env)},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": homogeneous(sigma, 0.0)}})
+    o = np.array([[0.2, -4.0, 0.3], [0.2, 4.0, 0.3], [5.0, 5.0, 5.0]])
+    d = np.array([[0, 1.0, 0], [0, -1.0, 0], [0, 1.0, 0]])   # the first two cross D = 2
+    L = render_rays(scene, o, d)
+    si = dr.zeros(mi.SurfaceInteraction3f, 3)
+    si.wi = -mi.Vector3f(d[:, 0], d[:, 1], d[:, 2])
+    bg = np.array(scene.environment().eval(si), dtype=np.float64).T
+    T = np.array([np.exp(-2 * sigma), np.exp(-2 * sigma), 1.0])[:, None]
+    assert np.abs(L - T * bg).max() <= TOL * bg.max()
+    assert bg[0, 0] > 0.5 and bg[1, 2] > 0.5 and bg[0, 2] < 0.1   # +y red, -y blue
+
+
+def test_no_emitter_means_black_background():
+    img = np.array(mi.render(ortho_cube_scene(homogeneous(1.0, 0.5), background=None, res=12)))
+    inside = inside_mask(12)
+    assert np.allclose(img[~inside], 0.0)
+    assert rel_err(img[inside], 0.5 * (1 - np.exp(-2.0))).max() <= TOL
+
+
+def test_background_false_drops_I0():
+    integ = {"type": "dvr", "jitter": False, "termination": 1.0, "background": False}
+    img = np.array(mi.render(ortho_cube_scene(homogeneous(1.0), integrator=integ, res=12)))
+    assert np.allclose(img[~inside_mask(12)], 0.0)
+
+
+@pytest.mark.parametrize("scene_file,defines", [
+    ("marschner_lobb.xml", {"res": "32", "spp": "2", "n": "32"}),
+    ("demo.xml", {"res": "32", "spp": "2", "n": "32"}),
+])
+def test_front_to_back_equals_back_to_front(scene_file, defines):
+    """Same samples, two compositing orders: equal to float32 round-off (heterogeneous data,
+    jitter on: the same per-ray offsets are used by both). Round-off grows at most like
+    n_steps x eps (eps = 6e-8) relative, n_steps <= the cube's diagonal / step."""
+    scene = mi.load_file(scene_path(scene_file), **defines)
+    imgs = []
+    for compositing in ("front_to_back", "back_to_front"):
+        integ = mi.load_dict({"type": "dvr", "compositing": compositing, "termination": 1.0})
+        imgs.append(np.array(mi.render(scene, integrator=integ, seed=3), dtype=np.float64))
+    n_steps = 2 * np.sqrt(3) / (0.5 * 2 / int(defines["n"]))
+    assert np.abs(imgs[0] - imgs[1]).max() <= n_steps * 6e-8 * max(imgs[0].max(), 1.0)
+    assert imgs[0].std() > 1e-3     # a non-trivial image
+
+
+def test_early_termination_bias_is_bounded():
+    """Stopping at opacity A = termination loses at most (1 - termination) x the radiance behind."""
+    scene_args = dict(background=1.0, res=12)
+    exact = np.array(mi.render(ortho_cube_scene(homogeneous(4.0, 0.0), **scene_args)))
+    for term in (0.5, 0.9, 0.99):
+        integ = {"type": "dvr", "jitter": False, "termination": term, "step_size": 0.01}
+        img = np.array(mi.render(ortho_cube_scene(homogeneous(4.0, 0.0), integrator=integ, **scene_args)))
+        err = np.abs(img - exact)[inside_mask(12)]
+        assert err.max() <= (1 - term) * 1.0 + 1e-6
+        assert err.max() > 0      # it did stop early (exp(-8) < 1 - term)
+
+
+def test_jitter_averages_to_the_integral_of_a_linear_density():
+    """sigma = k (x + 1) along +x over the cube: jittered samples are unbiased for the optical
+    depth, so the mean transmittance over many rays approaches exp(-2k) much faster than the
+    deterministic Riemann sum's first-order error."""
+    n = 8
+    ramp = np.broadcast_to(((np.arange(n) + 0.5) / n * 2)[None, None, :, None], (n, n, n, 1)).astype(np.float32)
+    k, step = 0.6, 0.25
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": 1.0},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "heterogeneous", "albedo": 0.0, "scale": k,
+                                                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(ramp),
+                                                            "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+    o, d = np.array([[-4.0, 0.1, 0.2]]), np.array([[1.0, 0, 0]])
+    exact = np.exp(-2 * k)   # trilinear clamp of this ramp is exact except in the edge half-voxels
+    # the clamped half-voxels at both ends change the integral: compute it exactly
+    h = 1.0 / n                        # half voxel in world units (voxel = 2/n)
+    tau = k * (2.0 - 0 * h)            # ramp mean is 1 over [-1, 1]: the clamped ends are symmetric
+    exact = np.exp(-tau)
+    det = render_rays(scene, o, d, integrator=mi.load_dict({"type": "dvr", "jitter": False, "step_size": step, "termination": 1.0}))[0, 0]
+    jit = render_rays(scene, o, d, spp=4096, integrator=mi.load_dict({"type": "dvr", "step_size": step, "termination": 1.0}))[0, 0]
+    assert abs(det - exact) > 1e-3                   # first-order bias of the left Riemann sum
+    assert abs(jit - exact) < 0.25 * abs(det - exact)
+
+
+@pytest.mark.parametrize("variant", ["llvm_ad_mono", "llvm_ad_spectral"])
+def test_other_variants_match_closed_form(variant):
+    mi.set_variant(variant)
+    for make_medium in (homogeneous, tf_constant):
+        scene = ortho_cube_scene(make_medium(1.0, ) if make_medium is homogeneous else tf_constant(1.0, (0.5, 0.5, 0.5)),
+                                 background=0.5, res=12)
+        img = np.array(mi.render(scene), dtype=np.float64)
+        c = 0.8 if make_medium is homogeneous else 0.5
+        ref = emission_absorption(c, 1.0, 2.0, 0.5)
+        # spectral: a grey albedo comes back as a flat spectrum, but the film's spectrum -> sRGB
+        # conversion of 4 random wavelengths adds noise at 1 spp: compare the image mean
+        inside = inside_mask(12)
+        tol = TOL if variant.endswith("mono") else 0.02
+        assert rel_err(img[inside].mean(), ref) <= tol
+
+
+def test_default_step_sizes():
+    from dvr_mi.media import SceneMedia
+    grid = constant_grid(0.5, n=64)
+    scene = ortho_cube_scene({"type": "heterogeneous", "sigma_t": grid}, res=6)
+    assert SceneMedia(scene).default_step() == pytest.approx(0.5 * 2 / 64)
+    scene = ortho_cube_scene(tf_constant(1.0) | {"data": grid}, res=6)
+    assert SceneMedia(scene).default_step() == pytest.approx(0.5 * 2 / 64)
+    scene = ortho_cube_scene(homogeneous(1.0), res=6)
+    assert SceneMedia(scene).default_step() == pytest.approx(2 * np.sqrt(3) / 512)
+
+
+def test_too_many_steps_is_an_error_not_a_hang():
+    integ = {"type": "dvr", "step_size": 1e-9}
+    with pytest.raises(Exception) as e:
+        mi.render(ortho_cube_scene(homogeneous(1.0), integrator=integ, res=6))
+    assert re.search(r"parameter 'step_size' = 1e-09 needs up to 3\.46e\+09 steps.*max_steps = 16777216",
+                     error_text(e.value))
+
+
+def test_opaque_surface_ends_the_ray():
+    """A diffuse (non-null) shape inside the medium: the ray stops there and sees its emission."""
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
+                          "env": {"type": "constant", "radiance": 0.5},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": homogeneous(1.0, 0.0)},
+                          "wall": {"type": "rectangle", "bsdf": {"type": "diffuse"},
+                                   "emitter": {"type": "area", "radiance": 2.0}}})
+    for compositing in ("front_to_back", "back_to_front"):
+        integ = mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0, "compositing": compositing})
+        L = render_rays(scene, [[0.1, 0.1, 4.0]], [[0, 0, -1.0]], integrator=integ)[0, 0]
+        assert L == pytest.approx(2.0 * np.exp(-1.0), rel=TOL)
