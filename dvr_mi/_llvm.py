@@ -64,12 +64,7 @@ def llvm_major_from_path(path: str) -> int | None:
 def find_libllvm() -> list[tuple[int, str]]:
     """All libLLVM files found on this machine, as (major, path), newest first."""
     found: dict[str, tuple[int, str]] = {}
-    candidates = [p for g in _SEARCH_GLOBS for p in glob.glob(g)]
-    try:
-        out = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, timeout=5).stdout
-        candidates += [line.split("=>")[-1].strip() for line in out.splitlines() if "libLLVM" in line]
-    except (OSError, subprocess.SubprocessError):
-        pass
+    candidates = [p for g in _SEARCH_GLOBS for p in glob.glob(g)] + _ldconfig_candidates()
     for path in candidates:
         if not os.path.isfile(path):
             continue
@@ -77,6 +72,14 @@ def find_libllvm() -> list[tuple[int, str]]:
         if major is not None:
             found.setdefault(os.path.realpath(path), (major, path))
     return sorted(found.values(), reverse=True)
+
+
+def _ldconfig_candidates() -> list[str]:
+    try:
+        out = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True, timeout=5).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [line.split("=>")[-1].strip() for line in out.splitlines() if "libLLVM" in line]
 
 
 def configure() -> None:

@@ -34,6 +34,9 @@ class TransferFunctionError(ValueError):
 #: conversion (a = 1 would be an infinite extinction).
 MAX_OPACITY = 1.0 - 1e-6
 
+#: Samples of a ParaView opacity function converted to extinction (between them, linear).
+PARAVIEW_OPACITY_SAMPLES = 4097
+
 
 @dataclass(frozen=True)
 class TransferFunction:
@@ -134,7 +137,7 @@ def _check_points(what, xs):
         i = int(np.argmax(np.diff(xs) < 0))
         raise TransferFunctionError(
             f"transfer function: {what} control points must be sorted by x (non-decreasing); "
-            f"point {i + 1} has x={xs[i + 1]:g} after x={xs[i]:g}")
+            f"point {i + 2} has x={xs[i + 1]:g} after x={xs[i]:g}")
 
 
 # -- parsers ------------------------------------------------------------------------------------
@@ -247,6 +250,11 @@ def _from_paraview(doc, unit, source):
             raise TransferFunctionError(
                 f"transfer function {source}: opacity values in 'Points' must lie in [0, 1]")
         ox, oa = _midpoint_resample(op)
+        # VTK interpolates opacity, not extinction: convert on a dense grid so that the
+        # piecewise-linear extinction follows -ln(1 - a(x)) between the control points.
+        if len(ox) > 1:
+            ox = np.unique(np.concatenate([ox, np.linspace(ox[0], ox[-1], PARAVIEW_OPACITY_SAMPLES)]))
+            oa = np.interp(ox, *_midpoint_resample(op))
     else:
         ox, oa = x[[0, -1]] if len(x) > 1 else x, np.ones(min(len(x), 2))
     if not (unit > 0 and math.isfinite(unit)):

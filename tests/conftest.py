@@ -6,6 +6,8 @@ import pytest
 import dvr_mi  # noqa: F401  (LLVM check + plugin registration, before mitsuba is used)
 import mitsuba as mi
 
+mi.set_variant("llvm_ad_rgb")   # at collection time too (parametrize values use mi types)
+
 SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
 CT_HEAD = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 MRI_HEAD = "/usr/share/mricron/templates/ch2.nii.gz"
