@@ -81,6 +81,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - max_segments
        - |int|
        - Largest number of medium boundaries one ray crosses. (Default: 256)
+     * - steps_aov
+       - |bool|
+       - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
+         sample count of the benchmarks). (Default: |false|)
 
     For each camera ray, the media along the ray (shapes with a ``null`` BSDF and an interior
     medium, and the sensor's medium) are found, the ray is clipped to each and marched with a
@@ -110,10 +114,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.background = r.bool("background", True)
         self.max_steps = r.int("max_steps", 1 << 24, minimum=1, maximum=1 << 31)
         self.max_segments = r.int("max_segments", 256, minimum=1)
+        self.steps_aov = r.bool("steps_aov", False)
         r.finish()
         self.rule = RiemannRule()
         self.shade = SHADING_MODES[self.shading]
         self._sensor = None
+
+    def aov_names(self):
+        return ["steps"] if self.steps_aov else []
 
     # -- per render ----------------------------------------------------------------------------
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
@@ -150,12 +158,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         active = mi.Bool(active)
         u = sampler.next_1d(active) if self.jitter else mi.Float(0.0)
         if self.compositing == "front_to_back":
-            L, tau, I0, _, _ = self.front_to_back(scene, ctx, ray, u, active, march=True)
+            L, tau, I0, _, _, steps = self.front_to_back(scene, ctx, ray, u, active, march=True)
             L += dr.exp(-tau) * I0
         else:
-            _, _, I0, t_end, medium_end = self.front_to_back(scene, ctx, ray, u, active, march=False)
-            L = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
-        return L, active, [], L
+            _, _, I0, t_end, medium_end, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
+            L, steps = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
+        return L, active, [mi.Float(steps)] if self.steps_aov else [], L
 
     # -- the ray walk --------------------------------------------------------------------------
     def next_boundary(self, scene, ray, t, offset, active):
@@ -188,9 +196,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     @dr.syntax
     def front_to_back(self, scene, ctx, ray, u, active, march):
         """Walk the ray front to back through its media, marching each one ('over') when
-        ``march``. Returns (L, tau, I0, t_end, medium_end): radiance without background, optical
-        depth, the background radiance, and where / in which medium the ray ends (an opaque
-        surface, or just outside the scene's bounding box for rays that escape)."""
+        ``march``. Returns (L, tau, I0, t_end, medium_end, steps): radiance without background,
+        optical depth, the background radiance, where / in which medium the ray ends (an opaque
+        surface, or just outside the scene's bounding box for rays that escape), and the number
+        of samples taken (counted only with ``steps_aov``)."""
         media = ctx.media
         t_far = self.ray_end(ctx, ray)
         t_out = t_far * (1.0 + BOUNDARY_OFFSET) + 1e-3 * ctx.diagonal  # clear of every shape
@@ -201,13 +210,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         I0 = mi.Spectrum(0.0)
         t_end = mi.Float(t_far)
         segments = mi.UInt32(0)
+        steps = mi.UInt32(0)
         alive = mi.Bool(active)
         while dr.hint(alive, label="dvr: media along the ray (front to back)"):
             si, t_hit = self.next_boundary(scene, ray, t, segments > 0, alive)
             if dr.hint(march, mode="scalar"):
                 inside = alive & (idx != NO_MEDIUM)
                 a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
-                L, tau = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, inside)
+                L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
             crossing = self.crosses(si, alive)
             ends = alive & ~crossing
             I0[ends] = self.emitted_background(scene, ctx, si, ends)
@@ -216,10 +226,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             t[crossing] = t_hit
             segments += 1
             alive = crossing & (segments < self.max_segments) & (dr.min(tau) < ctx.tau_stop)
-        return L, tau, I0, t_end, idx
+        return L, tau, I0, t_end, idx, steps
 
     @dr.syntax
-    def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, active):
+    def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, steps, active):
         """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h."""
         n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
         k = mi.UInt32(0)
@@ -234,7 +244,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             tau += tau_k
             k += 1
             active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
-        return L, tau
+        if dr.hint(self.steps_aov, mode="scalar"):
+            steps += k
+        return L, tau, steps
 
     @dr.syntax
     def back_to_front(self, scene, ctx, ray, u, t_end, idx, I0, active):
@@ -246,6 +258,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         back.d = -ray.d
         s = mi.Float(0.0)              # distance walked back from t_end
         C = mi.Spectrum(I0)
+        steps = mi.UInt32(0)
         segments = mi.UInt32(0)
         alive = mi.Bool(active) & (t_end > 0)
         while dr.hint(alive, label="dvr: media along the ray (back to front)"):
@@ -254,12 +267,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             inside = alive & (idx != NO_MEDIUM)
             a, b = media.clip(idx, ray, t_end - s_hit, t_end - s)
             C = self.march_back_to_front(ctx, ray, idx, a, b, u, C, inside)
+            if dr.hint(self.steps_aov, mode="scalar"):
+                steps += dr.select(inside, self.rule.num_steps(a, b, ctx.dx, self.max_steps), 0)
             crossing = self.crosses(si, alive) & (s_hit < t_end)
             idx[crossing] = media.index_of(si.target_medium(back.d))
             s[crossing] = s_hit
             segments += 1
             alive = crossing & (segments < self.max_segments)
-        return C
+        return C, steps
 
     @dr.syntax
     def march_back_to_front(self, ctx, ray, idx, a, b, u, C, active):

@@ -269,3 +269,17 @@ def test_opaque_surface_ends_the_ray():
         integ = mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0, "compositing": compositing})
         L = render_rays(scene, [[0.1, 0.1, 4.0]], [[0, 0, -1.0]], integrator=integ)[0, 0]
         assert L == pytest.approx(2.0 * np.exp(-1.0), rel=TOL)
+
+
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+def test_steps_aov_counts_samples(compositing):
+    """Inside the cube every ray crosses D = 2: ceil(2 / dx) samples; outside none."""
+    integ = {"type": "dvr", "jitter": False, "termination": 1.0, "step_size": 0.03,
+             "steps_aov": True, "compositing": compositing}
+    img = np.array(mi.render(ortho_cube_scene(homogeneous(1.0), integrator=integ, res=12)))
+    assert img.shape == (12, 12, 4)
+    steps = img[..., 3]
+    inside = inside_mask(12)
+    assert np.all(steps[inside] == np.ceil(2 / 0.03)) and np.all(steps[~inside] == 0)
+    ref = emission_absorption(0.8, 1.0, 2.0, 0.5)
+    assert rel_err(img[inside][:, :3], ref).max() <= TOL
