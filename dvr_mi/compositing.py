@@ -3,7 +3,7 @@
 Small functional helpers on Dr.Jit arrays, one formula each, used by the ``dvr`` integrator. With
 tau_i = sigma_i dx the optical depth of step i and alpha_i = 1 - exp(-tau_i) its opacity:
 
-* front to back ('over'):  C += T alpha_i c_i,  T = exp(-sum tau)   (T = 1 - accumulated opacity)
+* front to back ('over'):  C += T alpha_i c_i,  T = exp(-sum tau)   (1 - accumulated opacity)
 * back to front ('under'): C = alpha_i c_i + (1 - alpha_i) C, starting from the background I0.
 """
 from __future__ import annotations
@@ -16,29 +16,34 @@ import drjit as dr
 SERIES_LIMIT = 0.1
 
 
+def _one_minus_exp_series(tau):
+    return tau * (1.0 - tau * (0.5 - tau * (1.0 / 6.0 - tau * (1.0 / 24.0))))
+
+
 def alpha_from_optical_depth(tau):
     """Opacity alpha = 1 - exp(-tau) of a step with optical depth tau, accurate for tiny tau.
 
     In float32, ``1 - exp(-1e-8)`` is 0; the series gives 1e-8. At tau = 1 both give 0.63212.
-
-    >>> alpha_from_optical_depth(mi.Float(1e-8))   # doctest: +SKIP
-    [1e-08]
     """
-    series = tau * (1.0 - tau * (0.5 - tau * (1.0 / 6.0 - tau * (1.0 / 24.0))))
-    return dr.select(tau < SERIES_LIMIT, series, 1.0 - dr.exp(-tau))
+    return dr.select(tau < SERIES_LIMIT, _one_minus_exp_series(tau), 1.0 - dr.exp(-tau))
 
 
-def over(C, T, alpha, c):
-    """One front-to-back step: returns C + T alpha c, with T the transmittance in front of it.
+def over(C, T, tau, tau_k, c):
+    """One front-to-back step: C += T alpha_k c with T = exp(-tau) the transmittance in front of
+    the step; returns (C', tau + tau_k, exp(-(tau + tau_k))).
 
-    The integrator keeps T as exp(-sum of tau), not as a running product of (1 - alpha_i): in
-    float32, 1 - alpha rounds to 1 for tau < 3e-8, so a product never decreases over a million
-    such steps while the sum of tau stays exact.
+    The transmittance is exp(-sum of tau), not a running product of (1 - alpha_i): in float32,
+    1 - alpha rounds to 1 for tau_k < 3e-8, so a product never decreases over a million such steps
+    while the sum stays exact. One exp per step: T alpha_k = T - T' when tau_k >= SERIES_LIMIT
+    (relative error <= 6e-8 / alpha_k < 1e-6), T times the series below it.
 
-    Worked numbers: C = 0, T = 1, two steps with alpha = 0.5 and c = 1 give C = 0.5 (T becomes
-    0.5), then C = 0.75 (T becomes 0.25); a background I0 behind adds T I0 = 0.25 I0.
+    Worked numbers: C = 0, T = 1, tau = 0, two steps with tau_k = ln 2 (alpha = 0.5) and c = 1
+    give C = 0.5 (T' = 0.5), then C = 0.75 (T' = 0.25); a background I0 behind adds T' I0.
     """
-    return type(C)(dr.fma(T * alpha, c, C))
+    tau_next = tau + tau_k
+    T_next = dr.exp(-tau_next)
+    weight = dr.select(tau_k < SERIES_LIMIT, T * _one_minus_exp_series(tau_k), T - T_next)
+    return type(C)(dr.fma(weight, c, C)), tau_next, T_next
 
 
 def under(C, alpha, c):

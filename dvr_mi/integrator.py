@@ -230,18 +230,17 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     @dr.syntax
     def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, steps, active):
-        """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h."""
+        """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h, T = exp(-tau)."""
         n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
         k = mi.UInt32(0)
         active = active & (k < n) & (dr.min(tau) < ctx.tau_stop)
+        T = dr.exp(-tau)
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
             sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
             Le = self.shade(c, sigma, p, -ray.d, active)
-            tau_k = sigma * h
-            L = over(L, dr.exp(-tau), alpha_from_optical_depth(tau_k), Le)
-            tau += tau_k
+            L, tau, T = over(L, T, tau, sigma * h, Le)
             k += 1
             active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
         if dr.hint(self.steps_aov, mode="scalar"):

@@ -19,12 +19,29 @@ def test_alpha_is_accurate_for_all_optical_depths():
 
 
 def test_over_and_under_worked_numbers():
-    C = over(mi.Float(0.0), mi.Float(1.0), mi.Float(0.5), mi.Float(1.0))
-    C = over(C, mi.Float(0.5), mi.Float(0.5), mi.Float(1.0))
-    assert C[0] == pytest.approx(0.75)
+    ln2 = mi.Float(np.log(2.0))
+    C, tau, T = over(mi.Float(0.0), mi.Float(1.0), mi.Float(0.0), ln2, mi.Float(1.0))
+    assert C[0] == pytest.approx(0.5) and T[0] == pytest.approx(0.5)
+    C, tau, T = over(C, T, tau, ln2, mi.Float(1.0))
+    assert C[0] == pytest.approx(0.75) and T[0] == pytest.approx(0.25) and tau[0] == pytest.approx(2 * np.log(2))
     U = under(mi.Float(1.0), mi.Float(0.5), mi.Float(0.0))     # background 1, then black
     U = under(U, mi.Float(0.5), mi.Float(1.0))
     assert U[0] == pytest.approx(0.75)          # = 0.5 + 0.25 * 1 from the 'over' side
+
+
+def test_over_weight_is_accurate_for_all_step_depths():
+    """T alpha_k from over() against float64, tau_k from 1e-9 to 1e2, several T in front. Beyond
+    the 1e-6 relative error of the step formula, rounding tau + tau_k to float32 moves T' by up
+    to T' x 6e-8 x (tau + tau_k): allowed (it is the same for any summed-depth form)."""
+    tau_k = np.logspace(-9, 2, 500)
+    for tau0 in (0.0, 0.7, 20.0):
+        C, _, _ = over(mi.Float(np.zeros_like(tau_k)), mi.Float(np.full_like(tau_k, np.exp(-tau0))),
+                       mi.Float(np.full_like(tau_k, tau0)), mi.Float(tau_k), mi.Float(1.0))
+        tk = tau_k.astype(np.float32).astype(np.float64)
+        exact = np.exp(-np.float64(np.float32(tau0))) * -np.expm1(-tk)
+        T = np.exp(-np.float64(np.float32(tau0)))
+        bound = 2e-6 * exact + 2 * 6e-8 * (tau0 + tk) * T
+        assert np.all(np.abs(np.array(C) - exact) <= bound)
 
 
 def test_riemann_steps_tile_the_segment():

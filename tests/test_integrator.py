@@ -283,3 +283,23 @@ def test_steps_aov_counts_samples(compositing):
     assert np.all(steps[inside] == np.ceil(2 / 0.03)) and np.all(steps[~inside] == 0)
     ref = emission_absorption(0.8, 1.0, 2.0, 0.5)
     assert rel_err(img[inside][:, :3], ref).max() <= TOL
+
+
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+def test_camera_inside_a_medium(compositing):
+    """A radiancemeter at the cube's centre with the cube's medium as sensor medium: the ray
+    crosses 1 unit of medium to the face (and then sees the background)."""
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "dvr", "jitter": False, "termination": 1.0, "compositing": compositing},
+        "fog": homogeneous(1.3, 0.6) | {"id": "fog"},
+        "sensor": {"type": "radiancemeter", "origin": [0, 0, 0], "direction": [1, 0.2, 0.1],
+                   "medium": {"type": "ref", "id": "fog"},
+                   "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"},
+                            "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": 1}},
+        "env": {"type": "constant", "radiance": 0.5},
+        "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
+    L = np.array(mi.render(scene))[0, 0, 0]
+    D = np.linalg.norm([1, 0.2, 0.1])          # to the face x = 1
+    assert L == pytest.approx(emission_absorption(0.6, 1.3, D, 0.5), rel=TOL)
