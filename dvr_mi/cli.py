@@ -71,6 +71,12 @@ def cmd_render(args):
     return 0
 
 
+def cmd_validate(args):
+    import dvr_mi  # noqa: F401
+    from validation.runner import main as run_validation
+    return run_validation(args)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="dvr-mi", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -84,6 +90,12 @@ def main(argv=None):
     r.add_argument("-D", "--define", action="append", metavar="KEY=VALUE",
                    help="fill an XML <default name=KEY>")
     r.set_defaults(func=cmd_render)
+    v = sub.add_parser("validate", help="run the physics validator and write its report")
+    g = v.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="small studies, < 3 minutes (default)")
+    g.add_argument("--full", action="store_true", help="the studies behind the README's numbers")
+    v.add_argument("--out", default="build/validation", help="report folder (default: build/validation)")
+    v.set_defaults(func=cmd_validate)
     args = ap.parse_args(argv)
     return args.func(args)
 

@@ -1,4 +1,8 @@
-"""Run the scene's integrator on explicit rays (no camera): for per-ray checks and references."""
+"""Run an integrator on explicit rays (no camera): for per-ray checks, references and timings.
+
+Works for the ``dvr`` plugin (and Mitsuba's other Python AD integrators) and for C++ sampling
+integrators such as ``volpath``, so both can be evaluated on exactly the same rays.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -6,23 +10,43 @@ import drjit as dr
 import mitsuba as mi
 
 
-def render_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrator=None):
-    """Radiance along each ray (origins, directions: (N, 3) arrays; directions are normalised),
-    averaged over ``spp`` samples (jitter), as a float64 array (N, channels).
+def _owned(a):
+    """A Dr.Jit-allocated copy of a numpy array. An array that wraps numpy memory may be
+    unaligned, which changes the kernel (an 'align 1' load) and so defeats the kernel cache from
+    one call to the next; the product with an opaque 1 is a new, aligned buffer."""
+    x = mi.Float(np.ascontiguousarray(a, dtype=np.float32)) * dr.opaque(mi.Float, 1.0)
+    dr.eval(x)        # alone: a kernel per input keeps its own few alignment variants cached
+    return x
 
-    Only rgb and mono variants (spectral rays would need sampled wavelengths).
-    """
+
+def trace_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrator=None,
+               sampler: str = "independent"):
+    """Radiance of each ray (origins, directions: (N, 3); directions are normalised), spp
+    samples per ray, as an unevaluated ``mi.Spectrum`` of width N * spp (ray-major).
+
+    ``sampler="stratified"`` stratifies each ray's spp random numbers (e.g. the jitter offsets)."""
     if mi.is_spectral:
-        raise NotImplementedError("render_rays: spectral variants are not supported; use rgb or mono")
+        raise NotImplementedError("trace_rays: spectral variants are not supported; use rgb or mono")
     integrator = integrator or scene.integrator()
     o = np.repeat(np.asarray(origins, np.float32).reshape(-1, 3), spp, axis=0)
     d = np.repeat(np.asarray(directions, np.float64).reshape(-1, 3), spp, axis=0)
     d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
-    n = len(o)
-    sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(seed, n)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, i]) for i in range(3)]),
-                   mi.Vector3f(*[mi.Float(d[:, i]) for i in range(3)]))
-    L, _, _, _ = integrator.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))
+    sampler = mi.load_dict({"type": sampler, "sample_count": spp})
+    sampler.set_samples_per_wavefront(spp)
+    sampler.seed(seed, len(o))
+    origin = mi.Point3f(*[_owned(o[:, i]) for i in range(3)])
+    direction = mi.Vector3f(*[_owned(d[:, i]) for i in range(3)])
+    ray = mi.RayDifferential3f(mi.Ray3f(origin, direction))
+    if hasattr(integrator, "sample_rays"):          # Python AD integrators (dvr, prbvolpath)
+        L, _, _, _ = integrator.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))
+    else:                                           # C++ sampling integrators (volpath, ...)
+        L, _, _ = integrator.sample(scene, sampler, ray, None, mi.Bool(True))
+    return L
+
+
+def render_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrator=None,
+                sampler: str = "independent"):
+    """:func:`trace_rays` averaged over the spp samples, as a float64 array (N, channels)."""
+    L = trace_rays(scene, origins, directions, spp, seed, integrator, sampler)
     out = np.stack([np.array(L[i], dtype=np.float64) for i in range(len(L))], axis=1)
     return out.reshape(-1, spp, out.shape[-1]).mean(axis=1)

@@ -1,0 +1,73 @@
+"""``dvr-mi validate``: run the studies, show progress, print a summary, write the report."""
+from __future__ import annotations
+
+import sys
+import time
+
+from . import study_analytic, study_convergence, study_time_error, study_volpath
+from .common import FULL, QUICK, machine_info
+from .report import write
+
+STUDIES = (study_analytic, study_convergence, study_volpath, study_time_error)
+
+
+class Progress:
+    """A one-line text progress bar on stderr."""
+
+    def __init__(self, total, stream=sys.stderr, width=30):
+        self.total, self.done, self.stream, self.width = max(total, 1), 0, stream, width
+        self.t0 = time.perf_counter()
+
+    def __call__(self, what):
+        self.done += 1
+        frac = min(self.done / self.total, 1.0)
+        bar = "#" * int(frac * self.width)
+        line = f"[{bar:<{self.width}}] {self.done}/{self.total} {time.perf_counter() - self.t0:5.0f} s  {what[:56]}"
+        if self.stream.isatty():
+            self.stream.write("\r" + line.ljust(110))
+        elif self.done == self.total or int(10 * frac) != int(10 * (self.done - 1) / self.total):
+            self.stream.write(line + "\n")     # logs: one line per tenth
+        self.stream.flush()
+
+    def close(self):
+        if self.stream.isatty():
+            self.stream.write("\n")
+
+
+def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stderr):
+    """Run the studies; returns (results, report path)."""
+    import os
+    import mitsuba as mi
+    os.makedirs(out_dir, exist_ok=True)
+    if mi.variant() not in ("llvm_ad_rgb", "cuda_ad_rgb"):
+        mi.set_variant("llvm_ad_rgb")
+    progress = Progress(sum(s.count(mode) for s in studies), stream)
+    results, t0 = [], time.perf_counter()
+    for study in studies:
+        t = time.perf_counter()
+        r = study.run(mode, progress=progress, out_dir=out_dir)
+        r.seconds = time.perf_counter() - t
+        results.append(r)
+    progress.close()
+    seconds = time.perf_counter() - t0
+    path = write(out_dir, mode, machine_info(), results, seconds)
+    return results, path, seconds
+
+
+def summary(results):
+    lines = [f"{'study':64s} {'verdict':8s} {'checks':>7s} {'s':>6s}"]
+    for r in results:
+        lines.append(f"{r.title[:64]:64s} {'PASS' if r.passed else 'FAIL':8s} "
+                     f"{sum(c.passed for c in r.checks):>3d}/{len(r.checks):<3d} {r.seconds:6.1f}")
+        for c in r.checks:
+            if not c.passed:
+                lines.append(f"    failed: {c.name}: {c.value:.3g} (bound {c.bound:.3g}) {c.detail}")
+    return "\n".join(lines)
+
+
+def main(args):
+    mode = FULL if args.full else QUICK
+    results, path, seconds = run(mode, args.out)
+    print(summary(results))
+    print(f"{'PASS' if all(r.passed for r in results) else 'FAIL'} in {seconds:.0f} s; report: {path}")
+    return 0 if all(r.passed for r in results) else 1

@@ -1,0 +1,110 @@
+"""Study: dvr and Mitsuba's volpath on the same absorption-only scenes, as a statistical test.
+
+The same scene (:mod:`validation.absorption_scenes`) is rendered by ``volpath`` and by a converged
+``dvr``, changing only the integrator, K times each with independent seeds. Per pixel (luminance),
+Welch's t statistic compares the two means with their standard errors from the K renders; like
+Mitsuba's own ``RenderingRegressionTest`` the scene passes when the smallest two-sided p-value
+survives a Bonferroni correction (alpha = 0.01 over the pixels), and in addition the mean t is
+consistent with 0 and the spread of t is that of a t distribution. The bias is mean(volpath - dvr)
+relative to the mean radiance, with a 95 % confidence interval from the per-pixel standard errors.
+
+With albedo 0, each volpath sample is the background or 0 (a real collision ends the path), so a
+pixel's K x spp samples are binomial with p = T. Where fewer than 10 successes or failures are
+expected (T near 0 or 1, from the dvr estimate) the normal approximation behind the t-test fails
+(often all samples are 0 and the sample variance is 0): those pixels are counted and left out of
+the test, the textbook validity rule for a binomial proportion.
+"""
+from __future__ import annotations
+
+import numpy as np
+import mitsuba as mi
+from scipy import stats
+
+from .absorption_scenes import BACKGROUND, AbsorptionScene, converged_dvr
+from .common import FULL, StudyResult
+
+ALPHA = 0.01
+#: Accepted spread of the per-pixel t statistics (a t distribution with ~31 degrees of freedom
+#: has standard deviation 1.03).
+STD_T = (0.8, 1.25)
+
+
+def luminance(img):
+    return img[..., :3] @ np.array([0.212671, 0.715160, 0.072169])
+
+
+def renders(scene, K, seed0):
+    return np.stack([luminance(np.array(mi.render(scene, seed=seed0 + i), dtype=np.float64))
+                     for i in range(K)])
+
+
+def compare(vp, dv, background, samples):
+    """Welch's test per pixel between stacks (K, H, W) of volpath and dvr renders. ``samples``:
+    volpath samples per pixel in all; ``background``: the luminance of the background."""
+    K1, K2 = len(vp), len(dv)
+    m1, m2 = vp.mean(0), dv.mean(0)
+    v1, v2 = vp.var(0, ddof=1) / K1, dv.var(0, ddof=1) / K2
+    se = np.sqrt(v1 + v2)
+    T = m2 / background
+    normal_ok = (T * samples >= 10) & ((1 - T) * samples >= 10)
+    varies = se > 1e-12 * np.maximum(np.abs(m1), 1e-30)
+    live = varies & normal_ok
+    t = np.zeros_like(m1)
+    t[live] = (m1 - m2)[live] / se[live]
+    dof = np.where(live, (v1 + v2) ** 2 / np.maximum(v1 ** 2 / (K1 - 1) + v2 ** 2 / (K2 - 1), 1e-300), 1.0)
+    p = 2 * stats.t.sf(np.abs(t), dof)
+    N = int(live.sum())
+    diff = (m1 - m2)[live]
+    bias = float(diff.mean())
+    ci = float(1.96 * np.sqrt(np.sum(se[live] ** 2)) / max(N, 1))
+    mean_level = float(m2[live].mean()) if N else 1.0
+    const = ~varies                       # e.g. rays that miss the medium: both exact
+    dead_diff = float(np.max(np.abs(m1 - m2)[const])) if np.any(const) else 0.0
+    return {"pixels": N, "skewed_pixels_left_out": int((varies & ~normal_ok).sum()),
+            "constant_pixels": int(const.sum()), "min_p": float(p[live].min()) if N else 1.0, "bonferroni": ALPHA / max(N, 1),
+            "mean_t": float(t[live].mean()) if N else 0.0, "std_t": float(t[live].std()) if N else 1.0,
+            "bias": bias, "bias_ci95": ci, "relative_bias": bias / mean_level,
+            "relative_ci95": ci / mean_level, "max_abs_diff_constant_pixels": dead_diff,
+            "expected_std_t": float(np.sqrt(np.median(dof[live]) / (np.median(dof[live]) - 2)))
+            if N and np.median(dof[live]) > 2 else float("nan")}
+
+
+def scenes(mode):
+    scales = [1.0, 4.0, 16.0] if mode == FULL else [1.0, 8.0]
+    return [AbsorptionScene(kind, s, 32) for kind in ("heterogeneous", "tfmedium") for s in scales]
+
+
+def run(mode, progress=None, out_dir=None):
+    res = StudyResult("volpath", "Agreement with Mitsuba's volpath (absorption only, z/t-test)")
+    img_res = 48 if mode == FULL else 24
+    K, spp = (64, 32) if mode == FULL else (32, 32)
+    header = ["scene", "pixels tested (left out)", "min p (Bonferroni bound)", "mean t", "std t (expected)",
+              "relative bias", "95% CI", "pass"]
+    rows = []
+    for sc in scenes(mode):
+        vp = renders(sc.scene({"type": "volpath", "max_depth": 64}, img_res, spp), K, 0)
+        dv = renders(sc.scene(converged_dvr(sc), img_res, spp), K // 4, 10_000)
+        s = compare(vp, dv, float(luminance(np.array(BACKGROUND))), K * spp)
+        N = max(s["pixels"], 1)
+        ok_p = s["min_p"] >= s["bonferroni"]
+        ok_mean = abs(s["mean_t"]) <= 4.0 / np.sqrt(N) * max(s["std_t"], 1.0)
+        ok_std = STD_T[0] <= s["std_t"] <= STD_T[1]
+        ok_const = s["max_abs_diff_constant_pixels"] <= 1e-5
+        ok = ok_p and ok_mean and ok_std and ok_const
+        res.check(f"{sc.name}: smallest p-value", s["min_p"], s["bonferroni"], ok_p,
+                  "passes when min p >= alpha / pixels (the bound)")
+        res.check(f"{sc.name}: mean t consistent with 0", abs(s["mean_t"]), 4.0 / np.sqrt(N) * max(s["std_t"], 1.0), ok_mean)
+        res.check(f"{sc.name}: spread of t", s["std_t"], STD_T[1], ok_std, f"accepted range {list(STD_T)}")
+        res.check(f"{sc.name}: pixels without variance agree", s["max_abs_diff_constant_pixels"], 1e-5, ok_const)
+        rows.append([sc.name, f"{s['pixels']} ({s['skewed_pixels_left_out']})", f"{s['min_p']:.3g} ({s['bonferroni']:.2g})", s["mean_t"],
+                     f"{s['std_t']:.3f} ({s['expected_std_t']:.3f})", s["relative_bias"], s["relative_ci95"], ok])
+        res.data[sc.name] = s
+        if progress:
+            progress(sc.name)
+    res.tables["volpath"] = (header, rows)
+    res.data.update({"K": K, "spp": spp, "image": img_res})
+    return res
+
+
+def count(mode):
+    return len(scenes(mode))
