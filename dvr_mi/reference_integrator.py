@@ -18,7 +18,6 @@ largest radiance) and reports the last change as its error estimate.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 

@@ -11,16 +11,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import statistics
 import sys
-import time
 
 import numpy as np
 
 import dvr_mi  # noqa: F401  (LLVM check, plugins)
-import drjit as dr
 import mitsuba as mi
+
+from validation.common import machine_info, timed
 
 DEMO_TF = os.path.join(os.path.dirname(__file__), "..", "scenes", "tf", "marschner_lobb.json")
 
@@ -41,21 +39,6 @@ def scene_dict(size, res, integrator):
                  "interior": {"type": "tfmedium", "filename": f"marschner-lobb:{size}",
                               "transfer_function": DEMO_TF}},
     }
-
-
-def timed_render(scene, repeats, seed0=1):
-    img = mi.render(scene, seed=0)
-    dr.eval(img)
-    dr.sync_thread()
-    times = []
-    for i in range(repeats):
-        dr.sync_thread()
-        t = time.perf_counter()
-        img = mi.render(scene, seed=seed0 + i)
-        dr.eval(img)
-        dr.sync_thread()
-        times.append(time.perf_counter() - t)
-    return times
 
 
 def count_samples(size, res, integrator):
@@ -82,10 +65,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     mi.set_variant(args.variant)
 
-    machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-               "cpus": os.cpu_count(), "threads": dr.thread_count(), "variant": args.variant,
-               "llvm": ".".join(map(str, dr.detail.llvm_version())), "mitsuba": mi.__version__,
-               "drjit": dr.__version__, "date": time.strftime("%Y-%m-%d")}
+    machine = machine_info()
     print(f"dvr throughput: Marschner-Lobb {args.size}^3, {args.res}x{args.res}, 1 spp, "
           f"{machine['variant']}, {machine['cpus']} CPUs, LLVM {machine['llvm']}")
     rows = []
@@ -95,8 +75,8 @@ def main(argv=None):
     for name, integ in CONFIGS:
         samples = count_samples(args.size, args.res, integ)
         scene = mi.load_dict(scene_dict(args.size, args.res, integ))
-        times = timed_render(scene, args.repeats)
-        med = statistics.median(times)
+        seeds = iter(range(1, args.repeats + 2))
+        med, times, _ = timed(lambda: mi.render(scene, seed=next(seeds)), args.repeats)
         row = {"configuration": name, "integrator": integ, "samples": samples, "median_s": med,
                "min_s": min(times), "max_s": max(times), "msamples_per_s": samples / med / 1e6}
         rows.append(row)

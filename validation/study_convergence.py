@@ -18,7 +18,8 @@ from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, 
 from dvr_mi.references import box_chord, emission_absorption, linear_density_depth
 from dvr_mi.transfer_function import parse_inline
 
-from .common import FULL, StudyResult, fit_order, grid_volume, mean_ciede2000, pixel_centre_rays, relative_rmse, sensor
+from .common import (FULL, StudyResult, finish_axes, fit_order, grid_volume, mean_ciede2000, pixel_centre_rays,
+                     relative_rmse, save_figure, sensor, subplots)
 
 TF = "0 0 0 0 0; 0.3 0.1 0.2 0.6 0.5; 0.5 1 0.8 0.3 6; 0.7 0.6 0.2 0.05 0.5; 1 0 0 0 0"
 BACKGROUND = 0.2
@@ -120,32 +121,18 @@ def run(mode, progress=None, out_dir=None):
 
 
 def _plot(curves, order_off, order_on, out_dir):
-    import os
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    fig, ax = subplots(2)
     s = np.array([c[0] for c in curves["jitter off"]])
     ax[0].loglog(s, [c[1] for c in curves["jitter off"]], "o-", label=f"jitter off (order {order_off:.2f})")
     ax[0].loglog(s, [c[1] for c in curves["jitter on"]], "s-", label="jitter on, total")
     ax[0].loglog(s, [max(c[3], 1e-12) for c in curves["jitter on"]], "s--", label=f"jitter on, bias (order {order_on:.2f})")
     ax[0].loglog(s, [c[4] for c in curves["jitter on"]], ":", color="grey", label="jitter on, noise")
-    ax[0].set_xlabel("step size (world units)")
-    ax[0].set_ylabel("relative RMSE")
-    ax[0].legend(fontsize=8)
-    ax[0].grid(True, which="both", alpha=0.3)
+    finish_axes(ax[0], "step size (world units)", "relative RMSE")
     ax[1].loglog(s, [c[2] for c in curves["jitter off"]], "o-", label="jitter off")
     ax[1].loglog(s, [c[2] for c in curves["jitter on"]], "s-", label="jitter on")
-    ax[1].set_xlabel("step size (world units)")
-    ax[1].set_ylabel("mean CIEDE2000")
-    ax[1].legend(fontsize=8)
-    ax[1].grid(True, which="both", alpha=0.3)
-    fig.suptitle("dvr convergence on Marschner-Lobb (reference: float64 integrator)")
-    fig.tight_layout()
-    name = "convergence.png"
-    fig.savefig(os.path.join(out_dir, name), dpi=110)
-    plt.close(fig)
-    return name
+    finish_axes(ax[1], "step size (world units)", "mean CIEDE2000")
+    return save_figure(fig, out_dir, "convergence.png",
+                       "dvr convergence on Marschner-Lobb (reference: float64 integrator)")
 
 
 def count(mode):

@@ -14,7 +14,8 @@ import mitsuba as mi
 from dvr_mi.rays import trace_rays
 
 from .absorption_scenes import AbsorptionScene
-from .common import FULL, StudyResult, machine_info, pixel_centre_rays, relative_rmse, timed
+from .common import (FULL, StudyResult, finish_axes, machine_info, pixel_centre_rays, relative_rmse,
+                     save_figure, subplots, timed)
 
 TARGET = 1e-3
 
@@ -110,28 +111,16 @@ def run(mode, progress=None, out_dir=None):
 
 
 def _plot(curves, out_dir):
-    import os
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, len(curves), figsize=(5 * len(curves), 4), squeeze=False)
-    for ax, (name, pts) in zip(axes[0], curves.items()):
+    fig, axes = subplots(len(curves))
+    for ax, (name, pts) in zip(axes, curves.items()):
         for label, style in (("dvr, jitter off", "o-"), ("dvr, jitter on, 4 spp", "s-"), ("volpath", "^-")):
             sel = [p for p in pts if p[0] == label]
             ax.loglog([p[2] for p in sel], [p[3] for p in sel], style, label=label)
             for p in sel:
                 ax.annotate(p[1], (p[2], p[3]), fontsize=6, alpha=0.7)
         ax.axhline(TARGET, color="grey", ls=":", lw=1)
-        ax.set_xlabel("wall time (s, median)")
-        ax.set_ylabel("relative RMSE vs float64 reference")
-        ax.set_title(name)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    name = "time_vs_error.png"
-    fig.savefig(os.path.join(out_dir, name), dpi=110)
-    plt.close(fig)
-    return name
+        finish_axes(ax, "wall time (s, median)", "relative RMSE vs float64 reference", name)
+    return save_figure(fig, out_dir, "time_vs_error.png")
 
 
 def count(mode):

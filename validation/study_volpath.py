@@ -9,10 +9,11 @@ consistent with 0 and the spread of t is that of a t distribution. The bias is m
 relative to the mean radiance, with a 95 % confidence interval from the per-pixel standard errors.
 
 With albedo 0, each volpath sample is the background or 0 (a real collision ends the path), so a
-pixel's K x spp samples are binomial with p = T. Where fewer than 10 successes or failures are
-expected (T near 0 or 1, from the dvr estimate) the normal approximation behind the t-test fails
-(often all samples are 0 and the sample variance is 0): those pixels are counted and left out of
-the test, the textbook validity rule for a binomial proportion.
+pixel's K x spp samples are binomial with p = T. Where few successes or failures are expected
+(T near 0 or 1, from the dvr estimate) the normal approximation behind the t-test fails (often all
+samples are 0 and the sample variance is 0), and the Bonferroni bound reaches 4-5 sigma into the
+tails, where skewness matters most: pixels with fewer than MIN_EXPECTED = 50 expected successes or
+failures (binomial skewness < 0.15) are counted and left out of the test.
 """
 from __future__ import annotations
 
@@ -27,6 +28,10 @@ ALPHA = 0.01
 #: Accepted spread of the per-pixel t statistics (a t distribution with ~31 degrees of freedom
 #: has standard deviation 1.03).
 STD_T = (0.8, 1.25)
+#: Expected successes and failures a pixel needs to enter the t-test (see the module docstring).
+MIN_EXPECTED = 50
+#: Least share of the image that must be testable (not constant, not skewed).
+MIN_TESTED = 0.2
 
 
 def luminance(img):
@@ -46,7 +51,7 @@ def compare(vp, dv, background, samples):
     v1, v2 = vp.var(0, ddof=1) / K1, dv.var(0, ddof=1) / K2
     se = np.sqrt(v1 + v2)
     T = m2 / background
-    normal_ok = (T * samples >= 10) & ((1 - T) * samples >= 10)
+    normal_ok = (T * samples >= MIN_EXPECTED) & ((1 - T) * samples >= MIN_EXPECTED)
     varies = se > 1e-12 * np.maximum(np.abs(m1), 1e-30)
     live = varies & normal_ok
     t = np.zeros_like(m1)
@@ -55,7 +60,7 @@ def compare(vp, dv, background, samples):
     p = 2 * stats.t.sf(np.abs(t), dof)
     N = int(live.sum())
     diff = (m1 - m2)[live]
-    bias = float(diff.mean())
+    bias = float(diff.mean()) if N else float("nan")
     ci = float(1.96 * np.sqrt(np.sum(se[live] ** 2)) / max(N, 1))
     mean_level = float(m2[live].mean()) if N else 1.0
     const = ~varies                       # e.g. rays that miss the medium: both exact
@@ -90,12 +95,15 @@ def run(mode, progress=None, out_dir=None):
         ok_mean = abs(s["mean_t"]) <= 4.0 / np.sqrt(N) * max(s["std_t"], 1.0)
         ok_std = STD_T[0] <= s["std_t"] <= STD_T[1]
         ok_const = s["max_abs_diff_constant_pixels"] <= 1e-5
-        ok = ok_p and ok_mean and ok_std and ok_const
+        ok_n = s["pixels"] >= MIN_TESTED * img_res * img_res
+        ok = ok_p and ok_mean and ok_std and ok_const and ok_n
         res.check(f"{sc.name}: smallest p-value", s["min_p"], s["bonferroni"], ok_p,
                   "passes when min p >= alpha / pixels (the bound)")
         res.check(f"{sc.name}: mean t consistent with 0", abs(s["mean_t"]), 4.0 / np.sqrt(N) * max(s["std_t"], 1.0), ok_mean)
         res.check(f"{sc.name}: spread of t", s["std_t"], STD_T[1], ok_std, f"accepted range {list(STD_T)}")
         res.check(f"{sc.name}: pixels without variance agree", s["max_abs_diff_constant_pixels"], 1e-5, ok_const)
+        res.check(f"{sc.name}: enough pixels tested", s["pixels"], MIN_TESTED * img_res * img_res, ok_n,
+                  f"at least {MIN_TESTED:.0%} of the image")
         rows.append([sc.name, f"{s['pixels']} ({s['skewed_pixels_left_out']})", f"{s['min_p']:.3g} ({s['bonferroni']:.2g})", s["mean_t"],
                      f"{s['std_t']:.3f} ({s['expected_std_t']:.3f})", s["relative_bias"], s["relative_ci95"], ok])
         res.data[sc.name] = s

@@ -1,0 +1,73 @@
+"""The float64 reference integrator: closed forms, its own trilinear interpolation, convergence."""
+import numpy as np
+import mitsuba as mi
+
+from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.rays import render_rays
+from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, TFOptics, reference_radiance
+from dvr_mi.references import slabs_radiance
+from dvr_mi.transfer_function import parse_inline
+from validation.common import grid_volume
+from validation.study_convergence import reference_self_check
+
+SHARP_TF = "0 0 0 0 0; 0.45 0.2 0.4 1 0; 0.5 1 0.8 0.2 8; 0.55 0.2 0.4 1 0; 1 0 0 0 0"
+
+
+def rays(n, seed=0, spread=0.1):
+    rng = np.random.default_rng(seed)
+    o = np.stack([rng.uniform(-0.9, 0.9, n), rng.uniform(-0.9, 0.9, n), np.full(n, 4.0)], 1)
+    d = np.tile([0, 0, -1.0], (n, 1)) + rng.normal(0, spread, (n, 3))
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_against_closed_forms():
+    e_const, e_lin = reference_self_check()
+    assert e_const < 1e-10 and e_lin < 1e-10
+
+
+def test_slabs_as_an_analytic_field_with_jumps():
+    """Three slabs along z (jumps, declared as planes): exact to round-off."""
+    def sigma(x, y, z):
+        return np.where(z > 1 / 3, 2.0, np.where(z > -1 / 3, 0.3, 5.0))
+    f = AnalyticField(sigma, (-1,) * 3, (1,) * 3, planes_xyz=((), (), (-1 / 3, 1 / 3)), pieces=1)
+    o, d = rays(16, spread=0.0)
+    L, _, _ = reference_radiance(f, DirectOptics(1.0, (0.5, 0.5, 0.5)), o, d, 0.2)
+    ref = slabs_radiance([0.5] * 3, [2.0, 0.3, 5.0], [2 / 3] * 3, 0.2)
+    assert np.max(np.abs(L[:, 0] / ref - 1)) < 1e-12
+
+
+def test_trilinear_matches_mitsuba_gridvolume():
+    """Two independent trilinear implementations (cell-centred, clamped) agree, inside and in
+    the clamped half-voxel rim."""
+    grid = np.random.default_rng(1).random((5, 6, 7))
+    vol = mi.load_dict(grid_volume(grid))
+    p = np.random.default_rng(2).uniform(-1, 1, (2000, 3))
+    it = mi.Interaction3f()
+    it.p = mi.Point3f(*[mi.Float(p[:, i]) for i in range(3)])
+    ours = GridField(grid, (-1,) * 3, (1,) * 3).value(p)
+    np.testing.assert_allclose(ours, np.array(vol.eval_1(it)), atol=2e-6)
+
+
+def test_converges_on_marschner_lobb_with_a_sharp_transfer_function():
+    grid = marschner_lobb_grid(24)
+    o, d = rays(256)
+    L, tau, err = reference_radiance(GridField(grid, (-1,) * 3, (1,) * 3), TFOptics(parse_inline(SHARP_TF)), o, d, 0.3,
+                                     rtol=1e-10)
+    assert err < 1e-9
+    assert np.all(np.isfinite(L)) and tau.max() > 1.0
+
+
+def test_dvr_with_fine_steps_approaches_the_reference():
+    """The same heterogeneous scene in dvr (1/16 voxel, stratified jitter) and the reference:
+    agreement to 1e-4 relative RMSE (dvr's bias is second order with jitter)."""
+    grid = marschner_lobb_grid(24)
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": 0.3},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "tfmedium", "data": grid_volume(grid),
+                                                "transfer_function": SHARP_TF}}})
+    o, d = rays(256)
+    ref, _, _ = reference_radiance(GridField(grid, (-1,) * 3, (1,) * 3), TFOptics(parse_inline(SHARP_TF)), o, d, 0.3)
+    integ = mi.load_dict({"type": "dvr", "step_size": 2 / 24 / 16, "termination": 1.0})
+    L = render_rays(scene, o, d, spp=64, integrator=integ, sampler="stratified")
+    rmse = np.sqrt(np.mean((L - ref) ** 2)) / np.mean(ref)
+    assert rmse < 1e-4

@@ -1,0 +1,83 @@
+"""Quick versions of the validator's studies pass, and they catch a broken integrator."""
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+import dvr_mi.integrator
+from validation import study_analytic, study_convergence, study_time_error, study_volpath
+from validation.common import fit_order, mean_ciede2000, relative_rmse
+from validation.runner import run
+from validation.study_time_error import time_at
+
+
+def failed(result):
+    return [c.name for c in result.checks if not c.passed]
+
+
+def test_analytic_study_passes():
+    r = study_analytic.run("quick")
+    assert r.passed, failed(r)
+    assert r.data["max_rel_error_exact_pixels"] < 1e-5
+
+
+def test_convergence_study_orders():
+    r = study_convergence.run("quick")
+    assert r.passed, failed(r)
+    assert 0.8 <= r.data["order_jitter_off"] <= 1.3          # the seed's Riemann sum: first order
+    assert 1.7 <= r.data["order_jitter_on"] <= 2.5           # stratified jitter: second order
+
+
+def test_volpath_agreement_study_passes():
+    r = study_volpath.run("quick")
+    assert r.passed, failed(r)
+
+
+def test_time_error_study_runs_and_dvr_wins():
+    r = study_time_error.run("quick")
+    assert r.passed, failed(r)
+    for name in ("tfmedium, scale 4", "heterogeneous, scale 4"):
+        assert r.data[name]["speedup_at_target"] > 10
+
+
+def broken_over(C, T, tau, tau_k, c):
+    """alpha = sigma dx, unclamped: the textbook first-order mistake."""
+    tau_next = tau + tau_k
+    return type(C)(dr.fma(T * tau_k, c, C)), tau_next, dr.exp(-tau_next)
+
+
+def test_unclamped_alpha_is_caught(monkeypatch):
+    monkeypatch.setattr(dvr_mi.integrator, "over", broken_over)
+    r = study_analytic.run("quick")
+    assert not r.passed
+    assert any("sigma 50" in name for name in failed(r))
+
+
+def test_missing_background_is_caught(monkeypatch):
+    monkeypatch.setattr(dvr_mi.integrator.DVRIntegrator, "emitted_background",
+                        lambda self, scene, ctx, si, active: mi.Spectrum(0.0))
+    r = study_analytic.run("quick")
+    assert not r.passed and len(failed(r)) >= 10
+    v = study_volpath.run("quick")
+    assert not v.passed
+
+
+def test_metrics():
+    ref = np.full((4, 4, 3), 0.5)
+    assert relative_rmse(ref * 1.01, ref) == pytest.approx(0.01)
+    assert mean_ciede2000(ref, ref) == 0.0
+    assert 0.1 < mean_ciede2000(ref * 1.05, ref) < 5.0
+    assert fit_order([1, 0.5, 0.25], [4, 1, 0.25]) == pytest.approx(2.0)
+    t, extrapolated = time_at([0.1, 0.01], [1.0, 10.0], 1e-3)
+    assert t == pytest.approx(100.0) and extrapolated
+    t, extrapolated = time_at([0.1, 0.01], [1.0, 100.0], 1e-3, monte_carlo=True)
+    assert t == pytest.approx(10000.0) and extrapolated          # time ~ error^-2
+
+
+def test_runner_writes_report(tmp_path):
+    results, path, seconds = run("quick", str(tmp_path), studies=(study_analytic,), stream=open("/dev/null", "w"))
+    text = open(path).read()
+    assert "Verdict: **PASS**" in text and "Analytic suite" in text
+    import json
+    data = json.load(open(tmp_path / "results.json"))
+    assert data["passed"] and data["studies"][0]["data"]["cases"] == study_analytic.count("quick")
