@@ -16,7 +16,8 @@ from .compositing import alpha_from_optical_depth, over, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
 from .quadrature import RiemannRule
-from .shading import SHADING_MODES
+from .gradients import GRADIENT_MODES
+from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
 
 COMPOSITING = ("front_to_back", "back_to_front")
 
@@ -36,6 +37,7 @@ class RenderContext:
     scene_bbox: mi.ScalarBoundingBox3f
     diagonal: float      # of the scene's bounding box
     background: bool     # evaluate I0 (an emitter can be seen)
+    shade: object        # the shading mode, prepared for this scene
 
 
 class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
@@ -58,8 +60,30 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          ``front_to_back``)
      * - shading
        - |string|
-       - Sample shading: ``emission`` (the classified colour is emitted; classical DVR).
-         (Default: ``emission``)
+       - Sample shading: ``emission`` (the classified colour is emitted; classical DVR) or
+         ``phong`` (the seed's ambient + diffuse + specular model with the scene's directional,
+         point and spot lights and gradient normals). (Default: ``emission``)
+     * - gradient
+       - |string|
+       - Normals for ``phong``: ``precomputed`` (central differences at the voxel centres,
+         trilinearly interpolated) or ``on_the_fly`` (central differences of the interpolated
+         field at the sample). (Default: ``precomputed``)
+     * - ambient
+       - |float| or |rgb|
+       - Ambient light I_a (Default: the constant environment's radiance, else 1)
+     * - ambient_weight, diffuse, specular
+       - |float|
+       - Phong term weights k_a, k_d, k_s (Default: 0.1, 0.7, 0.2, as VTK)
+     * - shininess
+       - |float|
+       - Phong exponent n (Default: 10)
+     * - two_sided
+       - |bool|
+       - Light both sides of a gradient surface, |N . L| (Default: |true|, as VTK)
+     * - gradient_opacity
+       - |string|
+       - ``"g f; g f; ..."``: multiply sigma_t by a piecewise-linear function of |grad f| (VTK's
+         gradient opacity), any shading mode. (Default: off)
      * - termination
        - |float|
        - Accumulated opacity in (0, 1] at which a front-to-back ray stops; 1 disables early ray
@@ -109,6 +133,17 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.step_size = r.float("step_size", None, minimum=0.0, exclusive_minimum=True)
         self.compositing = r.enum("compositing", "front_to_back", COMPOSITING)
         self.shading = r.enum("shading", "emission", tuple(SHADING_MODES))
+        grad_opacity = r.string("gradient_opacity", None)
+        self.shading_params = ShadingParams(
+            mode=self.shading,
+            gradient=r.enum("gradient", "precomputed", GRADIENT_MODES),
+            ambient=r.colour("ambient", None),
+            k_ambient=r.float("ambient_weight", 0.1, minimum=0.0),
+            k_diffuse=r.float("diffuse", 0.7, minimum=0.0),
+            k_specular=r.float("specular", 0.2, minimum=0.0),
+            shininess=r.float("shininess", 10.0, minimum=0.0),
+            two_sided=r.bool("two_sided", True),
+            gradient_opacity=None if grad_opacity is None else parse_gradient_opacity(grad_opacity))
         self.termination = r.float("termination", 0.999, minimum=0.0, exclusive_minimum=True, maximum=1.0)
         self.jitter = r.bool("jitter", True)
         self.background = r.bool("background", True)
@@ -117,7 +152,6 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.steps_aov = r.bool("steps_aov", False)
         r.finish()
         self.rule = RiemannRule()
-        self.shade = SHADING_MODES[self.shading]
         self._sensor = None
 
     def aov_names(self):
@@ -146,7 +180,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return RenderContext(
             media=media, step=step, dx=dr.opaque(mi.Float, step),
             tau_stop=dr.opaque(mi.Float, tau_stop), scene_bbox=bbox, diagonal=diag,
-            background=self.background and len(scene.emitters()) > 0)
+            background=self.background and len(scene.emitters()) > 0,
+            shade=SHADING_MODES[self.shading](self.shading_params, scene, media))
 
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         if mode != dr.ADMode.Primal:
@@ -162,6 +197,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             L += dr.exp(-tau) * I0
         else:
             _, _, I0, t_end, medium_end, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
+            # Two kernels: with both walks' ray_intersect calls in one kernel, Dr.Jit 1.5.0 can
+            # emit the Shape::compute_surface_interaction callable twice ("invalid redefinition
+            # of function" from LLVM, a process abort), depending on what ran before.
+            dr.eval(I0, t_end, medium_end, u)
             L, steps = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
         return L, active, [mi.Float(steps)] if self.steps_aov else [], L
 
@@ -239,7 +278,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
             sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
-            Le = self.shade(c, sigma, p, -ray.d, active)
+            Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
             L, tau, T = over(L, T, tau, sigma * h, Le)
             k += 1
             active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
@@ -285,7 +324,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
             sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
-            Le = self.shade(c, sigma, p, -ray.d, active)
+            Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
             C = under(C, alpha_from_optical_depth(sigma * h), Le)
             active &= k > 0
         return C

@@ -1,13 +1,15 @@
 """What the ``dvr`` integrator needs from the media of a scene, gathered once per render.
 
 :class:`SceneMedia` lists the distinct media bounded by the scene's shapes (and the sensor's),
-maps a ``mi.MediumPtr`` from a ray hit to an index, and evaluates, at a sample, the extinction
-sigma_t and the colour c of the medium with that index:
+maps a ``mi.MediumPtr`` from a ray hit to an index, and, through one adapter per medium,
+evaluates at a sample the extinction sigma_t and the colour c of the medium with that index, and
+the world-space gradient of its scalar field (for shading normals):
 
-* ``tfmedium`` (and any medium with an ``eval_optics(p, wavelengths, active)`` method): its own
-  transfer-function lookup, inlined in the kernel, clipped to the volume's bounding box;
+* ``tfmedium`` (any medium with ``eval_optics``): its own transfer-function lookup, inlined in
+  the kernel, clipped to the volume's bounding box; gradient of its data field;
 * any other Mitsuba medium (``homogeneous``, ``heterogeneous``): sigma_t from
-  ``get_scattering_coefficients`` and c = its albedo sigma_s / sigma_t.
+  ``get_scattering_coefficients`` and c = its albedo sigma_s / sigma_t; gradient of sigma_t
+  (zero for homogeneous media).
 
 With one medium in the scene no per-sample dispatch is emitted.
 """
@@ -15,8 +17,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import drjit as dr
 import mitsuba as mi
+
+from .gradients import GradientTexture, on_the_fly
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -26,19 +31,159 @@ def has_own_optics(medium) -> bool:
     return hasattr(medium, "eval_optics")
 
 
+# -- adapters ---------------------------------------------------------------------------------
+class _GridGradients:
+    """Gradient of a scalar grid (numpy (Z, Y, X) + world_to_unit transform), both modes; the
+    precomputed texture is cached on the grid's Dr.Jit variable, so it is rebuilt only when the
+    data change."""
+
+    _cache: dict = {}
+
+    def __init__(self, data_tensor, world_to_unit, voxel, field):
+        self.data_tensor, self.world_to_unit, self.voxel, self.field = data_tensor, world_to_unit, voxel, field
+        a = np.array(data_tensor, np.float32)
+        self.shape = a.shape
+        span = float(a.max() - a.min()) if a.size else 0.0
+        # below this |gradient| a sample counts as flat (no normal): 1e-6 of the steepest possible
+        self.floor = 1e-6 * span / max(min(voxel), 1e-300)
+
+    def precomputed(self):
+        key = (self.data_tensor.index, self.world_to_unit.matrix.__repr__())
+        tex = _GridGradients._cache.get(key)
+        if tex is None:
+            a = np.array(self.data_tensor, np.float32).reshape(self.shape[:3])
+            tex = GradientTexture(a, self.world_to_unit)
+            _GridGradients._cache = {key: tex}          # keep only the latest grid's gradients
+        return tex
+
+    def gradient(self, p, mode, active):
+        if mode == "precomputed":
+            return self.precomputed().eval(p, active)
+        return on_the_fly(self.field, p, self.voxel, active)
+
+
+def box_transform(lo, hi):
+    """world -> unit cube of an axis-aligned box."""
+    ext = [max(h - l, 1e-30) for l, h in zip(lo, hi)]
+    return mi.ScalarTransform4f().scale([1.0 / e for e in ext]).translate([-l for l in lo])
+
+
+class _TFAdapter:
+    def __init__(self, medium, shape):
+        self.medium = medium
+        self._grads = None
+
+    def optics(self, p, wavelengths, active):
+        return self.medium.eval_optics(p, wavelengths, active)
+
+    def clip(self, ray, a, b):
+        hit, t0, t1 = self.medium.intersect_aabb(ray)
+        return dr.maximum(a, t0), dr.select(hit, dr.minimum(b, t1), a)
+
+    def default_step(self):
+        return 0.5 * self.medium.min_voxel_size()
+
+    def gradients(self):
+        if self._grads is None:
+            m = self.medium
+            self._grads = _GridGradients(m.data_tensor(), m.world_to_unit(), m.voxel_size(),
+                                         lambda p, active: m.eval_data(p, active))
+        return self._grads
+
+
+class _MitsubaAdapter:
+    def __init__(self, medium, shape):
+        self.medium, self.shape = medium, shape
+        self._grads = None
+
+    def optics(self, p, wavelengths, active):
+        mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
+        mei.p = p
+        mei.wavelengths = wavelengths
+        sigma_s, _, sigma_t = self.medium.get_scattering_coefficients(mei, active)
+        colour = dr.select(sigma_t > 0, sigma_s / sigma_t, 0.0)
+        return sigma_t, colour
+
+    def clip(self, ray, a, b):
+        return a, b                    # Mitsuba media clamp at their edges: march the whole shape
+
+    def bbox(self):
+        return self.shape.bbox() if self.shape is not None else None
+
+    def default_step(self):
+        bbox = self.bbox()
+        diag = None if bbox is None else float(dr.norm(bbox.extents())) / 512.0
+        if self.medium.is_homogeneous():
+            return diag
+        res, box = _grid_resolution(self.medium), _volume_box(self.medium, bbox)
+        if res is None or box is None:
+            return diag
+        return 0.5 * min((hi - lo) / n for lo, hi, n in zip(box[0], box[1], res))
+
+    def gradients(self):
+        if self._grads is None:
+            tensor = _grid_tensor(self.medium)
+            box = _volume_box(self.medium, self.bbox())
+            if tensor is None or box is None:
+                return None                     # homogeneous: no gradient, shading falls back
+            res = tensor.shape[2], tensor.shape[1], tensor.shape[0]
+            voxel = [(hi - lo) / n for lo, hi, n in zip(box[0], box[1], res)]
+
+            def field(p, active):
+                return self.optics(p, dr.zeros(mi.Spectrum, dr.width(p)), active)[0][0]
+            self._grads = _GridGradients(tensor, box_transform(*box), voxel, field)
+        return self._grads
+
+
+def _grid_tensor(medium):
+    for key, value in mi.traverse(medium).items():
+        if key.endswith("sigma_t.data") and len(value.shape) == 4:
+            return value
+    return None
+
+
+def _grid_resolution(medium):
+    """(X, Y, Z) resolution of a heterogeneous medium's sigma_t grid, from its parameters."""
+    t = _grid_tensor(medium)
+    return None if t is None else (t.shape[2], t.shape[1], t.shape[0])
+
+
+def _volume_box(medium, bbox):
+    """(lo, hi) of a heterogeneous medium's volume, by intersecting axis rays with its
+    bounding box (``intersect_aabb``) through the centre of the bounding shape."""
+    if bbox is None:
+        return None
+    c = bbox.center()
+    far = float(dr.norm(bbox.extents())) * 4 + 1.0
+    lo, hi = [], []
+    for axis in range(3):
+        o = [c[0], c[1], c[2]]
+        o[axis] -= far
+        d = [0.0, 0.0, 0.0]
+        d[axis] = 1.0
+        hit, t0, t1 = medium.intersect_aabb(mi.Ray3f(mi.Point3f(o), mi.Vector3f(d)))
+        if not hit[0] or not math.isfinite(t1[0] - t0[0]):
+            return None
+        lo.append(o[axis] + float(t0[0]))
+        hi.append(o[axis] + float(t1[0]))
+    return lo, hi
+
+
+# -- the scene's media ------------------------------------------------------------------------
 class SceneMedia:
     def __init__(self, scene, sensor=None):
-        self.media = []
-        self.bounding_shapes = []
+        self.media, shapes = [], []
         for shape in scene.shapes():
             for med in (shape.interior_medium(), shape.exterior_medium()):
                 if med is not None and not any(med is m for m in self.media):
                     self.media.append(med)
-                    self.bounding_shapes.append(shape)
+                    shapes.append(shape)
         self.sensor_medium = sensor.get_medium() if sensor is not None else None
         if self.sensor_medium is not None and not any(self.sensor_medium is m for m in self.media):
             self.media.append(self.sensor_medium)
-            self.bounding_shapes.append(None)
+            shapes.append(None)
+        self.adapters = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
+                         for m, s in zip(self.media, shapes)]
         self.ptrs = [mi.MediumPtr(m) for m in self.media]
 
     def __len__(self):
@@ -58,84 +203,43 @@ class SceneMedia:
         return mi.UInt32(next(k for k, m in enumerate(self.media) if m is self.sensor_medium))
 
     # -- per segment / per sample ---------------------------------------------------------------
+    def _per_medium(self, idx, active, fn, zero):
+        """The tuple fn(adapter, mask) for the lanes of each medium, merged (no dispatch with
+        one medium)."""
+        if len(self.adapters) == 1:
+            return fn(self.adapters[0], active)
+        out = zero
+        for k, adapter in enumerate(self.adapters):
+            sel = active & (idx == k)
+            out = tuple(dr.select(sel, v, o) for v, o in zip(fn(adapter, sel), out))
+        return out
+
     def clip(self, idx, ray, a, b):
         """Clip the segment [a, b] of each lane to where its medium can be non-zero."""
-        for k, med in enumerate(self.media):
-            if has_own_optics(med):
-                hit, t0, t1 = med.intersect_aabb(ray)
-                sel = idx == k
-                a = dr.select(sel, dr.maximum(a, t0), a)
-                b = dr.select(sel, dr.select(hit, dr.minimum(b, t1), a), b)
+        for k, adapter in enumerate(self.adapters):
+            a2, b2 = adapter.clip(ray, a, b)
+            sel = idx == k
+            a, b = dr.select(sel, a2, a), dr.select(sel, b2, b)
         return a, b
 
     def eval(self, idx, p, wavelengths, active):
         """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
-        if len(self.media) == 1:
-            return _optics(self.media[0], p, wavelengths, active)
-        sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
-        for k, med in enumerate(self.media):
-            sel = active & (idx == k)
-            s_k, c_k = _optics(med, p, wavelengths, sel)
-            sigma = dr.select(sel, s_k, sigma)
-            colour = dr.select(sel, c_k, colour)
-        return sigma, colour
+        return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def gradient(self, idx, p, mode, active):
+        """(world-space gradient of the medium's scalar field, |gradient| below which it counts
+        as zero) at world points p; zero gradient for media without a field."""
+        def fn(adapter, m):
+            g = adapter.gradients()
+            if g is None:
+                return mi.Vector3f(0.0), mi.Float(1.0)
+            return g.gradient(p, mode, m), mi.Float(g.floor)
+        return self._per_medium(idx, active, fn, (mi.Vector3f(0.0), mi.Float(1.0)))
 
     # -- scene-level facts for the step size ---------------------------------------------------
     def default_step(self) -> float:
         """Half the smallest voxel edge over all media; bbox diagonal / 512 for homogeneous ones."""
-        steps = [_default_step(m, s) for m, s in zip(self.media, self.bounding_shapes)]
+        steps = [a.default_step() for a in self.adapters]
         steps = [s for s in steps if s is not None and math.isfinite(s) and s > 0]
         return min(steps) if steps else math.inf
-
-
-def _optics(medium, p, wavelengths, active):
-    if has_own_optics(medium):
-        return medium.eval_optics(p, wavelengths, active)
-    mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
-    mei.p = p
-    mei.wavelengths = wavelengths
-    sigma_s, _, sigma_t = medium.get_scattering_coefficients(mei, active)
-    colour = dr.select(sigma_t > 0, sigma_s / sigma_t, 0.0)
-    return sigma_t, colour
-
-
-def _default_step(medium, shape):
-    if has_own_optics(medium):
-        return 0.5 * medium.min_voxel_size()
-    bbox = shape.bbox() if shape is not None else None
-    if medium.is_homogeneous():
-        return None if bbox is None else float(dr.norm(bbox.extents())) / 512.0
-    res = _grid_resolution(medium)
-    extents = _volume_extents(medium, bbox)
-    if res is None or extents is None:
-        return None if bbox is None else float(dr.norm(bbox.extents())) / 512.0
-    return 0.5 * min(e / n for e, n in zip(extents, res))
-
-
-def _grid_resolution(medium):
-    """(X, Y, Z) resolution of a heterogeneous medium's sigma_t grid, from its parameters."""
-    for key, value in mi.traverse(medium).items():
-        if key.endswith("sigma_t.data") and len(value.shape) == 4:
-            z, y, x, _ = value.shape
-            return x, y, z
-    return None
-
-
-def _volume_extents(medium, bbox):
-    """Extents of a heterogeneous medium's volume along x, y, z, by intersecting axis rays with
-    its bounding box (``intersect_aabb``) through the centre of the bounding shape."""
-    if bbox is None:
-        return None
-    c = bbox.center()
-    far = float(dr.norm(bbox.extents())) * 4 + 1.0
-    out = []
-    for axis in range(3):
-        o = [c[0], c[1], c[2]]
-        o[axis] -= far
-        d = [0.0, 0.0, 0.0]
-        d[axis] = 1.0
-        hit, t0, t1 = medium.intersect_aabb(mi.Ray3f(mi.Point3f(o), mi.Vector3f(d)))
-        if not hit[0] or not math.isfinite(t1[0] - t0[0]):
-            return None
-        out.append(float(t1[0] - t0[0]))
-    return out

@@ -74,6 +74,16 @@ class PropReader:
             raise self.error(name, f"must be an integer {rng}, got {value}")
         return value
 
+    def colour(self, name, default, *, minimum=0.0):
+        """A ``<float>`` (grey) or ``<rgb>`` property: a float or an (r, g, b) tuple, each >= minimum."""
+        value = self._raw(name, ("float", "integer", "color"), "a number or an rgb colour")
+        if value is None:
+            return default
+        vals = [float(value)] if isinstance(value, (int, float)) else [float(value[i]) for i in range(3)]
+        if any(not math.isfinite(v) or v < minimum for v in vals):
+            raise self.error(name, f"must be finite and >= {minimum}, got {vals}")
+        return vals[0] if len(vals) == 1 else tuple(vals)
+
     def bool(self, name, default):
         value = self._raw(name, ("bool",), "a boolean (true or false)")
         return default if value is None else bool(value)

@@ -1,18 +1,136 @@
 """Sample shading: the colour a sample emits, given its classified colour.
 
-The integrator calls ``shade(...)`` once per sample; each shading mode is one function here with
-the same signature, chosen once per render (so a mode that is not used emits no code).
+The integrator calls the chosen mode once per sample (``shade(...) -> (emitted, sigma_t)``); the
+mode is picked and prepared once per render, so a mode that is not used emits no code.
 
-``emission``: the classical DVR model, the emitted colour is the classified colour c (emission
-density c sigma in the emission-absorption integral).
+* ``emission``: the classical DVR model, the emitted colour is the classified colour c.
+* ``phong``: the seed's model, C I_a k_a + C I_d k_d (N . L) + C I_s k_s (R . V)^n, with the
+  scene's delta lights (directional, point, spot: their irradiance or intensity / r^2 is
+  I_d = I_s at the sample), I_a from the constant environment or the ``ambient`` parameter,
+  N = -grad f / |grad f| (pointing from dense to empty, as VTK), V towards the eye, R the
+  reflection of L about N. Where |grad f| is below the field's flat threshold there is no normal:
+  the sample is ambient-only (C I_a k_a), as in VTK with a zero normal. ``two_sided`` uses
+  |N . L| (and flips N towards the light for R).
+
+Optional gradient-opacity modulation (VTK's gradient opacity): sigma_t is multiplied by a
+piecewise-linear function of |grad f| (``gradient_opacity`` = "g0 f0; g1 f1; ...").
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 
-def emission(colour, sigma_t, p, wo, active):
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+from .lights import SceneLights
+
+
+def _piecewise_linear(x, xs, ys):
+    """Piecewise-linear interpolation with clamped ends, unrolled (a few control points)."""
+    y = dr.full(mi.Float, float(ys[0]), dr.width(x))
+    for (x0, y0), (x1, y1) in zip(zip(xs[:-1], ys[:-1]), zip(xs[1:], ys[1:])):
+        if x1 > x0:
+            f = dr.clip((x - x0) / (x1 - x0), 0.0, 1.0)
+            y = dr.select(x >= x0, y0 + f * (y1 - y0), y)
+    return y
+
+
+def parse_gradient_opacity(text):
+    """'g0 f0; g1 f1; ...' -> (xs, ys), x = |gradient| (data units per world unit), f in [0, 1]."""
+    rows = [r.split() for r in text.replace(",", " ").split(";") if r.strip()]
+    try:
+        pts = np.array(rows, dtype=np.float64)
+    except ValueError:
+        raise ValueError("dvr: parameter 'gradient_opacity' must be 'g f; g f; ...' (numbers), "
+                         f"got '{text}'") from None
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0:
+        raise ValueError("dvr: parameter 'gradient_opacity' needs points of 2 numbers 'g f; ...', "
+                         f"got '{text}'")
+    if np.any(np.diff(pts[:, 0]) < 0) or np.any((pts[:, 1] < 0) | (pts[:, 1] > 1)) or np.any(pts[:, 0] < 0):
+        raise ValueError("dvr: parameter 'gradient_opacity': gradient magnitudes must be >= 0 and "
+                         "sorted, factors in [0, 1]")
+    return pts[:, 0].tolist(), pts[:, 1].tolist()
+
+
+@dataclass
+class ShadingParams:
+    mode: str = "emission"
+    gradient: str = "precomputed"
+    ambient: object = None          # None: from the constant environment (else 1)
+    k_ambient: float = 0.1
+    k_diffuse: float = 0.7
+    k_specular: float = 0.2
+    shininess: float = 10.0
+    two_sided: bool = True
+    gradient_opacity: tuple = None  # (xs, ys) or None
+
+
+class Emission:
     """Classical DVR: emitted colour = classified colour."""
-    return colour
+
+    needs_gradient = False
+
+    def __init__(self, params: ShadingParams, scene, media):
+        self.params, self.media = params, media
+        self.modulate = params.gradient_opacity is not None
+
+    def gradient(self, idx, p, active):
+        return self.media.gradient(idx, p, self.params.gradient, active)
+
+    def modulated(self, sigma, g):
+        if not self.modulate:
+            return sigma
+        xs, ys = self.params.gradient_opacity
+        return sigma * _piecewise_linear(dr.norm(g), xs, ys)
+
+    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
+        if self.modulate:
+            g, _ = self.gradient(idx, p, active)
+            sigma = self.modulated(sigma, g)
+        return colour, sigma
+
+
+class Phong(Emission):
+    """The seed's Phong model at each sample, with the scene's delta lights."""
+
+    needs_gradient = True
+
+    def __init__(self, params: ShadingParams, scene, media):
+        super().__init__(params, scene, media)
+        self.lights = SceneLights(scene)
+        self.ambient = params.ambient
+
+    def ambient_light(self, wavelengths):
+        if self.ambient is None:
+            env = self.lights.environment
+            if env is not None and env.class_name() == "ConstantBackgroundEmitter":
+                return self.lights.ambient(wavelengths)
+            return mi.Spectrum(1.0)
+        return mi.Spectrum(self.ambient)
+
+    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
+        P = self.params
+        g, floor = self.gradient(idx, p, active)
+        sigma = self.modulated(sigma, g)
+        norm = dr.norm(g)
+        has_normal = active & (norm > floor) & dr.isfinite(norm)
+        N = dr.select(has_normal, -g / dr.maximum(norm, 1e-30), 0.0)
+        direct = mi.Spectrum(0.0)
+        for light in self.lights.delta:
+            L, _, E = self.lights.sample(light, p, wavelengths, has_normal)
+            ndl = dr.dot(N, L)
+            if P.two_sided:
+                n_lit, cos = dr.select(ndl < 0, -N, N), dr.abs(ndl)
+            else:
+                n_lit, cos = N, dr.maximum(ndl, 0.0)
+            R = 2.0 * dr.dot(n_lit, L) * n_lit - L
+            spec = dr.power(dr.maximum(dr.dot(R, wo), 0.0), P.shininess)
+            spec = dr.select(cos > 0, spec, 0.0)
+            direct += E * (P.k_diffuse * cos + P.k_specular * spec)
+        direct = dr.select(has_normal, direct, 0.0)
+        return colour * (P.k_ambient * self.ambient_light(wavelengths) + direct), sigma
 
 
 #: Shading modes by the ``shading`` parameter value of the ``dvr`` integrator.
-SHADING_MODES = {"emission": emission}
+SHADING_MODES = {"emission": Emission, "phong": Phong}

@@ -10,6 +10,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .geometry import ray_box
+from .media import box_transform
 from .params import PropReader
 from .transfer_function import TransferFunctionError, load_transfer_function
 from .volume_io import VolumeData, VolumeFileError, load_volume
@@ -24,16 +25,18 @@ def resolve_path(path: str) -> str:
 
 
 def gridvolume_from(data: VolumeData, to_world=None):
-    """A trilinear ``gridvolume`` holding ``data`` over its box (then ``to_world``)."""
+    """A trilinear ``gridvolume`` holding ``data`` over its box (then ``to_world``), and the
+    transform from its unit cube to world space."""
     lo, hi = np.array(data.bbox_min), np.array(data.bbox_max)
     box = mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())
+    unit_to_world = box if to_world is None else to_world @ box
     return mi.load_dict({
         "type": "gridvolume",
         "data": mi.TensorXf(data.array[..., None]),
         "filter_type": "trilinear",
         "wrap_mode": "clamp",
-        "to_world": box if to_world is None else to_world @ box,
-    })
+        "to_world": unit_to_world,
+    }), unit_to_world
 
 
 class TFMedium(mi.Medium):
@@ -99,10 +102,11 @@ class TFMedium(mi.Medium):
                                   "(a nested volume, or a volume file path)")
         if spec is None:
             raise r.error("transfer_function", "is required: a .json path or 'x r g b a; ...'")
+        unit_to_world = None
         if filename is not None:
             path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
             try:
-                data = gridvolume_from(load_volume(path), to_world)
+                data, unit_to_world = gridvolume_from(load_volume(path), to_world)
             except VolumeFileError as e:
                 raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
         elif to_world is not None:
@@ -118,6 +122,8 @@ class TFMedium(mi.Medium):
         self.volume = data
         bb = data.bbox()
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
+        # nested volumes: assumed axis-aligned (Mitsuba does not expose their to_world)
+        self._unit_to_world = unit_to_world or box_transform(bb.min, bb.max).inverse()
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.m_sample_emitters = True
@@ -149,16 +155,32 @@ class TFMedium(mi.Medium):
         lo, hi = self._bbox.min, self._bbox.max
         return dr.all((p >= lo) & (p <= hi))
 
+    def voxel_size(self):
+        """World size of a voxel along x, y, z (the length of the voxel's edge vectors)."""
+        m = np.array(self._unit_to_world.matrix, np.float64)[:3, :3]
+        res = self.volume.resolution()
+        return [float(np.linalg.norm(m[:, i])) / res[i] for i in range(3)]
+
     def min_voxel_size(self) -> float:
-        ext = self._bbox.extents()
-        return min(float(ext[i]) / self.volume.resolution()[i] for i in range(3))
+        return min(self.voxel_size())
+
+    def data_tensor(self):
+        """The scalar field's values, (Z, Y, X, 1)."""
+        return mi.traverse(self.volume)["data"]
+
+    def world_to_unit(self):
+        return self._unit_to_world.inverse()
+
+    def eval_data(self, p, active=True):
+        """The interpolated scalar field at world points p."""
+        it = dr.zeros(mi.Interaction3f, dr.width(p))
+        it.p = p
+        return self.volume.eval_1(it, active)
 
     def eval_optics(self, p, wavelengths, active=True):
         """(sigma_t, colour) at world points p, as ``mi.Spectrum``; zero outside the bbox."""
-        it = dr.zeros(mi.Interaction3f, dr.width(p))
-        it.p = p
         active = mi.Bool(active) & self.contains(p)
-        s = self.volume.eval_1(it, active)
+        s = self.eval_data(p, active)
         v = self.lut.eval(mi.Point1f(dr.fma(s, self._lut_a, self._lut_b)), active)
         sigma = dr.select(active, v[3] * self._scale, 0.0)
         if mi.is_spectral:

@@ -54,8 +54,8 @@ def test_unclamped_alpha_is_caught(monkeypatch):
 
 
 def test_missing_background_is_caught(monkeypatch):
-    monkeypatch.setattr(dvr_mi.integrator.DVRIntegrator, "emitted_background",
-                        lambda self, scene, ctx, si, active: mi.Spectrum(0.0))
+    dvr_class = type(mi.load_dict({"type": "dvr"}))     # this variant's registered class
+    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, scene, ctx, si, active: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
     v = study_volpath.run("quick")

@@ -1,0 +1,71 @@
+"""Gradients of a scalar grid for shading normals (the seed's Normal Estimation slide).
+
+* ``precomputed``: central differences at the voxel centres (the grid's "corners" of the
+  trilinear cells), G = (f(x+1) - f(x-1)) / 2 per axis with clamped neighbours at the border
+  (the same clamp as the field), mapped to world space, stored as a 3-channel texture and
+  trilinearly interpolated at the sample.
+* ``on_the_fly``: central differences of the interpolated field at the sample itself,
+  (f(p + h e_i) - f(p - h e_i)) / 2h along the world axes, h = one voxel: six extra lookups.
+
+World space: with A the linear map from the unit cube [0, 1]^3 of the grid to world space, the
+world gradient is A^-T times the unit-cube gradient (non-cubic voxels and rotated volumes).
+"""
+from __future__ import annotations
+
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+GRADIENT_MODES = ("precomputed", "on_the_fly")
+
+
+def central_differences(array, unit_to_world):
+    """World-space gradient (Z, Y, X, 3) of a (Z, Y, X) grid at its voxel centres.
+
+    ``unit_to_world``: 3x3 linear part of the map from the grid's unit cube to world space.
+
+    >>> g = central_differences(np.arange(4.0)[None, None, :].repeat(2, 0).repeat(2, 1), np.diag([4.0, 1, 1]))
+    >>> g[0, 0, :, 0].tolist()   # slope 1 per voxel = 1 per world unit; clamped ends halve it
+    [0.5, 1.0, 1.0, 0.5]
+    """
+    a = np.asarray(array, np.float64)
+    res = np.array(a.shape[::-1], np.float64)              # (X, Y, Z)
+    g_index = []
+    for axis_xyz in range(3):
+        ax = 2 - axis_xyz                                  # numpy axis of x, y, z
+        n = a.shape[ax]
+        up = np.take(a, np.minimum(np.arange(n) + 1, n - 1), axis=ax)
+        down = np.take(a, np.maximum(np.arange(n) - 1, 0), axis=ax)
+        g_index.append(0.5 * (up - down))                  # per voxel step
+    g_unit = np.stack(g_index, -1) * res                   # per unit-cube length
+    inv_t = np.linalg.inv(np.asarray(unit_to_world, np.float64)).T
+    return (g_unit @ inv_t.T).astype(np.float32)
+
+
+class GradientTexture:
+    """A precomputed world-space gradient grid, trilinearly interpolated at world points."""
+
+    def __init__(self, array, world_to_unit):
+        """``world_to_unit``: ScalarTransform4f mapping world points into the grid's unit cube."""
+        lin = np.array(world_to_unit.matrix, np.float64)[:3, :3]
+        self.texture = mi.Texture3f(mi.TensorXf(central_differences(array, np.linalg.inv(lin))),
+                                    use_accel=False, filter_mode=dr.FilterMode.Linear,
+                                    wrap_mode=dr.WrapMode.Clamp)
+        self.world_to_unit = world_to_unit
+
+    def eval(self, p, active=True):
+        u = mi.Transform4f(self.world_to_unit) @ mi.Point3f(p)
+        g = self.texture.eval(u, active)
+        return mi.Vector3f(g[0], g[1], g[2])
+
+
+def on_the_fly(field, p, h, active=True):
+    """Central differences of a scalar field ``field(p, active) -> Float`` at world points p with
+    steps h = (hx, hy, hz) along the world axes."""
+    g = []
+    for i in range(3):
+        e = [0.0, 0.0, 0.0]
+        e[i] = h[i]
+        e = mi.Vector3f(e)
+        g.append((field(p + e, active) - field(p - e, active)) * (0.5 / h[i]))
+    return mi.Vector3f(g[0], g[1], g[2])
