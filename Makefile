@@ -3,7 +3,7 @@ PY     := $(VENV)/bin/python
 SETUP  := .ci/setup-env
 OUT    ?= build
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench validate clean
 
 setup:
 	@VENV=$(VENV) $(SETUP)
@@ -15,6 +15,9 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q tests
+
+validate: setup
+	$(VENV)/bin/dvr-mi validate --quick --out $(OUT)/validation
 
 bench: setup
 	$(PY) validation/bench_throughput.py --json $(OUT)/bench.json
