@@ -33,28 +33,39 @@ def has_own_optics(medium) -> bool:
 
 # -- adapters ---------------------------------------------------------------------------------
 class _GridGradients:
-    """Gradient of a scalar grid (numpy (Z, Y, X) + world_to_unit transform), both modes; the
-    precomputed texture is cached on the grid's Dr.Jit variable, so it is rebuilt only when the
-    data change."""
+    """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
+
+    The flat threshold and the precomputed texture are cached per grid: the cache holds the
+    data tensor itself, so its Dr.Jit variable cannot be recycled while cached, and new data
+    (a new variable, e.g. after ``params.update()``) misses the cache and is rebuilt."""
 
     _cache: dict = {}
+    MAX_CACHED = 4
 
-    def __init__(self, data_tensor, world_to_unit, voxel, field):
-        self.data_tensor, self.world_to_unit, self.voxel, self.field = data_tensor, world_to_unit, voxel, field
-        a = np.array(data_tensor, np.float32)
-        self.shape = a.shape
-        span = float(a.max() - a.min()) if a.size else 0.0
-        # below this |gradient| a sample counts as flat (no normal): 1e-6 of the steepest possible
-        self.floor = 1e-6 * span / max(min(voxel), 1e-300)
+    def __init__(self, owner, data_tensor, world_to_unit, voxel, field):
+        self.world_to_unit, self.voxel, self.field = world_to_unit, voxel, field
+        key = (id(owner), data_tensor.array.index)
+        entry = _GridGradients._cache.get(key)
+        if entry is None:
+            span = float((dr.max(data_tensor.array, axis=None) - dr.min(data_tensor.array, axis=None))[0]) \
+                if dr.width(data_tensor.array) else 0.0
+            # a new Python array holding the same Dr.Jit variable (traverse() gives a view of the
+            # volume's member, which an update would overwrite in place)
+            entry = {"owner": owner, "tensor": type(data_tensor)(data_tensor), "texture": None,
+                     # below this |gradient| a sample counts as flat: 1e-6 of the steepest possible
+                     "floor": 1e-6 * span / max(min(voxel), 1e-300)}
+            if len(_GridGradients._cache) >= self.MAX_CACHED:
+                _GridGradients._cache.pop(next(iter(_GridGradients._cache)))
+            _GridGradients._cache[key] = entry
+        self.entry = entry
+        self.floor = entry["floor"]
 
     def precomputed(self):
-        key = (self.data_tensor.index, self.world_to_unit.matrix.__repr__())
-        tex = _GridGradients._cache.get(key)
-        if tex is None:
-            a = np.array(self.data_tensor, np.float32).reshape(self.shape[:3])
-            tex = GradientTexture(a, self.world_to_unit)
-            _GridGradients._cache = {key: tex}          # keep only the latest grid's gradients
-        return tex
+        if self.entry["texture"] is None:
+            t = self.entry["tensor"]
+            a = np.array(t.array, np.float32).reshape(t.shape[:3])
+            self.entry["texture"] = GradientTexture(a, self.world_to_unit)
+        return self.entry["texture"]
 
     def gradient(self, p, mode, active):
         if mode == "precomputed":
@@ -86,7 +97,7 @@ class _TFAdapter:
     def gradients(self):
         if self._grads is None:
             m = self.medium
-            self._grads = _GridGradients(m.data_tensor(), m.world_to_unit(), m.voxel_size(),
+            self._grads = _GridGradients(m, m.data_tensor(), m.world_to_unit(), m.voxel_size(),
                                          lambda p, active: m.eval_data(p, active))
         return self._grads
 
@@ -131,7 +142,7 @@ class _MitsubaAdapter:
 
             def field(p, active):
                 return self.optics(p, dr.zeros(mi.Spectrum, dr.width(p)), active)[0][0]
-            self._grads = _GridGradients(tensor, box_transform(*box), voxel, field)
+            self._grads = _GridGradients(self.medium, tensor, box_transform(*box), voxel, field)
         return self._grads
 
 
@@ -227,9 +238,18 @@ class SceneMedia:
         return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
+    def prepare_gradients(self, mode):
+        """Build what gradients need (flat thresholds, precomputed textures) now, before any
+        kernel is traced: data created while a symbolic loop is recorded would not outlive it."""
+        for adapter in self.adapters:
+            g = adapter.gradients()
+            if g is not None and mode == "precomputed":
+                g.precomputed()
+
     def gradient(self, idx, p, mode, active):
         """(world-space gradient of the medium's scalar field, |gradient| below which it counts
-        as zero) at world points p; zero gradient for media without a field."""
+        as zero) at world points p; zero gradient for media without a field. Call
+        :meth:`prepare_gradients` first."""
         def fn(adapter, m):
             g = adapter.gradients()
             if g is None:

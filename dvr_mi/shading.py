@@ -74,6 +74,8 @@ class Emission:
     def __init__(self, params: ShadingParams, scene, media):
         self.params, self.media = params, media
         self.modulate = params.gradient_opacity is not None
+        if self.modulate or self.needs_gradient:
+            media.prepare_gradients(params.gradient)
 
     def gradient(self, idx, p, active):
         return self.media.gradient(idx, p, self.params.gradient, active)

@@ -4,7 +4,12 @@
     <default name="volume" value="/usr/share/doc/invesalius-examples/examples/Cranium.inv3"/>
     <default name="spp" value="4"/>
     <default name="res" value="512"/>
-    <integrator type="dvr"/>
+    <default name="shading" value="emission"/>
+    <default name="gradient" value="precomputed"/>
+    <integrator type="dvr">
+        <string name="shading" value="$shading"/>
+        <string name="gradient" value="$gradient"/>
+    </integrator>
     <sensor type="perspective">
         <float name="fov" value="30"/>
         <transform name="to_world">
@@ -19,6 +24,11 @@
         </film>
     </sensor>
     <emitter type="constant"><rgb name="radiance" value="0.02, 0.02, 0.02"/></emitter>
+    <!-- a key light from the upper front right (used by shading="phong") -->
+    <emitter type="directional">
+        <vector name="direction" value="-0.4, -1, -0.6"/>
+        <rgb name="irradiance" value="1.3, 1.25, 1.2"/>
+    </emitter>
     <shape type="cube">
         <transform name="to_world"><scale value="130"/></transform>
         <bsdf type="null"/>

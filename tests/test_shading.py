@@ -1,0 +1,189 @@
+"""Phong shading: gradient normals against the analytic Marschner-Lobb gradient, the shaded
+integral against a float64 evaluation of the seed's formula at the same samples, flat regions."""
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+from conftest import constant_grid, emission_absorption, inside_mask, ortho_cube_scene
+from dvr_mi.marschner_lobb import marschner_lobb_gradient
+from dvr_mi.media import SceneMedia
+from dvr_mi.rays import render_rays
+from dvr_mi.reference_integrator import GridField
+from dvr_mi.transfer_function import parse_inline
+from validation.common import grid_volume
+
+
+def angular_error_deg(mode, n, p):
+    scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {
+        "type": "tfmedium", "filename": f"marschner-lobb:{n}", "transfer_function": "0 1 1 1 1"}}})
+    media = SceneMedia(scene)
+    media.prepare_gradients(mode)
+    g, _ = media.gradient(mi.UInt32(0), mi.Point3f(*[mi.Float(p[:, i]) for i in range(3)]), mode, mi.Bool(True))
+    g = np.stack([np.array(g[i], np.float64) for i in range(3)], 1)
+    ga = marschner_lobb_gradient(p[:, 0], p[:, 1], p[:, 2])
+    cos = np.sum(g * ga, 1) / (np.linalg.norm(g, axis=1) * np.linalg.norm(ga, axis=1))
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
+
+
+@pytest.mark.parametrize("mode", ["precomputed", "on_the_fly"])
+def test_normals_converge_to_the_analytic_gradient(mode):
+    """Mean angle between the estimated and the exact gradient falls at second order once the
+    signal is resolved (central differences of a trilinear field, both modes)."""
+    p = np.random.default_rng(0).uniform(-0.7, 0.7, (20000, 3))
+    ns = [64, 96, 128]
+    errs = [angular_error_deg(mode, n, p) for n in ns]
+    order = np.polyfit(np.log(2.0 / np.array(ns)), np.log(errs), 1)[0]
+    assert errs[-1] < 2.0 and 1.8 <= order <= 2.6, (errs, order)
+
+
+# -- the seed's formula in float64 ------------------------------------------------------------
+N_GRID, STEP = 24, 0.02
+TF = "0 0 0 0 0; 0.25 0.9 0.6 0.3 1; 0.5 0.8 0.8 0.9 6; 1 0.8 0.8 0.9 6"
+LIGHT_TO = np.array([1.0, 1.0, 1.0]) / np.sqrt(3)      # direction towards the light
+IRRADIANCE, AMBIENT, BG = 1.5, 0.1, 0.1
+KA, KD, KS, SHININESS = 0.1, 0.7, 0.2, 10.0
+
+
+def sphere_field(n=N_GRID):
+    c = -1 + (np.arange(n) + 0.5) * 2 / n
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    return np.clip(1.0 - np.sqrt(x * x + y * y + z * z), 0.0, 1.0)
+
+
+def central_differences_numpy(f, voxel):
+    """The seed's G = (f(x+1) - f(x-1)) / 2 at voxel centres, clamped neighbours, world units."""
+    out = []
+    for ax in (2, 1, 0):            # x, y, z
+        n = f.shape[ax]
+        up = np.take(f, np.minimum(np.arange(n) + 1, n - 1), axis=ax)
+        dn = np.take(f, np.maximum(np.arange(n) - 1, 0), axis=ax)
+        out.append((up - dn) / (2 * voxel))
+    return out
+
+
+def phong_reference(o, d, two_sided=True):
+    f = sphere_field()
+    lo, hi = (-1,) * 3, (1,) * 3
+    field = GridField(f, lo, hi)
+    grads = [GridField(g, lo, hi) for g in central_differences_numpy(f, 2.0 / N_GRID)]
+    floor = 1e-6 * (f.max() - f.min()) / (2.0 / N_GRID)
+    tf = parse_inline(TF)
+    L = np.zeros((len(o), 3))
+    for r in range(len(o)):
+        a, b = 3.0, 5.0            # the rays run along -z from z = 4 through the cube
+        t = a + np.arange(int(np.ceil((b - a) / STEP))) * STEP
+        h = np.minimum(STEP, b - t)
+        p = o[r] + t[:, None] * d[r]
+        rgb, sigma = tf.evaluate(field.value(p))
+        g = np.stack([gf.value(p) for gf in grads], 1)
+        norm = np.linalg.norm(g, axis=1)
+        lit = norm > floor
+        N = -g / np.maximum(norm, 1e-300)[:, None]
+        ndl = N @ LIGHT_TO
+        n_lit = np.where((ndl < 0)[:, None] & two_sided, -N, N)
+        cos = np.abs(ndl) if two_sided else np.maximum(ndl, 0)
+        R = 2 * np.sum(n_lit * LIGHT_TO, 1)[:, None] * n_lit - LIGHT_TO
+        spec = np.maximum(R @ -d[r], 0) ** SHININESS * (cos > 0)
+        direct = np.where(lit, IRRADIANCE * (KD * cos + KS * spec), 0.0)
+        Le = rgb * (KA * AMBIENT + direct)[:, None]
+        alpha = -np.expm1(-sigma * h)
+        T = np.exp(-np.concatenate([[0.0], np.cumsum(sigma * h)]))
+        L[r] = np.sum((T[:-1] * alpha)[:, None] * Le, 0) + T[-1] * BG
+    return L
+
+
+@pytest.mark.parametrize("gradient", ["precomputed", "on_the_fly"])
+@pytest.mark.parametrize("two_sided", [True, False])
+def test_phong_matches_the_seed_formula_in_float64(gradient, two_sided):
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "dvr", "shading": "phong", "gradient": gradient, "jitter": False,
+                       "termination": 1.0, "step_size": STEP, "two_sided": two_sided},
+        "env": {"type": "constant", "radiance": BG},
+        "sun": {"type": "directional", "direction": (-LIGHT_TO).tolist(), "irradiance": IRRADIANCE},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()), "transfer_function": TF}}})
+    rng = np.random.default_rng(3)
+    o = np.stack([rng.uniform(-0.8, 0.8, 48), rng.uniform(-0.8, 0.8, 48), np.full(48, 4.0)], 1)
+    d = np.tile([0, 0, -1.0], (48, 1))
+    L = render_rays(scene, o, d)
+    ref = phong_reference(o, d, two_sided)
+    # on the fly differs from the seed's precomputed method only in the clamped rim
+    tol = 1e-4 if gradient == "precomputed" else 2e-3
+    assert np.max(np.abs(L - ref) / np.maximum(ref, 1e-3)) < tol
+    flat = render_rays(scene, o, d, integrator=mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0,
+                                                             "step_size": STEP}))
+    assert np.abs(L - flat).max() > 0.05        # shading changes the image
+
+
+def test_flat_field_falls_back_to_ambient_only():
+    """Constant data: no gradient, so each sample is C I_a k_a (no NaN)."""
+    integ = {"type": "dvr", "shading": "phong", "jitter": False, "termination": 1.0}
+    med = {"type": "tfmedium", "data": constant_grid(0.5),
+           "transfer_function": "0 0 0 0 0; 0.5 0.8 0.8 0.8 1.5; 1 0 0 0 0"}
+    extra = {"sun": {"type": "directional", "direction": [0, 0, -1], "irradiance": 3.0}}
+    img = np.array(mi.render(ortho_cube_scene(med, integrator=integ, background=0.5, res=12, extra=extra)))
+    assert np.all(np.isfinite(img))
+    ref = emission_absorption(0.8 * 0.1 * 0.5, 1.5, 2.0, 0.5)    # C k_a I_a, I_a = the constant env
+    assert np.abs(img[inside_mask(12)] / ref - 1).max() < 1e-4
+    hom = {"type": "homogeneous", "sigma_t": 1.5, "albedo": 0.8}
+    img = np.array(mi.render(ortho_cube_scene(hom, integrator=integ | {"ambient": 2.0}, background=0.5, res=12,
+                                              extra=extra)))
+    ref = emission_absorption(0.8 * 0.1 * 2.0, 1.5, 2.0, 0.5)     # ambient parameter overrides
+    assert np.abs(img[inside_mask(12)] / ref - 1).max() < 1e-4
+
+
+def test_gradient_opacity_modulates_extinction():
+    base = {"type": "dvr", "jitter": False, "termination": 1.0, "step_size": STEP}
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": BG},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()),
+                                                "transfer_function": TF}}})
+    o, d = np.array([[0.1, 0.2, 4.0]]), np.array([[0, 0, -1.0]])
+    plain = render_rays(scene, o, d, integrator=mi.load_dict(base))
+    ones = render_rays(scene, o, d, integrator=mi.load_dict(base | {"gradient_opacity": "0 1; 100 1"}))
+    zero = render_rays(scene, o, d, integrator=mi.load_dict(base | {"gradient_opacity": "0 0; 100 0"}))
+    half = render_rays(scene, o, d, integrator=mi.load_dict(base | {"gradient_opacity": "0 0.5; 100 0.5",
+                                                                     "step_size": STEP / 2}))
+    np.testing.assert_allclose(ones, plain, rtol=1e-6)
+    np.testing.assert_allclose(zero, BG, rtol=1e-6)                 # no extinction: background only
+    assert np.all(np.abs(half - plain) > 1e-3)
+
+
+@pytest.mark.parametrize("variant", ["llvm_ad_mono", "llvm_ad_spectral"])
+def test_phong_in_other_variants(variant):
+    mi.set_variant(variant)
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "dvr", "shading": "phong", "termination": 1.0},
+        "sensor": {"type": "perspective", "fov": 30,
+                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16}, "sampler": {"type": "independent", "sample_count": 4}},
+        "sun": {"type": "directional", "direction": [-1, -1, -1], "irradiance": 1.5},
+        "lamp": {"type": "point", "position": [2, 2, 2], "intensity": 4.0},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()), "transfer_function": TF}}})
+    img = np.array(mi.render(scene))
+    assert np.all(np.isfinite(img)) and img.max() > 0.05
+
+
+def test_precomputed_gradients_are_built_once_and_rebuilt_on_new_data():
+    from dvr_mi import media
+    media._GridGradients._cache.clear()
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "shading": "phong"},
+                          "sun": {"type": "directional", "direction": [0, 0, -1]},
+                          "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()),
+                                                "transfer_function": TF}}})
+    mi.render(scene)
+    first = [e["texture"] for e in media._GridGradients._cache.values()]
+    mi.render(scene, seed=1)
+    assert [e["texture"] for e in media._GridGradients._cache.values()] == first and first[0] is not None
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("data.data"))
+    params[key] = mi.TensorXf(np.asarray(sphere_field(), np.float32)[..., None] * 0.5)
+    params.update()
+    mi.render(scene, seed=2)
+    textures = [e["texture"] for e in media._GridGradients._cache.values()]
+    assert len(textures) == 2 and textures[-1] is not first[0]
