@@ -26,6 +26,9 @@ COMPOSITING = ("front_to_back", "back_to_front")
 #: are kept exact: the offset never shortens a segment.
 BOUNDARY_OFFSET = 1e-5
 
+#: Shadow rays stop marching beyond this optical depth (transmittance < 1e-7).
+SHADOW_DEPTH = 16.0
+
 
 @dataclass
 class RenderContext:
@@ -37,7 +40,9 @@ class RenderContext:
     scene_bbox: mi.ScalarBoundingBox3f
     diagonal: float      # of the scene's bounding box
     background: bool     # evaluate I0 (an emitter can be seen)
-    shade: object        # the shading mode, prepared for this scene
+    shade: object = None     # the shading mode, prepared for this scene
+    sampler: object = None   # this render's sampler (Monte Carlo light sampling)
+    u: object = None         # this render's per-ray jitter offsets
 
 
 class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
@@ -180,8 +185,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return RenderContext(
             media=media, step=step, dx=dr.opaque(mi.Float, step),
             tau_stop=dr.opaque(mi.Float, tau_stop), scene_bbox=bbox, diagonal=diag,
-            background=self.background and len(scene.emitters()) > 0,
-            shade=SHADING_MODES[self.shading](self.shading_params, scene, media))
+            background=self.background and len(scene.emitters()) > 0)
 
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
         if mode != dr.ADMode.Primal:
@@ -192,29 +196,32 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         ray = mi.Ray3f(ray)
         active = mi.Bool(active)
         u = sampler.next_1d(active) if self.jitter else mi.Float(0.0)
+        ctx.sampler, ctx.u = sampler, u
+        ctx.shade = SHADING_MODES[self.shading](self.shading_params, scene, ctx, self)
         if self.compositing == "front_to_back":
             L, tau, I0, _, _, steps = self.front_to_back(scene, ctx, ray, u, active, march=True)
             L += dr.exp(-tau) * I0
         else:
             _, _, I0, t_end, medium_end, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
-            # Two kernels: with both walks' ray_intersect calls in one kernel, Dr.Jit 1.5.0 can
-            # emit the Shape::compute_surface_interaction callable twice ("invalid redefinition
-            # of function" from LLVM, a process abort), depending on what ran before.
-            dr.eval(I0, t_end, medium_end, u)
             L, steps = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
         return L, active, [mi.Float(steps)] if self.steps_aov else [], L
 
     # -- the ray walk --------------------------------------------------------------------------
     def next_boundary(self, scene, ray, t, offset, active):
-        """The next surface along ``ray`` after distance t (past it when ``offset``): (si, t_hit),
-        t_hit measured along ``ray`` (inf where nothing is hit)."""
+        """The next surface along ``ray`` after distance t (past it when ``offset``):
+        (preliminary intersection, t_hit along ``ray`` (inf where nothing is hit), query ray).
+
+        Only a preliminary intersection: the full surface interaction (a Dr.Jit callable) is
+        computed where a ray ends (:meth:`emitted_background`). With that callable at two call
+        sites of one kernel (camera and shadow walks), Dr.Jit 1.5.0 can emit it twice and LLVM
+        aborts the process ("invalid redefinition of function")."""
         eps = BOUNDARY_OFFSET * (t + dr.max(dr.abs(ray.o)))
         start = dr.select(offset, t + eps, t)
         query = mi.Ray3f(ray)
         query.o = dr.fma(ray.d, start, ray.o)
         query.maxt = dr.inf
-        si = scene.ray_intersect(query, active)
-        return si, dr.select(si.is_valid(), start + si.t, dr.inf)
+        pi = scene.ray_intersect_preliminary(query, active=active)
+        return pi, dr.select(pi.is_valid(), start + pi.t, dr.inf), query
 
     def ray_end(self, ctx, ray):
         """Distance at which ``ray`` leaves the scene's bounding box (0 if it misses it)."""
@@ -222,14 +229,25 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return dr.select(hit & (t1 > 0), t1, 0.0)
 
     @staticmethod
-    def crosses(si, active):
+    def crosses(pi, active):
         """Lanes whose hit is a medium boundary (null BSDF) the ray passes through."""
-        return active & si.is_valid() & mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+        return active & pi.is_valid() & mi.has_flag(pi.shape.bsdf().flags(), mi.BSDFFlags.Null)
 
-    def emitted_background(self, scene, ctx, si, active):
+    @staticmethod
+    def medium_after(media, idx, pi):
+        """Medium index after crossing the hit shape: its exterior medium when the ray was in
+        its interior medium (leaving it), else its interior medium (entering it). For closed,
+        non-overlapping shapes this is Mitsuba's ``target_medium``."""
+        inner = media.index_of(pi.shape.interior_medium())
+        outer = media.index_of(pi.shape.exterior_medium())
+        return dr.select(idx == inner, outer, inner)
+
+    def emitted_background(self, scene, ctx, pi, query, active):
         """I0: radiance of what the ray sees where it ends (environment or emitting surface)."""
         if not ctx.background:
             return mi.Spectrum(0.0)
+        si = pi.compute_surface_interaction(query, mi.RayFlags.All, active)
+        si.wi = dr.select(si.is_valid(), si.wi, -query.d)
         return si.emitter(scene).eval(si, active)
 
     @dr.syntax
@@ -252,16 +270,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         steps = mi.UInt32(0)
         alive = mi.Bool(active)
         while dr.hint(alive, label="dvr: media along the ray (front to back)"):
-            si, t_hit = self.next_boundary(scene, ray, t, segments > 0, alive)
+            pi, t_hit, query = self.next_boundary(scene, ray, t, segments > 0, alive)
             if dr.hint(march, mode="scalar"):
                 inside = alive & (idx != NO_MEDIUM)
                 a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
                 L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
-            crossing = self.crosses(si, alive)
+            crossing = self.crosses(pi, alive)
             ends = alive & ~crossing
-            I0[ends] = self.emitted_background(scene, ctx, si, ends)
-            t_end[ends] = dr.select(si.is_valid(), dr.minimum(t_hit, t_far), t_out)
-            idx[crossing] = media.index_of(si.target_medium(ray.d))
+            I0[ends] = self.emitted_background(scene, ctx, pi, query, ends)
+            t_end[ends] = dr.select(pi.is_valid(), dr.minimum(t_hit, t_far), t_out)
+            idx[crossing] = self.medium_after(media, idx, pi)
             t[crossing] = t_hit
             segments += 1
             alive = crossing & (segments < self.max_segments) & (dr.min(tau) < ctx.tau_stop)
@@ -287,10 +305,52 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return L, tau, steps
 
     @dr.syntax
+    def transmittance(self, scene, ctx, o, d, dist, idx, active):
+        """Transmittance from o (in medium idx) along the unit direction d over a distance dist
+        (inf: out of the scene), through the media on the way with the same quadrature; 0 where
+        an opaque surface is in between. For shadow rays."""
+        media = ctx.media
+        ray = mi.Ray3f(o, d)
+        t_far = self.ray_end(ctx, ray)
+        idx = mi.UInt32(idx)           # a copy: the caller's medium index must not change
+        t = mi.Float(0.0)
+        tau = mi.Spectrum(0.0)
+        segments = mi.UInt32(0)
+        alive = mi.Bool(active)
+        while dr.hint(alive, label="dvr: shadow ray"):
+            pi, t_hit, _ = self.next_boundary(scene, ray, t, segments > 0, alive)
+            end = dr.minimum(dr.minimum(t_hit, dist), t_far)
+            a, b = media.clip(idx, ray, t, end)
+            tau = self.optical_depth(ctx, ray, idx, a, b, tau, alive & (idx != NO_MEDIUM))
+            before_light = alive & pi.is_valid() & (t_hit < dist)
+            crossing = self.crosses(pi, before_light)
+            tau[before_light & ~crossing] = dr.inf          # an opaque surface casts a shadow
+            idx[crossing] = self.medium_after(media, idx, pi)
+            t[crossing] = t_hit
+            segments += 1
+            alive = crossing & (segments < self.max_segments) & (dr.min(tau) < SHADOW_DEPTH)
+        return dr.exp(-tau)
+
+    @dr.syntax
+    def optical_depth(self, ctx, ray, idx, a, b, tau, active):
+        """tau + the optical depth of [a, b] in medium idx (the integrator's quadrature rule)."""
+        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        k = mi.UInt32(0)
+        active = active & (k < n)
+        while dr.hint(active, label="dvr: shadow march"):
+            t_k, h = self.rule.step(a, b, ctx.dx, k, ctx.u)
+            sigma, _ = ctx.media.eval(idx, ray(t_k), ray.wavelengths, active)
+            tau += sigma * h
+            k += 1
+            active &= (k < n) & (dr.min(tau) < SHADOW_DEPTH)
+        return tau
+
+    @dr.syntax
     def back_to_front(self, scene, ctx, ray, u, t_end, idx, I0, active):
         """Walk the ray back from where it ends (t_end, in medium idx) to the eye, compositing
         'under' from the background I0. Samples sit where the front-to-back walk puts them."""
         media = ctx.media
+        idx = mi.UInt32(idx)           # a copy: the caller's array must not change
         back = mi.Ray3f(ray)
         back.o = ray(t_end)
         back.d = -ray.d
@@ -300,15 +360,15 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         segments = mi.UInt32(0)
         alive = mi.Bool(active) & (t_end > 0)
         while dr.hint(alive, label="dvr: media along the ray (back to front)"):
-            si, s_hit = self.next_boundary(scene, back, s, True, alive)
+            pi, s_hit, _ = self.next_boundary(scene, back, s, True, alive)
             s_hit = dr.minimum(s_hit, t_end)
             inside = alive & (idx != NO_MEDIUM)
             a, b = media.clip(idx, ray, t_end - s_hit, t_end - s)
             C = self.march_back_to_front(ctx, ray, idx, a, b, u, C, inside)
             if dr.hint(self.steps_aov, mode="scalar"):
                 steps += dr.select(inside, self.rule.num_steps(a, b, ctx.dx, self.max_steps), 0)
-            crossing = self.crosses(si, alive) & (s_hit < t_end)
-            idx[crossing] = media.index_of(si.target_medium(back.d))
+            crossing = self.crosses(pi, alive) & (s_hit < t_end)
+            idx[crossing] = self.medium_after(media, idx, pi)
             s[crossing] = s_hit
             segments += 1
             alive = crossing & (segments < self.max_segments)

@@ -71,7 +71,8 @@ class Emission:
 
     needs_gradient = False
 
-    def __init__(self, params: ShadingParams, scene, media):
+    def __init__(self, params: ShadingParams, scene, ctx, tracer):
+        media = ctx.media
         self.params, self.media = params, media
         self.modulate = params.gradient_opacity is not None
         if self.modulate or self.needs_gradient:
@@ -98,8 +99,8 @@ class Phong(Emission):
 
     needs_gradient = True
 
-    def __init__(self, params: ShadingParams, scene, media):
-        super().__init__(params, scene, media)
+    def __init__(self, params: ShadingParams, scene, ctx, tracer):
+        super().__init__(params, scene, ctx, tracer)
         self.lights = SceneLights(scene)
         self.ambient = params.ambient
 
@@ -134,5 +135,55 @@ class Phong(Emission):
         return colour * (P.k_ambient * self.ambient_light(wavelengths) + direct), sigma
 
 
+class SingleScatter(Emission):
+    """Physically based single scattering: at each sample, the colour c (the albedo) times the
+    in-scattered radiance sum_lights phase(wo, wi) L_light T(sample -> light), with the shadow
+    transmittance marched through the media by the same quadrature (``tracer.transmittance``).
+    Delta lights (directional, point, spot) are evaluated exactly; an environment is sampled,
+    one direction per sample and per spp (Monte Carlo, converging with spp). No multiple
+    scattering. Without lights the samples are black (nothing is traced)."""
+
+    def __init__(self, params: ShadingParams, scene, ctx, tracer):
+        super().__init__(params, scene, ctx, tracer)
+        self.lights = SceneLights(scene)
+        self.scene, self.ctx, self.tracer = scene, ctx, tracer
+        self.phases = [m.phase_function() for m in self.media.media]
+
+    def phase(self, idx, p, wo, wi, wavelengths, active):
+        """phase(wo -> wi) of each lane's medium (Mitsuba's convention: mei.wi towards the eye)."""
+        mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
+        mei.p, mei.wi, mei.wavelengths = p, wo, wavelengths
+        mei.sh_frame = mi.Frame3f(wo)
+        pctx = mi.PhaseFunctionContext(self.ctx.sampler)
+        out = mi.Float(0.0)
+        for k, ph in enumerate(self.phases):
+            sel = active & (idx == k) if len(self.phases) > 1 else mi.Bool(active)
+            val, _ = ph.eval_pdf(pctx, mei, wi, sel)
+            out = dr.select(sel, mi.Float(val[0] if dr.size_v(val) > 0 and not isinstance(val, mi.Float) else val), out)
+        return out
+
+    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
+        if self.modulate:
+            g, _ = self.gradient(idx, p, active)
+            sigma = self.modulated(sigma, g)
+        lit = active & dr.any(colour > 0)
+        inscatter = mi.Spectrum(0.0)
+        for light in self.lights.delta:
+            wi, dist, E = self.lights.sample(light, p, wavelengths, lit)
+            if mi.has_flag(light.flags(), mi.EmitterFlags.DeltaDirection):
+                dist = mi.Float(dr.inf)
+            T = self.tracer.transmittance(self.scene, self.ctx, p, wi, dist, idx, lit)
+            inscatter += self.phase(idx, p, wo, wi, wavelengths, lit) * E * T
+        env = self.lights.environment
+        if env is not None:
+            it = dr.zeros(mi.Interaction3f, dr.width(p))
+            it.p, it.wavelengths = p, wavelengths
+            ds, weight = env.sample_direction(it, self.ctx.sampler.next_2d(lit), lit)
+            ok = lit & (ds.pdf > 0)
+            T = self.tracer.transmittance(self.scene, self.ctx, p, ds.d, mi.Float(dr.inf), idx, ok)
+            inscatter += dr.select(ok, self.phase(idx, p, wo, ds.d, wavelengths, ok) * mi.Spectrum(weight) * T, 0.0)
+        return colour * inscatter, sigma
+
+
 #: Shading modes by the ``shading`` parameter value of the ``dvr`` integrator.
-SHADING_MODES = {"emission": Emission, "phong": Phong}
+SHADING_MODES = {"emission": Emission, "phong": Phong, "single_scatter": SingleScatter}

@@ -187,3 +187,80 @@ def test_precomputed_gradients_are_built_once_and_rebuilt_on_new_data():
     mi.render(scene, seed=2)
     textures = [e["texture"] for e in media._GridGradients._cache.values()]
     assert len(textures) == 2 and textures[-1] is not first[0]
+
+
+# -- single scattering ------------------------------------------------------------------------
+def slab_scene(integrator, sigma=1.0, albedo=0.8, E=2.0, lights=True):
+    d = {"type": "scene", "integrator": integrator,
+         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                  "interior": {"type": "homogeneous", "sigma_t": sigma, "albedo": albedo}}}
+    if lights:
+        d["sun"] = {"type": "directional", "direction": [0, 0, -1], "irradiance": E}
+    return mi.load_dict(d)
+
+
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+def test_single_scatter_homogeneous_slab_closed_form(compositing):
+    """Light straight down into the cube, camera rays straight down: a sample at depth s sees
+    E e^{-sigma s} through its shadow ray, so the Riemann sum (dx dividing the depth 2) is the
+    geometric series a E / 4 pi (1 - q) (1 - q^2N) / (1 - q^2), q = e^{-sigma dx}; as dx -> 0 it
+    tends to a E / 4 pi (1 - e^{-4 sigma}) / 2."""
+    sigma, a, E, dx = 1.0, 0.8, 2.0, 0.02
+    integ = {"type": "dvr", "shading": "single_scatter", "jitter": False, "termination": 1.0,
+             "step_size": dx, "compositing": compositing}
+    o = np.array([[0.1, 0.2, 4.0], [0.5, -0.3, 4.0]])
+    d = np.tile([0, 0, -1.0], (2, 1))
+    L = render_rays(slab_scene(integ, sigma, a, E), o, d)
+    q, N = np.exp(-sigma * dx), int(round(2 / dx))
+    discrete = a * E / (4 * np.pi) * (1 - q) * (1 - q ** (2 * N)) / (1 - q * q)
+    assert np.max(np.abs(L / discrete - 1)) < 1e-5
+    continuous = a * E / (4 * np.pi) * (1 - np.exp(-4 * sigma)) / 2
+    fine = render_rays(slab_scene(dict(integ, step_size=dx / 8), sigma, a, E), o, d)
+    assert abs(fine[0, 0] / continuous - 1) < 0.2 * abs(L[0, 0] / continuous - 1)   # first order
+
+
+def test_single_scatter_without_lights_traces_nothing():
+    integ = {"type": "dvr", "shading": "single_scatter", "jitter": False, "termination": 1.0}
+    scene = slab_scene(integ, lights=False)
+    L = render_rays(scene, [[0.1, 0.2, 4.0]], [[0, 0, -1.0]])
+    assert np.all(L == 0)
+
+
+def test_single_scatter_hg_phase_and_opaque_shadow():
+    """A forward-scattering HG medium lit from behind the camera is darker than isotropic, and an
+    opaque plate between the light and the medium casts a full shadow."""
+    base = {"type": "dvr", "shading": "single_scatter", "jitter": False, "termination": 1.0, "step_size": 0.02}
+    def scene(phase=None, plate=False):
+        med = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.8}
+        if phase:
+            med["phase"] = phase
+        d = {"type": "scene", "integrator": base, "sun": {"type": "directional", "direction": [0, 0, -1], "irradiance": 2.0},
+             "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": med}}
+        if plate:
+            d["plate"] = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, 2]).scale(3),
+                          "bsdf": {"type": "diffuse"}}
+        return mi.load_dict(d)
+    o, d = [[0.1, 0.2, 4.0]], [[0, 0, -1.0]]
+    iso = render_rays(scene(), o, d)[0, 0]
+    fwd = render_rays(scene({"type": "hg", "g": 0.7}), o, d)[0, 0]
+    assert 0 < fwd < 0.5 * iso                  # back-scattering towards the camera is weak for g > 0
+    o2 = [[0.1, 0.2, 1.5]]                      # camera between plate and cube
+    assert render_rays(scene(plate=True), o2, d)[0, 0] == 0.0
+
+
+@pytest.mark.parametrize("variant", ["llvm_ad_mono", "llvm_ad_spectral"])
+def test_single_scatter_in_other_variants(variant):
+    mi.set_variant(variant)
+    integ = {"type": "dvr", "shading": "single_scatter", "jitter": False, "termination": 1.0, "step_size": 0.02}
+    scene = slab_scene(integ)
+    scene = mi.load_dict({"type": "scene", "integrator": integ,
+                          "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 4, "height": 4},
+                                     "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]) @ mi.ScalarTransform4f().scale([0.5, 0.5, 1]),
+                                     "sampler": {"type": "independent", "sample_count": 16}},
+                          "sun": {"type": "directional", "direction": [0, 0, -1], "irradiance": 2.0},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.8}}})
+    img = np.array(mi.render(scene), dtype=np.float64)
+    q, N = np.exp(-0.02), 100
+    discrete = 0.8 * 2.0 / (4 * np.pi) * (1 - q) * (1 - q ** (2 * N)) / (1 - q * q)
+    assert abs(img.mean() / discrete - 1) < (1e-4 if variant.endswith("mono") else 0.03)

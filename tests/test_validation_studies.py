@@ -5,7 +5,7 @@ import drjit as dr
 import mitsuba as mi
 
 import dvr_mi.integrator
-from validation import study_analytic, study_convergence, study_time_error, study_volpath
+from validation import study_analytic, study_convergence, study_single_scatter, study_time_error, study_volpath
 from validation.common import fit_order, mean_ciede2000, relative_rmse
 from validation.runner import run
 from validation.study_time_error import time_at
@@ -33,10 +33,15 @@ def test_volpath_agreement_study_passes():
     assert r.passed, failed(r)
 
 
+def test_single_scatter_study_passes():
+    r = study_single_scatter.run("quick")
+    assert r.passed, failed(r)
+
+
 def test_time_error_study_runs_and_dvr_wins():
     r = study_time_error.run("quick")
     assert r.passed, failed(r)
-    for name in ("tfmedium, scale 4", "heterogeneous, scale 4"):
+    for name in ("tfmedium, scale 4", "heterogeneous, scale 4", "heterogeneous, directional light"):
         assert r.data[name]["speedup_at_target"] > 10
 
 
@@ -55,7 +60,7 @@ def test_unclamped_alpha_is_caught(monkeypatch):
 
 def test_missing_background_is_caught(monkeypatch):
     dvr_class = type(mi.load_dict({"type": "dvr"}))     # this variant's registered class
-    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, scene, ctx, si, active: mi.Spectrum(0.0))
+    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, scene, ctx, pi, query, active: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
     v = study_volpath.run("quick")

@@ -1,8 +1,9 @@
 """Study: run time against error for dvr (step sizes, jitter off/on) and volpath (spp).
 
-On the absorption-only scenes, both integrators run on the same pixel-centre rays of the camera
-(:func:`dvr_mi.rays.trace_rays`), timed in this process after compilation (median of repeats),
-and are compared with the float64 reference. The speed-up at equal error is the ratio of the
+On the absorption-only scenes, and on a single-scattering scene (volpath with max_depth = 2),
+both integrators run on the same pixel-centre rays of the camera (:func:`dvr_mi.rays.trace_rays`),
+timed in this process after compilation (median of repeats), and are compared with a reference:
+the float64 reference integrator for absorption, dvr converged for single scattering. The speed-up at equal error is the ratio of the
 times each needs to reach a target relative RMSE (1e-3), read off the log-log curves by linear
 interpolation, or extrapolated from the last three points (marked) when a sweep stops short.
 """
@@ -14,6 +15,7 @@ import mitsuba as mi
 from dvr_mi.rays import trace_rays
 
 from .absorption_scenes import AbsorptionScene
+from .study_single_scatter import ScatterScene
 from .common import (FULL, StudyResult, finish_axes, machine_info, pixel_centre_rays, relative_rmse,
                      save_figure, subplots, timed)
 
@@ -44,7 +46,7 @@ def time_at(errors, times, target=TARGET, monte_carlo=False):
 
 def sweep(scene_obj, scene, o, d, integrators, repeats, progress):
     """[(label, parameter, time s, error)] for each (label, parameter, integrator dict, spp, sampler)."""
-    ref, _ = scene_obj.reference(o, d)
+    ref = scene_obj.reference(o, d)
     out = []
     for label, param, integ, spp, sampler in integrators:
         integrator = mi.load_dict(integ)
@@ -56,34 +58,61 @@ def sweep(scene_obj, scene, o, d, integrators, repeats, progress):
     return out
 
 
+class _Absorption(AbsorptionScene):
+    dvr = {"type": "dvr"}
+    volpath = {"type": "volpath", "max_depth": 64}
+    reference_kind = "float64 reference integrator"
+
+    def reference(self, o, d):
+        return super().reference(o, d)[0]
+
+
+class _SingleScatter(ScatterScene):
+    """Single scattering: no closed form or float64 reference here, so the reference is dvr
+    itself converged (1/16 voxel, 64 stratified jitter offsets), which the volpath z-test
+    study validates."""
+    dvr = {"type": "dvr", "shading": "single_scatter"}
+    volpath = {"type": "volpath", "max_depth": 2}
+    reference_kind = "dvr converged (1/16 voxel, 64 spp), validated against volpath"
+
+    @property
+    def voxel(self):
+        return 2.0 / self.n
+
+    def reference(self, o, d):
+        scene = self.scene(dict(self.dvr), 1)
+        integ = mi.load_dict(dict(self.dvr, step_size=self.voxel / 16, termination=1.0))
+        return _to_numpy(trace_rays(scene, o, d, 64, 99, integ, "stratified")).reshape(-1, 64, 3).mean(axis=1)
+
+
 def configs(scene_obj, mode):
     factors = [2, 1, 0.5, 0.25, 0.125, 0.0625] if mode == FULL else [2, 1, 0.5, 0.25, 0.125]
     spps = [1, 4, 16, 64, 256, 1024] if mode == FULL else [1, 4, 16, 64, 256]
     out = []
     for f in factors:
-        step = scene_obj.voxel * f
-        out.append(("dvr, jitter off", f"{f:g} voxel", {"type": "dvr", "jitter": False, "termination": 1.0,
-                                                        "step_size": step}, 1, "independent"))
+        out.append(("dvr, jitter off", f"{f:g} voxel", dict(scene_obj.dvr, jitter=False, termination=1.0,
+                                                             step_size=scene_obj.voxel * f), 1, "independent"))
     for f in factors:
-        step = scene_obj.voxel * f
-        out.append(("dvr, jitter on, 4 spp", f"{f:g} voxel", {"type": "dvr", "termination": 1.0,
-                                                              "step_size": step}, 4, "stratified"))
+        out.append(("dvr, jitter on, 4 spp", f"{f:g} voxel", dict(scene_obj.dvr, termination=1.0,
+                                                                   step_size=scene_obj.voxel * f), 4, "stratified"))
     for spp in spps:
-        out.append(("volpath", f"{spp} spp", {"type": "volpath", "max_depth": 64}, spp, "independent"))
+        out.append(("volpath", f"{spp} spp", scene_obj.volpath, spp, "independent"))
     return out
 
 
 def scenes(mode):
-    return [AbsorptionScene("tfmedium", 4.0, 32), AbsorptionScene("heterogeneous", 4.0, 32)]
+    return [_Absorption("tfmedium", 4.0, 32), _Absorption("heterogeneous", 4.0, 32),
+            _SingleScatter("heterogeneous", "directional")]
 
 
 def run(mode, progress=None, out_dir=None):
     res = StudyResult("time_error", "Run time against error: dvr and volpath")
     img_res = 128 if mode == FULL else 48
     repeats = 5 if mode == FULL else 3
+    img_res_for = lambda sc: img_res if isinstance(sc, _Absorption) else img_res // 2  # noqa: E731
     rows, curves = [], {}
     for sc in scenes(mode):
-        scene = sc.scene({"type": "dvr"}, img_res)
+        scene = sc.scene(dict(sc.dvr), img_res_for(sc))
         o, d = pixel_centre_rays(scene.sensors()[0])
         pts = sweep(sc, scene, o, d, configs(sc, mode), repeats, progress)
         curves[sc.name] = pts
@@ -96,7 +125,7 @@ def run(mode, progress=None, out_dir=None):
         for label, (t, extrap) in at.items():
             rows.append([sc.name, label, t, "extrapolated" if extrap else "measured",
                          at["volpath"][0] / t if not label.startswith("volpath") else 1.0])
-        res.data[sc.name] = {"points": [list(p) for p in pts],
+        res.data[sc.name] = {"points": [list(p) for p in pts], "reference": sc.reference_kind,
                              "time_at_target": {k: {"seconds": v[0], "extrapolated": v[1]} for k, v in at.items()},
                              "speedup_at_target": speedup}
         res.check(f"{sc.name}: dvr reaches {TARGET:g} relative RMSE faster than volpath", 1.0 / speedup, 1.0,

@@ -43,15 +43,25 @@ def renders(scene, K, seed0):
                      for i in range(K)])
 
 
-def compare(vp, dv, background, samples):
-    """Welch's test per pixel between stacks (K, H, W) of volpath and dvr renders. ``samples``:
-    volpath samples per pixel in all; ``background``: the luminance of the background."""
+def binomial_ok(dv_mean, background, samples):
+    """Pixels whose absorption-only volpath estimate (binomial, p = T) has at least
+    MIN_EXPECTED expected successes and failures."""
+    T = dv_mean / background
+    return (T * samples >= MIN_EXPECTED) & ((1 - T) * samples >= MIN_EXPECTED)
+
+
+def compare(vp, dv, normal_ok=None):
+    """Welch's test per pixel between stacks (K, H, W) of volpath and dvr renders, on the pixels
+    where ``normal_ok`` (default: all) says the normal approximation holds."""
     K1, K2 = len(vp), len(dv)
     m1, m2 = vp.mean(0), dv.mean(0)
     v1, v2 = vp.var(0, ddof=1) / K1, dv.var(0, ddof=1) / K2
     se = np.sqrt(v1 + v2)
-    T = m2 / background
-    normal_ok = (T * samples >= MIN_EXPECTED) & ((1 - T) * samples >= MIN_EXPECTED)
+    if normal_ok is None:
+        normal_ok = np.ones(m1.shape, bool)
+    # volpath renders all equal (e.g. a rare scattering event never sampled, so all 0) give no
+    # variance estimate: such pixels cannot be tested either
+    normal_ok = normal_ok & (v1 > 0)
     varies = se > 1e-12 * np.maximum(np.abs(m1), 1e-30)
     live = varies & normal_ok
     t = np.zeros_like(m1)
@@ -74,6 +84,32 @@ def compare(vp, dv, background, samples):
             if N and np.median(dof[live]) > 2 else float("nan")}
 
 
+def record(res, name, s, img_res, rows):
+    """The verdicts of one comparison into ``res`` and a table row into ``rows``."""
+    N = max(s["pixels"], 1)
+    ok_p = s["min_p"] >= s["bonferroni"]
+    ok_mean = abs(s["mean_t"]) <= 4.0 / np.sqrt(N) * max(s["std_t"], 1.0)
+    ok_std = STD_T[0] <= s["std_t"] <= STD_T[1]
+    ok_const = s["max_abs_diff_constant_pixels"] <= 1e-5
+    ok_n = s["pixels"] >= MIN_TESTED * img_res * img_res
+    res.check(f"{name}: smallest p-value", s["min_p"], s["bonferroni"], ok_p,
+              "passes when min p >= alpha / pixels (the bound)")
+    res.check(f"{name}: mean t consistent with 0", abs(s["mean_t"]), 4.0 / np.sqrt(N) * max(s["std_t"], 1.0), ok_mean)
+    res.check(f"{name}: spread of t", s["std_t"], STD_T[1], ok_std, f"accepted range {list(STD_T)}")
+    res.check(f"{name}: pixels without variance agree", s["max_abs_diff_constant_pixels"], 1e-5, ok_const)
+    res.check(f"{name}: enough pixels tested", s["pixels"], MIN_TESTED * img_res * img_res, ok_n,
+              f"at least {MIN_TESTED:.0%} of the image")
+    ok = ok_p and ok_mean and ok_std and ok_const and ok_n
+    rows.append([name, f"{s['pixels']} ({s['skewed_pixels_left_out']})", f"{s['min_p']:.3g} ({s['bonferroni']:.2g})",
+                 s["mean_t"], f"{s['std_t']:.3f} ({s['expected_std_t']:.3f})", s["relative_bias"],
+                 s["relative_ci95"], ok])
+    return ok
+
+
+TABLE_HEADER = ["scene", "pixels tested (left out)", "min p (Bonferroni bound)", "mean t", "std t (expected)",
+                "relative bias", "95% CI", "pass"]
+
+
 def scenes(mode):
     scales = [1.0, 4.0, 16.0] if mode == FULL else [1.0, 8.0]
     return [AbsorptionScene(kind, s, 32) for kind in ("heterogeneous", "tfmedium") for s in scales]
@@ -83,33 +119,16 @@ def run(mode, progress=None, out_dir=None):
     res = StudyResult("volpath", "Agreement with Mitsuba's volpath (absorption only, z/t-test)")
     img_res = 48 if mode == FULL else 24
     K, spp = (64, 32) if mode == FULL else (32, 32)
-    header = ["scene", "pixels tested (left out)", "min p (Bonferroni bound)", "mean t", "std t (expected)",
-              "relative bias", "95% CI", "pass"]
     rows = []
     for sc in scenes(mode):
         vp = renders(sc.scene({"type": "volpath", "max_depth": 64}, img_res, spp), K, 0)
         dv = renders(sc.scene(converged_dvr(sc), img_res, spp), K // 4, 10_000)
-        s = compare(vp, dv, float(luminance(np.array(BACKGROUND))), K * spp)
-        N = max(s["pixels"], 1)
-        ok_p = s["min_p"] >= s["bonferroni"]
-        ok_mean = abs(s["mean_t"]) <= 4.0 / np.sqrt(N) * max(s["std_t"], 1.0)
-        ok_std = STD_T[0] <= s["std_t"] <= STD_T[1]
-        ok_const = s["max_abs_diff_constant_pixels"] <= 1e-5
-        ok_n = s["pixels"] >= MIN_TESTED * img_res * img_res
-        ok = ok_p and ok_mean and ok_std and ok_const and ok_n
-        res.check(f"{sc.name}: smallest p-value", s["min_p"], s["bonferroni"], ok_p,
-                  "passes when min p >= alpha / pixels (the bound)")
-        res.check(f"{sc.name}: mean t consistent with 0", abs(s["mean_t"]), 4.0 / np.sqrt(N) * max(s["std_t"], 1.0), ok_mean)
-        res.check(f"{sc.name}: spread of t", s["std_t"], STD_T[1], ok_std, f"accepted range {list(STD_T)}")
-        res.check(f"{sc.name}: pixels without variance agree", s["max_abs_diff_constant_pixels"], 1e-5, ok_const)
-        res.check(f"{sc.name}: enough pixels tested", s["pixels"], MIN_TESTED * img_res * img_res, ok_n,
-                  f"at least {MIN_TESTED:.0%} of the image")
-        rows.append([sc.name, f"{s['pixels']} ({s['skewed_pixels_left_out']})", f"{s['min_p']:.3g} ({s['bonferroni']:.2g})", s["mean_t"],
-                     f"{s['std_t']:.3f} ({s['expected_std_t']:.3f})", s["relative_bias"], s["relative_ci95"], ok])
+        s = compare(vp, dv, binomial_ok(dv.mean(0), float(luminance(np.array(BACKGROUND))), K * spp))
+        record(res, sc.name, s, img_res, rows)
         res.data[sc.name] = s
         if progress:
             progress(sc.name)
-    res.tables["volpath"] = (header, rows)
+    res.tables["volpath"] = (TABLE_HEADER, rows)
     res.data.update({"K": K, "spp": spp, "image": img_res})
     return res
 
