@@ -1,0 +1,79 @@
+"""dvr next to VTK's vtkFixedPointVolumeRayCastMapper on the CT head: same data, transfer
+function, camera, light, image size and sample distance; emission-only and Phong-shaded.
+
+Prints a table (time per frame, after a first frame, median of repeats, both in this process;
+mean CIEDE2000 between the two images) and writes the images. A benchmark, not a test.
+
+    python validation/compare_vtk.py [--res 512] [--out validation/results]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+import dvr_mi  # noqa: F401
+import mitsuba as mi
+
+from validation import vtk_peer
+from validation.common import machine_info, mean_ciede2000, timed
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SCENE = os.path.join(HERE, "..", "scenes", "ct_head.xml")
+CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
+CAMERA = dict(origin=(250, 560, 250), target=(0, 0, 0), up=(0, 0, 1), fov_deg=30)
+LIGHT = (-0.4, -1.0, -0.6)
+PHONG = dict(ambient=0.1, diffuse=0.7, specular=0.2, power=10)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--res", type=int, default=512)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    args = ap.parse_args(argv)
+    if not os.path.exists(CT):
+        print("CT head absent: apt-get install invesalius-examples")
+        return 0
+    if not vtk_peer.available():
+        print("VTK absent: pip install -e '.[bench]'")
+        return 0
+    mi.set_variant("llvm_ad_rgb")
+    from dvr_mi.transfer_function import load_transfer_function
+    from dvr_mi.volume_io import load_volume
+    vol = load_volume(CT)
+    tf = load_transfer_function(os.path.join(HERE, "..", "scenes", "tf", "ct_bone_skin.json"))
+    step = 0.5 * min(vol.voxel_size)
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for shading in ("emission", "phong"):
+        # 1 spp, jitter off: one deterministic ray per pixel centre, like VTK
+        scene = mi.load_file(SCENE, shading=shading, spp="1", res=str(args.res))
+        integ = mi.load_dict({"type": "dvr", "shading": shading, "jitter": False, "step_size": step,
+                              "termination": 1 - 1 / 255})
+        seeds = iter(range(10_000))
+        t_dvr, _, img = timed(lambda: mi.render(scene, integrator=integ, seed=next(seeds)), args.repeats)
+        ours = np.array(img, dtype=np.float64)
+        theirs, t_vtk = vtk_peer.render(vol, tf, **CAMERA, res=args.res, sample_distance=step, background=0.02,
+                                        shading=PHONG if shading == "phong" else None, light_direction=LIGHT,
+                                        light_intensity=1.3, repeats=args.repeats)
+        de = mean_ciede2000(ours, theirs)
+        for name, im in (("dvr", ours), ("vtk", theirs)):
+            mi.util.write_bitmap(os.path.join(args.out, f"ct_{shading}_{name}.png"), im.astype(np.float32),
+                                 write_async=False)
+        rows.append({"shading": shading, "dvr_s": t_dvr, "vtk_s": t_vtk, "vtk_over_dvr": t_vtk / t_dvr,
+                     "mean_ciede2000": de})
+    print(f"CT head {vol.resolution}, {args.res}x{args.res}, sample distance {step:.4f} mm, 1 ray/pixel")
+    print(f"{'shading':10s} {'dvr s/frame':>12s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} {'mean dE2000':>12s}")
+    for r in rows:
+        print(f"{r['shading']:10s} {r['dvr_s']:12.3f} {r['vtk_s']:12.3f} {r['vtk_over_dvr']:8.2f} {r['mean_ciede2000']:12.2f}")
+    with open(os.path.join(args.out, "compare_vtk.json"), "w") as f:
+        json.dump({"machine": machine_info(), "res": args.res, "step": step, "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""The peer: the same volume, transfer function, camera and lights in VTK's
+``vtkFixedPointVolumeRayCastMapper`` (CPU ray casting), offscreen.
+
+Optional (``pip install -e '.[bench]'``; Debian ``libegl1 libegl-mesa0 libgl1-mesa-dri`` for
+EGL on Mesa llvmpipe). Conventions converted here, once:
+
+* VTK's values sit on grid points, Mitsuba's at cell centres: the VTK origin is the centre of
+  the first cell, so both interpolate the same samples at the same world points.
+* VTK's opacity is per unit distance: a = 1 - exp(-sigma x unit), with
+  ``ScalarOpacityUnitDistance`` = unit.
+* Colours go in as linear RGB and the framebuffer is read back as linear values; the caller
+  encodes both images to sRGB the same way.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+
+def available():
+    try:
+        import vtkmodules.vtkRenderingVolume  # noqa: F401
+        return True
+    except ImportError:
+        return False
+
+
+def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, background,
+           shading=None, light_direction=None, light_intensity=1.0, repeats=3, unit=1.0):
+    """Render with VTK. ``volume``: dvr_mi.volume_io.VolumeData; ``tf``: TransferFunction;
+    ``shading``: None or dict(ambient, diffuse, specular, power). Returns (linear RGB image
+    (H, W, 3) float, median seconds per frame after a first untimed frame)."""
+    import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL backend)
+    import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+    from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction
+    from vtkmodules.vtkRenderingCore import (vtkColorTransferFunction, vtkLight, vtkRenderer,
+                                             vtkRenderWindow, vtkVolume, vtkVolumeProperty,
+                                             vtkWindowToImageFilter)
+    from vtkmodules.vtkRenderingVolume import vtkFixedPointVolumeRayCastMapper
+
+    nx, ny, nz = volume.resolution
+    voxel = volume.voxel_size
+    img = vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(*voxel)
+    img.SetOrigin(*[lo + 0.5 * v for lo, v in zip(volume.bbox_min, voxel)])
+    arr = numpy_to_vtk(np.ascontiguousarray(volume.array, np.float32).ravel(), deep=True)
+    img.GetPointData().SetScalars(arr)
+
+    colour = vtkColorTransferFunction()
+    for x, (r, g, b) in zip(tf.color_x, tf.color_rgb):
+        colour.AddRGBPoint(float(x), float(r), float(g), float(b))
+    opacity = vtkPiecewiseFunction()
+    for x, s in zip(tf.sigma_x, tf.sigma):
+        opacity.AddPoint(float(x), float(-np.expm1(-s * unit)))
+    prop = vtkVolumeProperty()
+    prop.SetColor(colour)
+    prop.SetScalarOpacity(opacity)
+    prop.SetScalarOpacityUnitDistance(unit)
+    prop.SetInterpolationTypeToLinear()
+    if shading:
+        prop.ShadeOn()
+        prop.SetAmbient(shading["ambient"])
+        prop.SetDiffuse(shading["diffuse"])
+        prop.SetSpecular(shading["specular"])
+        prop.SetSpecularPower(shading["power"])
+    else:
+        prop.ShadeOff()
+
+    mapper = vtkFixedPointVolumeRayCastMapper()
+    mapper.SetInputData(img)
+    mapper.SetAutoAdjustSampleDistances(False)
+    mapper.SetSampleDistance(sample_distance)
+    mapper.SetImageSampleDistance(1.0)
+    vol = vtkVolume()
+    vol.SetMapper(mapper)
+    vol.SetProperty(prop)
+
+    ren = vtkRenderer()
+    ren.AddVolume(vol)
+    ren.SetBackground(*(background if np.ndim(background) else [background] * 3))
+    cam = ren.GetActiveCamera()
+    cam.SetPosition(*origin)
+    cam.SetFocalPoint(*target)
+    cam.SetViewUp(*up)
+    cam.SetViewAngle(fov_deg)
+    ren.ResetCameraClippingRange()
+    if light_direction is not None:
+        ren.AutomaticLightCreationOff()
+        light = vtkLight()
+        light.SetLightTypeToSceneLight()
+        light.SetPositional(False)
+        d = np.asarray(light_direction, float)
+        light.SetPosition(*(-d * 1e4))
+        light.SetFocalPoint(0, 0, 0)
+        light.SetIntensity(light_intensity)
+        ren.AddLight(light)
+    win = vtkRenderWindow()
+    win.SetOffScreenRendering(1)
+    win.SetSize(res, res)
+    win.AddRenderer(ren)
+    win.Render()                                # first frame: setup, not timed
+    times = []
+    for _ in range(repeats):
+        mapper.Modified()
+        t = time.perf_counter()
+        win.Render()
+        times.append(time.perf_counter() - t)
+    grab = vtkWindowToImageFilter()
+    grab.SetInput(win)
+    grab.SetInputBufferTypeToRGB()
+    grab.ReadFrontBufferOff()
+    grab.Update()
+    out = grab.GetOutput()
+    w, h, _ = out.GetDimensions()
+    pix = vtk_to_numpy(out.GetPointData().GetScalars()).reshape(h, w, -1)[::-1, :, :3]
+    win.Finalize()
+    return pix.astype(np.float64) / 255.0, float(np.median(times))
