@@ -17,6 +17,7 @@ from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
 from .quadrature import RiemannRule
 from .gradients import GRADIENT_MODES
+from .skipping import DEFAULT_BLOCK
 from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
 
 COMPOSITING = ("front_to_back", "back_to_front")
@@ -41,6 +42,7 @@ class RenderContext:
     diagonal: float      # of the scene's bounding box
     background: bool     # evaluate I0 (an emitter can be seen)
     shade: object = None     # the shading mode, prepared for this scene
+    skipping: bool = False   # macrocells exist (empty-space skipping on)
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
 
@@ -110,6 +112,13 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - max_segments
        - |int|
        - Largest number of medium boundaries one ray crosses. (Default: 256)
+     * - empty_space_skipping
+       - |bool|
+       - Skip samples in macrocells where the medium's extinction is 0 for the current transfer
+         function (front-to-back and shadow rays; the image is unchanged). (Default: |true|)
+     * - macrocell_size
+       - |int|
+       - Voxels per macrocell edge for empty-space skipping. (Default: 8)
      * - steps_aov
        - |bool|
        - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
@@ -155,6 +164,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.max_steps = r.int("max_steps", 1 << 24, minimum=1, maximum=1 << 31)
         self.max_segments = r.int("max_segments", 256, minimum=1)
         self.steps_aov = r.bool("steps_aov", False)
+        self.skipping = r.bool("empty_space_skipping", True)
+        self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
         r.finish()
         self.rule = RiemannRule()
         self._sensor = None
@@ -182,8 +193,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 f"scene's diagonal ({diag:g}), more than max_steps = {self.max_steps}; use a larger "
                 "step_size or raise max_steps")
         tau_stop = math.inf if self.termination >= 1.0 else -math.log1p(-self.termination)
+        skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
         return RenderContext(
-            media=media, step=step, dx=dr.opaque(mi.Float, step),
+            media=media, step=step, dx=dr.opaque(mi.Float, step), skipping=skipping,
             tau_stop=dr.opaque(mi.Float, tau_stop), scene_bbox=bbox, diagonal=diag,
             background=self.background and len(scene.emitters()) > 0)
 
@@ -295,14 +307,26 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
-            sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
-            Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
-            L, tau, T = over(L, T, tau, sigma * h, Le)
-            k += 1
+            sample, k_next = self.skip(ctx, ray, idx, p, a, k, u, active)
+            sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
+            Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
+            L, tau, T = over(L, T, tau, dr.select(sample, sigma, 0.0) * h, Le)
+            k = k_next
+            if dr.hint(self.steps_aov, mode="scalar"):
+                steps += mi.UInt32(sample)
             active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
-        if dr.hint(self.steps_aov, mode="scalar"):
-            steps += k
         return L, tau, steps
+
+    def skip(self, ctx, ray, idx, p, a, k, u, active):
+        """(lanes that evaluate this sample, next step index): with empty-space skipping, a
+        sample in an empty macrocell is not evaluated and the march jumps to the first sample
+        past the cell (a little before its exit, so no sample of a non-empty cell is lost)."""
+        if not ctx.skipping:
+            return active, k + 1
+        empty, t_exit = ctx.media.empty_exit(idx, ray, p, active)
+        jump = dr.ceil((t_exit - 1e-3 * ctx.dx - a) / ctx.dx - u)
+        k_jump = mi.UInt32(dr.clip(jump, 0.0, 4294967040.0))
+        return active & ~empty, dr.select(empty, dr.maximum(k + 1, k_jump), k + 1)
 
     @dr.syntax
     def transmittance(self, scene, ctx, o, d, dist, idx, active):
@@ -339,9 +363,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         active = active & (k < n)
         while dr.hint(active, label="dvr: shadow march"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, ctx.u)
-            sigma, _ = ctx.media.eval(idx, ray(t_k), ray.wavelengths, active)
-            tau += sigma * h
-            k += 1
+            p = ray(t_k)
+            sample, k_next = self.skip(ctx, ray, idx, p, a, k, ctx.u, active)
+            sigma, _ = ctx.media.eval(idx, p, ray.wavelengths, sample)
+            tau += dr.select(sample, sigma, 0.0) * h
+            k = k_next
             active &= (k < n) & (dr.min(tau) < SHADOW_DEPTH)
         return tau
 

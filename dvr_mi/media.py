@@ -22,6 +22,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .gradients import GradientTexture, on_the_fly
+from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -101,6 +102,17 @@ class _TFAdapter:
                                          lambda p, active: m.eval_data(p, active))
         return self._grads
 
+    def macrocells(self, block):
+        m = self.medium
+        tensor = m.data_tensor()
+        key = (id(m), tensor.array.index, id(m.tf), m.scale_value, m.lut_size, block)
+
+        def build():
+            lo, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
+            return MacrocellGrid(max_sigma_over_ranges(m.tf, lo, hi, m.tf.table_size(m.lut_size), m.scale_value),
+                                 m.world_to_unit(), tensor.shape[2::-1], block)
+        return _cached_macrocells(key, (m, tensor), build)
+
 
 class _MitsubaAdapter:
     def __init__(self, medium, shape):
@@ -131,6 +143,20 @@ class _MitsubaAdapter:
             return diag
         return 0.5 * min((hi - lo) / n for lo, hi, n in zip(box[0], box[1], res))
 
+    def macrocells(self, block):
+        tensor = _grid_tensor(self.medium)
+        box = _volume_box(self.medium, self.bbox())
+        if tensor is None or box is None:
+            return None                          # homogeneous: nothing to skip
+        params = mi.traverse(self.medium)
+        scale = float(params["scale"]) if "scale" in params.keys() else 1.0
+        key = (id(self.medium), tensor.array.index, scale, block, tuple(box[0]), tuple(box[1]))
+
+        def build():
+            _, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
+            return MacrocellGrid(np.maximum(hi, 0.0) * scale, box_transform(*box), tensor.shape[2::-1], block)
+        return _cached_macrocells(key, (self.medium, tensor), build)
+
     def gradients(self):
         if self._grads is None:
             tensor = _grid_tensor(self.medium)
@@ -144,6 +170,21 @@ class _MitsubaAdapter:
                 return self.optics(p, dr.zeros(mi.Spectrum, dr.width(p)), active)[0][0]
             self._grads = _GridGradients(self.medium, tensor, box_transform(*box), voxel, field)
         return self._grads
+
+
+_MACROCELLS: dict = {}
+
+
+def _cached_macrocells(key, keep_alive, build):
+    """Macrocell grids by (owner, data variable, ...), holding the owner and a reference to the
+    data so that the variable index cannot be recycled while cached (latest four kept)."""
+    entry = _MACROCELLS.get(key)
+    if entry is None:
+        if len(_MACROCELLS) >= 4:
+            _MACROCELLS.pop(next(iter(_MACROCELLS)))
+        owner, tensor = keep_alive
+        entry = _MACROCELLS[key] = (owner, type(tensor)(tensor), build())
+    return entry[2]
 
 
 def _grid_tensor(medium):
@@ -237,6 +278,21 @@ class SceneMedia:
         """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
         return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def prepare_skipping(self, block):
+        """Build the macrocell grids (before tracing); returns True if any medium has one."""
+        self.macrocells = [a.macrocells(block) if hasattr(a, "macrocells") else None for a in self.adapters]
+        return any(g is not None for g in self.macrocells)
+
+    def empty_exit(self, idx, ray, p, active):
+        """(empty, t_exit) of the macrocell at world point p of each lane's medium (see
+        :mod:`dvr_mi.skipping`); never empty for media without macrocells."""
+        def fn(adapter, m):
+            g = self.macrocells[self.adapters.index(adapter)]
+            if g is None:
+                return mi.Bool(False), mi.Float(dr.inf)
+            return g.empty_exit(ray, p, m)
+        return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
 
     def prepare_gradients(self, mode):
         """Build what gradients need (flat thresholds, precomputed textures) now, before any

@@ -1,0 +1,92 @@
+"""Empty-space skipping: a coarse grid of macrocells over a volume, each holding the largest
+extinction the medium can produce anywhere inside it.
+
+A macrocell covers B x B x B voxels (the last ones per axis may be smaller). Inside it the
+trilinear interpolant depends on the voxel centres of the cell and of its one-voxel border, so
+the cell's data range is the (min, max) of the grid dilated by one voxel; the transfer function's
+largest extinction over that range (widened by one lookup-table entry, since the table
+interpolates between entries) bounds sigma_t in the cell. Where the bound is 0, samples are
+skipped: they would add exactly nothing (alpha = 0), so the image is unchanged.
+
+At a sample in an empty cell the march jumps to the first sample past the cell's exit (the ray's
+exit from the cell box, computed in the grid's unit cube). Each empty cell costs one iteration.
+"""
+from __future__ import annotations
+
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+#: Voxels per macrocell edge (chosen by measurement, see README).
+DEFAULT_BLOCK = 8
+
+
+def _dilate(a, op):
+    """Max (or min) over each voxel and its 26 neighbours (clamped at the border)."""
+    out = a
+    for ax in range(3):
+        n = a.shape[ax]
+        lo = np.take(out, np.maximum(np.arange(n) - 1, 0), axis=ax)
+        hi = np.take(out, np.minimum(np.arange(n) + 1, n - 1), axis=ax)
+        out = op(op(out, lo), hi)
+    return out
+
+
+def _block_reduce(a, block, op):
+    """Reduce (Z, Y, X) over blocks of block^3 voxels (partial blocks at the far ends)."""
+    for ax in range(3):
+        idx = np.arange(0, a.shape[ax], block)
+        a = op.reduceat(a, idx, axis=ax)
+    return a
+
+
+def cell_ranges(array, block):
+    """(min, max) of the data each macrocell's trilinear interpolant can reach, (Mz, My, Mx)."""
+    a = np.asarray(array, np.float32)
+    return (_block_reduce(_dilate(a, np.minimum), block, np.minimum),
+            _block_reduce(_dilate(a, np.maximum), block, np.maximum))
+
+
+def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
+    """Largest extinction of a transfer function over data intervals [lo, hi] (arrays), widened
+    by one lookup-table entry each way (the table interpolates between entries)."""
+    x0, x1 = tf.x_range
+    pad = (x1 - x0) / max(lut_size - 1, 1)
+    lo, hi = lo.astype(np.float64) - pad, hi.astype(np.float64) + pad
+    best = np.maximum(tf.evaluate(lo)[1], tf.evaluate(hi)[1])
+    for x, s in zip(tf.sigma_x, tf.sigma):
+        best = np.where((x >= lo) & (x <= hi), np.maximum(best, s), best)
+    return best * scale
+
+
+class MacrocellGrid:
+    """Per-cell extinction bounds as a nearest-neighbour texture over the grid's unit cube.
+    ``resolution``: the voxel grid's (X, Y, Z); ``block``: voxels per cell edge (the last cell
+    of an axis may be partial)."""
+
+    def __init__(self, bound, world_to_unit, resolution, block):
+        self.cells = np.array(bound.shape[::-1])                    # (Mx, My, Mz)
+        self.per_unit = [r / block for r in resolution]             # cells per unit length
+        self.empty_fraction = float(np.mean(bound <= 0))
+        self.texture = mi.Texture3f(mi.TensorXf(np.asarray(bound, np.float32)[..., None]), use_accel=False,
+                                    filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)
+        self.world_to_unit = world_to_unit
+
+    def empty_exit(self, ray, p, active=True):
+        """(empty, t_exit): whether world point p = ray(t) lies in an empty cell, and the ray
+        parameter where the ray leaves that cell."""
+        W = mi.Transform4f(self.world_to_unit)
+        up = W @ mi.Point3f(p)
+        inside = mi.Bool(active) & dr.all((up >= 0.0) & (up < 1.0))
+        ou, du = W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
+        t_exit = mi.Float(dr.inf)
+        tc = []
+        for i in range(3):
+            s = self.per_unit[i]
+            c = dr.floor(up[i] * s)
+            tc.append((c + 0.5) / float(self.cells[i]))             # the cell's texel centre
+            bound = dr.select(du[i] > 0, dr.minimum((c + 1.0) / s, 1.0), c / s)
+            t_i = dr.select(du[i] != 0, (bound - ou[i]) / du[i], dr.inf)
+            t_exit = dr.minimum(t_exit, t_i)
+        empty = inside & (self.texture.eval(mi.Point3f(tc), inside)[0] <= 0.0)
+        return empty, t_exit
