@@ -19,8 +19,10 @@ test: setup
 validate: setup
 	$(VENV)/bin/dvr-mi validate --quick --out $(OUT)/validation
 
-bench: setup
+bench:
+	@VENV=$(VENV) EXTRAS=test,bench $(SETUP)
 	$(PY) validation/bench_throughput.py --json $(OUT)/bench.json
+	$(PY) validation/compare_vtk.py --out $(OUT)
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -43,6 +43,8 @@ class RenderContext:
     background: bool     # evaluate I0 (an emitter can be seen)
     shade: object = None     # the shading mode, prepared for this scene
     skipping: bool = False   # macrocells exist (empty-space skipping on)
+    environment: object = None   # the scene's environment emitter
+    area_emitters: bool = False  # some shape emits (opaque surfaces can be the background)
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
 
@@ -196,6 +198,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
         return RenderContext(
             media=media, step=step, dx=dr.opaque(mi.Float, step), skipping=skipping,
+            environment=scene.environment(),
+            area_emitters=any(s.emitter() is not None for s in scene.shapes()),
             tau_stop=dr.opaque(mi.Float, tau_stop), scene_bbox=bbox, diagonal=diag,
             background=self.background and len(scene.emitters()) > 0)
 
@@ -255,12 +259,21 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return dr.select(idx == inner, outer, inner)
 
     def emitted_background(self, scene, ctx, pi, query, active):
-        """I0: radiance of what the ray sees where it ends (environment or emitting surface)."""
+        """I0: radiance of what the ray sees where it ends: the environment (called directly,
+        not through an emitter pointer, so a new scene reuses the kernel) or an emitting surface."""
+        I0 = mi.Spectrum(0.0)
         if not ctx.background:
-            return mi.Spectrum(0.0)
-        si = pi.compute_surface_interaction(query, mi.RayFlags.All, active)
-        si.wi = dr.select(si.is_valid(), si.wi, -query.d)
-        return si.emitter(scene).eval(si, active)
+            return I0
+        missed = active & ~pi.is_valid()
+        if ctx.environment is not None:
+            si = dr.zeros(mi.SurfaceInteraction3f)
+            si.wi, si.wavelengths = -query.d, query.wavelengths
+            I0 = dr.select(missed, mi.Spectrum(ctx.environment.eval(si, missed)), I0)
+        if ctx.area_emitters:
+            hit = active & pi.is_valid()
+            si = pi.compute_surface_interaction(query, mi.RayFlags.All, hit)
+            I0 = dr.select(hit, mi.Spectrum(si.emitter(scene).eval(si, hit)), I0)
+        return I0
 
     @dr.syntax
     def front_to_back(self, scene, ctx, ray, u, active, march):

@@ -236,7 +236,9 @@ class SceneMedia:
             shapes.append(None)
         self.adapters = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
                          for m, s in zip(self.media, shapes)]
-        self.ptrs = [mi.MediumPtr(m) for m in self.media]
+        # opaque pointers: a new scene of the same structure reuses the compiled kernel
+        self.ptrs = [dr.reinterpret_array(mi.MediumPtr, dr.opaque(
+            mi.UInt32, dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0])) for m in self.media]
 
     def __len__(self):
         return len(self.media)

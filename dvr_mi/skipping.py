@@ -59,23 +59,30 @@ def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
     return best * scale
 
 
+def opaque_transform(transform):
+    """A ScalarTransform4f as an ``mi.Transform4f`` of opaque entries (not baked into kernels)."""
+    a = np.array(transform.matrix, np.float64)
+    return mi.Transform4f(mi.Matrix4f(*[dr.opaque(mi.Float, float(a[i, j])) for i in range(4) for j in range(4)]))
+
+
 class MacrocellGrid:
     """Per-cell extinction bounds as a nearest-neighbour texture over the grid's unit cube.
     ``resolution``: the voxel grid's (X, Y, Z); ``block``: voxels per cell edge (the last cell
     of an axis may be partial)."""
 
     def __init__(self, bound, world_to_unit, resolution, block):
-        self.cells = np.array(bound.shape[::-1])                    # (Mx, My, Mz)
-        self.per_unit = [r / block for r in resolution]             # cells per unit length
+        # opaque: another volume or transfer function must not recompile the kernel
+        self.cells = [dr.opaque(mi.Float, float(c)) for c in bound.shape[::-1]]          # (Mx, My, Mz)
+        self.per_unit = [dr.opaque(mi.Float, r / block) for r in resolution]          # cells per unit
         self.empty_fraction = float(np.mean(bound <= 0))
         self.texture = mi.Texture3f(mi.TensorXf(np.asarray(bound, np.float32)[..., None]), use_accel=False,
                                     filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)
-        self.world_to_unit = world_to_unit
+        self.world_to_unit = opaque_transform(world_to_unit)
 
     def empty_exit(self, ray, p, active=True):
         """(empty, t_exit): whether world point p = ray(t) lies in an empty cell, and the ray
         parameter where the ray leaves that cell."""
-        W = mi.Transform4f(self.world_to_unit)
+        W = self.world_to_unit
         up = W @ mi.Point3f(p)
         inside = mi.Bool(active) & dr.all((up >= 0.0) & (up < 1.0))
         ou, du = W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
@@ -84,7 +91,7 @@ class MacrocellGrid:
         for i in range(3):
             s = self.per_unit[i]
             c = dr.floor(up[i] * s)
-            tc.append((c + 0.5) / float(self.cells[i]))             # the cell's texel centre
+            tc.append((c + 0.5) / self.cells[i])                    # the cell's texel centre
             bound = dr.select(du[i] > 0, dr.minimum((c + 1.0) / s, 1.0), c / s)
             t_i = dr.select(du[i] != 0, (bound - ou[i]) / du[i], dr.inf)
             t_exit = dr.minimum(t_exit, t_i)

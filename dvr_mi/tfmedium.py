@@ -139,13 +139,17 @@ class TFMedium(mi.Medium):
         elif mi.is_monochromatic:
             rgba[:, 0] = rgba[:, :3] @ _LUMINANCE
             rgba[:, 1:3] = 0.0
-        self.lut = mi.Texture1f(mi.TensorXf(rgba.astype(np.float32)), use_accel=False,
+        # The texture has N = 2^k >= n texels (the tail repeats the last entry), so that
+        # transfer functions of different table sizes share one kernel.
+        N = 1 << max(int(n - 1).bit_length(), 1)
+        table = np.concatenate([rgba, np.repeat(rgba[-1:], N - n, axis=0)]).astype(np.float32)
+        self.lut = mi.Texture1f(mi.TensorXf(table), use_accel=False,
                                 filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
-        # centres at (i + 0.5) / n. Opaque, so a new transfer function does not recompile.
-        k = (n - 1) / (n * (x1 - x0))
+        # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
+        k = (n - 1) / (N * (x1 - x0))
         self._lut_a = dr.opaque(mi.Float, k)
-        self._lut_b = dr.opaque(mi.Float, 0.5 / n - x0 * k)
+        self._lut_b = dr.opaque(mi.Float, 0.5 / N - x0 * k)
         self._scale = dr.opaque(mi.Float, self.scale_value)
         self._majorant = dr.opaque(mi.Float, self.tf.max_sigma * self.scale_value)
 

@@ -303,3 +303,20 @@ def test_camera_inside_a_medium(compositing):
     L = np.array(mi.render(scene))[0, 0, 0]
     D = np.linalg.norm([1, 0.2, 0.1])          # to the face x = 1
     assert L == pytest.approx(emission_absorption(0.6, 1.3, D, 0.5), rel=TOL)
+
+
+def test_step_size_sweep_does_not_recompile():
+    """The step is an opaque value: a sweep of step sizes reuses the compiled render kernel."""
+    scene = mi.load_file(scene_path("marschner_lobb.xml"), res="16", spp="1", n="16")
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        hits = []
+        for step in (0.05, 0.02, 0.011, 0.007):
+            dr.kernel_history_clear()
+            img = mi.render(scene, integrator=mi.load_dict({"type": "dvr", "step_size": step}))
+            dr.eval(img)
+            hist = [k for k in dr.kernel_history([dr.KernelType.JIT]) if k["size"] == 16 * 16]
+            hits.append(all(k["cache_hit"] for k in hist))
+        assert hits[1:] == [True, True, True]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
