@@ -17,7 +17,7 @@ import mitsuba as mi
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 
 from .common import FULL, StudyResult, grid_volume, sensor
-from .study_volpath import TABLE_HEADER, compare, record, renders
+from .study_volpath import run_comparisons
 
 COLOURED_TF = "0 0 0 0 0; 0.35 0.9 0.5 0.2 0.5; 0.5 0.3 0.7 0.9 4; 0.65 0.9 0.9 0.9 0.5; 1 0 0 0 0"
 LIGHTS = {
@@ -62,18 +62,9 @@ def run(mode, progress=None, out_dir=None):
     res = StudyResult("single_scatter", "Single scattering against volpath (max_depth = 2, z/t-test)")
     img_res = 32 if mode == FULL else 16
     K, spp = (64, 32) if mode == FULL else (32, 16)
-    rows = []
-    for sc in scenes(mode):
-        vp = renders(sc.scene({"type": "volpath", "max_depth": 2}, img_res, spp), K, 0)
-        dv = renders(sc.scene(sc.dvr(), img_res, spp), K // 4, 10_000)
-        s = compare(vp, dv)
-        record(res, sc.name, s, img_res, rows)
-        res.data[sc.name] = s
-        if progress:
-            progress(sc.name)
-    res.tables["single_scatter"] = (TABLE_HEADER, rows)
-    res.data.update({"K": K, "spp": spp, "image": img_res})
-    return res
+    cases = ((sc.name, sc.scene({"type": "volpath", "max_depth": 2}, img_res, spp),
+              sc.scene(sc.dvr(), img_res, spp), None) for sc in scenes(mode))
+    return run_comparisons(res, "single_scatter", cases, img_res, K, spp, progress)
 
 
 def count(mode):

@@ -115,22 +115,33 @@ def scenes(mode):
     return [AbsorptionScene(kind, s, 32) for kind in ("heterogeneous", "tfmedium") for s in scales]
 
 
+def run_comparisons(res, table, cases, img_res, K, spp, progress=None):
+    """For each case (name, volpath scene, dvr scene, validity or None): K volpath renders and
+    K/4 dvr renders, the per-pixel t-test on the pixels validity(dvr renders) allows, the
+    verdicts into ``res`` and a row of ``res.tables[table]``."""
+    rows = []
+    for name, vp_scene, dv_scene, validity in cases:
+        vp = renders(vp_scene, K, 0)
+        dv = renders(dv_scene, K // 4, 10_000)
+        s = compare(vp, dv, None if validity is None else validity(dv))
+        record(res, name, s, img_res, rows)
+        res.data[name] = s
+        if progress:
+            progress(name)
+    res.tables[table] = (TABLE_HEADER, rows)
+    res.data.update({"K": K, "spp": spp, "image": img_res})
+    return res
+
+
 def run(mode, progress=None, out_dir=None):
     res = StudyResult("volpath", "Agreement with Mitsuba's volpath (absorption only, z/t-test)")
     img_res = 48 if mode == FULL else 24
     K, spp = (64, 32) if mode == FULL else (32, 32)
-    rows = []
-    for sc in scenes(mode):
-        vp = renders(sc.scene({"type": "volpath", "max_depth": 64}, img_res, spp), K, 0)
-        dv = renders(sc.scene(converged_dvr(sc), img_res, spp), K // 4, 10_000)
-        s = compare(vp, dv, binomial_ok(dv.mean(0), float(luminance(np.array(BACKGROUND))), K * spp))
-        record(res, sc.name, s, img_res, rows)
-        res.data[sc.name] = s
-        if progress:
-            progress(sc.name)
-    res.tables["volpath"] = (TABLE_HEADER, rows)
-    res.data.update({"K": K, "spp": spp, "image": img_res})
-    return res
+    bg = float(luminance(np.array(BACKGROUND)))
+    cases = ((sc.name, sc.scene({"type": "volpath", "max_depth": 64}, img_res, spp),
+              sc.scene(converged_dvr(sc), img_res, spp),
+              lambda dv: binomial_ok(dv.mean(0), bg, K * spp)) for sc in scenes(mode))
+    return run_comparisons(res, "volpath", cases, img_res, K, spp, progress)
 
 
 def count(mode):
