@@ -5,6 +5,8 @@ for each variant.
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import drjit as dr
 import mitsuba as mi
@@ -37,6 +39,31 @@ def gridvolume_from(data: VolumeData, to_world=None):
         "wrap_mode": "clamp",
         "to_world": unit_to_world,
     }), unit_to_world
+
+
+def sanitize_volume(volume):
+    """Policy for non-finite data: NaN and -inf voxels become the smallest finite value, +inf the
+    largest (so a NaN can never reach an image), with a warning naming how many voxels. Returns
+    that number. A volume without any finite value is refused."""
+    params = mi.traverse(volume)
+    tensor = params["data"]
+    a = np.array(tensor.array, np.float32)
+    bad = ~np.isfinite(a)
+    count = int(bad.sum())
+    if count == 0:
+        return 0
+    finite = a[~bad]
+    if finite.size == 0:
+        raise ValueError(f"tfmedium: parameter 'data': all {a.size} voxels are NaN or infinite")
+    lo, hi = float(finite.min()), float(finite.max())
+    a = np.where(np.isnan(a) | (a == -np.inf), lo, np.where(a == np.inf, hi, a))
+    params["data"] = mi.TensorXf(a.reshape(tensor.shape))
+    params.update()
+    message = (f"tfmedium: {count} of {a.size} voxels are NaN or infinite; replaced NaN and -inf by "
+               f"the smallest finite value ({lo:g}) and +inf by the largest ({hi:g})")
+    warnings.warn(message, RuntimeWarning, stacklevel=3)
+    mi.Log(mi.LogLevel.Warn, message)
+    return count
 
 
 class TFMedium(mi.Medium):
@@ -81,7 +108,8 @@ class TFMedium(mi.Medium):
 
     Post-classification: the field is interpolated trilinearly, then looked up in the transfer
     function (piecewise linear, through a lookup table). Outside the volume's bounding box the
-    medium is empty. Under ``volpath``/``prbvolpath`` the albedo is the transfer-function colour and
+    medium is empty. NaN and -inf voxels are replaced by the smallest finite value, +inf by the
+    largest, with a warning that names how many. Under ``volpath``/``prbvolpath`` the albedo is the transfer-function colour and
     the majorant the transfer function's largest extinction times ``scale``.
     """
 
@@ -120,6 +148,7 @@ class TFMedium(mi.Medium):
             raise TransferFunctionError(f"tfmedium: parameter 'transfer_function': {e}") from None
 
         self.volume = data
+        self.sanitized_voxels = sanitize_volume(data)
         bb = data.bbox()
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: assumed axis-aligned (Mitsuba does not expose their to_world)
