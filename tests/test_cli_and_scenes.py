@@ -73,3 +73,14 @@ def test_ct_head_scene():
     assert np.all(np.isfinite(img))
     centre, corner = img[12:20, 12:20].mean(), img[:3, :3].mean()
     assert centre > 0.3 and corner == pytest.approx(0.02, abs=1e-4)   # bone in the middle, background
+
+
+def test_prbvolpath_renders_a_tfmedium_scene_too():
+    """Mitsuba's Python prbvolpath integrator on the same absorption-only tfmedium scene agrees
+    with dvr on the image mean (within 5 standard errors of its noise)."""
+    defines = {"res": "16", "n": "16", "spp": "64"}
+    pv = np.array(mi.render(mi.load_file(scene_path("marschner_lobb.xml"), integrator="prbvolpath", **defines)),
+                  dtype=np.float64)
+    dv = np.array(mi.render(mi.load_file(scene_path("marschner_lobb.xml"), **defines)), dtype=np.float64)
+    se = np.sqrt(np.mean(pv * (1.0 - pv).clip(0)) / (64 * pv[..., 0].size))
+    assert np.all(np.isfinite(pv)) and abs(pv.mean() - dv.mean()) < 5 * se + 1e-3

@@ -1,5 +1,8 @@
 """The float64 reference integrator: closed forms, its own trilinear interpolation, convergence."""
+import os
+
 import numpy as np
+import pytest
 import mitsuba as mi
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
@@ -7,6 +10,7 @@ from dvr_mi.rays import render_rays
 from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, TFOptics, reference_radiance
 from dvr_mi.references import slabs_radiance
 from dvr_mi.transfer_function import parse_inline
+from conftest import CT_HEAD
 from validation.common import grid_volume
 from validation.study_convergence import reference_self_check
 
@@ -71,3 +75,39 @@ def test_dvr_with_fine_steps_approaches_the_reference():
     L = render_rays(scene, o, d, spp=64, integrator=integ, sampler="stratified")
     rmse = np.sqrt(np.mean((L - ref) ** 2)) / np.mean(ref)
     assert rmse < 1e-4
+
+
+def _dvr_vs_reference(grid, lo, hi, tf_text, o, d, step, spp=64):
+    tf = parse_inline(tf_text)
+    vol = {"type": "gridvolume", "data": mi.TensorXf(np.asarray(grid, np.float32)[..., None]),
+           "to_world": mi.ScalarTransform4f().translate(list(lo)).scale([h - l for l, h in zip(lo, hi)])}
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": 0.3},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "to_world": mi.ScalarTransform4f().scale(float(max(np.abs(lo).max(), np.abs(hi).max()))),
+                                   "interior": {"type": "tfmedium", "data": vol, "transfer_function": tf_text}}})
+    ref, _, err = reference_radiance(GridField(grid, lo, hi), TFOptics(tf), o, d, 0.3)
+    L = render_rays(scene, o, d, spp=spp, integrator=mi.load_dict({"type": "dvr", "step_size": step, "termination": 1.0}),
+                    sampler="stratified")
+    return np.sqrt(np.mean((L - ref) ** 2)) / np.mean(ref), err
+
+
+def test_dvr_approaches_the_reference_on_a_random_field():
+    grid = np.random.default_rng(5).random((12, 12, 12))
+    o, d = rays(128, seed=6)
+    rmse, err = _dvr_vs_reference(grid, (-1,) * 3, (1,) * 3, "0 0 0 0 0; 0.5 0.9 0.4 0.2 3; 1 0.2 0.3 0.9 6", o, d,
+                                  2 / 12 / 16)
+    assert err < 1e-7 and rmse < 2e-4
+
+
+@pytest.mark.skipif(not os.path.exists(CT_HEAD), reason="CT head absent: apt-get install invesalius-examples")
+def test_dvr_approaches_the_reference_on_the_ct_head():
+    from dvr_mi.volume_io import load_volume
+    v = load_volume(CT_HEAD)
+    sub = v.array[::4, ::4, ::4]                       # a quarter-resolution CT keeps the test fast
+    lo, hi = v.bbox_min, v.bbox_max
+    rng = np.random.default_rng(7)
+    o = np.stack([rng.uniform(-80, 80, 64), np.full(64, -400.0), rng.uniform(-50, 50, 64)], 1)
+    d = np.tile([0, 1.0, 0], (64, 1))
+    tf = "-1024 0 0 0 0; -400 0 0 0 0; -100 0.8 0.5 0.4 0.02; 200 0.8 0.6 0.5 0.0; 600 0.9 0.9 0.8 0.3; 3000 1 1 1 0.5"
+    rmse, err = _dvr_vs_reference(sub, lo, hi, tf, o, d, min(v.voxel_size) * 4 / 16)
+    assert err < 1e-7 and rmse < 1e-3

@@ -6,35 +6,45 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import constant_grid, emission_absorption, inside_mask, ortho_cube_scene
-from dvr_mi.marschner_lobb import marschner_lobb_gradient
 from dvr_mi.media import SceneMedia
 from dvr_mi.rays import render_rays
 from dvr_mi.reference_integrator import GridField
 from dvr_mi.transfer_function import parse_inline
 from validation.common import grid_volume
-
-
-def angular_error_deg(mode, n, p):
-    scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {
-        "type": "tfmedium", "filename": f"marschner-lobb:{n}", "transfer_function": "0 1 1 1 1"}}})
-    media = SceneMedia(scene)
-    media.prepare_gradients(mode)
-    g, _ = media.gradient(mi.UInt32(0), mi.Point3f(*[mi.Float(p[:, i]) for i in range(3)]), mode, mi.Bool(True))
-    g = np.stack([np.array(g[i], np.float64) for i in range(3)], 1)
-    ga = marschner_lobb_gradient(p[:, 0], p[:, 1], p[:, 2])
-    cos = np.sum(g * ga, 1) / (np.linalg.norm(g, axis=1) * np.linalg.norm(ga, axis=1))
-    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
+from validation.study_normals import angular_errors
 
 
 @pytest.mark.parametrize("mode", ["precomputed", "on_the_fly"])
 def test_normals_converge_to_the_analytic_gradient(mode):
     """Mean angle between the estimated and the exact gradient falls at second order once the
-    signal is resolved (central differences of a trilinear field, both modes)."""
+    signal is resolved (central differences of a trilinear field, both modes); the validator's
+    normals study plots the same."""
     p = np.random.default_rng(0).uniform(-0.7, 0.7, (20000, 3))
     ns = [64, 96, 128]
-    errs = [angular_error_deg(mode, n, p) for n in ns]
+    errs = [angular_errors(mode, n, p).mean() for n in ns]
     order = np.polyfit(np.log(2.0 / np.array(ns)), np.log(errs), 1)[0]
     assert errs[-1] < 2.0 and 1.8 <= order <= 2.6, (errs, order)
+
+
+def test_gradients_in_world_space_on_non_cubic_voxels():
+    """A linear field f = 0.3 x - 0.2 y + 0.5 z on a grid stretched to 2 x 4 x 8 world units:
+    both modes give the world gradient (0.3, -0.2, 0.5) away from the clamped rim."""
+    n = (8, 12, 16)                                    # X, Y, Z voxels
+    lo, hi = np.array([-1.0, -2.0, -4.0]), np.array([1.0, 2.0, 4.0])
+    cx, cy, cz = [lo[i] + (np.arange(n[i]) + 0.5) * (hi[i] - lo[i]) / n[i] for i in range(3)]
+    z, y, x = np.meshgrid(cz, cy, cx, indexing="ij")
+    f = 0.3 * x - 0.2 * y + 0.5 * z
+    vol = {"type": "gridvolume", "data": mi.TensorXf(f.astype(np.float32)[..., None]),
+           "to_world": mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())}
+    scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"},
+                          "interior": {"type": "tfmedium", "data": vol, "transfer_function": "-9 1 1 1 1; 9 1 1 1 1"}}})
+    media = SceneMedia(scene)
+    p = np.random.default_rng(1).uniform(0.5, 1.0, (200, 3)) * (lo * 0.6) * np.sign(np.random.default_rng(2).uniform(-1, 1, (200, 3)))
+    for mode in ("precomputed", "on_the_fly"):
+        media.prepare_gradients(mode)
+        g, _ = media.gradient(mi.UInt32(0), mi.Point3f(*[mi.Float(p[:, i]) for i in range(3)]), mode, mi.Bool(True))
+        g = np.stack([np.array(g[i]) for i in range(3)], 1)
+        np.testing.assert_allclose(g, np.tile([0.3, -0.2, 0.5], (200, 1)), atol=1e-4)
 
 
 # -- the seed's formula in float64 ------------------------------------------------------------
