@@ -28,22 +28,27 @@ def alpha_from_optical_depth(tau):
     return dr.select(tau < SERIES_LIMIT, _one_minus_exp_series(tau), 1.0 - dr.exp(-tau))
 
 
-def over(C, T, tau, tau_k, c):
+def over(C, T, tau, comp, tau_k, c):
     """One front-to-back step: C += T alpha_k c with T = exp(-tau) the transmittance in front of
-    the step; returns (C', tau + tau_k, exp(-(tau + tau_k))).
+    the step; returns (C', tau', comp', T') with tau' = tau + tau_k summed with Kahan
+    compensation (``comp`` carries the rounding error), and T' = exp(-tau').
 
     The transmittance is exp(-sum of tau), not a running product of (1 - alpha_i): in float32,
-    1 - alpha rounds to 1 for tau_k < 3e-8, so a product never decreases over a million such steps
-    while the sum stays exact. One exp per step: T alpha_k = T - T' when tau_k >= SERIES_LIMIT
-    (relative error <= 6e-8 / alpha_k < 1e-6), T times the series below it.
+    1 - alpha rounds to 1 for tau_k < 3e-8, so a product never decreases over a million such steps.
+    The plain float32 sum drifts too when tiny terms meet a larger total (1e6 steps of 1e-9: tau
+    0.67 % low); the compensated sum is exact to round-off (measured in tests/test_stability.py).
+    One exp per step: T alpha_k = T - T' when tau_k >= SERIES_LIMIT (relative error
+    <= 6e-8 / alpha_k < 1e-6), T times the series below it.
 
     Worked numbers: C = 0, T = 1, tau = 0, two steps with tau_k = ln 2 (alpha = 0.5) and c = 1
     give C = 0.5 (T' = 0.5), then C = 0.75 (T' = 0.25); a background I0 behind adds T' I0.
     """
-    tau_next = tau + tau_k
+    y = tau_k - comp
+    tau_next = tau + y
+    comp_next = (tau_next - tau) - y
     T_next = dr.exp(-tau_next)
     weight = dr.select(tau_k < SERIES_LIMIT, T * _one_minus_exp_series(tau_k), T - T_next)
-    return type(C)(dr.fma(weight, c, C)), tau_next, T_next
+    return type(C)(dr.fma(weight, c, C)), tau_next, comp_next, T_next
 
 
 def under(C, alpha, c):

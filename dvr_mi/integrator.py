@@ -228,9 +228,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         (preliminary intersection, t_hit along ``ray`` (inf where nothing is hit), query ray).
 
         Only a preliminary intersection: the full surface interaction (a Dr.Jit callable) is
-        computed where a ray ends (:meth:`emitted_background`). With that callable at two call
-        sites of one kernel (camera and shadow walks), Dr.Jit 1.5.0 can emit it twice and LLVM
-        aborts the process ("invalid redefinition of function")."""
+        computed at one call site, in the camera walk. With that callable at two call sites of
+        one kernel (camera and shadow or backward walks), Dr.Jit 1.5.0 can emit it twice and LLVM
+        aborts the process ("invalid redefinition of function"); the other walks start in a
+        known medium and follow boundaries with :meth:`medium_after`."""
         eps = BOUNDARY_OFFSET * (t + dr.max(dr.abs(ray.o)))
         start = dr.select(offset, t + eps, t)
         query = mi.Ray3f(ray)
@@ -258,20 +259,19 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         outer = media.index_of(pi.shape.exterior_medium())
         return dr.select(idx == inner, outer, inner)
 
-    def emitted_background(self, scene, ctx, pi, query, active):
+    def emitted_background(self, scene, ctx, si, query, active):
         """I0: radiance of what the ray sees where it ends: the environment (called directly,
         not through an emitter pointer, so a new scene reuses the kernel) or an emitting surface."""
         I0 = mi.Spectrum(0.0)
         if not ctx.background:
             return I0
-        missed = active & ~pi.is_valid()
+        missed = active & ~si.is_valid()
         if ctx.environment is not None:
-            si = dr.zeros(mi.SurfaceInteraction3f)
-            si.wi, si.wavelengths = -query.d, query.wavelengths
-            I0 = dr.select(missed, mi.Spectrum(ctx.environment.eval(si, missed)), I0)
+            env_si = dr.zeros(mi.SurfaceInteraction3f)
+            env_si.wi, env_si.wavelengths = -query.d, query.wavelengths
+            I0 = dr.select(missed, mi.Spectrum(ctx.environment.eval(env_si, missed)), I0)
         if ctx.area_emitters:
-            hit = active & pi.is_valid()
-            si = pi.compute_surface_interaction(query, mi.RayFlags.All, hit)
+            hit = active & si.is_valid()
             I0 = dr.select(hit, mi.Spectrum(si.emitter(scene).eval(si, hit)), I0)
         return I0
 
@@ -296,15 +296,21 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         alive = mi.Bool(active)
         while dr.hint(alive, label="dvr: media along the ray (front to back)"):
             pi, t_hit, query = self.next_boundary(scene, ray, t, segments > 0, alive)
+            si = pi.compute_surface_interaction(query, mi.RayFlags.All, alive)   # the one call site
+            crossing = self.crosses(pi, alive)
+            # The segment just walked lies in the medium on the incoming side of the boundary
+            # at its end (as that boundary's normal says), so a camera inside a volume, or on
+            # its face, needs no sensor medium; past other surfaces the medium carries on.
+            boundary = crossing & ((si.shape.interior_medium() != None) | (si.shape.exterior_medium() != None))  # noqa: E711
+            idx = dr.select(boundary, media.index_of(si.target_medium(-query.d)), idx)
             if dr.hint(march, mode="scalar"):
                 inside = alive & (idx != NO_MEDIUM)
                 a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
                 L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
-            crossing = self.crosses(pi, alive)
             ends = alive & ~crossing
-            I0[ends] = self.emitted_background(scene, ctx, pi, query, ends)
+            I0[ends] = self.emitted_background(scene, ctx, si, query, ends)
             t_end[ends] = dr.select(pi.is_valid(), dr.minimum(t_hit, t_far), t_out)
-            idx[crossing] = self.medium_after(media, idx, pi)
+            idx[boundary] = media.index_of(si.target_medium(query.d))
             t[crossing] = t_hit
             segments += 1
             alive = crossing & (segments < self.max_segments) & (dr.min(tau) < ctx.tau_stop)
@@ -317,13 +323,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         k = mi.UInt32(0)
         active = active & (k < n) & (dr.min(tau) < ctx.tau_stop)
         T = dr.exp(-tau)
+        comp = mi.Spectrum(0.0)        # Kahan compensation of the optical depth sum
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
             sample, k_next = self.skip(ctx, ray, idx, p, a, k, u, active)
             sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
             Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
-            L, tau, T = over(L, T, tau, dr.select(sample, sigma, 0.0) * h, Le)
+            L, tau, comp, T = over(L, T, tau, comp, dr.select(sample, sigma, 0.0) * h, Le)
             k = k_next
             if dr.hint(self.steps_aov, mode="scalar"):
                 steps += mi.UInt32(sample)

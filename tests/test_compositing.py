@@ -20,9 +20,9 @@ def test_alpha_is_accurate_for_all_optical_depths():
 
 def test_over_and_under_worked_numbers():
     ln2 = mi.Float(np.log(2.0))
-    C, tau, T = over(mi.Float(0.0), mi.Float(1.0), mi.Float(0.0), ln2, mi.Float(1.0))
+    C, tau, comp, T = over(mi.Float(0.0), mi.Float(1.0), mi.Float(0.0), mi.Float(0.0), ln2, mi.Float(1.0))
     assert C[0] == pytest.approx(0.5) and T[0] == pytest.approx(0.5)
-    C, tau, T = over(C, T, tau, ln2, mi.Float(1.0))
+    C, tau, comp, T = over(C, T, tau, comp, ln2, mi.Float(1.0))
     assert C[0] == pytest.approx(0.75) and T[0] == pytest.approx(0.25) and tau[0] == pytest.approx(2 * np.log(2))
     U = under(mi.Float(1.0), mi.Float(0.5), mi.Float(0.0))     # background 1, then black
     U = under(U, mi.Float(0.5), mi.Float(1.0))
@@ -35,8 +35,8 @@ def test_over_weight_is_accurate_for_all_step_depths():
     to T' x 6e-8 x (tau + tau_k): allowed (it is the same for any summed-depth form)."""
     tau_k = np.logspace(-9, 2, 500)
     for tau0 in (0.0, 0.7, 20.0):
-        C, _, _ = over(mi.Float(np.zeros_like(tau_k)), mi.Float(np.full_like(tau_k, np.exp(-tau0))),
-                       mi.Float(np.full_like(tau_k, tau0)), mi.Float(tau_k), mi.Float(1.0))
+        C, _, _, _ = over(mi.Float(np.zeros_like(tau_k)), mi.Float(np.full_like(tau_k, np.exp(-tau0))),
+                          mi.Float(np.full_like(tau_k, tau0)), mi.Float(0.0), mi.Float(tau_k), mi.Float(1.0))
         tk = tau_k.astype(np.float32).astype(np.float64)
         exact = np.exp(-np.float64(np.float32(tau0))) * -np.expm1(-tk)
         T = np.exp(-np.float64(np.float32(tau0)))

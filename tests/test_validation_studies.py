@@ -5,7 +5,8 @@ import drjit as dr
 import mitsuba as mi
 
 import dvr_mi.integrator
-from validation import study_analytic, study_convergence, study_single_scatter, study_time_error, study_volpath
+from validation import (study_analytic, study_convergence, study_normals, study_single_scatter, study_time_error,
+                        study_volpath)
 from validation.common import fit_order, mean_ciede2000, relative_rmse
 from validation.runner import run
 from validation.study_time_error import time_at
@@ -28,6 +29,11 @@ def test_convergence_study_orders():
     assert 1.7 <= r.data["order_jitter_on"] <= 2.5           # stratified jitter: second order
 
 
+def test_normals_study_orders():
+    r = study_normals.run("quick")
+    assert r.passed, failed(r)
+
+
 def test_volpath_agreement_study_passes():
     r = study_volpath.run("quick")
     assert r.passed, failed(r)
@@ -45,10 +51,10 @@ def test_time_error_study_runs_and_dvr_wins():
         assert r.data[name]["speedup_at_target"] > 10
 
 
-def broken_over(C, T, tau, tau_k, c):
+def broken_over(C, T, tau, comp, tau_k, c):
     """alpha = sigma dx, unclamped: the textbook first-order mistake."""
     tau_next = tau + tau_k
-    return type(C)(dr.fma(T * tau_k, c, C)), tau_next, dr.exp(-tau_next)
+    return type(C)(dr.fma(T * tau_k, c, C)), tau_next, comp, dr.exp(-tau_next)
 
 
 def test_unclamped_alpha_is_caught(monkeypatch):
@@ -60,7 +66,7 @@ def test_unclamped_alpha_is_caught(monkeypatch):
 
 def test_missing_background_is_caught(monkeypatch):
     dvr_class = type(mi.load_dict({"type": "dvr"}))     # this variant's registered class
-    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, scene, ctx, pi, query, active: mi.Spectrum(0.0))
+    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, scene, ctx, si, query, active: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
     v = study_volpath.run("quick")
