@@ -219,6 +219,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             L += dr.exp(-tau) * I0
         else:
             _, _, I0, t_end, medium_end, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
+            # Two kernels, so that each calls Shape::compute_surface_interaction from one place
+            # (two call sites in one kernel can make Dr.Jit 1.5.0 abort, see next_boundary).
+            dr.eval(I0, t_end, medium_end, u)
             L, steps = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
         return L, active, [mi.Float(steps)] if self.steps_aov else [], L
 
@@ -406,15 +409,20 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         segments = mi.UInt32(0)
         alive = mi.Bool(active) & (t_end > 0)
         while dr.hint(alive, label="dvr: media along the ray (back to front)"):
-            pi, s_hit, _ = self.next_boundary(scene, back, s, True, alive)
+            pi, s_hit, query = self.next_boundary(scene, back, s, True, alive)
             s_hit = dr.minimum(s_hit, t_end)
+            crossing = self.crosses(pi, alive) & (s_hit < t_end)
+            # the same rule as the front-to-back walk: the medium on the incoming side of the
+            # boundary at the stretch's end (this walk runs in a kernel of its own, see sample())
+            si = pi.compute_surface_interaction(query, mi.RayFlags.All, crossing)
+            boundary = crossing & ((si.shape.interior_medium() != None) | (si.shape.exterior_medium() != None))  # noqa: E711
+            idx = dr.select(boundary, media.index_of(si.target_medium(-query.d)), idx)
             inside = alive & (idx != NO_MEDIUM)
             a, b = media.clip(idx, ray, t_end - s_hit, t_end - s)
             C = self.march_back_to_front(ctx, ray, idx, a, b, u, C, inside)
             if dr.hint(self.steps_aov, mode="scalar"):
                 steps += dr.select(inside, self.rule.num_steps(a, b, ctx.dx, self.max_steps), 0)
-            crossing = self.crosses(pi, alive) & (s_hit < t_end)
-            idx[crossing] = self.medium_after(media, idx, pi)
+            idx[boundary] = media.index_of(si.target_medium(query.d))
             s[crossing] = s_hit
             segments += 1
             alive = crossing & (segments < self.max_segments)

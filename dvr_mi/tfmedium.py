@@ -184,8 +184,11 @@ class TFMedium(mi.Medium):
 
     # -- what the dvr integrator calls --------------------------------------------------------
     def contains(self, p):
-        """Lanes whose world point p lies in the volume's bounding box."""
-        lo, hi = self._bbox.min, self._bbox.max
+        """Lanes whose world point p lies in the volume's bounding box, widened by 1e-3 voxel:
+        a sample on a face (the entry point of a segment, rounded to float32 just outside)
+        belongs to the volume."""
+        pad = 1e-3 * self.min_voxel_size()
+        lo, hi = self._bbox.min - pad, self._bbox.max + pad
         return dr.all((p >= lo) & (p <= hi))
 
     def voxel_size(self):
