@@ -5,8 +5,8 @@ import drjit as dr
 import mitsuba as mi
 
 import dvr_mi.integrator
-from validation import (study_analytic, study_convergence, study_normals, study_single_scatter, study_time_error,
-                        study_volpath)
+from validation import (study_analytic, study_convergence, study_normals, study_single_scatter, study_stress,
+                        study_time_error, study_volpath)
 from validation.common import fit_order, mean_ciede2000, relative_rmse
 from validation.runner import run
 from validation.study_time_error import time_at
@@ -32,6 +32,12 @@ def test_convergence_study_orders():
 def test_normals_study_orders():
     r = study_normals.run("quick")
     assert r.passed, failed(r)
+
+
+def test_stress_study_passes():
+    r = study_stress.run("quick")
+    assert r.passed, failed(r)
+    assert r.data["cases"] == study_stress.count("quick")
 
 
 def test_volpath_agreement_study_passes():
