@@ -178,6 +178,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     # -- per render ----------------------------------------------------------------------------
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        size = self._sensor.film().crop_size()
+        if size[0] < 1 or size[1] < 1:
+            raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
     def prepare_context(self, scene, sensor=None) -> RenderContext:

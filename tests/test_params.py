@@ -118,3 +118,11 @@ def test_nan_and_inf_voxels_are_sanitised_with_a_warning(tmp_path):
     with pytest.raises(Exception) as e:
         mi.load_dict({"type": "tfmedium", "filename": path, "transfer_function": "0 1 1 1 1"})
     assert "all 8 voxels are NaN or infinite" in error_text(e.value)
+
+
+def test_zero_resolution_film_is_a_clear_error():
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 0, "height": 4}}})
+    with pytest.raises(Exception) as e:
+        mi.render(scene)
+    assert "dvr: the film is 0x4 pixels; width and height must be >= 1" in error_text(e.value)
