@@ -122,7 +122,7 @@ def test_nan_and_inf_voxels_are_sanitised_with_a_warning(tmp_path):
 
 def test_zero_resolution_film_is_a_clear_error():
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
-                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 0, "height": 4}}})
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 0, "height": 0}}})
     with pytest.raises(Exception) as e:
         mi.render(scene)
-    assert "dvr: the film is 0x4 pixels; width and height must be >= 1" in error_text(e.value)
+    assert "dvr: the film is 0x0 pixels; width and height must be >= 1" in error_text(e.value)
