@@ -114,18 +114,40 @@ class _TFAdapter:
         return _cached_macrocells(key, (m, tensor), build)
 
 
+_WARNED: set = set()
+
+
+def _warn_bad_extinction(medium):
+    """Count NaN, infinite and negative voxels of a heterogeneous medium's sigma_t grid and warn
+    once per grid: dvr treats them as 0 (empty)."""
+    tensor = _grid_tensor(medium)
+    if tensor is None or (id(medium), tensor.array.index) in _WARNED:
+        return
+    _WARNED.add((id(medium), tensor.array.index))
+    a = np.array(tensor.array, np.float32)
+    bad = int(np.sum(~np.isfinite(a) | (a < 0)))
+    if bad:
+        import warnings
+        msg = (f"dvr: {bad} of {a.size} voxels of a heterogeneous medium's sigma_t are NaN, "
+               "infinite or negative; dvr treats them as 0 (empty)")
+        warnings.warn(msg, RuntimeWarning, stacklevel=4)
+        mi.Log(mi.LogLevel.Warn, msg)
+
+
 class _MitsubaAdapter:
     def __init__(self, medium, shape):
         self.medium, self.shape = medium, shape
         self._grads = None
+        _warn_bad_extinction(medium)
 
     def optics(self, p, wavelengths, active):
         mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
         mei.p = p
         mei.wavelengths = wavelengths
         sigma_s, _, sigma_t = self.medium.get_scattering_coefficients(mei, active)
-        colour = dr.select(sigma_t > 0, sigma_s / sigma_t, 0.0)
-        return sigma_t, colour
+        ok = dr.isfinite(sigma_t) & (sigma_t > 0)        # NaN, inf or negative: empty
+        colour = dr.select(ok, sigma_s / sigma_t, 0.0)
+        return dr.select(ok, sigma_t, 0.0), colour
 
     def clip(self, ray, a, b):
         return a, b                    # Mitsuba media clamp at their edges: march the whole shape

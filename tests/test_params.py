@@ -126,3 +126,20 @@ def test_zero_resolution_film_is_a_clear_error():
     with pytest.raises(Exception) as e:
         mi.render(scene)
     assert "dvr: the film is 0x0 pixels; width and height must be >= 1" in error_text(e.value)
+
+
+def test_bad_heterogeneous_extinction_is_treated_as_empty_with_a_warning():
+    dens = np.full((4, 4, 4), 1.0, np.float32)
+    dens[0, 0, 0], dens[1, 1, 1], dens[2, 2, 2] = np.nan, -5.0, np.inf
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
+                          "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
+                                     "to_world": mi.ScalarTransform4f().look_at([0, 0, 5], [0, 0, 0], [0, 1, 0])},
+                          "env": {"type": "constant", "radiance": 1.0},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "heterogeneous", "albedo": 0.5,
+                                                "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(dens[..., None]),
+                                                            "filter_type": "nearest",
+                                                            "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+    with pytest.warns(RuntimeWarning, match=r"dvr: 3 of 64 voxels of a heterogeneous medium's sigma_t are NaN, infinite or negative"):
+        img = np.array(mi.render(scene))
+    assert np.all(np.isfinite(img)) and np.all((img >= 0) & (img <= 1 + 1e-6))
