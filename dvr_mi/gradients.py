@@ -20,26 +20,32 @@ GRADIENT_MODES = ("precomputed", "on_the_fly")
 
 
 def central_differences(array, unit_to_world):
-    """World-space gradient (Z, Y, X, 3) of a (Z, Y, X) grid at its voxel centres.
+    """World-space gradient (Z, Y, X, 3) float32 of a (Z, Y, X) grid at its voxel centres.
 
     ``unit_to_world``: 3x3 linear part of the map from the grid's unit cube to world space.
+    Computed in float32, one component at a time, into the output: peak memory is the output plus
+    about two grids (a 512^3 volume: 1.5 GiB out, 1 GiB temporary).
 
     >>> g = central_differences(np.arange(4.0)[None, None, :].repeat(2, 0).repeat(2, 1), np.diag([4.0, 1, 1]))
     >>> g[0, 0, :, 0].tolist()   # slope 1 per voxel = 1 per world unit; clamped ends halve it
     [0.5, 1.0, 1.0, 0.5]
     """
-    a = np.asarray(array, np.float64)
+    a = np.asarray(array, np.float32)
     res = np.array(a.shape[::-1], np.float64)              # (X, Y, Z)
-    g_index = []
+    # world gradient = A^-T g_unit, g_unit = res * (index-space central difference)
+    M = np.linalg.inv(np.asarray(unit_to_world, np.float64)).T * res[None, :]
+    out = np.zeros(a.shape + (3,), np.float32)
     for axis_xyz in range(3):
         ax = 2 - axis_xyz                                  # numpy axis of x, y, z
         n = a.shape[ax]
-        up = np.take(a, np.minimum(np.arange(n) + 1, n - 1), axis=ax)
-        down = np.take(a, np.maximum(np.arange(n) - 1, 0), axis=ax)
-        g_index.append(0.5 * (up - down))                  # per voxel step
-    g_unit = np.stack(g_index, -1) * res                   # per unit-cube length
-    inv_t = np.linalg.inv(np.asarray(unit_to_world, np.float64)).T
-    return (g_unit @ inv_t.T).astype(np.float32)
+        g = np.take(a, np.minimum(np.arange(n) + 1, n - 1), axis=ax)
+        g -= np.take(a, np.maximum(np.arange(n) - 1, 0), axis=ax)
+        g *= 0.5                                           # per voxel step
+        for i in range(3):
+            if M[i, axis_xyz] != 0.0:
+                out[..., i] += np.float32(M[i, axis_xyz]) * g
+        del g
+    return out
 
 
 class GradientTexture:
