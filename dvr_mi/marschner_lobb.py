@@ -45,10 +45,15 @@ def cell_centres(n: int) -> np.ndarray:
 
 
 def marschner_lobb_grid(n: int) -> np.ndarray:
-    """The signal sampled at the cell centres of an n^3 grid over [-1, 1]^3, (Z, Y, X) float32."""
+    """The signal sampled at the cell centres of an n^3 grid over [-1, 1]^3, (Z, Y, X) float32.
+
+    Built one z-slice at a time (in float64), so a 512^3 grid needs its 0.5 GiB and no more."""
     c = cell_centres(n)
-    z, y, x = np.meshgrid(c, c, c, indexing="ij")
-    return marschner_lobb(x, y, z).astype(np.float32)
+    y, x = np.meshgrid(c, c, indexing="ij")
+    out = np.empty((n, n, n), np.float32)
+    for k, z in enumerate(c):
+        out[k] = marschner_lobb(x, y, z)
+    return out
 
 
 def marschner_lobb_volume(n: int):
