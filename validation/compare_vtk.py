@@ -66,8 +66,26 @@ def main(argv=None):
                                  write_async=False)
         rows.append({"shading": shading, "dvr_s": t_dvr, "vtk_s": t_vtk, "vtk_over_dvr": t_vtk / t_dvr,
                      "mean_ciede2000": de})
-    print(f"CT head {vol.resolution}, {args.res}x{args.res}, sample distance {step:.4f} mm, 1 ray/pixel")
-    print(f"{'shading':10s} {'dvr s/frame':>12s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} {'mean dE2000':>12s}")
+    # Marschner-Lobb 256^3 through the demo transfer function (emission only)
+    from dvr_mi.marschner_lobb import marschner_lobb_volume
+    ml = marschner_lobb_volume(256)
+    ml_tf = load_transfer_function(os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json"))
+    ml_step = 0.5 * 2.0 / 256
+    ml_camera = dict(origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35)
+    scene = mi.load_file(os.path.join(HERE, "..", "scenes", "demo.xml"), spp="1", res=str(args.res), n="256")
+    integ = mi.load_dict({"type": "dvr", "jitter": False, "step_size": ml_step, "termination": 1 - 1 / 255})
+    seeds = iter(range(10_000))
+    t_dvr, _, img = timed(lambda: mi.render(scene, integrator=integ, seed=next(seeds)), args.repeats)
+    ours = np.array(img, dtype=np.float64)
+    theirs, t_vtk = vtk_peer.render(ml, ml_tf, **ml_camera, res=args.res, sample_distance=ml_step,
+                                    background=(0.02, 0.02, 0.03), repeats=args.repeats)
+    for name, im in (("dvr", ours), ("vtk", theirs)):
+        mi.util.write_bitmap(os.path.join(args.out, f"ml256_{name}.png"), im.astype(np.float32), write_async=False)
+    rows.append({"shading": "ML 256^3", "dvr_s": t_dvr, "vtk_s": t_vtk, "vtk_over_dvr": t_vtk / t_dvr,
+                 "mean_ciede2000": mean_ciede2000(ours, theirs)})
+    print(f"CT head {vol.resolution} ({step:.4f} mm) and Marschner-Lobb 256^3 ({ml_step:.5f}), "
+          f"{args.res}x{args.res}, 1 ray/pixel")
+    print(f"{'case':10s} {'dvr s/frame':>12s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} {'mean dE2000':>12s}")
     for r in rows:
         print(f"{r['shading']:10s} {r['dvr_s']:12.3f} {r['vtk_s']:12.3f} {r['vtk_over_dvr']:8.2f} {r['mean_ciede2000']:12.2f}")
     with open(os.path.join(args.out, "compare_vtk.json"), "w") as f:

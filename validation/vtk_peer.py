@@ -7,7 +7,8 @@ EGL on Mesa llvmpipe). Conventions converted here, once:
 * VTK's values sit on grid points, Mitsuba's at cell centres: the VTK origin is the centre of
   the first cell, so both interpolate the same samples at the same world points.
 * VTK's opacity is per unit distance: a = 1 - exp(-sigma x unit), with
-  ``ScalarOpacityUnitDistance`` = unit.
+  ``ScalarOpacityUnitDistance`` = unit (default: the sample distance). VTK interpolates opacity
+  between its points where dvr interpolates extinction, so the extinction is sampled densely.
 * Colours go in as linear RGB and the framebuffer is read back as linear values; the caller
   encodes both images to sRGB the same way.
 """
@@ -30,7 +31,7 @@ def available():
 
 
 def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, background,
-           shading=None, light_direction=None, light_intensity=1.0, repeats=3, unit=1.0):
+           shading=None, light_direction=None, light_intensity=1.0, repeats=3, unit=None):
     """Render with VTK. ``volume``: dvr_mi.volume_io.VolumeData; ``tf``: TransferFunction;
     ``shading``: None or dict(ambient, diffuse, specular, power). Returns (linear RGB image
     (H, W, 3) float, median seconds per frame after a first untimed frame)."""
@@ -55,8 +56,13 @@ def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, bac
     colour = vtkColorTransferFunction()
     for x, (r, g, b) in zip(tf.color_x, tf.color_rgb):
         colour.AddRGBPoint(float(x), float(r), float(g), float(b))
+    # VTK interpolates opacity between its points, dvr extinction: sample the extinction densely
+    # (and take the sample distance as VTK's unit distance, so that no opacity saturates at 1).
+    unit = sample_distance if unit is None else unit
     opacity = vtkPiecewiseFunction()
-    for x, s in zip(tf.sigma_x, tf.sigma):
+    x0, x1 = tf.x_range
+    xs = np.unique(np.concatenate([np.linspace(x0, x1, 2048), tf.sigma_x]))
+    for x, s in zip(xs, tf.evaluate(xs)[1]):
         opacity.AddPoint(float(x), float(-np.expm1(-s * unit)))
     prop = vtkVolumeProperty()
     prop.SetColor(colour)
