@@ -48,13 +48,40 @@ def central_differences(array, unit_to_world):
     return out
 
 
+def central_differences_jit(tensor, unit_to_world):
+    """:func:`central_differences` computed by Dr.Jit from the volume's own (Z, Y, X, 1) tensor,
+    into a (Z, Y, X, 3) tensor: no numpy copies, so a 512^3 volume needs only its 1.5 GiB
+    of gradients on top of itself."""
+    Z, Y, X = tensor.shape[:3]
+    n = X * Y * Z
+    data = tensor.array
+    M = np.linalg.inv(np.asarray(unit_to_world, np.float64)).T * np.array([X, Y, Z], np.float64)[None, :]
+    out = dr.zeros(mi.Float, 3 * n)
+    idx = dr.arange(mi.UInt32, n)
+    coords = [idx % X, (idx // X) % Y, idx // (X * Y)]
+    strides = [1, X, X * Y]
+    sizes = [X, Y, Z]
+    g = []
+    for a in range(3):
+        c = coords[a]
+        up = idx + dr.select(c + 1 < sizes[a], strides[a], 0)
+        down = idx - dr.select(c > 0, strides[a], 0)
+        g.append(0.5 * (dr.gather(mi.Float, data, up) - dr.gather(mi.Float, data, down)))
+    for i in range(3):
+        comp = sum(float(M[i, j]) * g[j] for j in range(3) if M[i, j] != 0.0) if np.any(M[i] != 0) else mi.Float(0.0)
+        dr.scatter(out, comp, idx * 3 + i)
+        dr.eval(out)                                          # one component at a time
+    return mi.TensorXf(out, shape=(Z, Y, X, 3))
+
+
 class GradientTexture:
     """A precomputed world-space gradient grid, trilinearly interpolated at world points."""
 
-    def __init__(self, array, world_to_unit):
-        """``world_to_unit``: ScalarTransform4f mapping world points into the grid's unit cube."""
+    def __init__(self, tensor, world_to_unit):
+        """``tensor``: the volume's (Z, Y, X, 1) data; ``world_to_unit``: ScalarTransform4f
+        mapping world points into the grid's unit cube."""
         lin = np.array(world_to_unit.matrix, np.float64)[:3, :3]
-        self.texture = mi.Texture3f(mi.TensorXf(central_differences(array, np.linalg.inv(lin))),
+        self.texture = mi.Texture3f(central_differences_jit(tensor, np.linalg.inv(lin)),
                                     use_accel=False, filter_mode=dr.FilterMode.Linear,
                                     wrap_mode=dr.WrapMode.Clamp)
         self.world_to_unit = world_to_unit

@@ -63,9 +63,7 @@ class _GridGradients:
 
     def precomputed(self):
         if self.entry["texture"] is None:
-            t = self.entry["tensor"]
-            a = np.array(t.array, np.float32).reshape(t.shape[:3])
-            self.entry["texture"] = GradientTexture(a, self.world_to_unit)
+            self.entry["texture"] = GradientTexture(self.entry["tensor"], self.world_to_unit)
         return self.entry["texture"]
 
     def gradient(self, p, mode, active):
@@ -146,8 +144,8 @@ class _MitsubaAdapter:
         mei.wavelengths = wavelengths
         sigma_s, _, sigma_t = self.medium.get_scattering_coefficients(mei, active)
         ok = dr.isfinite(sigma_t) & (sigma_t > 0)        # NaN, inf or negative: empty
-        colour = dr.select(ok, sigma_s / sigma_t, 0.0)
-        return dr.select(ok, sigma_t, 0.0), colour
+        colour = mi.Spectrum(dr.select(ok, sigma_s / sigma_t, 0.0))
+        return mi.Spectrum(dr.select(ok, sigma_t, 0.0)), colour
 
     def clip(self, ray, a, b):
         return a, b                    # Mitsuba media clamp at their edges: march the whole shape

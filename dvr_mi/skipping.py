@@ -41,10 +41,21 @@ def _block_reduce(a, block, op):
 
 
 def cell_ranges(array, block):
-    """(min, max) of the data each macrocell's trilinear interpolant can reach, (Mz, My, Mx)."""
+    """(min, max) of the data each macrocell's trilinear interpolant can reach, (Mz, My, Mx).
+
+    Computed one layer of cells at a time (block + 2 slices), so the temporaries stay small
+    next to the volume."""
     a = np.asarray(array, np.float32)
-    return (_block_reduce(_dilate(a, np.minimum), block, np.minimum),
-            _block_reduce(_dilate(a, np.maximum), block, np.maximum))
+    nz = a.shape[0]
+    lows, highs = [], []
+    for z0 in range(0, nz, block):
+        z1 = min(z0 + block, nz)
+        lo, hi = max(z0 - 1, 0), min(z1 + 1, nz)
+        chunk = a[lo:hi]
+        inner = slice(z0 - lo, z0 - lo + (z1 - z0))
+        lows.append(_block_reduce(_dilate(chunk, np.minimum)[inner], block, np.minimum))
+        highs.append(_block_reduce(_dilate(chunk, np.maximum)[inner], block, np.maximum))
+    return np.concatenate(lows, axis=0), np.concatenate(highs, axis=0)
 
 
 def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
