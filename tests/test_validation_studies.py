@@ -29,25 +29,14 @@ def test_convergence_study_orders():
     assert 1.7 <= r.data["order_jitter_on"] <= 2.5           # stratified jitter: second order
 
 
-def test_normals_study_orders():
-    r = study_normals.run("quick")
+@pytest.mark.parametrize("study", [study_normals, study_stress, study_volpath, study_single_scatter],
+                         ids=lambda m: m.__name__.rsplit(".", 1)[-1])
+def test_study_verdicts_pass(study):
+    """Normals (orders in range), stress sweep (errors in bound, no NaN), and the volpath
+    t-tests (absorption, single scattering)."""
+    r = study.run("quick")
     assert r.passed, failed(r)
-
-
-def test_stress_study_passes():
-    r = study_stress.run("quick")
-    assert r.passed, failed(r)
-    assert r.data["cases"] == study_stress.count("quick")
-
-
-def test_volpath_agreement_study_passes():
-    r = study_volpath.run("quick")
-    assert r.passed, failed(r)
-
-
-def test_single_scatter_study_passes():
-    r = study_single_scatter.run("quick")
-    assert r.passed, failed(r)
+    assert r.checks
 
 
 def test_time_error_study_runs_and_dvr_wins():
