@@ -37,6 +37,8 @@ def test_study_verdicts_pass(study):
     r = study.run("quick")
     assert r.passed, failed(r)
     assert r.checks
+    if study is study_stress:
+        assert r.data["cases"] == study_stress.count("quick")
 
 
 def test_time_error_study_runs_and_dvr_wins():
