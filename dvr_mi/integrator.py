@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from .constants import KernelConstants
 from .geometry import ray_box
 from .compositing import alpha_from_optical_depth, over, under
 from .media import NO_MEDIUM, SceneMedia
@@ -199,11 +200,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 "step_size or raise max_steps")
         tau_stop = math.inf if self.termination >= 1.0 else -math.log1p(-self.termination)
         skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
+        consts = KernelConstants([step, tau_stop])
         return RenderContext(
-            media=media, step=step, dx=dr.opaque(mi.Float, step), skipping=skipping,
+            media=media, step=step, dx=consts[0], skipping=skipping,
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
-            tau_stop=dr.opaque(mi.Float, tau_stop), scene_bbox=bbox, diagonal=diag,
+            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,
             background=self.background and len(scene.emitters()) > 0)
 
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):

@@ -21,6 +21,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 
@@ -256,9 +257,10 @@ class SceneMedia:
             shapes.append(None)
         self.adapters = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
                          for m, s in zip(self.media, shapes)]
-        # opaque pointers: a new scene of the same structure reuses the compiled kernel
-        self.ptrs = [dr.reinterpret_array(mi.MediumPtr, dr.opaque(
-            mi.UInt32, dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0])) for m in self.media]
+        # pointers read from memory: a new scene of the same structure reuses the compiled kernel
+        ids = KernelConstants([dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0] for m in self.media] or [0],
+                              mi.UInt32)
+        self.ptrs = [dr.reinterpret_array(mi.MediumPtr, ids[k]) for k in range(len(self.media))]
 
     def __len__(self):
         return len(self.media)

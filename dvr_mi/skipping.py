@@ -17,6 +17,8 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .constants import KernelConstants
+
 #: Voxels per macrocell edge (chosen by measurement, see README).
 DEFAULT_BLOCK = 8
 
@@ -71,9 +73,10 @@ def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
 
 
 def opaque_transform(transform):
-    """A ScalarTransform4f as an ``mi.Transform4f`` of opaque entries (not baked into kernels)."""
+    """A ScalarTransform4f as an ``mi.Transform4f`` read from memory (not baked into kernels)."""
     a = np.array(transform.matrix, np.float64)
-    return mi.Transform4f(mi.Matrix4f(*[dr.opaque(mi.Float, float(a[i, j])) for i in range(4) for j in range(4)]))
+    c = KernelConstants(a.ravel())
+    return mi.Transform4f(mi.Matrix4f(*[c[i] for i in range(16)]))
 
 
 class MacrocellGrid:
@@ -83,8 +86,9 @@ class MacrocellGrid:
 
     def __init__(self, bound, world_to_unit, resolution, block):
         # opaque: another volume or transfer function must not recompile the kernel
-        self.cells = [dr.opaque(mi.Float, float(c)) for c in bound.shape[::-1]]          # (Mx, My, Mz)
-        self.per_unit = [dr.opaque(mi.Float, r / block) for r in resolution]          # cells per unit
+        c = KernelConstants([*bound.shape[::-1], *[r / block for r in resolution]])
+        self.cells = [c[i] for i in range(3)]                                  # (Mx, My, Mz)
+        self.per_unit = [c[3 + i] for i in range(3)]                           # cells per unit
         self.empty_fraction = float(np.mean(bound <= 0))
         self.texture = mi.Texture3f(mi.TensorXf(np.asarray(bound, np.float32)[..., None]), use_accel=False,
                                     filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)

@@ -11,6 +11,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .constants import KernelConstants
 from .geometry import ray_box
 from .media import box_transform
 from .params import PropReader
@@ -177,10 +178,36 @@ class TFMedium(mi.Medium):
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
-        self._lut_a = dr.opaque(mi.Float, k)
-        self._lut_b = dr.opaque(mi.Float, 0.5 / N - x0 * k)
-        self._scale = dr.opaque(mi.Float, self.scale_value)
-        self._majorant = dr.opaque(mi.Float, self.tf.max_sigma * self.scale_value)
+        # read from memory in the kernel: a new transfer function reuses the compiled kernel
+        self._consts = KernelConstants([k, 0.5 / N - x0 * k, self.scale_value, self.tf.max_sigma * self.scale_value])
+
+    @property
+    def _lut_a(self):
+        return self._consts[0]
+
+    @property
+    def _lut_b(self):
+        return self._consts[1]
+
+    @property
+    def _scale(self):
+        return self._consts[2]
+
+    @property
+    def _majorant(self):
+        return self._consts[3]
+
+    def set_transfer_function(self, tf):
+        """Replace the transfer function (a TransferFunction, a .json path or inline text) and
+        rebuild the lookup table; the table's coefficients are opaque and its texture keeps its
+        power-of-two size, so the next render reuses the compiled kernel when the size agrees."""
+        if isinstance(tf, str):
+            try:
+                tf = load_transfer_function(tf, resolve=resolve_path)
+            except TransferFunctionError as e:
+                raise TransferFunctionError(f"tfmedium: transfer function: {e}") from None
+        self.tf = tf
+        self._build_lut()
 
     # -- what the dvr integrator calls --------------------------------------------------------
     def contains(self, p):

@@ -320,3 +320,28 @@ def test_step_size_sweep_does_not_recompile():
         assert hits[1:] == [True, True, True]
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
+
+
+def test_transfer_function_sweep_does_not_recompile():
+    """set_transfer_function() rebuilds the table with coefficients read from memory: a sweep of
+    transfer functions re-renders with the compiled kernel, and the image follows the function."""
+    scene = mi.load_file(scene_path("marschner_lobb.xml"), res="16", spp="1", n="16")
+    medium = scene.shapes()[0].interior_medium()
+    integ = mi.load_dict({"type": "dvr", "step_size": 0.02, "jitter": False})
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        means, hits = [], []
+        for peak in (2.0, 3.0, 9.0, 27.0, 5.0):
+            medium.set_transfer_function(f"0 0 0 0 0; 0.4 0 0 0 0; 0.5 0 0 0 {peak}; 0.6 0 0 0 0; 1 0 0 0 0")
+            dr.kernel_history_clear()
+            img = mi.render(scene, integrator=integ)
+            dr.eval(img)
+            hist = [k for k in dr.kernel_history([dr.KernelType.JIT]) if k["size"] == 16 * 16]
+            hits.append(all(k["cache_hit"] for k in hist))
+            means.append(float(np.array(img).mean()))
+        # the first change compiles once more (measured: [False, False, True, True, True]);
+        # from then on the sweep reuses the kernel
+        assert hits[2:] == [True, True, True]
+        assert means[0] > means[1] > means[2] > means[3]          # more extinction, less background seen
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
