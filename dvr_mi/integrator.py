@@ -36,8 +36,7 @@ SHADOW_DEPTH = 16.0
 class RenderContext:
     """What one render needs, resolved once before tracing (never per sample)."""
     media: SceneMedia
-    step: float          # world units
-    dx: mi.Float         # the same, opaque (no recompilation when it changes)
+    dx: mi.Float         # the step in world units, read from memory (no recompilation)
     tau_stop: mi.Float   # optical depth at which a ray counts as opaque (inf: never)
     scene_bbox: mi.ScalarBoundingBox3f
     diagonal: float      # of the scene's bounding box
@@ -202,7 +201,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
-            media=media, step=step, dx=consts[0], skipping=skipping,
+            media=media, dx=consts[0], skipping=skipping,
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
             tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,

@@ -83,6 +83,7 @@ class _TFAdapter:
     def __init__(self, medium, shape):
         self.medium = medium
         self._grads = None
+        self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
 
     def optics(self, p, wavelengths, active):
         return self.medium.eval_optics(p, wavelengths, active)
@@ -137,6 +138,7 @@ class _MitsubaAdapter:
     def __init__(self, medium, shape):
         self.medium, self.shape = medium, shape
         self._grads = None
+        self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         _warn_bad_extinction(medium)
 
     def optics(self, p, wavelengths, active):
@@ -304,18 +306,18 @@ class SceneMedia:
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     def prepare_skipping(self, block):
-        """Build the macrocell grids (before tracing); returns True if any medium has one."""
-        self.macrocells = [a.macrocells(block) if hasattr(a, "macrocells") else None for a in self.adapters]
-        return any(g is not None for g in self.macrocells)
+        """Build each medium's macrocell grid (before tracing); True if any medium has one."""
+        for adapter in self.adapters:
+            adapter.grid = adapter.macrocells(block)
+        return any(a.grid is not None for a in self.adapters)
 
     def empty_exit(self, idx, ray, p, active):
         """(empty, t_exit) of the macrocell at world point p of each lane's medium (see
         :mod:`dvr_mi.skipping`); never empty for media without macrocells."""
         def fn(adapter, m):
-            g = self.macrocells[self.adapters.index(adapter)]
-            if g is None:
+            if adapter.grid is None:
                 return mi.Bool(False), mi.Float(dr.inf)
-            return g.empty_exit(ray, p, m)
+            return adapter.grid.empty_exit(ray, p, m)
         return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
 
     def prepare_gradients(self, mode):

@@ -89,7 +89,6 @@ class MacrocellGrid:
         c = KernelConstants([*bound.shape[::-1], *[r / block for r in resolution]])
         self.cells = [c[i] for i in range(3)]                                  # (Mx, My, Mz)
         self.per_unit = [c[3 + i] for i in range(3)]                           # cells per unit
-        self.empty_fraction = float(np.mean(bound <= 0))
         self.texture = mi.Texture3f(mi.TensorXf(np.asarray(bound, np.float32)[..., None]), use_accel=False,
                                     filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)
         self.world_to_unit = opaque_transform(world_to_unit)

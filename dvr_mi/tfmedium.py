@@ -179,23 +179,8 @@ class TFMedium(mi.Medium):
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
         # read from memory in the kernel: a new transfer function reuses the compiled kernel
-        self._consts = KernelConstants([k, 0.5 / N - x0 * k, self.scale_value, self.tf.max_sigma * self.scale_value])
-
-    @property
-    def _lut_a(self):
-        return self._consts[0]
-
-    @property
-    def _lut_b(self):
-        return self._consts[1]
-
-    @property
-    def _scale(self):
-        return self._consts[2]
-
-    @property
-    def _majorant(self):
-        return self._consts[3]
+        c = KernelConstants([k, 0.5 / N - x0 * k, self.scale_value, self.tf.max_sigma * self.scale_value])
+        self._lut_a, self._lut_b, self._scale, self._majorant = (c[i] for i in range(4))
 
     def set_transfer_function(self, tf):
         """Replace the transfer function (a TransferFunction, a .json path or inline text) and
