@@ -17,6 +17,7 @@ from .compositing import alpha_from_optical_depth, over, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
 from .quadrature import RiemannRule
+from .rays import tiled_pixels
 from .gradients import GRADIENT_MODES
 from .skipping import DEFAULT_BLOCK
 from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
@@ -183,6 +184,33 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
+    def sample_rays(self, scene, sensor, sampler):
+        """Mitsuba's primary rays (as ``RBIntegrator.sample_rays``: a pixel's samples are
+        neighbouring lanes), with the pixels in tiles (:func:`dvr_mi.rays.tiled_pixels`) rather
+        than rows, so that the rays of a SIMD packet traverse the volume together."""
+        film = sensor.film()
+        size = film.crop_size()
+        border = film.rfilter().border_size()
+        if film.sample_border():
+            size += 2 * border
+        spp = sampler.sample_count()
+        idx = dr.arange(mi.UInt32, dr.prod(size) * spp) // dr.opaque(mi.UInt32, spp)
+        pos = mi.Vector2i(tiled_pixels(idx, int(size[0]), int(size[1])))
+        if film.sample_border():
+            pos -= border
+        pos += mi.Vector2i(film.crop_offset())
+        pos_f = mi.Vector2f(pos) + sampler.next_2d()
+        scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
+        offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+        aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Vector2f(0.0)
+        time = sensor.shutter_open()
+        if sensor.shutter_open_time() > 0:
+            time += sampler.next_1d() * sensor.shutter_open_time()
+        wavelength = sampler.next_1d() if mi.is_spectral else 0.0
+        ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
+        # box filter: splat at the pixel itself (as Mitsuba does)
+        return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
+
     def prepare_context(self, scene, sensor=None) -> RenderContext:
         media = SceneMedia(scene, sensor)
         bbox = scene.bbox()
@@ -331,29 +359,49 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         active = active & (k < n) & (dr.min(tau) < ctx.tau_stop)
         T = dr.exp(-tau)
         comp = mi.Spectrum(0.0)        # Kahan compensation of the optical depth sum
+        unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
-            sample, k_next = self.skip(ctx, ray, idx, p, a, k, u, active)
-            sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
-            Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
-            L, tau, comp, T = over(L, T, tau, comp, dr.select(sample, sigma, 0.0) * h, Le)
+            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_k, a, k, u, t_check, active)
+            # a real branch on the CPU too: a packet of rays in empty cells skips the work
+            if sample:
+                sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
+                if sample & (dr.max(sigma) > 0.0):         # a transparent sample adds nothing
+                    Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
+                    L, tau, comp, T = over(L, T, tau, comp, sigma * h, Le)
+                if dr.hint(self.steps_aov, mode="scalar"):
+                    steps += 1
             k = k_next
-            if dr.hint(self.steps_aov, mode="scalar"):
-                steps += mi.UInt32(sample)
             active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
         return L, tau, steps
 
-    def skip(self, ctx, ray, idx, p, a, k, u, active):
-        """(lanes that evaluate this sample, next step index): with empty-space skipping, a
-        sample in an empty macrocell is not evaluated and the march jumps to the first sample
-        past the cell (a little before its exit, so no sample of a non-empty cell is lost)."""
+    def unit_rays(self, ctx, idx, ray):
+        """What :meth:`skip` needs, set up before a march: (each lane's ray in its macrocell
+        grid, or None without skipping; the ray parameter of the next macrocell lookup)."""
         if not ctx.skipping:
-            return active, k + 1
-        empty, t_exit = ctx.media.empty_exit(idx, ray, p, active)
-        jump = dr.ceil((t_exit - 1e-3 * ctx.dx - a) / ctx.dx - u)
-        k_jump = mi.UInt32(dr.clip(jump, 0.0, 4294967040.0))
-        return active & ~empty, dr.select(empty, dr.maximum(k + 1, k_jump), k + 1)
+            return None, mi.Float(dr.inf)
+        return ctx.media.unit_rays(idx, ray), mi.Float(-dr.inf)
+
+    @dr.syntax
+    def skip(self, ctx, unit_ray, idx, t, a, k, u, t_check, active):
+        """(lanes that evaluate this sample, next step index, next lookup): with empty-space
+        skipping, the macrocell is looked up when a sample at ray parameter t passes t_check.
+        In an empty cell the sample is not evaluated and the march jumps to the first sample
+        past the empty block around it (a little before its exit, so no sample of a non-empty
+        cell is lost); in a non-empty cell the samples up to the cell's exit need no lookup."""
+        if dr.hint(not ctx.skipping, mode="scalar"):
+            return active, k + 1, t_check
+        sample = mi.Bool(active)
+        k_next = k + 1
+        if active & (t >= t_check):                     # a branch: skipped inside a cell
+            empty, t_exit = ctx.media.empty_exit(idx, unit_ray, t, active)
+            jump = dr.ceil((t_exit - 1e-3 * ctx.dx - a) / ctx.dx - u)
+            k_jump = mi.UInt32(dr.clip(jump, 0.0, 4294967040.0))
+            k_next = dr.select(empty, dr.maximum(k + 1, k_jump), k + 1)
+            sample = active & ~empty
+            t_check = dr.select(empty, t_check, t_exit)
+        return sample, k_next, t_check
 
     @dr.syntax
     def transmittance(self, scene, ctx, o, d, dist, idx, active):
@@ -388,12 +436,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
         k = mi.UInt32(0)
         active = active & (k < n)
+        unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         while dr.hint(active, label="dvr: shadow march"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, ctx.u)
             p = ray(t_k)
-            sample, k_next = self.skip(ctx, ray, idx, p, a, k, ctx.u, active)
-            sigma, _ = ctx.media.eval(idx, p, ray.wavelengths, sample)
-            tau += dr.select(sample, sigma, 0.0) * h
+            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_k, a, k, ctx.u, t_check, active)
+            if sample:
+                sigma, _ = ctx.media.eval(idx, p, ray.wavelengths, sample)
+                tau += sigma * h
             k = k_next
             active &= (k < n) & (dr.min(tau) < SHADOW_DEPTH)
         return tau

@@ -85,8 +85,19 @@ class _TFAdapter:
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
 
+    @dr.syntax
     def optics(self, p, wavelengths, active):
-        return self.medium.eval_optics(p, wavelengths, active)
+        """The medium's ``eval_optics``; with empty-space skipping, the lookup table is read
+        only where the data value can have a non-zero extinction (a branch, per packet)."""
+        if dr.hint(self.grid is None, mode="scalar"):
+            return self.medium.eval_optics(p, wavelengths, active)
+        m = self.medium
+        active = mi.Bool(active) & m.contains(p)
+        s = m.eval_data(p, active)
+        sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
+        if active & m.may_extinguish(s):
+            sigma, colour = m.classify(s, wavelengths, active)
+        return sigma, colour
 
     def clip(self, ray, a, b):
         hit, t0, t1 = self.medium.intersect_aabb(ray)
@@ -311,13 +322,22 @@ class SceneMedia:
             adapter.grid = adapter.macrocells(block)
         return any(a.grid is not None for a in self.adapters)
 
-    def empty_exit(self, idx, ray, p, active):
-        """(empty, t_exit) of the macrocell at world point p of each lane's medium (see
-        :mod:`dvr_mi.skipping`); never empty for media without macrocells."""
+    def unit_rays(self, idx, ray):
+        """Each lane's ray in the unit cube of its medium's macrocell grid (before a march)."""
+        def fn(adapter, m):
+            if adapter.grid is None:
+                return mi.Point3f(0.0), mi.Vector3f(0.0)
+            return adapter.grid.unit_ray(ray)
+        return self._per_medium(idx, True, fn, (mi.Point3f(0.0), mi.Vector3f(0.0)))
+
+    def empty_exit(self, idx, unit_ray, t, active):
+        """(empty, t_exit) of the macrocell at ray parameter t in each lane's medium (see
+        :mod:`dvr_mi.skipping`; ``unit_ray`` from :meth:`unit_rays`); never empty for media
+        without macrocells."""
         def fn(adapter, m):
             if adapter.grid is None:
                 return mi.Bool(False), mi.Float(dr.inf)
-            return adapter.grid.empty_exit(ray, p, m)
+            return adapter.grid.empty_exit(unit_ray, t, m)
         return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
 
     def prepare_gradients(self, mode):

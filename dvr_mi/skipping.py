@@ -8,10 +8,18 @@ largest extinction over that range (widened by one lookup-table entry, since the
 interpolates between entries) bounds sigma_t in the cell. Where the bound is 0, samples are
 skipped: they would add exactly nothing (alpha = 0), so the image is unchanged.
 
-At a sample in an empty cell the march jumps to the first sample past the cell's exit (the ray's
-exit from the cell box, computed in the grid's unit cube). Each empty cell costs one iteration.
+Each cell also holds a signed Chebyshev distance (in cells): d > 0 for an empty cell, whose
+distance to the nearest non-empty cell is d, so every cell of the (2d - 1)^3 block centred on it
+is empty; d < 0 for a non-empty cell whose block of (2|d| - 1)^3 cells holds no empty cell. At a
+sample in an empty cell the march jumps to the first sample past the ray's exit from the empty
+block; in a non-empty block it samples without looking the grid up again until the ray leaves the
+block. A wide empty region costs a few iterations, and a dense one a few lookups, not one per
+cell (Sramek and Kaufman's proximity clouds; Deakin and Knackstedt 2020 measure the same idea
+on GPUs).
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import drjit as dr
@@ -25,12 +33,16 @@ DEFAULT_BLOCK = 8
 
 def _dilate(a, op):
     """Max (or min) over each voxel and its 26 neighbours (clamped at the border)."""
-    out = a
+    out = np.array(a)
     for ax in range(3):
-        n = a.shape[ax]
-        lo = np.take(out, np.maximum(np.arange(n) - 1, 0), axis=ax)
-        hi = np.take(out, np.minimum(np.arange(n) + 1, n - 1), axis=ax)
-        out = op(op(out, lo), hi)
+        if out.shape[ax] < 2:
+            continue
+        prev = out.copy()
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
+        op(out[tuple(lo)], prev[tuple(hi)], out=out[tuple(lo)])     # neighbour above
+        op(out[tuple(hi)], prev[tuple(lo)], out=out[tuple(hi)])     # neighbour below
     return out
 
 
@@ -72,6 +84,48 @@ def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
     return best * scale
 
 
+#: Largest Chebyshev distance stored (cells); farther cells keep this value, which is safe.
+MAX_DISTANCE = 32
+
+
+def chebyshev_distance(empty, cap=MAX_DISTANCE):
+    """Per cell (an array of bools, True = empty): 0 for a non-empty cell, else its Chebyshev
+    distance in cells to the nearest non-empty cell, at most ``cap`` (also where there is none).
+
+    Worked numbers: a row of cells ``[full, empty, empty, empty]`` gives ``[0, 1, 2, 3]``; the
+    block of cells within distance d - 1 of a cell with distance d holds no non-empty cell.
+    """
+    empty = np.asarray(empty, bool)
+    dist = np.where(empty, cap, 0).astype(np.int32)
+    reached = ~empty
+    if not reached.any():
+        return dist
+    for d in range(1, cap):
+        reached = _dilate(reached, np.maximum)
+        dist[reached & (dist == cap)] = d
+        if reached.all():
+            break
+    return dist
+
+
+def extinction_support(sigma_table, x0, x1):
+    """(lo, hi): the data values outside the open interval (lo, hi) have extinction exactly 0 in
+    a lookup table of entries ``sigma_table`` evenly spaced over [x0, x1] (linear between
+    entries, clamped at the ends), with one entry of margin each way for the rounding of the
+    table coordinate; +-inf where the non-zero entries reach an end; (inf, -inf) for a table
+    of zeros.
+
+    Worked numbers: entries [0, 0, 0, 1, 0, 0, 0, 0] over [0, 7] give (1, 5)."""
+    nz = np.flatnonzero(np.asarray(sigma_table) > 0)
+    if nz.size == 0:
+        return math.inf, -math.inf
+    n = len(sigma_table)
+    step = (x1 - x0) / (n - 1)
+    lo = -math.inf if nz[0] <= 1 else x0 + (nz[0] - 2) * step
+    hi = math.inf if nz[-1] >= n - 2 else x0 + (nz[-1] + 2) * step
+    return lo, hi
+
+
 def opaque_transform(transform):
     """A ScalarTransform4f as an ``mi.Transform4f`` read from memory (not baked into kernels)."""
     a = np.array(transform.matrix, np.float64)
@@ -79,35 +133,54 @@ def opaque_transform(transform):
     return mi.Transform4f(mi.Matrix4f(*[c[i] for i in range(16)]))
 
 
+def signed_distance(empty, cap=MAX_DISTANCE):
+    """The grid's signed Chebyshev distances: > 0 in empty cells (to the nearest non-empty
+    cell), < 0 in non-empty cells (minus the distance to the nearest empty cell), |d| <= cap.
+
+    Worked numbers: ``[full, full, empty, empty]`` gives ``[-2, -1, 1, 2]``."""
+    empty = np.asarray(empty, bool)
+    return np.where(empty, chebyshev_distance(empty, cap), -chebyshev_distance(~empty, cap))
+
+
 class MacrocellGrid:
-    """Per-cell extinction bounds as a nearest-neighbour texture over the grid's unit cube.
-    ``resolution``: the voxel grid's (X, Y, Z); ``block``: voxels per cell edge (the last cell
-    of an axis may be partial)."""
+    """Per-cell extinction bounds, kept as the signed distances of :func:`signed_distance`
+    (empty: the bound is 0) in a flat array over the grid's unit cube. ``resolution``: the
+    voxel grid's (X, Y, Z); ``block``: voxels per cell edge (the last cell of an axis may be
+    partial)."""
 
     def __init__(self, bound, world_to_unit, resolution, block):
         # opaque: another volume or transfer function must not recompile the kernel
-        c = KernelConstants([*bound.shape[::-1], *[r / block for r in resolution]])
-        self.cells = [c[i] for i in range(3)]                                  # (Mx, My, Mz)
-        self.per_unit = [c[3 + i] for i in range(3)]                           # cells per unit
-        self.texture = mi.Texture3f(mi.TensorXf(np.asarray(bound, np.float32)[..., None]), use_accel=False,
-                                    filter_mode=dr.FilterMode.Nearest, wrap_mode=dr.WrapMode.Clamp)
+        shape = np.asarray(bound).shape                                        # (Mz, My, Mx)
+        c = KernelConstants([r / block for r in resolution])
+        self.per_unit = [c[i] for i in range(3)]                               # cells per unit
+        m = KernelConstants(shape[::-1], mi.UInt32)
+        self.cells = [m[i] for i in range(3)]                                  # (Mx, My, Mz)
+        self.distance = signed_distance(np.asarray(bound) <= 0.0)
+        self.values = mi.Float(self.distance.astype(np.float32).ravel())
         self.world_to_unit = opaque_transform(world_to_unit)
 
-    def empty_exit(self, ray, p, active=True):
-        """(empty, t_exit): whether world point p = ray(t) lies in an empty cell, and the ray
-        parameter where the ray leaves that cell."""
+    def unit_ray(self, ray):
+        """(origin, direction) of ``ray`` in the grid's unit cube (once per ray, not per sample)."""
         W = self.world_to_unit
-        up = W @ mi.Point3f(p)
+        return W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
+
+    def empty_exit(self, unit_ray, t, active=True):
+        """(empty, t_exit): whether the point at ray parameter t lies in an empty cell, and the
+        ray parameter where the ray leaves the empty block around that cell (or, for a cell
+        that is not empty, the cell itself)."""
+        ou, du = unit_ray
+        up = dr.fma(du, t, ou)
         inside = mi.Bool(active) & dr.all((up >= 0.0) & (up < 1.0))
-        ou, du = W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
+        cell = [dr.floor(up[i] * self.per_unit[i]) for i in range(3)]
+        ci = [dr.minimum(mi.UInt32(dr.maximum(cell[i], 0.0)), self.cells[i] - 1) for i in range(3)]
+        d = dr.gather(mi.Float, self.values, dr.fma(dr.fma(ci[2], self.cells[1], ci[1]), self.cells[0], ci[0]), inside)
+        reach = dr.maximum(dr.abs(d), 1.0)              # cells to the block's far face
         t_exit = mi.Float(dr.inf)
-        tc = []
         for i in range(3):
             s = self.per_unit[i]
-            c = dr.floor(up[i] * s)
-            tc.append((c + 0.5) / self.cells[i])                    # the cell's texel centre
-            bound = dr.select(du[i] > 0, dr.minimum((c + 1.0) / s, 1.0), c / s)
+            # clipped to the grid: outside it the medium may not be empty (Mitsuba's grids clamp)
+            bound = dr.select(du[i] > 0, dr.minimum((cell[i] + reach) / s, 1.0),
+                              dr.maximum((cell[i] - reach + 1.0) / s, 0.0))
             t_i = dr.select(du[i] != 0, (bound - ou[i]) / du[i], dr.inf)
             t_exit = dr.minimum(t_exit, t_i)
-        empty = inside & (self.texture.eval(mi.Point3f(tc), inside)[0] <= 0.0)
-        return empty, t_exit
+        return inside & (d > 0.0), dr.select(inside, t_exit, t)

@@ -15,6 +15,7 @@ from .constants import KernelConstants
 from .geometry import ray_box
 from .media import box_transform
 from .params import PropReader
+from .skipping import extinction_support
 from .transfer_function import TransferFunctionError, load_transfer_function
 from .volume_io import VolumeData, VolumeFileError, load_volume
 
@@ -179,8 +180,10 @@ class TFMedium(mi.Medium):
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
         # read from memory in the kernel: a new transfer function reuses the compiled kernel
-        c = KernelConstants([k, 0.5 / N - x0 * k, self.scale_value, self.tf.max_sigma * self.scale_value])
-        self._lut_a, self._lut_b, self._scale, self._majorant = (c[i] for i in range(4))
+        c = KernelConstants([k, 0.5 / N - x0 * k, self.scale_value, self.tf.max_sigma * self.scale_value,
+                             *extinction_support(rgba[:, 3], x0, x1)])
+        self._lut_a, self._lut_b, self._scale, self._majorant, self._support_lo, self._support_hi = \
+            (c[i] for i in range(6))
 
     def set_transfer_function(self, tf):
         """Replace the transfer function (a TransferFunction, a .json path or inline text) and
@@ -228,7 +231,14 @@ class TFMedium(mi.Medium):
     def eval_optics(self, p, wavelengths, active=True):
         """(sigma_t, colour) at world points p, as ``mi.Spectrum``; zero outside the bbox."""
         active = mi.Bool(active) & self.contains(p)
-        s = self.eval_data(p, active)
+        return self.classify(self.eval_data(p, active), wavelengths, active)
+
+    def may_extinguish(self, s):
+        """Lanes whose data value s can have a non-zero extinction (False: exactly 0)."""
+        return (s > self._support_lo) & (s < self._support_hi)
+
+    def classify(self, s, wavelengths, active=True):
+        """(sigma_t, colour) of data values s: the transfer function's lookup table."""
         v = self.lut.eval(mi.Point1f(dr.fma(s, self._lut_a, self._lut_b)), active)
         sigma = dr.select(active, v[3] * self._scale, 0.0)
         if mi.is_spectral:

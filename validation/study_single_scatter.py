@@ -20,6 +20,8 @@ from .common import FULL, StudyResult, grid_volume, sensor
 from .study_volpath import run_comparisons
 
 COLOURED_TF = "0 0 0 0 0; 0.35 0.9 0.5 0.2 0.5; 0.5 0.3 0.7 0.9 4; 0.65 0.9 0.9 0.9 0.5; 1 0 0 0 0"
+#: volpath renders take this many times dvr's samples per pixel (see run()).
+VOLPATH_SPP_FACTOR = 4
 LIGHTS = {
     "directional": {"sun": {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0}},
     "point": {"lamp": {"type": "point", "position": [2.5, 1.5, 2.0], "intensity": 8.0}},
@@ -62,9 +64,15 @@ def run(mode, progress=None, out_dir=None):
     res = StudyResult("single_scatter", "Single scattering against volpath (max_depth = 2, z/t-test)")
     img_res = 32 if mode == FULL else 16
     K, spp = (64, 32) if mode == FULL else (32, 16)
-    cases = ((sc.name, sc.scene({"type": "volpath", "max_depth": 2}, img_res, spp),
+    # volpath's single-scattering renders are heavy-tailed at 16 spp (rare bright paths), which
+    # makes Welch's t anti-conservative: measured, 2 of 8 volpath seeds failed the quick test
+    # against the same dvr renders. At 4x the samples per render their means are close to
+    # normal (0 of 8 failed, std of t 0.97-1.08).
+    cases = ((sc.name, sc.scene({"type": "volpath", "max_depth": 2}, img_res, VOLPATH_SPP_FACTOR * spp),
               sc.scene(sc.dvr(), img_res, spp), None) for sc in scenes(mode))
-    return run_comparisons(res, "single_scatter", cases, img_res, K, spp, progress)
+    run_comparisons(res, "single_scatter", cases, img_res, K, spp, progress)
+    res.data["volpath_spp"] = VOLPATH_SPP_FACTOR * spp
+    return res
 
 
 def count(mode):
