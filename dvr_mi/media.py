@@ -119,7 +119,9 @@ class _TFAdapter:
         key = (id(m), tensor.array.index, id(m.tf), m.scale_value, m.lut_size, block)
 
         def build():
-            lo, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
+            # the data ranges depend on the data only: a new transfer function reuses them
+            lo, hi = _cached_macrocells((id(m), tensor.array.index, block), (m, tensor), lambda: cell_ranges(
+                np.array(tensor.array).reshape(tensor.shape[:3]), block))
             return MacrocellGrid(max_sigma_over_ranges(m.tf, lo, hi, m.tf.table_size(m.lut_size), m.scale_value),
                                  m.world_to_unit(), tensor.shape[2::-1], block)
         return _cached_macrocells(key, (m, tensor), build)
@@ -210,11 +212,12 @@ _MACROCELLS: dict = {}
 
 
 def _cached_macrocells(key, keep_alive, build):
-    """Macrocell grids by (owner, data variable, ...), holding the owner and a reference to the
-    data so that the variable index cannot be recycled while cached (latest four kept)."""
+    """Macrocell grids (and data ranges) by (owner, data variable, ...), holding the owner and a
+    reference to the data so that the variable index cannot be recycled while cached (latest
+    eight kept)."""
     entry = _MACROCELLS.get(key)
     if entry is None:
-        if len(_MACROCELLS) >= 4:
+        if len(_MACROCELLS) >= 8:
             _MACROCELLS.pop(next(iter(_MACROCELLS)))
         owner, tensor = keep_alive
         entry = _MACROCELLS[key] = (owner, type(tensor)(tensor), build())

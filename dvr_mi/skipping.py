@@ -46,30 +46,40 @@ def _dilate(a, op):
     return out
 
 
-def _block_reduce(a, block, op):
-    """Reduce (Z, Y, X) over blocks of block^3 voxels (partial blocks at the far ends)."""
+def _block_reduce(a, block, op, ax):
+    """Reduce axis ``ax`` over consecutive blocks of ``block`` entries (the last may be
+    partial); a reshape for the full blocks (``reduceat`` is 20x slower along axis 0)."""
+    n = a.shape[ax]
+    m = n // block * block
+    cut = [slice(None)] * a.ndim
+    cut[ax] = slice(0, m)
+    full = a[tuple(cut)]
+    parts = [op.reduce(full.reshape(a.shape[:ax] + (m // block, block) + a.shape[ax + 1:]), axis=ax + 1)]
+    if m < n:
+        cut[ax] = slice(m, n)
+        parts.append(op.reduce(a[tuple(cut)], axis=ax, keepdims=True))
+    return np.concatenate(parts, axis=ax) if len(parts) > 1 else parts[0]
+
+
+def _window_reduce(a, block, op):
+    """Reduce (Z, Y, X) over the windows of the cells: cell c of an axis covers voxels
+    [c B - 1, (c + 1) B] (its B voxels and one each side, clamped at the ends; the last cell
+    may be partial). One axis at a time, so each pass works on an array B times smaller."""
     for ax in range(3):
-        idx = np.arange(0, a.shape[ax], block)
-        a = op.reduceat(a, idx, axis=ax)
+        n = a.shape[ax]
+        starts = np.arange(0, n, block)
+        inner = _block_reduce(a, block, op, ax)
+        before = np.take(a, np.maximum(starts - 1, 0), axis=ax)
+        after = np.take(a, np.minimum(starts + block, n - 1), axis=ax)
+        a = op(inner, op(before, after))
     return a
 
 
 def cell_ranges(array, block):
-    """(min, max) of the data each macrocell's trilinear interpolant can reach, (Mz, My, Mx).
-
-    Computed one layer of cells at a time (block + 2 slices), so the temporaries stay small
-    next to the volume."""
+    """(min, max) of the data each macrocell's trilinear interpolant can reach, (Mz, My, Mx):
+    over the cell's voxels and their one-voxel border (the box's min/max is separable)."""
     a = np.asarray(array, np.float32)
-    nz = a.shape[0]
-    lows, highs = [], []
-    for z0 in range(0, nz, block):
-        z1 = min(z0 + block, nz)
-        lo, hi = max(z0 - 1, 0), min(z1 + 1, nz)
-        chunk = a[lo:hi]
-        inner = slice(z0 - lo, z0 - lo + (z1 - z0))
-        lows.append(_block_reduce(_dilate(chunk, np.minimum)[inner], block, np.minimum))
-        highs.append(_block_reduce(_dilate(chunk, np.maximum)[inner], block, np.maximum))
-    return np.concatenate(lows, axis=0), np.concatenate(highs, axis=0)
+    return _window_reduce(a, block, np.minimum), _window_reduce(a, block, np.maximum)
 
 
 def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):

@@ -3,11 +3,12 @@ import os
 
 import numpy as np
 import pytest
+import drjit as dr
 import mitsuba as mi
 
 from conftest import CT_HEAD, scene_path
 from dvr_mi.reference_integrator import GridField
-from dvr_mi.skipping import cell_ranges, max_sigma_over_ranges
+from dvr_mi.skipping import cell_ranges, chebyshev_distance, extinction_support, max_sigma_over_ranges, signed_distance
 from dvr_mi.transfer_function import parse_inline
 from validation.common import grid_volume, sensor
 
@@ -99,3 +100,91 @@ def test_ct_head_identical_with_skipping():
         imgs.append(np.array(mi.render(scene, integrator=integ), dtype=np.float64))
     assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= 1e-5
     assert imgs[1][..., 3].sum() < 0.5 * imgs[0][..., 3].sum()
+
+
+# -- distance maps: the jumps' safety rests on them -----------------------------------------------
+def brute_chebyshev(empty):
+    full = np.argwhere(~empty)
+    out = np.zeros(empty.shape, int)
+    for c in np.argwhere(empty):
+        out[tuple(c)] = np.abs(full - c).max(axis=1).min() if len(full) else 10 ** 9
+    return out
+
+
+def test_chebyshev_distance_worked_numbers_and_brute_force():
+    assert chebyshev_distance(np.array([[[False, True, True, True]]])).tolist() == [[[0, 1, 2, 3]]]
+    rng = np.random.default_rng(3)
+    for shape, p in [((6, 7, 5), 0.9), ((9, 4, 8), 0.97), ((5, 5, 5), 0.5)]:
+        empty = rng.random(shape) < p
+        d = chebyshev_distance(empty, cap=4)
+        assert np.array_equal(d, np.minimum(brute_chebyshev(empty), 4))
+
+
+def test_signed_distance_blocks_are_uniform():
+    """Every cell within |d| - 1 (Chebyshev) of a cell with distance d is of the same kind:
+    what lets the march jump over an empty block and sample a full one without lookups."""
+    assert signed_distance(np.array([[[False, False, True, True]]])).tolist() == [[[-2, -1, 1, 2]]]
+    rng = np.random.default_rng(4)
+    empty = rng.random((8, 9, 10)) < 0.8
+    d = signed_distance(empty, cap=5)
+    assert np.all((d > 0) == empty) and np.all(d != 0)
+    for c in np.ndindex(empty.shape):
+        r = abs(d[c]) - 1
+        block = empty[tuple(slice(max(c[i] - r, 0), c[i] + r + 1) for i in range(3))]
+        assert np.all(block == empty[c])
+
+
+def test_extinction_support_bounds_the_table():
+    assert extinction_support([0, 0, 0, 1, 0, 0, 0, 0], 0.0, 7.0) == (1.0, 5.0)
+    assert extinction_support([1, 0, 0], 0.0, 2.0) == (-np.inf, 2.0)
+    assert extinction_support([0, 0, 0], 0.0, 2.0) == (np.inf, -np.inf)
+    # the real table of a medium: every data value outside the support has extinction exactly 0
+    medium = mi.load_dict({"type": "tfmedium", "filename": "marschner-lobb:8", "transfer_function": NARROW_TF})
+    s = mi.Float(np.linspace(-0.5, 1.5, 20001, dtype=np.float32))
+    sigma, _ = medium.classify(s, dr.zeros(mi.Spectrum, dr.width(s)))
+    outside = ~medium.may_extinguish(s)
+    assert np.all(np.array(sigma[0])[np.array(outside)] == 0.0)
+    assert np.mean(np.array(outside)) > 0.9          # a narrow TF: most values are skipped
+
+
+def test_skipping_heterogeneous_grid_smaller_than_its_shape():
+    """Outside its grid a heterogeneous medium clamps (non-zero up to the shape): jumps over
+    empty blocks must stop at the grid's faces."""
+    n = 32
+    c = -1 + (np.arange(n) + 0.5) * 2 / n
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    # non-zero on part of two faces only: the clamped values beyond them are non-zero, while
+    # the empty cells next to them have large empty blocks reaching past the grid
+    dens = np.where(((x < -0.85) | (z < -0.85)) & (y < -0.5), 2.0, 0.0)   # on the rays' exit side
+    grid = {"type": "gridvolume", "data": mi.TensorXf(dens.astype(np.float32)[..., None]),
+            "to_world": mi.ScalarTransform4f().translate([-0.5, -0.5, -0.5])}
+    imgs = []
+    for skip in (False, True):
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "empty_space_skipping": skip,
+                                                               "macrocell_size": 4},
+                              "sensor": sensor("perspective_oblique", 24, 1),
+                              "env": {"type": "constant", "radiance": 1.0},
+                              "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                       "interior": {"type": "heterogeneous", "albedo": 0.5, "sigma_t": grid}}})
+        imgs.append(np.array(mi.render(scene, seed=2), dtype=np.float64))
+    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= 1e-5
+    assert imgs[0][..., :3].min() < 0.9                 # the clamped slabs do absorb
+
+
+def test_jumps_never_leave_the_grid():
+    """An empty block's exit is clipped to the grid's faces (beyond them a heterogeneous medium
+    clamps, so it need not be empty): t_exit <= the ray's exit from the grid's box."""
+    from dvr_mi.skipping import MacrocellGrid
+    bound = np.zeros((8, 8, 8))
+    bound[0, 0, 0] = 1.0               # one full corner cell: the far cells' blocks reach past the grid
+    grid = MacrocellGrid(bound, mi.ScalarTransform4f(), (32, 32, 32), 4)    # unit cube = world
+    rng = np.random.default_rng(5)
+    o = rng.uniform(0.7, 0.95, (500, 3))
+    d = rng.normal(size=(500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, i]) for i in range(3)]), mi.Vector3f(*[mi.Float(d[:, i]) for i in range(3)]))
+    empty, t_exit = grid.empty_exit(grid.unit_ray(ray), mi.Float(0.0))
+    t_box = np.min(np.where(d > 0, (1 - o) / d, -o / d), axis=1)
+    assert np.all(np.array(empty))
+    assert np.all(np.array(t_exit) <= t_box * (1 + 1e-6))
+    assert np.mean(np.array(t_exit) > 0.2) > 0.3          # and the blocks are large (no cell-by-cell)
