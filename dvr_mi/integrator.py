@@ -44,10 +44,16 @@ class RenderContext:
     background: bool     # evaluate I0 (an emitter can be seen)
     shade: object = None     # the shading mode, prepared for this scene
     skipping: bool = False   # macrocells exist (empty-space skipping on)
+    grey: bool = False       # every medium's extinction is grey: optical depth is one Float
     environment: object = None   # the scene's environment emitter
     area_emitters: bool = False  # some shape emits (opaque surfaces can be the background)
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
+
+
+def least(tau):
+    """The smallest channel of an optical depth (a Float already is one: no lane reduction)."""
+    return tau if isinstance(tau, mi.Float) else dr.min(tau)
 
 
 class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
@@ -121,7 +127,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          function (front-to-back and shadow rays; the image is unchanged). (Default: |true|)
      * - macrocell_size
        - |int|
-       - Voxels per macrocell edge for empty-space skipping. (Default: 8)
+       - Voxels per macrocell edge for empty-space skipping. (Default: 4)
      * - steps_aov
        - |bool|
        - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
@@ -229,7 +235,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
-            media=media, dx=consts[0], skipping=skipping,
+            media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
             tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,
@@ -323,8 +329,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         t = mi.Float(0.0)
         idx = mi.UInt32(media.sensor_index())
         L = mi.Spectrum(0.0)
-        tau = mi.Spectrum(0.0)
         I0 = mi.Spectrum(0.0)
+        tau = mi.Float(0.0) if ctx.grey else mi.Spectrum(0.0)
         t_end = mi.Float(t_far)
         segments = mi.UInt32(0)
         steps = mi.UInt32(0)
@@ -348,7 +354,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             idx[boundary] = media.index_of(si.target_medium(query.d))
             t[crossing] = t_hit
             segments += 1
-            alive = crossing & (segments < self.max_segments) & (dr.min(tau) < ctx.tau_stop)
+            alive = crossing & (segments < self.max_segments) & (least(tau) < ctx.tau_stop)
         return L, tau, I0, t_end, idx, steps
 
     @dr.syntax
@@ -356,9 +362,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h, T = exp(-tau)."""
         n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
         k = mi.UInt32(0)
-        active = active & (k < n) & (dr.min(tau) < ctx.tau_stop)
+        active = active & (k < n) & (least(tau) < ctx.tau_stop)
         T = dr.exp(-tau)
-        comp = mi.Spectrum(0.0)        # Kahan compensation of the optical depth sum
+        comp = type(tau)(0.0)          # Kahan compensation of the optical depth sum
         unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
@@ -369,11 +375,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
                 if sample & (dr.max(sigma) > 0.0):         # a transparent sample adds nothing
                     Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
-                    L, tau, comp, T = over(L, T, tau, comp, sigma * h, Le)
+                    L, tau, comp, T = over(L, T, tau, comp, (sigma[0] if ctx.grey else sigma) * h, Le)
                 if dr.hint(self.steps_aov, mode="scalar"):
                     steps += 1
             k = k_next
-            active &= (k < n) & (dr.min(tau) < ctx.tau_stop)
+            active &= (k < n) & (least(tau) < ctx.tau_stop)
         return L, tau, steps
 
     def unit_rays(self, ctx, idx, ray):

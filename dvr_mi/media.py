@@ -124,7 +124,7 @@ class _TFAdapter:
                 np.array(tensor.array).reshape(tensor.shape[:3]), block))
             return MacrocellGrid(max_sigma_over_ranges(m.tf, lo, hi, m.tf.table_size(m.lut_size), m.scale_value),
                                  m.world_to_unit(), tensor.shape[2::-1], block)
-        return _cached_macrocells(key, (m, tensor), build)
+        return _cached_macrocells(key, (m, tensor, m.tf), build)
 
 
 _WARNED: set = set()
@@ -212,16 +212,16 @@ _MACROCELLS: dict = {}
 
 
 def _cached_macrocells(key, keep_alive, build):
-    """Macrocell grids (and data ranges) by (owner, data variable, ...), holding the owner and a
-    reference to the data so that the variable index cannot be recycled while cached (latest
-    eight kept)."""
+    """Macrocell grids (and data ranges) by (owner, data variable, ...). The entry holds what the
+    key names by id or index (owner, transfer function, and a reference to the data tensor), so
+    that no id or variable index can be recycled while cached (latest eight kept)."""
     entry = _MACROCELLS.get(key)
     if entry is None:
         if len(_MACROCELLS) >= 8:
             _MACROCELLS.pop(next(iter(_MACROCELLS)))
-        owner, tensor = keep_alive
-        entry = _MACROCELLS[key] = (owner, type(tensor)(tensor), build())
-    return entry[2]
+        alive = tuple(type(x)(x) if isinstance(x, mi.TensorXf) else x for x in keep_alive)
+        entry = _MACROCELLS[key] = (alive, build())
+    return entry[1]
 
 
 def _grid_tensor(medium):
@@ -288,6 +288,11 @@ class SceneMedia:
         for k, p in enumerate(self.ptrs):
             idx = dr.select(ptr == p, k, idx)
         return idx
+
+    def grey_extinction(self) -> bool:
+        """Every medium's extinction is the same in all channels (``tfmedium``; Mitsuba's own
+        media report spectral extinction), so one Float carries the optical depth."""
+        return all(not m.has_spectral_extinction() for m in self.media)
 
     def sensor_index(self):
         if self.sensor_medium is None:

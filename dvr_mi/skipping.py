@@ -28,7 +28,7 @@ import mitsuba as mi
 from .constants import KernelConstants
 
 #: Voxels per macrocell edge (chosen by measurement, see README).
-DEFAULT_BLOCK = 8
+DEFAULT_BLOCK = 4
 
 
 def _dilate(a, op):

@@ -7,18 +7,23 @@ this one process. Samples are counted with the integrator's ``steps`` AOV (sampl
 * throughput: Marschner-Lobb --size^3 through the demo transfer function (dense) at --res^2,
   1 spp, in M samples/s, next to a *roofline probe*: a minimal Dr.Jit kernel doing only the same
   trilinear fetches at the same sample positions along the same rays;
-* skipping: time with and without empty-space skipping on a dense scene (the demo TF), a sparse
-  one (Marschner-Lobb with a narrow TF) and the CT head with a bone-only TF; the images must be
-  identical (max abs difference printed).
+* skipping: time with and without empty-space skipping (ESS) and early ray termination (ERT) on
+  a dense scene (the demo TF), one with nothing to skip (a faint TF, non-zero everywhere: the
+  cost of skipping), a sparse one (Marschner-Lobb with a narrow TF) and the CT head with a
+  bone-only TF; the images with and without skipping must be identical (max abs difference);
+* macrocell size: time per frame for 4^3, 8^3 and 16^3 voxel cells, and the time to rebuild the
+  grid after a transfer-function change.
 
     python validation/bench_throughput.py [--size 256] [--res 512] [--repeats 5] [--json out.json]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -31,6 +36,7 @@ from validation.common import machine_info, timed
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
 NARROW_TF = "0 0 0 0 0; 0.47 0 0 0 0; 0.5 1 0.8 0.3 30; 0.53 0 0 0 0; 1 0 0 0 0"
+FAINT_TF = "0 0.5 0.5 0.5 0.002; 1 0.5 0.5 0.5 0.002"     # non-zero everywhere: nothing to skip
 BONE_TF = "-1024 0 0 0 0; 300 0.9 0.8 0.6 0; 700 0.95 0.9 0.8 1.5; 3000 1 1 1 2"
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 
@@ -56,12 +62,38 @@ def scene_dict(filename, tf, res, integrator, camera=((3.2, 2.4, 3.2), (0, 0, 1)
 
 def measure(sd, integrator, repeats):
     """(median s, min, max, samples evaluated, image) of one configuration."""
-    scene = mi.load_dict(sd(dict(integrator, steps_aov=True)))
-    img = np.array(mi.render(scene, seed=1), dtype=np.float64)
+    return measure_interleaved([(sd, integrator)], repeats)[0]
+
+
+def measure_interleaved(configs, repeats):
+    """:func:`measure` for several (scene dict function, integrator) configurations, timed in
+    turn, one render of each per round: the machine's slow phases hit all of them alike, so
+    their ratios are steadier than those of back-to-back series."""
+    out, scenes = [], []
+    for sd, integrator in configs:
+        img = np.array(mi.render(mi.load_dict(sd(dict(integrator, steps_aov=True))), seed=1), dtype=np.float64)
+        scene = mi.load_dict(sd(integrator))
+        dr.eval(mi.render(scene, seed=1))                      # compile
+        out.append((float(img[..., 3].sum()), img[..., :3]))
+        scenes.append(scene)
+    times = [[] for _ in configs]
+    for r in range(repeats):
+        for i, scene in enumerate(scenes):
+            times[i].append(timed(lambda: mi.render(scene, seed=r + 2), 1)[1][0])
+    return [(float(np.median(t)), min(t), max(t), samples, img) for t, (samples, img) in zip(times, out)]
+
+
+def grid_build_time(sd, integrator):
+    """Seconds to rebuild the macrocell grid after a transfer-function change (the data's cell
+    ranges are cached), as the first render after the change does."""
     scene = mi.load_dict(sd(integrator))
-    seeds = iter(range(1, repeats + 2))
-    med, times, _ = timed(lambda: mi.render(scene, seed=next(seeds)), repeats)
-    return med, min(times), max(times), float(img[..., 3].sum()), img[..., :3]
+    mi.render(scene)
+    medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
+    integ = scene.integrator()
+    medium.set_transfer_function(dataclasses.replace(medium.tf))   # the same TF, a new object: a rebuild
+    t0 = time.perf_counter()
+    integ.prepare_context(scene, scene.sensors()[0])
+    return time.perf_counter() - t0
 
 
 @dr.syntax
@@ -141,24 +173,55 @@ def main(argv=None):
     out["throughput"] = rows
     out["fraction_of_roofline"] = ratio
 
-    # -- empty-space skipping -------------------------------------------------------------------
+    # -- empty-space skipping and early termination ----------------------------------------------
     cases = [("dense: Marschner-Lobb, demo TF", lambda integ: scene_dict(ml, DEMO_TF, args.res, integ)),
+             ("nothing empty: Marschner-Lobb, faint TF", lambda integ: scene_dict(ml, FAINT_TF, args.res, integ)),
              ("sparse: Marschner-Lobb, narrow TF", lambda integ: scene_dict(ml, NARROW_TF, args.res, integ))]
     if os.path.exists(CT):
         cases.append(("sparse: CT head, bone TF", lambda integ: scene_dict(
             CT, BONE_TF, args.res, integ, camera=((250, 560, 250), (0, 0, 1)), scale=130.0)))
-    print(f"\nEmpty-space skipping ({args.res}^2, 1 spp, jitter off, termination 0.999)")
-    header = f"{'scene':36s} {'off s':>7s} {'on s':>7s} {'speed-up':>9s} {'samples off':>12s} {'on':>10s} {'max |diff|':>11s}"
+    print(f"\nEmpty-space skipping and early termination ({args.res}^2, 1 spp, jitter off; "
+          "speed-ups against both off)")
+    header = (f"{'scene':40s} {'both off s':>10s} {'ERT':>6s} {'ESS':>6s} {'both':>6s} {'x ERT':>6s} {'x ESS':>6s} "
+              f"{'x both':>7s} {'samples off':>12s} {'on':>9s} {'max |diff|':>11s}")
     print(header + "\n" + "-" * len(header))
     srows = []
     for name, sd in cases:
-        off = measure(sd, {"type": "dvr", "jitter": False, "empty_space_skipping": False}, args.repeats)
-        on = measure(sd, {"type": "dvr", "jitter": False}, args.repeats)
-        diff = float(np.abs(off[4] - on[4]).max())
-        srows.append({"scene": name, "off_s": off[0], "on_s": on[0], "speedup": off[0] / on[0],
-                      "samples_off": off[3], "samples_on": on[3], "max_abs_diff": diff})
-        print(f"{name:36s} {off[0]:7.3f} {on[0]:7.3f} {off[0] / on[0]:9.2f} {off[3]:12.4g} {on[3]:10.4g} {diff:11.2g}")
+        keys = [(ess, ert) for ess in (False, True) for ert in (False, True)]
+        runs = dict(zip(keys, measure_interleaved(
+            [(sd, {"type": "dvr", "jitter": False, "empty_space_skipping": ess, "termination": 0.999 if ert else 1.0})
+             for ess, ert in keys], args.repeats)))
+        base = runs[False, False][0]
+        diff = float(np.abs(runs[False, True][4] - runs[True, True][4]).max())
+        row = {"scene": name, "off_s": base, "ert_s": runs[False, True][0], "ess_s": runs[True, False][0],
+               "both_s": runs[True, True][0], "samples_off": runs[False, False][3],
+               "samples_on": runs[True, True][3], "max_abs_diff": diff}
+        row.update({"speedup_ert": base / row["ert_s"], "speedup_ess": base / row["ess_s"],
+                    "speedup_both": base / row["both_s"],
+                    # skipping alone at the default termination (the image must not change)
+                    "speedup": row["ert_s"] / row["both_s"]})
+        srows.append(row)
+        print(f"{name:40s} {base:10.3f} {row['ert_s']:6.3f} {row['ess_s']:6.3f} {row['both_s']:6.3f} "
+              f"{row['speedup_ert']:6.2f} {row['speedup_ess']:6.2f} {row['speedup_both']:7.2f} "
+              f"{row['samples_off']:12.4g} {row['samples_on']:9.4g} {diff:11.2g}")
     out["skipping"] = srows
+
+    # -- macrocell size ----------------------------------------------------------------------------
+    sizes = (4, 8, 16)
+    print(f"\nMacrocell size (skipping and termination on; median s, and the grid's build time for a "
+          "new transfer function)")
+    header = f"{'scene':40s} " + " ".join(f"{f'{b}^3 s':>8s} {'build':>6s}" for b in sizes)
+    print(header + "\n" + "-" * len(header))
+    mrows = []
+    for name, sd in cases:
+        row = {"scene": name}
+        integs = [{"type": "dvr", "jitter": False, "macrocell_size": b} for b in sizes]
+        for b, integ, r in zip(sizes, integs, measure_interleaved([(sd, i) for i in integs], args.repeats)):
+            row[f"{b}_s"] = r[0]
+            row[f"{b}_build_s"] = grid_build_time(sd, integ)
+        mrows.append(row)
+        print(f"{name:40s} " + " ".join(f"{row[f'{b}_s']:8.3f} {row[f'{b}_build_s']:6.3f}" for b in sizes))
+    out["macrocell_size"] = mrows
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as f:
