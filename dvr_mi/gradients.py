@@ -16,6 +16,8 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .constants import KernelConstants
+
 GRADIENT_MODES = ("precomputed", "on_the_fly")
 
 
@@ -75,21 +77,44 @@ def central_differences_jit(tensor, unit_to_world):
 
 
 class GradientTexture:
-    """A precomputed world-space gradient grid, trilinearly interpolated at world points."""
+    """A precomputed world-space gradient grid, trilinearly interpolated at world points.
+
+    The (Z, Y, X, 3) gradients are kept as they are built, in one flat array, and interpolated
+    here (cell-centred, clamped at the border: what ``mi.Texture3f`` does). A 3-channel
+    ``mi.Texture3f`` would pad its storage to 4 channels and copy: 4 GiB more at 512^3
+    (measured), where this keeps the 1.5 GiB of the gradients themselves."""
 
     def __init__(self, tensor, world_to_unit):
         """``tensor``: the volume's (Z, Y, X, 1) data; ``world_to_unit``: ScalarTransform4f
         mapping world points into the grid's unit cube."""
         lin = np.array(world_to_unit.matrix, np.float64)[:3, :3]
-        self.texture = mi.Texture3f(central_differences_jit(tensor, np.linalg.inv(lin)),
-                                    use_accel=False, filter_mode=dr.FilterMode.Linear,
-                                    wrap_mode=dr.WrapMode.Clamp)
+        grads = central_differences_jit(tensor, np.linalg.inv(lin))
+        self.values = grads.array
+        Z, Y, X = grads.shape[:3]
+        # read from memory: a grid of another resolution reuses the kernel
+        c = KernelConstants([X, Y, Z], mi.UInt32)
+        self.res = [c[i] for i in range(3)]
         self.world_to_unit = world_to_unit
 
     def eval(self, p, active=True):
         u = mi.Transform4f(self.world_to_unit) @ mi.Point3f(p)
-        g = self.texture.eval(u, active)
-        return mi.Vector3f(g[0], g[1], g[2])
+        lo, hi, w = [], [], []
+        for i in range(3):
+            x = dr.fma(u[i], mi.Float(self.res[i]), -0.5)            # texel centres at integers
+            x0 = dr.floor(x)
+            w.append(x - x0)
+            top = mi.Int32(self.res[i]) - 1
+            lo.append(mi.UInt32(dr.clip(mi.Int32(x0), 0, top)))
+            hi.append(mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, top)))
+        g = mi.Vector3f(0.0)
+        for corner in range(8):
+            ix, iy, iz = [(hi if corner >> i & 1 else lo)[i] for i in range(3)]
+            weight = mi.Float(1.0)
+            for i in range(3):
+                weight *= w[i] if corner >> i & 1 else 1.0 - w[i]
+            idx = dr.fma(dr.fma(iz, self.res[1], iy), self.res[0], ix)
+            g = dr.fma(weight, dr.gather(mi.Vector3f, self.values, idx, active), g)
+        return g
 
 
 def on_the_fly(field, p, h, active=True):
