@@ -305,19 +305,24 @@ def test_camera_inside_a_medium(compositing):
     assert L == pytest.approx(emission_absorption(0.6, 1.3, D, 0.5), rel=TOL)
 
 
+def render_kernels():
+    """Hashes of the render kernels (one lane per pixel of the 16 x 16 film) in the kernel
+    history: equal hashes are the same compiled kernel (whether or not it came from the cache)."""
+    return sorted(str(k["hash"]) for k in dr.kernel_history([dr.KernelType.JIT]) if k["size"] == 16 * 16)
+
+
 def test_step_size_sweep_does_not_recompile():
     """The step is an opaque value: a sweep of step sizes reuses the compiled render kernel."""
     scene = mi.load_file(scene_path("marschner_lobb.xml"), res="16", spp="1", n="16")
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
-        hits = []
+        kernels = []
         for step in (0.05, 0.02, 0.011, 0.007):
             dr.kernel_history_clear()
             img = mi.render(scene, integrator=mi.load_dict({"type": "dvr", "step_size": step}))
             dr.eval(img)
-            hist = [k for k in dr.kernel_history([dr.KernelType.JIT]) if k["size"] == 16 * 16]
-            hits.append(all(k["cache_hit"] for k in hist))
-        assert hits[1:] == [True, True, True]
+            kernels.append(render_kernels())
+        assert kernels[0] and all(k == kernels[0] for k in kernels)        # one kernel, reused
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
 
@@ -330,18 +335,17 @@ def test_transfer_function_sweep_does_not_recompile():
     integ = mi.load_dict({"type": "dvr", "step_size": 0.02, "jitter": False})
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
-        means, hits = [], []
-        for peak in (2.0, 3.0, 9.0, 27.0, 5.0):
-            medium.set_transfer_function(f"0 0 0 0 0; 0.4 0 0 0 0; 0.5 0 0 0 {peak}; 0.6 0 0 0 0; 1 0 0 0 0")
+        means, kernels = [], []
+        for peak in (None, 2.0, 3.0, 9.0, 27.0, 5.0):
+            if peak is not None:          # the first render: the scene's own transfer function
+                medium.set_transfer_function(f"0 0 0 0 0; 0.4 0 0 0 0; 0.5 0 0 0 {peak}; 0.6 0 0 0 0; 1 0 0 0 0")
             dr.kernel_history_clear()
             img = mi.render(scene, integrator=integ)
             dr.eval(img)
-            hist = [k for k in dr.kernel_history([dr.KernelType.JIT]) if k["size"] == 16 * 16]
-            hits.append(all(k["cache_hit"] for k in hist))
+            kernels.append(render_kernels())
             means.append(float(np.array(img).mean()))
-        # the first change compiles once more (measured: [False, False, True, True, True]);
-        # from then on the sweep reuses the kernel
-        assert hits[2:] == [True, True, True]
+        assert kernels[0] and all(k == kernels[0] for k in kernels)        # one kernel, reused
+        means = means[1:]
         assert means[0] > means[1] > means[2] > means[3]          # more extinction, less background seen
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)

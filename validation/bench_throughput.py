@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import json
 import os
+import resource
 import sys
 import time
 
@@ -61,7 +62,7 @@ def scene_dict(filename, tf, res, integrator, camera=((3.2, 2.4, 3.2), (0, 0, 1)
 
 
 def measure(sd, integrator, repeats):
-    """(median s, min, max, samples evaluated, image) of one configuration."""
+    """(median s, min, max, samples evaluated, image, median s in kernels) of one configuration."""
     return measure_interleaved([(sd, integrator)], repeats)[0]
 
 
@@ -77,10 +78,24 @@ def measure_interleaved(configs, repeats):
         out.append((float(img[..., 3].sum()), img[..., :3]))
         scenes.append(scene)
     times = [[] for _ in configs]
+    kernels = [[] for _ in configs]
     for r in range(repeats):
         for i, scene in enumerate(scenes):
-            times[i].append(timed(lambda: mi.render(scene, seed=r + 2), 1)[1][0])
-    return [(float(np.median(t)), min(t), max(t), samples, img) for t, (samples, img) in zip(times, out)]
+            dr.sync_thread()
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+            t0 = time.perf_counter()
+            dr.eval(mi.render(scene, seed=r + 2))
+            dr.sync_thread()
+            times[i].append(time.perf_counter() - t0)
+            kernels[i].append(kernel_seconds(dr.kernel_history()))
+    return [(float(np.median(t)), min(t), max(t), samples, img, float(np.median(k)))
+            for t, k, (samples, img) in zip(times, kernels, out)]
+
+
+def kernel_seconds(history):
+    """Seconds spent in the JIT kernels of a kernel history (the rest of a frame is Python
+    tracing, the film and memory operations)."""
+    return sum(k.get("execution_time", 0.0) for k in history if k["type"] == dr.KernelType.JIT) / 1e3
 
 
 def grid_build_time(sd, integrator):
@@ -181,9 +196,9 @@ def main(argv=None):
         cases.append(("sparse: CT head, bone TF", lambda integ: scene_dict(
             CT, BONE_TF, args.res, integ, camera=((250, 560, 250), (0, 0, 1)), scale=130.0)))
     print(f"\nEmpty-space skipping and early termination ({args.res}^2, 1 spp, jitter off; "
-          "speed-ups against both off)")
+          "speed-ups against both off; kernel x: the same for the time in JIT kernels)")
     header = (f"{'scene':40s} {'both off s':>10s} {'ERT':>6s} {'ESS':>6s} {'both':>6s} {'x ERT':>6s} {'x ESS':>6s} "
-              f"{'x both':>7s} {'samples off':>12s} {'on':>9s} {'max |diff|':>11s}")
+              f"{'x both':>7s} {'kernel x':>9s} {'samples off':>12s} {'on':>9s} {'max |diff|':>11s}")
     print(header + "\n" + "-" * len(header))
     srows = []
     for name, sd in cases:
@@ -199,11 +214,13 @@ def main(argv=None):
         row.update({"speedup_ert": base / row["ert_s"], "speedup_ess": base / row["ess_s"],
                     "speedup_both": base / row["both_s"],
                     # skipping alone at the default termination (the image must not change)
-                    "speedup": row["ert_s"] / row["both_s"]})
+                    "speedup": row["ert_s"] / row["both_s"],
+                    "kernel_off_s": runs[False, False][5], "kernel_both_s": runs[True, True][5],
+                    "kernel_speedup_both": runs[False, False][5] / runs[True, True][5]})
         srows.append(row)
         print(f"{name:40s} {base:10.3f} {row['ert_s']:6.3f} {row['ess_s']:6.3f} {row['both_s']:6.3f} "
               f"{row['speedup_ert']:6.2f} {row['speedup_ess']:6.2f} {row['speedup_both']:7.2f} "
-              f"{row['samples_off']:12.4g} {row['samples_on']:9.4g} {diff:11.2g}")
+              f"{row['kernel_speedup_both']:9.2f} {row['samples_off']:12.4g} {row['samples_on']:9.4g} {diff:11.2g}")
     out["skipping"] = srows
 
     # -- macrocell size ----------------------------------------------------------------------------
@@ -222,6 +239,8 @@ def main(argv=None):
         mrows.append(row)
         print(f"{name:40s} " + " ".join(f"{row[f'{b}_s']:8.3f} {row[f'{b}_build_s']:6.3f}" for b in sizes))
     out["macrocell_size"] = mrows
+    out["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(f"\npeak resident memory of this benchmark: {out['peak_rss_mib']:.0f} MiB")
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as f:

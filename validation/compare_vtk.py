@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 
 import numpy as np
@@ -88,8 +89,11 @@ def main(argv=None):
     print(f"{'case':10s} {'dvr s/frame':>12s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} {'mean dE2000':>12s}")
     for r in rows:
         print(f"{r['shading']:10s} {r['dvr_s']:12.3f} {r['vtk_s']:12.3f} {r['vtk_over_dvr']:8.2f} {r['mean_ciede2000']:12.2f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(f"peak resident memory of this benchmark (both renderers): {peak:.0f} MiB")
     with open(os.path.join(args.out, "compare_vtk.json"), "w") as f:
-        json.dump({"machine": machine_info(), "res": args.res, "step": step, "rows": rows}, f, indent=1)
+        json.dump({"machine": machine_info(), "res": args.res, "step": step, "rows": rows, "peak_rss_mib": peak},
+                  f, indent=1)
     return 0
 
 
