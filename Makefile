@@ -22,6 +22,8 @@ validate: setup
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench $(SETUP)
 	$(PY) validation/bench_throughput.py --json $(OUT)/bench.json
+	$(PY) validation/bench_lookups.py --json $(OUT)/lookups.json
+	$(PY) validation/bench_scaling.py --json $(OUT)/scaling.json
 	$(PY) validation/compare_vtk.py --out $(OUT)
 
 clean:

@@ -7,6 +7,7 @@ gathered from one evaluated array never merge: new values, equal or not, reuse t
 """
 from __future__ import annotations
 
+import numpy as np
 import drjit as dr
 import mitsuba as mi
 
@@ -26,3 +27,19 @@ class KernelConstants:
 
     def __len__(self):
         return dr.width(self.array)
+
+
+def owned_floats(a):
+    """A Dr.Jit-allocated ``mi.Float`` copy of a numpy array. An array that wraps numpy memory
+    may be unaligned, which changes the kernel (an 'align 1' load) and so defeats the kernel
+    cache from one call to the next (measured: two kernels alternating over a transfer-function
+    sweep); the product with an opaque 1 is a new, aligned buffer."""
+    x = mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel()) * dr.opaque(mi.Float, 1.0)
+    dr.eval(x)        # alone: a kernel per input keeps its own few alignment variants cached
+    return x
+
+
+def owned_tensor(a):
+    """:func:`owned_floats` as an ``mi.TensorXf`` of the array's shape (volumes, tables)."""
+    a = np.asarray(a)
+    return mi.TensorXf(owned_floats(a), shape=a.shape)

@@ -287,6 +287,13 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return dr.select(hit & (t1 > 0), t1, 0.0)
 
     @staticmethod
+    def ray_flags(ctx):
+        """What the camera walk's surface interactions compute: the position and geometric
+        normal (the media on either side), plus UV and shading frame where an emitting surface
+        can be the background (its radiance may be textured)."""
+        return mi.RayFlags.All if ctx.area_emitters else mi.RayFlags.Minimal
+
+    @staticmethod
     def crosses(pi, active):
         """Lanes whose hit is a medium boundary (null BSDF) the ray passes through."""
         return active & pi.is_valid() & mi.has_flag(pi.shape.bsdf().flags(), mi.BSDFFlags.Null)
@@ -300,19 +307,20 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         outer = media.index_of(pi.shape.exterior_medium())
         return dr.select(idx == inner, outer, inner)
 
-    def emitted_background(self, scene, ctx, si, query, active):
+    def emitted_background(self, scene, ctx, si, query, active, escaped=False):
         """I0: radiance of what the ray sees where it ends: the environment (called directly,
-        not through an emitter pointer, so a new scene reuses the kernel) or an emitting surface."""
+        not through an emitter pointer, so a new scene reuses the kernel) where it hits nothing
+        more (or ``escaped``: it left the scene's bounding box), or an emitting surface."""
         I0 = mi.Spectrum(0.0)
         if not ctx.background:
             return I0
-        missed = active & ~si.is_valid()
+        missed = active & (~si.is_valid() | escaped)
         if ctx.environment is not None:
             env_si = dr.zeros(mi.SurfaceInteraction3f)
             env_si.wi, env_si.wavelengths = -query.d, query.wavelengths
             I0 = dr.select(missed, mi.Spectrum(ctx.environment.eval(env_si, missed)), I0)
         if ctx.area_emitters:
-            hit = active & si.is_valid()
+            hit = active & ~missed
             I0 = dr.select(hit, mi.Spectrum(si.emitter(scene).eval(si, hit)), I0)
         return I0
 
@@ -337,7 +345,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         alive = mi.Bool(active)
         while dr.hint(alive, label="dvr: media along the ray (front to back)"):
             pi, t_hit, query = self.next_boundary(scene, ray, t, segments > 0, alive)
-            si = pi.compute_surface_interaction(query, mi.RayFlags.All, alive)   # the one call site
+            # the one call site; UV and shading frame only where an emitting surface needs them
+            si = pi.compute_surface_interaction(query, self.ray_flags(ctx), alive)
             crossing = self.crosses(pi, alive)
             # The segment just walked lies in the medium on the incoming side of the boundary
             # at its end (as that boundary's normal says), so a camera inside a volume, or on
@@ -348,13 +357,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 inside = alive & (idx != NO_MEDIUM)
                 a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
                 L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
-            ends = alive & ~crossing
-            I0[ends] = self.emitted_background(scene, ctx, si, query, ends)
-            t_end[ends] = dr.select(pi.is_valid(), dr.minimum(t_hit, t_far), t_out)
+            # a crossing on the far face of the scene's bounding box is the last: nothing lies
+            # beyond it, so the ray escapes without a query that would find nothing
+            escaped = crossing & (t_hit >= t_far * (1.0 - BOUNDARY_OFFSET))
+            ends = alive & (~crossing | escaped)
+            I0[ends] = self.emitted_background(scene, ctx, si, query, ends, escaped)
+            t_end[ends] = dr.select(pi.is_valid() & ~escaped, dr.minimum(t_hit, t_far), t_out)
             idx[boundary] = media.index_of(si.target_medium(query.d))
             t[crossing] = t_hit
             segments += 1
-            alive = crossing & (segments < self.max_segments) & (least(tau) < ctx.tau_stop)
+            alive = crossing & ~escaped & (segments < self.max_segments) & (least(tau) < ctx.tau_stop)
         return L, tau, I0, t_end, idx, steps
 
     @dr.syntax

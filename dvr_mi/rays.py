@@ -9,14 +9,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-
-def _owned(a):
-    """A Dr.Jit-allocated copy of a numpy array. An array that wraps numpy memory may be
-    unaligned, which changes the kernel (an 'align 1' load) and so defeats the kernel cache from
-    one call to the next; the product with an opaque 1 is a new, aligned buffer."""
-    x = mi.Float(np.ascontiguousarray(a, dtype=np.float32)) * dr.opaque(mi.Float, 1.0)
-    dr.eval(x)        # alone: a kernel per input keeps its own few alignment variants cached
-    return x
+from .constants import owned_floats
 
 
 def trace_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrator=None,
@@ -34,8 +27,8 @@ def trace_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrat
     sampler = mi.load_dict({"type": sampler, "sample_count": spp})
     sampler.set_samples_per_wavefront(spp)
     sampler.seed(seed, len(o))
-    origin = mi.Point3f(*[_owned(o[:, i]) for i in range(3)])
-    direction = mi.Vector3f(*[_owned(d[:, i]) for i in range(3)])
+    origin = mi.Point3f(*[owned_floats(o[:, i]) for i in range(3)])
+    direction = mi.Vector3f(*[owned_floats(d[:, i]) for i in range(3)])
     ray = mi.RayDifferential3f(mi.Ray3f(origin, direction))
     if hasattr(integrator, "sample_rays"):          # Python AD integrators (dvr, prbvolpath)
         L, _, _, _ = integrator.sample(dr.ADMode.Primal, scene, sampler, ray, None, None, mi.Bool(True))

@@ -25,7 +25,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants
+from .constants import KernelConstants, owned_floats
 
 #: Voxels per macrocell edge (chosen by measurement, see README).
 DEFAULT_BLOCK = 4
@@ -166,7 +166,7 @@ class MacrocellGrid:
         m = KernelConstants(shape[::-1], mi.UInt32)
         self.cells = [m[i] for i in range(3)]                                  # (Mx, My, Mz)
         self.distance = signed_distance(np.asarray(bound) <= 0.0)
-        self.values = mi.Float(self.distance.astype(np.float32).ravel())
+        self.values = owned_floats(self.distance)
         self.world_to_unit = opaque_transform(world_to_unit)
 
     def unit_ray(self, ray):

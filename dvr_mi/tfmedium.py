@@ -11,7 +11,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants
+from .constants import KernelConstants, owned_tensor
 from .geometry import ray_box
 from .media import box_transform
 from .params import PropReader
@@ -36,7 +36,7 @@ def gridvolume_from(data: VolumeData, to_world=None):
     unit_to_world = box if to_world is None else to_world @ box
     return mi.load_dict({
         "type": "gridvolume",
-        "data": mi.TensorXf(data.array[..., None]),
+        "data": owned_tensor(data.array[..., None]),
         "filter_type": "trilinear",
         "wrap_mode": "clamp",
         "to_world": unit_to_world,
@@ -59,7 +59,7 @@ def sanitize_volume(volume):
         raise ValueError(f"tfmedium: parameter 'data': all {a.size} voxels are NaN or infinite")
     lo, hi = float(finite.min()), float(finite.max())
     a = np.where(np.isnan(a) | (a == -np.inf), lo, np.where(a == np.inf, hi, a))
-    params["data"] = mi.TensorXf(a.reshape(tensor.shape))
+    params["data"] = owned_tensor(a.reshape(tensor.shape))
     params.update()
     message = (f"tfmedium: {count} of {a.size} voxels are NaN or infinite; replaced NaN and -inf by "
                f"the smallest finite value ({lo:g}) and +inf by the largest ({hi:g})")
@@ -174,7 +174,7 @@ class TFMedium(mi.Medium):
         # transfer functions of different table sizes share one kernel.
         N = 1 << max(int(n - 1).bit_length(), 1)
         table = np.concatenate([rgba, np.repeat(rgba[-1:], N - n, axis=0)]).astype(np.float32)
-        self.lut = mi.Texture1f(mi.TensorXf(table), use_accel=False,
+        self.lut = mi.Texture1f(owned_tensor(table), use_accel=False,
                                 filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.

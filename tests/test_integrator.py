@@ -344,7 +344,7 @@ def test_transfer_function_sweep_does_not_recompile():
             dr.eval(img)
             kernels.append(render_kernels())
             means.append(float(np.array(img).mean()))
-        assert kernels[0] and all(k == kernels[0] for k in kernels)        # one kernel, reused
+        assert kernels[0] and all(k == kernels[0] for k in kernels), kernels       # one kernel, reused
         means = means[1:]
         assert means[0] > means[1] > means[2] > means[3]          # more extinction, less background seen
     finally:

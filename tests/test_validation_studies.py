@@ -63,7 +63,7 @@ def test_unclamped_alpha_is_caught(monkeypatch):
 
 def test_missing_background_is_caught(monkeypatch):
     dvr_class = type(mi.load_dict({"type": "dvr"}))     # this variant's registered class
-    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, scene, ctx, si, query, active: mi.Spectrum(0.0))
+    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, *args, **kwargs: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
     v = study_volpath.run("quick")

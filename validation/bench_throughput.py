@@ -125,23 +125,36 @@ def probe_march(tex, o, d, t0, n, dx):
     return acc
 
 
-def roofline(size, res, step, repeats):
-    """(median s, samples) of the probe on the pixel-centre rays of the benchmark camera."""
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
+def probe_rays(size, res, step):
+    """The benchmark camera's pixel-centre rays through the Marschner-Lobb cube [-1, 1]^3:
+    (origins, directions, entry distances, step counts, opaque step) as Dr.Jit arrays, and the
+    total number of samples."""
     from dvr_mi.references import box_interval, pixel_rays
     sensor = mi.load_dict(scene_dict(f"marschner-lobb:{size}", DEMO_TF, res, {"type": "dvr"})["sensor"])
     o, d = pixel_rays(sensor, 1)
     o, d = o.reshape(-1, 3), d.reshape(-1, 3)
     t0, t1 = box_interval(o, d, (-1, -1, -1), (1, 1, 1))
     n = np.where(t1 > t0, np.ceil((t1 - t0) / step), 0).astype(np.uint32)
-    tex = mi.Texture3f(mi.TensorXf(marschner_lobb_grid(size)[..., None]), use_accel=False,
-                       filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
     O = mi.Point3f(*[mi.Float(o[:, i].astype(np.float32)) for i in range(3)])
     D = mi.Vector3f(*[mi.Float(d[:, i].astype(np.float32)) for i in range(3)])
-    T0, N, DX = mi.Float(t0.astype(np.float32)), mi.UInt32(n), dr.opaque(mi.Float, step)
+    T0, N = mi.Float(t0.astype(np.float32)), mi.UInt32(n)
     dr.eval(O, D, T0, N)
-    med, _, _ = timed(lambda: probe_march(tex, O, D, T0, N, DX), repeats)
-    return med, float(n.astype(np.float64).sum())
+    return (O, D, T0, N, dr.opaque(mi.Float, step)), float(n.astype(np.float64).sum())
+
+
+def volume_texture(size):
+    """The Marschner-Lobb grid as a trilinear ``mi.Texture3f`` over the unit cube."""
+    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    return mi.Texture3f(mi.TensorXf(marschner_lobb_grid(size)[..., None]), use_accel=False,
+                        filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+
+
+def roofline(size, res, step, repeats):
+    """(median s, samples) of the probe on the pixel-centre rays of the benchmark camera."""
+    rays, samples = probe_rays(size, res, step)
+    tex = volume_texture(size)
+    med, _, _ = timed(lambda: probe_march(tex, *rays), repeats)
+    return med, samples
 
 
 def main(argv=None):
@@ -174,7 +187,7 @@ def main(argv=None):
         ("dvr, back_to_front", {"type": "dvr", "compositing": "back_to_front"}),
     ]
     for name, integ in configs:
-        med, lo, hi, samples, _ = measure(dense, integ, args.repeats)
+        med, lo, hi, samples, _, _ = measure(dense, integ, args.repeats)
         rows.append({"configuration": name, "samples": samples, "median_s": med, "min_s": lo, "max_s": hi,
                      "msamples_per_s": samples / med / 1e6})
         print(f"{name:52s} {samples:10.4g} {med:9.3f} {lo:6.3f} {hi:6.3f} {samples / med / 1e6:11.1f}")
