@@ -6,6 +6,7 @@ for each variant.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
@@ -32,27 +33,26 @@ BOUNDARY_OFFSET = 1e-5
 SHADOW_DEPTH = 16.0
 
 
+@dataclass
 class RenderContext:
     """What one render needs, resolved once before tracing (never per sample).
 
-    A plain class, not a dataclass: Dr.Jit walks dataclasses as trees of arrays wherever a loop
-    or branch captures them (measured: 1 ms of tracing per frame)."""
-
-    def __init__(self, media, dx, tau_stop, scene_bbox, diagonal, background, skipping=False, grey=False,
-                 environment=None, area_emitters=False):
-        self.media: SceneMedia = media
-        self.dx = dx                          # the step in world units, read from memory (no recompilation)
-        self.tau_stop = tau_stop              # optical depth at which a ray counts as opaque (inf: never)
-        self.scene_bbox = scene_bbox
-        self.diagonal = diagonal              # of the scene's bounding box
-        self.background = background          # evaluate I0 (an emitter can be seen)
-        self.skipping = skipping              # macrocells exist (empty-space skipping on)
-        self.grey = grey                      # every medium's extinction is grey: optical depth is one Float
-        self.environment = environment        # the scene's environment emitter
-        self.area_emitters = area_emitters    # some shape emits (opaque surfaces can be the background)
-        self.shade = None                     # the shading mode, prepared for this scene
-        self.sampler = None                   # this render's sampler (Monte Carlo light sampling)
-        self.u = None                         # this render's per-ray jitter offsets
+    A dataclass on purpose: Dr.Jit walks it wherever a loop or branch captures it, and so finds
+    the sampler's state as loop state (as a plain class, Monte Carlo light sampling in nested
+    loops failed: "computation references variables from a loop that was optimized away")."""
+    media: SceneMedia
+    dx: mi.Float         # the step in world units, read from memory (no recompilation)
+    tau_stop: mi.Float   # optical depth at which a ray counts as opaque (inf: never)
+    scene_bbox: mi.ScalarBoundingBox3f
+    diagonal: float      # of the scene's bounding box
+    background: bool     # evaluate I0 (an emitter can be seen)
+    shade: object = None     # the shading mode, prepared for this scene
+    skipping: bool = False   # macrocells exist (empty-space skipping on)
+    grey: bool = False       # every medium's extinction is grey: optical depth is one Float
+    environment: object = None   # the scene's environment emitter
+    area_emitters: bool = False  # some shape emits (opaque surfaces can be the background)
+    sampler: object = None   # this render's sampler (Monte Carlo light sampling)
+    u: object = None         # this render's per-ray jitter offsets
 
 
 def least(tau):
