@@ -5,8 +5,9 @@ rendered once to compile, then timed over --repeats renders (median, with min an
 this one process. Samples are counted with the integrator's ``steps`` AOV (samples evaluated).
 
 * throughput: Marschner-Lobb --size^3 through the demo transfer function (dense) at --res^2,
-  1 spp, in M samples/s, next to a *roofline probe*: a minimal Dr.Jit kernel doing only the same
-  trilinear fetches at the same sample positions along the same rays;
+  1 spp, in M samples/s (per frame, and for the time in JIT kernels), next to a *roofline
+  probe*: a minimal Dr.Jit kernel doing only the same trilinear fetches at the same sample
+  positions along the same rays, timed in turn with the renders;
 * skipping: time with and without empty-space skipping (ESS) and early ray termination (ERT) on
   a dense scene (the demo TF), one with nothing to skip (a faint TF, non-zero everywhere: the
   cost of skipping), a sparse one (Marschner-Lobb with a narrow TF) and the CT head with a
@@ -70,26 +71,35 @@ def measure_interleaved(configs, repeats):
     """:func:`measure` for several (scene dict function, integrator) configurations, timed in
     turn, one render of each per round: the machine's slow phases hit all of them alike, so
     their ratios are steadier than those of back-to-back series."""
-    out, scenes = [], []
-    for sd, integrator in configs:
-        img = np.array(mi.render(mi.load_dict(sd(dict(integrator, steps_aov=True))), seed=1), dtype=np.float64)
-        scene = mi.load_dict(sd(integrator))
-        dr.eval(mi.render(scene, seed=1))                      # compile
-        out.append((float(img[..., 3].sum()), img[..., :3]))
-        scenes.append(scene)
-    times = [[] for _ in configs]
-    kernels = [[] for _ in configs]
+    out = [samples_and_image(sd, integrator) for sd, integrator in configs]
+    scenes = [mi.load_dict(sd(integrator)) for sd, integrator in configs]
+    timings = time_in_turn([lambda r, scene=scene: mi.render(scene, seed=r + 2) for scene in scenes], repeats)
+    return [(float(np.median(t)), min(t), max(t), samples, img, float(np.median(k)))
+            for (t, k), (samples, img) in zip(timings, out)]
+
+
+def samples_and_image(sd, integrator):
+    """(samples evaluated, RGB image) of one render with the ``steps`` AOV."""
+    img = np.array(mi.render(mi.load_dict(sd(dict(integrator, steps_aov=True))), seed=1), dtype=np.float64)
+    return float(img[..., 3].sum()), img[..., :3]
+
+
+def time_in_turn(fns, repeats):
+    """Wall and JIT-kernel seconds of each fn(round) (returning Dr.Jit values to evaluate), one
+    call of each per round, after one untimed call each: [(wall times, kernel times)]."""
+    for fn in fns:
+        dr.eval(fn(-1))
+    out = [([], []) for _ in fns]
     for r in range(repeats):
-        for i, scene in enumerate(scenes):
+        for fn, (wall, kern) in zip(fns, out):
             dr.sync_thread()
             dr.set_flag(dr.JitFlag.KernelHistory, True)
             t0 = time.perf_counter()
-            dr.eval(mi.render(scene, seed=r + 2))
+            dr.eval(fn(r))
             dr.sync_thread()
-            times[i].append(time.perf_counter() - t0)
-            kernels[i].append(kernel_seconds(dr.kernel_history()))
-    return [(float(np.median(t)), min(t), max(t), samples, img, float(np.median(k)))
-            for t, k, (samples, img) in zip(times, kernels, out)]
+            wall.append(time.perf_counter() - t0)
+            kern.append(kernel_seconds(dr.kernel_history()))
+    return out
 
 
 def kernel_seconds(history):
@@ -149,14 +159,6 @@ def volume_texture(size):
                         filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
 
 
-def roofline(size, res, step, repeats):
-    """(median s, samples) of the probe on the pixel-centre rays of the benchmark camera."""
-    rays, samples = probe_rays(size, res, step)
-    tex = volume_texture(size)
-    med, _, _ = timed(lambda: probe_march(tex, *rays), repeats)
-    return med, samples
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=256)
@@ -178,26 +180,43 @@ def main(argv=None):
         return scene_dict(ml, DEMO_TF, args.res, integ)
     print(f"\nThroughput: Marschner-Lobb {args.size}^3, demo transfer function, {args.res}^2, 1 spp, "
           f"step {step:.5f} (half a voxel)")
-    header = f"{'configuration':52s} {'samples':>10s} {'median s':>9s} {'min':>6s} {'max':>6s} {'Msamples/s':>11s}"
+    header = (f"{'configuration':52s} {'samples':>10s} {'median s':>9s} {'min':>6s} {'max':>6s} {'Msamples/s':>11s} "
+              f"{'in kernels':>11s}")
     print(header + "\n" + "-" * len(header))
     rows = []
     configs = [
         ("dvr, no early termination, no skipping", {"type": "dvr", "termination": 1.0, "empty_space_skipping": False}),
+        ("dvr, no early termination, skipping", {"type": "dvr", "termination": 1.0}),
         ("dvr, default (termination 0.999, skipping)", {"type": "dvr"}),
         ("dvr, back_to_front", {"type": "dvr", "compositing": "back_to_front"}),
     ]
-    for name, integ in configs:
-        med, lo, hi, samples, _, _ = measure(dense, integ, args.repeats)
-        rows.append({"configuration": name, "samples": samples, "median_s": med, "min_s": lo, "max_s": hi,
-                     "msamples_per_s": samples / med / 1e6})
-        print(f"{name:52s} {samples:10.4g} {med:9.3f} {lo:6.3f} {hi:6.3f} {samples / med / 1e6:11.1f}")
-    p_med, p_samples = roofline(args.size, args.res, step, args.repeats)
-    rows.append({"configuration": "roofline probe (trilinear fetches only)", "samples": p_samples,
-                 "median_s": p_med, "msamples_per_s": p_samples / p_med / 1e6})
-    print(f"{'roofline probe (trilinear fetches only)':52s} {p_samples:10.4g} {p_med:9.3f} {'':6s} {'':6s} "
-          f"{p_samples / p_med / 1e6:11.1f}")
+    samples = [samples_and_image(dense, integ)[0] for _, integ in configs]
+    scenes = [mi.load_dict(dense(integ)) for _, integ in configs]
+    rays, p_samples = probe_rays(args.size, args.res, step)
+    tex = volume_texture(args.size)
+    fns = [lambda r, scene=scene: mi.render(scene, seed=r + 2) for scene in scenes]
+    fns.append(lambda r: probe_march(tex, *rays))
+    timings = time_in_turn(fns, args.repeats)            # dvr and the probe in turn: same noise
+    names = [name for name, _ in configs] + ["roofline probe (trilinear fetches only)"]
+    for name, n, (wall, kern) in zip(names, samples + [p_samples], timings):
+        med = float(np.median(wall))
+        rows.append({"configuration": name, "samples": n, "median_s": med, "min_s": min(wall), "max_s": max(wall),
+                     "kernel_median_s": float(np.median(kern)), "msamples_per_s": n / med / 1e6,
+                     "kernel_msamples_per_s": n / float(np.median(kern)) / 1e6})
+        print(f"{name:52s} {n:10.4g} {med:9.3f} {min(wall):6.3f} {max(wall):6.3f} {n / med / 1e6:11.1f} "
+              f"{rows[-1]['kernel_msamples_per_s']:11.1f}")
     ratio = rows[0]["msamples_per_s"] / rows[-1]["msamples_per_s"]
-    print(f"dvr (no termination, no skipping) / roofline probe: {ratio:.2f}")
+    kernel_ratio = rows[0]["kernel_msamples_per_s"] / rows[-1]["kernel_msamples_per_s"]
+    print(f"dvr (no termination, no skipping) / roofline probe: {ratio:.2f} per frame, {kernel_ratio:.2f} in kernels")
+    # with skipping, samples count those evaluated; the table is also skipped where the data
+    # value lies outside the transfer function's support
+    skip_ratio = rows[1]["msamples_per_s"] / rows[-1]["msamples_per_s"]
+    skip_kernel_ratio = rows[1]["kernel_msamples_per_s"] / rows[-1]["kernel_msamples_per_s"]
+    print(f"dvr (no termination, skipping) / roofline probe: {skip_ratio:.2f} per frame, "
+          f"{skip_kernel_ratio:.2f} in kernels (per sample evaluated)")
+    out["fraction_of_roofline_kernels"] = kernel_ratio
+    out["fraction_of_roofline_skipping"] = skip_ratio
+    out["fraction_of_roofline_skipping_kernels"] = skip_kernel_ratio
     out["throughput"] = rows
     out["fraction_of_roofline"] = ratio
 
