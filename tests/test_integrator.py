@@ -349,3 +349,42 @@ def test_transfer_function_sweep_does_not_recompile():
         assert means[0] > means[1] > means[2] > means[3]          # more extinction, less background seen
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
+
+
+def render_kernel_ops(integrator, lights=False):
+    """Operation count of the render kernel (one lane per pixel of the 16 x 16 film)."""
+    scene = mi.load_file(scene_path("marschner_lobb.xml"), res="16", spp="1", n="16")
+    if lights:
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr"}, "sensor": scene.sensors()[0],
+                              "cube": scene.shapes()[0], "env": {"type": "constant", "radiance": 0.1},
+                              "sun": {"type": "directional", "direction": [-1, -1, -1]}})
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history_clear()
+        dr.eval(mi.render(scene, integrator=mi.load_dict(dict(integrator, type="dvr"))))
+        return sum(k["operation_count"] for k in dr.kernel_history([dr.KernelType.JIT]) if k["size"] == 16 * 16)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+
+
+@pytest.mark.parametrize("off,on", [
+    ({"jitter": False}, {"jitter": True}),
+    ({"background": False}, {"background": True}),
+    ({"empty_space_skipping": False}, {"empty_space_skipping": True}),
+    ({"shading": "emission"}, {"shading": "phong"}),
+], ids=["jitter", "background", "skipping", "shading"])
+def test_features_that_are_off_emit_no_code(off, on):
+    """A feature that is off is not in the kernel at all (not merely masked): fewer operations.
+    (Early termination is the exception by design: its threshold is read from memory, inf when
+    off, so that changing it reuses the kernel; it costs one comparison per step.)"""
+    lights = on.get("shading") == "phong"
+    assert render_kernel_ops(off, lights) < render_kernel_ops(on, lights)
+
+
+def test_rays_that_miss_every_medium_take_no_samples():
+    scene = mi.load_file(scene_path("marschner_lobb.xml"), res="32", spp="1", n="16")
+    img = np.array(mi.render(scene, integrator=mi.load_dict({"type": "dvr", "steps_aov": True, "jitter": False})))
+    no_samples = img[..., 3] == 0                              # channel 3: the steps AOV (rgb film)
+    assert 0.1 < no_samples.mean() < 0.9                       # some rays miss the cube, some hit it
+    corner = img[0, 0, 3], img[0, -1, 3], img[-1, 0, 3], img[-1, -1, 3]
+    assert corner == (0.0, 0.0, 0.0, 0.0)                      # the image corners see past the cube
