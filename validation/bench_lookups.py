@@ -9,8 +9,9 @@ steps) that does only the lookups named, timed in turn over --repeats rounds in 
   ``tfmedium`` uses);
 * fetch + table: the 4-channel RGBA table as ``mi.Texture1f`` (what ``tfmedium`` uses), as two
   packet gathers of 4 floats, as two 64-bit gathers (sigma and a packed colour), nearest entry
-  only (one gather of 4 floats: not exact between entries), and the ``mi.Texture1f`` table with
-  the fetch software-pipelined (the next sample's fetch issued before this sample's table).
+  only (one gather of 4 floats: not exact between entries), no table at all (a piecewise-linear
+  function of 8 segments in arithmetic), and the ``mi.Texture1f`` table with the fetch
+  software-pipelined (the next sample's fetch issued before this sample's table).
 
     python validation/bench_lookups.py [--size 256] [--res 512] [--repeats 7] [--json out.json]
 """
@@ -28,6 +29,7 @@ import drjit as dr
 import mitsuba as mi
 
 from validation.bench_throughput import probe_rays, volume_texture
+from dvr_mi.constants import KernelConstants
 from validation.common import machine_info, timed
 
 TABLE = 4096
@@ -101,6 +103,22 @@ def lookups(size):
             out = dr.fma(f, sigma + colour, out)
         return out
 
+    # no table: a piecewise-linear RGBA function of 8 segments evaluated in arithmetic
+    K = 8
+    xs = np.linspace(0.0, 1.0, K + 1)
+    vals = rng.random((K + 1, 4))
+    seg = KernelConstants([*xs[:-1], *(1.0 / np.diff(xs)), *(vals[1:] - vals[:-1]).ravel(), *vals[0]])
+    x_i, inv_w = [seg[i] for i in range(K)], [seg[K + i] for i in range(K)]
+    dv = [[seg[2 * K + 4 * i + j] for j in range(4)] for i in range(K)]
+    v0 = [seg[6 * K + j] for j in range(4)]
+
+    def piecewise_linear(s, active):
+        out = list(v0)
+        for i in range(K):
+            t = dr.clip((s - x_i[i]) * inv_w[i], 0.0, 1.0)
+            out = [dr.fma(t, dv[i][j], out[j]) for j in range(4)]
+        return out[0] + out[1] + out[2] + out[3]
+
     def nearest_table(s, active):
         i, _ = entry(s)
         v = dr.gather(mi.Array4f, flat, i, active)
@@ -113,6 +131,7 @@ def lookups(size):
         "fetch + table: 2 packet gathers of 4 floats": (texture_fetch, packet_table),
         "fetch + table: 2 64-bit gathers": (texture_fetch, words_table),
         "fetch + table: nearest entry (inexact)": (texture_fetch, nearest_table),
+        "fetch + 8 linear segments, no table": (texture_fetch, piecewise_linear),
         "fetch + table, pipelined": (texture_fetch, texture_table),
     }
 
