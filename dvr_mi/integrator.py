@@ -411,12 +411,13 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         skipping, the macrocell is looked up when a sample at ray parameter t passes t_check.
         In an empty cell the sample is not evaluated and the march jumps to the first sample
         past the empty block around it (a little before its exit, so no sample of a non-empty
-        cell is lost); in a non-empty cell the samples up to the cell's exit need no lookup."""
+        cell is lost); in a non-empty cell the samples up to the exit of the non-empty block
+        around it need no lookup."""
         if dr.hint(not ctx.skipping, mode="scalar"):
             return active, k + 1, t_check
         sample = mi.Bool(active)
         k_next = k + 1
-        if active & (t >= t_check):                     # a branch: skipped inside a cell
+        if active & (t >= t_check):                     # a branch: skipped inside a block
             empty, t_exit = ctx.media.empty_exit(idx, unit_ray, t, active)
             jump = dr.ceil((t_exit - 1e-3 * ctx.dx - a) / ctx.dx - u)
             k_jump = mi.UInt32(dr.clip(jump, 0.0, 4294967040.0))
