@@ -165,8 +165,7 @@ class MacrocellGrid:
         self.per_unit = [c[i] for i in range(3)]                               # cells per unit
         m = KernelConstants(shape[::-1], mi.UInt32)
         self.cells = [m[i] for i in range(3)]                                  # (Mx, My, Mz)
-        self.distance = signed_distance(np.asarray(bound) <= 0.0)
-        self.values = owned_floats(self.distance)
+        self.values = owned_floats(signed_distance(np.asarray(bound) <= 0.0))
         self.world_to_unit = opaque_transform(world_to_unit)
 
     def unit_ray(self, ray):

@@ -9,6 +9,7 @@ import mitsuba as mi
 from conftest import (constant_grid, error_text, emission_absorption, inside_mask, ortho_cube_scene,
                       scene_path)
 from dvr_mi.rays import render_rays
+from validation.common import radiancemeter
 
 SIGMAS = [1e-3, 0.1, 1.0, 10.0, 50.0]
 BACKGROUNDS = [0.0, 0.5, 2.0]
@@ -67,10 +68,7 @@ def test_radiancemeter_through_sphere_centre_and_off_centre():
     for d in (0.0, 0.6):
         scene = mi.load_dict({
             "type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
-            "sensor": {"type": "radiancemeter", "origin": [d, 0, 4], "direction": [0, 0, -1],
-                       "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"},
-                                "pixel_format": "rgb"},
-                       "sampler": {"type": "independent", "sample_count": 1}},
+            "sensor": radiancemeter([d, 0, 4], [0, 0, -1]),
             "env": {"type": "constant", "radiance": 0.5},
             "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": homogeneous(1.5)}})
         L = np.array(mi.render(scene))[0, 0, 0]
@@ -293,11 +291,7 @@ def test_camera_inside_a_medium(compositing):
         "type": "scene",
         "integrator": {"type": "dvr", "jitter": False, "termination": 1.0, "compositing": compositing},
         "fog": homogeneous(1.3, 0.6) | {"id": "fog"},
-        "sensor": {"type": "radiancemeter", "origin": [0, 0, 0], "direction": [1, 0.2, 0.1],
-                   "medium": {"type": "ref", "id": "fog"},
-                   "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"},
-                            "pixel_format": "rgb"},
-                   "sampler": {"type": "independent", "sample_count": 1}},
+        "sensor": radiancemeter([0, 0, 0], [1, 0.2, 0.1], medium="fog"),
         "env": {"type": "constant", "radiance": 0.5},
         "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
     L = np.array(mi.render(scene))[0, 0, 0]

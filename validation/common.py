@@ -141,6 +141,17 @@ def sensor(kind, res, spp=1, sampler="independent"):
     raise ValueError(f"unknown sensor kind '{kind}'")
 
 
+def radiancemeter(origin, direction, medium=None):
+    """A one-pixel ``radiancemeter`` sensor dict (one sample), optionally inside the medium with
+    scene id ``medium``."""
+    d = {"type": "radiancemeter", "origin": list(origin), "direction": list(direction),
+         "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+         "sampler": {"type": "independent", "sample_count": 1}}
+    if medium is not None:
+        d["medium"] = {"type": "ref", "id": medium}
+    return d
+
+
 def grid_volume(array):
     """A gridvolume dict over [-1, 1]^3 from a (Z, Y, X) array."""
     return {"type": "gridvolume", "data": mi.TensorXf(np.asarray(array, np.float32)[..., None]),

@@ -15,7 +15,7 @@ from dvr_mi.rays import render_rays
 from dvr_mi.references import (box_chord, emission_absorption, footprint_average, pixel_rays,
                                slabs_radiance, sphere_chord)
 
-from .common import FULL, StudyResult, grid_volume, relative_errors, sensor
+from .common import FULL, StudyResult, grid_volume, radiancemeter, relative_errors, sensor
 
 TOL = 1e-4
 ALBEDO = 0.8
@@ -90,11 +90,7 @@ def _sphere_from_centre():
     scene = mi.load_dict({
         "type": "scene", "integrator": _dvr(),
         "fog": {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.0, "id": "fog"},
-        "sensor": {"type": "radiancemeter", "origin": [0, 0, 0], "direction": [0.3, -0.5, 0.8],
-                   "medium": {"type": "ref", "id": "fog"},
-                   "film": {"type": "hdrfilm", "width": 1, "height": 1, "rfilter": {"type": "box"},
-                            "pixel_format": "rgb"},
-                   "sampler": {"type": "independent", "sample_count": 1}},
+        "sensor": radiancemeter([0, 0, 0], [0.3, -0.5, 0.8], medium="fog"),
         "env": {"type": "constant", "radiance": 1.0},
         "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
     L = np.array(mi.render(scene), dtype=np.float64)[0, 0, :1]
