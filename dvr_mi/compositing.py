@@ -28,33 +28,54 @@ def alpha_from_optical_depth(tau):
     return dr.select(tau < SERIES_LIMIT, _one_minus_exp_series(tau), 1.0 - dr.exp(-tau))
 
 
-def over(C, T, tau, comp, tau_k, c):
+def kahan_add(s, comp, x):
+    """s + x summed with Kahan compensation: returns (s', comp'), where the exact running sum is
+    s' - comp' (``comp`` carries the rounding error of the additions so far).
+
+    A plain float32 sum drops every term below half a unit in the last place of the sum: 1e7
+    terms of 1e-8 added to 1 leave 1 (a relative error of 9 %); compensated, 1.1 to round-off.
+    """
+    y = x - comp
+    s_next = s + y
+    return s_next, (s_next - s) - y
+
+
+def over(C, C_comp, T, tau, tau_comp, tau_k, c):
     """One front-to-back step: C += T alpha_k c with T = exp(-tau) the transmittance in front of
-    the step; returns (C', tau', comp', T') with tau' = tau + tau_k summed with Kahan
-    compensation (``comp`` carries the rounding error), and T' = exp(-tau').
+    the step; returns (C', C_comp', tau', tau_comp', T') with both sums, the radiance C and the
+    optical depth tau' = tau + tau_k, Kahan-compensated (:func:`kahan_add`), and T' = exp(-tau').
 
     The transmittance is exp(-sum of tau), not a running product of (1 - alpha_i): in float32,
     1 - alpha rounds to 1 for tau_k < 3e-8, so a product never decreases over a million such steps.
-    The plain float32 sum drifts too when tiny terms meet a larger total (1e6 steps of 1e-9: tau
-    0.67 % low); the compensated sum is exact to round-off (measured in tests/test_stability.py).
-    One exp per step: T alpha_k = T - T' when tau_k >= SERIES_LIMIT (relative error
-    <= 6e-8 / alpha_k < 1e-6), T times the series below it.
+    Plain float32 sums drift when small terms meet a larger total: 1e6 steps of 1e-9 leave tau
+    0.67 % low, and 1e7 steps through a constant medium (sigma 0.7, chord 2) leave C 9-11 % low
+    (the late terms T alpha_k c fall below C's rounding unit); both compensated: <= 1e-5
+    (tests/test_stability.py). One exp per step: T alpha_k = T - T' when tau_k >= SERIES_LIMIT
+    (relative error <= 6e-8 / alpha_k < 1e-6), T times the series below it. The radiance is
+    C' - C_comp' (:func:`compensated`).
 
     Worked numbers: C = 0, T = 1, tau = 0, two steps with tau_k = ln 2 (alpha = 0.5) and c = 1
     give C = 0.5 (T' = 0.5), then C = 0.75 (T' = 0.25); a background I0 behind adds T' I0.
     """
-    y = tau_k - comp
-    tau_next = tau + y
-    comp_next = (tau_next - tau) - y
+    tau_next, tau_comp_next = kahan_add(tau, tau_comp, tau_k)
     T_next = dr.exp(-tau_next)
     weight = dr.select(tau_k < SERIES_LIMIT, T * _one_minus_exp_series(tau_k), T - T_next)
-    return type(C)(dr.fma(weight, c, C)), tau_next, comp_next, T_next
+    C_next, C_comp_next = kahan_add(C, C_comp, type(C)(weight * c))
+    return C_next, C_comp_next, tau_next, tau_comp_next, T_next
 
 
-def under(C, alpha, c):
-    """One back-to-front step: returns alpha c + (1 - alpha) C (the seed's alpha blending).
+def under(C, comp, alpha, c):
+    """One back-to-front step: returns (C', comp') with C' = alpha c + (1 - alpha) C (the seed's
+    alpha blending), C = the running value, its Kahan compensation ``comp`` carried as in
+    :func:`kahan_add` (each step adds alpha (c - C), which falls below C's rounding unit over
+    long rays just as the front-to-back terms do).
 
     Worked numbers: background C = I0 = 1, then a step with alpha = 0.5 and c = 0 gives 0.5, then a
     step with alpha = 0.5 and c = 1 gives 0.75, equal to the 'over' result 0.5 + 0.25 * 1.
     """
-    return type(C)(dr.fma(alpha, c - C, C))
+    return kahan_add(C, comp, type(C)(alpha * (c - compensated(C, comp))))
+
+
+def compensated(s, comp):
+    """The value of a Kahan-compensated sum (s, comp): s - comp."""
+    return s - comp

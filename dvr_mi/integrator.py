@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants
 from .geometry import ray_box
-from .compositing import alpha_from_optical_depth, over, under
+from .compositing import alpha_from_optical_depth, compensated, over, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
 from .quadrature import RiemannRule
@@ -375,12 +375,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     @dr.syntax
     def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, steps, active):
-        """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h, T = exp(-tau)."""
+        """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h, T = exp(-tau)
+        (both sums compensated within the segment)."""
         n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
         k = mi.UInt32(0)
         active = active & (k < n) & (least(tau) < ctx.tau_stop)
         T = dr.exp(-tau)
-        comp = type(tau)(0.0)          # Kahan compensation of the optical depth sum
+        tau_comp = type(tau)(0.0)      # Kahan compensations of the optical depth and radiance sums
+        L_comp = mi.Spectrum(0.0)
         unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
@@ -391,12 +393,13 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
                 if sample & (dr.max(sigma) > 0.0):         # a transparent sample adds nothing
                     Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
-                    L, tau, comp, T = over(L, T, tau, comp, (sigma[0] if ctx.grey else sigma) * h, Le)
+                    L, L_comp, tau, tau_comp, T = over(L, L_comp, T, tau, tau_comp,
+                                                       (sigma[0] if ctx.grey else sigma) * h, Le)
                 if dr.hint(self.steps_aov, mode="scalar"):
                     steps += 1
             k = k_next
             active &= (k < n) & (least(tau) < ctx.tau_stop)
-        return L, tau, steps
+        return compensated(L, L_comp), tau, steps
 
     def unit_rays(self, ctx, idx, ray):
         """What :meth:`skip` needs, set up before a march: (each lane's ray in its macrocell
@@ -507,18 +510,20 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     @dr.syntax
     def march_back_to_front(self, ctx, ray, idx, a, b, u, C, active):
-        """March [a, b] of one medium from b to a: C = alpha c + (1 - alpha) C."""
+        """March [a, b] of one medium from b to a: C = alpha c + (1 - alpha) C (compensated within
+        the segment)."""
         k = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
         active = active & (k > 0)
+        comp = mi.Spectrum(0.0)
         while dr.hint(active, label="dvr: march (back to front)"):
             k -= 1
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
             sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
             Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
-            C = under(C, alpha_from_optical_depth(sigma * h), Le)
+            C, comp = under(C, comp, alpha_from_optical_depth(sigma * h), Le)
             active &= k > 0
-        return C
+        return compensated(C, comp)
 
     def to_string(self):
         return (f"DVRIntegrator[step_size={self.step_size}, compositing={self.compositing}, "

@@ -8,8 +8,9 @@ the world-space gradient of its scalar field (for shading normals):
 * ``tfmedium`` (any medium with ``eval_optics``): its own transfer-function lookup, inlined in
   the kernel, clipped to the volume's bounding box; gradient of its data field;
 * any other Mitsuba medium (``homogeneous``, ``heterogeneous``): sigma_t from
-  ``get_scattering_coefficients`` and c = its albedo sigma_s / sigma_t; gradient of sigma_t
-  (zero for homogeneous media).
+  ``get_scattering_coefficients`` and c = its albedo sigma_s / sigma_t, clipped to the medium's
+  ``intersect_aabb`` as Mitsuba's own integrators clip it (a grid placed inside, across or
+  beyond its bounding shape); gradient of sigma_t (zero for homogeneous media).
 
 With one medium in the scene no per-sample dispatch is emitted.
 """
@@ -23,6 +24,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
+from .grids import grid_volume_of, voxel_size, world_to_unit
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 
 #: Index of "no medium" (vacuum between media).
@@ -71,12 +73,6 @@ class _GridGradients:
         if mode == "precomputed":
             return self.precomputed().eval(p, active)
         return on_the_fly(self.field, p, self.voxel, active)
-
-
-def box_transform(lo, hi):
-    """world -> unit cube of an axis-aligned box."""
-    ext = [max(h - l, 1e-30) for l, h in zip(lo, hi)]
-    return mi.ScalarTransform4f().scale([1.0 / e for e in ext]).translate([-l for l in lo])
 
 
 class _TFAdapter:
@@ -130,10 +126,9 @@ class _TFAdapter:
 _WARNED: set = set()
 
 
-def _warn_bad_extinction(medium):
+def _warn_bad_extinction(medium, tensor):
     """Count NaN, infinite and negative voxels of a heterogeneous medium's sigma_t grid and warn
     once per grid: dvr treats them as 0 (empty)."""
-    tensor = _grid_tensor(medium)
     if tensor is None or (id(medium), tensor.array.index) in _WARNED:
         return
     _WARNED.add((id(medium), tensor.array.index))
@@ -148,64 +143,62 @@ def _warn_bad_extinction(medium):
 
 
 class _MitsubaAdapter:
+    """Mitsuba's own media. A ``heterogeneous`` medium is what Mitsuba makes of it: empty outside
+    its grid's bounding box (every walk clips to ``intersect_aabb``, as ``Medium::sample_interaction``
+    does), the clamped grid inside it; macrocells, gradients and the default step read the grid
+    where it really sits (:mod:`dvr_mi.grids`), not the bounding shape."""
+
     def __init__(self, medium, shape):
         self.medium, self.shape = medium, shape
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
-        _warn_bad_extinction(medium)
+        volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)
+        if self.tensor is not None:
+            self.world_to_unit = world_to_unit(volume)
+            self.resolution = self.tensor.shape[2::-1]                    # (X, Y, Z)
+            self.voxel = voxel_size(self.world_to_unit, self.resolution)
+        _warn_bad_extinction(medium, self.tensor)
 
     def optics(self, p, wavelengths, active):
         mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
         mei.p = p
-        mei.wavelengths = wavelengths
+        if wavelengths is not None:
+            mei.wavelengths = wavelengths
         sigma_s, _, sigma_t = self.medium.get_scattering_coefficients(mei, active)
         ok = dr.isfinite(sigma_t) & (sigma_t > 0)        # NaN, inf or negative: empty
         colour = mi.Spectrum(dr.select(ok, sigma_s / sigma_t, 0.0))
         return mi.Spectrum(dr.select(ok, sigma_t, 0.0)), colour
 
     def clip(self, ray, a, b):
-        return a, b                    # Mitsuba media clamp at their edges: march the whole shape
-
-    def bbox(self):
-        return self.shape.bbox() if self.shape is not None else None
+        hit, t0, t1 = self.medium.intersect_aabb(ray)      # homogeneous: [0, inf)
+        return dr.maximum(a, t0), dr.select(hit, dr.minimum(b, t1), a)
 
     def default_step(self):
-        bbox = self.bbox()
-        diag = None if bbox is None else float(dr.norm(bbox.extents())) / 512.0
-        if self.medium.is_homogeneous():
-            return diag
-        res, box = _grid_resolution(self.medium), _volume_box(self.medium, bbox)
-        if res is None or box is None:
-            return diag
-        return 0.5 * min((hi - lo) / n for lo, hi, n in zip(box[0], box[1], res))
+        if self.tensor is None:
+            bbox = self.shape.bbox() if self.shape is not None else None
+            return None if bbox is None else float(dr.norm(bbox.extents())) / 512.0
+        return 0.5 * min(self.voxel)
 
     def macrocells(self, block):
-        tensor = _grid_tensor(self.medium)
-        box = _volume_box(self.medium, self.bbox())
-        if tensor is None or box is None:
+        if self.tensor is None:
             return None                          # homogeneous: nothing to skip
+        tensor = self.tensor
         params = mi.traverse(self.medium)
         scale = float(params["scale"]) if "scale" in params.keys() else 1.0
-        key = (id(self.medium), tensor.array.index, scale, block, tuple(box[0]), tuple(box[1]))
+        key = (id(self.medium), tensor.array.index, scale, block,
+               tuple(np.array(self.world_to_unit.matrix, np.float64).ravel()))
 
         def build():
             _, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
-            return MacrocellGrid(np.maximum(hi, 0.0) * scale, box_transform(*box), tensor.shape[2::-1], block)
+            return MacrocellGrid(np.maximum(hi, 0.0) * scale, self.world_to_unit, self.resolution, block)
         return _cached_macrocells(key, (self.medium, tensor), build)
 
     def gradients(self):
-        if self._grads is None:
-            tensor = _grid_tensor(self.medium)
-            box = _volume_box(self.medium, self.bbox())
-            if tensor is None or box is None:
-                return None                     # homogeneous: no gradient, shading falls back
-            res = tensor.shape[2], tensor.shape[1], tensor.shape[0]
-            voxel = [(hi - lo) / n for lo, hi, n in zip(box[0], box[1], res)]
-
+        if self._grads is None and self.tensor is not None:
             def field(p, active):
-                return self.optics(p, dr.zeros(mi.Spectrum, dr.width(p)), active)[0][0]
-            self._grads = _GridGradients(self.medium, tensor, box_transform(*box), voxel, field)
-        return self._grads
+                return self.optics(p, None, active)[0][0]
+            self._grads = _GridGradients(self.medium, self.tensor, self.world_to_unit, self.voxel, field)
+        return self._grads          # None for homogeneous media: shading falls back
 
 
 _MACROCELLS: dict = {}
@@ -222,40 +215,6 @@ def _cached_macrocells(key, keep_alive, build):
         alive = tuple(type(x)(x) if isinstance(x, mi.TensorXf) else x for x in keep_alive)
         entry = _MACROCELLS[key] = (alive, build())
     return entry[1]
-
-
-def _grid_tensor(medium):
-    for key, value in mi.traverse(medium).items():
-        if key.endswith("sigma_t.data") and len(value.shape) == 4:
-            return value
-    return None
-
-
-def _grid_resolution(medium):
-    """(X, Y, Z) resolution of a heterogeneous medium's sigma_t grid, from its parameters."""
-    t = _grid_tensor(medium)
-    return None if t is None else (t.shape[2], t.shape[1], t.shape[0])
-
-
-def _volume_box(medium, bbox):
-    """(lo, hi) of a heterogeneous medium's volume, by intersecting axis rays with its
-    bounding box (``intersect_aabb``) through the centre of the bounding shape."""
-    if bbox is None:
-        return None
-    c = bbox.center()
-    far = float(dr.norm(bbox.extents())) * 4 + 1.0
-    lo, hi = [], []
-    for axis in range(3):
-        o = [c[0], c[1], c[2]]
-        o[axis] -= far
-        d = [0.0, 0.0, 0.0]
-        d[axis] = 1.0
-        hit, t0, t1 = medium.intersect_aabb(mi.Ray3f(mi.Point3f(o), mi.Vector3f(d)))
-        if not hit[0] or not math.isfinite(t1[0] - t0[0]):
-            return None
-        lo.append(o[axis] + float(t0[0]))
-        hi.append(o[axis] + float(t1[0]))
-    return lo, hi
 
 
 # -- the scene's media ------------------------------------------------------------------------

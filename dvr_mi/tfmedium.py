@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants, owned_tensor
 from .geometry import ray_box
-from .media import box_transform
+from .grids import voxel_size, world_to_unit
 from .params import PropReader
 from .skipping import extinction_support
 from .transfer_function import TransferFunctionError, load_transfer_function
@@ -153,8 +153,8 @@ class TFMedium(mi.Medium):
         self.sanitized_voxels = sanitize_volume(data)
         bb = data.bbox()
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
-        # nested volumes: assumed axis-aligned (Mitsuba does not expose their to_world)
-        self._unit_to_world = unit_to_world or box_transform(bb.min, bb.max).inverse()
+        # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.grids)
+        self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.m_sample_emitters = True
@@ -208,9 +208,7 @@ class TFMedium(mi.Medium):
 
     def voxel_size(self):
         """World size of a voxel along x, y, z (the length of the voxel's edge vectors)."""
-        m = np.array(self._unit_to_world.matrix, np.float64)[:3, :3]
-        res = self.volume.resolution()
-        return [float(np.linalg.norm(m[:, i])) / res[i] for i in range(3)]
+        return voxel_size(self.world_to_unit(), self.volume.resolution())
 
     def min_voxel_size(self) -> float:
         return min(self.voxel_size())

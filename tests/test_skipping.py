@@ -147,9 +147,10 @@ def test_extinction_support_bounds_the_table():
     assert np.mean(np.array(outside)) > 0.9          # a narrow TF: most values are skipped
 
 
-def test_skipping_heterogeneous_grid_smaller_than_its_shape():
-    """Outside its grid a heterogeneous medium clamps (non-zero up to the shape): jumps over
-    empty blocks must stop at the grid's faces."""
+def test_skipping_rotated_heterogeneous_grid_smaller_than_its_shape():
+    """Mitsuba's media are empty outside their grid's bounding box, but a rotated grid clamps
+    inside the corners of that box (non-zero beyond its faces): jumps over empty blocks must
+    stop at the grid's faces."""
     n = 32
     c = -1 + (np.arange(n) + 0.5) * 2 / n
     z, y, x = np.meshgrid(c, c, c, indexing="ij")
@@ -157,7 +158,7 @@ def test_skipping_heterogeneous_grid_smaller_than_its_shape():
     # the empty cells next to them have large empty blocks reaching past the grid
     dens = np.where(((x < -0.85) | (z < -0.85)) & (y < -0.5), 2.0, 0.0)   # on the rays' exit side
     grid = {"type": "gridvolume", "data": mi.TensorXf(dens.astype(np.float32)[..., None]),
-            "to_world": mi.ScalarTransform4f().translate([-0.5, -0.5, -0.5])}
+            "to_world": mi.ScalarTransform4f().rotate([0, 0, 1], 30).translate([-0.5, -0.5, -0.5])}
     imgs = []
     for skip in (False, True):
         scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "empty_space_skipping": skip,

@@ -48,6 +48,21 @@ def test_a_million_steps_on_one_ray():
     assert np.float32(1.0) - np.float32(-np.expm1(-sigma * dx)) == np.float32(1.0)   # why a product fails
 
 
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+@pytest.mark.parametrize("sigma,bg", [(0.7, 0.0), (0.7, 0.5), (7.0, 0.0), (7.0, 0.5)])
+@pytest.mark.parametrize("n", [1e5, 1e6, 1e7])
+def test_emitted_colour_at_any_step_count(n, sigma, bg, compositing):
+    """n steps across the cube (chord 2), colour (0.9, 0.5, 0.1), with and without a
+    background: relative error <= 1e-5 in every channel. Uncompensated, the colour sum lost
+    9-11 % at 1e7 steps (sigma 0.7) and 1.8 % (sigma 7): late terms fell below its rounding unit."""
+    colour = [0.9, 0.5, 0.1]
+    medium = {"type": "homogeneous", "sigma_t": sigma, "albedo": {"type": "rgb", "value": colour}}
+    scene = cube_scene(0, bg=bg, step=2.0 / n, medium=medium, compositing=compositing, max_steps=1 << 25)
+    L = render_rays(scene, [[0.1, 0.2, 4.0], [-0.3, 0.5, 4.0]], [[0, 0, -1.0]] * 2)
+    ref = emission_absorption(np.array(colour), 2.0 * sigma, bg)
+    assert np.abs(L / ref - 1).max() <= 1e-5
+
+
 @pytest.mark.parametrize("scale", [1e-6, 1e-3, 1.0, 1e3, 1e6])
 def test_world_scale_invariance(scale):
     """The whole scene scaled by s (sigma by 1/s, step by s): the same image. Mitsuba's own

@@ -5,8 +5,8 @@ import drjit as dr
 import mitsuba as mi
 
 import dvr_mi.integrator
-from validation import (study_analytic, study_convergence, study_normals, study_single_scatter, study_stress,
-                        study_time_error, study_volpath)
+from validation import (study_analytic, study_convergence, study_normals, study_placement, study_single_scatter,
+                        study_stress, study_time_error, study_volpath)
 from validation.common import fit_order, mean_ciede2000, relative_rmse
 from validation.runner import run
 from validation.study_time_error import time_at
@@ -29,11 +29,11 @@ def test_convergence_study_orders():
     assert 1.7 <= r.data["order_jitter_on"] <= 2.5           # stratified jitter: second order
 
 
-@pytest.mark.parametrize("study", [study_normals, study_stress, study_volpath, study_single_scatter],
+@pytest.mark.parametrize("study", [study_normals, study_stress, study_volpath, study_single_scatter, study_placement],
                          ids=lambda m: m.__name__.rsplit(".", 1)[-1])
 def test_study_verdicts_pass(study):
     """Normals (orders in range), stress sweep (errors in bound, no NaN), and the volpath
-    t-tests (absorption, single scattering)."""
+    t-tests (absorption, single scattering, every grid placement)."""
     r = study.run("quick")
     assert r.passed, failed(r)
     assert r.checks
@@ -48,10 +48,10 @@ def test_time_error_study_runs_and_dvr_wins():
         assert r.data[name]["speedup_at_target"] > 10
 
 
-def broken_over(C, T, tau, comp, tau_k, c):
+def broken_over(C, C_comp, T, tau, comp, tau_k, c):
     """alpha = sigma dx, unclamped: the textbook first-order mistake."""
     tau_next = tau + tau_k
-    return type(C)(dr.fma(T * tau_k, c, C)), tau_next, comp, dr.exp(-tau_next)
+    return type(C)(dr.fma(T * tau_k, c, C)), C_comp, tau_next, comp, dr.exp(-tau_next)
 
 
 def test_unclamped_alpha_is_caught(monkeypatch):
@@ -68,6 +68,16 @@ def test_missing_background_is_caught(monkeypatch):
     assert not r.passed and len(failed(r)) >= 10
     v = study_volpath.run("quick")
     assert not v.passed
+
+
+def test_marching_the_whole_shape_is_caught(monkeypatch):
+    """The mistake the placement study exists for: a heterogeneous grid read (clamped) over its
+    whole bounding shape instead of its own box."""
+    from dvr_mi.media import _MitsubaAdapter
+    monkeypatch.setattr(_MitsubaAdapter, "clip", lambda self, ray, a, b: (a, b))
+    r = study_placement.run("quick", placements=["grid partly outside the shape"])
+    assert not r.passed
+    assert all("heterogeneous" in name for name in failed(r))
 
 
 def test_metrics():

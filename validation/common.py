@@ -124,7 +124,7 @@ def unit_cube_to_world():
     return mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)
 
 
-def sensor(kind, res, spp=1, sampler="independent"):
+def sensor(kind, res, spp=1, sampler="independent", fov=35):
     film = {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
             "pixel_format": "rgb"}
     smp = {"type": sampler, "sample_count": spp}
@@ -133,10 +133,10 @@ def sensor(kind, res, spp=1, sampler="independent"):
                 "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0])
                 @ mi.ScalarTransform4f().scale([1.5, 1.5, 1])}
     if kind == "perspective":
-        return {"type": "perspective", "fov": 35, "film": film, "sampler": smp,
+        return {"type": "perspective", "fov": fov, "film": film, "sampler": smp,
                 "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0])}
     if kind == "perspective_oblique":
-        return {"type": "perspective", "fov": 35, "film": film, "sampler": smp,
+        return {"type": "perspective", "fov": fov, "film": film, "sampler": smp,
                 "to_world": mi.ScalarTransform4f().look_at([3.2, 2.4, 3.2], [0, 0, 0], [0, 0, 1])}
     raise ValueError(f"unknown sensor kind '{kind}'")
 

@@ -15,6 +15,14 @@ from dvr_mi.references import box_chord, emission_absorption
 from .common import FULL, StudyResult
 
 TOL = 1e-4
+#: Long rays: the emitted colour and the optical depth are compensated sums, held to 1e-5.
+STEPS_TOL = 1e-5
+
+
+def bound_of(category):
+    if category.startswith("termination"):
+        return 1.0                    # error / its bias bound
+    return STEPS_TOL if category.startswith("steps per ray") else TOL
 
 
 def _scene(sigma, scale=1.0, step=None, albedo=0.8, medium=None, **integ):
@@ -41,6 +49,9 @@ def cases(mode):
         yield "total optical depth 1e-7..1e5", dict(sigma=total / 2.0, step=0.05)
     for n in ([1e3, 1e4, 1e5, 1e6] if mode == FULL else [1e3, 1e5]):   # steps on one ray
         yield "steps per ray 1e3..1e6", dict(sigma=1e-3, step=2.0 / n, n_rays=2)
+    for sigma in (0.7, 7.0):         # the emitted colour over long rays (a compensated sum)
+        for n in ([1e5, 1e6, 1e7] if mode == FULL else [1e5, 1e7]):
+            yield "steps per ray 1e5..1e7, sigma 0.7 and 7", dict(sigma=sigma, step=2.0 / n, n_rays=2)
     for scale in [1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e4, 1e6] if mode == FULL else [1e-6, 1.0, 1e6]:
         yield "world scale 1e-6..1e6", dict(sigma=1.3 / scale, scale=scale, step=0.01 * scale)
     for term in [0.5, 0.9, 0.99, 0.999]:
@@ -71,7 +82,7 @@ def run(mode, progress=None, out_dir=None):
             progress(category)
     rows = []
     for category, (n, err, bad) in table.items():
-        bound = 1.0 if category.startswith("termination") else TOL
+        bound = bound_of(category)
         ok = err <= bound and bad == 0
         rows.append([category, n, err, bound, bad, ok])
         res.check(f"{category}: max error", err, bound, ok, f"{bad} non-finite results")

@@ -75,7 +75,8 @@ def compare(vp, dv, normal_ok=None):
     mean_level = float(m2[live].mean()) if N else 1.0
     const = ~varies                       # e.g. rays that miss the medium: both exact
     dead_diff = float(np.max(np.abs(m1 - m2)[const])) if np.any(const) else 0.0
-    return {"pixels": N, "skewed_pixels_left_out": int((varies & ~normal_ok).sum()),
+    return {"mean_volpath": float(m1.mean()), "mean_dvr": float(m2.mean()),
+            "pixels": N, "skewed_pixels_left_out": int((varies & ~normal_ok).sum()),
             "constant_pixels": int(const.sum()), "min_p": float(p[live].min()) if N else 1.0, "bonferroni": ALPHA / max(N, 1),
             "mean_t": float(t[live].mean()) if N else 0.0, "std_t": float(t[live].std()) if N else 1.0,
             "bias": bias, "bias_ci95": ci, "relative_bias": bias / mean_level,

@@ -1,0 +1,66 @@
+"""Where a Mitsuba grid volume sits: world-to-unit maps, voxel sizes, the grid of a medium."""
+import numpy as np
+import pytest
+import mitsuba as mi
+
+from dvr_mi.grids import box_transform, grid_volume_of, printed_to_local, voxel_size, world_to_unit
+
+T = mi.ScalarTransform4f
+
+
+def gridvolume(to_world, shape=(4, 5, 6)):
+    data = np.random.default_rng(0).random(shape + (1,)).astype(np.float32)
+    return mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(data), "to_world": to_world})
+
+
+def unit_points(transform, pts):
+    return np.array([list(transform @ mi.ScalarPoint3f(*p)) for p in pts])
+
+
+PLACEMENTS = {
+    "axis-aligned": T().translate([-0.5, 0.2, -3]).scale([2, 0.7, 5]),
+    "rotated": T().rotate([2 ** -0.5, 2 ** -0.5, 0], 35).translate([-0.6] * 3).scale(1.2),
+    "rotated and sheared": T().rotate([0, 0, 1], 30).scale([2, 1, 0.5]).rotate([1, 0, 0], 20),
+}
+
+
+@pytest.mark.parametrize("name", PLACEMENTS)
+def test_world_to_unit_is_the_volumes_own_map(name):
+    """Corners and the centre of the grid's unit cube, mapped to world by the to_world the
+    volume was built with, come back to the unit cube (exact for axis-aligned grids, to the
+    printed six digits otherwise)."""
+    to_world = PLACEMENTS[name]
+    W = world_to_unit(gridvolume(to_world))
+    unit = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 1], [1, 1, 1], [0.5, 0.5, 0.5]], float)
+    world = unit_points(to_world, unit)
+    back = unit_points(W, world)
+    tol = 1e-6 if name == "axis-aligned" else 2e-5
+    np.testing.assert_allclose(back, unit, atol=tol)
+
+
+def test_axis_aligned_grid_uses_the_exact_bounding_box():
+    v = gridvolume(T().translate([0.1, 0.2, 0.3]).scale([1 / 3, 2 / 7, 5]))
+    bb = v.bbox()
+    np.testing.assert_array_equal(np.array(world_to_unit(v).matrix),
+                                  np.array(box_transform(bb.min, bb.max).matrix))
+
+
+def test_printed_matrix_is_read_from_the_string_form():
+    v = gridvolume(T().rotate([0, 0, 1], 90))
+    m = printed_to_local(v)
+    assert m.shape == (4, 4)
+    np.testing.assert_allclose(m[:3, :3], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-6)
+    assert printed_to_local("GridVolume[ no matrix ]") is None
+
+
+def test_voxel_size_follows_the_grid_axes():
+    to_world = T().rotate([0, 0, 1], 30) @ T().scale([2, 1, 0.5])
+    v = gridvolume(to_world, shape=(4, 5, 8))                     # X = 8, Y = 5, Z = 4
+    np.testing.assert_allclose(voxel_size(world_to_unit(v), v.resolution()), [2 / 8, 1 / 5, 0.5 / 4], rtol=1e-5)
+
+
+def test_grid_volume_of_a_heterogeneous_medium():
+    v = {"type": "gridvolume", "data": mi.TensorXf(np.ones((2, 3, 4, 1), np.float32))}
+    node, tensor = grid_volume_of(mi.load_dict({"type": "heterogeneous", "sigma_t": v}))
+    assert isinstance(node, mi.Volume) and tensor.shape == (2, 3, 4, 1)
+    assert grid_volume_of(mi.load_dict({"type": "homogeneous"})) == (None, None)

@@ -1,0 +1,174 @@
+"""Study: the same scene gives the same answer with ``volpath`` and ``dvr``, wherever the grid sits.
+
+Mitsuba's media are empty outside their grid's bounding box and clamp to the edge values inside
+it; a medium is seen only inside its bounding shape. Smoke and simulation grids are routinely
+placed inside a larger shape, across one, rotated or scaled. Each placement below is rendered
+with ``volpath`` and with a converged ``dvr`` (empty-space skipping on, its default), changing
+only the integrator, for a ``heterogeneous`` medium and a ``tfmedium`` on the same grid,
+absorption only (albedo 0 / a black transfer function under a constant environment; ``volpath``
+with ``max_depth`` 64) and with single scattering (a directional light; ``volpath`` with
+``max_depth`` 2 at 4x the samples, as in the single-scattering study). The statistics are the
+absorption study's (:mod:`validation.study_volpath`): Welch's t per pixel over K independent
+renders of each, Bonferroni-corrected, mean and spread of t, bias with its 95 % interval.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import mitsuba as mi
+
+from dvr_mi.marschner_lobb import marschner_lobb_grid
+
+from .absorption_scenes import BLACK_TF
+from .common import FULL, StudyResult, sensor
+from .study_single_scatter import COLOURED_TF, VOLPATH_SPP_FACTOR
+from .study_volpath import binomial_ok, luminance, run_comparisons
+
+T = mi.ScalarTransform4f
+BACKGROUND = 0.8
+#: A narrower view than the other studies': the smaller grids fill more of the image.
+FOV = 24
+SUN = {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0}
+
+
+def box(lo, hi):
+    """to_world of a gridvolume (or a cube's) filling the box [lo, hi]."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return T().translate(lo.tolist()).scale((hi - lo).tolist())
+
+
+def cube(lo, hi):
+    """to_world of Mitsuba's cube ([-1, 1]^3) covering [lo, hi]."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return T().translate(((lo + hi) / 2).tolist()).scale(((hi - lo) / 2).tolist())
+
+
+@dataclass
+class Body:
+    """A bounding shape and the grid of the medium inside it."""
+    shape: dict                  # shape dict without bsdf / media
+    grid: object                 # the gridvolume's to_world
+    n: int = 32                  # grid resolution (Marschner-Lobb)
+    scale: float = 1.0           # the medium's ``scale``
+    inside_of: int = None        # index of the body this one sits in (its exterior medium)
+
+
+#: name -> the bodies of the scene (their order is their ids: body 0 is "medium0", ...).
+PLACEMENTS = {
+    "grid fills the shape": [Body({"type": "cube"}, box([-1] * 3, [1] * 3))],
+    "grid inside a larger shape": [Body({"type": "cube"}, box([-0.6] * 3, [0.6] * 3))],
+    "grid partly outside the shape": [Body({"type": "cube"}, box([-0.5] * 3, [1.5] * 3), n=48, scale=1.5)],
+    "rotated grid": [Body({"type": "cube"}, T().rotate([2 ** -0.5, 2 ** -0.5, 0], 35) @ box([-0.6] * 3, [0.6] * 3))],
+    "non-uniformly scaled grid": [Body({"type": "cube"}, box([-0.9, -0.4, -0.7], [0.9, 0.4, 0.7]))],
+    "shape smaller than its grid": [Body({"type": "sphere", "radius": 0.75}, box([-1] * 3, [1] * 3))],
+    "two media, disjoint": [Body({"type": "cube", "to_world": cube([-1, -0.5, -0.5], [-0.1, 0.5, 0.5])},
+                                 box([-1, -0.5, -0.5], [-0.1, 0.5, 0.5]), n=16),
+                            Body({"type": "cube", "to_world": cube([0.1, -0.5, -0.5], [1, 0.5, 0.5])},
+                                 box([0.3, -0.7, -0.3], [1.2, 0.3, 0.6]), n=24)],
+    "two media, one inside the other": [Body({"type": "cube"}, box([-1] * 3, [1] * 3), n=24),
+                                        Body({"type": "sphere", "radius": 0.55}, box([-0.5] * 3, [0.5] * 3),
+                                             n=16, scale=3.0, inside_of=0)],
+    "scale 4": [Body({"type": "cube"}, box([-0.8] * 3, [1.2] * 3), scale=4.0)],
+}
+KINDS = ("heterogeneous", "tfmedium")
+PHYSICS = ("absorption", "single scattering")
+
+
+@dataclass
+class PlacementCase:
+    placement: str
+    kind: str          # "heterogeneous" or "tfmedium"
+    physics: str       # "absorption" or "single scattering"
+
+    @property
+    def name(self):
+        return f"{self.placement}, {self.kind}, {self.physics}"
+
+    @property
+    def bodies(self):
+        return PLACEMENTS[self.placement]
+
+    def medium(self, body):
+        grid = {"type": "gridvolume", "to_world": body.grid,
+                "data": mi.TensorXf(marschner_lobb_grid(body.n).astype(np.float32)[..., None])}
+        absorbing = self.physics == "absorption"
+        if self.kind == "heterogeneous":
+            return {"type": "heterogeneous", "albedo": 0.0 if absorbing else 0.8, "scale": body.scale,
+                    "sigma_t": grid}
+        return {"type": "tfmedium", "data": grid, "scale": body.scale,
+                "transfer_function": BLACK_TF if absorbing else COLOURED_TF}
+
+    def voxel(self):
+        """The smallest voxel edge of the scene's grids."""
+        edges = []
+        for b in self.bodies:
+            lin = np.array(b.grid.matrix, np.float64)[:3, :3]
+            edges += [np.linalg.norm(lin[:, i]) / b.n for i in range(3)]
+        return float(min(edges))
+
+    def scene(self, integrator, res, spp=1):
+        """The scene; only ``integrator`` differs between dvr and volpath."""
+        d = {"type": "scene", "integrator": integrator,
+             "sensor": sensor("perspective_oblique", res, spp, fov=FOV)}
+        if self.physics == "absorption":
+            d["env"] = {"type": "constant", "radiance": BACKGROUND}
+        else:
+            d["sun"] = SUN
+        for i, body in enumerate(self.bodies):
+            d[f"medium{i}"] = dict(self.medium(body), id=f"medium{i}")
+        for i, body in enumerate(self.bodies):
+            shape = dict(body.shape, bsdf={"type": "null"}, interior={"type": "ref", "id": f"medium{i}"})
+            if body.inside_of is not None:
+                shape["exterior"] = {"type": "ref", "id": f"medium{body.inside_of}"}
+            d[f"body{i}"] = shape
+        return mi.load_dict(d)
+
+    def volpath(self):
+        return {"type": "volpath", "max_depth": 64 if self.physics == "absorption" else 2}
+
+    def dvr(self):
+        """Converged far below volpath's noise (jitter on): 1/8 voxel for absorption, 1/4 for
+        single scattering (as the absorption and single-scattering studies)."""
+        if self.physics == "absorption":
+            return {"type": "dvr", "step_size": self.voxel() / 8, "termination": 1.0}
+        return {"type": "dvr", "shading": "single_scatter", "step_size": self.voxel() / 4, "termination": 1.0}
+
+
+def mean_t_z(s):
+    """z-score of the mean of a comparison's N per-pixel t statistics (0 when nothing was tested)."""
+    return float(s["mean_t"] * np.sqrt(s["pixels"]) / max(s["std_t"], 1e-12)) if s["pixels"] else 0.0
+
+
+def cases(mode=None, placements=None):
+    """Every placement x medium kind x physics (or only the ``placements`` named)."""
+    return [PlacementCase(p, k, ph) for p in (placements or PLACEMENTS) for k in KINDS for ph in PHYSICS]
+
+
+def run(mode, progress=None, out_dir=None, placements=None):
+    res = StudyResult("placement", "Grid placement: volpath against dvr wherever the grid sits (z/t-test)")
+    img_res = 24 if mode == FULL else 16
+    K, spp = (64, 16) if mode == FULL else (32, 16)
+    bg = float(luminance(np.array([BACKGROUND] * 3)))
+    # scenes made one case at a time: every live medium is an instance in each medium call's
+    # dispatch, so 72 scenes alive at once made each render five times slower
+    comparisons = ((c.name, c.scene(c.volpath(), img_res, spp if c.physics == "absorption" else VOLPATH_SPP_FACTOR * spp),
+                    c.scene(c.dvr(), img_res, spp),
+                    (lambda dv: binomial_ok(dv.mean(0), bg, K * spp)) if c.physics == "absorption" else None)
+                   for c in cases(mode, placements))
+    run_comparisons(res, "placement", comparisons, img_res, K, spp, progress)
+    done = cases(mode, placements)
+    z = {c.name: mean_t_z(res.data[c.name]) for c in done}
+    worst = max(z, key=lambda name: abs(z[name]))
+    res.data["worst_z_of_mean_t"] = {"z": z[worst], "case": worst}
+    # the mean transmittance of each absorption-only image, both integrators
+    res.tables["placement: mean transmittance (absorption)"] = (
+        ["case", "volpath", "dvr", "z of mean t"],
+        [[c.name, res.data[c.name]["mean_volpath"] / bg, res.data[c.name]["mean_dvr"] / bg, z[c.name]]
+         for c in done if c.physics == "absorption"])
+    res.data["volpath_spp_single_scattering"] = VOLPATH_SPP_FACTOR * spp
+    return res
+
+
+def count(mode):
+    return len(cases(mode))
