@@ -73,7 +73,7 @@ def cmd_render(args):
 
 def cmd_validate(args):
     import dvr_mi  # noqa: F401
-    from validation.runner import main as run_validation
+    from dvr_mi.validation.runner import main as run_validation
     return run_validation(args)
 
 

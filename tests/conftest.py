@@ -13,6 +13,30 @@ CT_HEAD = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 MRI_HEAD = "/usr/share/mricron/templates/ch2.nii.gz"
 
 
+#: Debian package of each real data set the tests read (installed by .ci/setup-env).
+DATA_PACKAGES = {CT_HEAD: "invesalius-examples", MRI_HEAD: "mricron-data"}
+
+
+def under_ci():
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "needs_data(path): the test reads a real data set from a Debian package")
+
+
+def pytest_runtest_setup(item):
+    """A test marked ``needs_data(path)`` is skipped where the data set is absent, and fails
+    under CI (CI=true), where .ci/setup-env installs it: CI never skips real data silently."""
+    for mark in item.iter_markers("needs_data"):
+        path = mark.args[0]
+        if not os.path.exists(path):
+            msg = f"{path} absent: apt-get install {DATA_PACKAGES.get(path, '(its Debian package)')}"
+            if under_ci():
+                pytest.fail(f"real data missing under CI: {msg}", pytrace=False)
+            pytest.skip(msg)
+
+
 @pytest.fixture(autouse=True)
 def rgb_variant():
     """Every test starts in llvm_ad_rgb (tests that switch variants get it back)."""

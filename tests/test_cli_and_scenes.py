@@ -67,7 +67,7 @@ def test_marschner_lobb_scene_renders_under_volpath_and_dvr_agree():
     assert abs(vp.mean() - dv.mean()) < 5 * se + 1e-3
 
 
-@pytest.mark.skipif(not os.path.exists(CT_HEAD), reason="CT head absent: apt-get install invesalius-examples")
+@pytest.mark.needs_data(CT_HEAD)
 def test_ct_head_scene():
     img = np.array(mi.render(mi.load_file(scene_path("ct_head.xml"), res="32", spp="1")))
     assert np.all(np.isfinite(img))

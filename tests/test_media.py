@@ -7,8 +7,8 @@ import mitsuba as mi
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 from dvr_mi.media import SceneMedia
-from validation.common import sensor
-from validation.study_placement import PLACEMENTS, T, box
+from dvr_mi.validation.common import sensor
+from dvr_mi.validation.study_placement import PLACEMENTS, T, box
 
 COLOUR = 0.8
 

@@ -1,5 +1,4 @@
 """The float64 reference integrator: closed forms, its own trilinear interpolation, convergence."""
-import os
 
 import numpy as np
 import pytest
@@ -11,8 +10,8 @@ from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, 
 from dvr_mi.references import slabs_radiance
 from dvr_mi.transfer_function import parse_inline
 from conftest import CT_HEAD
-from validation.common import grid_volume
-from validation.study_convergence import reference_self_check
+from dvr_mi.validation.common import grid_volume
+from dvr_mi.validation.study_convergence import reference_self_check
 
 SHARP_TF = "0 0 0 0 0; 0.45 0.2 0.4 1 0; 0.5 1 0.8 0.2 8; 0.55 0.2 0.4 1 0; 1 0 0 0 0"
 
@@ -99,7 +98,7 @@ def test_dvr_approaches_the_reference_on_a_random_field():
     assert err < 1e-7 and rmse < 2e-4
 
 
-@pytest.mark.skipif(not os.path.exists(CT_HEAD), reason="CT head absent: apt-get install invesalius-examples")
+@pytest.mark.needs_data(CT_HEAD)
 def test_dvr_approaches_the_reference_on_the_ct_head():
     from dvr_mi.volume_io import load_volume
     v = load_volume(CT_HEAD)

@@ -1,5 +1,4 @@
 """Empty-space skipping: conservative cell bounds, identical images with fewer samples."""
-import os
 
 import numpy as np
 import pytest
@@ -10,7 +9,7 @@ from conftest import CT_HEAD, scene_path
 from dvr_mi.reference_integrator import GridField
 from dvr_mi.skipping import cell_ranges, chebyshev_distance, extinction_support, max_sigma_over_ranges, signed_distance
 from dvr_mi.transfer_function import parse_inline
-from validation.common import grid_volume, sensor
+from dvr_mi.validation.common import grid_volume, sensor
 
 NARROW_TF = "0 0 0 0 0; 0.47 0 0 0 0; 0.5 1 0.8 0.3 30; 0.53 0 0 0 0; 1 0 0 0 0"
 
@@ -91,7 +90,7 @@ def test_new_transfer_function_rebuilds_the_macrocells():
     assert s_wide > 2 * s_narrow
 
 
-@pytest.mark.skipif(not os.path.exists(CT_HEAD), reason="CT head absent: apt-get install invesalius-examples")
+@pytest.mark.needs_data(CT_HEAD)
 def test_ct_head_identical_with_skipping():
     imgs = []
     for skip in (False, True):

@@ -5,11 +5,11 @@ import drjit as dr
 import mitsuba as mi
 
 import dvr_mi.integrator
-from validation import (study_analytic, study_convergence, study_normals, study_placement, study_single_scatter,
+from dvr_mi.validation import (study_analytic, study_convergence, study_normals, study_placement, study_single_scatter,
                         study_stress, study_time_error, study_volpath)
-from validation.common import fit_order, mean_ciede2000, relative_rmse
-from validation.runner import run
-from validation.study_time_error import time_at
+from dvr_mi.validation.common import fit_order, mean_ciede2000, relative_rmse
+from dvr_mi.validation.runner import run
+from dvr_mi.validation.study_time_error import time_at
 
 
 def failed(result):

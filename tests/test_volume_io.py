@@ -1,6 +1,5 @@
 """Volume files: each format loads with its physical extent; bad files get clear errors."""
 import io
-import os
 import plistlib
 import tarfile
 
@@ -102,8 +101,7 @@ def test_inv3_synthetic(tmp_path):
         load_volume(p)
 
 
-@pytest.mark.skipif(not os.path.exists(CT_HEAD), reason="invesalius-examples not installed "
-                    "(apt-get install invesalius-examples)")
+@pytest.mark.needs_data(CT_HEAD)
 def test_real_ct_head():
     v = load_volume(CT_HEAD)
     assert v.resolution == (256, 256, 108)
@@ -111,8 +109,7 @@ def test_real_ct_head():
     assert v.array.min() == -1024 and v.array.max() > 2000       # Hounsfield units: air, bone
 
 
-@pytest.mark.skipif(not os.path.exists(MRI_HEAD), reason="mricron-data not installed "
-                    "(apt-get install mricron-data)")
+@pytest.mark.needs_data(MRI_HEAD)
 def test_real_mri_head():
     v = load_volume(MRI_HEAD)
     assert v.resolution == (181, 217, 181)

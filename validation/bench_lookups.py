@@ -28,9 +28,9 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
-from validation.bench_throughput import probe_rays, volume_texture
+from dvr_mi.validation.bench_throughput import probe_rays, volume_texture
 from dvr_mi.constants import KernelConstants
-from validation.common import machine_info, timed
+from dvr_mi.validation.common import machine_info, timed
 
 TABLE = 4096
 

@@ -33,7 +33,7 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
-from validation.common import machine_info, timed
+from dvr_mi.validation.common import machine_info, timed
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")

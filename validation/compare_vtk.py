@@ -19,8 +19,8 @@ import numpy as np
 import dvr_mi  # noqa: F401
 import mitsuba as mi
 
-from validation import vtk_peer
-from validation.common import machine_info, mean_ciede2000, timed
+from dvr_mi.validation import vtk_peer
+from dvr_mi.validation.common import machine_info, mean_ciede2000, timed
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SCENE = os.path.join(HERE, "..", "scenes", "ct_head.xml")

@@ -8,7 +8,7 @@ only the integrator, for a ``heterogeneous`` medium and a ``tfmedium`` on the sa
 absorption only (albedo 0 / a black transfer function under a constant environment; ``volpath``
 with ``max_depth`` 64) and with single scattering (a directional light; ``volpath`` with
 ``max_depth`` 2 at 4x the samples, as in the single-scattering study). The statistics are the
-absorption study's (:mod:`validation.study_volpath`): Welch's t per pixel over K independent
+absorption study's (:mod:`dvr_mi.validation.study_volpath`): Welch's t per pixel over K independent
 renders of each, Bonferroni-corrected, mean and spread of t, bias with its 95 % interval.
 """
 from __future__ import annotations

@@ -5,7 +5,7 @@ scattering event and next-event estimation) against ``dvr`` with ``shading="sing
 (shadow rays through the media by the same quadrature, environment lighting sampled per sample).
 Scenes: Marschner-Lobb as a ``heterogeneous`` medium (albedo 0.8) and as a ``tfmedium`` (albedo =
 transfer-function colour), each under a directional light, a point light and a constant
-environment. The statistics are those of the absorption study (:mod:`validation.study_volpath`):
+environment. The statistics are those of the absorption study (:mod:`dvr_mi.validation.study_volpath`):
 Welch's t per pixel from K independent renders of each, Bonferroni-corrected.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Study: dvr and Mitsuba's volpath on the same absorption-only scenes, as a statistical test.
 
-The same scene (:mod:`validation.absorption_scenes`) is rendered by ``volpath`` and by a converged
+The same scene (:mod:`dvr_mi.validation.absorption_scenes`) is rendered by ``volpath`` and by a converged
 ``dvr``, changing only the integrator, K times each with independent seeds. Per pixel (luminance),
 Welch's t statistic compares the two means with their standard errors from the K renders; like
 Mitsuba's own ``RenderingRegressionTest`` the scene passes when the smallest two-sided p-value

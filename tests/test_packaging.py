@@ -1,0 +1,25 @@
+"""What ``pip install`` puts into an environment: the project's own import name only."""
+import os
+import subprocess
+import sys
+import zipfile
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+
+
+def test_the_wheel_installs_only_dvr_mi(tmp_path):
+    """The validator (validation/ in the repository) installs as dvr_mi.validation: no top-level
+    module named ``validation`` (or anything else) lands in site-packages."""
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+                        "-w", str(tmp_path), ROOT], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    wheel = next(p for p in os.listdir(tmp_path) if p.endswith(".whl"))
+    names = zipfile.ZipFile(tmp_path / wheel).namelist()
+    top = {n.split("/", 1)[0] for n in names}
+    assert {t for t in top if not t.endswith(".dist-info")} == {"dvr_mi"}
+    assert "dvr_mi/validation/runner.py" in names and "dvr_mi/validation/study_placement.py" in names
+
+
+def test_the_validator_imports_under_the_project_name():
+    import dvr_mi.validation.runner as runner
+    assert os.path.samefile(os.path.dirname(runner.__file__), os.path.join(ROOT, "validation"))
