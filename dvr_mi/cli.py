@@ -3,9 +3,64 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import tempfile
 import time
+import traceback
+
+_LOCATION = re.compile(r"(?:At|While loading) (?:string|file)?\s*\"?(?P<file>[^\"(]+?)\"?\s*\(line (?P<line>\d+), col (?P<col>\d+)\):\s*")
+_PLUGIN = re.compile(r'failed to instantiate (?P<kind>\w+) plugin of type "(?P<type>[^"]+)":\s*')
+_TRACE_LINE = re.compile(r"^\s+(File \"|\^|~)|^\s{4}")
+
+
+def innermost(exc):
+    """The first exception of a chain (``mi.render`` re-raises what the integrator raised as a
+    generic 'custom differentiable operation' error, with the real one as its cause)."""
+    seen = set()
+    while id(exc) not in seen and (exc.__cause__ or exc.__context__) is not None:
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return exc
+
+
+def error_line(exc, scene=None):
+    """One line for an error while loading or rendering a scene: the scene file and XML line,
+    the plugin, and the plugin's own message, without the Python traceback that Mitsuba embeds
+    in the text of an exception raised in a Python plugin's constructor.
+
+    >>> error_line(RuntimeError('[parser.cpp:1718] At s.xml (line 23, col 10): failed to instantiate '
+    ...     'medium plugin of type "tfmedium": Traceback (most recent call last):\\n  File "x.py", line 1\\n'
+    ...     "ParameterError: tfmedium: unknown parameter 'scal'"))
+    "s.xml:23:10: medium plugin 'tfmedium': unknown parameter 'scal'"
+    """
+    text = str(innermost(exc)).strip()
+    text = re.sub(r"\[[\w.]+\.cpp:\d+\]\s*", "", text)                   # [parser.cpp:1718]
+    where, plugin = "", ""
+    m = _LOCATION.search(text)
+    if m:
+        where = f"{m['file'].strip()}:{m['line']}:{m['col']}: "
+        text = text[:m.start()] + text[m.end():]
+    m = _PLUGIN.search(text)
+    if m:
+        plugin = f"{m['kind']} plugin '{m['type']}': "
+        text = text[m.end():]
+        if text.startswith("Traceback (most recent call last):"):
+            lines = [l for l in text.splitlines()[1:] if l.strip() and not _TRACE_LINE.match(l)]
+            text = "\n".join(lines)
+            text = re.sub(r"^\w+(Error|Exception|Warning): ", "", text)   # ParameterError: ...
+        if text.startswith(f"{m['type']}: "):
+            text = text[len(m["type"]) + 2:]
+    if not where and scene:
+        where = f"{scene}: "
+    return (where + plugin + " ".join(text.split("\n"))).strip()
+
+
+def fail(exc, args, scene=None):
+    """Exit with the error's one line (and, with --verbose, the full traceback and text)."""
+    if getattr(args, "verbose", False):
+        traceback.print_exception(exc)
+    raise SystemExit(f"dvr-mi: {error_line(exc, scene)}")
 
 
 def _defines(pairs):
@@ -57,10 +112,13 @@ def cmd_render(args):
     try:
         scene = mi.load_file(args.scene, **defines)
     except Exception as e:
-        raise SystemExit(f"dvr-mi: could not load '{args.scene}':\n{e}")
+        fail(e, args, args.scene)
     t1 = time.perf_counter()
-    img = mi.render(scene, spp=args.spp or 0, seed=args.seed)
-    dr.eval(img)
+    try:
+        img = mi.render(scene, spp=args.spp or 0, seed=args.seed)
+        dr.eval(img)
+    except Exception as e:
+        fail(e, args, args.scene)
     dr.sync_thread()
     t2 = time.perf_counter()
     for out in args.output:
@@ -89,6 +147,8 @@ def main(argv=None):
     r.add_argument("--variant", default="llvm_ad_rgb")
     r.add_argument("-D", "--define", action="append", metavar="KEY=VALUE",
                    help="fill an XML <default name=KEY>")
+    r.add_argument("-v", "--verbose", action="store_true",
+                   help="on an error, print the full traceback, not only its one-line summary")
     r.set_defaults(func=cmd_render)
     v = sub.add_parser("validate", help="run the physics validator and write its report")
     g = v.add_mutually_exclusive_group()

@@ -55,6 +55,17 @@ class RenderContext:
     u: object = None         # this render's per-ray jitter offsets
 
 
+def true_origin(sensor, ray):
+    """Where a ``radiancemeter``'s rays really start: Mitsuba moves their origin 8.9e-5 world
+    units (``math::RayEpsilon``, absolute) along the ray, which skips a scene of size 1e-6
+    entirely; dvr builds its own primary rays and starts them at the sensor's position, so a
+    radiancemeter measures at any world scale. (Perspective and orthographic cameras start at
+    their ``near_clip`` plane, a parameter the user sets: kept.)"""
+    origin = mi.Point3f(sensor.world_transform().translation())
+    dr.eval(origin)                        # read from memory: another position, the same kernel
+    return dr.gather(mi.Point3f, origin, dr.zeros(mi.UInt32, dr.width(ray.d)))
+
+
 def least(tau):
     """The smallest channel of an optical depth (a Float already is one: no lane reduction)."""
     return tau if isinstance(tau, mi.Float) else dr.min(tau)
@@ -218,6 +229,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             time += sampler.next_1d() * sensor.shutter_open_time()
         wavelength = sampler.next_1d() if mi.is_spectral else 0.0
         ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
+        if sensor.class_name() == "RadianceMeter":
+            ray.o = true_origin(sensor, ray)
         # box filter: splat at the pixel itself (as Mitsuba does)
         return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
 

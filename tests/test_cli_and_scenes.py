@@ -44,7 +44,48 @@ def test_render_errors_are_clear_and_leave_no_file(tmp_path):
     bad = tmp_path / "bad.xml"
     bad.write_text('<scene version="3.0.0"><integrator type="dvr"><float name="step_size" value="-1"/></integrator></scene>')
     r = cli("render", str(bad), "-o", out)
-    assert r.returncode != 0 and "dvr: parameter 'step_size' must be > 0.0, got -1.0" in r.stderr
+    assert r.returncode != 0 and "integrator plugin 'dvr': parameter 'step_size' must be > 0.0, got -1.0" in r.stderr
+    assert os.listdir(tmp_path) == ["bad.xml"]
+
+
+CUBE = ('<shape type="cube"><bsdf type="null"/><medium type="tfmedium" name="interior">'
+        '<string name="filename" value="marschner-lobb:8"/>{}</medium></shape>')
+ONE_LINE_ERRORS = {
+    "misspelt tfmedium parameter": (
+        '<integrator type="dvr"/>' + CUBE.format('<string name="transfer_function" value="0 1 1 1 1"/>'
+                                                 '<float name="scal" value="2"/>'),
+        "bad.xml:1:", "medium plugin 'tfmedium': unknown parameter 'scal' (did you mean 'scale'?)"),
+    "misspelt dvr parameter": (
+        '<integrator type="dvr"><float name="step_szie" value="0.1"/></integrator>',
+        "bad.xml:1:", "integrator plugin 'dvr': unknown parameter 'step_szie' (did you mean 'step_size'?)"),
+    "bad transfer function": (
+        '<integrator type="dvr"/>' + CUBE.format('<string name="transfer_function" value="0 1 1"/>'),
+        "bad.xml:1:", "medium plugin 'tfmedium': parameter 'transfer_function'"),
+    "error while rendering": (
+        '<integrator type="dvr"><float name="step_size" value="1e-9"/></integrator><sensor type="perspective"/>'
+        + CUBE.format('<string name="transfer_function" value="0 1 1 1 1"/>'),
+        "bad.xml: ", "dvr: parameter 'step_size' = 1e-09 needs up to"),
+    "C++ plugin": (
+        '<integrator type="volpath"><float name="step_size" value="0.1"/></integrator>',
+        "bad.xml:1:", 'Found 1 unreferenced property in integrator plugin of type "volpath"'),
+}
+
+
+@pytest.mark.parametrize("case", ONE_LINE_ERRORS)
+def test_render_errors_are_one_line(tmp_path, case):
+    """A Python plugin's error reaches the user as one line: scene file and XML line, plugin,
+    and the plugin's own message; Mitsuba's embedded traceback only with --verbose."""
+    body, where, message = ONE_LINE_ERRORS[case]
+    bad = tmp_path / "bad.xml"
+    bad.write_text(f'<scene version="3.0.0">{body}</scene>')
+    r = cli("render", str(bad), "-o", str(tmp_path / "x.png"))
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("dvr-mi: ") and where in lines[0] and message in lines[0], lines[0]
+    assert "Traceback" not in r.stderr and "parser.cpp" not in r.stderr
+    verbose = cli("render", str(bad), "-o", str(tmp_path / "x.png"), "--verbose")
+    assert verbose.returncode == 1 and "Traceback" in verbose.stderr and message in verbose.stderr
     assert os.listdir(tmp_path) == ["bad.xml"]
 
 

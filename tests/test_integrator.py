@@ -76,6 +76,25 @@ def test_radiancemeter_through_sphere_centre_and_off_centre():
         assert abs(L / ref - 1) <= TOL
 
 
+@pytest.mark.parametrize("scale", [1e-6, 1e-3, 1.0, 1e6])
+@pytest.mark.parametrize("inside", [False, True])
+def test_radiancemeter_at_any_world_scale(scale, inside):
+    """Mitsuba's radiancemeter moves its rays' origin 8.9e-5 world units forward; dvr starts
+    them at the sensor's position, so a scene of size 1e-6 is seen (Mitsuba's volpath sees only
+    the background there: the offset ray starts beyond the whole scene)."""
+    origin = [0.1, 0.2, 0.0 if inside else 4.0]
+    scene = {"type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
+             "sensor": radiancemeter([x * scale for x in origin], [0, 0, -1]),
+             "env": {"type": "constant", "radiance": 0.5},
+             "cube": {"type": "cube", "bsdf": {"type": "null"}, "to_world": mi.ScalarTransform4f().scale(scale),
+                      "interior": homogeneous(1.3 / scale)}}
+    L = np.array(mi.render(mi.load_dict(scene)))[0, 0, 0]
+    assert L == pytest.approx(emission_absorption(0.8, 1.3, 1.0 if inside else 2.0, 0.5), rel=TOL)
+    if scale == 1e-6 and not inside:
+        scene["integrator"] = {"type": "volpath"}
+        assert np.array(mi.render(mi.load_dict(scene), spp=16))[0, 0, 0] == pytest.approx(0.5)
+
+
 def pixel_footprint_reference(res, fov_deg, dist, sigma, bg, sub=32):
     """Per-pixel mean of the closed form over each pixel's footprint (sub x sub midpoints), and
     the within-pixel standard deviation. Perspective camera on the axis of a unit sphere: only
