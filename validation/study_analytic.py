@@ -12,7 +12,7 @@ import numpy as np
 import mitsuba as mi
 
 from dvr_mi.rays import render_rays
-from dvr_mi.references import (box_chord, emission_absorption, footprint_average, pixel_rays,
+from dvr_mi.references import (box_chord, emission_absorption, footprint_average,
                                slabs_radiance, sphere_chord)
 
 from .common import FULL, StudyResult, grid_volume, radiancemeter, relative_errors, sensor
@@ -94,10 +94,9 @@ def _sphere_from_centre():
         "env": {"type": "constant", "radiance": 1.0},
         "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": {"type": "ref", "id": "fog"}}})
     L = np.array(mi.render(scene), dtype=np.float64)[0, 0, :1]
-    # Mitsuba's radiancemeter starts its ray ~9e-5 from its origin (a spawn offset): the chord is
-    # measured from the ray it really casts, e^-1 up to that offset.
-    o, d = pixel_rays(scene.sensors()[0])
-    ref = np.exp(-sphere_chord(o.reshape(-1, 3), d.reshape(-1, 3)))
+    # dvr starts a radiancemeter's ray at the sensor itself (Mitsuba's own ray starts 8.9e-5 past
+    # it): a chord of 1, e^-1 exactly
+    ref = np.full(1, np.exp(-1.0))
     return L, ref, TOL * ref
 
 
