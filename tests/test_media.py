@@ -8,9 +8,10 @@ import mitsuba as mi
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 from dvr_mi.media import SceneMedia
 from dvr_mi.validation.common import sensor
-from dvr_mi.validation.study_placement import PLACEMENTS, T, box
+from dvr_mi.validation.study_placement import T, box, placements
 
 COLOUR = 0.8
+PLACEMENTS = placements()     # the conftest has set a variant at collection time
 
 
 LINEAR_TF = f"0 {COLOUR} {COLOUR} {COLOUR} 0; 1 {COLOUR} {COLOUR} {COLOUR} 1"

@@ -23,3 +23,11 @@ def test_the_wheel_installs_only_dvr_mi(tmp_path):
 def test_the_validator_imports_under_the_project_name():
     import dvr_mi.validation.runner as runner
     assert os.path.samefile(os.path.dirname(runner.__file__), os.path.join(ROOT, "validation"))
+
+
+def test_every_validator_module_imports_before_a_variant_is_set():
+    """``dvr-mi validate`` imports the studies before it picks a variant: no module may touch a
+    variant-specific Mitsuba type at import time."""
+    r = subprocess.run([sys.executable, "-c", "import dvr_mi.validation.runner, dvr_mi.cli"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr

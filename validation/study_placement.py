@@ -25,15 +25,19 @@ from .common import FULL, StudyResult, sensor
 from .study_single_scatter import COLOURED_TF, VOLPATH_SPP_FACTOR
 from .study_volpath import binomial_ok, luminance, run_comparisons
 
-T = mi.ScalarTransform4f
 BACKGROUND = 0.8
 #: A narrower view than the other studies': the smaller grids fill more of the image.
 FOV = 24
 SUN = {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0}
 
 
+def T():
+    """An identity ScalarTransform4f of the current variant (the module imports before one is set)."""
+    return mi.ScalarTransform4f()
+
+
 def box(lo, hi):
-    """to_world of a gridvolume (or a cube's) filling the box [lo, hi]."""
+    """to_world of a gridvolume filling the box [lo, hi]."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     return T().translate(lo.tolist()).scale((hi - lo).tolist())
 
@@ -54,23 +58,26 @@ class Body:
     inside_of: int = None        # index of the body this one sits in (its exterior medium)
 
 
-#: name -> the bodies of the scene (their order is their ids: body 0 is "medium0", ...).
-PLACEMENTS = {
-    "grid fills the shape": [Body({"type": "cube"}, box([-1] * 3, [1] * 3))],
-    "grid inside a larger shape": [Body({"type": "cube"}, box([-0.6] * 3, [0.6] * 3))],
-    "grid partly outside the shape": [Body({"type": "cube"}, box([-0.5] * 3, [1.5] * 3), n=48, scale=1.5)],
-    "rotated grid": [Body({"type": "cube"}, T().rotate([2 ** -0.5, 2 ** -0.5, 0], 35) @ box([-0.6] * 3, [0.6] * 3))],
-    "non-uniformly scaled grid": [Body({"type": "cube"}, box([-0.9, -0.4, -0.7], [0.9, 0.4, 0.7]))],
-    "shape smaller than its grid": [Body({"type": "sphere", "radius": 0.75}, box([-1] * 3, [1] * 3))],
-    "two media, disjoint": [Body({"type": "cube", "to_world": cube([-1, -0.5, -0.5], [-0.1, 0.5, 0.5])},
-                                 box([-1, -0.5, -0.5], [-0.1, 0.5, 0.5]), n=16),
-                            Body({"type": "cube", "to_world": cube([0.1, -0.5, -0.5], [1, 0.5, 0.5])},
-                                 box([0.3, -0.7, -0.3], [1.2, 0.3, 0.6]), n=24)],
-    "two media, one inside the other": [Body({"type": "cube"}, box([-1] * 3, [1] * 3), n=24),
-                                        Body({"type": "sphere", "radius": 0.55}, box([-0.5] * 3, [0.5] * 3),
-                                             n=16, scale=3.0, inside_of=0)],
-    "scale 4": [Body({"type": "cube"}, box([-0.8] * 3, [1.2] * 3), scale=4.0)],
-}
+def placements():
+    """name -> the bodies of the scene (their order is their ids: body 0 is "medium0", ...)."""
+    return {
+        "grid fills the shape": [Body({"type": "cube"}, box([-1] * 3, [1] * 3))],
+        "grid inside a larger shape": [Body({"type": "cube"}, box([-0.6] * 3, [0.6] * 3))],
+        "grid partly outside the shape": [Body({"type": "cube"}, box([-0.5] * 3, [1.5] * 3), n=48, scale=1.5)],
+        "rotated grid": [Body({"type": "cube"}, T().rotate([2 ** -0.5, 2 ** -0.5, 0], 35) @ box([-0.6] * 3, [0.6] * 3))],
+        "non-uniformly scaled grid": [Body({"type": "cube"}, box([-0.9, -0.4, -0.7], [0.9, 0.4, 0.7]))],
+        "shape smaller than its grid": [Body({"type": "sphere", "radius": 0.75}, box([-1] * 3, [1] * 3))],
+        "two media, disjoint": [Body({"type": "cube", "to_world": cube([-1, -0.5, -0.5], [-0.1, 0.5, 0.5])},
+                                     box([-1, -0.5, -0.5], [-0.1, 0.5, 0.5]), n=16),
+                                Body({"type": "cube", "to_world": cube([0.1, -0.5, -0.5], [1, 0.5, 0.5])},
+                                     box([0.3, -0.7, -0.3], [1.2, 0.3, 0.6]), n=24)],
+        "two media, one inside the other": [Body({"type": "cube"}, box([-1] * 3, [1] * 3), n=24),
+                                            Body({"type": "sphere", "radius": 0.55}, box([-0.5] * 3, [0.5] * 3),
+                                                 n=16, scale=3.0, inside_of=0)],
+        "scale 4": [Body({"type": "cube"}, box([-0.8] * 3, [1.2] * 3), scale=4.0)],
+    }
+
+
 KINDS = ("heterogeneous", "tfmedium")
 PHYSICS = ("absorption", "single scattering")
 
@@ -87,7 +94,7 @@ class PlacementCase:
 
     @property
     def bodies(self):
-        return PLACEMENTS[self.placement]
+        return placements()[self.placement]
 
     def medium(self, body):
         grid = {"type": "gridvolume", "to_world": body.grid,
@@ -140,12 +147,12 @@ def mean_t_z(s):
     return float(s["mean_t"] * np.sqrt(s["pixels"]) / max(s["std_t"], 1e-12)) if s["pixels"] else 0.0
 
 
-def cases(mode=None, placements=None):
-    """Every placement x medium kind x physics (or only the ``placements`` named)."""
-    return [PlacementCase(p, k, ph) for p in (placements or PLACEMENTS) for k in KINDS for ph in PHYSICS]
+def cases(mode=None, only=None):
+    """Every placement x medium kind x physics (or only the placements named in ``only``)."""
+    return [PlacementCase(p, k, ph) for p in (only or placements()) for k in KINDS for ph in PHYSICS]
 
 
-def run(mode, progress=None, out_dir=None, placements=None):
+def run(mode, progress=None, out_dir=None, only=None):
     res = StudyResult("placement", "Grid placement: volpath against dvr wherever the grid sits (z/t-test)")
     img_res = 24 if mode == FULL else 16
     K, spp = (64, 16) if mode == FULL else (32, 16)
@@ -155,9 +162,9 @@ def run(mode, progress=None, out_dir=None, placements=None):
     comparisons = ((c.name, c.scene(c.volpath(), img_res, spp if c.physics == "absorption" else VOLPATH_SPP_FACTOR * spp),
                     c.scene(c.dvr(), img_res, spp),
                     (lambda dv: binomial_ok(dv.mean(0), bg, K * spp)) if c.physics == "absorption" else None)
-                   for c in cases(mode, placements))
+                   for c in cases(mode, only))
     run_comparisons(res, "placement", comparisons, img_res, K, spp, progress)
-    done = cases(mode, placements)
+    done = cases(mode, only)
     z = {c.name: mean_t_z(res.data[c.name]) for c in done}
     worst = max(z, key=lambda name: abs(z[name]))
     res.data["worst_z_of_mean_t"] = {"z": z[worst], "case": worst}
