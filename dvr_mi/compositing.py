@@ -64,6 +64,33 @@ def over(C, C_comp, T, tau, tau_comp, tau_k, c):
     return C_next, C_comp_next, tau_next, tau_comp_next, T_next
 
 
+def over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c):
+    """The adjoint side of :func:`over`: the same step replayed from the other end of the sum.
+
+    ``L`` (compensated by ``L_comp``) is the radiance still to come from this step on, as seen
+    at the eye (at the first step: the primal pixel value, background included); ``tau_k`` and
+    ``c`` are attached to the parameters, the state is detached. Returns (L', L_comp', tau',
+    tau_comp', T', Lo): the state after the step (L' = L - T alpha_k c, the radiance from behind
+    the step) and the step's differentiable contribution Lo = T alpha_k c - L' (tau_k -
+    detach(tau_k)), whose derivative is this step's part of dL/dtheta (the emission, and the
+    attenuation of everything behind: dL/dtau_k = -L'). ``dr.backward_from(dL * Lo)`` or
+    ``dr.forward_to(Lo)`` per step gives the gradient in O(1) memory (no tape).
+
+    The peel subtracts each step's emission before the step's contribution is formed: forming it
+    from L (this step included) is the known 22 %-wrong ordering.
+
+    Worked numbers: L = 0.75 (two steps of alpha = 0.5, c = 1, no background); the first step
+    peels 0.5, so L' = 0.25 and dL/dtau_1 = alpha' c T - L' = 0.5 - 0.25 = 0.25 (finite
+    differences of 1 - e^-tau1 + e^-tau1 (1 - e^-tau2) at tau = ln 2 give 0.25).
+    """
+    Le = T * alpha_from_optical_depth(tau_k) * c
+    tau_k0 = dr.detach(tau_k)
+    tau_next, tau_comp_next = kahan_add(tau, tau_comp, tau_k0)
+    L_next, L_comp_next = kahan_add(L, L_comp, type(L)(-dr.detach(Le)))
+    Lo = Le - compensated(L_next, L_comp_next) * (tau_k - tau_k0)
+    return L_next, L_comp_next, tau_next, tau_comp_next, dr.exp(-tau_next), Lo
+
+
 def under(C, comp, alpha, c):
     """One back-to-front step: returns (C', comp') with C' = alpha c + (1 - alpha) C (the seed's
     alpha blending), C = the running value, its Kahan compensation ``comp`` carried as in

@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants
 from .geometry import ray_box
-from .compositing import alpha_from_optical_depth, compensated, over, under
+from .compositing import alpha_from_optical_depth, compensated, over, over_adjoint, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
 from .quadrature import RiemannRule
@@ -64,6 +64,17 @@ def true_origin(sensor, ray):
     origin = mi.Point3f(sensor.world_transform().translation())
     dr.eval(origin)                        # read from memory: another position, the same kernel
     return dr.gather(mi.Point3f, origin, dr.zeros(mi.UInt32, dr.width(ray.d)))
+
+
+def propagate(mode, δL, Lo, active, δL_out):
+    """One differentiable contribution Lo of an adjoint pass: backpropagated as δL Lo (Backward;
+    returns δL_out unchanged) or its tangent added to δL_out (Forward). Lanes outside ``active``
+    contribute nothing; a contribution that does not depend on any parameter is no error."""
+    Lo = dr.select(active & dr.isfinite(Lo), Lo, 0.0)
+    if mode == dr.ADMode.Backward:
+        dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        return δL_out
+    return δL_out + dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
 
 
 def least(tau):
@@ -234,7 +245,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         # box filter: splat at the pixel itself (as Mitsuba does)
         return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
 
-    def prepare_context(self, scene, sensor=None) -> RenderContext:
+    def prepare_context(self, scene, sensor=None, differentiable=False) -> RenderContext:
+        """What a render needs; ``differentiable``: for an adjoint pass, which evaluates every
+        sample (a sample of zero extinction can have a non-zero derivative: no skipping)."""
         media = SceneMedia(scene, sensor)
         bbox = scene.bbox()
         diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
@@ -249,7 +262,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 f"scene's diagonal ({diag:g}), more than max_steps = {self.max_steps}; use a larger "
                 "step_size or raise max_steps")
         tau_stop = math.inf if self.termination >= 1.0 else -math.log1p(-self.termination)
-        skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
+        skipping = self.skipping and not differentiable and media.prepare_skipping(self.macrocell_size)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
@@ -258,22 +271,40 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,
             background=self.background and len(scene.emitters()) > 0)
 
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        return super().render_forward(scene, params, sensor, seed, spp)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        return super().render_backward(scene, params, grad_in, sensor, seed, spp)
+
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
-        if mode != dr.ADMode.Primal:
+        """Primal: the pixel radiance. Forward / Backward (Mitsuba's RB pattern: a primal pass,
+        then this one with the primal radiance as ``state_in``): the front-to-back march replayed
+        (:meth:`replay_front_to_back`), whichever compositing order rendered the primal (both give
+        the same image, so the same gradient)."""
+        primal = mode == dr.ADMode.Primal
+        if not primal and self.shading == "single_scatter":
             raise NotImplementedError(
-                "dvr: differentiable rendering (forward/backward mode) is not supported yet; "
-                "render without gradient-enabled parameters")
-        ctx = self.prepare_context(scene, self._sensor)
-        ray = mi.Ray3f(ray)
+                "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "
+                "adjoint pass); use shading 'emission' or 'phong' for gradients")
+        ctx = self.prepare_context(scene, self._sensor, differentiable=not primal)
+        ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
         u = sampler.next_1d(active) if self.jitter else mi.Float(0.0)
         ctx.sampler, ctx.u = sampler, u
         ctx.shade = SHADING_MODES[self.shading](self.shading_params, scene, ctx, self)
+        if not primal:
+            L = mi.Spectrum(state_in)
+            δL = mi.Spectrum(δL if δL is not None else 0.0)
+            *_, δL_out = self.front_to_back(scene, ctx, ray, u, active, march=True, mode=mode, L=L, δL=δL)
+            return δL_out, active, [], L
         if self.compositing == "front_to_back":
-            L, tau, I0, _, _, steps = self.front_to_back(scene, ctx, ray, u, active, march=True)
+            L, tau, I0, _, _, steps, _ = self.front_to_back(scene, ctx, ray, u, active, march=True)
             L += dr.exp(-tau) * I0
         else:
-            _, _, I0, t_end, medium_end, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
+            _, _, I0, t_end, medium_end, _, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
             # Two kernels, so that each calls Shape::compute_surface_interaction from one place
             # (two call sites in one kernel can make Dr.Jit 1.5.0 abort, see next_boundary).
             dr.eval(I0, t_end, medium_end, u)
@@ -342,18 +373,22 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return I0
 
     @dr.syntax
-    def front_to_back(self, scene, ctx, ray, u, active, march):
+    def front_to_back(self, scene, ctx, ray, u, active, march, mode=dr.ADMode.Primal, L=None, δL=None):
         """Walk the ray front to back through its media, marching each one ('over') when
-        ``march``. Returns (L, tau, I0, t_end, medium_end, steps): radiance without background,
-        optical depth, the background radiance, where / in which medium the ray ends (an opaque
-        surface, or just outside the scene's bounding box for rays that escape), and the number
-        of samples taken (counted only with ``steps_aov``)."""
+        ``march``. Returns (L, tau, I0, t_end, medium_end, steps, δL_out): radiance without
+        background, optical depth, the background radiance, where / in which medium the ray ends
+        (an opaque surface, or just outside the scene's bounding box for rays that escape), the
+        number of samples taken (counted only with ``steps_aov``), and the image tangent (Forward
+        mode). In Forward / Backward mode ``L`` is the primal radiance, peeled by the replay, and
+        ``δL`` the adjoint radiance."""
+        primal = mode == dr.ADMode.Primal
         media = ctx.media
         t_far = self.ray_end(ctx, ray)
         t_out = t_far * (1.0 + BOUNDARY_OFFSET) + 1e-3 * ctx.diagonal  # clear of every shape
         t = mi.Float(0.0)
         idx = mi.UInt32(media.sensor_index())
-        L = mi.Spectrum(0.0)
+        L = mi.Spectrum(0.0 if primal else L)
+        δL_out = mi.Spectrum(0.0)
         I0 = mi.Spectrum(0.0)
         tau = mi.Float(0.0) if ctx.grey else mi.Spectrum(0.0)
         t_end = mi.Float(t_far)
@@ -373,18 +408,28 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             if dr.hint(march, mode="scalar"):
                 inside = alive & (idx != NO_MEDIUM)
                 a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
-                L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
+                if dr.hint(primal, mode="scalar"):
+                    L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
+                else:
+                    L, tau, δL_out = self.replay_front_to_back(ctx, ray, idx, a, b, u, L, tau, δL, δL_out,
+                                                               mode, inside)
             # a crossing on the far face of the scene's bounding box is the last: nothing lies
             # beyond it, so the ray escapes without a query that would find nothing
             escaped = crossing & (t_hit >= t_far * (1.0 - BOUNDARY_OFFSET))
             ends = alive & (~crossing | escaped)
-            I0[ends] = self.emitted_background(scene, ctx, si, query, ends, escaped)
+            if dr.hint(primal, mode="scalar"):
+                I0[ends] = self.emitted_background(scene, ctx, si, query, ends, escaped)
+            else:
+                with dr.resume_grad():          # the background term T I0, differentiated in I0
+                    bg = self.emitted_background(scene, ctx, si, query, ends, escaped)
+                    δL_out = propagate(mode, δL, dr.exp(-tau) * bg, ends, δL_out)
+                I0[ends] = dr.detach(bg)
             t_end[ends] = dr.select(pi.is_valid() & ~escaped, dr.minimum(t_hit, t_far), t_out)
             idx[boundary] = media.index_of(si.target_medium(query.d))
             t[crossing] = t_hit
             segments += 1
             alive = crossing & ~escaped & (segments < self.max_segments) & (least(tau) < ctx.tau_stop)
-        return L, tau, I0, t_end, idx, steps
+        return L, tau, I0, t_end, idx, steps, δL_out
 
     @dr.syntax
     def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, steps, active):
@@ -413,6 +458,34 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             k = k_next
             active &= (k < n) & (least(tau) < ctx.tau_stop)
         return compensated(L, L_comp), tau, steps
+
+    @dr.syntax
+    def replay_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, δL, δL_out, mode, active):
+        """The adjoint side of :meth:`march_front_to_back`: the same samples again (every one:
+        skipping is off in adjoint passes), each evaluated attached to the parameters, ``L`` (the
+        radiance still to come) peeled by its emission, and its contribution
+        (:func:`dvr_mi.compositing.over_adjoint`) backpropagated scaled by ``δL`` (Backward) or
+        its tangent added to ``δL_out`` (Forward). Constant memory per ray: nothing is taped.
+        Early termination stops where the primal stopped (the same optical depth): the gradient
+        of what was rendered."""
+        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        k = mi.UInt32(0)
+        active = active & (k < n) & (least(tau) < ctx.tau_stop)
+        T = dr.exp(-tau)
+        tau_comp = type(tau)(0.0)
+        L_comp = mi.Spectrum(0.0)
+        while dr.hint(active, label="dvr: march (adjoint replay)"):
+            t_k, h = self.rule.step(a, b, ctx.dx, k, u)
+            p = ray(t_k)
+            with dr.resume_grad():
+                sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
+                Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
+                L, L_comp, tau, tau_comp, T, Lo = over_adjoint(L, L_comp, T, tau, tau_comp,
+                                                               (sigma[0] if ctx.grey else sigma) * h, Le)
+                δL_out = propagate(mode, δL, Lo, active, δL_out)
+            k += 1
+            active &= (k < n) & (least(tau) < ctx.tau_stop)
+        return compensated(L, L_comp), tau, δL_out
 
     def unit_rays(self, ctx, idx, ray):
         """What :meth:`skip` needs, set up before a march: (each lane's ray in its macrocell
