@@ -53,6 +53,7 @@ class RenderContext:
     area_emitters: bool = False  # some shape emits (opaque surfaces can be the background)
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
+    adjoint: object = None   # the dr.ADMode of an adjoint pass (Forward / Backward), else None
 
 
 def true_origin(sensor, ray):
@@ -74,7 +75,7 @@ def propagate(mode, δL, Lo, active, δL_out):
     if mode == dr.ADMode.Backward:
         dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         return δL_out
-    return δL_out + dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+    return δL_out + type(δL_out)(dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad))
 
 
 def least(tau):
@@ -245,9 +246,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         # box filter: splat at the pixel itself (as Mitsuba does)
         return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
 
-    def prepare_context(self, scene, sensor=None, differentiable=False) -> RenderContext:
-        """What a render needs; ``differentiable``: for an adjoint pass, which evaluates every
-        sample (a sample of zero extinction can have a non-zero derivative: no skipping)."""
+    def prepare_context(self, scene, sensor=None, adjoint=None) -> RenderContext:
+        """What a render needs; ``adjoint``: the dr.ADMode of an adjoint pass, which evaluates
+        every sample (a sample of zero extinction can have a non-zero derivative: no skipping)."""
         media = SceneMedia(scene, sensor)
         bbox = scene.bbox()
         diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
@@ -261,14 +262,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 f"dvr: parameter 'step_size' = {step:g} needs up to {diag / step:.3g} steps along the "
                 f"scene's diagonal ({diag:g}), more than max_steps = {self.max_steps}; use a larger "
                 "step_size or raise max_steps")
-        tau_stop = math.inf if self.termination >= 1.0 else -math.log1p(-self.termination)
-        skipping = self.skipping and not differentiable and media.prepare_skipping(self.macrocell_size)
+        # back-to-front never stops early, so neither does the replay of a back-to-front primal
+        no_stop = self.termination >= 1.0 or self.compositing == "back_to_front"
+        tau_stop = math.inf if no_stop else -math.log1p(-self.termination)
+        skipping = self.skipping and adjoint is None and media.prepare_skipping(self.macrocell_size)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
-            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,
+            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag, adjoint=adjoint,
             background=self.background and len(scene.emitters()) > 0)
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
@@ -289,7 +292,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise NotImplementedError(
                 "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "
                 "adjoint pass); use shading 'emission' or 'phong' for gradients")
-        ctx = self.prepare_context(scene, self._sensor, differentiable=not primal)
+        ctx = self.prepare_context(scene, self._sensor, adjoint=None if primal else mode)
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
         u = sampler.next_1d(active) if self.jitter else mi.Float(0.0)

@@ -48,6 +48,7 @@ class _GridGradients:
 
     def __init__(self, owner, data_tensor, world_to_unit, voxel, field):
         self.world_to_unit, self.voxel, self.field = world_to_unit, voxel, field
+        self.data, self.attached = data_tensor, None
         key = (id(owner), data_tensor.array.index)
         entry = _GridGradients._cache.get(key)
         if entry is None:
@@ -64,7 +65,20 @@ class _GridGradients:
         self.entry = entry
         self.floor = entry["floor"]
 
+    def attach(self, mode):
+        """For an adjoint pass (``mode``) over grad-enabled data: precomputed gradients built from
+        the data with its derivatives (this render only, not cached), so that the normals carry
+        them. In Forward mode their tangents are propagated now: the march's symbolic loop
+        isolates its AD graph from edges made before it."""
+        with dr.resume_grad():                   # adjoint passes run with gradients suspended
+            if dr.grad_enabled(self.data.array):
+                self.attached = GradientTexture(self.data, self.world_to_unit)
+                if mode == dr.ADMode.Forward:
+                    dr.forward_to(self.attached.values, flags=dr.ADFlag.ClearEdges)
+
     def precomputed(self):
+        if self.attached is not None:
+            return self.attached
         if self.entry["texture"] is None:
             self.entry["texture"] = GradientTexture(self.entry["tensor"], self.world_to_unit)
         return self.entry["texture"]
@@ -307,12 +321,16 @@ class SceneMedia:
             return adapter.grid.empty_exit(unit_ray, t, m)
         return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
 
-    def prepare_gradients(self, mode):
+    def prepare_gradients(self, mode, adjoint=None):
         """Build what gradients need (flat thresholds, precomputed textures) now, before any
-        kernel is traced: data created while a symbolic loop is recorded would not outlive it."""
+        kernel is traced: data created while a symbolic loop is recorded would not outlive it.
+        ``adjoint`` (the dr.ADMode of an adjoint pass, else None): precomputed gradients of
+        grad-enabled data are built attached to it."""
         for adapter in self.adapters:
             g = adapter.gradients()
             if g is not None and mode == "precomputed":
+                if adjoint is not None:
+                    g.attach(adjoint)
                 g.precomputed()
 
     def gradient(self, idx, p, mode, active):

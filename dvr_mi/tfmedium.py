@@ -11,12 +11,13 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants, owned_tensor
+from .constants import KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
 from .grids import voxel_size, world_to_unit
 from .params import PropReader
 from .skipping import extinction_support
-from .transfer_function import TransferFunctionError, load_transfer_function
+from .transfer_function import (TransferFunctionError, control_points, from_control_points, interpolation_weights,
+                                load_transfer_function)
 from .volume_io import VolumeData, VolumeFileError, load_volume
 
 #: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses), for mono variants.
@@ -158,32 +159,57 @@ class TFMedium(mi.Medium):
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.m_sample_emitters = True
+        # differentiable parameters: the scale, and the transfer function's control-point values
+        self.scale_param = owned_floats([self.scale_value])
+        self._use_transfer_function(self.tf)
+
+    # -- transfer-function table ----------------------------------------------------------------
+    def _use_transfer_function(self, tf):
+        """Take ``tf``: its control points (x fixed) and values (the differentiable parameter
+        ``transfer_function.values``), then the lookup table."""
+        self.tf = tf
+        self.tf_x, values = control_points(tf)
+        self.tf_values = owned_tensor(values.astype(np.float32))
         self._build_lut()
 
-    # -- transfer-function table ---------------------------------------------------------------
     def _build_lut(self):
+        """The lookup table from the control-point values, by Dr.Jit gathers (so differentiable
+        in the values: a table entry is a fixed blend of two control points)."""
         n = self.tf.table_size(self.lut_size)
-        x0, x1, rgba = self.tf.table(n)
-        if mi.is_spectral:
-            coeff = [mi.srgb_model_fetch(mi.ScalarColor3f(*c)) for c in rgba[:, :3]]
-            rgba[:, :3] = np.array([[c[0], c[1], c[2]] for c in coeff])
-        elif mi.is_monochromatic:
-            rgba[:, 0] = rgba[:, :3] @ _LUMINANCE
-            rgba[:, 1:3] = 0.0
+        x0, x1 = self.tf.x_range
         # The texture has N = 2^k >= n texels (the tail repeats the last entry), so that
         # transfer functions of different table sizes share one kernel.
         N = 1 << max(int(n - 1).bit_length(), 1)
-        table = np.concatenate([rgba, np.repeat(rgba[-1:], N - n, axis=0)]).astype(np.float32)
-        self.lut = mi.Texture1f(owned_tensor(table), use_accel=False,
+        i, w = interpolation_weights(self.tf_x, np.linspace(x0, x1, n))
+        i, w = np.concatenate([i, np.repeat(i[-1:], N - n)]), np.concatenate([w, np.repeat(w[-1:], N - n)])
+        values = self.tf_values.array
+        lo, hi = mi.UInt32(owned_floats(4 * i)), mi.UInt32(owned_floats(4 * (i + 1)))
+        wf = owned_floats(w)
+        rgba = [dr.lerp(dr.gather(mi.Float, values, lo + c), dr.gather(mi.Float, values, hi + c), wf)
+                for c in range(4)]
+        if mi.is_spectral:
+            # sRGB-model coefficients per entry (scalar and not differentiable: the colour's
+            # gradient is not available in spectral variants; the extinction's is)
+            rgb = np.stack([np.array(v, np.float64) for v in rgba[:3]], -1)
+            coeff = np.array([list(mi.srgb_model_fetch(mi.ScalarColor3f(*c))) for c in rgb], np.float32)
+            rgba[:3] = [mi.Float(coeff[:, c]) for c in range(3)]
+        elif mi.is_monochromatic:
+            rgba[:3] = [sum(float(_LUMINANCE[c]) * rgba[c] for c in range(3)),
+                        dr.zeros(mi.Float, N), dr.zeros(mi.Float, N)]
+        table = dr.zeros(mi.Float, 4 * N)
+        for c in range(4):
+            dr.scatter(table, rgba[c], dr.arange(mi.UInt32, N) * 4 + c)
+        dr.eval(table)                 # its own buffer: the render kernel only reads it
+        self.lut = mi.Texture1f(mi.TensorXf(table, shape=(N, 4)), use_accel=False,
                                 filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
+        sigma = np.array(rgba[3], np.float64)[:n]
         # read from memory in the kernel: a new transfer function reuses the compiled kernel
-        c = KernelConstants([k, 0.5 / N - x0 * k, self.scale_value, self.tf.max_sigma * self.scale_value,
-                             *extinction_support(rgba[:, 3], x0, x1)])
-        self._lut_a, self._lut_b, self._scale, self._majorant, self._support_lo, self._support_hi = \
-            (c[i] for i in range(6))
+        c = KernelConstants([k, 0.5 / N - x0 * k, self.tf.max_sigma * self.scale_value,
+                             *extinction_support(sigma, x0, x1)])
+        self._lut_a, self._lut_b, self._majorant, self._support_lo, self._support_hi = (c[i] for i in range(5))
 
     def set_transfer_function(self, tf):
         """Replace the transfer function (a TransferFunction, a .json path or inline text) and
@@ -194,8 +220,7 @@ class TFMedium(mi.Medium):
                 tf = load_transfer_function(tf, resolve=resolve_path)
             except TransferFunctionError as e:
                 raise TransferFunctionError(f"tfmedium: transfer function: {e}") from None
-        self.tf = tf
-        self._build_lut()
+        self._use_transfer_function(tf)
 
     # -- what the dvr integrator calls --------------------------------------------------------
     def contains(self, p):
@@ -238,7 +263,7 @@ class TFMedium(mi.Medium):
     def classify(self, s, wavelengths, active=True):
         """(sigma_t, colour) of data values s: the transfer function's lookup table."""
         v = self.lut.eval(mi.Point1f(dr.fma(s, self._lut_a, self._lut_b)), active)
-        sigma = dr.select(active, v[3] * self._scale, 0.0)
+        sigma = dr.select(active, v[3] * self.scale_param, 0.0)
         if mi.is_spectral:
             colour = mi.Spectrum(mi.srgb_model_eval(mi.Array3f(v[0], v[1], v[2]), wavelengths))
         elif mi.is_monochromatic:
@@ -261,9 +286,31 @@ class TFMedium(mi.Medium):
 
     def traverse(self, cb):
         cb.put("data", self.volume, mi.ParamFlags.Differentiable)
+        cb.put("scale", self.scale_param, mi.ParamFlags.Differentiable)
+        cb.put("transfer_function.values", self.tf_values, mi.ParamFlags.Differentiable)
 
     def parameters_changed(self, keys=[]):
-        pass
+        """After ``params.update()``: a new scale, or new control-point values (shape (n, 4),
+        colours in [0, 1], extinction >= 0: checked), rebuild the table, differentiably."""
+        # Mitsuba passes each key's last component ('values' for 'transfer_function.values')
+        names = {k.rsplit(".", 1)[-1] for k in keys}
+        changed = lambda name: not keys or name.rsplit(".", 1)[-1] in names
+        if changed("scale"):
+            scale = float(dr.detach(self.scale_param)[0]) if dr.width(self.scale_param) == 1 else None
+            if scale is None or not np.isfinite(scale) or scale < 0:
+                raise ValueError(f"tfmedium: parameter 'scale' must be one finite value >= 0, got {self.scale_param}")
+            self.scale_value = scale
+        if changed("transfer_function.values") or changed("scale"):
+            values = np.array(dr.detach(self.tf_values.array), np.float64)
+            if values.size != 4 * len(self.tf_x):
+                raise TransferFunctionError(
+                    f"tfmedium: parameter 'transfer_function.values' must have shape ({len(self.tf_x)}, 4) "
+                    f"(r, g, b, extinction at the {len(self.tf_x)} fixed control points), got {self.tf_values.shape}")
+            try:
+                self.tf = from_control_points(self.tf_x, values.reshape(-1, 4))
+            except TransferFunctionError as e:
+                raise TransferFunctionError(f"tfmedium: parameter 'transfer_function.values': {e}") from None
+            self._build_lut()
 
     def to_string(self):
         x0, x1 = self.tf.x_range

@@ -121,6 +121,67 @@ class TransferFunction:
         return float(np.max(np.abs(approx - exact)) / max(self.max_sigma, 1e-30))
 
 
+def _merged_knots(a, b):
+    """The sorted union of two sorted knot lists, each x as often as in the list holding it more
+    often (a step, two points at one x, stays a step)."""
+    out = []
+    for x in np.union1d(a, b):
+        out += [x] * max(int(np.sum(a == x)), int(np.sum(b == x)))
+    return np.array(out, np.float64)
+
+
+def _values_at(knots, xp, fp):
+    """fp (on knots xp) at ``knots`` (a superset of xp): a knot of xp takes its own value (the
+    k-th occurrence of a repeated x the k-th value), any other the interpolated one."""
+    out = _interp(knots, xp, fp)
+    for x in np.unique(xp):
+        where_k, where_p = np.flatnonzero(knots == x), np.flatnonzero(xp == x)
+        out[where_k[:len(where_p)]] = fp[where_p]
+        out[where_k[len(where_p):]] = fp[where_p[-1]]
+    return out
+
+
+def control_points(tf: TransferFunction):
+    """(x (n,), values (n, 4) = r, g, b, extinction): the transfer function on one set of
+    control points, the union of its colour and extinction points. The piecewise-linear function
+    through them is the transfer function itself.
+
+    >>> x, v = control_points(from_dict({"color": [[0, 0, 0, 0], [1, 1, 1, 1]], "extinction": [[0.5, 2]]}))
+    >>> x.tolist(), v[:, 3].tolist(), v[1, :3].tolist()
+    ([0.0, 0.5, 1.0], [2.0, 2.0, 2.0], [0.5, 0.5, 0.5])
+    """
+    x = _merged_knots(tf.color_x, tf.sigma_x)
+    rgb = np.stack([_values_at(x, tf.color_x, tf.color_rgb[:, c]) for c in range(3)], -1)
+    return x, np.concatenate([rgb, _values_at(x, tf.sigma_x, tf.sigma)[:, None]], axis=1)
+
+
+def from_control_points(x, values) -> TransferFunction:
+    """The transfer function through control points x with values (n, 4) (r, g, b, extinction),
+    checked as any other (colours in [0, 1], extinction >= 0)."""
+    x, values = np.asarray(x, np.float64), np.asarray(values, np.float64)
+    if values.shape != (len(x), 4):
+        raise TransferFunctionError(f"transfer function: values must have shape ({len(x)}, 4) "
+                                    f"(r, g, b, extinction per control point), got {values.shape}")
+    return TransferFunction(x, values[:, :3], x.copy(), values[:, 3])
+
+
+def interpolation_weights(xp, x):
+    """(i, w) such that f(x) = (1 - w) f[i] + w f[i + 1] is the piecewise-linear function through
+    knots xp (values f), clamped outside them and right-continuous at a step, as np.interp.
+
+    >>> i, w = interpolation_weights(np.array([0.0, 1.0, 3.0]), np.array([-1.0, 0.5, 2.0, 5.0]))
+    >>> i.tolist(), w.tolist()
+    ([0, 0, 1, 1], [0.0, 0.5, 0.5, 1.0])
+    """
+    xp, x = np.asarray(xp, np.float64), np.asarray(x, np.float64)
+    if len(xp) == 1:
+        return np.zeros(len(x), np.int64), np.zeros(len(x))
+    i = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
+    span = xp[i + 1] - xp[i]
+    w = np.where(span > 0, (x - xp[i]) / np.where(span > 0, span, 1.0), 1.0)
+    return i, np.clip(w, 0.0, 1.0)
+
+
 def _interp(x, xp, fp):
     if len(xp) == 1:
         return np.full(np.shape(x), fp[0], dtype=np.float64)

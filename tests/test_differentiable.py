@@ -1,0 +1,223 @@
+"""Gradients of dvr images (the replay adjoint, ``compositing.over_adjoint``): directional
+derivatives of the image mean against central finite differences, forward mode against reverse
+mode, for every differentiable parameter kind.
+
+The check follows Mitsuba's own AD tests: one random direction v over a parameter's entries,
+the derivative of L(theta + eps v) by reverse mode (g . v), forward mode (``render_forward``) and
+central differences (eps 1e-3 of the parameter's scale, where float32 round-off of the image mean
+and the O(eps^2) term both stay below 1e-3 of the derivative here); relative error <= 1e-2
+against the differences, <= 1e-4 between the two modes. Jitter off unless stated (with jitter the
+differences are taken at the gradient pass's seed)."""
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+from dvr_mi.compositing import over, over_adjoint
+from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.validation.common import sensor
+
+TF = "0 0.2 0.4 0.9 0.2; 0.5 0.9 0.5 0.1 3; 1 0.3 0.3 0.3 1"
+SEED, SEED_GRAD = 0, 1
+
+
+def grid(n=12, to_world=None):
+    return {"type": "gridvolume", "data": mi.TensorXf(marschner_lobb_grid(n).astype(np.float32)[..., None]),
+            "to_world": to_world or mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}
+
+
+def media(kind):
+    if kind == "tfmedium":
+        return {"type": "tfmedium", "data": grid(), "transfer_function": TF, "scale": 1.5}
+    if kind == "heterogeneous":
+        return {"type": "heterogeneous", "sigma_t": grid(), "albedo": 0.7, "scale": 2.0}
+    return {"type": "homogeneous", "sigma_t": 0.8, "albedo": {"type": "rgb", "value": [0.9, 0.5, 0.2]}}
+
+
+def make_scene(kind="tfmedium", res=8, lights=None, medium=None, **integ):
+    d = {"type": "scene",
+         "integrator": {"type": "dvr", "jitter": False, "termination": 1.0, "step_size": 0.05, **integ},
+         "sensor": sensor("perspective_oblique", res, 1), "env": {"type": "constant", "radiance": 0.3},
+         "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium or media(kind)}}
+    d.update(lights or {})
+    return mi.load_dict(d)
+
+
+def image_mean(scene, seed):
+    return float(np.array(mi.render(scene, seed=seed), np.float64).mean())
+
+
+def directional(scene, key, v, eps):
+    """(reverse g.v, forward, central difference, sum |g_i v_i|) of the image mean along v for
+    params[key]. The last is the scale of float32 accumulation errors in g.v (a sum of terms of
+    both signs)."""
+    params = mi.traverse(scene)
+    base = type(params[key])(params[key])
+    V = type(base)(np.asarray(v, np.float32).reshape(np.array(base).shape))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD)
+    dr.backward(dr.mean(img, axis=None))
+    terms = np.array(dr.grad(params[key]), np.float64) * np.array(V, np.float64)
+    reverse, magnitude = float(np.sum(terms)), float(np.sum(np.abs(terms)))
+    dr.disable_grad(params[key])
+    params[key] = type(base)(base)
+    dr.enable_grad(params[key])
+    params.update()
+    dr.set_grad(params[key], V)
+    # tangents through what update() derived from the parameter (a transfer function's table)
+    # are propagated before the render, which isolates its own AD graph
+    dr.enqueue(dr.ADMode.Forward, params[key])
+    dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+    fwd_img = scene.integrator().render_forward(scene, params, seed=SEED_GRAD)
+    forward = float(np.array(fwd_img, np.float64).mean())
+    dr.disable_grad(params[key])
+    out = []
+    for s in (1, -1):
+        params[key] = base + s * eps * V
+        params.update()
+        out.append(image_mean(scene, SEED_GRAD))
+    params[key] = type(base)(base)
+    params.update()
+    return reverse, forward, (out[0] - out[1]) / (2 * eps), magnitude
+
+
+def random_direction(shape, seed=3, mask=None):
+    v = np.random.default_rng(seed).uniform(-1, 1, shape)
+    return v if mask is None else np.where(mask, v, 0.0)
+
+
+def check(rev, fwd, fd, magnitude, tol=1e-2):
+    assert abs(fd) > 1e-7, "the derivative under test must not vanish"
+    assert abs(rev - fd) <= tol * abs(fd), (rev, fwd, fd)
+    assert abs(fwd - rev) <= 1e-4 * max(abs(rev), magnitude), (rev, fwd, magnitude)
+
+
+def interior_values_mask(values, eps):
+    """Control-point entries a +-eps step keeps valid (colours in [0, 1], extinction >= 0)."""
+    v = np.array(values, np.float64)
+    ok = (v > 2 * eps) & (v < 1 - 2 * eps)
+    ok[:, 3] = v[:, 3] > 2 * eps
+    return ok
+
+
+PARAMETERS = {
+    # kind, key suffix, eps
+    "tfmedium data": ("tfmedium", "interior_medium.data.data", 1e-3),
+    "tfmedium transfer function values": ("tfmedium", "interior_medium.transfer_function.values", 1e-3),
+    "tfmedium scale": ("tfmedium", "interior_medium.scale", 1e-3),
+    "heterogeneous sigma_t grid": ("heterogeneous", "interior_medium.sigma_t.data", 1e-3),
+    "heterogeneous albedo": ("heterogeneous", "interior_medium.albedo.value.value", 1e-3),
+    "homogeneous sigma_t": ("homogeneous", "interior_medium.sigma_t.value.value", 1e-3),
+    "homogeneous albedo": ("homogeneous", "interior_medium.albedo.value.value", 1e-3),
+    "environment radiance": ("tfmedium", "env.radiance.value", 1e-3),
+}
+
+
+@pytest.mark.parametrize("name", PARAMETERS)
+def test_directional_derivative_against_finite_differences(name):
+    kind, suffix, eps = PARAMETERS[name]
+    scene = make_scene(kind)
+    key = "cube." + suffix if suffix.startswith("interior") else suffix
+    value = np.array(mi.traverse(scene)[key])
+    mask = interior_values_mask(value, eps) if suffix.endswith("values") else None
+    check(*directional(scene, key, random_direction(value.shape, mask=mask), eps))
+
+
+@pytest.mark.parametrize("variant", ["llvm_ad_mono", "llvm_ad_spectral"])
+def test_gradients_in_mono_and_spectral(variant):
+    mi.set_variant(variant)
+    scene = make_scene("tfmedium")
+    key = "cube.interior_medium.data.data"
+    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
+
+
+@pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
+@pytest.mark.parametrize("settings", [{}, {"termination": 0.95}, {"empty_space_skipping": False}],
+                         ids=["default", "early termination", "no skipping"])
+def test_compositing_orders_termination_and_skipping(compositing, settings):
+    """Both orders give one gradient; with early termination it is the gradient of what was
+    rendered; skipping in the primal pass changes nothing."""
+    scene = make_scene("tfmedium", compositing=compositing, **settings)
+    key = "cube.interior_medium.data.data"
+    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
+
+
+def test_jitter_on_with_the_gradient_seed():
+    scene = make_scene("tfmedium", jitter=True, res=6)
+    key = "cube.interior_medium.data.data"
+    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
+
+
+@pytest.mark.parametrize("gradient", ["on_the_fly", "precomputed"])
+def test_phong_gradients(gradient):
+    lights = {"sun": {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0}}
+    scene = make_scene("tfmedium", shading="phong", gradient=gradient, lights=lights)
+    key = "cube.interior_medium.data.data"
+    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
+
+
+def test_zero_extinction_control_point_has_its_gradient_with_skipping():
+    """A control point at zero extinction: skipping leaves the samples it reaches out of the
+    primal (their extinction is 0), but they have a derivative; forward differences (the
+    extinction cannot go below 0)."""
+    tf = "0 0.5 0.5 0.5 0; 0.3 0.5 0.5 0.5 0; 0.5 0.9 0.5 0.1 3; 1 0.3 0.3 0.3 1"
+    medium = {"type": "tfmedium", "data": grid(), "transfer_function": tf}
+    scene = make_scene(medium=medium, empty_space_skipping=True)
+    key = "cube.interior_medium.transfer_function.values"
+    params = mi.traverse(scene)
+    v = np.zeros((4, 4))
+    v[1, 3] = 1.0                                        # the extinction at x = 0.3, now 0
+    V = mi.TensorXf(v.astype(np.float32))
+    dr.enable_grad(params[key])
+    params.update()
+    img = mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD)
+    dr.backward(dr.mean(img, axis=None))
+    reverse = float(np.sum(np.array(dr.grad(params[key])) * v))
+    dr.disable_grad(params[key])
+    base = mi.TensorXf(params[key])
+    eps = 1e-3
+    f0 = image_mean(scene, SEED_GRAD)
+    params[key] = base + eps * V
+    params.update()
+    fd = (image_mean(scene, SEED_GRAD) - f0) / eps
+    assert abs(fd) > 1e-5 and abs(reverse - fd) <= 2e-2 * abs(fd), (reverse, fd)
+
+
+def test_single_scatter_is_refused_with_a_clear_error():
+    scene = make_scene("tfmedium", shading="single_scatter",
+                       lights={"sun": {"type": "directional", "direction": [0, 0, -1]}})
+    params = mi.traverse(scene)
+    key = "cube.interior_medium.scale"
+    dr.enable_grad(params[key])
+    params.update()
+    with pytest.raises(Exception) as e:
+        img = mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD)
+        dr.backward(dr.mean(img, axis=None))
+    from conftest import error_text
+    assert "single_scatter' is not differentiable" in error_text(e.value)
+
+
+def test_over_adjoint_worked_numbers():
+    """Two steps of alpha 0.5, colour 1, no background: L = 0.75, dL/dtau_1 = 0.25, dL/dtau_2 =
+    0.25 (= T_2 alpha_2' = 0.5 x 0.5), the same as differentiating over() forward."""
+    ln2 = float(np.log(2.0))
+    taus = [mi.Float(ln2), mi.Float(ln2)]
+    for t in taus:
+        dr.enable_grad(t)
+    zero = mi.Float(0.0)
+    L, Lc, tau, tc, T = mi.Float(0.75), zero, zero, zero, mi.Float(1.0)
+    grads = []
+    for t in taus:
+        L, Lc, tau, tc, T, Lo = over_adjoint(L, Lc, T, tau, tc, t, mi.Float(1.0))
+        dr.backward(Lo)
+    grads = [dr.grad(t)[0] for t in taus]
+    assert grads == pytest.approx([0.25, 0.25], rel=1e-6)
+    assert L[0] == pytest.approx(0.0, abs=1e-7)                 # everything peeled
+    # the same by differentiating the primal over() directly
+    t1, t2 = mi.Float(ln2), mi.Float(ln2)
+    dr.enable_grad(t1, t2)
+    C, Cc, tau, tc, T = over(zero, zero, mi.Float(1.0), zero, zero, t1, mi.Float(1.0))
+    C, Cc, tau, tc, T = over(C, Cc, T, tau, tc, t2, mi.Float(1.0))
+    dr.backward(C - Cc)
+    assert [dr.grad(t1)[0], dr.grad(t2)[0]] == pytest.approx([0.25, 0.25], rel=1e-5)
