@@ -247,8 +247,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
 
     def prepare_context(self, scene, sensor=None, adjoint=None) -> RenderContext:
-        """What a render needs; ``adjoint``: the dr.ADMode of an adjoint pass, which evaluates
-        every sample (a sample of zero extinction can have a non-zero derivative: no skipping)."""
+        """What a render needs; ``adjoint``: the dr.ADMode of an adjoint pass, which skips
+        empty space only where no skipped sample has a derivative (see
+        :meth:`SceneMedia.prepare_skipping`)."""
         media = SceneMedia(scene, sensor)
         bbox = scene.bbox()
         diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
@@ -265,7 +266,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         # back-to-front never stops early, so neither does the replay of a back-to-front primal
         no_stop = self.termination >= 1.0 or self.compositing == "back_to_front"
         tau_stop = math.inf if no_stop else -math.log1p(-self.termination)
-        skipping = self.skipping and adjoint is None and media.prepare_skipping(self.macrocell_size)
+        skipping = self.skipping and media.prepare_skipping(self.macrocell_size, adjoint)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
@@ -464,8 +465,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     @dr.syntax
     def replay_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, δL, δL_out, mode, active):
-        """The adjoint side of :meth:`march_front_to_back`: the same samples again (every one:
-        skipping is off in adjoint passes), each evaluated attached to the parameters, ``L`` (the
+        """The adjoint side of :meth:`march_front_to_back`: the same samples again (skipping
+        only where it leaves out no derivative; transparent samples are evaluated too), each
+        evaluated attached to the parameters (masks, not branches), ``L`` (the
         radiance still to come) peeled by its emission, and its contribution
         (:func:`dvr_mi.compositing.over_adjoint`) backpropagated scaled by ``δL`` (Backward) or
         its tangent added to ``δL_out`` (Forward). Constant memory per ray: nothing is taped.
@@ -477,16 +479,18 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         T = dr.exp(-tau)
         tau_comp = type(tau)(0.0)
         L_comp = mi.Spectrum(0.0)
+        unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         while dr.hint(active, label="dvr: march (adjoint replay)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
+            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_k, a, k, u, t_check, active)
             with dr.resume_grad():
-                sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
-                Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
-                L, L_comp, tau, tau_comp, T, Lo = over_adjoint(L, L_comp, T, tau, tau_comp,
-                                                               (sigma[0] if ctx.grey else sigma) * h, Le)
-                δL_out = propagate(mode, δL, Lo, active, δL_out)
-            k += 1
+                sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
+                Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
+                tau_k = dr.select(sample, (sigma[0] if ctx.grey else sigma) * h, 0.0)
+                L, L_comp, tau, tau_comp, T, Lo = over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, Le)
+                δL_out = propagate(mode, δL, Lo, sample, δL_out)
+            k = k_next
             active &= (k < n) & (least(tau) < ctx.tau_stop)
         return compensated(L, L_comp), tau, δL_out
 

@@ -94,12 +94,20 @@ class _TFAdapter:
         self.medium = medium
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
+        self.branch = True             # the support branch below (not in adjoint passes)
+
+    def skipping_keeps_gradients(self):
+        """Empty cells (extinction 0 over an open range of data values) have zero derivatives
+        with respect to the data, the scale and the colours, but not with respect to the
+        extinction values of the transfer function's control points."""
+        with dr.resume_grad():
+            return not dr.grad_enabled(self.medium.tf_values.array)
 
     @dr.syntax
     def optics(self, p, wavelengths, active):
         """The medium's ``eval_optics``; with empty-space skipping, the lookup table is read
         only where the data value can have a non-zero extinction (a branch, per packet)."""
-        if dr.hint(self.grid is None, mode="scalar"):
+        if dr.hint(self.grid is None or not self.branch, mode="scalar"):
             return self.medium.eval_optics(p, wavelengths, active)
         m = self.medium
         active = mi.Bool(active) & m.contains(p)
@@ -172,6 +180,12 @@ class _MitsubaAdapter:
             self.resolution = self.tensor.shape[2::-1]                    # (X, Y, Z)
             self.voxel = voxel_size(self.world_to_unit, self.resolution)
         _warn_bad_extinction(medium, self.tensor)
+
+    def skipping_keeps_gradients(self):
+        """sigma_t = scale x grid: an empty cell's samples have a derivative with respect to the
+        grid (not to the albedo)."""
+        with dr.resume_grad():
+            return self.tensor is None or not dr.grad_enabled(self.tensor.array)
 
     def optics(self, p, wavelengths, active):
         mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
@@ -297,10 +311,16 @@ class SceneMedia:
         return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
-    def prepare_skipping(self, block):
-        """Build each medium's macrocell grid (before tracing); True if any medium has one."""
+    def prepare_skipping(self, block, adjoint=None):
+        """Build each medium's macrocell grid (before tracing); True if any medium has one.
+        ``adjoint`` (the dr.ADMode of an adjoint pass): only where skipping leaves out no sample
+        with a derivative (:meth:`skipping_keeps_gradients` of every medium), else none."""
+        if adjoint is not None and not all(a.skipping_keeps_gradients() for a in self.adapters):
+            return False
         for adapter in self.adapters:
             adapter.grid = adapter.macrocells(block)
+            if hasattr(adapter, "branch"):
+                adapter.branch = adjoint is None
         return any(a.grid is not None for a in self.adapters)
 
     def unit_rays(self, idx, ray):

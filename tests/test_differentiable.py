@@ -184,6 +184,26 @@ def test_zero_extinction_control_point_has_its_gradient_with_skipping():
     assert abs(fd) > 1e-5 and abs(reverse - fd) <= 2e-2 * abs(fd), (reverse, fd)
 
 
+def test_the_wrong_replay_order_is_caught(monkeypatch):
+    """Forming a step's contribution from L before peeling the step's own emission (the known
+    ordering mistake) fails the finite-difference check."""
+    import dvr_mi.integrator
+    from dvr_mi.compositing import alpha_from_optical_depth, compensated, kahan_add
+
+    def wrong_order(L, L_comp, T, tau, tau_comp, tau_k, c):
+        Le = T * alpha_from_optical_depth(tau_k) * c
+        tau_k0 = dr.detach(tau_k)
+        Lo = Le - compensated(L, L_comp) * (tau_k - tau_k0)
+        tau_next, tau_comp_next = kahan_add(tau, tau_comp, tau_k0)
+        L_next, L_comp_next = kahan_add(L, L_comp, type(L)(-dr.detach(Le)))
+        return L_next, L_comp_next, tau_next, tau_comp_next, dr.exp(-tau_next), Lo
+    monkeypatch.setattr(dvr_mi.integrator, "over_adjoint", wrong_order)
+    scene = make_scene("tfmedium")
+    key = "cube.interior_medium.data.data"
+    rev, _, fd, _ = directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3)
+    assert abs(rev - fd) > 0.05 * abs(fd)
+
+
 def test_single_scatter_is_refused_with_a_clear_error():
     scene = make_scene("tfmedium", shading="single_scatter",
                        lights={"sun": {"type": "directional", "direction": [0, 0, -1]}})

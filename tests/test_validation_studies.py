@@ -5,8 +5,9 @@ import drjit as dr
 import mitsuba as mi
 
 import dvr_mi.integrator
-from dvr_mi.validation import (study_analytic, study_convergence, study_normals, study_placement, study_single_scatter,
-                        study_stress, study_time_error, study_volpath)
+from conftest import CT_HEAD
+from dvr_mi.validation import (study_analytic, study_convergence, study_gradients, study_inverse, study_normals,
+                               study_placement, study_single_scatter, study_stress, study_time_error, study_volpath)
 from dvr_mi.validation.common import fit_order, mean_ciede2000, relative_rmse
 from dvr_mi.validation.runner import run
 from dvr_mi.validation.study_time_error import time_at
@@ -29,11 +30,14 @@ def test_convergence_study_orders():
     assert 1.7 <= r.data["order_jitter_on"] <= 2.5           # stratified jitter: second order
 
 
-@pytest.mark.parametrize("study", [study_normals, study_stress, study_volpath, study_single_scatter, study_placement],
+@pytest.mark.parametrize("study", [study_normals, study_stress, study_volpath, study_single_scatter, study_placement,
+                                   study_gradients,
+                                   pytest.param(study_inverse, marks=pytest.mark.needs_data(CT_HEAD))],
                          ids=lambda m: m.__name__.rsplit(".", 1)[-1])
 def test_study_verdicts_pass(study):
     """Normals (orders in range), stress sweep (errors in bound, no NaN), and the volpath
-    t-tests (absorption, single scattering, every grid placement)."""
+    t-tests (absorption, single scattering, every grid placement), gradients against prbvolpath,
+    the inverse problems converging."""
     r = study.run("quick")
     assert r.passed, failed(r)
     assert r.checks
@@ -78,6 +82,19 @@ def test_marching_the_whole_shape_is_caught(monkeypatch):
     r = study_placement.run("quick", only=["grid partly outside the shape"])
     assert not r.passed
     assert all("heterogeneous" in name for name in failed(r))
+
+
+def emission_only_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c):
+    """An adjoint that forgets the attenuation of what lies behind a step (dL/dtau_k = -L')."""
+    from dvr_mi.compositing import over_adjoint
+    *state, Lo = over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c)
+    return (*state, T * (1.0 - dr.exp(-tau_k)) * c)
+
+
+def test_a_broken_adjoint_is_caught_by_prbvolpath(monkeypatch):
+    monkeypatch.setattr(dvr_mi.integrator, "over_adjoint", emission_only_adjoint)
+    r = study_gradients.run("quick")
+    assert not r.passed
 
 
 def test_metrics():

@@ -4,13 +4,13 @@ from __future__ import annotations
 import sys
 import time
 
-from . import (study_analytic, study_convergence, study_normals, study_placement, study_single_scatter,
-               study_stress, study_time_error, study_volpath)
+from . import (study_analytic, study_convergence, study_gradients, study_inverse, study_normals, study_placement,
+               study_single_scatter, study_stress, study_time_error, study_volpath)
 from .common import FULL, QUICK, machine_info
 from .report import write
 
 STUDIES = (study_analytic, study_convergence, study_normals, study_volpath, study_single_scatter, study_placement,
-           study_stress, study_time_error)
+           study_stress, study_time_error, study_gradients, study_inverse)
 
 
 class Progress:

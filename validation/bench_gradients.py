@@ -1,0 +1,110 @@
+"""Cost of dvr's gradients: reverse mode against the primal render, and peak memory against the
+number of samples per ray, each configuration in a fresh process (so the peak is its own).
+
+* time: Marschner-Lobb --size^3 ``tfmedium`` (the demo transfer function) at --res^2, 1 spp,
+  default settings: the primal render (``mi.render``), then one reverse-mode pass (``mi.render``
+  with the data grid and the transfer function's values grad-enabled, ``dr.backward`` of the image
+  mean: the primal replay and the adjoint replay), medians of 3 after compilation;
+* memory: the same scene at 64^2 with steps giving 1e3, 1e4 and 1e5 samples per ray: peak
+  resident memory of a primal render and of a reverse-mode pass. A taped gradient would grow
+  with the samples; the replay does not.
+
+    python validation/bench_gradients.py [--size 256] [--res 512] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
+
+CHILD = r"""
+import json, resource, sys, time
+import dvr_mi, drjit as dr, mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+size, res, step, mode, repeats = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), sys.argv[4], int(sys.argv[6])
+integ = {"type": "dvr", "steps_aov": False}
+if step > 0:
+    integ.update(step_size=step, termination=1.0, jitter=False)
+scene = mi.load_dict({
+    "type": "scene", "integrator": integ,
+    "sensor": {"type": "perspective", "fov": 35,
+               "to_world": mi.ScalarTransform4f().look_at([3.2, 2.4, 3.2], [0, 0, 0], [0, 0, 1]),
+               "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
+               "sampler": {"type": "independent", "sample_count": 1}},
+    "env": {"type": "constant", "radiance": 0.1},
+    "cube": {"type": "cube", "bsdf": {"type": "null"},
+             "interior": {"type": "tfmedium", "filename": f"marschner-lobb:{size}", "transfer_function": sys.argv[5]}}})
+params = mi.traverse(scene)
+keys = ["cube.interior_medium.data.data", "cube.interior_medium.transfer_function.values"]
+
+def once(seed):
+    if mode == "primal":
+        img = mi.render(scene, seed=seed)
+        dr.eval(img)
+    else:
+        for k in keys:
+            dr.enable_grad(params[k])
+        params.update()
+        img = mi.render(scene, params, seed=seed, seed_grad=seed + 7)
+        dr.backward(dr.mean(img, axis=None))
+        dr.eval(*[dr.grad(params[k]) for k in keys])
+        for k in keys:
+            dr.disable_grad(params[k])
+    dr.sync_thread()
+
+once(0)
+times = []
+for i in range(repeats):
+    t = time.perf_counter(); once(i + 1); times.append(time.perf_counter() - t)
+times.sort()
+print(json.dumps({"median_s": times[len(times) // 2], "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def child(size, res, step, mode, repeats=3):
+    r = subprocess.run([sys.executable, "-c", CHILD, str(size), str(res), str(step), mode, DEMO_TF, str(repeats)],
+                       capture_output=True, text=True, timeout=1800)
+    if r.returncode != 0:
+        raise RuntimeError(r.stderr[-2000:])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--res", type=int, default=512)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    out = {"time": {}, "memory": []}
+    for mode in ("primal", "reverse"):
+        out["time"][mode] = child(args.size, args.res, 0.0, mode)
+    p, r = out["time"]["primal"], out["time"]["reverse"]
+    print(f"Marschner-Lobb {args.size}^3, {args.res}^2, 1 spp, default settings (fresh process each):")
+    print("| pass | median s | peak MiB |\n|---|---|---|")
+    print(f"| primal render | {p['median_s']:.3f} | {p['peak_mib']:.0f} |")
+    print(f"| reverse mode (primal replay + adjoint replay) | {r['median_s']:.3f} | {r['peak_mib']:.0f} |")
+    print(f"reverse / primal: {r['median_s'] / p['median_s']:.2f}x\n")
+    print("Peak memory against samples per ray (Marschner-Lobb 64^3, 64^2, jitter off, no termination):")
+    print("| samples per ray | primal s | primal MiB | reverse s | reverse MiB |\n|---|---|---|---|---|")
+    for n in (1e3, 1e4, 1e5):
+        step = 3.0 / n                              # rays cross about 3 units of the cube
+        row = {"samples_per_ray": n, **{m: child(64, 64, step, m, repeats=1) for m in ("primal", "reverse")}}
+        out["memory"].append(row)
+        print(f"| {n:.0e} | {row['primal']['median_s']:.2f} | {row['primal']['peak_mib']:.0f} | "
+              f"{row['reverse']['median_s']:.2f} | {row['reverse']['peak_mib']:.0f} |", flush=True)
+    mem = [row["reverse"]["peak_mib"] for row in out["memory"]]
+    print(f"reverse-mode peak at 1e5 / at 1e3 samples per ray: {mem[-1] / mem[0]:.2f}")
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
