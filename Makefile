@@ -24,6 +24,7 @@ bench:
 	$(PY) validation/bench_throughput.py --json $(OUT)/bench.json
 	$(PY) validation/bench_lookups.py --json $(OUT)/lookups.json
 	$(PY) validation/bench_scaling.py --json $(OUT)/scaling.json
+	$(PY) validation/bench_gradients.py --json $(OUT)/gradients.json
 	$(PY) validation/compare_vtk.py --out $(OUT)
 
 clean:

@@ -167,6 +167,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     alpha = 1 - exp(-sigma_t dx), and the samples are composited. A shape with any other BSDF is
     opaque: the ray ends there and its emission (if any) is the background.
 
+    Differentiable (reverse and forward mode, Mitsuba's RB pattern): the adjoint pass replays the
+    front-to-back march from the primal radiance in constant memory
+    (:func:`dvr_mi.compositing.over_adjoint`); ``single_scatter`` is not differentiable.
+
     .. tabs::
 
         .. code-tab:: xml
