@@ -17,6 +17,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .constants import KernelConstants
+from .grids import trilinear
 
 GRADIENT_MODES = ("precomputed", "on_the_fly")
 
@@ -97,24 +98,7 @@ class GradientTexture:
         self.world_to_unit = world_to_unit
 
     def eval(self, p, active=True):
-        u = mi.Transform4f(self.world_to_unit) @ mi.Point3f(p)
-        lo, hi, w = [], [], []
-        for i in range(3):
-            x = dr.fma(u[i], mi.Float(self.res[i]), -0.5)            # texel centres at integers
-            x0 = dr.floor(x)
-            w.append(x - x0)
-            top = mi.Int32(self.res[i]) - 1
-            lo.append(mi.UInt32(dr.clip(mi.Int32(x0), 0, top)))
-            hi.append(mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, top)))
-        g = mi.Vector3f(0.0)
-        for corner in range(8):
-            ix, iy, iz = [(hi if corner >> i & 1 else lo)[i] for i in range(3)]
-            weight = mi.Float(1.0)
-            for i in range(3):
-                weight *= w[i] if corner >> i & 1 else 1.0 - w[i]
-            idx = dr.fma(dr.fma(iz, self.res[1], iy), self.res[0], ix)
-            g = dr.fma(weight, dr.gather(mi.Vector3f, self.values, idx, active), g)
-        return g
+        return trilinear(self.values, self.res, self.world_to_unit, p, mi.Vector3f, active)
 
 
 def on_the_fly(field, p, h, active=True):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import drjit as dr
 import mitsuba as mi
 
 _MATRIX = re.compile(r"to_local\s*=\s*Transform\[\s*matrix=\[(.*?)\]\],", re.S)
@@ -79,3 +80,32 @@ def grid_volume_of(medium, suffix="sigma_t.data"):
             if node is not None and len(tensor.shape) == 4:
                 return node, tensor
     return None, None
+
+
+def trilinear(values, res, world_to_unit_transform, p, dtype=mi.Float, active=True, mode=dr.ReduceMode.Auto):
+    """Trilinear interpolation of a flat (Z, Y, X, C) array at world points p, cell-centred with
+    clamped borders (the convention of Mitsuba's ``gridvolume`` and ``mi.Texture3f``); ``dtype``
+    the C-channel type (``mi.Float``, ``mi.Vector3f``), ``res`` the (X, Y, Z) resolution (ints or
+    kernel-read UInt32s), ``mode`` the reduce mode of the gathers' reverse-mode scatters
+    (``dr.ReduceMode.Expand``: per-thread copies instead of atomics).
+
+    Worked numbers: two voxels [0, 1] along x over the unit cube give 0, 0.5, 1 at x = 0.25,
+    0.5, 0.75, and 0 and 1 beyond them (clamped)."""
+    u = mi.Transform4f(world_to_unit_transform) @ mi.Point3f(p)
+    lo, hi, w = [], [], []
+    for i in range(3):
+        x = dr.fma(u[i], mi.Float(res[i]), -0.5)            # texel centres at integers
+        x0 = dr.floor(x)
+        w.append(x - x0)
+        top = mi.Int32(res[i]) - 1
+        lo.append(mi.UInt32(dr.clip(mi.Int32(x0), 0, top)))
+        hi.append(mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, top)))
+    out = dtype(0.0)
+    for corner in range(8):
+        ix, iy, iz = [(hi if corner >> i & 1 else lo)[i] for i in range(3)]
+        weight = mi.Float(1.0)
+        for i in range(3):
+            weight *= w[i] if corner >> i & 1 else 1.0 - w[i]
+        idx = dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
+        out = dr.fma(weight, dr.gather(dtype, values, idx, active, mode=mode), out)
+    return out

@@ -254,7 +254,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         """What a render needs; ``adjoint``: the dr.ADMode of an adjoint pass, which skips
         empty space only where no skipped sample has a derivative (see
         :meth:`SceneMedia.prepare_skipping`)."""
-        media = SceneMedia(scene, sensor)
+        media = SceneMedia(scene, sensor, adjoint)
         bbox = scene.bbox()
         diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
         step = self.step_size
@@ -270,7 +270,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         # back-to-front never stops early, so neither does the replay of a back-to-front primal
         no_stop = self.termination >= 1.0 or self.compositing == "back_to_front"
         tau_stop = math.inf if no_stop else -math.log1p(-self.termination)
-        skipping = self.skipping and media.prepare_skipping(self.macrocell_size, adjoint)
+        skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),

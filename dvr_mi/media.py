@@ -94,7 +94,7 @@ class _TFAdapter:
         self.medium = medium
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
-        self.branch = True             # the support branch below (not in adjoint passes)
+        self.adjoint = None            # the dr.ADMode of an adjoint pass (set by SceneMedia)
 
     def skipping_keeps_gradients(self):
         """Empty cells (extinction 0 over an open range of data values) have zero derivatives
@@ -106,9 +106,11 @@ class _TFAdapter:
     @dr.syntax
     def optics(self, p, wavelengths, active):
         """The medium's ``eval_optics``; with empty-space skipping, the lookup table is read
-        only where the data value can have a non-zero extinction (a branch, per packet)."""
-        if dr.hint(self.grid is None or not self.branch, mode="scalar"):
-            return self.medium.eval_optics(p, wavelengths, active)
+        only where the data value can have a non-zero extinction (a branch, per packet; not in
+        adjoint passes, which use masks, and whose reverse-mode table lookups accumulate per
+        thread)."""
+        if dr.hint(self.grid is None or self.adjoint is not None, mode="scalar"):
+            return self.medium.eval_optics(p, wavelengths, active, expand=self.adjoint == dr.ADMode.Backward)
         m = self.medium
         active = mi.Bool(active) & m.contains(p)
         s = m.eval_data(p, active)
@@ -247,7 +249,9 @@ def _cached_macrocells(key, keep_alive, build):
 
 # -- the scene's media ------------------------------------------------------------------------
 class SceneMedia:
-    def __init__(self, scene, sensor=None):
+    def __init__(self, scene, sensor=None, adjoint=None):
+        """``adjoint``: the dr.ADMode of an adjoint pass (None for a primal render)."""
+        self.adjoint = adjoint
         self.media, shapes = [], []
         for shape in scene.shapes():
             for med in (shape.interior_medium(), shape.exterior_medium()):
@@ -260,6 +264,8 @@ class SceneMedia:
             shapes.append(None)
         self.adapters = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
                          for m, s in zip(self.media, shapes)]
+        for adapter in self.adapters:
+            adapter.adjoint = adjoint
         # pointers read from memory: a new scene of the same structure reuses the compiled kernel
         ids = KernelConstants([dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0] for m in self.media] or [0],
                               mi.UInt32)
@@ -311,16 +317,14 @@ class SceneMedia:
         return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
-    def prepare_skipping(self, block, adjoint=None):
-        """Build each medium's macrocell grid (before tracing); True if any medium has one.
-        ``adjoint`` (the dr.ADMode of an adjoint pass): only where skipping leaves out no sample
-        with a derivative (:meth:`skipping_keeps_gradients` of every medium), else none."""
-        if adjoint is not None and not all(a.skipping_keeps_gradients() for a in self.adapters):
+    def prepare_skipping(self, block):
+        """Build each medium's macrocell grid (before tracing); True if any medium has one. In
+        an adjoint pass only where skipping leaves out no sample with a derivative
+        (:meth:`skipping_keeps_gradients` of every medium), else none."""
+        if self.adjoint is not None and not all(a.skipping_keeps_gradients() for a in self.adapters):
             return False
         for adapter in self.adapters:
             adapter.grid = adapter.macrocells(block)
-            if hasattr(adapter, "branch"):
-                adapter.branch = adjoint is None
         return any(a.grid is not None for a in self.adapters)
 
     def unit_rays(self, idx, ray):

@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
-from .grids import voxel_size, world_to_unit
+from .grids import trilinear, voxel_size, world_to_unit
 from .params import PropReader
 from .skipping import extinction_support
 from .transfer_function import (TransferFunctionError, control_points, from_control_points, interpolation_weights,
@@ -202,6 +202,7 @@ class TFMedium(mi.Medium):
         dr.eval(table)                 # its own buffer: the render kernel only reads it
         self.lut = mi.Texture1f(mi.TensorXf(table, shape=(N, 4)), use_accel=False,
                                 filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+        self.lut_table = table
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
@@ -245,24 +246,48 @@ class TFMedium(mi.Medium):
     def world_to_unit(self):
         return self._unit_to_world.inverse()
 
-    def eval_data(self, p, active=True):
-        """The interpolated scalar field at world points p."""
+    def eval_data(self, p, active=True, expand=False):
+        """The interpolated scalar field at world points p. ``expand``: by explicit gathers whose
+        reverse-mode scatters accumulate per thread (``dr.ReduceMode.Expand``), not by the
+        volume's atomics (the same values up to rounding)."""
+        if expand:
+            tensor = self.data_tensor()
+            res = KernelConstants(tensor.shape[2::-1], mi.UInt32)
+            return trilinear(tensor.array, [res[i] for i in range(3)], self.world_to_unit(), p, mi.Float, active,
+                             mode=dr.ReduceMode.Expand)
         it = dr.zeros(mi.Interaction3f, dr.width(p))
         it.p = p
         return self.volume.eval_1(it, active)
 
-    def eval_optics(self, p, wavelengths, active=True):
+    def eval_optics(self, p, wavelengths, active=True, expand=False):
         """(sigma_t, colour) at world points p, as ``mi.Spectrum``; zero outside the bbox."""
         active = mi.Bool(active) & self.contains(p)
-        return self.classify(self.eval_data(p, active), wavelengths, active)
+        return self.classify(self.eval_data(p, active, expand), wavelengths, active, expand)
 
     def may_extinguish(self, s):
         """Lanes whose data value s can have a non-zero extinction (False: exactly 0)."""
         return (s > self._support_lo) & (s < self._support_hi)
 
-    def classify(self, s, wavelengths, active=True):
+    def lookup(self, u, active, expand=False):
+        """The table's r, g, b, extinction at texture coordinates u (linear, clamped).
+        ``expand``: two explicit gathers whose reverse-mode scatter accumulates into a copy of
+        the small table per thread (``dr.ReduceMode.Expand``), not by atomics that every sample
+        of the image contends for; the same values as the texture."""
+        if not expand:
+            return self.lut.eval(mi.Point1f(u), active)
+        N = dr.width(self.lut_table) // 4
+        x = dr.fma(u, N, -0.5)
+        x0 = dr.floor(x)
+        w = x - x0
+        i0 = mi.UInt32(dr.clip(mi.Int32(x0), 0, N - 1))
+        i1 = mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, N - 1))
+        a = dr.gather(mi.Array4f, self.lut_table, i0, active, mode=dr.ReduceMode.Expand)
+        b = dr.gather(mi.Array4f, self.lut_table, i1, active, mode=dr.ReduceMode.Expand)
+        return dr.lerp(a, b, w)
+
+    def classify(self, s, wavelengths, active=True, expand=False):
         """(sigma_t, colour) of data values s: the transfer function's lookup table."""
-        v = self.lut.eval(mi.Point1f(dr.fma(s, self._lut_a, self._lut_b)), active)
+        v = self.lookup(dr.fma(s, self._lut_a, self._lut_b), active, expand)
         sigma = dr.select(active, v[3] * self.scale_param, 0.0)
         if mi.is_spectral:
             colour = mi.Spectrum(mi.srgb_model_eval(mi.Array3f(v[0], v[1], v[2]), wavelengths))

@@ -2,9 +2,10 @@
 number of samples per ray, each configuration in a fresh process (so the peak is its own).
 
 * time: Marschner-Lobb --size^3 ``tfmedium`` (the demo transfer function) at --res^2, 1 spp,
-  default settings: the primal render (``mi.render``), then one reverse-mode pass (``mi.render``
-  with the data grid and the transfer function's values grad-enabled, ``dr.backward`` of the image
-  mean: the primal replay and the adjoint replay), medians of 3 after compilation;
+  default settings: the primal render (``mi.render``), then reverse-mode passes (``mi.render``
+  with parameters grad-enabled, ``dr.backward`` of the image mean: Mitsuba's primal pass and the
+  adjoint replay) for the scale alone, the data grid, the transfer function's values, and the
+  grid and the values together, medians of 3 after compilation;
 * memory: the same scene at 64^2 with steps giving 1e3, 1e4 and 1e5 samples per ray: peak
   resident memory of a primal render and of a reverse-mode pass. A taped gradient would grow
   with the samples; the replay does not.
@@ -40,7 +41,9 @@ scene = mi.load_dict({
     "cube": {"type": "cube", "bsdf": {"type": "null"},
              "interior": {"type": "tfmedium", "filename": f"marschner-lobb:{size}", "transfer_function": sys.argv[5]}}})
 params = mi.traverse(scene)
-keys = ["cube.interior_medium.data.data", "cube.interior_medium.transfer_function.values"]
+names = {"data": "cube.interior_medium.data.data", "tf": "cube.interior_medium.transfer_function.values",
+         "scale": "cube.interior_medium.scale"}
+keys = [names[k] for k in mode.split(":")[1].split("+")] if ":" in mode else []
 
 def once(seed):
     if mode == "primal":
@@ -81,19 +84,22 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     out = {"time": {}, "memory": []}
-    for mode in ("primal", "reverse"):
-        out["time"][mode] = child(args.size, args.res, 0.0, mode)
-    p, r = out["time"]["primal"], out["time"]["reverse"]
     print(f"Marschner-Lobb {args.size}^3, {args.res}^2, 1 spp, default settings (fresh process each):")
-    print("| pass | median s | peak MiB |\n|---|---|---|")
-    print(f"| primal render | {p['median_s']:.3f} | {p['peak_mib']:.0f} |")
-    print(f"| reverse mode (primal replay + adjoint replay) | {r['median_s']:.3f} | {r['peak_mib']:.0f} |")
-    print(f"reverse / primal: {r['median_s'] / p['median_s']:.2f}x\n")
+    print("| pass | median s | x primal | peak MiB |\n|---|---|---|---|")
+    labels = {"primal": "primal render", "reverse:scale": "reverse mode, scale", "reverse:data": "reverse mode, data grid",
+              "reverse:tf": "reverse mode, transfer-function values",
+              "reverse:data+tf": "reverse mode, data grid + transfer-function values"}
+    for mode, label in labels.items():
+        r = out["time"][mode] = child(args.size, args.res, 0.0, mode)
+        ratio = r["median_s"] / out["time"]["primal"]["median_s"]
+        print(f"| {label} | {r['median_s']:.3f} | {ratio:.2f} | {r['peak_mib']:.0f} |", flush=True)
+    print()
     print("Peak memory against samples per ray (Marschner-Lobb 64^3, 64^2, jitter off, no termination):")
     print("| samples per ray | primal s | primal MiB | reverse s | reverse MiB |\n|---|---|---|---|---|")
     for n in (1e3, 1e4, 1e5):
         step = 3.0 / n                              # rays cross about 3 units of the cube
-        row = {"samples_per_ray": n, **{m: child(64, 64, step, m, repeats=1) for m in ("primal", "reverse")}}
+        row = {"samples_per_ray": n, "primal": child(64, 64, step, "primal", repeats=1),
+               "reverse": child(64, 64, step, "reverse:data+tf", repeats=1)}
         out["memory"].append(row)
         print(f"| {n:.0e} | {row['primal']['median_s']:.2f} | {row['primal']['peak_mib']:.0f} | "
               f"{row['reverse']['median_s']:.2f} | {row['reverse']['peak_mib']:.0f} |", flush=True)

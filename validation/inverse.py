@@ -93,7 +93,7 @@ def psnr(x, ref):
 
 def density(quick=False, progress=None):
     """The density reconstruction; returns its record (history, final numbers)."""
-    n, V, res, iterations = (16, 8, 32, 40) if quick else (64, 32, 48, 40)
+    n, V, res, iterations = (16, 8, 32, 40) if quick else (64, 32, 48, 120)
     ref = marschner_lobb_grid(n).astype(np.float32) * 2.0
     grid = {"type": "gridvolume", "data": mi.TensorXf(ref[..., None]),
             "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}
@@ -121,7 +121,7 @@ def density(quick=False, progress=None):
 def transfer_function(quick=False, progress=None):
     """The CT head's transfer-function reconstruction; returns its record."""
     from dvr_mi.transfer_function import control_points, parse_inline
-    V, res, iterations = (4, 48, 30) if quick else (8, 96, 60)
+    V, res, iterations = (4, 48, 30) if quick else (8, 96, 150)
     x, truth = control_points(parse_inline(CT_TF))
     integ = {"type": "dvr", "step_size": 1.0}
     medium = {"type": "tfmedium", "filename": CT, "transfer_function": CT_TF}
