@@ -82,7 +82,7 @@ def grid_volume_of(medium, suffix="sigma_t.data"):
     return None, None
 
 
-def trilinear(values, res, world_to_unit_transform, p, dtype=mi.Float, active=True, mode=dr.ReduceMode.Auto):
+def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, mode=dr.ReduceMode.Auto):
     """Trilinear interpolation of a flat (Z, Y, X, C) array at world points p, cell-centred with
     clamped borders (the convention of Mitsuba's ``gridvolume`` and ``mi.Texture3f``); ``dtype``
     the C-channel type (``mi.Float``, ``mi.Vector3f``), ``res`` the (X, Y, Z) resolution (ints or
@@ -91,6 +91,7 @@ def trilinear(values, res, world_to_unit_transform, p, dtype=mi.Float, active=Tr
 
     Worked numbers: two voxels [0, 1] along x over the unit cube give 0, 0.5, 1 at x = 0.25,
     0.5, 0.75, and 0 and 1 beyond them (clamped)."""
+    dtype = dtype or mi.Float
     u = mi.Transform4f(world_to_unit_transform) @ mi.Point3f(p)
     lo, hi, w = [], [], []
     for i in range(3):

@@ -439,17 +439,21 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             alive = crossing & ~escaped & (segments < self.max_segments) & (least(tau) < ctx.tau_stop)
         return L, tau, I0, t_end, idx, steps, δL_out
 
+    def march_start(self, ctx, ray, idx, a, b, tau, active):
+        """The state a front-to-back march of [a, b] starts from (the primal's and the replay's):
+        (steps n, step index k, active lanes, T = exp(-tau), the Kahan compensations of the
+        optical depth and the radiance, the skipping state of :meth:`unit_rays`)."""
+        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        k = mi.UInt32(0)
+        active = active & (k < n) & (least(tau) < ctx.tau_stop)
+        unit_ray, t_check = self.unit_rays(ctx, idx, ray)
+        return n, k, active, dr.exp(-tau), type(tau)(0.0), mi.Spectrum(0.0), unit_ray, t_check
+
     @dr.syntax
     def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, steps, active):
         """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h, T = exp(-tau)
         (both sums compensated within the segment)."""
-        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
-        k = mi.UInt32(0)
-        active = active & (k < n) & (least(tau) < ctx.tau_stop)
-        T = dr.exp(-tau)
-        tau_comp = type(tau)(0.0)      # Kahan compensations of the optical depth and radiance sums
-        L_comp = mi.Spectrum(0.0)
-        unit_ray, t_check = self.unit_rays(ctx, idx, ray)
+        n, k, active, T, tau_comp, L_comp, unit_ray, t_check = self.march_start(ctx, ray, idx, a, b, tau, active)
         while dr.hint(active, label="dvr: march (front to back)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
@@ -477,13 +481,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         its tangent added to ``δL_out`` (Forward). Constant memory per ray: nothing is taped.
         Early termination stops where the primal stopped (the same optical depth): the gradient
         of what was rendered."""
-        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
-        k = mi.UInt32(0)
-        active = active & (k < n) & (least(tau) < ctx.tau_stop)
-        T = dr.exp(-tau)
-        tau_comp = type(tau)(0.0)
-        L_comp = mi.Spectrum(0.0)
-        unit_ray, t_check = self.unit_rays(ctx, idx, ray)
+        n, k, active, T, tau_comp, L_comp, unit_ray, t_check = self.march_start(ctx, ray, idx, a, b, tau, active)
         while dr.hint(active, label="dvr: march (adjoint replay)"):
             t_k, h = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)

@@ -8,7 +8,7 @@ import mitsuba as mi
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 from dvr_mi.media import SceneMedia
 from dvr_mi.validation.common import sensor
-from dvr_mi.validation.study_placement import T, box, placements
+from dvr_mi.validation.study_placement import T, bodies_dict, box, placements
 
 COLOUR = 0.8
 PLACEMENTS = placements()     # the conftest has set a variant at collection time
@@ -29,12 +29,7 @@ def placement_scene(placement, kind, data_fn=marschner_lobb_grid, res=24, tf=LIN
     d = {"type": "scene", "sensor": sensor("perspective_oblique", res, 1, fov=24),
          "env": {"type": "constant", "radiance": 0.3},
          "integrator": {"type": "dvr", "jitter": False, "termination": 1.0, "step_size": 0.01, **integ}}
-    for i, body in enumerate(PLACEMENTS[placement]):
-        d[f"medium{i}"] = dict(medium(kind, body.grid, data_fn(body.n), body.scale, tf), id=f"medium{i}")
-        shape = dict(body.shape, bsdf={"type": "null"}, interior={"type": "ref", "id": f"medium{i}"})
-        if body.inside_of is not None:
-            shape["exterior"] = {"type": "ref", "id": f"medium{body.inside_of}"}
-        d[f"body{i}"] = shape
+    d.update(bodies_dict(PLACEMENTS[placement], lambda b: medium(kind, b.grid, data_fn(b.n), b.scale, tf)))
     return mi.load_dict(d)
 
 

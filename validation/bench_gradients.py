@@ -17,8 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
+
+from dvr_mi.validation.common import fresh_process_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
@@ -70,11 +71,7 @@ print(json.dumps({"median_s": times[len(times) // 2], "peak_mib": resource.getru
 
 
 def child(size, res, step, mode, repeats=3):
-    r = subprocess.run([sys.executable, "-c", CHILD, str(size), str(res), str(step), mode, DEMO_TF, str(repeats)],
-                       capture_output=True, text=True, timeout=1800)
-    if r.returncode != 0:
-        raise RuntimeError(r.stderr[-2000:])
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    return fresh_process_json(CHILD, size, res, step, mode, DEMO_TF, repeats)
 
 
 def main(argv=None):

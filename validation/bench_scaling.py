@@ -10,8 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
+
+from dvr_mi.validation.common import fresh_process_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
@@ -46,11 +47,7 @@ print(json.dumps({"median_s": sorted(times)[1], "samples": samples, "peak_mib": 
 
 
 def run(size, res, step_factor=0.5, shading="emission"):
-    out = subprocess.run([sys.executable, "-c", CHILD, str(size), str(res), str(step_factor), shading, DEMO_TF],
-                         capture_output=True, text=True, timeout=1800)
-    if out.returncode != 0:
-        raise RuntimeError(out.stderr[-2000:])
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return fresh_process_json(CHILD, size, res, step_factor, shading, DEMO_TF)
 
 
 def main(argv=None):

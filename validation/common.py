@@ -105,6 +105,18 @@ def timed(fn, repeats=3):
     return statistics.median(times), times, value
 
 
+def fresh_process_json(code, *args, timeout=1800):
+    """Run Python ``code`` with ``args`` in a fresh interpreter (its own peak memory, its own
+    kernels) and return the JSON of its last output line; its stderr tail on failure."""
+    import json
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    if r.returncode != 0:
+        raise RuntimeError(r.stderr[-2000:])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def machine_info():
     cpu = platform.processor() or platform.machine()
     try:

@@ -78,6 +78,20 @@ def placements():
     }
 
 
+def bodies_dict(bodies, medium):
+    """The scene-dict entries of bodies: medium i (``medium(body)``) as id "medium<i>", and each
+    null-BSDF shape bounding its medium, with the medium of the body it sits in outside it."""
+    d = {}
+    for i, body in enumerate(bodies):
+        d[f"medium{i}"] = dict(medium(body), id=f"medium{i}")
+    for i, body in enumerate(bodies):
+        shape = dict(body.shape, bsdf={"type": "null"}, interior={"type": "ref", "id": f"medium{i}"})
+        if body.inside_of is not None:
+            shape["exterior"] = {"type": "ref", "id": f"medium{body.inside_of}"}
+        d[f"body{i}"] = shape
+    return d
+
+
 KINDS = ("heterogeneous", "tfmedium")
 PHYSICS = ("absorption", "single scattering")
 
@@ -122,13 +136,7 @@ class PlacementCase:
             d["env"] = {"type": "constant", "radiance": BACKGROUND}
         else:
             d["sun"] = SUN
-        for i, body in enumerate(self.bodies):
-            d[f"medium{i}"] = dict(self.medium(body), id=f"medium{i}")
-        for i, body in enumerate(self.bodies):
-            shape = dict(body.shape, bsdf={"type": "null"}, interior={"type": "ref", "id": f"medium{i}"})
-            if body.inside_of is not None:
-                shape["exterior"] = {"type": "ref", "id": f"medium{body.inside_of}"}
-            d[f"body{i}"] = shape
+        d.update(bodies_dict(self.bodies, self.medium))
         return mi.load_dict(d)
 
     def volpath(self):
