@@ -241,3 +241,29 @@ def test_over_adjoint_worked_numbers():
     C, Cc, tau, tc, T = over(C, Cc, T, tau, tc, t2, mi.Float(1.0))
     dr.backward(C - Cc)
     assert [dr.grad(t1)[0], dr.grad(t2)[0]] == pytest.approx([0.25, 0.25], rel=1e-5)
+
+
+@pytest.mark.parametrize("value,message", [
+    (np.zeros((2, 4)), "must have shape (3, 4)"),
+    (np.array([[0.2, 0.4, 0.9, 0.2], [0.9, 1.5, 0.1, 3], [0.3, 0.3, 0.3, 1]]), "colour values must be linear RGB in [0, 1]"),
+    (np.array([[0.2, 0.4, 0.9, 0.2], [0.9, 0.5, 0.1, -3], [0.3, 0.3, 0.3, 1]]), "extinction (opacity) must be finite and >= 0"),
+])
+def test_bad_transfer_function_values_are_refused(value, message):
+    scene = make_scene("tfmedium")
+    params = mi.traverse(scene)
+    params["cube.interior_medium.transfer_function.values"] = mi.TensorXf(value.astype(np.float32))
+    with pytest.raises(Exception) as e:
+        params.update()
+    from conftest import error_text
+    text = error_text(e.value)
+    assert "parameter 'transfer_function.values'" in text and message in text, text
+
+
+def test_bad_scale_is_refused():
+    scene = make_scene("tfmedium")
+    params = mi.traverse(scene)
+    params["cube.interior_medium.scale"] = -1.0
+    with pytest.raises(Exception) as e:
+        params.update()
+    from conftest import error_text
+    assert "parameter 'scale' must be one finite value >= 0" in error_text(e.value)
