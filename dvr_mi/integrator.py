@@ -214,8 +214,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return ["steps"] if self.steps_aov else []
 
     # -- per render ----------------------------------------------------------------------------
-    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+    def use_sensor(self, scene, sensor):
+        """Remember the sensor of this render (its medium, a radiancemeter's true origin)."""
         self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self.use_sensor(scene, sensor)
         size = self._sensor.film().crop_size()
         if size[0] < 1 or size[1] < 1:
             raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
@@ -280,11 +284,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             background=self.background and len(scene.emitters()) > 0)
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
-        self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        self.use_sensor(scene, sensor)
         return super().render_forward(scene, params, sensor, seed, spp)
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
-        self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        self.use_sensor(scene, sensor)
         return super().render_backward(scene, params, grad_in, sensor, seed, spp)
 
     def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
