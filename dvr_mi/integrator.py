@@ -53,7 +53,6 @@ class RenderContext:
     area_emitters: bool = False  # some shape emits (opaque surfaces can be the background)
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
-    adjoint: object = None   # the dr.ADMode of an adjoint pass (Forward / Backward), else None
 
 
 def true_origin(sensor, ray):
@@ -280,7 +279,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
-            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag, adjoint=adjoint,
+            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,
             background=self.background and len(scene.emitters()) > 0)
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):

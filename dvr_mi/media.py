@@ -345,16 +345,15 @@ class SceneMedia:
             return adapter.grid.empty_exit(unit_ray, t, m)
         return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
 
-    def prepare_gradients(self, mode, adjoint=None):
+    def prepare_gradients(self, mode):
         """Build what gradients need (flat thresholds, precomputed textures) now, before any
         kernel is traced: data created while a symbolic loop is recorded would not outlive it.
-        ``adjoint`` (the dr.ADMode of an adjoint pass, else None): precomputed gradients of
-        grad-enabled data are built attached to it."""
+        In an adjoint pass precomputed gradients of grad-enabled data are built attached to it."""
         for adapter in self.adapters:
             g = adapter.gradients()
             if g is not None and mode == "precomputed":
-                if adjoint is not None:
-                    g.attach(adjoint)
+                if self.adjoint is not None:
+                    g.attach(self.adjoint)
                 g.precomputed()
 
     def gradient(self, idx, p, mode, active):

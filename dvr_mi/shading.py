@@ -76,7 +76,7 @@ class Emission:
         self.params, self.media = params, media
         self.modulate = params.gradient_opacity is not None
         if self.modulate or self.needs_gradient:
-            media.prepare_gradients(params.gradient, ctx.adjoint)
+            media.prepare_gradients(params.gradient)
 
     def gradient(self, idx, p, active):
         return self.media.gradient(idx, p, self.params.gradient, active)
