@@ -25,6 +25,7 @@ bench:
 	$(PY) validation/bench_lookups.py --json $(OUT)/lookups.json
 	$(PY) validation/bench_scaling.py --json $(OUT)/scaling.json
 	$(PY) validation/bench_gradients.py --json $(OUT)/gradients.json
+	$(PY) validation/bench_interactive.py --json $(OUT)/interactive.json
 	$(PY) validation/compare_vtk.py --out $(OUT)
 
 clean:
