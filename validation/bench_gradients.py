@@ -15,11 +15,10 @@ number of samples per ray, each configuration in a fresh process (so the peak is
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
-from dvr_mi.validation.common import fresh_process_json
+from dvr_mi.validation.common import fresh_process_json, write_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
@@ -103,9 +102,7 @@ def main(argv=None):
     mem = [row["reverse"]["peak_mib"] for row in out["memory"]]
     print(f"reverse-mode peak at 1e5 / at 1e3 samples per ray: {mem[-1] / mem[0]:.2f}")
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)
     return 0
 
 

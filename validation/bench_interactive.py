@@ -14,7 +14,6 @@ launched per frame, and their share of the frame. 1 spp, default ``dvr`` setting
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -25,6 +24,8 @@ import numpy as np
 import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
+
+from dvr_mi.validation.common import write_json
 
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 BONE_TF = "-1024 0 0 0 0; {lo} 0.9 0.8 0.6 0; 700 0.95 0.9 0.8 1.5; 3000 1 1 1 2"
@@ -98,9 +99,7 @@ def main(argv=None):
             out.append({"res": res, "interaction": name, "frame_s": t, "fps": 1 / t, "kernels": k, "in_kernels": share})
             print(f"| {res}^2 | {name} | {1e3 * t:.1f} | {1 / t:.1f} | {k:.0f} | {share:.2f} |", flush=True)
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)
     return 0
 
 

@@ -18,8 +18,6 @@ steps) that does only the lookups named, timed in turn over --repeats rounds in 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 
 import numpy as np
@@ -30,7 +28,7 @@ import mitsuba as mi
 
 from dvr_mi.validation.bench_throughput import probe_rays, volume_texture
 from dvr_mi.constants import KernelConstants
-from dvr_mi.validation.common import machine_info, timed
+from dvr_mi.validation.common import machine_info, timed, write_json
 
 TABLE = 4096
 
@@ -165,10 +163,7 @@ def main(argv=None):
                      "msamples_per_s": samples / min(t) / 1e6, "probe_over_variant": probe / min(t)})
         print(f"{name:46s} {min(t):7.3f} {np.median(t):9.3f} {samples / min(t) / 1e6:12.0f} {probe / min(t):9.2f}")
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump({"machine": machine, "samples": samples, "rows": rows}, f, indent=1)
-        print(f"wrote {args.json}")
+        write_json(args.json, {"machine": machine, "samples": samples, "rows": rows})
     return 0
 
 

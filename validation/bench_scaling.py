@@ -8,11 +8,10 @@ A benchmark, not a test: prints tables and writes JSON with --json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
-from dvr_mi.validation.common import fresh_process_json
+from dvr_mi.validation.common import fresh_process_json, write_json
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
@@ -77,8 +76,7 @@ def main(argv=None):
                   f"{r['samples']:10.3g} {r['median_s']:9.3f} {row['ns_per_sample']:10.2f} {r['peak_mib']:9.0f} {bound:10.0f}")
         results[name] = rows
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        write_json(args.json, results)
     return 0
 
 

@@ -117,6 +117,15 @@ def fresh_process_json(code, *args, timeout=1800):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def write_json(path, data):
+    """Write a benchmark's or study's numbers to ``path`` (its folder created) and say so."""
+    import json
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(data, f, indent=1)
+    print(f"wrote {path}")
+
+
 def machine_info():
     cpu = platform.processor() or platform.machine()
     try:
