@@ -82,6 +82,18 @@ def grid_volume_of(medium, suffix="sigma_t.data"):
     return None, None
 
 
+def texels(u, n):
+    """(lower texel, upper texel, weight of the upper) of linear interpolation at coordinates u
+    in [0, 1] over n cell-centred texels, clamped at the ends (Dr.Jit's textures' convention).
+
+    Worked numbers: n = 2 at u = 0.5 gives texels 0 and 1 with weight 0.5; at u = 0.1 both are
+    texel 0 (clamped)."""
+    x = dr.fma(u, mi.Float(n), -0.5)                    # texel centres at integers
+    x0 = dr.floor(x)
+    top = mi.Int32(n) - 1
+    return (mi.UInt32(dr.clip(mi.Int32(x0), 0, top)), mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, top)), x - x0)
+
+
 def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, mode=dr.ReduceMode.Auto):
     """Trilinear interpolation of a flat (Z, Y, X, C) array at world points p, cell-centred with
     clamped borders (the convention of Mitsuba's ``gridvolume`` and ``mi.Texture3f``); ``dtype``
@@ -93,14 +105,7 @@ def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, 
     0.5, 0.75, and 0 and 1 beyond them (clamped)."""
     dtype = dtype or mi.Float
     u = mi.Transform4f(world_to_unit_transform) @ mi.Point3f(p)
-    lo, hi, w = [], [], []
-    for i in range(3):
-        x = dr.fma(u[i], mi.Float(res[i]), -0.5)            # texel centres at integers
-        x0 = dr.floor(x)
-        w.append(x - x0)
-        top = mi.Int32(res[i]) - 1
-        lo.append(mi.UInt32(dr.clip(mi.Int32(x0), 0, top)))
-        hi.append(mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, top)))
+    lo, hi, w = zip(*[texels(u[i], res[i]) for i in range(3)])
     out = dtype(0.0)
     for corner in range(8):
         ix, iy, iz = [(hi if corner >> i & 1 else lo)[i] for i in range(3)]

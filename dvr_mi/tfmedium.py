@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
-from .grids import trilinear, voxel_size, world_to_unit
+from .grids import texels, trilinear, voxel_size, world_to_unit
 from .params import PropReader
 from .skipping import extinction_support
 from .transfer_function import (TransferFunctionError, control_points, from_control_points, interpolation_weights,
@@ -275,12 +275,7 @@ class TFMedium(mi.Medium):
         of the image contends for; the same values as the texture."""
         if not expand:
             return self.lut.eval(mi.Point1f(u), active)
-        N = dr.width(self.lut_table) // 4
-        x = dr.fma(u, N, -0.5)
-        x0 = dr.floor(x)
-        w = x - x0
-        i0 = mi.UInt32(dr.clip(mi.Int32(x0), 0, N - 1))
-        i1 = mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, N - 1))
+        i0, i1, w = texels(u, dr.width(self.lut_table) // 4)
         a = dr.gather(mi.Array4f, self.lut_table, i0, active, mode=dr.ReduceMode.Expand)
         b = dr.gather(mi.Array4f, self.lut_table, i1, active, mode=dr.ReduceMode.Expand)
         return dr.lerp(a, b, w)

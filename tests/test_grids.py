@@ -3,7 +3,9 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.grids import box_transform, grid_volume_of, printed_to_local, voxel_size, world_to_unit
+import drjit as dr
+
+from dvr_mi.grids import box_transform, grid_volume_of, printed_to_local, texels, trilinear, voxel_size, world_to_unit
 
 T = mi.ScalarTransform4f
 
@@ -64,3 +66,25 @@ def test_grid_volume_of_a_heterogeneous_medium():
     node, tensor = grid_volume_of(mi.load_dict({"type": "heterogeneous", "sigma_t": v}))
     assert isinstance(node, mi.Volume) and tensor.shape == (2, 3, 4, 1)
     assert grid_volume_of(mi.load_dict({"type": "homogeneous"})) == (None, None)
+
+
+def test_texels_worked_numbers():
+    lo, hi, w = texels(mi.Float([0.5, 0.1, 0.95]), 2)
+    assert list(lo) == [0, 0, 1] and list(hi) == [1, 0, 1]
+    assert list(w)[0] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("name", PLACEMENTS)
+def test_trilinear_is_the_gridvolumes_own_interpolation(name):
+    """The explicit interpolation (adjoint passes, precomputed gradients) against Mitsuba's
+    gridvolume at random points in and around the grid (clamped outside)."""
+    v = gridvolume(PLACEMENTS[name])
+    data = mi.traverse(v)["data"]
+    pts = np.random.default_rng(1).uniform(-0.2, 1.2, (500, 3))
+    world = unit_points(PLACEMENTS[name], pts)
+    p = mi.Point3f(*[mi.Float(world[:, i]) for i in range(3)])
+    it = dr.zeros(mi.Interaction3f, 500)
+    it.p = p
+    ref = np.array(v.eval_1(it))
+    got = np.array(trilinear(data.array, data.shape[2::-1], world_to_unit(v), p))
+    np.testing.assert_allclose(got, ref, atol=2e-4 if name != "axis-aligned" else 1e-5)
