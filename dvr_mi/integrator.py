@@ -16,7 +16,7 @@ from .geometry import ray_box
 from .compositing import alpha_from_optical_depth, compensated, over, over_adjoint, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
-from .quadrature import RiemannRule
+from .quadrature import RULES
 from .rays import tiled_pixels
 from .gradients import GRADIENT_MODES
 from .skipping import DEFAULT_BLOCK
@@ -53,6 +53,7 @@ class RenderContext:
     area_emitters: bool = False  # some shape emits (opaque surfaces can be the background)
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
+    pilot: object = None     # adaptive quadrature: each ray's radiance from a pilot pass
 
 
 def true_origin(sensor, ray):
@@ -154,6 +155,18 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - macrocell_size
        - |int|
        - Voxels per macrocell edge for empty-space skipping. (Default: 4)
+     * - quadrature
+       - |string|
+       - How each step is integrated (:mod:`dvr_mi.quadrature`): ``riemann`` (the seed's Riemann
+         sum, one sample per step), ``preintegrated`` (the exact emission-absorption integral of
+         each step for data linear between its two samples: a 2-D table over the front and back
+         values for full steps, exact integration for clipped ones; ``tfmedium`` and Mitsuba's
+         media, RGB and monochromatic variants) or ``adaptive`` (pre-integrated steps halved
+         until an embedded error estimate meets ``tolerance``). ``riemann`` only in adjoint
+         passes. (Default: ``riemann``)
+     * - tolerance
+       - |float|
+       - ``adaptive``: the relative error (of max(L, 1e-3)) a ray may have. (Default: 1e-3)
      * - steps_aov
        - |bool|
        - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
@@ -205,8 +218,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.steps_aov = r.bool("steps_aov", False)
         self.skipping = r.bool("empty_space_skipping", True)
         self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
+        self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
+        self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
         r.finish()
-        self.rule = RiemannRule()
+        self.rule = RULES[self.quadrature](self.tolerance)
         self._sensor = None
 
     def aov_names(self):
@@ -274,6 +289,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         no_stop = self.termination >= 1.0 or self.compositing == "back_to_front"
         tau_stop = math.inf if no_stop else -math.log1p(-self.termination)
         skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
+        self.rule.prepare(media, step)
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
@@ -296,6 +312,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         (:meth:`replay_front_to_back`), whichever compositing order rendered the primal (both give
         the same image, so the same gradient)."""
         primal = mode == dr.ADMode.Primal
+        if not primal and not self.rule.differentiable:
+            raise NotImplementedError(
+                f"dvr: quadrature '{self.quadrature}' is not differentiable (its tables and "
+                "sub-steps have no adjoint pass); use quadrature 'riemann' for gradients")
         if not primal and self.shading == "single_scatter":
             raise NotImplementedError(
                 "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "
@@ -311,6 +331,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             δL = mi.Spectrum(δL if δL is not None else 0.0)
             *_, δL_out = self.front_to_back(scene, ctx, ray, u, active, march=True, mode=mode, L=L, δL=δL)
             return δL_out, active, [], L
+        if self.rule.pilot is not None:
+            ctx.pilot = self.pilot_radiance(scene, ctx, ray, u, active)
         if self.compositing == "front_to_back":
             L, tau, I0, _, _, steps, _ = self.front_to_back(scene, ctx, ray, u, active, march=True)
             L += dr.exp(-tau) * I0
@@ -321,6 +343,18 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             dr.eval(I0, t_end, medium_end, u)
             L, steps = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
         return L, active, [mi.Float(steps)] if self.steps_aov else [], L
+
+    def pilot_radiance(self, scene, ctx, ray, u, active):
+        """Each ray's radiance (largest channel, background included) by the rule's pilot rule
+        (the adaptive rule's error budget is relative to it), in a kernel of its own."""
+        rule, self.rule = self.rule, self.rule.pilot
+        try:
+            L, tau, I0, *_ = self.front_to_back(scene, ctx, ray, u, active, march=True)
+        finally:
+            self.rule = rule
+        level = dr.max(L + dr.exp(-tau) * I0)
+        dr.eval(level)
+        return level
 
     # -- the ray walk --------------------------------------------------------------------------
     def next_boundary(self, scene, ray, t, offset, active):
@@ -442,11 +476,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             alive = crossing & ~escaped & (segments < self.max_segments) & (least(tau) < ctx.tau_stop)
         return L, tau, I0, t_end, idx, steps, δL_out
 
-    def march_start(self, ctx, ray, idx, a, b, tau, active):
+    def march_start(self, ctx, ray, idx, a, b, u, tau, active):
         """The state a front-to-back march of [a, b] starts from (the primal's and the replay's):
         (steps n, step index k, active lanes, T = exp(-tau), the Kahan compensations of the
         optical depth and the radiance, the skipping state of :meth:`unit_rays`)."""
-        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps, u)
         k = mi.UInt32(0)
         active = active & (k < n) & (least(tau) < ctx.tau_stop)
         unit_ray, t_check = self.unit_rays(ctx, idx, ray)
@@ -456,14 +490,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     def march_front_to_back(self, ctx, ray, idx, a, b, u, L, tau, steps, active):
         """March [a, b] of one medium front to back: C += T alpha c, tau += sigma h, T = exp(-tau)
         (both sums compensated within the segment)."""
-        n, k, active, T, tau_comp, L_comp, unit_ray, t_check = self.march_start(ctx, ray, idx, a, b, tau, active)
+        n, k, active, T, tau_comp, L_comp, unit_ray, t_check = self.march_start(ctx, ray, idx, a, b, u, tau, active)
+        carry = self.rule.start(ctx.media)
         while dr.hint(active, label="dvr: march (front to back)"):
-            t_k, h = self.rule.step(a, b, ctx.dx, k, u)
+            t_k, h, t_lo, t_hi = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
-            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_k, a, k, u, t_check, active)
+            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_lo, t_hi, a, k, u, t_check, active)
             # a real branch on the CPU too: a packet of rays in empty cells skips the work
             if sample:
-                sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
+                sigma, c, carry = self.rule.optics(ctx.media, idx, ray, a, b, ctx.dx, k, u, t_k, h, carry, sample,
+                                                   seen=(L, T, ctx.pilot))
                 if sample & (dr.max(sigma) > 0.0):         # a transparent sample adds nothing
                     Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
                     L, L_comp, tau, tau_comp, T = over(L, L_comp, T, tau, tau_comp,
@@ -484,11 +520,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         its tangent added to ``δL_out`` (Forward). Constant memory per ray: nothing is taped.
         Early termination stops where the primal stopped (the same optical depth): the gradient
         of what was rendered."""
-        n, k, active, T, tau_comp, L_comp, unit_ray, t_check = self.march_start(ctx, ray, idx, a, b, tau, active)
+        n, k, active, T, tau_comp, L_comp, unit_ray, t_check = self.march_start(ctx, ray, idx, a, b, u, tau, active)
         while dr.hint(active, label="dvr: march (adjoint replay)"):
-            t_k, h = self.rule.step(a, b, ctx.dx, k, u)
+            t_k, h, t_lo, t_hi = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
-            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_k, a, k, u, t_check, active)
+            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_lo, t_hi, a, k, u, t_check, active)
             with dr.resume_grad():
                 sigma, c = ctx.media.eval(idx, p, ray.wavelengths, sample)
                 Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, sample)
@@ -507,21 +543,22 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return ctx.media.unit_rays(idx, ray), mi.Float(-dr.inf)
 
     @dr.syntax
-    def skip(self, ctx, unit_ray, idx, t, a, k, u, t_check, active):
-        """(lanes that evaluate this sample, next step index, next lookup): with empty-space
-        skipping, the macrocell is looked up when a sample at ray parameter t passes t_check.
-        In an empty cell the sample is not evaluated and the march jumps to the first sample
-        past the empty block around it (a little before its exit, so no sample of a non-empty
-        cell is lost); in a non-empty cell the samples up to the exit of the non-empty block
-        around it need no lookup."""
+    def skip(self, ctx, unit_ray, idx, t, t_hi, a, k, u, t_check, active):
+        """(lanes that evaluate this step, next step index, next lookup): with empty-space
+        skipping, the macrocell is looked up when a step whose interval [t, t_hi] (a sample:
+        t = t_hi) starts past t_check. A step that lies inside an empty block is not evaluated
+        and the march jumps to the first step that reaches past the block (a little before its
+        exit, so nothing of a non-empty cell is lost); in a non-empty cell the steps up to the
+        exit of the non-empty block around it need no lookup."""
         if dr.hint(not ctx.skipping, mode="scalar"):
             return active, k + 1, t_check
         sample = mi.Bool(active)
         k_next = k + 1
         if active & (t >= t_check):                     # a branch: skipped inside a block
             empty, t_exit = ctx.media.empty_exit(idx, unit_ray, t, active)
-            jump = dr.ceil((t_exit - 1e-3 * ctx.dx - a) / ctx.dx - u)
-            k_jump = mi.UInt32(dr.clip(jump, 0.0, 4294967040.0))
+            edge = t_exit - 1e-3 * ctx.dx
+            empty &= t_hi <= edge
+            k_jump = mi.UInt32(dr.clip(self.rule.index_past(edge, a, ctx.dx, u), 0.0, 4294967040.0))
             k_next = dr.select(empty, dr.maximum(k + 1, k_jump), k + 1)
             sample = active & ~empty
             t_check = dr.select(empty, t_check, t_exit)
@@ -557,17 +594,17 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     @dr.syntax
     def optical_depth(self, ctx, ray, idx, a, b, tau, active):
         """tau + the optical depth of [a, b] in medium idx (the integrator's quadrature rule)."""
-        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        n = self.rule.num_steps(a, b, ctx.dx, self.max_steps, ctx.u)
         k = mi.UInt32(0)
         active = active & (k < n)
         unit_ray, t_check = self.unit_rays(ctx, idx, ray)
+        carry = self.rule.start(ctx.media)
         while dr.hint(active, label="dvr: shadow march"):
-            t_k, h = self.rule.step(a, b, ctx.dx, k, ctx.u)
-            p = ray(t_k)
-            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_k, a, k, ctx.u, t_check, active)
+            t_k, h, t_lo, t_hi = self.rule.step(a, b, ctx.dx, k, ctx.u)
+            sample, k_next, t_check = self.skip(ctx, unit_ray, idx, t_lo, t_hi, a, k, ctx.u, t_check, active)
             if sample:
-                sigma, _ = ctx.media.eval(idx, p, ray.wavelengths, sample)
-                tau += sigma * h
+                d_tau, carry = self.rule.depth(ctx.media, idx, ray, a, b, ctx.dx, k, ctx.u, t_k, h, carry, sample)
+                tau += d_tau
             k = k_next
             active &= (k < n) & (dr.min(tau) < SHADOW_DEPTH)
         return tau
@@ -599,7 +636,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             a, b = media.clip(idx, ray, t_end - s_hit, t_end - s)
             C = self.march_back_to_front(ctx, ray, idx, a, b, u, C, inside)
             if dr.hint(self.steps_aov, mode="scalar"):
-                steps += dr.select(inside, self.rule.num_steps(a, b, ctx.dx, self.max_steps), 0)
+                steps += dr.select(inside, self.rule.num_steps(a, b, ctx.dx, self.max_steps, u), 0)
             idx[boundary] = media.index_of(si.target_medium(query.d))
             s[crossing] = s_hit
             segments += 1
@@ -610,14 +647,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     def march_back_to_front(self, ctx, ray, idx, a, b, u, C, active):
         """March [a, b] of one medium from b to a: C = alpha c + (1 - alpha) C (compensated within
         the segment)."""
-        k = self.rule.num_steps(a, b, ctx.dx, self.max_steps)
+        k = self.rule.num_steps(a, b, ctx.dx, self.max_steps, u)
         active = active & (k > 0)
         comp = mi.Spectrum(0.0)
+        carry = self.rule.start(ctx.media)
         while dr.hint(active, label="dvr: march (back to front)"):
             k -= 1
-            t_k, h = self.rule.step(a, b, ctx.dx, k, u)
+            t_k, h, _, _ = self.rule.step(a, b, ctx.dx, k, u)
             p = ray(t_k)
-            sigma, c = ctx.media.eval(idx, p, ray.wavelengths, active)
+            sigma, c, carry = self.rule.optics(ctx.media, idx, ray, a, b, ctx.dx, k, u, t_k, h, carry, active,
+                                               forward=False, seen=(mi.Spectrum(0.0), mi.Float(1.0), ctx.pilot))
             Le, sigma = ctx.shade(idx, p, -ray.d, ray.wavelengths, sigma, c, active)
             C, comp = under(C, comp, alpha_from_optical_depth(sigma * h), Le)
             active &= k > 0

@@ -25,6 +25,7 @@ import mitsuba as mi
 from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from .grids import grid_volume_of, voxel_size, world_to_unit
+from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 
 #: Index of "no medium" (vacuum between media).
@@ -123,6 +124,34 @@ class _TFAdapter:
         hit, t0, t1 = self.medium.intersect_aabb(ray)
         return dr.maximum(a, t0), dr.select(hit, dr.minimum(b, t1), a)
 
+    # -- pre-integrated segments: the data value at both ends of a step
+    def field(self, p, wavelengths, active):
+        return self.medium.eval_data(p, active), mi.Spectrum(0.0), mi.Spectrum(0.0)
+
+    def prepare_preintegration(self, dx):
+        self.segments = self.medium.segments(dx)
+
+    def segment(self, front, back, h, full, wavelengths, active):
+        sigma, colour = self.segments.optics(front[0], back[0], h, full, active)
+        return mi.Spectrum(sigma), spectrum_of(colour)
+
+    def segment_depth(self, front, back, h, active):
+        return mi.Spectrum(h * self.segments.mean_sigma(front[0], back[0], active))
+
+    def segment_exact(self, front, back, h, active):
+        tau, C, _ = self.segments.exact(front[0], back[0], h, active)
+        return mi.Spectrum(tau), spectrum_of(C)
+
+    def hides_features(self, s0, s_mid, s1, active):
+        """Lanes where the data between three samples of a sub-step, bent as far again as the
+        midpoint bends from the chord, could cross a transfer-function control point that the
+        samples' range does not hold."""
+        lo = dr.minimum(dr.minimum(s0[0], s1[0]), s_mid[0])
+        hi = dr.maximum(dr.maximum(s0[0], s1[0]), s_mid[0])
+        # less the float32 rounding of the samples, which no finer sub-step removes
+        delta = 2.0 * dr.abs(s_mid[0] - 0.5 * (s0[0] + s1[0])) - 1e-6 * dr.maximum(dr.abs(lo), dr.abs(hi))
+        return active & (delta > 0.0) & self.segments.profile.hides_knots(lo, hi, delta)
+
     def default_step(self):
         return 0.5 * self.medium.min_voxel_size()
 
@@ -203,6 +232,34 @@ class _MitsubaAdapter:
         hit, t0, t1 = self.medium.intersect_aabb(ray)      # homogeneous: [0, inf)
         return dr.maximum(a, t0), dr.select(hit, dr.minimum(b, t1), a)
 
+    # -- pre-integrated segments: sigma_t and the albedo are the data, linear along a step
+    def field(self, p, wavelengths, active):
+        sigma, colour = self.optics(p, wavelengths, active)
+        return mi.Float(0.0), sigma, colour
+
+    def prepare_preintegration(self, dx):
+        if mi.is_spectral:
+            raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
+                             "monochromatic variant; use quadrature 'riemann' in spectral variants")
+
+    def segment_exact(self, front, back, h, active):
+        ends = LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
+        tau, C, _ = segment_integral(ends, mi.Float(0.0), mi.Float(1.0), h, active)
+        return mi.Spectrum(spectrum_of(tau)), spectrum_of(C)
+
+    @staticmethod
+    def hides_features(s0, s_mid, s1, active):
+        return mi.Bool(False)      # sigma_t and the albedo are the data: no features between
+
+    def segment(self, front, back, h, full, wavelengths, active):
+        tau, C = self.segment_exact(front, back, h, active)
+        alpha = 1.0 - dr.exp(-tau)
+        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
+        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour
+
+    def segment_depth(self, front, back, h, active):
+        return 0.5 * h * (front[1] + back[1])
+
     def default_step(self):
         if self.tensor is None:
             bbox = self.shape.bbox() if self.shape is not None else None
@@ -229,6 +286,18 @@ class _MitsubaAdapter:
                 return self.optics(p, None, active)[0][0]
             self._grads = _GridGradients(self.medium, self.tensor, self.world_to_unit, self.voxel, field)
         return self._grads          # None for homogeneous media: shading falls back
+
+
+def channels(spectrum):
+    """The channels of a ``mi.Spectrum`` as a list of Floats."""
+    return [spectrum[i] for i in range(dr.size_v(mi.Spectrum))] if dr.size_v(mi.Spectrum) > 1 else [mi.Float(spectrum[0])]
+
+
+def spectrum_of(values):
+    """A ``mi.Spectrum`` from a list of channels (one: grey)."""
+    if len(values) == 1:
+        return mi.Spectrum(values[0])
+    return mi.Spectrum(mi.Color3f(*values)) if dr.size_v(mi.Spectrum) == 3 else mi.Spectrum(values[0])
 
 
 _MACROCELLS: dict = {}
@@ -316,6 +385,45 @@ class SceneMedia:
         """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
         return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    # -- pre-integrated steps ------------------------------------------------------------------
+    @staticmethod
+    def no_field():
+        """A step end with no sample: (data value, sigma_t, colour)."""
+        return mi.Float(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)
+
+    def field(self, idx, p, wavelengths, active):
+        """What a pre-integrated step needs at one of its ends: (the data value of a
+        ``tfmedium``, sigma_t and colour of a Mitsuba medium)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.field(p, wavelengths, m), self.no_field())
+
+    def prepare_preintegration(self, dx):
+        """Build each medium's pre-integration tables for the step dx (before tracing)."""
+        for adapter in self.adapters:
+            adapter.prepare_preintegration(dx)
+
+    def segment(self, idx, front, back, h, full, wavelengths, active):
+        """(sigma, colour) of a step of length h between the samples ``front`` and ``back``
+        (:meth:`field`), integrated for data linear between them; ``full``: h is the step dx."""
+        return self._per_medium(idx, active, lambda ad, m: ad.segment(front, back, h, full, wavelengths, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment_exact(self, idx, front, back, h, active):
+        """(tau, C): optical depth and emission (seen from the front) of a step of any length h
+        with data linear between its ends, exactly (:func:`dvr_mi.preintegration.segment_integral`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.segment_exact(front, back, h, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def hides_features(self, idx, s0, s_mid, s1, active):
+        """Lanes whose three samples of a sub-step may miss a feature between them (see the
+        adapters); never for Mitsuba's media."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.hides_features(s0, s_mid, s1, m),),
+                                (mi.Bool(False),))[0]
+
+    def segment_depth(self, idx, front, back, h, active):
+        """The exact optical depth of a step of length h with data linear between its ends."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.segment_depth(front, back, h, m),),
+                                (mi.Spectrum(0.0),))[0]
 
     def prepare_skipping(self, block):
         """Build each medium's macrocell grid (before tracing); True if any medium has one. In

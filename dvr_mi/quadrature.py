@@ -1,14 +1,28 @@
-"""Where the samples of a ray segment go, and how long a step each one stands for.
+"""Quadrature rules of the ``dvr`` integrator: where the steps of a ray segment go, and what one
+step contributes (its effective extinction and colour).
 
-A rule splits the segment [a, b] of a ray into n steps and gives, for step k, the sample
-position t_k and the step length h_k. Steps tile the segment exactly: sum h_k = b - a.
-The integrator calls only :meth:`num_steps` and :meth:`step`, so a new rule (midpoint,
-pre-integrated pairs) replaces this class and nothing else.
+A rule splits the segment [a, b] of a ray (inside one medium) into n steps. For step k it gives
+(:meth:`step`) the position t_k where the step is shaded, its length h_k (steps tile the segment
+exactly: sum h_k = b - a) and the interval [t_lo, t_hi] that must be empty for the step to be
+skipped; :meth:`optics` gives the step's extinction sigma_k and colour c_k, composited as
+alpha_k = 1 - exp(-sigma_k h_k) with colour c_k (:mod:`dvr_mi.compositing`); :meth:`depth` the
+optical depth sigma_k h_k alone (shadow rays). The integrator's walks call only these, with a
+rule-specific ``carry`` (what one step hands the next), so they do not change shape per rule.
+
+* :class:`RiemannRule`: the seed's Riemann sum, one sample per step.
+* :class:`PreintegratedRule`: steps between consecutive data samples, each integrated exactly
+  for data linear between its two samples (:mod:`dvr_mi.preintegration`): one new sample per step,
+  a 2-D table lookup for full steps, the exact integral for the clipped first and last steps.
+* :class:`AdaptiveRule`: the pre-integrated step, refined by halving until an embedded estimate
+  of its error (one step against two half steps) meets a tolerance.
 """
 from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+
+#: A carry that holds no sample (never equal to a step index).
+NO_SAMPLE = 0xFFFFFFFF
 
 
 class RiemannRule:
@@ -24,14 +38,192 @@ class RiemannRule:
     """
 
     name = "riemann"
+    differentiable = True
+    pilot = None       # a rule whose pass must run first (the adaptive rule's error budget)
 
-    def num_steps(self, a, b, dx, max_steps):
+    def __init__(self, tolerance=None):
+        self.tolerance = tolerance
+
+    def prepare(self, media, dx):
+        """What the rule needs built before tracing (nothing)."""
+
+    def num_steps(self, a, b, dx, max_steps, u=0.0):
         """Number of steps for [a, b] (0 for an empty segment), at most ``max_steps``."""
         n = dr.ceil(dr.maximum(b - a, 0.0) / dx)
         return mi.UInt32(dr.minimum(n, float(max_steps)))
 
     def step(self, a, b, dx, k, u):
-        """(t_k, h_k) of step k."""
+        """(t_k, h_k, t_lo, t_hi) of step k: the sample, the length, the interval that decides
+        skipping (the sample itself)."""
         front = dr.fma(mi.Float(k), dx, a)
         h = dr.clip(b - front, 0.0, dx)
-        return dr.fma(u, h, front), h
+        t = dr.fma(u, h, front)
+        return t, h, t, t
+
+    def index_past(self, t, a, dx, u):
+        """The first step whose sample lies at or past t (a float index, possibly negative)."""
+        return dr.ceil((t - a) / dx - u)
+
+    def start(self, media):
+        """The carry before the first step (nothing)."""
+        return mi.UInt32(NO_SAMPLE)
+
+    def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
+        """(sigma_k, c_k, carry) of step k: the medium at its sample. ``seen``: (radiance so far,
+        transmittance in front of the step) of a front-to-back march (the adaptive rule's
+        tolerance is relative to the radiance)."""
+        sigma, c = media.eval(idx, ray(t), ray.wavelengths, active)
+        return sigma, c, carry
+
+    def depth(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active):
+        """(optical depth of step k, carry): sigma(t_k) h_k."""
+        sigma, _ = media.eval(idx, ray(t), ray.wavelengths, active)
+        return sigma * h, carry
+
+
+class PreintegratedRule(RiemannRule):
+    """Pre-integrated classification: step k runs between consecutive samples of the data,
+    at boundaries x_0 = a, x_j = min(b, a + (j - u) dx) (j >= 1; with jitter the first step is
+    u' = 1 - u of a step long), and is integrated exactly for data linear between its two
+    samples, with the attenuation inside it kept (:mod:`dvr_mi.preintegration`). Each step
+    samples the data once (the back sample is the next step's front); full steps read the
+    medium's 2-D table at dx, the clipped first and last steps are integrated exactly at render
+    time. The step is shaded at its midpoint, with the segment's colour.
+
+    Worked numbers: a = 0, b = 1, dx = 0.4, u = 0 gives n = 3 steps [0, 0.4], [0.4, 0.8],
+    [0.8, 1] (the last clipped, integrated exactly); u = 0.5 gives [0, 0.2], [0.2, 0.6], [0.6, 1].
+    """
+
+    name = "preintegrated"
+    differentiable = False
+
+    def prepare(self, media, dx):
+        media.prepare_preintegration(dx)
+
+    def num_steps(self, a, b, dx, max_steps, u=0.0):
+        n = dr.select(b > a, dr.ceil(dr.maximum(b - a, 0.0) / dx + u), 0.0)
+        return mi.UInt32(dr.minimum(n, float(max_steps)))
+
+    def boundary(self, a, b, dx, j, u):
+        """Position of boundary j (step k runs from boundary k to k + 1)."""
+        x = dr.fma(mi.Float(j) - u, dx, a)
+        return dr.select(j == 0, a, dr.minimum(b, x))
+
+    def step(self, a, b, dx, k, u):
+        lo = self.boundary(a, b, dx, k, u)
+        hi = self.boundary(a, b, dx, k + 1, u)
+        return 0.5 * (lo + hi), hi - lo, lo, hi
+
+    def index_past(self, t, a, dx, u):
+        """The first step whose back boundary lies at or past t."""
+        return dr.ceil((t - a) / dx + u - 1.0)
+
+    @dr.syntax
+    def samples(self, media, idx, ray, a, b, dx, k, u, carry, active, forward):
+        """(front, back, carry): the data samples at both ends of step k, one taken from the
+        carry where the previous step (forward: step k - 1; backward: k + 1) shared it."""
+        j, stored = carry
+        front, back = stored, stored
+        lo, hi = self.boundary(a, b, dx, k, u), self.boundary(a, b, dx, k + 1, u)
+        if active & (j != k):
+            front = media.field(idx, ray(lo), ray.wavelengths, active & (j != k))
+        if active & (j != k + 1):
+            back = media.field(idx, ray(hi), ray.wavelengths, active & (j != k + 1))
+        return front, back, (k + 1, back) if forward else (k, front)
+
+    def start(self, media):
+        return (mi.UInt32(NO_SAMPLE), media.no_field())
+
+    def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
+        front, back, carry = self.samples(media, idx, ray, a, b, dx, k, u, carry, active, forward)
+        sigma, c = media.segment(idx, front, back, h, h >= dx, ray.wavelengths, active)
+        return sigma, c, carry
+
+    def depth(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active):
+        front, back, carry = self.samples(media, idx, ray, a, b, dx, k, u, carry, active, True)
+        return media.segment_depth(idx, front, back, h, active), carry
+
+
+class AdaptiveRule(PreintegratedRule):
+    """Error-controlled quadrature: each step of the pre-integrated rule (dx the largest step) is
+    integrated on sub-steps chosen by an embedded estimate: a sub-step of length l is integrated
+    once whole and once as two halves (each exactly, for data linear along it: the knot
+    crossings of the transfer function are exact), and accepted when the two differ by
+
+        T max |C_l - C_l/2| + L_behind max |tau_l - tau_l/2| <= tolerance * max(L, 1e-3) * l / D
+
+    and no transfer-function control point lies within the data's possible bend beyond the
+    three samples (twice the midpoint's distance from the chord: a feature that no sample sees
+    is not left out). T is the transmittance in front of the sub-step, L the ray's radiance from
+    a pilot pass (pre-integrated, at the step dx, background included), L_behind = L minus the
+    radiance seen so far (what an optical-depth error attenuates), D the length of the ray's
+    segment in the medium, so the accepted errors add up to about the tolerance along the ray.
+    The accepted value is the two halves'; a rejected sub-step is halved (its midpoint sample
+    becomes the new end), an accepted one lets the next one double, up to the step's end.
+    Shadow rays use the pre-integrated depth of the whole step.
+
+    The sub-steps re-sample the data (the ``field`` of :class:`dvr_mi.media.SceneMedia`), so a
+    step costs two samples and three exact segment integrals when its first try is accepted."""
+
+    name = "adaptive"
+    #: Halvings of a step, at most.
+    MAX_DEPTH = 12
+    #: Sub-steps tried per step, at most.
+    MAX_TRIES = 256
+
+    def __init__(self, tolerance=1e-3):
+        super().__init__(tolerance)
+        self.pilot = PreintegratedRule()
+
+    @dr.syntax
+    def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
+        front, back, carry = self.samples(media, idx, ray, a, b, dx, k, u, carry, active, forward)
+        L_seen, T_seen, level = seen if seen is not None and seen[2] is not None else (
+            mi.Spectrum(0.0), mi.Float(1.0), mi.Float(1e-3))
+        # the radiance still to come from behind a sub-step, as seen at the eye (weights its
+        # optical-depth error), and the error the whole ray may have
+        behind = dr.maximum(level - dr.max(L_seen), 0.0)
+        lo = self.boundary(a, b, dx, k, u)
+        budget = self.tolerance * dr.maximum(level, 1e-3) / dr.maximum(b - a, 1e-30)
+        tau, C = mi.Spectrum(0.0), mi.Spectrum(0.0)
+        t0, l = mi.Float(0.0), mi.Float(h)
+        s0, s1 = front, back
+        tries = mi.UInt32(0)
+        active = mi.Bool(active) & (h > 0.0)
+        while dr.hint(active, label="dvr: adaptive sub-steps"):
+            s_mid = media.field(idx, ray(lo + t0 + 0.5 * l), ray.wavelengths, active)
+            tau_c, C_c = media.segment_exact(idx, s0, s1, l, active)
+            tau_a, C_a = media.segment_exact(idx, s0, s_mid, 0.5 * l, active)
+            tau_b, C_b = media.segment_exact(idx, s_mid, s1, 0.5 * l, active)
+            tau_f, C_f = tau_a + tau_b, C_a + dr.exp(-tau_a) * C_b
+            T = T_seen * dr.exp(-dr.min(tau))
+            err = T * dr.max(dr.abs(C_c - C_f)) + behind * dr.max(dr.abs(tau_c - tau_f))
+            hidden = media.hides_features(idx, s0, s_mid, s1, active)
+            # float32 rounding of the sub-step's own values: no finer step can resolve less
+            noise = 1e-6 * (T * dr.max(C_f) + behind * dr.max(tau_f))
+            accept = (((err <= dr.maximum(budget * l, noise)) & ~hidden) | (l <= h * (0.5 ** self.MAX_DEPTH))
+                      | (tries >= self.MAX_TRIES))
+            tries += 1
+            if accept:
+                C += dr.exp(-tau) * C_f
+                tau += tau_f
+                t0 += l
+                s0 = s1
+                rest = h - t0
+                last = 2.0 * l >= rest * (1.0 - 1e-6)
+                l = dr.select(last, rest, 2.0 * l)
+                if active & ~last:
+                    s1 = media.field(idx, ray(lo + t0 + l), ray.wavelengths, active & ~last)
+                else:
+                    s1 = back
+                active &= t0 < h * (1.0 - 1e-6)
+            else:
+                s1 = s_mid
+                l = 0.5 * l
+        alpha = 1.0 - dr.exp(-tau)
+        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
+        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
+
+
+#: Quadrature rules by the ``quadrature`` parameter of the ``dvr`` integrator.
+RULES = {"riemann": RiemannRule, "preintegrated": PreintegratedRule, "adaptive": AdaptiveRule}

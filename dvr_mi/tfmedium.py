@@ -207,6 +207,8 @@ class TFMedium(mi.Medium):
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
         sigma = np.array(rgba[3], np.float64)[:n]
+        self.lut_sigma = sigma          # the table's extinction entries (pre-integrated depths)
+        self._segments = None
         # read from memory in the kernel: a new transfer function reuses the compiled kernel
         c = KernelConstants([k, 0.5 / N - x0 * k, self.tf.max_sigma * self.scale_value,
                              *extinction_support(sigma, x0, x1)])
@@ -291,6 +293,22 @@ class TFMedium(mi.Medium):
         else:
             colour = mi.Spectrum(mi.Color3f(v[0], v[1], v[2]))
         return mi.Spectrum(sigma), colour
+
+    def segments(self, dx):
+        """The pre-integrated segments of this medium at step dx
+        (:class:`dvr_mi.preintegration.TransferFunctionSegments`), rebuilt when the transfer
+        function, the scale, the data or dx change."""
+        if mi.is_spectral:
+            raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
+                             "monochromatic variant (the spectral colour model is not linear); use "
+                             "quadrature 'riemann' in spectral variants")
+        tensor = self.data_tensor()
+        key = (id(self.tf), self.scale_value, float(dx), tensor.array.index)
+        if self._segments is None or self._segments[0] != key:
+            lo, hi = float(dr.min(tensor.array)[0]), float(dr.max(tensor.array)[0])
+            from .preintegration import TransferFunctionSegments
+            self._segments = (key, TransferFunctionSegments(self, dx, (lo, hi)), tensor)
+        return self._segments[1]
 
     # -- the mi.Medium interface (volpath, prbvolpath) --------------------------------------
     def get_majorant(self, mei, active=True):
