@@ -115,3 +115,24 @@ def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, 
         idx = dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
         out = dr.fma(weight, dr.gather(dtype, values, idx, active, mode=mode), out)
     return out
+
+
+def next_cell_plane(world_to_unit_transform, res, ray, t):
+    """The ray parameter, after t, at which ``ray`` next crosses a plane through voxel centres
+    of a grid of resolution ``res`` (X, Y, Z) placed by ``world_to_unit_transform``: where the
+    trilinear interpolant along the ray has a kink (between two such planes it is a cubic in t).
+    inf for a ray parallel to every plane.
+
+    Worked numbers: 4 voxels along x over the unit cube (centres at 1/8, 3/8, ...), a ray along
+    +x from x = 0: after t = 0 the next plane is at 0.125, after t = 0.125 at 0.375."""
+    W = mi.Transform4f(world_to_unit_transform)
+    o, d = W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
+    out = mi.Float(dr.inf)
+    for i in range(3):
+        n = mi.Float(res[i])
+        g = dr.fma(dr.fma(d[i], t, o[i]), n, -0.5)              # voxel centres at integers
+        dg = d[i] * n
+        target = dr.select(dg > 0.0, dr.floor(g) + 1.0, dr.ceil(g) - 1.0)
+        ti = dr.select(dg != 0.0, t + (target - g) / dr.select(dg != 0.0, dg, 1.0), dr.inf)
+        out = dr.minimum(out, dr.select(ti > t, ti, dr.inf))
+    return out

@@ -94,8 +94,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
      * - step_size
        - |float|
-       - Ray-marching step in world units. (Default: half the smallest voxel edge of the scene's
-         media; for homogeneous media the bounding-shape diagonal / 512)
+       - Ray-marching step in world units (``adaptive``: the largest sub-step). (Default: half
+         the smallest voxel edge of the scene's media, a quarter for ``adaptive``; for
+         homogeneous media the bounding-shape diagonal / 512)
      * - compositing
        - |string|
        - ``front_to_back`` ('over', with early ray termination) or ``back_to_front`` ('under',
@@ -277,7 +278,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
         step = self.step_size
         if step is None:
-            step = media.default_step()
+            step = media.default_step() * self.rule.default_step_factor
             if not math.isfinite(step):
                 step = diag / 512.0 if diag > 0 else 1.0
         if diag / step > self.max_steps:

@@ -24,7 +24,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
-from .grids import grid_volume_of, voxel_size, world_to_unit
+from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 
@@ -142,6 +142,10 @@ class _TFAdapter:
         tau, C, _ = self.segments.exact(front[0], back[0], h, active)
         return mi.Spectrum(tau), spectrum_of(C)
 
+    def next_kink(self, ray, t):
+        m = self.medium
+        return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
+
     def hides_features(self, s0, s_mid, s1, active):
         """Lanes where the data between three samples of a sub-step, bent as far again as the
         midpoint bends from the chord, could cross a transfer-function control point that the
@@ -250,6 +254,11 @@ class _MitsubaAdapter:
     @staticmethod
     def hides_features(s0, s_mid, s1, active):
         return mi.Bool(False)      # sigma_t and the albedo are the data: no features between
+
+    def next_kink(self, ray, t):
+        if self.tensor is None:
+            return mi.Float(dr.inf)
+        return next_cell_plane(self.world_to_unit, self.resolution, ray, t)
 
     def segment(self, front, back, h, full, wavelengths, active):
         tau, C = self.segment_exact(front, back, h, active)
@@ -419,6 +428,11 @@ class SceneMedia:
         adapters); never for Mitsuba's media."""
         return self._per_medium(idx, active, lambda ad, m: (ad.hides_features(s0, s_mid, s1, m),),
                                 (mi.Bool(False),))[0]
+
+    def next_kink(self, idx, ray, t, active):
+        """Where, after ray parameter t, each lane's medium field next has a kink along the ray
+        (a plane through voxel centres of its grid; inf for homogeneous media)."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.next_kink(ray, t),), (mi.Float(dr.inf),))[0]
 
     def segment_depth(self, idx, front, back, h, active):
         """The exact optical depth of a step of length h with data linear between its ends."""

@@ -10,9 +10,9 @@ in the distance t, with a break wherever s crosses a control point. On each knot
     tau = l (sigma0 + sigma1) / 2,
 
 and the emission seen from the piece's front, C = int_0^l c(t) sigma(t) exp(-int_0^t sigma) dt,
-is integrated by 4-point Gauss-Legendre on panels of optical depth <= 1, whose exponent
-int_0^t sigma is exact (a quadratic): relative error below 1e-9 (tests/test_preintegration.py,
-against float64 adaptive quadrature). Pieces and panels are composited front to back.
+is integrated by 4-point Gauss-Legendre on panels of optical depth <= 1/2, whose exponent
+int_0^t sigma is exact (a quadratic): relative error below 3e-7 (tests/test_preintegration.py,
+against float64 Simpson sums on the knot-free pieces). Pieces and panels are composited front to back.
 
 Three users, one integral (:func:`segment_integral`):
 
@@ -42,17 +42,18 @@ GL_WEIGHTS = (0.1739274225687269, 0.3260725774312731, 0.3260725774312731, 0.1739
 DEPTH_CUTOFF = 20.0
 
 #: Largest optical depth of one Gauss-Legendre panel.
-PANEL_DEPTH = 1.0
+PANEL_DEPTH = 0.5
 
 #: Entries of the 2-D table per axis: at least, at most.
-TABLE_MIN, TABLE_MAX = 257, 1025
+TABLE_MIN, TABLE_MAX = 513, 1025
 
 
 def panel_fraction(l, s0, s1):
     """Fraction f of a piece of length l (extinction s0 -> s1, linear) whose optical depth is
-    PANEL_DEPTH: the root of l (s0 f + (s1 - s0) f^2 / 2) = 1 in its cancellation-free form.
+    PANEL_DEPTH: the root of l (s0 f + (s1 - s0) f^2 / 2) = PANEL_DEPTH, cancellation-free.
 
-    Worked numbers: l = 1, s0 = s1 = 4 gives f = 0.25; s0 = 0, s1 = 8 gives f = 0.5."""
+    Worked numbers (PANEL_DEPTH = 1/2): l = 1, s0 = s1 = 4 gives f = 0.125; s0 = 0, s1 = 8
+    gives f = 0.354 (8 f^2 / 2 = 1/2)."""
     a = l * s0
     return 2.0 * PANEL_DEPTH / (a + dr.sqrt(dr.maximum(a * a + 2.0 * PANEL_DEPTH * l * (s1 - s0), 0.0)))
 
@@ -63,7 +64,7 @@ def panel(l, s0, s1, c0, c1):
     channels): tau exact, C by 4-point Gauss-Legendre with the exact exponent.
 
     Worked numbers: l = 1, sigma = 1, c = 1 (constant) gives tau = 1 and C = 1 - e^-1 = 0.63212
-    (the quadrature agrees to 1e-9)."""
+    (the quadrature agrees to 1e-12; a piece whose sigma falls from 3 to 0.5 to 6e-8)."""
     tau = [0.5 * l * (a + b) for a, b in zip(s0, s1)]
     C = [0.0] * len(c0)
     for f, w in zip(GL_NODES, GL_WEIGHTS):
@@ -245,7 +246,7 @@ def table_resolution(knots, lo, hi, minimum=TABLE_MIN, maximum=TABLE_MAX):
     it plus one, so that every control point is an entry.
 
     >>> table_resolution(np.array([0.0, 100.0, 103.0, 255.0]), 0.0, 255.0)
-    511
+    766
     """
     knots = np.unique(np.asarray(knots, np.float64))
     span = max(hi - lo, 1e-30)
@@ -309,47 +310,54 @@ class PreintegrationTable:
 class DepthTable:
     """Exact optical depth of a linear segment through a transfer function's extinction table
     (n entries, sigma linear between them, constant beyond): tau = h * (mean of sigma over
-    [s_f, s_b]), from the prefix integral P of sigma at the entries (kept as a float32 pair
-    (hi, lo) summed in float64, so that differences of nearby entries do not cancel) and the
-    partial cells at both ends (midpoint values: exact, sigma is linear within a cell).
+    [s_f, s_b]). Per cell i one gather of four floats: the prefix integral P_i of sigma up to
+    entry i (a float32 pair hi + lo, summed in float64, so that differences of nearby entries do
+    not cancel) and sigma at both of the cell's ends; the partial cells at both ends of the
+    segment are integrated in closed form (sigma is linear within a cell), the whole cells
+    between them by the difference of prefix integrals.
 
-    Worked numbers: entries 0, 1, 2 (x = 0, 1, 2) with sigma 0, 2, 0: s_f = 0, s_b = 2, h = 1
-    give the mean sigma 1 and tau = 1; s_f = s_b = 0.5 gives tau = sigma(0.5) = 1."""
+    Worked numbers: entries 0, 1, 2 (x = 0, 1, 2) with sigma 0, 2, 0: s_f = 0, s_b = 2 give the
+    mean sigma 1; s_f = s_b = 0.5 gives sigma(0.5) = 1."""
 
     def __init__(self, sigma, x0, x1, scale_param):
-        from .constants import KernelConstants
+        from .constants import KernelConstants, owned_floats
         sigma = np.asarray(sigma, np.float64)
         self.n = len(sigma)
         self.dx = (x1 - x0) / (self.n - 1)
-        cells = 0.5 * self.dx * (sigma[1:] + sigma[:-1])
-        prefix = np.concatenate([[0.0], np.cumsum(cells)])
+        prefix = np.concatenate([[0.0], np.cumsum(0.5 * self.dx * (sigma[1:] + sigma[:-1]))])
         hi = prefix.astype(np.float32)
         lo = (prefix - hi.astype(np.float64)).astype(np.float32)
-        from .constants import owned_floats
-        self.hi, self.lo = owned_floats(hi), owned_floats(lo)
+        nxt = np.concatenate([sigma[1:], sigma[-1:]])
+        self.cells = owned_floats(np.stack([hi, lo, sigma, nxt], 1))      # (n, 4): P hi, P lo, sigma_i, sigma_i+1
         self.scale = scale_param
-        self._c = KernelConstants([x0, 1.0 / self.dx, self.dx, self.n - 1], mi.Float)
+        self._c = KernelConstants([x0, 1.0 / self.dx, self.dx, self.n - 1, x1, sigma[0], sigma[-1]], mi.Float)
 
-    def mean_sigma(self, sigma_at, sf, sb, active=True):
-        """Mean extinction over [min(sf, sb), max(sf, sb)]; ``sigma_at(x)`` the medium's own
-        (scaled) extinction lookup at data values x."""
-        x0, inv, dx, last = (self._c[i] for i in range(4))
+    def mean_sigma(self, sf, sb, active=True):
+        """Mean (scaled) extinction over [min(sf, sb), max(sf, sb)]."""
+        x0, inv, dx, last, x1, s_first, s_last = (self._c[i] for i in range(7))
         lo, hi = dr.minimum(sf, sb), dr.maximum(sf, sb)
-        # cells: -1 below x0, 0 .. last - 1 inside, last above the last entry
+        # beyond the table's ends sigma is constant
+        outside = s_first * dr.maximum(dr.minimum(hi, x0) - lo, 0.0) + s_last * dr.maximum(hi - dr.maximum(lo, x1), 0.0)
+        lo_in, hi_in = dr.clip(lo, x0, x1), dr.clip(hi, x0, x1)
+
         def cell(x):
-            return mi.Int32(dr.clip(dr.floor((x - x0) * inv), -1.0, last))
-        c_lo, c_hi = cell(lo), cell(hi)
-        same = c_lo == c_hi
-        mid = sigma_at(0.5 * (lo + hi), active)
-        # lo's cell from lo to its upper edge, hi's cell from its lower edge to hi, whole cells between
-        e_lo = dr.fma(mi.Float(c_lo + 1), dx, x0)
-        e_hi = dr.fma(mi.Float(c_hi), dx, x0)
-        part = (e_lo - lo) * sigma_at(0.5 * (lo + e_lo), active) + (hi - e_hi) * sigma_at(0.5 * (e_hi + hi), active)
-        i0, i1 = mi.UInt32(dr.clip(c_lo + 1, 0, last)), mi.UInt32(dr.clip(c_hi, 0, last))
-        whole = (dr.gather(mi.Float, self.hi, i1, active & ~same) - dr.gather(mi.Float, self.hi, i0, active & ~same)) \
-            + (dr.gather(mi.Float, self.lo, i1, active & ~same) - dr.gather(mi.Float, self.lo, i0, active & ~same))
-        mean = (part + whole * self.scale) / dr.maximum(hi - lo, 1e-30)
-        return dr.select(same, mid, dr.maximum(mean, 0.0))
+            """(cell index, its row (P hi, P lo, sigma_i, sigma_i+1), offset into the cell)."""
+            u = (x - x0) * inv
+            i = mi.UInt32(dr.clip(dr.floor(u), 0.0, last))
+            return i, dr.gather(mi.Array4f, self.cells, i, active), (u - mi.Float(i)) * dx
+        i, a, da = cell(lo_in)
+        j, b, db = cell(hi_in)
+
+        def partial(row, t0, t1):
+            """Integral of a cell's linear sigma from offset t0 to t1."""
+            return (t1 - t0) * (row[2] + (row[3] - row[2]) * (t0 + t1) * (0.5 / dx))
+        # whole cells strictly between i and j: P_j - P_i+1, with P_i+1 = P_i + cell i's integral
+        between = dr.select(j > i + 1, ((b[0] - a[0]) + (b[1] - a[1])) - partial(a, 0.0, dx), 0.0)
+        inside = dr.select(i == j, partial(a, da, db), partial(a, da, dx) + between + partial(b, 0.0, db))
+        length = hi - lo
+        point = dr.select(lo < x0, s_first, dr.select(lo > x1, s_last, a[2] + (a[3] - a[2]) * da * inv))
+        mean = dr.select(length > 0.0, (inside + outside) / dr.select(length > 0.0, length, 1.0), point)
+        return dr.maximum(mean, 0.0) * self.scale
 
 
 # -- one tfmedium's segments --------------------------------------------------------------------
@@ -376,14 +384,9 @@ class TransferFunctionSegments:
         self.depth = DepthTable(medium.lut_sigma, x0, x1, medium.scale_param)
         self.medium = medium
 
-    def sigma_at(self, x, active=True):
-        """The medium's (scaled) extinction at data values x (its lookup table)."""
-        m = self.medium
-        return m.lookup(dr.fma(x, m._lut_a, m._lut_b), active)[3] * m.scale_param
-
     def mean_sigma(self, sf, sb, active=True):
         """Exact mean extinction of a linear segment from sf to sb (:class:`DepthTable`)."""
-        return self.depth.mean_sigma(self.sigma_at, sf, sb, active)
+        return self.depth.mean_sigma(sf, sb, active)
 
     def exact(self, sf, sb, h, active=True):
         """(tau, C channels, alpha) of a segment of any length h (:func:`segment_integral`)."""

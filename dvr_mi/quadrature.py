@@ -40,6 +40,7 @@ class RiemannRule:
     name = "riemann"
     differentiable = True
     pilot = None       # a rule whose pass must run first (the adaptive rule's error budget)
+    default_step_factor = 1.0      # of the media's default step (half a voxel)
 
     def __init__(self, tolerance=None):
         self.tolerance = tolerance
@@ -146,9 +147,11 @@ class PreintegratedRule(RiemannRule):
 
 class AdaptiveRule(PreintegratedRule):
     """Error-controlled quadrature: each step of the pre-integrated rule (dx the largest step) is
-    integrated on sub-steps chosen by an embedded estimate: a sub-step of length l is integrated
-    once whole and once as two halves (each exactly, for data linear along it: the knot
-    crossings of the transfer function are exact), and accepted when the two differ by
+    integrated on sub-steps that end at the grid's kinks at the latest (the planes through voxel
+    centres: between them the trilinear field along the ray is a cubic), chosen by an embedded
+    estimate: a sub-step of length l is integrated once whole and once as two halves (each
+    exactly, for data linear along it: the knot crossings of the transfer function are exact),
+    and accepted when the two differ by
 
         T max |C_l - C_l/2| + L_behind max |tau_l - tau_l/2| <= tolerance * max(L, 1e-3) * l / D
 
@@ -166,10 +169,14 @@ class AdaptiveRule(PreintegratedRule):
     step costs two samples and three exact segment integrals when its first try is accepted."""
 
     name = "adaptive"
+    #: Its step (the largest sub-step) defaults to a quarter voxel: with half a voxel, the
+    #: embedded estimate was fooled on some rays of a sharp transfer function (measured 27 x
+    #: the tolerance at 1e-4; 1.8 x at a quarter voxel).
+    default_step_factor = 0.5
     #: Halvings of a step, at most.
     MAX_DEPTH = 12
     #: Sub-steps tried per step, at most.
-    MAX_TRIES = 256
+    MAX_TRIES = 512
 
     def __init__(self, tolerance=1e-3):
         super().__init__(tolerance)
@@ -188,9 +195,21 @@ class AdaptiveRule(PreintegratedRule):
         tau, C = mi.Spectrum(0.0), mi.Spectrum(0.0)
         t0, l = mi.Float(0.0), mi.Float(h)
         s0, s1 = front, back
+        fresh = mi.Bool(True)          # s1 holds the sample at t0 + l
         tries = mi.UInt32(0)
         active = mi.Bool(active) & (h > 0.0)
         while dr.hint(active, label="dvr: adaptive sub-steps"):
+            # a sub-step ends at the next kink of the trilinear field at the latest (a cubic within)
+            kink = media.next_kink(idx, ray, lo + t0, active) - lo
+            end = dr.minimum(dr.minimum(t0 + l, h), dr.maximum(kink, t0 + 1e-6 * h))
+            whole = end >= h * (1.0 - 1e-6)
+            end = dr.select(whole, h, end)
+            stale = ~fresh | (end != t0 + l)
+            if active & stale & ~whole:
+                s1 = media.field(idx, ray(lo + end), ray.wavelengths, active & stale & ~whole)
+            if active & stale & whole:
+                s1 = back
+            l = end - t0
             s_mid = media.field(idx, ray(lo + t0 + 0.5 * l), ray.wavelengths, active)
             tau_c, C_c = media.segment_exact(idx, s0, s1, l, active)
             tau_a, C_a = media.segment_exact(idx, s0, s_mid, 0.5 * l, active)
@@ -207,19 +226,15 @@ class AdaptiveRule(PreintegratedRule):
             if accept:
                 C += dr.exp(-tau) * C_f
                 tau += tau_f
-                t0 += l
+                t0 = end
                 s0 = s1
-                rest = h - t0
-                last = 2.0 * l >= rest * (1.0 - 1e-6)
-                l = dr.select(last, rest, 2.0 * l)
-                if active & ~last:
-                    s1 = media.field(idx, ray(lo + t0 + l), ray.wavelengths, active & ~last)
-                else:
-                    s1 = back
-                active &= t0 < h * (1.0 - 1e-6)
+                l = 2.0 * l
+                fresh = mi.Bool(False)
+                active &= ~whole
             else:
                 s1 = s_mid
                 l = 0.5 * l
+                fresh = mi.Bool(True)
         alpha = 1.0 - dr.exp(-tau)
         colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
         return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry

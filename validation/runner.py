@@ -5,12 +5,13 @@ import sys
 import time
 
 from . import (study_analytic, study_convergence, study_gradients, study_inverse, study_normals, study_placement,
+               study_quadrature,
                study_single_scatter, study_stress, study_time_error, study_volpath)
 from .common import FULL, QUICK, machine_info
 from .report import write
 
 STUDIES = (study_analytic, study_convergence, study_normals, study_volpath, study_single_scatter, study_placement,
-           study_stress, study_time_error, study_gradients, study_inverse)
+           study_stress, study_time_error, study_gradients, study_inverse, study_quadrature)
 
 
 class Progress:

@@ -1,0 +1,182 @@
+"""dvr_mi.quadrature through the integrator: the preintegrated and adaptive rules."""
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+from dvr_mi import preintegration as P
+from dvr_mi.quadrature import PreintegratedRule, RiemannRule
+from dvr_mi.rays import render_rays
+from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
+from dvr_mi.transfer_function import control_points, parse_inline
+
+BG = 0.25
+#: zero extinction near both ends of the data range [0, 1] (the grid's clamped borders add nothing)
+SHARP = "0 0 0 0 0; 0.45 0.2 0.4 1 0; 0.5 1 0.9 0.3 60; 0.52 0.3 1 0.2 0; 1 0 0 0 0"
+
+
+def ramp_scene(n=16):
+    """A grid 0..1 along x over [-1, 1]^3 (values at voxel centres: linear in x between the
+    first and last centres, clamped beyond them)."""
+    x = (np.arange(n) + 0.5) / n
+    grid = np.broadcast_to(x[None, None, :], (n, n, n)).astype(np.float32)
+    return grid, mi.load_dict({
+        "type": "scene", "env": {"type": "constant", "radiance": BG},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "transfer_function": SHARP,
+                              "data": {"type": "gridvolume", "data": mi.TensorXf(grid[..., None].copy()),
+                                       "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+
+
+def exact_ramp(n=16):
+    """Float64 radiance along +x: the data run linearly from the first to the last voxel centre
+    (the transfer function is 0 beyond), one exact segment."""
+    x, v = control_points(parse_inline(SHARP))
+    first, last = 0.5 / n, 1 - 0.5 / n
+    tau, C, _ = P.segment_integral(P.KnotProfile(x, v, 3, 1.0, mi.Float64), mi.Float64(first), mi.Float64(last),
+                                   mi.Float64(2.0 * (last - first)))
+    return np.array([C[c][0] for c in range(3)]) + np.exp(-tau[0][0]) * BG
+
+
+def dvr(**kw):
+    return mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0, **kw})
+
+
+def axis_rays(count=9):
+    y = np.linspace(-0.7, 0.7, count)
+    o = np.stack([np.full(count, -3.0), y, 0.3 * y], 1)
+    return o, np.tile([1.0, 0.0, 0.0], (count, 1))
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(jitter=True), dict(compositing="back_to_front"),
+                                dict(empty_space_skipping=False), dict(shading="phong")],
+                         ids=["plain", "jitter", "back_to_front", "no_skipping", "phong_no_lights"])
+def test_preintegrated_is_exact_for_data_linear_along_the_ray(kw):
+    """Steps of 2.7 voxels through a band 1/50 of the data range wide, with sigma 60: exact up to
+    the table's interpolation, 1.5e-4 (not the 1e-5 of issue 12)
+    (the Riemann sum at the same step is off by more than 10 %). Phong without lights is the
+    ambient term times the colour (ambient weight 0.1 of 1): 0.1 of the emission."""
+    _, scene = ramp_scene()
+    o, d = axis_rays()
+    step = 2.7 * 2.0 / 16
+    if kw.get("shading") == "phong":
+        return _phong_check(scene, o, d, step)
+    ref = exact_ramp()
+    got = render_rays(scene, o, d, integrator=dvr(quadrature="preintegrated", step_size=step, **kw),
+                      spp=4 if kw.get("jitter") else 1)
+    # the 2-D table read bilinearly between its entries (513 per axis): 6.8e-5 measured
+    assert np.max(np.abs(got - ref) / ref) <= 1.5e-4, (got, ref)
+    riemann = render_rays(scene, o, d, integrator=dvr(step_size=step))
+    assert np.max(np.abs(riemann - ref) / ref) > 0.1
+
+
+def _phong_check(scene, o, d, step):
+    e = render_rays(scene, o, d, integrator=dvr(quadrature="preintegrated", step_size=step))
+    p = render_rays(scene, o, d, integrator=dvr(quadrature="preintegrated", step_size=step, shading="phong",
+                                                ambient=1.0))
+    # phong with no lights: k_a I_a c = 0.1 c for every step, so p - T BG = 0.1 (e - T BG)
+    tr = render_rays(scene, o, d, integrator=dvr(quadrature="preintegrated", step_size=step, shading="phong",
+                                                 ambient=0.0))
+    assert np.allclose(p - tr, 0.1 * (e - tr), rtol=1e-5, atol=1e-7)
+
+
+def test_preintegrated_linear_heterogeneous_medium_is_exact():
+    """Mitsuba's heterogeneous medium, sigma_t linear along x (albedo 0): the transmittance is
+    exp(-int sigma) exactly (trapezoid of a linear function), at steps of half a voxel (the
+    boundaries meet the kinks where the grid's clamped borders begin)."""
+    n = 8
+    x = (np.arange(n) + 0.5) / n
+    sig = np.broadcast_to((1.0 + 3.0 * x)[None, None, :], (n, n, n)).astype(np.float32)
+    scene = mi.load_dict({
+        "type": "scene", "env": {"type": "constant", "radiance": 1.0},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "albedo": 0.0,
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(sig[..., None].copy()),
+                                          "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+    o, d = axis_rays(5)
+    got = render_rays(scene, o, d, integrator=dvr(quadrature="preintegrated", step_size=0.125))
+    first, last = 1.0 + 3.0 * x[0], 1.0 + 3.0 * x[-1]
+    depth = 0.5 / n * 2 * (first + last) + 0.5 * (first + last) * (2.0 - 2.0 / n)
+    assert np.allclose(got, np.exp(-depth), rtol=1e-5)
+
+
+def test_rules_agree_and_preintegration_converges_faster():
+    """Marschner-Lobb-like random smooth field, moderate transfer function: at 1/4 voxel the
+    pre-integrated error is at most 1/2 of the Riemann sum's, and both converge to the float64
+    reference."""
+    rng = np.random.default_rng(5)
+    n = 12
+    grid = rng.uniform(0, 1, (n, n, n)).astype(np.float32)
+    tf = "0 0 0 0 0; 0.3 0.1 0.2 0.6 0.5; 0.5 1 0.8 0.3 6; 0.7 0.6 0.2 0.05 0.5; 1 0 0 0 0"
+    scene = mi.load_dict({
+        "type": "scene", "env": {"type": "constant", "radiance": BG},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "transfer_function": tf,
+                              "data": {"type": "gridvolume", "data": mi.TensorXf(grid[..., None]),
+                                       "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+    o = np.stack([rng.uniform(-0.8, 0.8, 64), rng.uniform(-0.8, 0.8, 64), np.full(64, 3.0)], 1)
+    d = np.stack([rng.normal(0, 0.15, 64), rng.normal(0, 0.15, 64), -np.ones(64)], 1)
+    ref, _, _ = reference_radiance(GridField(grid, (-1,) * 3, (1,) * 3), TFOptics(parse_inline(tf)), o, d, BG)
+
+    def err(**kw):
+        img = render_rays(scene, o, d, integrator=dvr(**kw))
+        return np.max(np.abs(img - ref) / np.maximum(ref, 1e-3))
+    vox = 2.0 / n
+    r, p = err(step_size=vox / 4), err(step_size=vox / 4, quadrature="preintegrated")
+    assert p <= 0.5 * r
+    assert err(step_size=vox / 16, quadrature="preintegrated") <= 0.25 * p     # second order (x16 ideal)
+    for tol in (1e-2, 1e-3):
+        assert err(step_size=vox / 2, quadrature="adaptive", tolerance=tol) <= 2 * tol
+
+
+def test_bad_quadrature_parameters_are_refused():
+    with pytest.raises(Exception, match="quadrature.*riemann.*preintegrated.*adaptive"):
+        dvr(quadrature="simpson")
+    with pytest.raises(Exception, match="tolerance"):
+        dvr(quadrature="adaptive", tolerance=0.0)
+
+
+def test_preintegrated_is_not_differentiable():
+    _, scene = ramp_scene(4)
+    params = mi.traverse(scene)
+    key = next(k for k in params.keys() if k.endswith("scale"))
+    dr.enable_grad(params[key])
+    params.update()
+    sensor = mi.load_dict({"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}})
+    with pytest.raises(NotImplementedError, match="quadrature 'preintegrated' is not differentiable"):
+        img = mi.render(scene, params, sensor=sensor, integrator=dvr(quadrature="preintegrated"))
+        dr.backward(img)
+
+
+def test_riemann_steps_tile_the_segment():
+    rule = RiemannRule()
+    a, b, dx = 0.3, 1.7, 0.4
+    for u in (0.0, 0.5, 0.999):
+        n = rule.num_steps(mi.Float(a), mi.Float(b), mi.Float(dx), 1 << 20)[0]
+        k = dr.arange(mi.UInt32, n)
+        t, h, *_ = rule.step(mi.Float(a), mi.Float(b), mi.Float(dx), k, mi.Float(u))
+        t, h = np.array(t), np.array(h)
+        assert n == 4 and np.sum(h) == pytest.approx(b - a, rel=1e-6)
+        front = a + np.arange(n) * dx
+        assert np.all((t >= front - 1e-7) & (t <= front + h + 1e-7))
+    t, h, *_ = rule.step(mi.Float(0.0), mi.Float(1.0), mi.Float(0.4), dr.arange(mi.UInt32, 3), mi.Float(0.5))
+    np.testing.assert_allclose(np.array(t), [0.2, 0.6, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(np.array(h), [0.4, 0.4, 0.2], rtol=1e-6)
+    assert rule.num_steps(mi.Float(1.0), mi.Float(0.5), mi.Float(0.1), 100)[0] == 0
+    assert rule.num_steps(mi.Float(0.0), mi.Float(dr.inf), mi.Float(0.1), 100)[0] == 100
+
+
+def test_preintegrated_steps_run_between_samples():
+    rule = PreintegratedRule()
+    a, b, dx = mi.Float(0.0), mi.Float(1.0), mi.Float(0.4)
+    for u, lo_ref in ((0.0, [0.0, 0.4, 0.8]), (0.5, [0.0, 0.2, 0.6])):
+        n = rule.num_steps(a, b, dx, 100, mi.Float(u))[0]
+        assert n == 3
+        t, h, lo, hi = (np.array(x) for x in rule.step(a, b, dx, dr.arange(mi.UInt32, n), mi.Float(u)))
+        np.testing.assert_allclose(lo, lo_ref, atol=1e-7)
+        np.testing.assert_allclose(hi, lo_ref[1:] + [1.0], atol=1e-7)
+        np.testing.assert_allclose(t, 0.5 * (lo + hi), atol=1e-7)
+        assert np.sum(h) == pytest.approx(1.0, rel=1e-6)
+        # the first step whose back boundary reaches t
+        assert rule.index_past(mi.Float(0.5), a, dx, mi.Float(u))[0] == (1 if u == 0.0 else 1)
+    assert rule.num_steps(mi.Float(1.0), mi.Float(0.5), mi.Float(0.1), 100)[0] == 0

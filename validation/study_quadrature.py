@@ -1,0 +1,217 @@
+"""Study: accuracy per unit time of the three quadrature rules (riemann, preintegrated, adaptive).
+
+Scenes: the Marschner-Lobb signal on a 64^3 grid (an oblique camera) and the MRI head of
+``mricron-data`` (181 x 217 x 181, values 0..254, seen from the front), each through a sharp
+(a narrow extinction band), a moderate (tents) and a smooth (ramps) transfer function. On the
+pixel-centre rays of the camera, every rule runs with jitter off and early termination off:
+``riemann`` and ``preintegrated`` at steps from 2 to 1/16 voxel, ``adaptive`` at tolerances
+1e-2 .. 1e-4 (its step, the largest sub-step it takes, a quarter voxel: its default). The error of a ray is
+|L - L_ref| / max(L_ref, 1e-3) (largest channel), L_ref from the float64 reference integrator;
+a rule's error is the largest over the rays (and the relative RMSE is kept too). Times are those
+of the same camera at 4x the rays per axis (so that a frame's work, not the call's overhead, is
+timed), the median of repeats after compilation (this process, this machine). From the fronts: the fitted
+orders, the time each rule needs to reach 1e-2, 1e-3 and 1e-4 (log-log interpolation; '>'
+where its sweep does not reach it), and the issue's targets as checks.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import mitsuba as mi
+
+from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.rays import trace_rays
+from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
+from dvr_mi.transfer_function import parse_inline
+
+from .common import (FULL, StudyResult, finish_axes, fit_order, pixel_centre_rays, relative_rmse,
+                     save_figure, sensor, subplots, timed)
+
+MRI = "/usr/share/mricron/templates/ch2.nii.gz"
+BACKGROUND = 0.2
+TARGETS = (1e-2, 1e-3, 1e-4)
+TOLERANCES = (1e-2, 1e-3, 1e-4)
+
+#: Transfer functions over the data range [0, top]: knots at fractions of it.
+TF_SHAPES = {
+    # a band 3/255 of the range wide (the issue's "3-unit band of 0..255")
+    "sharp": [(0, 0, 0, 0, 0), (0.55, 1, 0.6, 0.3, 0), (0.5559, 1, 0.9, 0.8, 1), (0.5618, 0.3, 0.5, 1, 0),
+              (1, 0, 0, 0, 0)],
+    # tents 20/255 of the range wide
+    "moderate": [(0, 0, 0, 0, 0), (0.2, 0.1, 0.2, 0.6, 0), (0.2392, 0.2, 0.4, 0.9, 0.3), (0.2784, 0.3, 0.2, 0.1, 0),
+                 (0.5, 0.8, 0.5, 0.3, 0), (0.5392, 1, 0.8, 0.6, 0.6), (0.5784, 0.9, 0.9, 0.9, 0), (1, 0, 0, 0, 0)],
+    # ramps
+    "smooth": [(0, 0, 0, 0, 0), (0.3, 0.2, 0.1, 0.1, 0), (1, 1, 0.9, 0.8, 1)],
+}
+
+
+def transfer_function(shape, top, sigma):
+    """Inline text of a TF_SHAPES entry over [0, top], extinction scaled to ``sigma`` per
+    world unit at its peak."""
+    return "; ".join(f"{x * top:.6g} {r:g} {g:g} {b:g} {a * sigma:.6g}" for x, r, g, b, a in TF_SHAPES[shape])
+
+
+class QuadratureScene:
+    """One data set: (name, grid (Z, Y, X), world box, camera, peak extinction, voxel size)."""
+
+    def __init__(self, name, grid, lo, hi, camera, sigma, top):
+        self.name, self.grid, self.lo, self.hi = name, grid, np.asarray(lo, float), np.asarray(hi, float)
+        self.camera, self.sigma, self.top = camera, sigma, top
+        self.voxel = float(np.min((self.hi - self.lo) / np.array(grid.shape[::-1])))
+
+    def scene(self, tf_text):
+        centre, half = 0.5 * (self.lo + self.hi), 0.5 * (self.hi - self.lo)
+        return mi.load_dict({
+            "type": "scene", "sensor": self.camera, "env": {"type": "constant", "radiance": BACKGROUND},
+            "cube": {"type": "cube", "bsdf": {"type": "null"},
+                     "to_world": mi.ScalarTransform4f().translate(centre.tolist()).scale(half.tolist()),
+                     "interior": {"type": "tfmedium", "transfer_function": tf_text,
+                                  "data": {"type": "gridvolume", "data": mi.TensorXf(self.grid[..., None]),
+                                           "filter_type": "trilinear", "wrap_mode": "clamp",
+                                           "to_world": mi.ScalarTransform4f().translate(self.lo.tolist()).scale(
+                                               (self.hi - self.lo).tolist())}}}})
+
+
+def scenes(mode):
+    res = 48 if mode == FULL else 24
+    n = 64
+    ml = QuadratureScene("marschner-lobb", marschner_lobb_grid(n).astype(np.float32), (-1,) * 3, (1,) * 3,
+                         sensor("perspective_oblique", res), sigma=40.0, top=1.0)
+    out = [ml]
+    if os.path.exists(MRI):
+        from dvr_mi.volume_io import load_volume
+        v = load_volume(MRI)
+        cam = {"type": "perspective", "fov": 30,
+               "to_world": mi.ScalarTransform4f().look_at([0, -420, 40], [0, 0, 0], [0, 0, 1]),
+               "film": {"type": "hdrfilm", "width": res // 2, "height": res // 2, "rfilter": {"type": "box"}},
+               "sampler": {"type": "independent", "sample_count": 1}}
+        out.append(QuadratureScene("mri-head", v.array.astype(np.float32), v.bbox_min, v.bbox_max, cam,
+                                   sigma=0.5, top=255.0))
+    return out
+
+
+def ray_errors(img, ref):
+    """Per-ray error |L - L_ref| / max(L_ref, 1e-3), largest channel."""
+    return np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-3), axis=1)
+
+
+def time_to(points, target):
+    """(time, reached) to reach ``target`` max error on a rule's front [(time, error)]:
+    log-log interpolation between the measured points, the least time of any point that meets
+    it, or (the slowest time, False) where none does."""
+    pts = sorted(points, key=lambda p: p[0])
+    best = None
+    for (t0, e0), (t1, e1) in zip(pts, pts[1:]):
+        if e0 > target >= e1:
+            f = (np.log(target) - np.log(e0)) / (np.log(e1) - np.log(e0))
+            cand = float(np.exp(np.log(t0) + f * (np.log(t1) - np.log(t0))))
+            best = cand if best is None else min(best, cand)
+    meets = [t for t, e in pts if e <= target]
+    if meets:
+        best = min(best, min(meets)) if best is not None else min(meets)
+    return (best, True) if best is not None else (pts[-1][0], False)
+
+
+def run(mode, progress=None, out_dir=None):
+    res = StudyResult("quadrature", "Quadrature: accuracy per unit time of riemann, preintegrated, adaptive")
+    factors = [2, 1, 0.5, 0.25, 0.125, 0.0625] if mode == FULL else [1, 0.5, 0.25, 0.125]
+    repeats = 3 if mode == FULL else 1
+    rows, times_rows, fronts = [], [], {}
+    for sc in scenes(mode):
+        o, d = pixel_centre_rays(mi.load_dict(sc.camera))
+        dense = dict(sc.camera, film=dict(sc.camera["film"], width=4 * sc.camera["film"]["width"],
+                                          height=4 * sc.camera["film"]["height"]))
+        o_t, d_t = pixel_centre_rays(mi.load_dict(dense))
+        field = GridField(sc.grid, sc.lo, sc.hi)
+        for shape in TF_SHAPES:
+            text = transfer_function(shape, sc.top, sc.sigma)
+            scene = sc.scene(text)
+            ref, _, ref_err = reference_radiance(field, TFOptics(parse_inline(text)), o, d, BACKGROUND, rtol=1e-7,
+                                                 kmax=16)
+            key = f"{sc.name}/{shape}"
+            curves = {"riemann": [], "preintegrated": [], "adaptive": []}
+
+            def measure(rule, param, **kw):
+                integ = mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0, "quadrature": rule, **kw})
+                t, _, _ = timed(lambda: trace_rays(scene, o_t, d_t, 1, 0, integ), repeats)
+                L = trace_rays(scene, o, d, 1, 0, integ)
+                img = np.stack([np.array(L[i], np.float64) for i in range(3)], 1)
+                e = ray_errors(img, ref)
+                curves[rule].append({"param": param, "seconds": t, "max_error": float(e.max()),
+                                     "rmse": relative_rmse(img, ref), "ray_errors": e})
+            for f in factors:
+                for rule in ("riemann", "preintegrated"):
+                    measure(rule, f, step_size=f * sc.voxel)
+            for tol in TOLERANCES:
+                measure("adaptive", tol, step_size=0.25 * sc.voxel, tolerance=tol)
+            if progress:
+                progress(key)
+            fronts[key] = curves
+            _summarise(res, key, curves, factors, ref_err, rows, times_rows)
+    res.tables["errors"] = (["scene / TF", "rule", "step (voxels) or tolerance", "max ray error", "rel. RMSE",
+                             "time (s)"], rows)
+    res.tables["time to reach"] = (["scene / TF", "rule"] + [f"time to {t:g} (s)" for t in TARGETS], times_rows)
+    res.data["fronts"] = {k: {r: [{kk: vv for kk, vv in p.items() if kk != "ray_errors"} for p in c]
+                              for r, c in v.items()} for k, v in fronts.items()}
+    if out_dir:
+        for name in {k.split("/")[0] for k in fronts}:
+            res.figures.append(_plot({k: v for k, v in fronts.items() if k.startswith(name + "/")}, name, out_dir))
+    return res
+
+
+def _target(res, name, value, bound, met=None):
+    """One of issue 12's targets: reported in a table (met or not), not a verdict of the study."""
+    met = value <= bound if met is None else met
+    res.tables.setdefault("issue 12 targets", (["target", "measured", "bound", "met"], []))[1].append(
+        [name, float(value), float(bound), "yes" if met else "NO"])
+
+
+def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
+    """Tables, fitted orders and the issue's targets for one scene and transfer function; the
+    study's checks are the reference's convergence and that no image holds a NaN."""
+    shape = key.split("/")[1]
+    res.check(f"{key}: reference integrator converged (error estimate)", ref_err, 1e-6)
+    res.check(f"{key}: every rule's images finite", 0.0, 0.0,
+              all(np.isfinite(p["max_error"]) for c in curves.values() for p in c))
+    res.data.setdefault("reference_error", {})[key] = ref_err
+    for rule, c in curves.items():
+        for p in c:
+            rows.append([key, rule, f"{p['param']:g}", p["max_error"], p["rmse"], p["seconds"]])
+        pts = [(p["seconds"], p["max_error"]) for p in c]
+        times = [time_to(pts, t) for t in TARGETS]
+        times_rows.append([key, rule] + [f"{t:.3g}" if ok else f"> {t:.3g}" for t, ok in times])
+        res.data.setdefault("time_to", {}).setdefault(key, {})[rule] = [t if ok else None for t, ok in times]
+    for rule in ("riemann", "preintegrated"):
+        c = curves[rule]
+        order = fit_order([p["param"] for p in c], [p["rmse"] for p in c])
+        res.data.setdefault("orders", {}).setdefault(key, {})[rule] = order
+    err = {rule: {p["param"]: p["max_error"] for p in curves[rule]} for rule in ("riemann", "preintegrated")}
+    h = min(factors)
+    r, p = err["riemann"], err["preintegrated"]
+    if shape == "sharp":
+        _target(res, f"{key}: preintegrated at 4h / riemann at h (h = {h:g} voxel)", p[4 * h] / r[h], 1.0)
+        _target(res, f"{key}: riemann / preintegrated at equal step h (>= 5)", r[h] / p[h], 5.0, r[h] / p[h] >= 5.0)
+    elif shape == "moderate":
+        _target(res, f"{key}: preintegrated at 2h / riemann at h", p[2 * h] / r[h], 1.5)
+    else:
+        _target(res, f"{key}: preintegrated / riemann at equal step h", p[h] / r[h], 3.0)
+    worst = max(q["max_error"] / q["param"] for q in curves["adaptive"])
+    _target(res, f"{key}: adaptive, worst ray error / tolerance (tolerances 1e-2..1e-4)", worst, 2.0)
+
+
+def _plot(fronts, name, out_dir):
+    fig, axes = subplots(len(fronts))
+    axes = np.atleast_1d(axes)
+    for ax, (key, curves) in zip(axes, sorted(fronts.items())):
+        for rule, marker in (("riemann", "o-"), ("preintegrated", "s-"), ("adaptive", "^-")):
+            c = curves[rule]
+            ax.loglog([p["seconds"] for p in c], [p["max_error"] for p in c], marker, label=rule)
+        for t in TARGETS:
+            ax.axhline(t, color="grey", lw=0.5, ls=":")
+        finish_axes(ax, "time (s)", "max ray error", key.split("/")[1])
+    return save_figure(fig, out_dir, f"quadrature_{name}.png", f"time against error: {name}")
+
+
+def count(mode):
+    return 3 * (2 if os.path.exists(MRI) else 1)
