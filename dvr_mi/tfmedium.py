@@ -183,7 +183,10 @@ class TFMedium(mi.Medium):
         i, w = interpolation_weights(self.tf_x, np.linspace(x0, x1, n))
         i, w = np.concatenate([i, np.repeat(i[-1:], N - n)]), np.concatenate([w, np.repeat(w[-1:], N - n)])
         values = self.tf_values.array
-        lo, hi = mi.UInt32(owned_floats(4 * i)), mi.UInt32(owned_floats(4 * (i + 1)))
+        # the upper control point of each entry: the last one for a one-point transfer function
+        # (reading past the values array read stray memory: a NaN now and then in the image)
+        upper = np.minimum(i + 1, len(self.tf_x) - 1)
+        lo, hi = mi.UInt32(owned_floats(4 * i)), mi.UInt32(owned_floats(4 * upper))
         wf = owned_floats(w)
         rgba = [dr.lerp(dr.gather(mi.Float, values, lo + c), dr.gather(mi.Float, values, hi + c), wf)
                 for c in range(4)]

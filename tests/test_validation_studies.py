@@ -7,7 +7,8 @@ import mitsuba as mi
 import dvr_mi.integrator
 from conftest import CT_HEAD
 from dvr_mi.validation import (study_analytic, study_convergence, study_gradients, study_inverse, study_normals,
-                               study_placement, study_single_scatter, study_stress, study_time_error, study_volpath)
+                               study_placement, study_quadrature, study_single_scatter, study_stress, study_time_error,
+                               study_volpath)
 from dvr_mi.validation.common import fit_order, mean_ciede2000, relative_rmse
 from dvr_mi.validation.runner import run
 from dvr_mi.validation.study_time_error import time_at
@@ -116,3 +117,26 @@ def test_runner_writes_report(tmp_path):
     import json
     data = json.load(open(tmp_path / "results.json"))
     assert data["passed"] and data["studies"][0]["data"]["cases"] == study_analytic.count("quick")
+
+
+def test_quadrature_study_on_a_small_scene(monkeypatch):
+    """The quadrature study's machinery on a 16^3 Marschner-Lobb grid seen by 8x8 rays: every
+    rule at every step, the fronts, the times to reach each target and the table costs; its
+    verdicts (reference converged, finite images) pass."""
+    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.validation.common import sensor
+    small = study_quadrature.QuadratureScene("ml16", marschner_lobb_grid(16).astype(np.float32), (-1,) * 3, (1,) * 3,
+                                             sensor("perspective_oblique", 8), sigma=40.0, top=1.0)
+    monkeypatch.setattr(study_quadrature, "scenes", lambda mode: [small])
+    r = study_quadrature.run("quick")
+    assert r.passed, failed(r)
+    assert set(r.data["fronts"]) == {f"ml16/{k}" for k in study_quadrature.TF_SHAPES}
+    assert len(r.tables["time to reach"][1]) == 9 and len(r.tables["pre-integration tables"][1]) == 3
+    entries, mib, build, rebuild = r.tables["pre-integration tables"][1][0][1:]
+    assert 513 <= entries <= 1025 and mib == pytest.approx(16 * entries ** 2 / 2 ** 20) and rebuild > 0
+    # the preintegrated rule beats the Riemann sum at the finest step on the smooth function
+    front = r.data["fronts"]["ml16/smooth"]
+    assert front["preintegrated"][-1]["max_error"] < front["riemann"][-1]["max_error"]
+    assert study_quadrature.time_to([(1.0, 1e-1), (2.0, 1e-3)], 1e-2) == (pytest.approx(np.sqrt(2.0)), True)
+    assert study_quadrature.time_to([(1.0, 1e-1)], 1e-2) == (1.0, False)
+

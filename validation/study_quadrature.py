@@ -91,6 +91,21 @@ def scenes(mode):
     return out
 
 
+def _table_cost(scene, dx):
+    """[entries per axis, MiB, build s, rebuild s] of the scene's tfmedium table at step dx: the
+    rebuild after ``set_transfer_function`` (the same control points, new values), which is what
+    an interactive transfer-function edit costs."""
+    import time
+    medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
+    seg = medium.segments(dx)
+    tf = medium.tf
+    start = time.perf_counter()
+    medium.set_transfer_function(type(tf)(tf.color_x, tf.color_rgb[::-1].copy(), tf.sigma_x, tf.sigma * 0.9))
+    rebuilt = medium.segments(dx)
+    rebuild = time.perf_counter() - start
+    return [rebuilt.table.size, seg.table.nbytes / 2 ** 20, seg.table.build_seconds, rebuild]
+
+
 def ray_errors(img, ref):
     """Per-ray error |L - L_ref| / max(L_ref, 1e-3), largest channel."""
     return np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-3), axis=1)
@@ -117,7 +132,7 @@ def run(mode, progress=None, out_dir=None):
     res = StudyResult("quadrature", "Quadrature: accuracy per unit time of riemann, preintegrated, adaptive")
     factors = [2, 1, 0.5, 0.25, 0.125, 0.0625] if mode == FULL else [1, 0.5, 0.25, 0.125]
     repeats = 3 if mode == FULL else 1
-    rows, times_rows, fronts = [], [], {}
+    rows, times_rows, fronts, table_rows = [], [], {}, []
     for sc in scenes(mode):
         o, d = pixel_centre_rays(mi.load_dict(sc.camera))
         dense = dict(sc.camera, film=dict(sc.camera["film"], width=4 * sc.camera["film"]["width"],
@@ -145,12 +160,15 @@ def run(mode, progress=None, out_dir=None):
                     measure(rule, f, step_size=f * sc.voxel)
             for tol in TOLERANCES:
                 measure("adaptive", tol, step_size=0.25 * sc.voxel, tolerance=tol)
+            table_rows.append([key] + _table_cost(scene, 0.125 * sc.voxel))
             if progress:
                 progress(key)
             fronts[key] = curves
             _summarise(res, key, curves, factors, ref_err, rows, times_rows)
     res.tables["errors"] = (["scene / TF", "rule", "step (voxels) or tolerance", "max ray error", "rel. RMSE",
                              "time (s)"], rows)
+    res.tables["pre-integration tables"] = (["scene / TF", "entries per axis", "MiB", "build (s)",
+                                             "rebuild after set_transfer_function (s)"], table_rows)
     res.tables["time to reach"] = (["scene / TF", "rule"] + [f"time to {t:g} (s)" for t in TARGETS], times_rows)
     res.data["fronts"] = {k: {r: [{kk: vv for kk, vv in p.items() if kk != "ray_errors"} for p in c]
                               for r, c in v.items()} for k, v in fronts.items()}
