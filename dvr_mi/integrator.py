@@ -54,6 +54,7 @@ class RenderContext:
     sampler: object = None   # this render's sampler (Monte Carlo light sampling)
     u: object = None         # this render's per-ray jitter offsets
     pilot: object = None     # adaptive quadrature: each ray's radiance from a pilot pass
+    bricked: bool = False    # a medium owns only part of its samples (a brick)
 
 
 def true_origin(sensor, ray):
@@ -168,6 +169,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - tolerance
        - |float|
        - ``adaptive``: the relative error (of max(L, 1e-3)) a ray may have. (Default: 1e-3)
+     * - brick_aovs
+       - |bool|
+       - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the
+         scene's ``tfmedium`` brick): what sort-last compositing needs
+         (:mod:`dvr_mi.distributed` sets it). (Default: |false|)
      * - steps_aov
        - |bool|
        - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
@@ -217,6 +223,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.max_steps = r.int("max_steps", 1 << 24, minimum=1, maximum=1 << 31)
         self.max_segments = r.int("max_segments", 256, minimum=1)
         self.steps_aov = r.bool("steps_aov", False)
+        self.brick_aovs = r.bool("brick_aovs", False)
         self.skipping = r.bool("empty_space_skipping", True)
         self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
         self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
@@ -226,7 +233,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self._sensor = None
 
     def aov_names(self):
-        return ["steps"] if self.steps_aov else []
+        return (["steps"] if self.steps_aov else []) + (["T", "t_entry"] if self.brick_aovs else [])
 
     # -- per render ----------------------------------------------------------------------------
     def use_sensor(self, scene, sensor):
@@ -291,12 +298,20 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         tau_stop = math.inf if no_stop else -math.log1p(-self.termination)
         skipping = self.skipping and media.prepare_skipping(self.macrocell_size)
         self.rule.prepare(media, step)
+        bricked = media.bricked
+        if bricked and (self.quadrature != "riemann" or self.compositing != "front_to_back"
+                        or self.shading == "single_scatter" or len(media) != 1):
+            raise ValueError(
+                "dvr: a tfmedium 'brick' renders with quadrature 'riemann', compositing 'front_to_back' "
+                "and shading 'emission' or 'phong', as the only medium of its scene (each sample of the "
+                "global grid belongs to one brick; pre-integrated steps, back-to-front walks and shadow "
+                "rays would cross into other bricks)")
         consts = KernelConstants([step, tau_stop])
         return RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
-            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag,
+            tau_stop=consts[1], scene_bbox=bbox, diagonal=diag, bricked=bricked,
             background=self.background and len(scene.emitters()) > 0)
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
@@ -337,6 +352,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         if self.compositing == "front_to_back":
             L, tau, I0, _, _, steps, _ = self.front_to_back(scene, ctx, ray, u, active, march=True)
             L += dr.exp(-tau) * I0
+            if dr.hint(self.brick_aovs, mode="scalar"):
+                return L, active, ([mi.Float(steps)] if self.steps_aov else []) + self.brick_outputs(ctx, ray, tau), L
         else:
             _, _, I0, t_end, medium_end, _, _ = self.front_to_back(scene, ctx, ray, u, active, march=False)
             # Two kernels, so that each calls Shape::compute_surface_interaction from one place
@@ -344,6 +361,17 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             dr.eval(I0, t_end, medium_end, u)
             L, steps = self.back_to_front(scene, ctx, ray, u, t_end, medium_end, I0, active)
         return L, active, [mi.Float(steps)] if self.steps_aov else [], L
+
+    def brick_outputs(self, ctx, ray, tau):
+        """The AOVs of a brick's render: [transmittance, t_entry] (where the ray enters the
+        brick's owned box, at 0 for a camera inside it, inf where it misses: the visibility
+        order in which :mod:`dvr_mi.distributed` composites the bricks)."""
+        T = dr.exp(-least(tau))
+        if not ctx.bricked:
+            return [T, mi.Float(0.0)]
+        hit, t0, t1 = ctx.media.owned(mi.UInt32(0), ray)
+        t_entry = dr.maximum(t0, 0.0)
+        return [T, dr.select(hit & (t1 > t_entry), t_entry, dr.inf)]
 
     def pilot_radiance(self, scene, ctx, ray, u, active):
         """Each ray's radiance (largest channel, background included) by the rule's pilot rule
@@ -483,6 +511,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         optical depth and the radiance, the skipping state of :meth:`unit_rays`)."""
         n = self.rule.num_steps(a, b, ctx.dx, self.max_steps, u)
         k = mi.UInt32(0)
+        if ctx.bricked:
+            # a brick marches only its own samples of the global grid [a, b): those from the first
+            # at or past its entry to the last before its exit (a sample on a face: the far brick)
+            hit, o0, o1 = ctx.media.owned(idx, ray)
+            first = dr.clip(self.rule.index_past(o0, a, ctx.dx, u), 0.0, mi.Float(n))
+            last = dr.clip(self.rule.index_past(o1, a, ctx.dx, u), first, mi.Float(n))
+            k = mi.UInt32(dr.select(hit, first, mi.Float(n)))
+            n = mi.UInt32(dr.select(hit, last, mi.Float(n)))
         active = active & (k < n) & (least(tau) < ctx.tau_stop)
         unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         return n, k, active, dr.exp(-tau), type(tau)(0.0), mi.Spectrum(0.0), unit_ray, t_check

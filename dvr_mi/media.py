@@ -24,6 +24,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
+from .geometry import ray_box
 from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
@@ -146,6 +147,12 @@ class _TFAdapter:
         m = self.medium
         return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
 
+    def owned(self, ray):
+        box = self.medium.owned_box()
+        if box is None:
+            return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
+        return ray_box(ray.o, ray.d, box.min, box.max)
+
     def hides_features(self, s0, s_mid, s1, active):
         """Lanes where the data between three samples of a sub-step, bent as far again as the
         midpoint bends from the chord, could cross a transfer-function control point that the
@@ -260,6 +267,10 @@ class _MitsubaAdapter:
             return mi.Float(dr.inf)
         return next_cell_plane(self.world_to_unit, self.resolution, ray, t)
 
+    @staticmethod
+    def owned(ray):
+        return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
+
     def segment(self, front, back, h, full, wavelengths, active):
         tau, C = self.segment_exact(front, back, h, active)
         alpha = 1.0 - dr.exp(-tau)
@@ -351,6 +362,17 @@ class SceneMedia:
 
     def __len__(self):
         return len(self.media)
+
+    @property
+    def bricked(self) -> bool:
+        """Some medium is a brick of a larger volume (it owns only part of its samples)."""
+        return any(getattr(m, "owned_box", lambda: None)() is not None for m in self.media)
+
+    def owned(self, idx, ray):
+        """(hit, t0, t1): the stretch of each lane's ray whose samples its medium owns (a brick's
+        box; the whole ray otherwise)."""
+        return self._per_medium(idx, True, lambda ad, m: ad.owned(ray),
+                                (mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)))
 
     # -- index mapping -------------------------------------------------------------------------
     def index_of(self, ptr):

@@ -100,6 +100,12 @@ class TFMedium(mi.Medium):
      * - scale
        - |float|
        - Multiplies the extinction. (Default: 1)
+     * - brick
+       - |string|
+       - ``"x0 y0 z0 x1 y1 z1"``: read only these voxels of the ``filename`` volume (and the
+         ghost voxels around them, :mod:`dvr_mi.bricks`) and let ``dvr`` sample only inside them,
+         on the whole volume's sample grid (sort-last rendering, :mod:`dvr_mi.distributed`).
+         (Default: the whole volume)
      * - lut_size
        - |int|
        - Least number of entries of the transfer-function lookup table; more when that puts every
@@ -122,6 +128,7 @@ class TFMedium(mi.Medium):
         data = r.object("data", mi.Volume, "a nested volume (e.g. gridvolume)")
         filename = r.string("filename", None)
         to_world = _transform(r, "to_world")
+        brick = r.string("brick", None)
         spec = r.string("transfer_function", None)
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
         self.scale_value = r.float("scale", 1.0, minimum=0.0)
@@ -133,13 +140,22 @@ class TFMedium(mi.Medium):
                                   "(a nested volume, or a volume file path)")
         if spec is None:
             raise r.error("transfer_function", "is required: a .json path or 'x r g b a; ...'")
-        unit_to_world = None
+        unit_to_world, self._owned, global_box, self._voxel = None, None, None, None
+        if brick is not None and filename is None:
+            raise r.error("brick", "applies to 'filename' volumes only (the brick is read from the file)")
         if filename is not None:
             path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
             try:
-                data, unit_to_world = gridvolume_from(load_volume(path), to_world)
+                if brick is None:
+                    vol = load_volume(path)
+                    data, unit_to_world = gridvolume_from(vol, to_world)
+                    self._voxel = _placed_voxel(vol.voxel_size, to_world)
+                else:
+                    data, unit_to_world, global_box, self._owned, self._voxel = brick_volume(path, brick, to_world)
             except VolumeFileError as e:
                 raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
+            except ValueError as e:
+                raise r.error("brick", str(e).split("parameter 'brick' ", 1)[-1]) from None
         elif to_world is not None:
             raise r.error("to_world", "applies to 'filename' volumes only; give a nested volume "
                                       "its own to_world")
@@ -152,7 +168,7 @@ class TFMedium(mi.Medium):
 
         self.volume = data
         self.sanitized_voxels = sanitize_volume(data)
-        bb = data.bbox()
+        bb = data.bbox() if global_box is None else global_box
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.grids)
         self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
@@ -238,8 +254,15 @@ class TFMedium(mi.Medium):
         return dr.all((p >= lo) & (p <= hi))
 
     def voxel_size(self):
-        """World size of a voxel along x, y, z (the length of the voxel's edge vectors)."""
+        """World size of a voxel along x, y, z (the length of the voxel's edge vectors); for a
+        file's volume from its header in float64 (a brick and the whole volume agree exactly)."""
+        if self._voxel is not None:
+            return list(self._voxel)
         return voxel_size(self.world_to_unit(), self.volume.resolution())
+
+    def owned_box(self):
+        """The world box of the voxels a ``brick`` owns (None: the whole volume)."""
+        return self._owned
 
     def min_voxel_size(self) -> float:
         return min(self.voxel_size())
@@ -357,6 +380,45 @@ class TFMedium(mi.Medium):
         x0, x1 = self.tf.x_range
         return (f"TFMedium[bbox={self._bbox}, resolution={list(self.volume.resolution())}, "
                 f"tf=[{x0:g}, {x1:g}] max sigma {self.tf.max_sigma:g}, scale={self.scale_value:g}]")
+
+
+def _placed_voxel(voxel, to_world):
+    """A file voxel's (x, y, z) edge lengths after ``to_world`` (float64)."""
+    if to_world is None:
+        return tuple(float(v) for v in voxel)
+    lin = np.array(to_world.matrix, np.float64)[:3, :3]
+    return tuple(float(np.linalg.norm(lin[:, i]) * voxel[i]) for i in range(3))
+
+
+def brick_volume(path, spec, to_world):
+    """(gridvolume of the brick's voxels and ghost, its unit-to-world transform, the whole
+    volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
+    of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.bricks`). The
+    placement must be axis-aligned (bricks are boxes in world space)."""
+    from .bricks import parse_spec, read_region, world_box
+    from .volume_io import load_region, volume_header
+    if to_world is not None:
+        lin = np.array(to_world.matrix, np.float64)[:3, :3]
+        if np.count_nonzero(lin - np.diag(np.diag(lin))) or np.any(np.diag(lin) <= 0):
+            raise ValueError("parameter 'brick' needs an axis-aligned placement (to_world of scales "
+                             "and translations only)")
+    res, bmin, bmax = volume_header(path)
+    lo, hi = parse_spec(spec, res)
+    rlo, rhi = read_region(lo, hi, res)
+    rhi = tuple(max(h, min(l + 1, n)) for l, h, n in zip(rlo, rhi, res))   # a brick that owns nothing reads one voxel
+    wlo, whi = world_box(rlo, rhi, res, bmin, bmax)
+    data = VolumeData(load_region(path, rlo, rhi), tuple(wlo), tuple(whi), path)
+    volume, unit_to_world = gridvolume_from(data, to_world)
+
+    def placed(a, b):
+        box = mi.ScalarBoundingBox3f()
+        for corner in range(8):
+            q = [b[i] if corner >> i & 1 else a[i] for i in range(3)]
+            box.expand(to_world @ mi.ScalarPoint3f(q) if to_world is not None else mi.ScalarPoint3f(q))
+        return box
+    voxel = [(b - a) / n for a, b, n in zip(bmin, bmax, res)]
+    return volume, unit_to_world, placed(bmin, bmax), placed(*world_box(lo, hi, res, bmin, bmax)), \
+        _placed_voxel(voxel, to_world)
 
 
 def _transform(reader, name):

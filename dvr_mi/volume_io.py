@@ -151,3 +151,81 @@ def _load_inv3(path):
 
 _LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
             (".nii", _load_nifti), (".inv3", _load_inv3))
+
+
+# -- regions of a volume file (bricks) ------------------------------------------------------
+def volume_header(path: str):
+    """(resolution (X, Y, Z), bbox_min, bbox_max) of a volume file, without reading its voxels
+    where the format allows (``.vol``, ``.npy``, NIfTI); other sources are read whole."""
+    lower = path.lower()
+    if lower.endswith(".npy") and os.path.isfile(path):
+        a = _npy_map(path)
+        spacing_box = centred_box(a.shape[2::-1], (1.0, 1.0, 1.0))
+        return (a.shape[2], a.shape[1], a.shape[0]), *spacing_box
+    if (lower.endswith(".nii") or lower.endswith(".nii.gz")) and os.path.isfile(path):
+        img = _nifti(path)
+        shape = img.shape[:3]
+        return tuple(int(s) for s in shape), *centred_box(shape, tuple(float(s) for s in img.header.get_zooms()[:3]))
+    if lower.endswith(".vol") and os.path.isfile(path):
+        nx, ny, nz, bbox = _vol_header(path)
+        return (nx, ny, nz), tuple(bbox[:3]), tuple(bbox[3:])
+    vol = load_volume(path)
+    return vol.resolution, vol.bbox_min, vol.bbox_max
+
+
+def load_region(path: str, lo, hi) -> np.ndarray:
+    """The voxels [lo, hi) (x, y, z index ranges) of a volume file as a (Z, Y, X) float32 array,
+    reading only that region where the format allows: ``.npy`` memory-mapped, NIfTI through
+    nibabel's array proxy, ``.vol`` memory-mapped; other sources are read whole, then sliced."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    lower = path.lower()
+    try:
+        if lower.endswith(".npy") and os.path.isfile(path):
+            return np.ascontiguousarray(_npy_map(path)[z0:z1, y0:y1, x0:x1], np.float32)
+        if (lower.endswith(".nii") or lower.endswith(".nii.gz")) and os.path.isfile(path):
+            a = np.asarray(_nifti(path).dataobj[x0:x1, y0:y1, z0:z1], np.float32)
+            return np.ascontiguousarray(np.transpose(a.reshape(a.shape[:3]), (2, 1, 0)))
+        if lower.endswith(".vol") and os.path.isfile(path):
+            nx, ny, nz, _ = _vol_header(path)
+            data = np.memmap(path, dtype="<f4", mode="r", offset=48, shape=(nz, ny, nx))
+            return np.ascontiguousarray(data[z0:z1, y0:y1, x0:x1], np.float32)
+    except (OSError, ValueError) as e:
+        raise VolumeFileError(f"volume file '{path}': voxels {list(lo)}..{list(hi)} could not be read: "
+                              f"{type(e).__name__}: {e}") from None
+    return np.ascontiguousarray(load_volume(path).array[z0:z1, y0:y1, x0:x1])
+
+
+def centred_box(resolution, spacing):
+    """(bbox_min, bbox_max) of a grid of (x, y, z) ``resolution`` and ``spacing`` centred on the
+    origin (the box :func:`centred` gives)."""
+    half = [0.5 * n * s for n, s in zip(resolution, spacing)]
+    return tuple(-h for h in half), tuple(half)
+
+
+def _npy_map(path):
+    a = np.load(path, mmap_mode="r", allow_pickle=False)
+    if a.ndim == 4 and a.shape[-1] == 1:
+        a = a[..., 0]
+    if a.ndim != 3:
+        raise VolumeFileError(f"volume file '{path}': expected a 3-D (Z, Y, X) array, got shape {list(a.shape)}")
+    return a
+
+
+def _nifti(path):
+    import nibabel
+    img = nibabel.load(path)
+    if len(img.shape) not in (3, 4) or (len(img.shape) == 4 and img.shape[3] != 1):
+        raise VolumeFileError(f"volume file '{path}': expected a 3-D image, got shape {list(img.shape)}")
+    return img
+
+
+def _vol_header(path):
+    with open(path, "rb") as f:
+        head = f.read(48)
+    if len(head) < 48 or head[:3] != b"VOL":
+        raise VolumeFileError(f"volume file '{path}': not a Mitsuba .vol file (bad header)")
+    nx, ny, nz, nc = struct.unpack("<4i", head[8:24])
+    expected = 48 + 4 * nx * ny * nz
+    if nc != 1 or os.path.getsize(path) < expected:
+        raise VolumeFileError(f"volume file '{path}': not a complete one-channel float32 grid")
+    return nx, ny, nz, struct.unpack("<6f", head[24:48])

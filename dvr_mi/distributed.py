@@ -1,0 +1,306 @@
+"""Beyond one process, on Dask: sort-last (brick-parallel) rendering of a frame, and batches of
+frames (a turntable orbit, a sweep of an XML default).
+
+Sort-last rendering. The scene's one ``tfmedium`` volume file is split into bricks
+(:mod:`dvr_mi.bricks`); each brick is a task that reads only its voxels (and ghost voxels) and
+renders, on the whole volume's sample grid, the emission of its own samples (background off) with
+the transmittance and the distance at which each ray enters it (the ``brick_aovs`` of ``dvr``). One
+more task renders the background alone (a brick that owns nothing). Per pixel the pieces are
+composited 'over' in visibility order (by entry distance), the background last:
+
+    L = sum_b (prod_{b' in front of b} T_b') L_b + (prod_b T_b) I0,
+
+the seed's compositing rule applied to pieces of rays instead of samples: equal to the
+single-process render up to float32 round-off. A multi-sample render is one such composite per
+sample pass (box filter: a pass's pixel is one ray), averaged. A brick whose data the transfer
+function makes empty returns (0, T = 1) without rendering.
+
+Frames. ``render_frames`` renders whole frames as tasks (each a complete render of the scene,
+with a camera or an XML default changed).
+
+The engine is Dask's distributed scheduler: without a scheduler address a ``LocalCluster`` of
+worker processes is started and closed; a worker that dies has its tasks run again elsewhere
+(Dask's own retry), a task that fails for a reason fails the render, naming the brick or frame.
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+import os
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from .bricks import layout
+from .volume_io import volume_header
+
+#: The brick that owns no voxel: its render is the background alone.
+NO_VOXELS = "0 0 0 0 0 0"
+
+
+class DistributedRenderError(RuntimeError):
+    """A brick or frame failed (the message names it and the reason)."""
+
+
+# -- the scene file -------------------------------------------------------------------------------
+class ScenePlan:
+    """A scene XML read for distribution: the file's tree (relative file names made absolute),
+    its ``dvr`` integrator, its one ``tfmedium`` with a ``filename`` (for bricks), the film."""
+
+    def __init__(self, path, defines=None):
+        self.path = os.path.abspath(path)
+        self.folder = os.path.dirname(self.path)
+        self.defines = dict(defines or {})
+        try:
+            self.tree = ET.parse(self.path)
+        except (OSError, ET.ParseError) as e:
+            raise DistributedRenderError(f"scene file '{path}': {e}") from None
+        self.root = self.tree.getroot()
+        for node in self.root.iter():
+            if node.tag == "string" and node.get("name") == "filename":
+                value = self._value(node.get("value", ""))
+                if not value.startswith("marschner-lobb:") and not os.path.isabs(value):
+                    node.set("value", os.path.join(self.folder, value))
+
+    def _value(self, text):
+        """An attribute with ``$key`` filled from the defines or the file's defaults."""
+        if text.startswith("$"):
+            key = text[1:]
+            if key in self.defines:
+                return str(self.defines[key])
+            default = next((d.get("value") for d in self.root.iter("default") if d.get("name") == key), None)
+            return default if default is not None else text
+        return text
+
+    def integrator(self):
+        nodes = [n for n in self.root.iter("integrator")]
+        if len(nodes) != 1 or nodes[0].get("type") != "dvr":
+            raise DistributedRenderError(f"scene file '{self.path}': bricked rendering needs one integrator "
+                                         "of type 'dvr'")
+        return nodes[0]
+
+    def volume_medium(self):
+        media = [m for m in self.root.iter("medium") if m.get("type") == "tfmedium"
+                 and any(c.get("name") == "filename" for c in m)]
+        if len(media) != 1 or len(list(self.root.iter("medium"))) != 1:
+            raise DistributedRenderError(
+                f"scene file '{self.path}': bricked rendering needs exactly one medium, a tfmedium with "
+                f"a 'filename' (found {len(list(self.root.iter('medium')))} media)")
+        return media[0]
+
+    def volume_file(self):
+        node = next(c for c in self.volume_medium() if c.get("name") == "filename")
+        return self._value(node.get("value"))
+
+    def check_film(self):
+        for rf in self.root.iter("rfilter"):
+            if rf.get("type") != "box":
+                raise DistributedRenderError(
+                    f"scene file '{self.path}': bricked rendering needs the film's box filter (a pixel is "
+                    f"then one ray per sample, composited exactly), got rfilter '{rf.get('type')}'")
+
+    def sample_count(self):
+        for node in self.root.iter("integer"):
+            if node.get("name") == "sample_count":
+                return int(self._value(node.get("value")))
+        return 1
+
+    def text(self, integrator=None, medium=None, samples=None):
+        """The scene as XML text with parameters set: ``integrator``/``medium``: {name: (tag,
+        value)} on the dvr integrator and the tfmedium; ``samples``: the sampler's count."""
+        root = copy.deepcopy(self.root)
+        if integrator:
+            _set_params(next(root.iter("integrator")), integrator)
+        if medium:
+            med = next(m for m in root.iter("medium") if m.get("type") == "tfmedium")
+            _set_params(med, medium)
+        if samples is not None:
+            for sampler in root.iter("sampler"):
+                _set_params(sampler, {"sample_count": ("integer", str(samples))})
+        return ET.tostring(root, encoding="unicode")
+
+
+def _set_params(node, params):
+    for name, (tag, value) in params.items():
+        for child in [c for c in node if c.get("name") == name]:
+            node.remove(child)
+        ET.SubElement(node, tag, {"name": name, "value": value})
+
+
+# -- tasks (run in the workers) --------------------------------------------------------------------
+def _mitsuba(variant, threads):
+    import drjit as dr
+    import mitsuba as mi
+    if mi.variant() != variant:
+        mi.set_variant(variant)
+    import dvr_mi.plugins  # noqa: F401
+    if threads:
+        dr.set_thread_count(threads)
+    return mi
+
+
+def render_piece(xml_text, variant, seed, defines, threads=0):
+    """One brick (or the background) of one sample pass: (H, W, 5) float32, channels L (r, g, b),
+    T and t_entry. A brick whose data the transfer function makes empty is not rendered."""
+    mi = _mitsuba(variant, threads)
+    scene = mi.load_string(xml_text, **defines)
+    empty = _empty_brick(scene)
+    film = scene.sensors()[0].film()
+    if empty:
+        w, h = film.crop_size()
+        out = np.zeros((h, w, 5), np.float32)
+        out[..., 3], out[..., 4] = 1.0, np.inf
+        return out
+    img = np.array(mi.render(scene, seed=seed), np.float32)
+    return img[..., [0, 1, 2, -2, -1]]
+
+
+def _empty_brick(scene):
+    """The scene's brick holds no data value with a non-zero extinction."""
+    from .skipping import max_sigma_over_ranges
+    medium = next((s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None), None)
+    if medium is None or getattr(medium, "owned_box", lambda: None)() is None:
+        return False
+    a = np.array(medium.data_tensor().array)
+    bound = max_sigma_over_ranges(medium.tf, np.array([a.min()]), np.array([a.max()]),
+                                  medium.tf.table_size(medium.lut_size), medium.scale_value)
+    return float(np.max(bound)) == 0.0
+
+
+def render_frame(xml_text, variant, seed, defines, spp=0, angle=None, threads=0):
+    """A whole frame (H, W, C): the scene rendered with ``defines``; ``angle``: the camera turned
+    by that many radians about its up axis through the scene's bounding-box centre."""
+    mi = _mitsuba(variant, threads)
+    scene = mi.load_string(xml_text, **defines)
+    if angle is not None:
+        orbit_camera(scene, angle)
+    return np.array(mi.render(scene, seed=seed, spp=spp), np.float32)
+
+
+def orbit_camera(scene, angle):
+    """Turn the scene's camera by ``angle`` radians about its own up axis through the centre
+    of the scene's bounding box (a turntable)."""
+    import mitsuba as mi
+    sensor = scene.sensors()[0]
+    params = mi.traverse(sensor)
+    key = next((k for k in params.keys() if k.endswith("to_world")), None)
+    if key is None:
+        raise DistributedRenderError("orbit: the scene's sensor has no to_world to turn")
+    current = params[key]
+    m = np.array(current.matrix, np.float64).reshape(4, 4)
+    up = m[:3, 1] / np.linalg.norm(m[:3, 1])
+    bbox = scene.bbox()
+    c = [0.5 * (float(bbox.min[i]) + float(bbox.max[i])) for i in range(3)]
+    turn = (mi.ScalarTransform4f().translate(c) @ mi.ScalarTransform4f().rotate(up.tolist(), math.degrees(angle))
+            @ mi.ScalarTransform4f().translate([-v for v in c]))
+    params[key] = type(current)((turn @ mi.ScalarTransform4f(m.tolist())).matrix)
+    params.update()
+
+
+# -- the coordinator -------------------------------------------------------------------------------
+@contextlib.contextmanager
+def dask_client(workers=None, scheduler=None, memory_limit="auto"):
+    """A Dask client: of the cluster at ``scheduler``, or of a LocalCluster of ``workers`` worker
+    processes (default: the core count) started here and closed after."""
+    from distributed import Client, LocalCluster
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                      memory_limit=memory_limit, silence_logs=40) as cluster, Client(cluster) as client:
+        yield client
+
+
+def _threads(client):
+    """Dr.Jit threads per task: the cores of a machine shared by the workers on it (a local
+    cluster: all workers are on this machine)."""
+    info = client.scheduler_info()["workers"]
+    per_host = {}
+    for w in info.values():
+        per_host[w["host"]] = per_host.get(w["host"], 0) + 1
+    cores = os.cpu_count() or 1
+    return max(1, cores // max(per_host.values())) if per_host else 0
+
+
+def _gather(client, futures, names):
+    """The results of ``futures``; a failure raises naming the brick or frame and the reason."""
+    out = []
+    for fut, name in zip(futures, names):
+        try:
+            out.append(fut.result())
+        except Exception as e:                      # noqa: BLE001 (the reason is reported)
+            for f in futures:
+                f.cancel()
+            raise DistributedRenderError(f"{name} failed: {type(e).__name__}: {e}") from None
+    return out
+
+
+def composite(pieces, background):
+    """Sort-last 'over' of brick renders (each (H, W, 5): L, T, t_entry) in visibility order,
+    then the background (H, W, >= 3): (H, W, 3).
+
+    Worked numbers: two bricks along a ray, the nearer (t_entry 1) with L = 0.5, T = 0.5, the
+    farther (t_entry 2) with L = 0.2, T = 0.8, background 1: 0.5 + 0.5 0.2 + 0.5 0.8 1 = 1.0."""
+    stack = np.stack(pieces)                                  # (B, H, W, 5)
+    order = np.argsort(stack[..., 4], axis=0, kind="stable")
+    stack = np.take_along_axis(stack, order[..., None], axis=0)
+    L = np.zeros(stack.shape[1:3] + (3,), np.float64)
+    T = np.ones(stack.shape[1:3], np.float64)
+    for piece in stack:
+        L += T[..., None] * piece[..., :3]
+        T *= piece[..., 3]
+    return (L + T[..., None] * np.asarray(background, np.float64)[..., :3]).astype(np.float32)
+
+
+def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
+                   defines=None, client=None):
+    """Render a scene brick-parallel (module docstring): returns the (H, W, 3) image. ``client``:
+    an existing Dask client (else one from :func:`dask_client`)."""
+    plan = ScenePlan(scene_path, defines)
+    plan.integrator()
+    plan.volume_medium()
+    plan.check_film()
+    resolution, _, _ = volume_header(plan.volume_file())
+    pieces = layout(int(bricks), resolution)
+    passes = spp or plan.sample_count()
+    common = {"brick_aovs": ("boolean", "true"), "termination": ("float", "1"),
+              "compositing": ("string", "front_to_back")}
+    brick_xml = plan.text({**common, "background": ("boolean", "false")}, samples=1)
+    texts = [plan.text({**common, "background": ("boolean", "false")}, {"brick": ("string", b.spec)}, samples=1)
+             for b in pieces]
+    del brick_xml
+    background = plan.text({**common, "background": ("boolean", "true")}, {"brick": ("string", NO_VOXELS)},
+                           samples=1)
+    names = [f"brick {b.index} (voxels {list(b.lo)}..{list(b.hi)})" for b in pieces] + ["the background"]
+    with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
+        threads = _threads(c)
+        images = []
+        for p in range(passes):
+            futures = [c.submit(render_piece, t, variant, seed * passes + p, plan.defines, threads, pure=False)
+                       for t in texts + [background]]
+            results = _gather(c, futures, [f"{n}, pass {p}" for n in names])
+            images.append(composite(results[:-1], results[-1]))
+    return np.mean(images, axis=0).astype(np.float32)
+
+
+def orbit_angles(frames):
+    """Turntable angles: ``frames`` steps of 2 pi / frames, the first the scene's own camera."""
+    return [2.0 * math.pi * i / frames for i in range(frames)]
+
+
+def render_frames(scene_path, frames, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
+                  defines=None, client=None):
+    """Frames as Dask tasks: ``frames`` a list of (defines, angle or None); returns the images
+    in order."""
+    plan = ScenePlan(scene_path, defines)
+    text = plan.text()
+    with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
+        threads = _threads(c)
+        futures = [c.submit(render_frame, text, variant, seed, {**plan.defines, **d}, spp, angle, threads, pure=False)
+                   for d, angle in frames]
+        names = [f"frame {i}" + (f" ({', '.join(f'{k}={v}' for k, v in d.items())})" if d else "")
+                 for i, (d, _) in enumerate(frames)]
+        return _gather(c, futures, names)
