@@ -108,6 +108,8 @@ def cmd_render(args):
     except Exception as e:
         raise SystemExit(f"dvr-mi: cannot use variant '{args.variant}': {e}")
     defines = _defines(args.define)
+    if args.bricks or args.orbit or args.sweep:
+        return cmd_render_distributed(args, defines)
     t0 = time.perf_counter()
     try:
         scene = mi.load_file(args.scene, **defines)
@@ -126,6 +128,80 @@ def cmd_render(args):
         print(f"wrote {out}")
     print(f"load {t1 - t0:.2f} s, render {t2 - t1:.2f} s ({args.variant}, "
           f"{img.shape[1]}x{img.shape[0]})")
+    return 0
+
+
+def numbered(path, i):
+    """``frame.png`` -> ``frame_0003.png``."""
+    stem, ext = os.path.splitext(path)
+    return f"{stem}_{i:04d}{ext}"
+
+
+def write_animation(frames, path, seconds=4.0):
+    """An animated GIF of sRGB frames (``path`` .gif), written under a temporary name."""
+    import mitsuba as mi
+    import numpy as np
+    from PIL import Image
+    images = []
+    for img in frames:
+        bmp = mi.Bitmap(np.ascontiguousarray(img[..., :3])).convert(
+            mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+        images.append(Image.fromarray(np.array(bmp)))
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(suffix=".gif", dir=folder)
+    os.close(fd)
+    try:
+        images[0].save(tmp, save_all=True, append_images=images[1:], loop=0,
+                       duration=max(20, int(1000 * seconds / len(images))))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def cmd_render_distributed(args, defines):
+    """--bricks (one frame, sort-last), --orbit / --sweep (frames as tasks), on Dask."""
+    from .distributed import DistributedRenderError, orbit_angles, render_bricked, render_frames
+    if args.bricks and (args.orbit or args.sweep):
+        raise SystemExit("dvr-mi: --bricks renders one frame; use it without --orbit and --sweep")
+    if args.orbit and args.sweep:
+        raise SystemExit("dvr-mi: use --orbit or --sweep, not both")
+    if (args.bricks or 0) < 0 or (args.orbit or 0) < 0 or (args.workers or 0) < 0:
+        raise SystemExit("dvr-mi: --bricks, --orbit and --workers must be >= 1")
+    t0 = time.perf_counter()
+    options = dict(workers=args.workers, scheduler=args.scheduler, spp=args.spp or 0, seed=args.seed,
+                   variant=args.variant, defines=defines)
+    try:
+        if args.bricks:
+            img = render_bricked(args.scene, args.bricks, **options)
+        elif args.orbit:
+            frames = [({}, a) for a in orbit_angles(args.orbit)]
+        else:
+            if "=" not in args.sweep:
+                raise SystemExit(f"dvr-mi: --sweep expects KEY=V1,V2,..., got '{args.sweep}'")
+            key, values = args.sweep.split("=", 1)
+            frames = [({key.strip(): v.strip()}, None) for v in values.split(",") if v.strip()]
+        if not args.bricks:
+            images = render_frames(args.scene, frames, **options)
+    except (DistributedRenderError, ValueError) as e:         # a brick, a frame, a volume file
+        raise SystemExit(f"dvr-mi: {e}")
+    except Exception as e:
+        fail(e, args, args.scene)
+    if args.bricks:
+        for out in args.output:
+            write_image(img, out)
+            print(f"wrote {out}")
+        print(f"{args.bricks} bricks, {time.perf_counter() - t0:.2f} s ({img.shape[1]}x{img.shape[0]})")
+        return 0
+    for out in args.output:
+        for i, img in enumerate(images):
+            write_image(img, numbered(out, i))
+        print(f"wrote {numbered(out, 0)} .. {numbered(out, len(images) - 1)}")
+    if args.orbit:
+        gif = os.path.splitext(args.output[0])[0] + ".gif"
+        write_animation(images, gif)
+        print(f"wrote {gif}")
+    print(f"{len(images)} frames, {time.perf_counter() - t0:.2f} s")
     return 0
 
 
@@ -149,6 +225,16 @@ def main(argv=None):
                    help="fill an XML <default name=KEY>")
     r.add_argument("-v", "--verbose", action="store_true",
                    help="on an error, print the full traceback, not only its one-line summary")
+    r.add_argument("--bricks", type=int, default=0, metavar="N",
+                   help="render the scene's tfmedium volume file in N bricks on Dask (sort-last)")
+    r.add_argument("--orbit", type=int, default=0, metavar="N",
+                   help="render a turntable of N frames on Dask (numbered images and a .gif)")
+    r.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...",
+                   help="render one frame per value of the XML default KEY on Dask")
+    r.add_argument("--workers", type=int, default=0, metavar="K",
+                   help="worker processes of the local Dask cluster (default: the core count)")
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a running Dask scheduler to use instead of a local cluster")
     r.set_defaults(func=cmd_render)
     v = sub.add_parser("validate", help="run the physics validator and write its report")
     g = v.add_mutually_exclusive_group()

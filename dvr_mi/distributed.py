@@ -256,9 +256,10 @@ def composite(pieces, background):
 
 
 def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
-                   defines=None, client=None):
+                   defines=None, client=None, task=render_piece):
     """Render a scene brick-parallel (module docstring): returns the (H, W, 3) image. ``client``:
-    an existing Dask client (else one from :func:`dask_client`)."""
+    an existing Dask client (else one from :func:`dask_client`); ``task``: what renders a piece
+    (:func:`render_piece`; tests wrap it to kill a worker)."""
     plan = ScenePlan(scene_path, defines)
     plan.integrator()
     plan.volume_medium()
@@ -268,10 +269,8 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
     passes = spp or plan.sample_count()
     common = {"brick_aovs": ("boolean", "true"), "termination": ("float", "1"),
               "compositing": ("string", "front_to_back")}
-    brick_xml = plan.text({**common, "background": ("boolean", "false")}, samples=1)
     texts = [plan.text({**common, "background": ("boolean", "false")}, {"brick": ("string", b.spec)}, samples=1)
              for b in pieces]
-    del brick_xml
     background = plan.text({**common, "background": ("boolean", "true")}, {"brick": ("string", NO_VOXELS)},
                            samples=1)
     names = [f"brick {b.index} (voxels {list(b.lo)}..{list(b.hi)})" for b in pieces] + ["the background"]
@@ -279,7 +278,7 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
         threads = _threads(c)
         images = []
         for p in range(passes):
-            futures = [c.submit(render_piece, t, variant, seed * passes + p, plan.defines, threads, pure=False)
+            futures = [c.submit(task, t, variant, seed * passes + p, plan.defines, threads, pure=False)
                        for t in texts + [background]]
             results = _gather(c, futures, [f"{n}, pass {p}" for n in names])
             images.append(composite(results[:-1], results[-1]))

@@ -157,6 +157,15 @@ _LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
 def volume_header(path: str):
     """(resolution (X, Y, Z), bbox_min, bbox_max) of a volume file, without reading its voxels
     where the format allows (``.vol``, ``.npy``, NIfTI); other sources are read whole."""
+    try:
+        return _header(path)
+    except VolumeFileError:
+        raise
+    except Exception as e:      # truncated or corrupt headers and data
+        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: {e}") from None
+
+
+def _header(path):
     lower = path.lower()
     if lower.endswith(".npy") and os.path.isfile(path):
         a = _npy_map(path)

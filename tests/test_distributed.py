@@ -1,0 +1,133 @@
+"""dvr_mi.distributed on a real Dask LocalCluster of 2 worker processes: bricked renders equal
+single renders, orbit and sweep frames equal single renders, a killed worker loses no frame, a
+failing brick fails the render by name and leaves no output file."""
+import os
+import subprocess
+import sys
+
+import cloudpickle
+import numpy as np
+import pytest
+import mitsuba as mi
+
+from dvr_mi.distributed import (DistributedRenderError, composite, dask_client, orbit_angles, orbit_camera,
+                                render_bricked, render_frames, render_piece)
+from dvr_mi.marschner_lobb import marschner_lobb_grid
+
+cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers below run in the workers
+
+SCENE = """<scene version="3.0.0">
+<default name="density" value="1"/>
+<integrator type="dvr"><boolean name="jitter" value="false"/><float name="termination" value="1"/>
+ <string name="shading" value="{shading}"/></integrator>
+<sensor type="perspective"><float name="fov" value="{fov}"/>
+ <transform name="to_world"><lookat origin="{origin}" target="0, 0, 0" up="0, 0, 1"/></transform>
+ <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="32"/>
+  <rfilter type="box"/><string name="pixel_format" value="rgb"/></film>
+ <sampler type="independent"><integer name="sample_count" value="1"/></sampler></sensor>
+<emitter type="constant"><rgb name="radiance" value="0.3"/></emitter>
+<emitter type="directional"><vector name="direction" value="-1, -0.5, -1"/><rgb name="irradiance" value="2"/></emitter>
+<shape type="cube"><transform name="to_world"><scale value="10.5"/></transform><bsdf type="null"/>
+ <medium type="tfmedium" name="interior"><string name="filename" value="ml.npy"/>
+  <float name="scale" value="$density"/>
+  <string name="transfer_function" value="0 0 0 0 0; 0.4 1 0.5 0.2 0.05; 0.6 0.2 0.5 1 0.4; 1 1 1 1 0"/></medium></shape>
+</scene>"""
+
+
+def write_scene(folder, shading="emission", origin="30, 20, 25", fov=40):
+    if not (folder / "ml.npy").exists():
+        np.save(folder / "ml.npy", marschner_lobb_grid(21).astype(np.float32))
+    path = folder / f"scene_{shading}_{abs(hash(origin))}.xml"
+    path.write_text(SCENE.format(shading=shading, origin=origin, fov=fov))
+    return str(path)
+
+
+def single(path, **defines):
+    return np.array(mi.render(mi.load_file(path, **defines)), np.float64)[..., :3]
+
+
+def assert_same(img, ref, rtol=1e-5):
+    err = np.abs(np.asarray(img, np.float64)[..., :3] - ref) / np.maximum(np.abs(ref), 1e-4)
+    assert err.max() <= rtol, err.max()
+
+
+@pytest.fixture(scope="module")
+def client():
+    with dask_client(workers=2) as c:
+        yield c
+
+
+@pytest.mark.parametrize("shading, bricks, origin", [
+    ("emission", 3, "30, 20, 25"),          # 3 and 5 do not divide the 21^3 grid
+    ("emission", 5, "30, 20, 25"),
+    ("phong", 8, "25, 25, 25"),             # 2 x 2 x 2: rays through the central edges and corner
+    ("phong", 7, "0.5, 0.7, 0.3"),          # the camera inside the volume
+])
+def test_bricked_equals_single(tmp_path, client, shading, bricks, origin):
+    path = write_scene(tmp_path, shading, origin, fov=40 if "30" in origin or "25" in origin else 80)
+    assert_same(render_bricked(path, bricks, client=client), single(path))
+
+
+def test_composite_worked_numbers():
+    near = np.array([[[0.5, 0.5, 0.5, 0.5, 1.0]]], np.float32)
+    far = np.array([[[0.2, 0.2, 0.2, 0.8, 2.0]]], np.float32)
+    out = composite([far, near], np.ones((1, 1, 3)))             # any order in: sorted by entry
+    assert np.allclose(out, 1.0)
+
+
+def test_orbit_and_sweep_frames_equal_single_renders(tmp_path, client):
+    path = write_scene(tmp_path)
+    angles = orbit_angles(3)
+    frames = render_frames(path, [({}, a) for a in angles[1:]] + [({"density": "2.5"}, None)], client=client)
+    for a, img in zip(angles[1:], frames):
+        scene = mi.load_file(path)
+        orbit_camera(scene, a)
+        assert_same(img, np.array(mi.render(scene), np.float64)[..., :3])
+    assert_same(frames[-1], single(path, density="2.5"))
+    assert np.abs(frames[0][..., :3] - frames[1][..., :3]).max() > 1e-2        # the camera did turn
+
+
+def kill_once(marker, *args):
+    """Kill this worker process the first time any task runs; afterwards render normally."""
+    if not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    return render_piece(*args)
+
+
+def test_a_killed_worker_loses_no_frame(tmp_path, client):
+    path = write_scene(tmp_path)
+    marker = str(tmp_path / "killed")
+    img = render_bricked(path, 4, client=client, task=lambda *a: kill_once(marker, *a))
+    assert os.path.exists(marker)                  # a worker did die
+    assert_same(img, single(path))
+
+
+def fail_brick_two(*args):
+    if '"2 0 0 ' in args[0] or 'value="10 0 0' in args[0]:
+        raise MemoryError("out of memory (injected)")
+    return render_piece(*args)
+
+
+def test_a_failing_brick_fails_the_render_by_name(tmp_path, client):
+    path = write_scene(tmp_path)
+    with pytest.raises(DistributedRenderError, match=r"brick 1 \(voxels \[10, 0, 0\]\.\.\[21, 21, 21\]\), pass 0 "
+                                                     r"failed: MemoryError: out of memory \(injected\)"):
+        render_bricked(path, 2, client=client, task=fail_brick_two)
+
+
+def test_cli_bricks_and_a_corrupt_volume_leave_no_output(tmp_path):
+    path = write_scene(tmp_path)
+    out = tmp_path / "out.png"
+    run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", path, "-o", str(out), "--bricks", "3",
+                          "--workers", "2"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert out.exists()
+    # a .npy whose data are cut short: the render fails by name, no image is written
+    np.save(tmp_path / "ml.npy", marschner_lobb_grid(21).astype(np.float32))
+    raw = (tmp_path / "ml.npy").read_bytes()
+    (tmp_path / "ml.npy").write_bytes(raw[: len(raw) // 2])
+    bad = tmp_path / "bad.png"
+    run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", path, "-o", str(bad), "--bricks", "3",
+                          "--workers", "2"], capture_output=True, text=True, timeout=300)
+    assert run.returncode != 0 and "ml.npy" in run.stderr and not bad.exists(), run.stderr
