@@ -26,6 +26,7 @@ bench:
 	$(PY) validation/bench_scaling.py --json $(OUT)/scaling.json
 	$(PY) validation/bench_gradients.py --json $(OUT)/gradients.json
 	$(PY) validation/bench_interactive.py --json $(OUT)/interactive.json
+	$(PY) validation/bench_bricks.py --json $(OUT)/bricks.json
 	$(PY) validation/compare_vtk.py --out $(OUT)
 
 clean:

@@ -152,8 +152,19 @@ def render_piece(xml_text, variant, seed, defines, threads=0):
         out = np.zeros((h, w, 5), np.float32)
         out[..., 3], out[..., 4] = 1.0, np.inf
         return out
-    img = np.array(mi.render(scene, seed=seed), np.float32)
-    return img[..., [0, 1, 2, -2, -1]]
+    img = np.array(mi.render(scene, seed=seed), np.float32)[..., [0, 1, 2, -2, -1]]
+    _release(scene)
+    return img
+
+
+def _release(scene):
+    """Free a task's device memory now (Dr.Jit keeps freed blocks for reuse: a worker that
+    renders brick after brick would hold the largest ones)."""
+    import gc
+    import drjit as dr
+    del scene
+    gc.collect()
+    dr.flush_malloc_cache()
 
 
 def _empty_brick(scene):
@@ -162,8 +173,10 @@ def _empty_brick(scene):
     medium = next((s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None), None)
     if medium is None or getattr(medium, "owned_box", lambda: None)() is None:
         return False
-    a = np.array(medium.data_tensor().array)
-    bound = max_sigma_over_ranges(medium.tf, np.array([a.min()]), np.array([a.max()]),
+    import drjit as dr
+    a = medium.data_tensor().array                  # reduced on the device: no host copy
+    lo, hi = float(dr.min(a, axis=None)[0]), float(dr.max(a, axis=None)[0])
+    bound = max_sigma_over_ranges(medium.tf, np.array([lo]), np.array([hi]),
                                   medium.tf.table_size(medium.lut_size), medium.scale_value)
     return float(np.max(bound)) == 0.0
 
@@ -203,13 +216,18 @@ def orbit_camera(scene, angle):
 def dask_client(workers=None, scheduler=None, memory_limit="auto"):
     """A Dask client: of the cluster at ``scheduler``, or of a LocalCluster of ``workers`` worker
     processes (default: the core count) started here and closed after."""
+    import dask
     from distributed import Client, LocalCluster
     if scheduler:
         with Client(scheduler) as client:
             yield client
         return
     n = workers or os.cpu_count() or 1
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    # renders hold no spillable data: a worker over its memory_limit is restarted (and its tasks
+    # run again), never paused with its task half done
+    memory = {"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
+              "distributed.worker.memory.pause": False}
+    with dask.config.set(memory), LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                       memory_limit=memory_limit, silence_logs=40) as cluster, Client(cluster) as client:
         yield client
 

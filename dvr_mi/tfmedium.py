@@ -50,6 +50,8 @@ def sanitize_volume(volume):
     that number. A volume without any finite value is refused."""
     params = mi.traverse(volume)
     tensor = params["data"]
+    if bool(dr.all(dr.isfinite(tensor.array), axis=None)[0]):
+        return 0                       # checked on the device: no host copy of a large volume
     a = np.array(tensor.array, np.float32)
     bad = ~np.isfinite(a)
     count = int(bad.sum())

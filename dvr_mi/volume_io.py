@@ -85,25 +85,8 @@ def load_volume(path: str) -> VolumeData:
 
 
 def _load_vol(path):
-    with open(path, "rb") as f:
-        head = f.read(48)
-        if len(head) < 48 or head[:3] != b"VOL":
-            raise VolumeFileError(f"volume file '{path}': not a Mitsuba .vol file (bad header)")
-        version, enc, nx, ny, nz, nc = head[3], *struct.unpack("<5i", head[4:24])
-        bbox = struct.unpack("<6f", head[24:48])
-        if version != 3 or enc != 1:
-            raise VolumeFileError(
-                f"volume file '{path}': only .vol version 3 with float32 data (encoding 1) is "
-                f"supported, got version {version}, encoding {enc}")
-        if nc != 1:
-            raise VolumeFileError(f"volume file '{path}': has {nc} channels; a scalar field needs 1")
-        if min(nx, ny, nz) < 1:
-            raise VolumeFileError(f"volume file '{path}': resolution {nx}x{ny}x{nz} is empty")
-        data = np.frombuffer(f.read(), dtype="<f4")
-    if data.size != nx * ny * nz:
-        raise VolumeFileError(
-            f"volume file '{path}': truncated, header says {nx}x{ny}x{nz} = {nx * ny * nz} voxels, "
-            f"file holds {data.size}")
+    nx, ny, nz, bbox = _vol_header(path)
+    data = np.fromfile(path, dtype="<f4", offset=48)
     return VolumeData(data.reshape(nz, ny, nx).astype(np.float32), bbox[:3], bbox[3:], path)
 
 
@@ -190,18 +173,39 @@ def load_region(path: str, lo, hi) -> np.ndarray:
     lower = path.lower()
     try:
         if lower.endswith(".npy") and os.path.isfile(path):
-            return np.ascontiguousarray(_npy_map(path)[z0:z1, y0:y1, x0:x1], np.float32)
+            a = _npy_map(path)
+            if a.dtype.byteorder in ("=", "<", "|") and a.flags.c_contiguous:
+                return _read_rows(path, a.offset, a.shape, a.dtype, lo, hi)
+            return np.ascontiguousarray(a[z0:z1, y0:y1, x0:x1], np.float32)
         if (lower.endswith(".nii") or lower.endswith(".nii.gz")) and os.path.isfile(path):
             a = np.asarray(_nifti(path).dataobj[x0:x1, y0:y1, z0:z1], np.float32)
             return np.ascontiguousarray(np.transpose(a.reshape(a.shape[:3]), (2, 1, 0)))
         if lower.endswith(".vol") and os.path.isfile(path):
             nx, ny, nz, _ = _vol_header(path)
-            data = np.memmap(path, dtype="<f4", mode="r", offset=48, shape=(nz, ny, nx))
-            return np.ascontiguousarray(data[z0:z1, y0:y1, x0:x1], np.float32)
+            return _read_rows(path, 48, (nz, ny, nx), np.dtype("<f4"), lo, hi)
     except (OSError, ValueError) as e:
         raise VolumeFileError(f"volume file '{path}': voxels {list(lo)}..{list(hi)} could not be read: "
                               f"{type(e).__name__}: {e}") from None
     return np.ascontiguousarray(load_volume(path).array[z0:z1, y0:y1, x0:x1])
+
+
+def _read_rows(path, offset, shape, dtype, lo, hi):
+    """Voxels [lo, hi) of a C-ordered (Z, Y, X) array stored at ``offset`` in a file, read one
+    z-slice's run of rows at a time (plain reads, not a memory map: a mapped file's pages, read
+    ahead by the kernel, count as the process's memory, 15x the region's size measured on a
+    512^3 volume)."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    nz, ny, nx = shape
+    out = np.empty((z1 - z0, y1 - y0, x1 - x0), np.float32)
+    row = nx * dtype.itemsize
+    with open(path, "rb") as f:
+        for k, z in enumerate(range(z0, z1)):
+            f.seek(offset + (z * ny + y0) * row)
+            block = np.fromfile(f, dtype=dtype, count=(y1 - y0) * nx)
+            if block.size != (y1 - y0) * nx:
+                raise ValueError(f"the file ends inside z-slice {z}")
+            out[k] = block.reshape(y1 - y0, nx)[:, x0:x1]
+    return out
 
 
 def centred_box(resolution, spacing):
@@ -229,12 +233,24 @@ def _nifti(path):
 
 
 def _vol_header(path):
+    """(nx, ny, nz, bbox) of a Mitsuba .vol file, checked: version 3, float32, one channel, and
+    as many voxels in the file as the header says."""
     with open(path, "rb") as f:
         head = f.read(48)
     if len(head) < 48 or head[:3] != b"VOL":
         raise VolumeFileError(f"volume file '{path}': not a Mitsuba .vol file (bad header)")
-    nx, ny, nz, nc = struct.unpack("<4i", head[8:24])
-    expected = 48 + 4 * nx * ny * nz
-    if nc != 1 or os.path.getsize(path) < expected:
-        raise VolumeFileError(f"volume file '{path}': not a complete one-channel float32 grid")
+    version, enc, nx, ny, nz, nc = head[3], *struct.unpack("<5i", head[4:24])
+    if version != 3 or enc != 1:
+        raise VolumeFileError(
+            f"volume file '{path}': only .vol version 3 with float32 data (encoding 1) is "
+            f"supported, got version {version}, encoding {enc}")
+    if nc != 1:
+        raise VolumeFileError(f"volume file '{path}': has {nc} channels; a scalar field needs 1")
+    if min(nx, ny, nz) < 1:
+        raise VolumeFileError(f"volume file '{path}': resolution {nx}x{ny}x{nz} is empty")
+    held = (os.path.getsize(path) - 48) // 4
+    if held != nx * ny * nz:
+        raise VolumeFileError(
+            f"volume file '{path}': truncated, header says {nx}x{ny}x{nz} = {nx * ny * nz} voxels, "
+            f"file holds {held}")
     return nx, ny, nz, struct.unpack("<6f", head[24:48])
