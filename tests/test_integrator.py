@@ -343,6 +343,10 @@ def test_step_size_sweep_does_not_recompile():
 def test_transfer_function_sweep_does_not_recompile():
     """set_transfer_function() rebuilds the table with coefficients read from memory: a sweep of
     transfer functions re-renders with the compiled kernel, and the image follows the function."""
+    # objects of earlier tests that wait for the garbage collector are live instances to Dr.Jit:
+    # with two media alive, the first kernel dispatches over them, the next ones call directly
+    import gc
+    gc.collect()
     scene = mi.load_file(scene_path("marschner_lobb.xml"), res="16", spp="1", n="16")
     medium = scene.shapes()[0].interior_medium()
     integ = mi.load_dict({"type": "dvr", "step_size": 0.02, "jitter": False})
