@@ -290,6 +290,7 @@ class PreintegrationTable:
         for c in range(4):
             dr.scatter(table, mi.Float(channels[c]), dr.arange(mi.UInt32, R * R) * 4 + c)
         dr.eval(table)
+        dr.sync_thread()                   # kernels run asynchronously: time the work, not its launch
         self.texture = mi.Texture2f(mi.TensorXf(table, shape=(R, R, 4)), use_accel=False,
                                     filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         self.nbytes = 16 * R * R
