@@ -383,7 +383,6 @@ class TransferFunctionSegments:
                                                      mi.Float64), lo, hi, dx, size)
         self.profile = KnotProfile(medium.tf_x, values, self.colours, medium.scale_param, mi.Float)
         self.depth = DepthTable(medium.lut_sigma, x0, x1, medium.scale_param)
-        self.medium = medium
 
     def mean_sigma(self, sf, sb, active=True):
         """Exact mean extinction of a linear segment from sf to sb (:class:`DepthTable`)."""
