@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import sys
@@ -73,6 +74,32 @@ def _defines(pairs):
     return out
 
 
+@contextlib.contextmanager
+def replaced_atomically(path):
+    """A temporary file beside ``path`` to write, renamed to ``path`` when the block succeeds
+    and removed when it fails: no partial output file, ever."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=os.path.splitext(path)[1], dir=folder)
+    os.close(fd)
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it private: give it a normal file's mode
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def srgb8(bmp):
+    """A bitmap as 8-bit sRGB (RGB, or Y for one channel): what PNG and GIF frames hold."""
+    import mitsuba as mi
+    return bmp.convert(mi.Bitmap.PixelFormat.RGB if bmp.channel_count() >= 3 else mi.Bitmap.PixelFormat.Y,
+                       mi.Struct.Type.UInt8, srgb_gamma=True)
+
+
 def write_image(img, path):
     """Write a rendered tensor: linear EXR (``.exr``) or sRGB 8-bit PNG (``.png``). The file is
     written under a temporary name and renamed, so a failure leaves no partial file."""
@@ -82,18 +109,9 @@ def write_image(img, path):
         raise SystemExit(f"dvr-mi: output '{path}': unsupported extension '{ext}'; use .exr or .png")
     bmp = mi.Bitmap(img)
     if ext == ".png":
-        bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB if bmp.channel_count() >= 3 else mi.Bitmap.PixelFormat.Y,
-                          mi.Struct.Type.UInt8, srgb_gamma=True)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=ext, dir=folder)
-    os.close(fd)
-    try:
+        bmp = srgb8(bmp)
+    with replaced_atomically(path) as tmp:
         bmp.write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def cmd_render(args):
@@ -142,21 +160,10 @@ def write_animation(frames, path, seconds=4.0):
     import mitsuba as mi
     import numpy as np
     from PIL import Image
-    images = []
-    for img in frames:
-        bmp = mi.Bitmap(np.ascontiguousarray(img[..., :3])).convert(
-            mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
-        images.append(Image.fromarray(np.array(bmp)))
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(suffix=".gif", dir=folder)
-    os.close(fd)
-    try:
+    images = [Image.fromarray(np.array(srgb8(mi.Bitmap(np.ascontiguousarray(img[..., :3]))))) for img in frames]
+    with replaced_atomically(path) as tmp:
         images[0].save(tmp, save_all=True, append_images=images[1:], loop=0,
                        duration=max(20, int(1000 * seconds / len(images))))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def cmd_render_distributed(args, defines):

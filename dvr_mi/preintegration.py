@@ -105,17 +105,14 @@ class KnotProfile:
     def start(self, xf, ascending):
         """Index p of the piece [x_p, x_p+1] a walk from xf starts in: ascending, the last knot
         with x <= xf; descending, the last with x < xf."""
-        def before(i):
-            x = dr.gather(self.Float, self.x, i)
-            return dr.select(ascending, x <= xf, x < xf)
-        return mi.Int32(dr.binary_search(0, self.n, before)) - 1
-
+        return mi.Int32(self.count_below(xf, ~ascending)) - 1
 
     def count_below(self, x, strict):
-        """Number of knots < x (``strict``) or <= x, per lane (a binary search)."""
+        """Number of knots < x (where ``strict``, a bool or a mask) or <= x, per lane (a binary
+        search)."""
         def before(i):
             k = dr.gather(self.Float, self.x, i)
-            return (k < x) if strict else (k <= x)
+            return dr.select(strict, k < x, k <= x)
         return dr.binary_search(0, self.n, before)
 
     def hides_knots(self, lo, hi, delta):

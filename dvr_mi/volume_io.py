@@ -47,8 +47,7 @@ def centred(array, spacing=(1.0, 1.0, 1.0), source="") -> VolumeData:
     array = np.ascontiguousarray(array, dtype=np.float32)
     if array.ndim != 3 or min(array.shape) < 1:
         raise VolumeFileError(f"volume {source or ''}: expected a 3-D array, got shape {list(array.shape)}")
-    half = [0.5 * n * s for n, s in zip(array.shape[::-1], spacing)]
-    return VolumeData(array, tuple(-h for h in half), tuple(half), source)
+    return VolumeData(array, *centred_box(array.shape[::-1], spacing), source)
 
 
 SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3")
@@ -91,25 +90,12 @@ def _load_vol(path):
 
 
 def _load_npy(path):
-    a = np.load(path, allow_pickle=False)
-    if a.ndim == 4 and a.shape[-1] == 1:
-        a = a[..., 0]
-    if a.ndim != 3:
-        raise VolumeFileError(f"volume file '{path}': expected a 3-D (Z, Y, X) array, got shape {list(a.shape)}")
-    return centred(a, source=path)
+    return centred(_npy_map(path), source=path)
 
 
 def _load_nifti(path):
-    try:
-        import nibabel
-    except ImportError:
-        raise VolumeFileError(f"volume file '{path}': reading NIfTI needs nibabel (pip install nibabel)") from None
-    img = nibabel.load(path)
-    a = np.asarray(img.dataobj, dtype=np.float32)
-    if a.ndim == 4 and a.shape[-1] == 1:
-        a = a[..., 0]
-    if a.ndim != 3:
-        raise VolumeFileError(f"volume file '{path}': expected a 3-D image, got shape {list(a.shape)}")
+    img = _nifti(path)
+    a = np.asarray(img.dataobj, dtype=np.float32).reshape(img.shape[:3])
     spacing = tuple(float(s) for s in img.header.get_zooms()[:3])
     return centred(np.transpose(a, (2, 1, 0)), spacing, path)   # NIfTI is (X, Y, Z)
 
@@ -225,7 +211,10 @@ def _npy_map(path):
 
 
 def _nifti(path):
-    import nibabel
+    try:
+        import nibabel
+    except ImportError:
+        raise VolumeFileError(f"volume file '{path}': reading NIfTI needs nibabel (pip install nibabel)") from None
     img = nibabel.load(path)
     if len(img.shape) not in (3, 4) or (len(img.shape) == 4 and img.shape[3] != 1):
         raise VolumeFileError(f"volume file '{path}': expected a 3-D image, got shape {list(img.shape)}")
