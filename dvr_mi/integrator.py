@@ -5,6 +5,7 @@ for each variant.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -231,6 +232,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         r.finish()
         self.rule = RULES[self.quadrature](self.tolerance)
         self._sensor = None
+        self._prepared = None
 
     def aov_names(self):
         return (["steps"] if self.steps_aov else []) + (["T", "t_entry"] if self.brick_aovs else [])
@@ -276,6 +278,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         # box filter: splat at the pixel itself (as Mitsuba does)
         return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
 
+    @contextlib.contextmanager
+    def prepared(self, ctx):
+        """Primal renders within this block use ``ctx`` (from :meth:`prepare_context`) instead of
+        preparing their own: a frozen frame (:mod:`dvr_mi.frozen`) prepares on the host first."""
+        self._prepared = ctx
+        try:
+            yield ctx
+        finally:
+            self._prepared = None
+
     def prepare_context(self, scene, sensor=None, adjoint=None) -> RenderContext:
         """What a render needs; ``adjoint``: the dr.ADMode of an adjoint pass, which skips
         empty space only where no skipped sample has a derivative (see
@@ -307,12 +319,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 "global grid belongs to one brick; pre-integrated steps, back-to-front walks and shadow "
                 "rays would cross into other bricks)")
         consts = KernelConstants([step, tau_stop])
-        return RenderContext(
+        ctx = RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
             tau_stop=consts[1], scene_bbox=bbox, diagonal=diag, bricked=bricked,
             background=self.background and len(scene.emitters()) > 0)
+        ctx.shade = SHADING_MODES[self.shading](self.shading_params, scene, ctx, self)
+        return ctx
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         self.use_sensor(scene, sensor)
@@ -336,12 +350,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise NotImplementedError(
                 "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "
                 "adjoint pass); use shading 'emission' or 'phong' for gradients")
-        ctx = self.prepare_context(scene, self._sensor, adjoint=None if primal else mode)
+        if primal and self._prepared is not None:
+            ctx = self._prepared
+        else:
+            ctx = self.prepare_context(scene, self._sensor, adjoint=None if primal else mode)
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
         u = sampler.next_1d(active) if self.jitter else mi.Float(0.0)
         ctx.sampler, ctx.u = sampler, u
-        ctx.shade = SHADING_MODES[self.shading](self.shading_params, scene, ctx, self)
         if not primal:
             L = mi.Spectrum(state_in)
             δL = mi.Spectrum(δL if δL is not None else 0.0)

@@ -88,7 +88,7 @@ def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
     x0, x1 = tf.x_range
     pad = (x1 - x0) / max(lut_size - 1, 1)
     lo, hi = lo.astype(np.float64) - pad, hi.astype(np.float64) + pad
-    best = np.maximum(tf.evaluate(lo)[1], tf.evaluate(hi)[1])
+    best = np.maximum(tf.extinction(lo), tf.extinction(hi))
     for x, s in zip(tf.sigma_x, tf.sigma):
         best = np.where((x >= lo) & (x <= hi), np.maximum(best, s), best)
     return best * scale

@@ -227,13 +227,23 @@ class TFMedium(mi.Medium):
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
-        sigma = np.array(rgba[3], np.float64)[:n]
-        self.lut_sigma = sigma          # the table's extinction entries (pre-integrated depths)
+        self._lut_sigma = None          # read back from the table when needed (lut_sigma)
         self._segments = None
-        # read from memory in the kernel: a new transfer function reuses the compiled kernel
+        # read from memory in the kernel: a new transfer function reuses the compiled kernel.
+        # The support from the float64 function at the entries: where it is 0 so is the float32
+        # blend of the same two control points (the converse may fail only by underflow: safe)
         c = KernelConstants([k, 0.5 / N - x0 * k, self.tf.max_sigma * self.scale_value,
-                             *extinction_support(sigma, x0, x1)])
+                             *extinction_support(self.tf.extinction(np.linspace(x0, x1, n)), x0, x1)])
         self._lut_a, self._lut_b, self._majorant, self._support_lo, self._support_hi = (c[i] for i in range(5))
+
+    @property
+    def lut_sigma(self):
+        """The table's extinction entries (float64, for pre-integrated depths), read back from
+        the device once per table."""
+        if self._lut_sigma is None:
+            n = self.tf.table_size(self.lut_size)
+            self._lut_sigma = np.array(self.lut_table, np.float64)[3::4][:n]
+        return self._lut_sigma
 
     def set_transfer_function(self, tf):
         """Replace the transfer function (a TransferFunction, a .json path or inline text) and

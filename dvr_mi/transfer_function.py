@@ -81,7 +81,11 @@ class TransferFunction:
         """
         x = np.asarray(x, dtype=np.float64)
         rgb = np.stack([_interp(x, self.color_x, self.color_rgb[:, c]) for c in range(3)], -1)
-        return rgb, _interp(x, self.sigma_x, self.sigma)
+        return rgb, self.extinction(x)
+
+    def extinction(self, x):
+        """The extinction alone at data values x (float64): :meth:`evaluate`'s second output."""
+        return _interp(np.asarray(x, dtype=np.float64), self.sigma_x, self.sigma)
 
     def table_size(self, min_size: int, max_denominator: int = 1 << 16) -> int:
         """Entries of the lookup table: at least ``min_size``, and if the control points lie on a

@@ -6,8 +6,12 @@ or editing the transfer function sees them.
 * transfer-function sweep: ``medium.set_transfer_function`` with the bone band's lower edge moved
   each frame (the macrocells are rebuilt for each, as a user's edit needs).
 
-Frames per second from the median frame time (after the first frames compile), the JIT kernels
-launched per frame, and their share of the frame. 1 spp, default ``dvr`` settings.
+Each interaction twice: traced (``mi.render`` each frame) and frozen
+(:class:`dvr_mi.frozen.FrozenRenderer`: the frame's kernels recorded with ``dr.freeze`` and
+replayed), interleaved frame by frame; the frozen frames' largest difference to the traced ones
+(0: bit for bit). Frames per second from the median frame time (after the first frames compile and
+record), the JIT kernels launched per frame, and their share of the frame. 1 spp, default ``dvr``
+settings.
 
     python validation/bench_interactive.py [--res 512 1024] [--frames 24] [--json out.json]
 """
@@ -25,6 +29,7 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
+from dvr_mi.frozen import FrozenRenderer
 from dvr_mi.validation.common import write_json
 
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
@@ -49,26 +54,36 @@ def scene(res):
                  "interior": {"type": "tfmedium", "filename": CT, "transfer_function": BONE_TF.format(lo=300)}}})
 
 
-def frames(sc, update, n, warmup=3):
-    """(median frame s, kernels per frame, share of the frame in kernels) of n frames, each
-    update(i) then a render, after ``warmup`` untimed frames."""
+def timed(render):
+    """(image, frame s, JIT kernels, share of the frame in kernels) of one render()."""
+    dr.sync_thread()
+    dr.kernel_history()                              # clears it
+    t = time.perf_counter()
+    img = render()
+    dr.eval(img)
+    dr.sync_thread()
+    dt = time.perf_counter() - t
+    hist = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    return img, dt, len(hist), sum(k.get("execution_time", 0.0) for k in hist) / 1e3 / dt
+
+
+def frames(sc, frozen, update, n, warmup=3):
+    """Per way of rendering ("traced", "frozen"): (median frame s, kernels per frame, share of
+    the frame in kernels) of n frames, each timed from update(i) (done for each way: a
+    transfer-function edit rebuilds the table and macrocells for both) to the evaluated image,
+    after ``warmup`` untimed frames; and the largest |frozen - traced| over the frames."""
     dr.set_flag(dr.JitFlag.KernelHistory, True)
-    times, kernels, in_kernels = [], [], []
+    ways = {"traced": lambda i: mi.render(sc, seed=i), "frozen": lambda i: frozen.render(seed=i)}
+    rows = {w: [] for w in ways}
+    diff = 0.0
     for i in range(-warmup, n):
-        dr.sync_thread()
-        dr.kernel_history()                              # clears it
-        t = time.perf_counter()
-        update(i)
-        img = mi.render(sc, seed=max(i, 0))
-        dr.eval(img)
-        dr.sync_thread()
-        dt = time.perf_counter() - t
-        hist = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
-        if i >= 0:
-            times.append(dt)
-            kernels.append(len(hist))
-            in_kernels.append(sum(k.get("execution_time", 0.0) for k in hist) / 1e3 / dt)
-    return float(np.median(times)), float(np.median(kernels)), float(np.median(in_kernels))
+        images = {}
+        for w, render in ways.items():
+            images[w], *row = timed(lambda: (update(i), render(max(i, 0)))[1])
+            if i >= 0:
+                rows[w].append(row)
+        diff = max(diff, float(np.abs(np.array(images["frozen"]) - np.array(images["traced"])).max()))
+    return {w: tuple(float(np.median(c)) for c in zip(*r)) for w, r in rows.items()}, diff
 
 
 def main(argv=None):
@@ -81,9 +96,11 @@ def main(argv=None):
     if not os.path.exists(CT):
         raise SystemExit(f"bench_interactive: {CT} absent: apt-get install invesalius-examples")
     out = []
-    print("| image | interaction | frame ms | frames/s | kernels/frame | share in kernels |\n|---|---|---|---|---|---|")
+    print("| image | interaction | frame ms traced | frames/s traced | frame ms frozen | frames/s frozen "
+          "| frozen / traced | kernels/frame | share in kernels (frozen) | max diff |\n|---|---|---|---|---|---|---|---|---|---|")
     for res in args.res:
         sc = scene(res)
+        frozen = FrozenRenderer(sc)
         params = mi.traverse(sc)
         medium = next(s.interior_medium() for s in sc.shapes() if s.interior_medium() is not None)
 
@@ -95,9 +112,14 @@ def main(argv=None):
             medium.set_transfer_function(BONE_TF.format(lo=250 + 5 * (i % args.frames)))
 
         for name, update in (("camera orbit", orbit), ("transfer-function sweep", sweep)):
-            t, k, share = frames(sc, update, args.frames)
-            out.append({"res": res, "interaction": name, "frame_s": t, "fps": 1 / t, "kernels": k, "in_kernels": share})
-            print(f"| {res}^2 | {name} | {1e3 * t:.1f} | {1 / t:.1f} | {k:.0f} | {share:.2f} |", flush=True)
+            ways, diff = frames(sc, frozen, update, args.frames)
+            (tt, kt, st), (tf, kf, sf) = ways["traced"], ways["frozen"]
+            out.append({"res": res, "interaction": name, "frame_s": tt, "fps": 1 / tt, "kernels": kt, "in_kernels": st,
+                        "frozen_frame_s": tf, "frozen_fps": 1 / tf, "frozen_kernels": kf, "frozen_in_kernels": sf,
+                        "frozen_max_diff": diff, "recordings": frozen.n_recordings})
+            print(f"| {res}^2 | {name} | {1e3 * tt:.1f} | {1 / tt:.1f} | {1e3 * tf:.1f} | {1 / tf:.1f} | {tt / tf:.2f} "
+                  f"| {kf:.0f} | {sf:.2f} | {diff:g} |", flush=True)
+        print(f"(recordings of the frozen frame at {res}^2: {frozen.n_recordings})", flush=True)
     if args.json:
         write_json(args.json, out)
     return 0
