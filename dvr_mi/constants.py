@@ -29,13 +29,6 @@ class KernelConstants:
         return dr.width(self.array)
 
 
-def opaque_transform(transform):
-    """A ScalarTransform4f as an ``mi.Transform4f`` read from memory (not baked into kernels)."""
-    a = np.array(transform.matrix, np.float64)
-    c = KernelConstants(a.ravel())
-    return mi.Transform4f(mi.Matrix4f(*[c[i] for i in range(16)]))
-
-
 def owned_floats(a):
     """A Dr.Jit-allocated ``mi.Float`` copy of a numpy array. An array that wraps numpy memory
     may be unaligned, which changes the kernel (an 'align 1' load) and so defeats the kernel

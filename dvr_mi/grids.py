@@ -94,15 +94,6 @@ def texels(u, n):
     return (mi.UInt32(dr.clip(mi.Int32(x0), 0, top)), mi.UInt32(dr.clip(mi.Int32(x0) + 1, 0, top)), x - x0)
 
 
-def _corner(lo, hi, corner):
-    """(ix, iy, iz) of corner 0-7 (bit i set: the upper texel along axis i)."""
-    return [(hi if corner >> i & 1 else lo)[i] for i in range(3)]
-
-
-def _flat_index(ix, iy, iz, res):
-    return dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
-
-
 def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, mode=dr.ReduceMode.Auto):
     """Trilinear interpolation of a flat (Z, Y, X, C) array at world points p, cell-centred with
     clamped borders (the convention of Mitsuba's ``gridvolume`` and ``mi.Texture3f``); ``dtype``
@@ -117,62 +108,13 @@ def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, 
     lo, hi, w = zip(*[texels(u[i], res[i]) for i in range(3)])
     out = dtype(0.0)
     for corner in range(8):
+        ix, iy, iz = [(hi if corner >> i & 1 else lo)[i] for i in range(3)]
         weight = mi.Float(1.0)
         for i in range(3):
             weight *= w[i] if corner >> i & 1 else 1.0 - w[i]
-        idx = _flat_index(*_corner(lo, hi, corner), res)
+        idx = dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
         out = dr.fma(weight, dr.gather(dtype, values, idx, active, mode=mode), out)
     return out
-
-
-#: The cell key of an empty :func:`trilinear_reusing` cache (no cell has it).
-NO_CELL = 0xFFFFFFFF
-
-
-def empty_cell_cache():
-    """The state of :func:`trilinear_reusing` before a ray's first sample: (cell key, the 8
-    corner values)."""
-    return (mi.UInt32(NO_CELL),) + tuple(mi.Float(0.0) for _ in range(8))
-
-
-@dr.syntax
-def trilinear_reusing(values, res, world_to_unit_transform, p, cache, active=True):
-    """:func:`trilinear` of a scalar flat array along a ray, reusing the 8 corner values of the
-    cell the previous sample fell in: only lanes that entered another cell gather (a branch, so
-    a packet whose rays all stay in their cells gathers nothing). Returns (value, cache); start
-    from :func:`empty_cell_cache`. The same corners and weights as :func:`trilinear`: the same
-    value to rounding.
-
-    Worked numbers: at half-voxel steps along an axis two samples in three share a cell with the
-    one before (measured over the throughput benchmark's rays, oblique ones included: 0.64
-    gathers of 8 corners per sample)."""
-    u = mi.Transform4f(world_to_unit_transform) @ mi.Point3f(p)
-    x = [dr.fma(u[i], mi.Float(res[i]), -0.5) for i in range(3)]        # texel centres at integers
-    x0 = [dr.floor(v) for v in x]
-    w = [x[i] - x0[i] for i in range(3)]
-    # the cell, with everything beyond the borders folded onto the border cells (-1 and n - 1)
-    cell = [mi.UInt32(dr.clip(mi.Int32(x0[i]), -1, mi.Int32(res[i]) - 1) + 1) for i in range(3)]
-    key = dr.fma(dr.fma(cell[2], mi.UInt32(res[1]) + 1, cell[1]), mi.UInt32(res[0]) + 1, cell[0])
-    key_cached, *corners = cache
-    miss = mi.Bool(active) & (key != key_cached)
-    if miss:
-        corners = _cell_corners(values, res, x0, miss)
-        key_cached = dr.select(miss, key, key_cached)
-    out = mi.Float(0.0)
-    for corner in range(8):
-        weight = mi.Float(1.0)
-        for i in range(3):
-            weight *= w[i] if corner >> i & 1 else 1.0 - w[i]
-        out = dr.fma(weight, corners[corner], out)
-    return out, (key_cached, *corners)
-
-
-def _cell_corners(values, res, x0, active):
-    """The 8 corner values of the cells whose lower texel coordinates are x0 (clamped)."""
-    top = [mi.Int32(res[i]) - 1 for i in range(3)]
-    lo = [mi.UInt32(dr.clip(mi.Int32(x0[i]), 0, top[i])) for i in range(3)]
-    hi = [mi.UInt32(dr.clip(mi.Int32(x0[i]) + 1, 0, top[i])) for i in range(3)]
-    return [dr.gather(mi.Float, values, _flat_index(*_corner(lo, hi, c), res), active) for c in range(8)]
 
 
 def next_cell_plane(world_to_unit_transform, res, ray, t):

@@ -25,7 +25,7 @@ import mitsuba as mi
 from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from .geometry import ray_box
-from .grids import empty_cell_cache, grid_volume_of, next_cell_plane, voxel_size, world_to_unit
+from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 
@@ -106,27 +106,20 @@ class _TFAdapter:
             return not dr.grad_enabled(self.medium.tf_values.array)
 
     @dr.syntax
-    def optics(self, p, wavelengths, active, cells=None):
+    def optics(self, p, wavelengths, active):
         """The medium's ``eval_optics``; with empty-space skipping, the lookup table is read
         only where the data value can have a non-zero extinction (a branch, per packet; not in
         adjoint passes, which use masks, and whose reverse-mode table lookups accumulate per
-        thread). ``cells``: the cell cache of a ray's march (:func:`dvr_mi.grids.trilinear_reusing`;
-        primal passes): returns (sigma, colour, cells)."""
-        if dr.hint(self.adjoint is not None, mode="scalar"):
-            return self.medium.eval_optics(p, wavelengths, active, expand=self.adjoint == dr.ADMode.Backward) + (cells,)
+        thread)."""
+        if dr.hint(self.grid is None or self.adjoint is not None, mode="scalar"):
+            return self.medium.eval_optics(p, wavelengths, active, expand=self.adjoint == dr.ADMode.Backward)
         m = self.medium
         active = mi.Bool(active) & m.contains(p)
-        if dr.hint(cells is None, mode="scalar"):
-            s = m.eval_data(p, active)
-        else:
-            s, cells = m.eval_data_reusing(p, cells, active)
-        if dr.hint(self.grid is None, mode="scalar"):
+        s = m.eval_data(p, active)
+        sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
+        if active & m.may_extinguish(s):
             sigma, colour = m.classify(s, wavelengths, active)
-        else:
-            sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
-            if active & m.may_extinguish(s):
-                sigma, colour = m.classify(s, wavelengths, active)
-        return sigma, colour, cells
+        return sigma, colour
 
     def clip(self, ray, a, b):
         hit, t0, t1 = self.medium.intersect_aabb(ray)
@@ -363,10 +356,6 @@ class SceneMedia:
         for adapter in self.adapters:
             adapter.adjoint = adjoint
         # pointers read from memory: a new scene of the same structure reuses the compiled kernel
-        self.reuses_cells = (adjoint is None and dr.backend_v(mi.Float) == dr.JitBackend.LLVM and len(self.adapters) == 1
-                             and isinstance(self.adapters[0], _TFAdapter))
-        if self.reuses_cells:
-            self.media[0].cell_lookup()            # built now, before any kernel is traced
         ids = KernelConstants([dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0] for m in self.media] or [0],
                               mi.UInt32)
         self.ptrs = [dr.reinterpret_array(mi.MediumPtr, ids[k]) for k in range(len(self.media))]
@@ -425,22 +414,8 @@ class SceneMedia:
 
     def eval(self, idx, p, wavelengths, active):
         """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
-        return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m)[:2],
+        return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
-
-    # -- samples along a ray, reusing the corners of the cell the previous one fell in ----------
-    def start_cells(self):
-        """The cell cache a march of one ray segment starts from, or None where samples are
-        fetched afresh: with one ``tfmedium`` in a primal pass on the CPU (the GPU's texture
-        units interpolate in hardware)."""
-        return empty_cell_cache() if self.reuses_cells else None
-
-    def eval_reusing(self, idx, p, wavelengths, cells, active):
-        """:meth:`eval` of a march's next sample with the cell cache of :meth:`start_cells`:
-        (sigma_t, colour, cells)."""
-        if cells is None:
-            return (*self.eval(idx, p, wavelengths, active), None)
-        return self.adapters[0].optics(p, wavelengths, active, cells)
 
     # -- pre-integrated steps ------------------------------------------------------------------
     @staticmethod

@@ -66,23 +66,19 @@ class RiemannRule:
         return dr.ceil((t - a) / dx - u)
 
     def start(self, media):
-        """The carry before the first step: the cell cache of the samples
-        (:meth:`SceneMedia.start_cells`; nothing where samples are fetched afresh)."""
-        cells = media.start_cells()
-        return mi.UInt32(NO_SAMPLE) if cells is None else cells
+        """The carry before the first step (nothing)."""
+        return mi.UInt32(NO_SAMPLE)
 
     def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
         """(sigma_k, c_k, carry) of step k: the medium at its sample. ``seen``: (radiance so far,
         transmittance in front of the step) of a front-to-back march (the adaptive rule's
         tolerance is relative to the radiance)."""
-        if isinstance(carry, tuple):
-            return media.eval_reusing(idx, ray(t), ray.wavelengths, carry, active)
         sigma, c = media.eval(idx, ray(t), ray.wavelengths, active)
         return sigma, c, carry
 
     def depth(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active):
         """(optical depth of step k, carry): sigma(t_k) h_k."""
-        sigma, _, carry = self.optics(media, idx, ray, a, b, dx, k, u, t, h, carry, active)
+        sigma, _ = media.eval(idx, ray(t), ray.wavelengths, active)
         return sigma * h, carry
 
 

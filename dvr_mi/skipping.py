@@ -25,7 +25,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants, opaque_transform, owned_floats
+from .constants import KernelConstants, owned_floats
 
 #: Voxels per macrocell edge (chosen by measurement, see README).
 DEFAULT_BLOCK = 4
@@ -134,6 +134,13 @@ def extinction_support(sigma_table, x0, x1):
     lo = -math.inf if nz[0] <= 1 else x0 + (nz[0] - 2) * step
     hi = math.inf if nz[-1] >= n - 2 else x0 + (nz[-1] + 2) * step
     return lo, hi
+
+
+def opaque_transform(transform):
+    """A ScalarTransform4f as an ``mi.Transform4f`` read from memory (not baked into kernels)."""
+    a = np.array(transform.matrix, np.float64)
+    c = KernelConstants(a.ravel())
+    return mi.Transform4f(mi.Matrix4f(*[c[i] for i in range(16)]))
 
 
 def signed_distance(empty, cap=MAX_DISTANCE):

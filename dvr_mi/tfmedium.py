@@ -11,9 +11,9 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants, opaque_transform, owned_floats, owned_tensor
+from .constants import KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
-from .grids import texels, trilinear, trilinear_reusing, voxel_size, world_to_unit
+from .grids import texels, trilinear, voxel_size, world_to_unit
 from .params import PropReader
 from .skipping import extinction_support
 from .transfer_function import (TransferFunctionError, control_points, from_control_points, interpolation_weights,
@@ -298,22 +298,6 @@ class TFMedium(mi.Medium):
         it = dr.zeros(mi.Interaction3f, dr.width(p))
         it.p = p
         return self.volume.eval_1(it, active)
-
-    def cell_lookup(self):
-        """(flat data, (X, Y, Z) read from memory, world-to-unit transform read from memory) for
-        :func:`dvr_mi.grids.trilinear_reusing`, built on the host before tracing and kept while
-        the data and placement stay (a kernel traced or replayed later only reads them)."""
-        tensor = self.data_tensor()
-        key = (tensor.array.index, tuple(tensor.shape))
-        if getattr(self, "_cells", (None,))[0] != key:
-            res = KernelConstants(tensor.shape[2::-1], mi.UInt32)
-            self._cells = (key, (tensor.array, [res[i] for i in range(3)], opaque_transform(self.world_to_unit())))
-        return self._cells[1]
-
-    def eval_data_reusing(self, p, cache, active=True):
-        """:meth:`eval_data` of the samples of a ray, reusing the corners of the cell the ray's
-        previous sample fell in (:func:`dvr_mi.grids.trilinear_reusing`): (value, cache)."""
-        return trilinear_reusing(*self.cell_lookup(), p, cache, active)
 
     def eval_optics(self, p, wavelengths, active=True, expand=False):
         """(sigma_t, colour) at world points p, as ``mi.Spectrum``; zero outside the bbox."""
