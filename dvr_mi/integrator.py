@@ -13,7 +13,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .constants import KernelConstants
-from .geometry import ray_box
+from .geometry import ray_box, single_box
 from .compositing import alpha_from_optical_depth, compensated, over, over_adjoint, under
 from .media import NO_MEDIUM, SceneMedia
 from .params import PropReader
@@ -56,6 +56,7 @@ class RenderContext:
     u: object = None         # this render's per-ray jitter offsets
     pilot: object = None     # adaptive quadrature: each ray's radiance from a pilot pass
     bricked: bool = False    # a medium owns only part of its samples (a brick)
+    box: tuple = None        # the scene is one box holding medium 0: (lo, hi) read from memory
 
 
 def true_origin(sensor, ray):
@@ -318,13 +319,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 "and shading 'emission' or 'phong', as the only medium of its scene (each sample of the "
                 "global grid belongs to one brick; pre-integrated steps, back-to-front walks and shadow "
                 "rays would cross into other bricks)")
-        consts = KernelConstants([step, tau_stop])
+        box = single_box(scene, sensor)
+        consts = KernelConstants([step, tau_stop] + ([*box[0], *box[1]] if box else []))
         ctx = RenderContext(
             media=media, dx=consts[0], skipping=skipping, grey=media.grey_extinction(),
             environment=scene.environment(),
             area_emitters=any(s.emitter() is not None for s in scene.shapes()),
             tau_stop=consts[1], scene_bbox=bbox, diagonal=diag, bricked=bricked,
-            background=self.background and len(scene.emitters()) > 0)
+            background=self.background and len(scene.emitters()) > 0,
+            box=None if box is None else (mi.Point3f(*[consts[2 + i] for i in range(3)]),
+                                          mi.Point3f(*[consts[5 + i] for i in range(3)])))
         ctx.shade = SHADING_MODES[self.shading](self.shading_params, scene, ctx, self)
         return ctx
 
@@ -448,11 +452,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     def emitted_background(self, scene, ctx, si, query, active, escaped=False):
         """I0: radiance of what the ray sees where it ends: the environment (called directly,
         not through an emitter pointer, so a new scene reuses the kernel) where it hits nothing
-        more (or ``escaped``: it left the scene's bounding box), or an emitting surface."""
+        more (or ``escaped``: it left the scene's bounding box; ``si`` None: every lane did), or
+        an emitting surface."""
         I0 = mi.Spectrum(0.0)
         if not ctx.background:
             return I0
-        missed = active & (~si.is_valid() | escaped)
+        missed = mi.Bool(active) if si is None else active & (~si.is_valid() | escaped)
         if ctx.environment is not None:
             env_si = dr.zeros(mi.SurfaceInteraction3f)
             env_si.wi, env_si.wavelengths = -query.d, query.wavelengths
@@ -462,8 +467,46 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             I0 = dr.select(hit, mi.Spectrum(si.emitter(scene).eval(si, hit)), I0)
         return I0
 
-    @dr.syntax
     def front_to_back(self, scene, ctx, ray, u, active, march, mode=dr.ADMode.Primal, L=None, δL=None):
+        """Walk the ray front to back through its media, marching each one ('over') when
+        ``march`` (:meth:`walk_front_to_back`; in a scene that is one box of medium, its one
+        segment from a slab test, :meth:`box_front_to_back`)."""
+        walk = self.walk_front_to_back if ctx.box is None else self.box_front_to_back
+        return walk(scene, ctx, ray, u, active, march, mode, L, δL)
+
+    def box_front_to_back(self, scene, ctx, ray, u, active, march, mode=dr.ADMode.Primal, L=None, δL=None):
+        """:meth:`walk_front_to_back` where the scene is one box holding medium 0 and nothing
+        else (:func:`dvr_mi.geometry.single_box`): the ray's one segment in it from a slab test,
+        no surface query; every ray ends escaping the scene (the background, if any, is the
+        environment). The same results to rounding (the boundaries' distances)."""
+        primal = mode == dr.ADMode.Primal
+        media = ctx.media
+        t_far = self.ray_end(ctx, ray)
+        t_out = t_far * (1.0 + BOUNDARY_OFFSET) + 1e-3 * ctx.diagonal
+        L = mi.Spectrum(0.0 if primal else L)
+        δL_out = mi.Spectrum(0.0)
+        tau = mi.Float(0.0) if ctx.grey else mi.Spectrum(0.0)
+        steps = mi.UInt32(0)
+        idx = mi.UInt32(0)
+        if march:
+            hit, t0, t1 = ray_box(ray.o, ray.d, *ctx.box)
+            a, b = media.clip(idx, ray, dr.maximum(t0, 0.0), dr.minimum(t1, t_far))
+            inside = mi.Bool(active) & hit & (t1 > 0.0)
+            if primal:
+                L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
+            else:
+                L, tau, δL_out = self.replay_front_to_back(ctx, ray, idx, a, b, u, L, tau, δL, δL_out, mode, inside)
+        if primal:
+            I0 = self.emitted_background(scene, ctx, None, ray, active)
+        else:
+            with dr.resume_grad():          # the background term T I0, differentiated in I0
+                bg = self.emitted_background(scene, ctx, None, ray, active)
+                δL_out = propagate(mode, δL, dr.exp(-tau) * bg, active, δL_out)
+            I0 = dr.detach(bg)
+        return L, tau, I0, mi.Float(t_out), mi.UInt32(NO_MEDIUM), steps, δL_out
+
+    @dr.syntax
+    def walk_front_to_back(self, scene, ctx, ray, u, active, march, mode=dr.ADMode.Primal, L=None, δL=None):
         """Walk the ray front to back through its media, marching each one ('over') when
         ``march``. Returns (L, tau, I0, t_end, medium_end, steps, δL_out): radiance without
         background, optical depth, the background radiance, where / in which medium the ray ends

@@ -23,17 +23,8 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .knots import inverse_widths, piecewise_linear
 from .lights import SceneLights
-
-
-def _piecewise_linear(x, xs, ys):
-    """Piecewise-linear interpolation with clamped ends, unrolled (a few control points)."""
-    y = dr.full(mi.Float, float(ys[0]), dr.width(x))
-    for (x0, y0), (x1, y1) in zip(zip(xs[:-1], ys[:-1]), zip(xs[1:], ys[1:])):
-        if x1 > x0:
-            f = dr.clip((x - x0) / (x1 - x0), 0.0, 1.0)
-            y = dr.select(x >= x0, y0 + f * (y1 - y0), y)
-    return y
 
 
 def parse_gradient_opacity(text):
@@ -85,7 +76,7 @@ class Emission:
         if not self.modulate:
             return sigma
         xs, ys = self.params.gradient_opacity
-        return sigma * _piecewise_linear(dr.norm(g), xs, ys)
+        return sigma * piecewise_linear(dr.norm(g), xs, [[y] for y in ys], inverse_widths(xs))[0]
 
     def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
         if self.modulate:

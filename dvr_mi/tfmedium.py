@@ -13,12 +13,18 @@ import mitsuba as mi
 
 from .constants import KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
+from .knots import KnotFunction
 from .grids import texels, trilinear, voxel_size, world_to_unit
 from .params import PropReader
 from .skipping import extinction_support
 from .transfer_function import (TransferFunctionError, control_points, from_control_points, interpolation_weights,
                                 load_transfer_function)
 from .volume_io import VolumeData, VolumeFileError, load_volume
+
+#: Transfer functions of at most this many (merged) control points are classified in arithmetic
+#: rather than through the table: faster up to 16 knots in ``validation/bench_lookups.py``
+#: (0.67-0.83 of the fetch-only probe against the table's 0.60, 2-core Xeon, 2026-12-16).
+MAX_ARITHMETIC_KNOTS = 16
 
 #: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses), for mono variants.
 _LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
@@ -224,6 +230,9 @@ class TFMedium(mi.Medium):
         self.lut = mi.Texture1f(mi.TensorXf(table, shape=(N, 4)), use_accel=False,
                                 filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         self.lut_table = table
+        # few control points: classified in arithmetic, exactly (no table read; bench_lookups)
+        few = len(self.tf_x) <= MAX_ARITHMETIC_KNOTS and not mi.is_spectral
+        self.knots = KnotFunction(self.tf_x, values, 4) if few else None
         # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
         # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
         k = (n - 1) / (N * (x1 - x0))
@@ -321,8 +330,15 @@ class TFMedium(mi.Medium):
         return dr.lerp(a, b, w)
 
     def classify(self, s, wavelengths, active=True, expand=False):
-        """(sigma_t, colour) of data values s: the transfer function's lookup table."""
-        v = self.lookup(dr.fma(s, self._lut_a, self._lut_b), active, expand)
+        """(sigma_t, colour) of data values s: the transfer function in arithmetic where it has
+        at most :data:`MAX_ARITHMETIC_KNOTS` control points (:class:`dvr_mi.knots.KnotFunction`:
+        exact), else its lookup table (always in reverse mode, ``expand``)."""
+        if self.knots is not None and not expand:
+            v = self.knots(s)
+            if mi.is_monochromatic:
+                v[0] = sum(float(_LUMINANCE[c]) * v[c] for c in range(3))
+        else:
+            v = self.lookup(dr.fma(s, self._lut_a, self._lut_b), active, expand)
         sigma = dr.select(active, v[3] * self.scale_param, 0.0)
         if mi.is_spectral:
             colour = mi.Spectrum(mi.srgb_model_eval(mi.Array3f(v[0], v[1], v[2]), wavelengths))

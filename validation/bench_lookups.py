@@ -10,8 +10,13 @@ steps) that does only the lookups named, timed in turn over --repeats rounds in 
 * fetch + table: the 4-channel RGBA table as ``mi.Texture1f`` (what ``tfmedium`` uses), as two
   packet gathers of 4 floats, as two 64-bit gathers (sigma and a packed colour), nearest entry
   only (one gather of 4 floats: not exact between entries), no table at all (a piecewise-linear
-  function of 8 segments in arithmetic), and the ``mi.Texture1f`` table with the fetch
-  software-pipelined (the next sample's fetch issued before this sample's table).
+  function of 4, 8 or 16 knots in arithmetic, :mod:`dvr_mi.knots`), and the ``mi.Texture1f`` table with the fetch
+  software-pipelined (the next sample's fetch issued before this sample's table);
+* fewer fetches than samples: the 8 corner values of the cell the previous sample fell in kept
+  in the loop state and gathered again only where the ray entered another cell, or, entering a
+  neighbouring cell across one face, the 4 shared corners moved over and only the other 4
+  gathered (the same values as the texture to rounding); fetch-only and with the table. The
+  corner gathers per sample are printed too.
 
     python validation/bench_lookups.py [--size 256] [--res 512] [--repeats 7] [--json out.json]
 """
@@ -27,7 +32,7 @@ import drjit as dr
 import mitsuba as mi
 
 from dvr_mi.validation.bench_throughput import probe_rays, volume_texture
-from dvr_mi.constants import KernelConstants
+from dvr_mi.knots import KnotFunction
 from dvr_mi.validation.common import machine_info, timed, write_json
 
 TABLE = 4096
@@ -35,21 +40,95 @@ TABLE = 4096
 
 @dr.syntax
 def march(kind, fetch, table, O, D, T0, N, DX):
-    """Sum over the samples of a ray of what ``kind`` looks up (so nothing is optimised away)."""
+    """Sum over the samples of a ray of what ``kind`` looks up (so nothing is optimised away),
+    and the corner gathers of a fetch that reuses cells (0 for the others)."""
     acc = mi.Float(0.0)
     k = mi.UInt32(0)
     active = k < N
-    s_next = fetch(dr.fma(D, T0, O), active)
+    state = fetch.start()
+    s_next, state = fetch(dr.fma(D, T0, O), state, active)
     while dr.hint(active, label=f"lookup benchmark: {kind}"):
         if dr.hint(kind == "fetch + table, pipelined", mode="scalar"):
             s = s_next
-            s_next = fetch(dr.fma(D, dr.fma(mi.Float(k + 1), DX, T0), O), active)
+            s_next, state = fetch(dr.fma(D, dr.fma(mi.Float(k + 1), DX, T0), O), state, active)
         else:
-            s = fetch(dr.fma(D, dr.fma(mi.Float(k), DX, T0), O), active)
+            s, state = fetch(dr.fma(D, dr.fma(mi.Float(k), DX, T0), O), state, active)
         acc += table(s, active)
         k += 1
         active &= k < N
-    return acc
+    return acc, state[0]
+
+
+class Stateless:
+    """A fetch p -> value as the march's (value, state) interface (the state counts nothing)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    @staticmethod
+    def start():
+        return (mi.UInt32(0),)
+
+    def __call__(self, p, state, active):
+        return self.fn(p, active), state
+
+
+def _weights_product(c, w):
+    out = mi.Float(0.0)
+    for corner in range(8):
+        weight = mi.Float(1.0)
+        for i in range(3):
+            weight *= w[i] if corner >> i & 1 else 1.0 - w[i]
+        out = dr.fma(weight, c[corner], out)
+    return out
+
+
+class CellReuse:
+    """Trilinear fetches along a ray that keep the 8 corner values of the last cell (state:
+    gathers so far, cell (Vector3i), 8 corners). ``faces``: entering a neighbour across one face
+    moves its 4 shared corners over and gathers only the other 4; otherwise any other cell
+    gathers all 8."""
+
+    def __init__(self, values, res, faces):
+        self.values, self.res, self.faces = values, res, faces
+
+    @staticmethod
+    def start():
+        return (mi.UInt32(0), mi.Vector3i(-7)) + tuple(mi.Float(0.0) for _ in range(8))
+
+    def gather(self, cell, corner, active):
+        idx = [mi.UInt32(dr.clip(cell[a] + (corner >> a & 1), 0, self.res - 1)) for a in range(3)]
+        return dr.gather(mi.Float, self.values, dr.fma(dr.fma(idx[2], self.res, idx[1]), self.res, idx[0]), active)
+
+    @dr.syntax
+    def __call__(self, p, state, active):
+        count, prev, *c = state
+        x = dr.fma(p, 0.5, 0.5) * self.res - 0.5                  # the probe's cube [-1, 1]^3
+        x0 = dr.floor(x)
+        cell = mi.Vector3i(x0)
+        d = cell - prev
+        miss = active & dr.any(d != 0)
+        if miss:
+            c, n = self.refill(cell, d, c, miss)
+            count += n
+            prev = cell
+        return _weights_product(c, x - x0), (count, prev, *c)
+
+    def refill(self, cell, d, old, miss):
+        """The corners of ``cell`` (lanes ``miss``) and the number of corners gathered."""
+        one = (dr.abs(d[0]) + dr.abs(d[1]) + dr.abs(d[2])) == 1
+        new, n = [], mi.UInt32(0)
+        for corner in range(8):
+            reuse, val = mi.Bool(False), mi.Float(0.0)
+            if self.faces:
+                for a in range(3):        # the corner across the face just crossed along axis a
+                    ok = one & (d[a] == 1 - 2 * (corner >> a & 1))
+                    val = dr.select(ok, old[corner ^ (1 << a)], val)
+                    reuse |= ok
+            fetch = miss & ~reuse
+            new.append(dr.select(reuse, val, self.gather(cell, corner, fetch)))
+            n += dr.select(fetch, 1, 0)
+        return new, n
 
 
 def lookups(size):
@@ -101,36 +180,39 @@ def lookups(size):
             out = dr.fma(f, sigma + colour, out)
         return out
 
-    # no table: a piecewise-linear RGBA function of 8 segments evaluated in arithmetic
-    K = 8
-    xs = np.linspace(0.0, 1.0, K + 1)
-    vals = rng.random((K + 1, 4))
-    seg = KernelConstants([*xs[:-1], *(1.0 / np.diff(xs)), *(vals[1:] - vals[:-1]).ravel(), *vals[0]])
-    x_i, inv_w = [seg[i] for i in range(K)], [seg[K + i] for i in range(K)]
-    dv = [[seg[2 * K + 4 * i + j] for j in range(4)] for i in range(K)]
-    v0 = [seg[6 * K + j] for j in range(4)]
+    # no table: a piecewise-linear RGBA function of K knots in arithmetic (what tfmedium does
+    # for few control points, dvr_mi.knots)
+    def knot_function(K):
+        xs = np.linspace(0.0, 1.0, K)
+        f = KnotFunction(xs, mi.Float(rng.random(4 * K).astype(np.float32)), 4)
 
-    def piecewise_linear(s, active):
-        out = list(v0)
-        for i in range(K):
-            t = dr.clip((s - x_i[i]) * inv_w[i], 0.0, 1.0)
-            out = [dr.fma(t, dv[i][j], out[j]) for j in range(4)]
-        return out[0] + out[1] + out[2] + out[3]
+        def evaluate(s, active):
+            v = f(s)
+            return v[0] + v[1] + v[2] + v[3]
+        return evaluate
 
     def nearest_table(s, active):
         i, _ = entry(s)
         v = dr.gather(mi.Array4f, flat, i, active)
         return v[0] + v[1] + v[2] + v[3]
 
+    probe, grid_eval = Stateless(texture_fetch), Stateless(grid_fetch)
+    corners = CellReuse(tex.tensor().array, size, faces=False)
+    faces = CellReuse(tex.tensor().array, size, faces=True)
     return {
-        "fetch: mi.Texture3f (the roofline probe)": (texture_fetch, none),
-        "fetch: gridvolume.eval (tfmedium)": (grid_fetch, none),
-        "fetch + table: mi.Texture1f RGBA (tfmedium)": (texture_fetch, texture_table),
-        "fetch + table: 2 packet gathers of 4 floats": (texture_fetch, packet_table),
-        "fetch + table: 2 64-bit gathers": (texture_fetch, words_table),
-        "fetch + table: nearest entry (inexact)": (texture_fetch, nearest_table),
-        "fetch + 8 linear segments, no table": (texture_fetch, piecewise_linear),
-        "fetch + table, pipelined": (texture_fetch, texture_table),
+        "fetch: mi.Texture3f (the roofline probe)": (probe, none),
+        "fetch: gridvolume.eval (tfmedium)": (grid_eval, none),
+        "fetch: corners reused within a cell": (corners, none),
+        "fetch: shared faces reused": (faces, none),
+        "fetch, corners reused + table: mi.Texture1f": (corners, texture_table),
+        "fetch + table: mi.Texture1f RGBA (tfmedium)": (probe, texture_table),
+        "fetch + table: 2 packet gathers of 4 floats": (probe, packet_table),
+        "fetch + table: 2 64-bit gathers": (probe, words_table),
+        "fetch + table: nearest entry (inexact)": (probe, nearest_table),
+        "fetch + 4 knots in arithmetic, no table": (probe, knot_function(4)),
+        "fetch + 8 knots in arithmetic, no table": (probe, knot_function(8)),
+        "fetch + 16 knots in arithmetic, no table": (probe, knot_function(16)),
+        "fetch + table, pipelined": (probe, texture_table),
     }
 
 
@@ -146,22 +228,33 @@ def main(argv=None):
     print(f"{machine['cpu']}, {machine['cpus']} CPUs, {machine['variant']}, LLVM {machine['llvm']}, {machine['date']}")
     rays, samples = probe_rays(args.size, args.res, 1.0 / args.size)
     variants = lookups(args.size)
+    gathers, sums = {}, {}
     for name, (fetch, table) in variants.items():
-        dr.eval(march(name, fetch, table, *rays))             # compile
+        acc, count = march(name, fetch, table, *rays)             # compile
+        dr.eval(acc, count)
+        gathers[name] = float(dr.sum(mi.Float(count))[0]) / samples if isinstance(fetch, CellReuse) else 8.0
+        sums[name] = np.array(acc, np.float64)
     times = {name: [] for name in variants}
     for _ in range(args.repeats):
         for name, (fetch, table) in variants.items():
-            times[name].append(timed(lambda: march(name, fetch, table, *rays), 1)[1][0])
+            times[name].append(timed(lambda: march(name, fetch, table, *rays)[0], 1)[1][0])
     print(f"\nLookups per sample: Marschner-Lobb {args.size}^3, {args.res}^2 rays, {samples:.3g} samples, "
           f"{args.repeats} interleaved rounds")
-    header = f"{'variant':46s} {'min s':>7s} {'median s':>9s} {'M samples/s':>12s} {'vs probe':>9s}"
+    header = (f"{'variant':46s} {'min s':>7s} {'median s':>9s} {'M samples/s':>12s} {'vs probe':>9s} "
+              f"{'gathers/sample':>15s} {'max rel diff':>13s}")
     print(header + "\n" + "-" * len(header))
     probe = min(next(iter(times.values())))
     rows = []
     for name, t in times.items():
+        # the cell-reusing fetches against the texture they replace (the same table after them)
+        ref = sums["fetch + table: mi.Texture1f RGBA (tfmedium)" if "table" in name else
+                   "fetch: mi.Texture3f (the roofline probe)"]
+        diff = float(np.max(np.abs(sums[name] - ref) / np.maximum(np.abs(ref), 1e-3))) if "reused" in name else None
         rows.append({"variant": name, "min_s": min(t), "median_s": float(np.median(t)),
-                     "msamples_per_s": samples / min(t) / 1e6, "probe_over_variant": probe / min(t)})
-        print(f"{name:46s} {min(t):7.3f} {np.median(t):9.3f} {samples / min(t) / 1e6:12.0f} {probe / min(t):9.2f}")
+                     "msamples_per_s": samples / min(t) / 1e6, "probe_over_variant": probe / min(t),
+                     "gathers_per_sample": gathers[name], "max_rel_diff": diff})
+        print(f"{name:46s} {min(t):7.3f} {np.median(t):9.3f} {samples / min(t) / 1e6:12.0f} {probe / min(t):9.2f} "
+              f"{gathers[name]:15.2f} {'' if diff is None else f'{diff:.1e}':>13s}")
     if args.json:
         write_json(args.json, {"machine": machine, "samples": samples, "rows": rows})
     return 0
