@@ -13,17 +13,21 @@ import mitsuba as mi
 
 
 class KernelConstants:
-    """A few scalars (``mi.Float`` by default) in one device array; ``c[i]`` reads entry i
-    inside a kernel."""
+    """A few scalars (``mi.Float`` by default) in one device array; ``c[i]`` is entry i read
+    inside a kernel. The entries are gathered once, here, so that a frozen frame
+    (:mod:`dvr_mi.frozen`) finds each as an input: a gather issued while a frozen function is
+    recorded stays in the kernel (in the loops too), where a traced one reads an evaluated
+    scalar."""
 
     def __init__(self, values, dtype=None):
         self.dtype = dtype or mi.Float
         cast = int if self.dtype is mi.UInt32 else float
         self.array = dr.copy(self.dtype([cast(v) for v in values]))
         dr.eval(self.array)
+        self.items = [dr.gather(self.dtype, self.array, mi.UInt32(i)) for i in range(len(values))]
 
     def __getitem__(self, i):
-        return dr.gather(self.dtype, self.array, mi.UInt32(i))
+        return self.items[i]
 
     def __len__(self):
         return dr.width(self.array)

@@ -19,6 +19,7 @@ so a replay never uses stale values, only stale kernels are avoided.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import types
 
 import numpy as np
@@ -96,15 +97,23 @@ class FrozenRenderer:
     records anew for it). ``render()`` returns the same image a traced :meth:`traced` frame (and
     ``mi.render(scene, seed=...)``) gives, bit for bit.
 
+    ``integrator``: a ``dvr`` integrator to render with instead of the scene's (as
+    ``mi.render(scene, integrator=...)``).
+
     ``n_recordings``: how often the frame was recorded: twice while only values change (Dr.Jit's
     second recording turns the inputs that changed from literals into opaque variables), again
-    for a new layout (another film size, table size or scene structure)."""
+    for a new layout (another film size, table size or scene structure) and where Mitsuba
+    objects of other scenes were created or freed since (Dr.Jit traverses every live one)."""
 
-    def __init__(self, scene, sensor=0, spp: int = 0):
-        integrator = scene.integrator()
+    def __init__(self, scene, sensor=0, spp: int = 0, integrator=None):
+        integrator = integrator or scene.integrator()
         if not hasattr(integrator, "prepare_context"):
             raise TypeError(f"FrozenRenderer: the scene's integrator must be 'dvr', got {integrator.class_name()}")
         self.scene, self.integrator, self.spp = scene, integrator, int(spp)
+        # Dr.Jit 1.5 counts every live Mitsuba object (its instance registry) among a frozen
+        # function's inputs: objects that die between frames change the inputs' layout and the
+        # frame records anew. Garbage of earlier scenes goes now, before the first recording.
+        gc.collect()
         self.sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         # Every object's state as after a parameter update, from the first recording on: a
         # loaded camera holds evaluated transforms, an updated one literals, and a replay needs

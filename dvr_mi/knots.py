@@ -42,8 +42,8 @@ def piecewise_linear(x, xs, ys, inv_widths):
 class KnotFunction:
     """A piecewise-linear function of C channels with its knots read from memory: knots at the
     host floats ``xs`` (their count and which segments have zero width fixed per instance),
-    values ``values`` a flat Dr.Jit array of K x C entries (the differentiable control points,
-    gathered where the kernel reads them)."""
+    values ``values`` a flat Dr.Jit array of K x C entries (the control points; read when the
+    function is made: a new transfer function makes a new one)."""
 
     def __init__(self, xs, values, channels):
         xs = np.asarray(xs, np.float64)
@@ -53,9 +53,9 @@ class KnotFunction:
         c = KernelConstants([*xs, *[0.0 if w is None else w for w in iw]])
         self.xs = [c[i] for i in range(len(xs))]
         self.iw = [None if w is None else c[len(xs) + i] for i, w in enumerate(iw)]
-        self.values, self.channels, self.count = values, channels, len(xs)
+        # gathered here, before any kernel: inputs of a frozen frame (see KernelConstants)
+        self.ys = [[dr.gather(mi.Float, values, mi.UInt32(channels * i + j)) for j in range(channels)]
+                   for i in range(len(xs))]
 
     def __call__(self, x):
-        ys = [[dr.gather(mi.Float, self.values, mi.UInt32(self.channels * i + j)) for j in range(self.channels)]
-              for i in range(self.count)]
-        return piecewise_linear(x, self.xs, ys, self.iw)
+        return piecewise_linear(x, self.xs, self.ys, self.iw)

@@ -22,9 +22,10 @@ from .transfer_function import (TransferFunctionError, control_points, from_cont
 from .volume_io import VolumeData, VolumeFileError, load_volume
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
-#: rather than through the table: faster up to 16 knots in ``validation/bench_lookups.py``
-#: (0.67-0.83 of the fetch-only probe against the table's 0.60, 2-core Xeon, 2026-12-16).
-MAX_ARITHMETIC_KNOTS = 16
+#: rather than through the table. ``validation/bench_lookups.py`` (2-core Xeon, 2026-12-16, two
+#: runs; fetch + classification as a fraction of the fetch-only probe): 4 knots 0.70-0.83,
+#: 8 knots 0.66-0.77, 16 knots 0.53-0.67, the table 0.53-0.60: 12 keeps a margin.
+MAX_ARITHMETIC_KNOTS = 12
 
 #: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses), for mono variants.
 _LUMINANCE = np.array([0.212671, 0.715160, 0.072169])

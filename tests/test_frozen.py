@@ -1,5 +1,6 @@
 """Frozen frames (dvr_mi/frozen.py): replayed kernels give the traced image bit for bit, and a new
 camera, transfer function, step, seed or data of the same shape reuses the recording."""
+import gc
 import math
 
 import numpy as np
@@ -42,8 +43,20 @@ def assert_same(frozen, traced):
     assert np.array_equal(a, b), f"frozen frame differs from the traced one by {np.abs(a - b).max():g}"
 
 
+@pytest.fixture
+def no_other_scenes():
+    """Earlier tests' media, grids and shapes out of the caches that keep them alive: Dr.Jit
+    traverses every live Mitsuba object as an input of a frozen function, and one freed
+    mid-test (evicted from a cache) would make a frame record anew."""
+    from dvr_mi import geometry, media
+    media._MACROCELLS.clear()
+    media._GridGradients._cache.clear()
+    geometry._BOXES.clear()
+    gc.collect()
+
+
 @pytest.mark.parametrize("shading", ["emission", "phong"])
-def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading):
+def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, no_other_scenes):
     sc = scene(shading)
     fr = FrozenRenderer(sc)
     params = mi.traverse(sc)

@@ -2,7 +2,9 @@
 function, camera, light, image size and sample distance; emission-only and Phong-shaded.
 
 Prints a table (time per frame, after a first frame, median of repeats, both in this process;
-mean CIEDE2000 between the two images) and writes the images. A benchmark, not a test.
+dvr traced with ``mi.render`` and frozen with :class:`dvr_mi.frozen.FrozenRenderer`, whose image
+must equal the traced one; mean CIEDE2000 between the two renderers' images) and writes the
+images. A benchmark, not a test.
 
     python validation/compare_vtk.py [--res 512] [--out validation/results]
 """
@@ -19,6 +21,7 @@ import numpy as np
 import dvr_mi  # noqa: F401
 import mitsuba as mi
 
+from dvr_mi.frozen import FrozenRenderer
 from dvr_mi.validation import vtk_peer
 from dvr_mi.validation.common import machine_info, mean_ciede2000, timed
 
@@ -28,6 +31,20 @@ CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 CAMERA = dict(origin=(250, 560, 250), target=(0, 0, 0), up=(0, 0, 1), fov_deg=30)
 LIGHT = (-0.4, -1.0, -0.6)
 PHONG = dict(ambient=0.1, diffuse=0.7, specular=0.2, power=10)
+
+
+def time_dvr(scene, integ, repeats):
+    """(traced s/frame, frozen s/frame, image) of dvr: ``mi.render`` and a frozen frame
+    (the same image, checked), medians of ``repeats`` after a first frame."""
+    seeds = iter(range(10_000))
+    t_traced, _, img = timed(lambda: mi.render(scene, integrator=integ, seed=next(seeds)), repeats)
+    frames = FrozenRenderer(scene, integrator=integ)
+    frames.render(seed=0)                      # records (timed's untimed call records once more)
+    t_frozen, _, frozen = timed(lambda: frames.render(seed=0), repeats)
+    traced = np.array(mi.render(scene, integrator=integ, seed=0), dtype=np.float64)
+    if not np.array_equal(np.array(frozen, dtype=np.float64), traced):
+        raise SystemExit("compare_vtk: the frozen frame differs from the traced one")
+    return t_traced, t_frozen, traced
 
 
 def main(argv=None):
@@ -55,9 +72,7 @@ def main(argv=None):
         scene = mi.load_file(SCENE, shading=shading, spp="1", res=str(args.res))
         integ = mi.load_dict({"type": "dvr", "shading": shading, "jitter": False, "step_size": step,
                               "termination": 1 - 1 / 255})
-        seeds = iter(range(10_000))
-        t_dvr, _, img = timed(lambda: mi.render(scene, integrator=integ, seed=next(seeds)), args.repeats)
-        ours = np.array(img, dtype=np.float64)
+        t_dvr, t_frozen, ours = time_dvr(scene, integ, args.repeats)
         theirs, t_vtk = vtk_peer.render(vol, tf, **CAMERA, res=args.res, sample_distance=step, background=0.02,
                                         shading=PHONG if shading == "phong" else None, light_direction=LIGHT,
                                         light_intensity=1.3, repeats=args.repeats)
@@ -65,8 +80,8 @@ def main(argv=None):
         for name, im in (("dvr", ours), ("vtk", theirs)):
             mi.util.write_bitmap(os.path.join(args.out, f"ct_{shading}_{name}.png"), im.astype(np.float32),
                                  write_async=False)
-        rows.append({"shading": shading, "dvr_s": t_dvr, "vtk_s": t_vtk, "vtk_over_dvr": t_vtk / t_dvr,
-                     "mean_ciede2000": de})
+        rows.append({"shading": shading, "dvr_s": t_dvr, "dvr_frozen_s": t_frozen, "vtk_s": t_vtk,
+                     "vtk_over_dvr": t_vtk / t_dvr, "vtk_over_frozen": t_vtk / t_frozen, "mean_ciede2000": de})
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
     from dvr_mi.marschner_lobb import marschner_lobb_volume
     ml = marschner_lobb_volume(256)
@@ -75,20 +90,21 @@ def main(argv=None):
     ml_camera = dict(origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35)
     scene = mi.load_file(os.path.join(HERE, "..", "scenes", "demo.xml"), spp="1", res=str(args.res), n="256")
     integ = mi.load_dict({"type": "dvr", "jitter": False, "step_size": ml_step, "termination": 1 - 1 / 255})
-    seeds = iter(range(10_000))
-    t_dvr, _, img = timed(lambda: mi.render(scene, integrator=integ, seed=next(seeds)), args.repeats)
-    ours = np.array(img, dtype=np.float64)
+    t_dvr, t_frozen, ours = time_dvr(scene, integ, args.repeats)
     theirs, t_vtk = vtk_peer.render(ml, ml_tf, **ml_camera, res=args.res, sample_distance=ml_step,
                                     background=(0.02, 0.02, 0.03), repeats=args.repeats)
     for name, im in (("dvr", ours), ("vtk", theirs)):
         mi.util.write_bitmap(os.path.join(args.out, f"ml256_{name}.png"), im.astype(np.float32), write_async=False)
-    rows.append({"shading": "ML 256^3", "dvr_s": t_dvr, "vtk_s": t_vtk, "vtk_over_dvr": t_vtk / t_dvr,
+    rows.append({"shading": "ML 256^3", "dvr_s": t_dvr, "dvr_frozen_s": t_frozen, "vtk_s": t_vtk,
+                 "vtk_over_dvr": t_vtk / t_dvr, "vtk_over_frozen": t_vtk / t_frozen,
                  "mean_ciede2000": mean_ciede2000(ours, theirs)})
     print(f"CT head {vol.resolution} ({step:.4f} mm) and Marschner-Lobb 256^3 ({ml_step:.5f}), "
           f"{args.res}x{args.res}, 1 ray/pixel")
-    print(f"{'case':10s} {'dvr s/frame':>12s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} {'mean dE2000':>12s}")
+    print(f"{'case':10s} {'dvr s/frame':>12s} {'frozen':>8s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} "
+          f"{'VTK/frozen':>11s} {'mean dE2000':>12s}")
     for r in rows:
-        print(f"{r['shading']:10s} {r['dvr_s']:12.3f} {r['vtk_s']:12.3f} {r['vtk_over_dvr']:8.2f} {r['mean_ciede2000']:12.2f}")
+        print(f"{r['shading']:10s} {r['dvr_s']:12.3f} {r['dvr_frozen_s']:8.3f} {r['vtk_s']:12.3f} {r['vtk_over_dvr']:8.2f} "
+              f"{r['vtk_over_frozen']:11.2f} {r['mean_ciede2000']:12.2f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"peak resident memory of this benchmark (both renderers): {peak:.0f} MiB")
     with open(os.path.join(args.out, "compare_vtk.json"), "w") as f:
