@@ -13,8 +13,8 @@ step or data of the same shape. :class:`FrozenRenderer` splits a ``dvr`` frame i
    prepared context (:func:`frame_inputs`).
 
 Dr.Jit replays a recording only for inputs of the same layout; it records anew where a Python
-value the kernels were traced with differs (a table of another size, another integrator setting),
-so a replay never uses stale values, only stale kernels are avoided.
+value the kernels were traced with differs (a table of another size, another integrator
+setting), so a replay never runs kernels traced for other Python values.
 """
 from __future__ import annotations
 
@@ -34,15 +34,15 @@ def _is_texture(obj) -> bool:
 def frame_inputs(obj) -> list:
     """The leaves of ``obj`` that a frozen frame depends on, in a stable order: Dr.Jit arrays,
     textures (and their shapes), the fields of Dr.Jit structures, Mitsuba's C++ objects (Dr.Jit
-    traverses those), and the
-    Python scalars and strings a kernel may have been traced with (a change records anew).
-    Walks lists, tuples, dicts, dataclasses and the attributes of plain Python objects (the
-    render context, its media adapters, macrocell grids, a Python plugin's attributes); numpy
-    arrays, functions and classes are host-side state read while preparing and are left out.
-    Each object is visited once.
+    traverses those), and the Python scalars and strings a kernel may have been traced with, with
+    the lengths and keys of the containers (a change records anew). Walks lists, tuples, dicts,
+    dataclasses and the attributes of plain Python objects (the render context, its media
+    adapters, macrocell grids, a Python plugin's attributes); numpy arrays, functions and classes
+    are host-side state read while preparing and are left out. Each object is visited once.
 
-    Worked example: ``frame_inputs({"a": 1.5, "b": [mi.Float(1, 2), np.zeros(3)]})`` is
-    ``[1.5, Float([1, 2])]``."""
+    Worked example: ``frame_inputs({"b": [mi.Float(1, 2), np.zeros(3)], "a": 1.5})`` is
+    ``[2, "a", 1.5, "b", 2, Float([1, 2])]`` (the dict's length, its keys in order, the list's
+    length; the numpy array is left out)."""
     out, seen = [], set()
 
     def walk(x):
