@@ -496,14 +496,18 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 L, tau, steps = self.march_front_to_back(ctx, ray, idx, a, b, u, L, tau, steps, inside)
             else:
                 L, tau, δL_out = self.replay_front_to_back(ctx, ray, idx, a, b, u, L, tau, δL, δL_out, mode, inside)
-        if primal:
-            I0 = self.emitted_background(scene, ctx, None, ray, active)
-        else:
-            with dr.resume_grad():          # the background term T I0, differentiated in I0
-                bg = self.emitted_background(scene, ctx, None, ray, active)
-                δL_out = propagate(mode, δL, dr.exp(-tau) * bg, active, δL_out)
-            I0 = dr.detach(bg)
+        I0, δL_out = self.background_term(scene, ctx, None, ray, active, True, tau, mode, δL, δL_out)
         return L, tau, I0, mi.Float(t_out), mi.UInt32(NO_MEDIUM), steps, δL_out
+
+    def background_term(self, scene, ctx, si, query, ends, escaped, tau, mode, δL, δL_out):
+        """(I0, δL_out) of the lanes ``ends`` (:meth:`emitted_background`); in an adjoint pass
+        the term T I0 is differentiated in I0 and propagated (:func:`propagate`), I0 detached."""
+        if mode == dr.ADMode.Primal:
+            return self.emitted_background(scene, ctx, si, query, ends, escaped), δL_out
+        with dr.resume_grad():
+            bg = self.emitted_background(scene, ctx, si, query, ends, escaped)
+            δL_out = propagate(mode, δL, dr.exp(-tau) * bg, ends, δL_out)
+        return dr.detach(bg), δL_out
 
     @dr.syntax
     def walk_front_to_back(self, scene, ctx, ray, u, active, march, mode=dr.ADMode.Primal, L=None, δL=None):
@@ -550,13 +554,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             # beyond it, so the ray escapes without a query that would find nothing
             escaped = crossing & (t_hit >= t_far * (1.0 - BOUNDARY_OFFSET))
             ends = alive & (~crossing | escaped)
-            if dr.hint(primal, mode="scalar"):
-                I0[ends] = self.emitted_background(scene, ctx, si, query, ends, escaped)
-            else:
-                with dr.resume_grad():          # the background term T I0, differentiated in I0
-                    bg = self.emitted_background(scene, ctx, si, query, ends, escaped)
-                    δL_out = propagate(mode, δL, dr.exp(-tau) * bg, ends, δL_out)
-                I0[ends] = dr.detach(bg)
+            bg, δL_out = self.background_term(scene, ctx, si, query, ends, escaped, tau, mode, δL, δL_out)
+            I0[ends] = bg
             t_end[ends] = dr.select(pi.is_valid() & ~escaped, dr.minimum(t_hit, t_far), t_out)
             idx[boundary] = media.index_of(si.target_medium(query.d))
             t[crossing] = t_hit
