@@ -4,58 +4,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import re
 import sys
 import tempfile
 import time
 import traceback
 
-_LOCATION = re.compile(r"(?:At|While loading) (?:string|file)?\s*\"?(?P<file>[^\"(]+?)\"?\s*\(line (?P<line>\d+), col (?P<col>\d+)\):\s*")
-_PLUGIN = re.compile(r'failed to instantiate (?P<kind>\w+) plugin of type "(?P<type>[^"]+)":\s*')
-_TRACE_LINE = re.compile(r"^\s+(File \"|\^|~)|^\s{4}")
-
-
-def innermost(exc):
-    """The first exception of a chain (``mi.render`` re-raises what the integrator raised as a
-    generic 'custom differentiable operation' error, with the real one as its cause)."""
-    seen = set()
-    while id(exc) not in seen and (exc.__cause__ or exc.__context__) is not None:
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return exc
-
-
-def error_line(exc, scene=None):
-    """One line for an error while loading or rendering a scene: the scene file and XML line,
-    the plugin, and the plugin's own message, without the Python traceback that Mitsuba embeds
-    in the text of an exception raised in a Python plugin's constructor.
-
-    >>> error_line(RuntimeError('[parser.cpp:1718] At s.xml (line 23, col 10): failed to instantiate '
-    ...     'medium plugin of type "tfmedium": Traceback (most recent call last):\\n  File "x.py", line 1\\n'
-    ...     "ParameterError: tfmedium: unknown parameter 'scal'"))
-    "s.xml:23:10: medium plugin 'tfmedium': unknown parameter 'scal'"
-    """
-    text = str(innermost(exc)).strip()
-    text = re.sub(r"\[[\w.]+\.cpp:\d+\]\s*", "", text)                   # [parser.cpp:1718]
-    where, plugin = "", ""
-    m = _LOCATION.search(text)
-    if m:
-        where = f"{m['file'].strip()}:{m['line']}:{m['col']}: "
-        text = text[:m.start()] + text[m.end():]
-    m = _PLUGIN.search(text)
-    if m:
-        plugin = f"{m['kind']} plugin '{m['type']}': "
-        text = text[m.end():]
-        if text.startswith("Traceback (most recent call last):"):
-            lines = [l for l in text.splitlines()[1:] if l.strip() and not _TRACE_LINE.match(l)]
-            text = "\n".join(lines)
-            text = re.sub(r"^\w+(Error|Exception|Warning): ", "", text)   # ParameterError: ...
-        if text.startswith(f"{m['type']}: "):
-            text = text[len(m["type"]) + 2:]
-    if not where and scene:
-        where = f"{scene}: "
-    return (where + plugin + " ".join(text.split("\n"))).strip()
-
+from .errors import error_line
 
 def fail(exc, args, scene=None):
     """Exit with the error's one line (and, with --verbose, the full traceback and text)."""
@@ -190,9 +144,12 @@ def cmd_render_distributed(args, defines):
             frames = [({key.strip(): v.strip()}, None) for v in values.split(",") if v.strip()]
         if not args.bricks:
             images = render_frames(args.scene, frames, **options)
-    except (DistributedRenderError, ValueError) as e:         # a brick, a frame, a volume file
-        raise SystemExit(f"dvr-mi: {e}")
-    except Exception as e:
+    except DistributedRenderError as e:            # one line already; the worker's error is its cause
+        if args.verbose:
+            traceback.print_exception(e)
+        line = str(e) if str(e).startswith(args.scene) else f"{args.scene}: {e}"
+        raise SystemExit(f"dvr-mi: {line}")
+    except Exception as e:                          # a volume file, the scene
         fail(e, args, args.scene)
     if args.bricks:
         for out in args.output:

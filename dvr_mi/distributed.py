@@ -33,6 +33,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from .bricks import layout
+from .errors import error_line, innermost
 from .volume_io import volume_header
 
 #: The brick that owns no voxel: its render is the background alone.
@@ -44,40 +45,67 @@ class DistributedRenderError(RuntimeError):
 
 
 # -- the scene file -------------------------------------------------------------------------------
+def substitute(text, params):
+    """``text`` with every ``$name`` replaced by ``params[name]``, as Mitsuba's parser fills XML
+    defaults (a longer name before a shorter one it starts with).
+
+    >>> substitute("marschner-lobb:$n", {"n": "64"})
+    'marschner-lobb:64'
+    >>> substitute("$ab $a", {"a": "1", "ab": "7"})
+    '7 1'
+    """
+    if "$" not in text:
+        return text
+    for key in sorted(params, key=len, reverse=True):
+        text = text.replace("$" + key, str(params[key]))
+    return text
+
+
 class ScenePlan:
-    """A scene XML read for distribution: the file's tree (relative file names made absolute),
-    its ``dvr`` integrator, its one ``tfmedium`` with a ``filename`` (for bricks), the film."""
+    """A scene XML read for distribution, resolved as ``mi.load_file(path, **defines)`` would:
+    ``$name`` references filled from the defines and the file's ``<default>``s (a define the file
+    never references is refused, as Mitsuba refuses it), and relative file names searched for
+    the way Mitsuba's file resolver does for a loaded file: in the scene's folder, then in the
+    working directory (``search_path``, handed to the workers: :func:`load_scene_text`)."""
 
     def __init__(self, path, defines=None):
+        self.given = str(path)
         self.path = os.path.abspath(path)
         self.folder = os.path.dirname(self.path)
-        self.defines = dict(defines or {})
+        self.search_path = [self.folder, os.getcwd()]
+        self.defines = {k: str(v) for k, v in (defines or {}).items()}
         try:
             self.tree = ET.parse(self.path)
         except (OSError, ET.ParseError) as e:
-            raise DistributedRenderError(f"scene file '{path}': {e}") from None
+            raise DistributedRenderError(f"{e}") from None
         self.root = self.tree.getroot()
-        for node in self.root.iter():
-            if node.tag == "string" and node.get("name") == "filename":
-                value = self._value(node.get("value", ""))
-                if not value.startswith("marschner-lobb:") and not os.path.isabs(value):
-                    node.set("value", os.path.join(self.folder, value))
+        self.defaults = {d.get("name"): d.get("value", "") for d in self.root.iter("default")}
+        referenced = ET.tostring(self.root, encoding="unicode")
+        unused = [k for k in self.defines if "$" + k not in referenced]
+        if unused:
+            raise DistributedRenderError("Found unused parameters: " +
+                                         " ".join(f"- ${k}={self.defines[k]}" for k in unused))
 
-    def _value(self, text):
-        """An attribute with ``$key`` filled from the defines or the file's defaults."""
-        if text.startswith("$"):
-            key = text[1:]
-            if key in self.defines:
-                return str(self.defines[key])
-            default = next((d.get("value") for d in self.root.iter("default") if d.get("name") == key), None)
-            return default if default is not None else text
-        return text
+    def params(self, extra=None):
+        """The ``$name`` values: the file's defaults, overridden by the defines, then ``extra``."""
+        extra = {k: str(v) for k, v in (extra or {}).items()}
+        unknown = [k for k in extra if k not in self.defaults]
+        if unknown:
+            raise DistributedRenderError(f"the scene has no <default name=\"{unknown[0]}\"> to set "
+                                         f"(its defaults: {', '.join(self.defaults) or 'none'})")
+        return {**self.defaults, **self.defines, **extra}
+
+    def resolve(self, name):
+        """A file name as the workers' file resolver finds it (:meth:`search_path` first)."""
+        if os.path.isabs(name) or name.startswith("marschner-lobb:"):
+            return name
+        return next((os.path.join(p, name) for p in self.search_path if os.path.exists(os.path.join(p, name))),
+                    name)
 
     def integrator(self):
         nodes = [n for n in self.root.iter("integrator")]
-        if len(nodes) != 1 or nodes[0].get("type") != "dvr":
-            raise DistributedRenderError(f"scene file '{self.path}': bricked rendering needs one integrator "
-                                         "of type 'dvr'")
+        if len(nodes) != 1 or substitute(nodes[0].get("type", ""), self.params()) != "dvr":
+            raise DistributedRenderError("bricked rendering needs one integrator of type 'dvr'")
         return nodes[0]
 
     def volume_medium(self):
@@ -85,31 +113,38 @@ class ScenePlan:
                  and any(c.get("name") == "filename" for c in m)]
         if len(media) != 1 or len(list(self.root.iter("medium"))) != 1:
             raise DistributedRenderError(
-                f"scene file '{self.path}': bricked rendering needs exactly one medium, a tfmedium with "
+                f"bricked rendering needs exactly one medium, a tfmedium with "
                 f"a 'filename' (found {len(list(self.root.iter('medium')))} media)")
         return media[0]
 
     def volume_file(self):
         node = next(c for c in self.volume_medium() if c.get("name") == "filename")
-        return self._value(node.get("value"))
+        return self.resolve(substitute(node.get("value", ""), self.params()))
 
     def check_film(self):
         for rf in self.root.iter("rfilter"):
             if rf.get("type") != "box":
                 raise DistributedRenderError(
-                    f"scene file '{self.path}': bricked rendering needs the film's box filter (a pixel is "
+                    f"bricked rendering needs the film's box filter (a pixel is "
                     f"then one ray per sample, composited exactly), got rfilter '{rf.get('type')}'")
 
     def sample_count(self):
         for node in self.root.iter("integer"):
             if node.get("name") == "sample_count":
-                return int(self._value(node.get("value")))
+                return int(substitute(node.get("value"), self.params()))
         return 1
 
-    def text(self, integrator=None, medium=None, samples=None):
-        """The scene as XML text with parameters set: ``integrator``/``medium``: {name: (tag,
-        value)} on the dvr integrator and the tfmedium; ``samples``: the sampler's count."""
+    def text(self, integrator=None, medium=None, samples=None, extra=None):
+        """The scene as self-contained XML text (every ``$name`` filled, no ``<default>``), with
+        parameters set: ``integrator``/``medium``: {name: (tag, value)} on the dvr integrator and
+        the tfmedium; ``samples``: the sampler's count; ``extra``: more XML defaults to set."""
+        params = self.params(extra)
         root = copy.deepcopy(self.root)
+        for d in [d for d in root if d.tag == "default"]:
+            root.remove(d)
+        for node in root.iter():
+            for k, v in node.attrib.items():
+                node.set(k, substitute(v, params))
         if integrator:
             _set_params(next(root.iter("integrator")), integrator)
         if medium:
@@ -119,6 +154,18 @@ class ScenePlan:
             for sampler in root.iter("sampler"):
                 _set_params(sampler, {"sample_count": ("integer", str(samples))})
         return ET.tostring(root, encoding="unicode")
+
+    def diagnose(self, extra=None):
+        """The error ``mi.load_file`` gives for this scene (with ``extra`` defaults), or None: a
+        worker's load error is reported as the single render reports it (file, line, plugin)."""
+        import mitsuba as mi
+        try:
+            self.params(extra)                   # an unknown default is refused first
+            scene = mi.load_file(self.given, **self.defines, **{k: str(v) for k, v in (extra or {}).items()})
+        except Exception as e:               # noqa: BLE001 (the error is the result)
+            return e
+        _release(scene)
+        return None
 
 
 def _set_params(node, params):
@@ -140,14 +187,28 @@ def _mitsuba(variant, threads):
     return mi
 
 
-def render_piece(xml_text, variant, seed, defines, threads=0):
+def load_scene_text(xml_text, search_path):
+    """``mi.load_string(xml_text)`` with relative file names found as for the scene file
+    (``ScenePlan.search_path``: its folder first), the thread's file resolver restored after."""
+    import mitsuba as mi
+    resolver = mi.file_resolver()
+    saved = mi.FileResolver(resolver)
+    for folder in reversed(search_path):
+        resolver.prepend(folder)
+    try:
+        return mi.load_string(xml_text)
+    finally:
+        mi.set_file_resolver(saved)
+
+
+def render_piece(xml_text, variant, seed, search_path, threads=0):
     """One brick (or the background) of one sample pass: (H, W, 5) float32, channels L (r, g, b),
-    T and t_entry. A brick whose data the transfer function makes empty is not rendered."""
+    T and t_entry. A brick whose data the transfer function makes empty is not rendered (the
+    background piece always is: it holds I0)."""
     mi = _mitsuba(variant, threads)
-    scene = mi.load_string(xml_text, **defines)
-    empty = _empty_brick(scene)
+    scene = load_scene_text(xml_text, search_path)
     film = scene.sensors()[0].film()
-    if empty:
+    if not scene.integrator().background and _empty_brick(scene):
         w, h = film.crop_size()
         out = np.zeros((h, w, 5), np.float32)
         out[..., 3], out[..., 4] = 1.0, np.inf
@@ -181,19 +242,51 @@ def _empty_brick(scene):
     return float(np.max(bound)) == 0.0
 
 
-def render_frame(xml_text, variant, seed, defines, spp=0, angle=None, threads=0):
-    """A whole frame (H, W, C): the scene rendered with ``defines``; ``angle``: the camera turned
-    by that many radians about its up axis through the scene's bounding-box centre."""
+def render_frame(xml_text, variant, seed, search_path, spp=0, angle=None, threads=0):
+    """A whole frame (H, W, C) of the scene text; ``angle``: the camera orbited by that many
+    radians (:func:`orbit_camera`)."""
     mi = _mitsuba(variant, threads)
-    scene = mi.load_string(xml_text, **defines)
+    scene = load_scene_text(xml_text, search_path)
     if angle is not None:
         orbit_camera(scene, angle)
-    return np.array(mi.render(scene, seed=seed, spp=spp), np.float32)
+    img = np.array(mi.render(scene, seed=seed, spp=spp), np.float32)
+    _release(scene)
+    return img
+
+
+def orbit_axis(up):
+    """The world axis closest to a camera's up vector, with its sign (a turntable's axis: the
+    camera's own up is tilted whenever it looks up or down).
+
+    >>> orbit_axis([0.1, -0.3, 0.95])
+    [0.0, 0.0, 1.0]
+    >>> orbit_axis([0.2, -0.9, 0.3])
+    [0.0, -1.0, 0.0]
+    """
+    up = np.asarray(up, np.float64)
+    i = int(np.argmax(np.abs(up)))
+    axis = [0.0, 0.0, 0.0]
+    axis[i] = 1.0 if up[i] >= 0 else -1.0
+    return axis
+
+
+def volume_centre(scene):
+    """The centre of the bounding box of the scene's shapes that hold a medium (the volume), or
+    of the whole scene where none does."""
+    import mitsuba as mi
+    box = mi.ScalarBoundingBox3f()
+    for shape in scene.shapes():
+        if shape.interior_medium() is not None:
+            box.expand(shape.bbox())
+    if not box.valid():
+        box = scene.bbox()
+    return [0.5 * (float(box.min[i]) + float(box.max[i])) for i in range(3)]
 
 
 def orbit_camera(scene, angle):
-    """Turn the scene's camera by ``angle`` radians about its own up axis through the centre
-    of the scene's bounding box (a turntable)."""
+    """Turn the scene's camera by ``angle`` radians about the scene's up axis (the world axis
+    closest to the camera's up, :func:`orbit_axis`) through the volume's centre
+    (:func:`volume_centre`): a turntable, with no roll between frames."""
     import mitsuba as mi
     sensor = scene.sensors()[0]
     params = mi.traverse(sensor)
@@ -202,10 +295,8 @@ def orbit_camera(scene, angle):
         raise DistributedRenderError("orbit: the scene's sensor has no to_world to turn")
     current = params[key]
     m = np.array(current.matrix, np.float64).reshape(4, 4)
-    up = m[:3, 1] / np.linalg.norm(m[:3, 1])
-    bbox = scene.bbox()
-    c = [0.5 * (float(bbox.min[i]) + float(bbox.max[i])) for i in range(3)]
-    turn = (mi.ScalarTransform4f().translate(c) @ mi.ScalarTransform4f().rotate(up.tolist(), math.degrees(angle))
+    c = volume_centre(scene)
+    turn = (mi.ScalarTransform4f().translate(c) @ mi.ScalarTransform4f().rotate(orbit_axis(m[:3, 1]), math.degrees(angle))
             @ mi.ScalarTransform4f().translate([-v for v in c]))
     params[key] = type(current)((turn @ mi.ScalarTransform4f(m.tolist())).matrix)
     params.update()
@@ -243,16 +334,22 @@ def _threads(client):
     return max(1, cores // max(per_host.values())) if per_host else 0
 
 
-def _gather(client, futures, names):
-    """The results of ``futures``; a failure raises naming the brick or frame and the reason."""
+def _gather(client, futures, names, diagnose=None):
+    """The results of ``futures``. A failure raises :class:`DistributedRenderError` with one
+    line: the scene's own load error where loading it here fails the same way (``diagnose(i)``:
+    that error or None), else the brick or frame, and the reason. The worker's exception is the
+    error's ``__cause__`` (``dvr-mi --verbose`` prints its traceback)."""
     out = []
-    for fut, name in zip(futures, names):
+    for i, (fut, name) in enumerate(zip(futures, names)):
         try:
             out.append(fut.result())
         except Exception as e:                      # noqa: BLE001 (the reason is reported)
             for f in futures:
                 f.cancel()
-            raise DistributedRenderError(f"{name} failed: {type(e).__name__}: {e}") from None
+            local = diagnose(i) if diagnose is not None else None
+            if local is not None:
+                raise DistributedRenderError(error_line(local)) from e
+            raise DistributedRenderError(f"{name} failed: {type(innermost(e)).__name__}: {error_line(e)}") from e
     return out
 
 
@@ -278,6 +375,7 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
     """Render a scene brick-parallel (module docstring): returns the (H, W, 3) image. ``client``:
     an existing Dask client (else one from :func:`dask_client`); ``task``: what renders a piece
     (:func:`render_piece`; tests wrap it to kill a worker)."""
+    _mitsuba(variant, 0)
     plan = ScenePlan(scene_path, defines)
     plan.integrator()
     plan.volume_medium()
@@ -296,9 +394,9 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
         threads = _threads(c)
         images = []
         for p in range(passes):
-            futures = [c.submit(task, t, variant, seed * passes + p, plan.defines, threads, pure=False)
+            futures = [c.submit(task, t, variant, seed * passes + p, plan.search_path, threads, pure=False)
                        for t in texts + [background]]
-            results = _gather(c, futures, [f"{n}, pass {p}" for n in names])
+            results = _gather(c, futures, [f"{n}, pass {p}" for n in names], lambda i: plan.diagnose())
             images.append(composite(results[:-1], results[-1]))
     return np.mean(images, axis=0).astype(np.float32)
 
@@ -310,14 +408,15 @@ def orbit_angles(frames):
 
 def render_frames(scene_path, frames, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
                   defines=None, client=None):
-    """Frames as Dask tasks: ``frames`` a list of (defines, angle or None); returns the images
-    in order."""
+    """Frames as Dask tasks: ``frames`` a list of (XML defaults to set, orbit angle or None);
+    returns the images in order."""
+    _mitsuba(variant, 0)
     plan = ScenePlan(scene_path, defines)
-    text = plan.text()
+    texts = [plan.text(extra=d) for d, _ in frames]
     with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
         threads = _threads(c)
-        futures = [c.submit(render_frame, text, variant, seed, {**plan.defines, **d}, spp, angle, threads, pure=False)
-                   for d, angle in frames]
+        futures = [c.submit(render_frame, t, variant, seed, plan.search_path, spp, angle, threads, pure=False)
+                   for t, (_, angle) in zip(texts, frames)]
         names = [f"frame {i}" + (f" ({', '.join(f'{k}={v}' for k, v in d.items())})" if d else "")
                  for i, (d, _) in enumerate(frames)]
-        return _gather(c, futures, names)
+        return _gather(c, futures, names, lambda i: plan.diagnose(frames[i][0]))

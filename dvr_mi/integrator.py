@@ -573,10 +573,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             # a brick marches only its own samples of the global grid [a, b): those from the first
             # at or past its entry to the last before its exit (a sample on a face: the far brick)
             hit, o0, o1 = ctx.media.owned(idx, ray)
-            first = dr.clip(self.rule.index_past(o0, a, ctx.dx, u), 0.0, mi.Float(n))
-            last = dr.clip(self.rule.index_past(o1, a, ctx.dx, u), first, mi.Float(n))
-            k = mi.UInt32(dr.select(hit, first, mi.Float(n)))
-            n = mi.UInt32(dr.select(hit, last, mi.Float(n)))
+            first = self.rule.first_at_or_past(o0, a, b, ctx.dx, u, n)
+            last = dr.maximum(self.rule.first_at_or_past(o1, a, b, ctx.dx, u, n), first)
+            k = dr.select(hit, first, n)
+            n = dr.select(hit, last, n)
         active = active & (k < n) & (least(tau) < ctx.tau_stop)
         unit_ray, t_check = self.unit_rays(ctx, idx, ray)
         return n, k, active, dr.exp(-tau), type(tau)(0.0), mi.Spectrum(0.0), unit_ray, t_check

@@ -62,8 +62,25 @@ class RiemannRule:
         return t, h, t, t
 
     def index_past(self, t, a, dx, u):
-        """The first step whose sample lies at or past t (a float index, possibly negative)."""
+        """The first step whose sample lies at or past t (a float index, possibly negative), as
+        if no step were clipped (the last one is: :meth:`first_at_or_past`)."""
         return dr.ceil((t - a) / dx - u)
+
+    def marker(self, a, b, dx, k, u):
+        """Where step k sits for :meth:`index_past`: its sample."""
+        return self.step(a, b, dx, k, u)[0]
+
+    def first_at_or_past(self, t, a, b, dx, u, n):
+        """The first of the ``n`` steps of [a, b] whose :meth:`marker` lies at or past t (0..n):
+        :meth:`index_past`, corrected for the last step, which is clipped to b and so sits
+        before where the unclipped grid puts it (with jitter u, its sample is at
+        front + u (b - front), not front + u dx). Bricks own their samples by this index.
+
+        Worked numbers: a = 0, b = 2.5, dx = 1, u = 0.8: samples at 0.8, 1.8, 2.4; the first at or
+        past t = 2.45 is step 3 (none), where the unclipped grid (2.8) would say step 2."""
+        k = mi.UInt32(dr.clip(self.index_past(t, a, dx, u), 0.0, mi.Float(n)))
+        last = dr.maximum(n, 1) - 1
+        return dr.select((n > 0) & (k == last) & (self.marker(a, b, dx, last, u) < t), n, k)
 
     def start(self, media):
         """The carry before the first step (nothing)."""
@@ -118,6 +135,10 @@ class PreintegratedRule(RiemannRule):
     def index_past(self, t, a, dx, u):
         """The first step whose back boundary lies at or past t."""
         return dr.ceil((t - a) / dx + u - 1.0)
+
+    def marker(self, a, b, dx, k, u):
+        """Where step k sits for :meth:`index_past`: its back boundary."""
+        return self.boundary(a, b, dx, k + 1, u)
 
     @dr.syntax
     def samples(self, media, idx, ray, a, b, dx, k, u, carry, active, forward):

@@ -42,9 +42,14 @@ def gridvolume_from(data: VolumeData, to_world=None):
     lo, hi = np.array(data.bbox_min), np.array(data.bbox_max)
     box = mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())
     unit_to_world = box if to_world is None else to_world @ box
+    # a tensor whose first axis has 3 entries is also tried as a 3-vector by Mitsuba's dict
+    # reader (nanobind prints a failed conversion per load): hand such a volume over as a grid
+    values = data.array[..., None]
+    source = ("grid", mi.VolumeGrid(np.ascontiguousarray(values, np.float32))) if values.shape[0] == 3 else \
+        ("data", owned_tensor(values))
     return mi.load_dict({
         "type": "gridvolume",
-        "data": owned_tensor(data.array[..., None]),
+        source[0]: source[1],
         "filter_type": "trilinear",
         "wrap_mode": "clamp",
         "to_world": unit_to_world,

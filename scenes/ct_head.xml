@@ -6,35 +6,36 @@
     <default name="res" value="512"/>
     <default name="shading" value="emission"/>
     <default name="gradient" value="precomputed"/>
-    <integrator type="dvr">
+    <integrator type="dvr" id="integrator">
         <string name="shading" value="$shading"/>
         <string name="gradient" value="$gradient"/>
     </integrator>
-    <sensor type="perspective">
+    <sensor type="perspective" id="sensor">
         <float name="fov" value="30"/>
         <transform name="to_world">
             <lookat origin="250, 560, 250" target="0, 0, 0" up="0, 0, 1"/>
         </transform>
         <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
-        <film type="hdrfilm">
+        <film type="hdrfilm" id="film">
             <integer name="width" value="$res"/>
             <integer name="height" value="$res"/>
             <string name="pixel_format" value="rgb"/>
             <rfilter type="box"/>
         </film>
     </sensor>
-    <emitter type="constant"><rgb name="radiance" value="0.02, 0.02, 0.02"/></emitter>
+    <emitter type="constant" id="environment"><rgb name="radiance" value="0.02, 0.02, 0.02"/></emitter>
     <!-- a key light from the upper front right (used by shading="phong") -->
-    <emitter type="directional">
+    <emitter type="directional" id="light">
         <vector name="direction" value="-0.4, -1, -0.6"/>
         <rgb name="irradiance" value="1.3, 1.25, 1.2"/>
     </emitter>
-    <shape type="cube">
+    <medium type="tfmedium" id="medium">
+        <string name="filename" value="$volume"/>
+        <string name="transfer_function" value="tf/ct_bone_skin.json"/>
+    </medium>
+    <shape type="cube" id="volume">
         <transform name="to_world"><scale value="130"/></transform>
         <bsdf type="null"/>
-        <medium type="tfmedium" name="interior">
-            <string name="filename" value="$volume"/>
-            <string name="transfer_function" value="tf/ct_bone_skin.json"/>
-        </medium>
+        <ref name="interior" id="medium"/>
     </shape>
 </scene>
