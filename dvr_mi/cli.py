@@ -8,6 +8,7 @@ import sys
 import tempfile
 import time
 import traceback
+import warnings
 
 from .errors import error_line
 
@@ -129,6 +130,7 @@ def cmd_render_distributed(args, defines):
         raise SystemExit("dvr-mi: use --orbit or --sweep, not both")
     if (args.bricks or 0) < 0 or (args.orbit or 0) < 0 or (args.workers or 0) < 0:
         raise SystemExit("dvr-mi: --bricks, --orbit and --workers must be >= 1")
+    warnings.showwarning = lambda message, *_: print(f"dvr-mi: note: {message}", file=sys.stderr)
     t0 = time.perf_counter()
     options = dict(workers=args.workers, scheduler=args.scheduler, spp=args.spp or 0, seed=args.seed,
                    variant=args.variant, defines=defines)

@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import logging
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -42,6 +44,10 @@ NO_VOXELS = "0 0 0 0 0 0"
 
 class DistributedRenderError(RuntimeError):
     """A brick or frame failed (the message names it and the reason)."""
+
+
+class BrickingWarning(UserWarning):
+    """A bricked render that could not be split (it ran as one task)."""
 
 
 # -- the scene file -------------------------------------------------------------------------------
@@ -116,6 +122,11 @@ class ScenePlan:
                 f"bricked rendering needs exactly one medium, a tfmedium with "
                 f"a 'filename' (found {len(list(self.root.iter('medium')))} media)")
         return media[0]
+
+    def has_volume_file(self):
+        """The scene has a tfmedium that reads a volume file (what bricks split)."""
+        return any(m.get("type") == "tfmedium" and any(c.get("name") == "filename" for c in m)
+                   for m in self.root.iter("medium"))
 
     def volume_file(self):
         node = next(c for c in self.volume_medium() if c.get("name") == "filename")
@@ -318,8 +329,9 @@ def dask_client(workers=None, scheduler=None, memory_limit="auto"):
     # run again), never paused with its task half done
     memory = {"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
               "distributed.worker.memory.pause": False}
+    # a failed task is reported by the coordinator, in one line: no worker log on the terminal
     with dask.config.set(memory), LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                      memory_limit=memory_limit, silence_logs=40) as cluster, Client(cluster) as client:
+                      memory_limit=memory_limit, silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         yield client
 
 
@@ -343,13 +355,16 @@ def _gather(client, futures, names, diagnose=None):
     for i, (fut, name) in enumerate(zip(futures, names)):
         try:
             out.append(fut.result())
+            continue
         except Exception as e:                      # noqa: BLE001 (the reason is reported)
-            for f in futures:
-                f.cancel()
-            local = diagnose(i) if diagnose is not None else None
-            if local is not None:
-                raise DistributedRenderError(error_line(local)) from e
-            raise DistributedRenderError(f"{name} failed: {type(innermost(e)).__name__}: {error_line(e)}") from e
+            failure = e
+        for f in futures:
+            f.cancel()
+        local = diagnose(i) if diagnose is not None else None     # outside the handler: its own chain
+        if local is not None:
+            raise DistributedRenderError(error_line(local)) from failure
+        raise DistributedRenderError(f"{name} failed: {type(innermost(failure)).__name__}: "
+                                     f"{error_line(failure)}") from failure
     return out
 
 
@@ -377,6 +392,11 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
     (:func:`render_piece`; tests wrap it to kill a worker)."""
     _mitsuba(variant, 0)
     plan = ScenePlan(scene_path, defines)
+    if not plan.has_volume_file():
+        warnings.warn(f"{plan.given}: no tfmedium volume file to split into bricks (a medium defined "
+                      "in the scene); rendered whole, as one task", BrickingWarning, stacklevel=2)
+        return render_frames(scene_path, [({}, None)], workers, scheduler, spp, seed, variant, defines,
+                             client)[0][..., :3]
     plan.integrator()
     plan.volume_medium()
     plan.check_film()

@@ -4,9 +4,9 @@ mode, for every differentiable parameter kind.
 
 The check follows Mitsuba's own AD tests: one random direction v over a parameter's entries,
 the derivative of L(theta + eps v) by reverse mode (g . v), forward mode (``render_forward``) and
-central differences (eps 1e-3 of the parameter's scale, where float32 round-off of the image mean
-and the O(eps^2) term both stay below 1e-3 of the derivative here); relative error <= 1e-2
-against the differences, <= 1e-4 between the two modes. Jitter off unless stated (with jitter the
+central differences at eps 1e-3 of the parameter's scale and at half that (the change between the
+two measures the differences' own error: :func:`check`); relative error <= 1e-2 plus twice that
+change against the differences, <= 1e-4 between the two modes. Jitter off unless stated (with jitter the
 differences are taken at the gradient pass's seed)."""
 import numpy as np
 import pytest
@@ -72,14 +72,17 @@ def directional(scene, key, v, eps):
     fwd_img = scene.integrator().render_forward(scene, params, seed=SEED_GRAD)
     forward = float(np.array(fwd_img, np.float64).mean())
     dr.disable_grad(params[key])
-    out = []
-    for s in (1, -1):
-        params[key] = base + s * eps * V
-        params.update()
-        out.append(image_mean(scene, SEED_GRAD))
+    fd = []
+    for step in (eps, eps / 2):
+        out = []
+        for s in (1, -1):
+            params[key] = base + s * step * V
+            params.update()
+            out.append(image_mean(scene, SEED_GRAD))
+        fd.append((out[0] - out[1]) / (2 * step))
     params[key] = type(base)(base)
     params.update()
-    return reverse, forward, (out[0] - out[1]) / (2 * eps), magnitude
+    return reverse, forward, tuple(fd), magnitude
 
 
 def random_direction(shape, seed=3, mask=None):
@@ -88,8 +91,20 @@ def random_direction(shape, seed=3, mask=None):
 
 
 def check(rev, fwd, fd, magnitude, tol=1e-2):
-    assert abs(fd) > 1e-7, "the derivative under test must not vanish"
-    assert abs(rev - fd) <= tol * abs(fd), (rev, fwd, fd)
+    """Reverse mode against the central differences ``fd`` = (at eps, at eps / 2), forward mode
+    against reverse mode. The differences' own error is measured, not assumed: halving eps
+    changes a central difference by about 3/4 of its O(eps^2) error where the image is smooth in
+    the parameter, and by about its whole error where it is not (a sample's value crossing a
+    transfer-function control point is a kink; float32 round-off of the image mean, divided by
+    eps, is noise of either sign). So the finer difference is off by at most |fd(eps) -
+    fd(eps/2)| + its round-off, and the bound is tol |fd| plus twice that change. A wrong adjoint
+    (22 % off for the replay's ordering mistake) fails it: on these scenes the change is
+    below 1 %."""
+    fd_eps, fd_half = fd
+    assert abs(fd_half) > 1e-7, "the derivative under test must not vanish"
+    spread = abs(fd_eps - fd_half)
+    assert spread <= 0.05 * abs(fd_half), ("finite differences do not converge", fd)
+    assert abs(rev - fd_half) <= tol * abs(fd_half) + 2 * spread, (rev, fwd, fd)
     assert abs(fwd - rev) <= 1e-4 * max(abs(rev), magnitude), (rev, fwd, magnitude)
 
 

@@ -131,3 +131,20 @@ def test_cli_bricks_and_a_corrupt_volume_leave_no_output(tmp_path):
     run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", path, "-o", str(bad), "--bricks", "3",
                           "--workers", "2"], capture_output=True, text=True, timeout=300)
     assert run.returncode != 0 and "ml.npy" in run.stderr and not bad.exists(), run.stderr
+
+
+def test_orbit_turns_about_the_world_up_axis_without_roll(tmp_path):
+    """The camera looks down at the volume (its own up is tilted off z): orbiting it keeps its
+    height, its distance from the vertical axis through the volume's centre and a horizontal
+    right vector (no roll); turning about its own up (the old rule) would tilt the horizon."""
+    path = write_scene(tmp_path, origin="30, 20, 25")
+    scene = mi.load_file(path)
+    before = np.array(mi.traverse(scene.sensors()[0])["to_world"].matrix, np.float64)
+    assert abs(before[2, 1]) < 0.95                                 # a tilted camera up
+    orbit_camera(scene, np.pi / 3)
+    after = np.array(mi.traverse(scene.sensors()[0])["to_world"].matrix, np.float64)
+    assert abs(after[2, 0]) < 1e-6 and abs(before[2, 0]) < 1e-6     # right vectors horizontal
+    assert np.isclose(after[2, 3], before[2, 3], atol=1e-4)         # same height
+    assert np.isclose(np.hypot(*after[:2, 3]), np.hypot(*before[:2, 3]), rtol=1e-6)
+    angle = np.arctan2(after[1, 3], after[0, 3]) - np.arctan2(before[1, 3], before[0, 3])
+    assert np.isclose(np.mod(angle, 2 * np.pi), np.pi / 3, atol=1e-5)
