@@ -107,9 +107,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          ``front_to_back``)
      * - shading
        - |string|
-       - Sample shading: ``emission`` (the classified colour is emitted; classical DVR) or
+       - Sample shading: ``emission`` (the classified colour is emitted; classical DVR),
          ``phong`` (the seed's ambient + diffuse + specular model with the scene's directional,
-         point and spot lights and gradient normals). (Default: ``emission``)
+         point and spot lights and gradient normals) or ``single_scatter`` (physically based
+         single scattering: albedo x phase x light x shadow transmittance; not differentiable).
+         (Default: ``emission``)
      * - gradient
        - |string|
        - Normals for ``phong``: ``precomputed`` (central differences at the voxel centres,
@@ -117,19 +119,19 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          field at the sample). (Default: ``precomputed``)
      * - ambient
        - |float| or |rgb|
-       - Ambient light I_a (Default: the constant environment's radiance, else 1)
+       - Ambient light I_a of ``phong``. (Default: the constant environment's radiance, else 1)
      * - ambient_weight, diffuse, specular
        - |float|
-       - Phong term weights k_a, k_d, k_s (Default: 0.1, 0.7, 0.2, as VTK)
+       - Phong term weights k_a, k_d, k_s. (Default: 0.1, 0.7, 0.2, as VTK)
      * - shininess
        - |float|
-       - Phong exponent n (Default: 10)
+       - Phong exponent n. (Default: 10)
      * - two_sided
        - |bool|
-       - Light both sides of a gradient surface, |N . L| (Default: |true|, as VTK)
+       - Light both sides of a gradient surface, abs(N . L). (Default: |true|, as VTK)
      * - gradient_opacity
        - |string|
-       - ``"g f; g f; ..."``: multiply sigma_t by a piecewise-linear function of |grad f| (VTK's
+       - ``"g f; g f; ..."``: multiply sigma_t by a piecewise-linear function of abs(grad f) (VTK's
          gradient opacity), any shading mode. (Default: off)
      * - termination
        - |float|

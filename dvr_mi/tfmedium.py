@@ -102,7 +102,7 @@ class TFMedium(mi.Medium):
          explicit box are centred on the origin, extent = resolution x spacing (file units).
      * - to_world
        - |transform|
-       - Placement of a ``filename`` volume (default: none).
+       - Placement of a ``filename`` volume. (Default: none)
      * - transfer_function
        - |string|
        - Path of a JSON file (ours or a ParaView preset), or inline control points
@@ -110,7 +110,7 @@ class TFMedium(mi.Medium):
          per world unit. (Required)
      * - opacity_unit_distance
        - |float|
-       - ParaView presets only: the distance their opacity refers to (Default: 1).
+       - ParaView presets only: the distance their opacity refers to. (Default: 1)
      * - scale
        - |float|
        - Multiplies the extinction. (Default: 1)
@@ -127,7 +127,7 @@ class TFMedium(mi.Medium):
          exact. (Default: 4096)
      * - (nested phase)
        - |phase|
-       - Phase function for ``volpath``. (Default: isotropic)
+       - Phase function for ``volpath`` and ``dvr``'s ``single_scatter``. (Default: isotropic)
 
     Post-classification: the field is interpolated trilinearly, then looked up in the transfer
     function (piecewise linear, through a lookup table). Outside the volume's bounding box the

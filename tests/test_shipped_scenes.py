@@ -7,7 +7,8 @@ Each image is compared with an independent render of the same file in this proce
 (``mi.load_file``): single renders bit for bit, bricked renders (8 bricks, 1 spp) to float32
 round-off against a single render without early termination (bricks composite exactly and do
 not terminate early) and, background corners included, to 1e-4 against the default single render,
-orbit frame 0 and sweep frames bit for bit."""
+orbit frames (against ``orbit_camera``, whose turn is tested in test_distributed.py) and sweep
+frames bit for bit."""
 import os
 import subprocess
 import sys
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.distributed import dask_client
+from dvr_mi.distributed import dask_client, orbit_angles, orbit_camera
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 SCENES = sorted(f for f in os.listdir(os.path.join(ROOT, "scenes")) if f.endswith(".xml"))
@@ -100,11 +101,12 @@ def test_orbit_and_sweep(scene, where, tmp_path, scheduler):
     cwd, scenes = where
     d = small(scene)
     out = tmp_path / "orbit.exr"
-    dvr_mi([os.path.join(scenes, scene), "-o", str(out), "--orbit", "2", "--scheduler", scheduler, *flags(d)], cwd)
-    first, second = image(tmp_path / "orbit_0000.exr"), image(tmp_path / "orbit_0001.exr")
+    dvr_mi([os.path.join(scenes, scene), "-o", str(out), "--orbit", "3", "--scheduler", scheduler, *flags(d)], cwd)
     assert (tmp_path / "orbit.gif").exists()
-    assert np.array_equal(first, single(scene, **d))              # frame 0: the scene's own camera
-    assert np.abs(first - second).max() > 1e-2                     # the camera did turn
+    for i, angle in enumerate(orbit_angles(3)):                  # frame 0: the scene's own camera
+        s = mi.load_file(os.path.join(ROOT, "scenes", scene), **d)
+        orbit_camera(s, angle)
+        assert np.array_equal(image(tmp_path / f"orbit_{i:04d}.exr"), np.array(mi.render(s), np.float64)[..., :3])
     sweep = tmp_path / "sweep.exr"
     rest = {k: v for k, v in d.items() if k != "res"}
     dvr_mi([os.path.join(scenes, scene), "-o", str(sweep), "--sweep", "res=16,20", "--scheduler", scheduler,
