@@ -174,6 +174,7 @@ class ScenePlan:
             self.params(extra)                   # an unknown default is refused first
             scene = mi.load_file(self.given, **self.defines, **{k: str(v) for k, v in (extra or {}).items()})
         except Exception as e:               # noqa: BLE001 (the error is the result)
+            e.__context__ = None                 # its own error, whatever was being handled here
             return e
         _release(scene)
         return None
@@ -400,7 +401,11 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
     plan.integrator()
     plan.volume_medium()
     plan.check_film()
-    resolution, _, _ = volume_header(plan.volume_file())
+    try:
+        resolution, _, _ = volume_header(plan.volume_file())
+    except Exception as e:                          # noqa: BLE001: reported as a single render reports it
+        local = plan.diagnose()
+        raise DistributedRenderError(error_line(local if local is not None else e)) from e
     pieces = layout(int(bricks), resolution)
     passes = spp or plan.sample_count()
     common = {"brick_aovs": ("boolean", "true"), "termination": ("float", "1"),

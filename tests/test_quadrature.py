@@ -53,7 +53,7 @@ def axis_rays(count=9):
                          ids=["plain", "jitter", "back_to_front", "no_skipping", "phong_no_lights"])
 def test_preintegrated_is_exact_for_data_linear_along_the_ray(kw):
     """Steps of 2.7 voxels through a band 1/50 of the data range wide, with sigma 60: exact up to
-    the table's interpolation, 1.5e-4 (not the 1e-5 of issue 12)
+    the table's interpolation, 1.5e-4
     (the Riemann sum at the same step is off by more than 10 %). Phong without lights is the
     ambient term times the colour (ambient weight 0.1 of 1): 0.1 of the emission."""
     _, scene = ramp_scene()

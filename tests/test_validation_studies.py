@@ -1,4 +1,6 @@
 """Quick versions of the validator's studies pass, and they catch a broken integrator."""
+import os
+
 import numpy as np
 import pytest
 import drjit as dr
@@ -117,6 +119,26 @@ def test_runner_writes_report(tmp_path):
     import json
     data = json.load(open(tmp_path / "results.json"))
     assert data["passed"] and data["studies"][0]["data"]["cases"] == study_analytic.count("quick")
+
+
+def test_an_interrupted_run_reports_the_studies_that_finished(tmp_path):
+    """Ctrl-C during the second study: the report holds the first, says it is incomplete, and
+    ``dvr-mi validate`` exits 130."""
+    from types import SimpleNamespace
+    from dvr_mi.validation import runner
+
+    def interrupt(mode, progress=None, out_dir=None):
+        raise KeyboardInterrupt
+    stopped = SimpleNamespace(run=interrupt, count=lambda mode: 1)
+    with pytest.raises(runner.Interrupted) as info:
+        run("quick", str(tmp_path), studies=(study_analytic, stopped), stream=open("/dev/null", "w"))
+    text = open(info.value.path).read()
+    assert "Verdict: **INCOMPLETE**" in text and "Only 1 of the 2 studies finished" in text
+    assert "Analytic suite" in text
+    import json
+    data = json.load(open(tmp_path / "results.json"))
+    assert data["passed"] and not data["complete"] and len(data["studies"]) == 1
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
 
 
 def test_quadrature_study_on_a_small_scene(monkeypatch):

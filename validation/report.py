@@ -35,13 +35,18 @@ def _jsonable(x):
     return x if isinstance(x, (str, type(None))) else str(x)
 
 
-def write(out_dir, mode, machine, results, seconds):
-    """Write report.md and results.json into out_dir; returns the report's path."""
+def write(out_dir, mode, machine, results, seconds, planned=None):
+    """Write report.md and results.json into out_dir (through temporary files: a reader never
+    sees half a report); returns the report's path. ``planned``: the number of studies the run
+    was to have; fewer results make the report say that it is incomplete."""
     os.makedirs(out_dir, exist_ok=True)
     passed = all(r.passed for r in results)
+    complete = planned is None or len(results) >= planned
+    verdict = ("PASS" if passed else "FAIL") if complete else ("INCOMPLETE" if passed else "FAIL")
     md = [f"# dvr-mi validation report ({mode})", "",
-          f"Verdict: **{'PASS' if passed else 'FAIL'}** ({sum(r.passed for r in results)}/{len(results)} studies), "
-          f"{seconds:.0f} s.", "",
+          f"Verdict: **{verdict}** ({sum(r.passed for r in results)}/{len(results)} studies), "
+          f"{seconds:.0f} s." + ("" if complete else f" Only {len(results)} of the {planned} studies "
+                                                     "finished; the others did not run."), "",
           f"Machine: {machine['cpu']}, {machine['cpus']} CPUs ({machine['threads']} Dr.Jit threads), "
           f"{machine['platform']}; {machine['variant']}, LLVM {machine['llvm']}, Mitsuba {machine['mitsuba']}, "
           f"Dr.Jit {machine['drjit']}; {machine['date']}.", ""]
@@ -59,9 +64,12 @@ def write(out_dir, mode, machine, results, seconds):
                                 "; ".join(f"**failed** {c.name}: {c.value:.3g} (bound {c.bound:.3g}) {c.detail}"
                                           for c in failed)))
     path = os.path.join(out_dir, "report.md")
-    with open(path, "w") as f:
+    with open(path + ".tmp", "w") as f:
         f.write("\n".join(md) + "\n")
-    with open(os.path.join(out_dir, "results.json"), "w") as f:
-        json.dump(_jsonable({"mode": mode, "passed": passed, "seconds": seconds, "machine": machine,
-                             "studies": [r.as_dict() for r in results]}), f, indent=1)
+    os.replace(path + ".tmp", path)
+    data = os.path.join(out_dir, "results.json")
+    with open(data + ".tmp", "w") as f:
+        json.dump(_jsonable({"mode": mode, "passed": passed, "complete": complete, "seconds": seconds,
+                             "machine": machine, "studies": [r.as_dict() for r in results]}), f, indent=1)
+    os.replace(data + ".tmp", data)
     return path

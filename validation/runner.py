@@ -45,16 +45,31 @@ def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stde
     if mi.variant() not in ("llvm_ad_rgb", "cuda_ad_rgb"):
         mi.set_variant("llvm_ad_rgb")
     progress = Progress(sum(s.count(mode) for s in studies), stream)
-    results, t0 = [], time.perf_counter()
-    for study in studies:
-        t = time.perf_counter()
-        r = study.run(mode, progress=progress, out_dir=out_dir)
-        r.seconds = time.perf_counter() - t
-        results.append(r)
+    results, t0, machine = [], time.perf_counter(), machine_info()
+    try:
+        for study in studies:
+            t = time.perf_counter()
+            r = study.run(mode, progress=progress, out_dir=out_dir)
+            r.seconds = time.perf_counter() - t
+            results.append(r)
+            # the report so far, after every study: an interrupted run keeps what finished
+            write(out_dir, mode, machine, results, time.perf_counter() - t0, planned=len(studies))
+    except KeyboardInterrupt:
+        progress.close()
+        path = write(out_dir, mode, machine, results, time.perf_counter() - t0, planned=len(studies))
+        raise Interrupted(results, path) from None
     progress.close()
     seconds = time.perf_counter() - t0
-    path = write(out_dir, mode, machine_info(), results, seconds)
+    path = write(out_dir, mode, machine, results, seconds, planned=len(studies))
     return results, path, seconds
+
+
+class Interrupted(KeyboardInterrupt):
+    """The run was interrupted: ``results`` are the studies that finished, ``path`` their report."""
+
+    def __init__(self, results, path):
+        super().__init__(f"interrupted after {len(results)} studies; report: {path}")
+        self.results, self.path = results, path
 
 
 def summary(results):
@@ -70,7 +85,12 @@ def summary(results):
 
 def main(args):
     mode = FULL if args.full else QUICK
-    results, path, seconds = run(mode, args.out)
+    try:
+        results, path, seconds = run(mode, args.out)
+    except Interrupted as e:
+        print(summary(e.results))
+        print(f"INTERRUPTED after {len(e.results)} of {len(STUDIES)} studies; report of those: {e.path}")
+        return 130
     print(summary(results))
     print(f"{'PASS' if all(r.passed for r in results) else 'FAIL'} in {seconds:.0f} s; report: {path}")
     return 0 if all(r.passed for r in results) else 1

@@ -156,8 +156,13 @@ def mean_t_z(s):
 
 
 def cases(mode=None, only=None):
-    """Every placement x medium kind x physics (or only the placements named in ``only``)."""
-    return [PlacementCase(p, k, ph) for p in (only or placements()) for k in KINDS for ph in PHYSICS]
+    """Every placement x medium kind x physics (or only the placements named in ``only``). The
+    quick run takes each placement once, the (kind, physics) pairs in turn, so that every
+    placement, both kinds and both physics are tested (9 cases of the full run's 36)."""
+    names = list(only or placements())
+    if mode == FULL or only:
+        return [PlacementCase(p, k, ph) for p in names for k in KINDS for ph in PHYSICS]
+    return [PlacementCase(p, KINDS[i % 2], PHYSICS[(i // 2) % 2]) for i, p in enumerate(names)]
 
 
 def run(mode, progress=None, out_dir=None, only=None):

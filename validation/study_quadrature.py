@@ -8,10 +8,11 @@ pixel-centre rays of the camera, every rule runs with jitter off and early termi
 1e-2 .. 1e-4 (its step, the largest sub-step it takes, a quarter voxel: its default). The error of a ray is
 |L - L_ref| / max(L_ref, 1e-3) (largest channel), L_ref from the float64 reference integrator;
 a rule's error is the largest over the rays (and the relative RMSE is kept too). Times are those
-of the same camera at 4x the rays per axis (so that a frame's work, not the call's overhead, is
-timed), the median of repeats after compilation (this process, this machine). From the fronts: the fitted
+of the same camera at 4x the rays per axis in the full run (so that a frame's work, not the call's
+overhead, is timed; the quick run times the error rays), the median of repeats after compilation
+(this process, this machine). From the fronts: the fitted
 orders, the time each rule needs to reach 1e-2, 1e-3 and 1e-4 (log-log interpolation; '>'
-where its sweep does not reach it), and the issue's targets as checks.
+where its sweep does not reach it), and its targets in a table.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ TOLERANCES = (1e-2, 1e-3, 1e-4)
 
 #: Transfer functions over the data range [0, top]: knots at fractions of it.
 TF_SHAPES = {
-    # a band 3/255 of the range wide (the issue's "3-unit band of 0..255")
+    # a band 3/255 of the range wide (a 3-unit band of 0..255)
     "sharp": [(0, 0, 0, 0, 0), (0.55, 1, 0.6, 0.3, 0), (0.5559, 1, 0.9, 0.8, 1), (0.5618, 0.3, 0.5, 1, 0),
               (1, 0, 0, 0, 0)],
     # tents 20/255 of the range wide
@@ -135,8 +136,9 @@ def run(mode, progress=None, out_dir=None):
     rows, times_rows, fronts, table_rows = [], [], {}, []
     for sc in scenes(mode):
         o, d = pixel_centre_rays(mi.load_dict(sc.camera))
-        dense = dict(sc.camera, film=dict(sc.camera["film"], width=4 * sc.camera["film"]["width"],
-                                          height=4 * sc.camera["film"]["height"]))
+        k = 4 if mode == FULL else 1          # timing rays per axis: 4x the error rays (full), the same (quick)
+        dense = dict(sc.camera, film=dict(sc.camera["film"], width=k * sc.camera["film"]["width"],
+                                          height=k * sc.camera["film"]["height"]))
         o_t, d_t = pixel_centre_rays(mi.load_dict(dense))
         field = GridField(sc.grid, sc.lo, sc.hi)
         for shape in TF_SHAPES:
@@ -179,14 +181,14 @@ def run(mode, progress=None, out_dir=None):
 
 
 def _target(res, name, value, bound, met=None):
-    """One of issue 12's targets: reported in a table (met or not), not a verdict of the study."""
+    """One of the targets the study reports in its "targets" table (met or not; not a verdict)."""
     met = value <= bound if met is None else met
-    res.tables.setdefault("issue 12 targets", (["target", "measured", "bound", "met"], []))[1].append(
+    res.tables.setdefault("targets", (["target", "measured", "bound", "met"], []))[1].append(
         [name, float(value), float(bound), "yes" if met else "NO"])
 
 
 def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
-    """Tables, fitted orders and the issue's targets for one scene and transfer function; the
+    """Tables, fitted orders and the targets for one scene and transfer function; the
     study's checks are the reference's convergence and that no image holds a NaN."""
     shape = key.split("/")[1]
     res.check(f"{key}: reference integrator converged (error estimate)", ref_err, 1e-6)

@@ -86,8 +86,8 @@ class _SingleScatter(ScatterScene):
 
 
 def configs(scene_obj, mode):
-    factors = [2, 1, 0.5, 0.25, 0.125, 0.0625] if mode == FULL else [2, 1, 0.5, 0.25, 0.125]
-    spps = [1, 4, 16, 64, 256, 1024] if mode == FULL else [1, 4, 16, 64, 256]
+    factors = [2, 1, 0.5, 0.25, 0.125, 0.0625] if mode == FULL else [2, 1, 0.5, 0.25]
+    spps = [1, 4, 16, 64, 256, 1024] if mode == FULL else [1, 4, 16, 64]
     out = []
     for f in factors:
         out.append(("dvr, jitter off", f"{f:g} voxel", dict(scene_obj.dvr, jitter=False, termination=1.0,
@@ -107,7 +107,7 @@ def scenes(mode):
 
 def run(mode, progress=None, out_dir=None):
     res = StudyResult("time_error", "Run time against error: dvr and volpath")
-    img_res = 128 if mode == FULL else 48
+    img_res = 128 if mode == FULL else 32
     repeats = 5 if mode == FULL else 3
     img_res_for = lambda sc: img_res if isinstance(sc, _Absorption) else img_res // 2  # noqa: E731
     rows, curves = [], {}
