@@ -90,22 +90,26 @@ def random_direction(shape, seed=3, mask=None):
     return v if mask is None else np.where(mask, v, 0.0)
 
 
-def check(rev, fwd, fd, magnitude, tol=1e-2):
-    """Reverse mode against the central differences ``fd`` = (at eps, at eps / 2), forward mode
-    against reverse mode. The differences' own error is measured, not assumed: halving eps
-    changes a central difference by about 3/4 of its O(eps^2) error where the image is smooth in
-    the parameter, and by about its whole error where it is not (a sample's value crossing a
-    transfer-function control point is a kink; float32 round-off of the image mean, divided by
-    eps, is noise of either sign). So the finer difference is off by at most |fd(eps) -
-    fd(eps/2)| + its round-off, and the bound is tol |fd| plus twice that change. A wrong adjoint
-    (22 % off for the replay's ordering mistake) fails it: on these scenes the change is
-    below 1 %."""
+def check(rev, fwd, fd, magnitude, tol=1e-2, modes_agree=1e-4):
+    """Reverse and forward mode each against the central differences ``fd`` = (at eps, at
+    eps / 2), and against each other. The differences' own error is measured, not assumed:
+    halving eps changes a central difference by about 3/4 of its O(eps^2) error where the image
+    is smooth in the parameter, and by about its whole error where it is not (a sample's value
+    crossing a transfer-function control point is a kink; float32 round-off of the image mean,
+    divided by eps, is noise of either sign). So the finer difference is off by at most
+    |fd(eps) - fd(eps/2)| + its round-off, and the bound is tol |fd| plus twice that change. A
+    wrong adjoint (22 % off for the replay's ordering mistake) fails it: on these scenes the
+    change is below 1 %. The two modes agree to ``modes_agree`` of the sum of the terms'
+    magnitudes (float32 accumulation of terms of both signs); None where they need not (see the
+    spectral test)."""
     fd_eps, fd_half = fd
     assert abs(fd_half) > 1e-7, "the derivative under test must not vanish"
     spread = abs(fd_eps - fd_half)
     assert spread <= 0.05 * abs(fd_half), ("finite differences do not converge", fd)
-    assert abs(rev - fd_half) <= tol * abs(fd_half) + 2 * spread, (rev, fwd, fd)
-    assert abs(fwd - rev) <= 1e-4 * max(abs(rev), magnitude), (rev, fwd, magnitude)
+    for mode in (rev, fwd):
+        assert abs(mode - fd_half) <= tol * abs(fd_half) + 2 * spread, (rev, fwd, fd)
+    if modes_agree is not None:
+        assert abs(fwd - rev) <= modes_agree * max(abs(rev), magnitude), (rev, fwd, magnitude)
 
 
 def interior_values_mask(values, eps):
@@ -141,10 +145,16 @@ def test_directional_derivative_against_finite_differences(name):
 
 @pytest.mark.parametrize("variant", ["llvm_ad_mono", "llvm_ad_spectral"])
 def test_gradients_in_mono_and_spectral(variant):
+    """In spectral variants both modes are checked against the differences, not against each
+    other: the colour is an sRGB-model polynomial in the wavelength whose coefficients are large
+    for saturated colours, and its float32 derivative depends on the order of evaluation
+    (measured on this scene: forward and reverse 0.08-0.26 % apart, 1e-4 of the terms'
+    magnitudes, with this transfer function; 4e-6 to 3e-4 % with a grey or white one)."""
     mi.set_variant(variant)
     scene = make_scene("tfmedium")
     key = "cube.interior_medium.data.data"
-    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
+    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3),
+          modes_agree=None if variant == "llvm_ad_spectral" else 1e-4)
 
 
 @pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
@@ -215,8 +225,10 @@ def test_the_wrong_replay_order_is_caught(monkeypatch):
     monkeypatch.setattr(dvr_mi.integrator, "over_adjoint", wrong_order)
     scene = make_scene("tfmedium")
     key = "cube.interior_medium.data.data"
-    rev, _, fd, _ = directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3)
-    assert abs(rev - fd) > 0.05 * abs(fd)
+    rev, fwd, fd, magnitude = directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3)
+    assert abs(rev - fd[1]) > 0.05 * abs(fd[1])
+    with pytest.raises(AssertionError):
+        check(rev, fwd, fd, magnitude)
 
 
 def test_single_scatter_is_refused_with_a_clear_error():

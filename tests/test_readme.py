@@ -25,7 +25,6 @@ def blocks(lang):
 
 def run(args, **kw):
     env = dict(os.environ, PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
-    os.makedirs(os.path.join(ROOT, "build"), exist_ok=True)
     r = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600, **kw)
     assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
     return r
