@@ -17,7 +17,7 @@ test: setup
 	$(PY) -m pytest -q tests
 
 validate: setup
-	$(VENV)/bin/dvr-mi validate --quick --out $(OUT)/validation
+	$(VENV)/bin/dvr-mi validate --quick --out validation/results/quick
 
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench $(SETUP)

@@ -54,9 +54,3 @@ def marschner_lobb_grid(n: int) -> np.ndarray:
     for k, z in enumerate(c):
         out[k] = marschner_lobb(x, y, z)
     return out
-
-
-def marschner_lobb_volume(n: int):
-    """:class:`~dvr_mi.volume_io.VolumeData` of :func:`marschner_lobb_grid` filling [-1, 1]^3."""
-    from .volume_io import VolumeData
-    return VolumeData(marschner_lobb_grid(n), (-1.0, -1.0, -1.0), (1.0, 1.0, 1.0), f"marschner-lobb:{n}")

@@ -24,6 +24,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
+from . import geometry
 from .geometry import ray_box
 from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
@@ -517,3 +518,17 @@ class SceneMedia:
         steps = [a.default_step() for a in self.adapters]
         steps = [s for s in steps if s is not None and math.isfinite(s) and s > 0]
         return min(steps) if steps else math.inf
+
+
+def clear_caches():
+    """Drop what the render caches keep alive between renders: the macrocell grids, the
+    precomputed gradients and the one-box scene tests (each holds Mitsuba objects or Dr.Jit
+    arrays of the scenes rendered last), then collect garbage. Rendering rebuilds what it needs;
+    call it before recording frozen frames of a new scene (:mod:`dvr_mi.frozen`: Dr.Jit
+    traverses every live Mitsuba object as an input, and one freed mid-sequence makes a frame
+    record anew) or to release a large volume's memory."""
+    import gc
+    _MACROCELLS.clear()
+    _GridGradients._cache.clear()
+    geometry._BOXES.clear()
+    gc.collect()

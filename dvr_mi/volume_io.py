@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .marschner_lobb import marschner_lobb_grid
+
 
 class VolumeFileError(ValueError):
     """A volume file is missing, of an unknown type or corrupt (the message says which)."""
@@ -56,14 +58,13 @@ SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3")
 def load_volume(path: str) -> VolumeData:
     """Load a scalar volume; raises :class:`VolumeFileError` with a clear message on bad input."""
     if path.startswith("marschner-lobb:"):
-        from .marschner_lobb import marschner_lobb_volume
         try:
             n = int(path.split(":", 1)[1])
         except ValueError:
             raise VolumeFileError(f"volume '{path}': expected 'marschner-lobb:N' with an integer N") from None
         if not 2 <= n <= 1024:
             raise VolumeFileError(f"volume '{path}': N must lie in [2, 1024], got {n}")
-        return marschner_lobb_volume(n)
+        return VolumeData(marschner_lobb_grid(n), (-1.0, -1.0, -1.0), (1.0, 1.0, 1.0), path)
     lower = path.lower()
     loader = next((f for s, f in _LOADERS if lower.endswith(s)), None)
     if loader is None:

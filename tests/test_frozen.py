@@ -1,6 +1,5 @@
 """Frozen frames (dvr_mi/frozen.py): replayed kernels give the traced image bit for bit, and a new
 camera, transfer function, step, seed or data of the same shape reuses the recording."""
-import gc
 import math
 
 import numpy as np
@@ -48,11 +47,8 @@ def no_other_scenes():
     """Earlier tests' media, grids and shapes out of the caches that keep them alive: Dr.Jit
     traverses every live Mitsuba object as an input of a frozen function, and one freed
     mid-test (evicted from a cache) would make a frame record anew."""
-    from dvr_mi import geometry, media
-    media._MACROCELLS.clear()
-    media._GridGradients._cache.clear()
-    geometry._BOXES.clear()
-    gc.collect()
+    from dvr_mi.media import clear_caches
+    clear_caches()
 
 
 @pytest.mark.parametrize("shading", ["emission", "phong"])

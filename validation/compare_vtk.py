@@ -83,8 +83,8 @@ def main(argv=None):
         rows.append({"shading": shading, "dvr_s": t_dvr, "dvr_frozen_s": t_frozen, "vtk_s": t_vtk,
                      "vtk_over_dvr": t_vtk / t_dvr, "vtk_over_frozen": t_vtk / t_frozen, "mean_ciede2000": de})
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
-    from dvr_mi.marschner_lobb import marschner_lobb_volume
-    ml = marschner_lobb_volume(256)
+    from dvr_mi.volume_io import load_volume
+    ml = load_volume("marschner-lobb:256")   # the generated signal filling [-1, 1]^3
     ml_tf = load_transfer_function(os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json"))
     ml_step = 0.5 * 2.0 / 256
     ml_camera = dict(origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35)
