@@ -17,17 +17,17 @@ test: setup
 	$(PY) -m pytest -q tests
 
 validate: setup
-	$(VENV)/bin/dvr-mi validate --quick --out validation/results/quick
+	$(VENV)/bin/dvr-mi validate --quick --out docs/results/quick
 
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench $(SETUP)
-	$(PY) validation/bench_throughput.py --json $(OUT)/bench.json
-	$(PY) validation/bench_lookups.py --json $(OUT)/lookups.json
-	$(PY) validation/bench_scaling.py --json $(OUT)/scaling.json
-	$(PY) validation/bench_gradients.py --json $(OUT)/gradients.json
-	$(PY) validation/bench_interactive.py --json $(OUT)/interactive.json
-	$(PY) validation/bench_bricks.py --json $(OUT)/bricks.json
-	$(PY) validation/compare_vtk.py --out $(OUT)
+	$(PY) -m dvr_mi.validation.bench.throughput --json $(OUT)/bench.json
+	$(PY) -m dvr_mi.validation.bench.lookups --json $(OUT)/lookups.json
+	$(PY) -m dvr_mi.validation.bench.scaling --json $(OUT)/scaling.json
+	$(PY) -m dvr_mi.validation.bench.gradients --json $(OUT)/gradients.json
+	$(PY) -m dvr_mi.validation.bench.interactive --json $(OUT)/interactive.json
+	$(PY) -m dvr_mi.validation.bench.bricks --json $(OUT)/bricks.json
+	$(PY) -m dvr_mi.validation.bench.compare_vtk --out $(OUT)
 
 clean:
 	rm -rf $(OUT) .pytest_cache

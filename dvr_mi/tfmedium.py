@@ -22,7 +22,7 @@ from .transfer_function import (TransferFunctionError, control_points, from_cont
 from .volume_io import VolumeData, VolumeFileError, load_volume
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
-#: rather than through the table. ``validation/bench_lookups.py`` (2-core Xeon, 2026-12-16, two
+#: rather than through the table. ``dvr_mi.validation.bench.lookups`` (2-core Xeon, 2026-12-16, two
 #: runs; fetch + classification as a fraction of the fetch-only probe): 4 knots 0.70-0.83,
 #: 8 knots 0.66-0.77, 16 knots 0.53-0.67, the table 0.53-0.60: 12 keeps a margin.
 MAX_ARITHMETIC_KNOTS = 12

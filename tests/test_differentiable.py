@@ -15,7 +15,7 @@ import mitsuba as mi
 
 from dvr_mi.compositing import over, over_adjoint
 from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.validation.common import sensor
+from dvr_mi.validation.scenes import sensor
 
 TF = "0 0.2 0.4 0.9 0.2; 0.5 0.9 0.5 0.1 3; 1 0.3 0.3 0.3 1"
 SEED, SEED_GRAD = 0, 1

@@ -9,7 +9,7 @@ import mitsuba as mi
 from conftest import (constant_grid, error_text, emission_absorption, inside_mask, ortho_cube_scene,
                       scene_path)
 from dvr_mi.rays import render_rays
-from dvr_mi.validation.common import radiancemeter
+from dvr_mi.validation.scenes import radiancemeter
 
 SIGMAS = [1e-3, 0.1, 1.0, 10.0, 50.0]
 BACKGROUNDS = [0.0, 0.5, 2.0]

@@ -7,8 +7,8 @@ import mitsuba as mi
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 from dvr_mi.media import SceneMedia
-from dvr_mi.validation.common import sensor
-from dvr_mi.validation.study_placement import T, bodies_dict, box, placements
+from dvr_mi.validation.scenes import sensor
+from dvr_mi.validation.studies.placement import T, bodies_dict, box, placements
 
 COLOUR = 0.8
 PLACEMENTS = placements()     # the conftest has set a variant at collection time

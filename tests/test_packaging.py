@@ -17,7 +17,7 @@ def test_the_wheel_installs_only_dvr_mi(tmp_path):
     names = zipfile.ZipFile(tmp_path / wheel).namelist()
     top = {n.split("/", 1)[0] for n in names}
     assert {t for t in top if not t.endswith(".dist-info")} == {"dvr_mi"}
-    assert "dvr_mi/validation/runner.py" in names and "dvr_mi/validation/study_placement.py" in names
+    assert "dvr_mi/validation/runner.py" in names and "dvr_mi/validation/studies/placement.py" in names
 
 
 def test_the_validator_imports_under_the_project_name():

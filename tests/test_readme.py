@@ -71,9 +71,11 @@ def test_parameter_tables_are_the_docstrings():
 def test_the_guide_is_short_and_speaks_of_the_project_only():
     text = open(README).read()
     assert len(text.splitlines()) <= 300
-    for page in ["README.md"] + [os.path.join("docs", f) for f in os.listdir(os.path.join(ROOT, "docs"))]:
+    for page in ["README.md"] + [os.path.join("docs", f) for f in os.listdir(os.path.join(ROOT, "docs")) if f.endswith(".md")]:
         words = open(os.path.join(ROOT, page)).read().lower()
         for word in ("session", "issue ", "issue's", "previous readme"):
             assert word not in words, (page, word)
-    for link in re.findall(r"\]\(([^)#]+)\)", text):           # every link and picture exists
-        assert os.path.exists(os.path.join(ROOT, link)), link
+    for page in ["README.md"] + [os.path.join("docs", f) for f in os.listdir(os.path.join(ROOT, "docs")) if f.endswith(".md")]:
+        folder = os.path.dirname(os.path.join(ROOT, page))
+        for link in re.findall(r"\]\(([^)#]+)\)", open(os.path.join(ROOT, page)).read()):   # links and pictures exist
+            assert os.path.exists(os.path.join(folder, link)), (page, link)

@@ -10,8 +10,8 @@ from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, 
 from dvr_mi.references import slabs_radiance
 from dvr_mi.transfer_function import parse_inline
 from conftest import CT_HEAD
-from dvr_mi.validation.common import grid_volume
-from dvr_mi.validation.study_convergence import reference_self_check
+from dvr_mi.validation.scenes import grid_volume
+from dvr_mi.validation.studies.convergence import reference_self_check
 
 SHARP_TF = "0 0 0 0 0; 0.45 0.2 0.4 1 0; 0.5 1 0.8 0.2 8; 0.55 0.2 0.4 1 0; 1 0 0 0 0"
 

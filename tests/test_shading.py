@@ -10,8 +10,8 @@ from dvr_mi.media import SceneMedia
 from dvr_mi.rays import render_rays
 from dvr_mi.reference_integrator import GridField
 from dvr_mi.transfer_function import parse_inline
-from dvr_mi.validation.common import grid_volume
-from dvr_mi.validation.study_normals import angular_errors
+from dvr_mi.validation.scenes import grid_volume
+from dvr_mi.validation.studies.normals import angular_errors
 
 
 @pytest.mark.parametrize("mode", ["precomputed", "on_the_fly"])

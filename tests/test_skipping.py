@@ -9,7 +9,7 @@ from conftest import CT_HEAD, scene_path
 from dvr_mi.reference_integrator import GridField
 from dvr_mi.skipping import cell_ranges, chebyshev_distance, extinction_support, max_sigma_over_ranges, signed_distance
 from dvr_mi.transfer_function import parse_inline
-from dvr_mi.validation.common import grid_volume, sensor
+from dvr_mi.validation.scenes import grid_volume, sensor
 
 NARROW_TF = "0 0 0 0 0; 0.47 0 0 0 0; 0.5 1 0.8 0.3 30; 0.53 0 0 0 0; 1 0 0 0 0"
 

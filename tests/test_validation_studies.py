@@ -8,12 +8,13 @@ import mitsuba as mi
 
 import dvr_mi.integrator
 from conftest import CT_HEAD
-from dvr_mi.validation import (study_analytic, study_convergence, study_gradients, study_inverse, study_normals,
-                               study_placement, study_quadrature, study_single_scatter, study_stress, study_time_error,
-                               study_volpath)
-from dvr_mi.validation.common import fit_order, mean_ciede2000, relative_rmse
+from dvr_mi.validation.studies import analytic as study_analytic, convergence as study_convergence, \
+    gradients as study_gradients, inverse as study_inverse, normals as study_normals, placement as study_placement, \
+    quadrature as study_quadrature, single_scatter as study_single_scatter, stress as study_stress, \
+    time_error as study_time_error, volpath as study_volpath
+from dvr_mi.validation.metrics import fit_order, mean_ciede2000, relative_rmse
 from dvr_mi.validation.runner import run
-from dvr_mi.validation.study_time_error import time_at
+from dvr_mi.validation.studies.time_error import time_at
 
 
 def failed(result):
@@ -146,7 +147,7 @@ def test_quadrature_study_on_a_small_scene(monkeypatch):
     rule at every step, the fronts, the times to reach each target and the table costs; its
     verdicts (reference converged, finite images) pass."""
     from dvr_mi.marschner_lobb import marschner_lobb_grid
-    from dvr_mi.validation.common import sensor
+    from dvr_mi.validation.scenes import sensor
     small = study_quadrature.QuadratureScene("ml16", marschner_lobb_grid(16).astype(np.float32), (-1,) * 3, (1,) * 3,
                                              sensor("perspective_oblique", 8), sigma=40.0, top=1.0)
     monkeypatch.setattr(study_quadrature, "scenes", lambda mode: [small])

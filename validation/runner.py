@@ -4,14 +4,14 @@ from __future__ import annotations
 import sys
 import time
 
-from . import (study_analytic, study_convergence, study_gradients, study_inverse, study_normals, study_placement,
-               study_quadrature,
-               study_single_scatter, study_stress, study_time_error, study_volpath)
-from .common import FULL, QUICK, machine_info
+from .studies import (analytic, convergence, gradients, inverse, normals, placement, quadrature, single_scatter,
+                      stress, time_error, volpath)
+from .records import FULL, QUICK
+from .timing import machine_info
 from .report import write
 
-STUDIES = (study_analytic, study_convergence, study_normals, study_volpath, study_single_scatter, study_placement,
-           study_stress, study_time_error, study_gradients, study_inverse, study_quadrature)
+STUDIES = (analytic, convergence, normals, volpath, single_scatter, placement, stress, time_error, gradients, inverse,
+           quadrature)
 
 
 class Progress:

@@ -18,8 +18,10 @@ from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, 
 from dvr_mi.references import box_chord, emission_absorption, linear_density_depth
 from dvr_mi.transfer_function import parse_inline
 
-from .common import (FULL, StudyResult, finish_axes, fit_order, grid_volume, mean_ciede2000, pixel_centre_rays,
-                     relative_rmse, save_figure, sensor, subplots)
+from ..metrics import fit_order, mean_ciede2000, relative_rmse
+from ..plots import finish_axes, save_figure, subplots
+from ..records import FULL, StudyResult
+from ..scenes import grid_volume, pixel_centre_rays, sensor
 
 TF = "0 0 0 0 0; 0.3 0.1 0.2 0.6 0.5; 0.5 1 0.8 0.3 6; 0.7 0.6 0.2 0.05 0.5; 1 0 0 0 0"
 BACKGROUND = 0.2

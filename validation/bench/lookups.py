@@ -18,7 +18,7 @@ steps) that does only the lookups named, timed in turn over --repeats rounds in 
   gathered (the same values as the texture to rounding); fetch-only and with the table. The
   corner gathers per sample are printed too.
 
-    python validation/bench_lookups.py [--size 256] [--res 512] [--repeats 7] [--json out.json]
+    python -m dvr_mi.validation.bench.lookups [--size 256] [--res 512] [--repeats 7] [--json out.json]
 """
 from __future__ import annotations
 
@@ -31,9 +31,10 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.validation.bench_throughput import probe_rays, volume_texture
+from .probes import probe_rays, volume_texture
 from dvr_mi.knots import KnotFunction
-from dvr_mi.validation.common import machine_info, timed, write_json
+from ..records import write_json
+from ..timing import machine_info, timed
 
 TABLE = 4096
 

@@ -15,7 +15,7 @@ this one process. Samples are counted with the integrator's ``steps`` AOV (sampl
 * macrocell size: time per frame for 4^3, 8^3 and 16^3 voxel cells, and the time to rebuild the
   grid after a transfer-function change.
 
-    python validation/bench_throughput.py [--size 256] [--res 512] [--repeats 5] [--json out.json]
+    python -m dvr_mi.validation.bench.throughput [--size 256] [--res 512] [--repeats 5] [--json out.json]
 """
 from __future__ import annotations
 
@@ -32,33 +32,14 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.validation.common import machine_info, write_json
+from ..records import write_json
+from ..timing import machine_info
+from .probes import DEMO_TF, probe_rays, scene_dict, volume_texture
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-DEMO_TF = os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json")
 NARROW_TF = "0 0 0 0 0; 0.47 0 0 0 0; 0.5 1 0.8 0.3 30; 0.53 0 0 0 0; 1 0 0 0 0"
 FAINT_TF = "0 0.5 0.5 0.5 0.002; 1 0.5 0.5 0.5 0.002"     # non-zero everywhere: nothing to skip
 BONE_TF = "-1024 0 0 0 0; 300 0.9 0.8 0.6 0; 700 0.95 0.9 0.8 1.5; 3000 1 1 1 2"
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
-
-
-def scene_dict(filename, tf, res, integrator, camera=((3.2, 2.4, 3.2), (0, 0, 1)), scale=1.0):
-    origin, up = camera
-    return {
-        "type": "scene",
-        "integrator": integrator,
-        "sensor": {
-            "type": "perspective", "fov": 35,
-            "to_world": mi.ScalarTransform4f().look_at(list(origin), [0, 0, 0], list(up)),
-            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
-                     "pixel_format": "rgb"},
-            "sampler": {"type": "independent", "sample_count": 1},
-        },
-        "env": {"type": "constant", "radiance": 0.1},
-        "cube": {"type": "cube", "bsdf": {"type": "null"},
-                 "to_world": mi.ScalarTransform4f().scale(scale),
-                 "interior": {"type": "tfmedium", "filename": filename, "transfer_function": tf}},
-    }
 
 
 def measure(sd, integrator, repeats):
@@ -132,30 +113,6 @@ def probe_march(tex, o, d, t0, n, dx):
         k += 1
         active &= k < n
     return acc
-
-
-def probe_rays(size, res, step):
-    """The benchmark camera's pixel-centre rays through the Marschner-Lobb cube [-1, 1]^3:
-    (origins, directions, entry distances, step counts, opaque step) as Dr.Jit arrays, and the
-    total number of samples."""
-    from dvr_mi.references import box_interval, pixel_rays
-    sensor = mi.load_dict(scene_dict(f"marschner-lobb:{size}", DEMO_TF, res, {"type": "dvr"})["sensor"])
-    o, d = pixel_rays(sensor, 1)
-    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
-    t0, t1 = box_interval(o, d, (-1, -1, -1), (1, 1, 1))
-    n = np.where(t1 > t0, np.ceil((t1 - t0) / step), 0).astype(np.uint32)
-    O = mi.Point3f(*[mi.Float(o[:, i].astype(np.float32)) for i in range(3)])
-    D = mi.Vector3f(*[mi.Float(d[:, i].astype(np.float32)) for i in range(3)])
-    T0, N = mi.Float(t0.astype(np.float32)), mi.UInt32(n)
-    dr.eval(O, D, T0, N)
-    return (O, D, T0, N, dr.opaque(mi.Float, step)), float(n.astype(np.float64).sum())
-
-
-def volume_texture(size):
-    """The Marschner-Lobb grid as a trilinear ``mi.Texture3f`` over the unit cube."""
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
-    return mi.Texture3f(mi.TensorXf(marschner_lobb_grid(size)[..., None]), use_accel=False,
-                        filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
 
 
 def main(argv=None):

@@ -8,18 +8,20 @@ difference to the single render.
 
 A benchmark, not a test: prints a table and writes JSON with --json.
 
-    python validation/bench_bricks.py [--size 768] [--res 512] [--bricks 27] [--json out.json]
+    python -m dvr_mi.validation.bench.bricks [--size 768] [--res 512] [--bricks 27] [--json out.json]
 """
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 
 import numpy as np
 
-from dvr_mi.validation.common import fresh_process_json, machine_info, write_json
+from ..records import write_json
+from ..timing import fresh_process_json, machine_info
 
 TF = "0 0 0 0 0; 0.35 0.9 0.5 0.2 0; 0.5 1 0.8 0.4 0.06; 0.65 0.3 0.5 1 0; 1 0 0 0 0"
 
@@ -36,18 +38,26 @@ SCENE = """<scene version="3.0.0">
   <string name="transfer_function" value="{tf}"/></medium></shape>
 </scene>"""
 
-SINGLE = r"""
-import json, resource, sys, time
-import numpy as np, drjit as dr, mitsuba as mi
-mi.set_variant("llvm_ad_rgb")
-import dvr_mi.plugins
-scene = mi.load_file(sys.argv[1])
-img = mi.render(scene); dr.eval(img); dr.sync_thread()
-t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
-seconds = time.perf_counter() - t
-np.save(sys.argv[2], np.array(img))
-print(json.dumps({"seconds": seconds, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
-"""
+MODULE = "dvr_mi.validation.bench.bricks"
+
+
+def child(argv):
+    """The single-process render of the scene file, in this (fresh) process: its time and peak memory, the image saved."""
+    import json
+    import resource
+    import time
+    import numpy as np
+    import drjit as dr
+    import mitsuba as mi
+    mi.set_variant("llvm_ad_rgb")
+    import dvr_mi.plugins  # noqa: F401  (registers dvr and tfmedium)
+    scene = mi.load_file(argv[0])
+    img = mi.render(scene); dr.eval(img); dr.sync_thread()
+    t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
+    seconds = time.perf_counter() - t
+    np.save(argv[1], np.array(img))
+    print(json.dumps({"seconds": seconds, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+    return 0
 
 
 def write_volume(path, n):
@@ -81,6 +91,9 @@ def peak_mib(client):
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--child"]:
+        return child(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=768)
     ap.add_argument("--res", type=int, default=512)
@@ -104,7 +117,7 @@ def main(argv=None):
         f.write(SCENE.format(res=args.res, half=args.size / 2, volume=volume, tf=TF))
 
     ref_path = os.path.join(folder, "single.npy")
-    single = fresh_process_json(SINGLE, scene, ref_path)
+    single = fresh_process_json(MODULE, scene, ref_path)
     ref = np.load(ref_path)[..., :3]
     print(f"single process: {single['seconds']:.2f} s, peak {single['peak_mib']:.0f} MiB")
 

@@ -15,7 +15,9 @@ from dvr_mi.rays import render_rays
 from dvr_mi.references import (box_chord, emission_absorption, footprint_average,
                                slabs_radiance, sphere_chord)
 
-from .common import FULL, StudyResult, grid_volume, radiancemeter, relative_errors, sensor
+from ..metrics import relative_errors
+from ..records import FULL, StudyResult
+from ..scenes import grid_volume, radiancemeter, sensor
 
 TOL = 1e-4
 ALBEDO = 0.8

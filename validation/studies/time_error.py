@@ -14,10 +14,11 @@ import mitsuba as mi
 
 from dvr_mi.rays import trace_rays
 
-from .absorption_scenes import AbsorptionScene
-from .study_single_scatter import ScatterScene
-from .common import (FULL, StudyResult, finish_axes, machine_info, pixel_centre_rays, relative_rmse,
-                     save_figure, subplots, timed)
+from ..metrics import relative_rmse
+from ..plots import finish_axes, save_figure, subplots
+from ..records import FULL, StudyResult
+from ..scenes import AbsorptionScene, ScatterScene, pixel_centre_rays
+from ..timing import machine_info, timed
 
 TARGET = 1e-3
 

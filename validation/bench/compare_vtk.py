@@ -6,7 +6,7 @@ dvr traced with ``mi.render`` and frozen with :class:`dvr_mi.frozen.FrozenRender
 must equal the traced one; mean CIEDE2000 between the two renderers' images) and writes the
 images. A benchmark, not a test.
 
-    python validation/compare_vtk.py [--res 512] [--out validation/results]
+    python -m dvr_mi.validation.bench.compare_vtk [--res 512] [--out build]
 """
 from __future__ import annotations
 
@@ -22,11 +22,12 @@ import dvr_mi  # noqa: F401
 import mitsuba as mi
 
 from dvr_mi.frozen import FrozenRenderer
-from dvr_mi.validation import vtk_peer
-from dvr_mi.validation.common import machine_info, mean_ciede2000, timed
+from ..peers import vtk_peer
+from ..metrics import mean_ciede2000
+from ..timing import machine_info, timed
+from ..scenes import SCENES_DIR
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-SCENE = os.path.join(HERE, "..", "scenes", "ct_head.xml")
+SCENE = os.path.join(SCENES_DIR, "ct_head.xml")
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 CAMERA = dict(origin=(250, 560, 250), target=(0, 0, 0), up=(0, 0, 1), fov_deg=30)
 LIGHT = (-0.4, -1.0, -0.6)
@@ -51,7 +52,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--res", type=int, default=512)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", default=os.path.join(HERE, "results"))
+    ap.add_argument("--out", default="build")
     args = ap.parse_args(argv)
     if not os.path.exists(CT):
         print("CT head absent: apt-get install invesalius-examples")
@@ -63,7 +64,7 @@ def main(argv=None):
     from dvr_mi.transfer_function import load_transfer_function
     from dvr_mi.volume_io import load_volume
     vol = load_volume(CT)
-    tf = load_transfer_function(os.path.join(HERE, "..", "scenes", "tf", "ct_bone_skin.json"))
+    tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "ct_bone_skin.json"))
     step = 0.5 * min(vol.voxel_size)
     os.makedirs(args.out, exist_ok=True)
     rows = []
@@ -85,10 +86,10 @@ def main(argv=None):
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
     from dvr_mi.volume_io import load_volume
     ml = load_volume("marschner-lobb:256")   # the generated signal filling [-1, 1]^3
-    ml_tf = load_transfer_function(os.path.join(HERE, "..", "scenes", "tf", "marschner_lobb.json"))
+    ml_tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "marschner_lobb.json"))
     ml_step = 0.5 * 2.0 / 256
     ml_camera = dict(origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35)
-    scene = mi.load_file(os.path.join(HERE, "..", "scenes", "demo.xml"), spp="1", res=str(args.res), n="256")
+    scene = mi.load_file(os.path.join(SCENES_DIR, "demo.xml"), spp="1", res=str(args.res), n="256")
     integ = mi.load_dict({"type": "dvr", "jitter": False, "step_size": ml_step, "termination": 1 - 1 / 255})
     t_dvr, t_frozen, ours = time_dvr(scene, integ, args.repeats)
     theirs, t_vtk = vtk_peer.render(ml, ml_tf, **ml_camera, res=args.res, sample_distance=ml_step,

@@ -26,8 +26,11 @@ from dvr_mi.rays import trace_rays
 from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
 from dvr_mi.transfer_function import parse_inline
 
-from .common import (FULL, StudyResult, finish_axes, fit_order, pixel_centre_rays, relative_rmse,
-                     save_figure, sensor, subplots, timed)
+from ..metrics import fit_order, relative_rmse
+from ..plots import finish_axes, save_figure, subplots
+from ..records import FULL, StudyResult
+from ..scenes import pixel_centre_rays, sensor
+from ..timing import timed
 
 MRI = "/usr/share/mricron/templates/ch2.nii.gz"
 BACKGROUND = 0.2

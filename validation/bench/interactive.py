@@ -13,7 +13,7 @@ replayed), interleaved frame by frame; the frozen frames' largest difference to 
 record), the JIT kernels launched per frame, and their share of the frame. 1 spp, default ``dvr``
 settings.
 
-    python validation/bench_interactive.py [--res 512 1024] [--frames 24] [--json out.json]
+    python -m dvr_mi.validation.bench.interactive [--res 512 1024] [--frames 24] [--json out.json]
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ import drjit as dr
 import mitsuba as mi
 
 from dvr_mi.frozen import FrozenRenderer
-from dvr_mi.validation.common import write_json
+from ..records import write_json
 
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 BONE_TF = "-1024 0 0 0 0; {lo} 0.9 0.8 0.6 0; 700 0.95 0.9 0.8 1.5; 3000 1 1 1 2"
@@ -94,7 +94,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     mi.set_variant("llvm_ad_rgb")
     if not os.path.exists(CT):
-        raise SystemExit(f"bench_interactive: {CT} absent: apt-get install invesalius-examples")
+        raise SystemExit(f"bench.interactive: {CT} absent: apt-get install invesalius-examples")
     out = []
     print("| image | interaction | frame ms traced | frames/s traced | frame ms frozen | frames/s frozen "
           "| frozen / traced | kernels/frame | share in kernels (frozen) | max diff |\n|---|---|---|---|---|---|---|---|---|---|")

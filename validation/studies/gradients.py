@@ -20,7 +20,9 @@ from scipy import stats
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 
-from .common import FULL, StudyResult, finish_axes, grid_volume, save_figure, sensor, subplots
+from ..plots import finish_axes, save_figure, subplots
+from ..records import FULL, StudyResult
+from ..scenes import grid_volume, sensor
 
 ALPHA = 0.01
 KEY = "cube.interior_medium.sigma_t.data"

@@ -15,7 +15,9 @@ from dvr_mi.gradients import GRADIENT_MODES
 from dvr_mi.marschner_lobb import marschner_lobb_gradient
 from dvr_mi.media import SceneMedia
 
-from .common import FULL, StudyResult, finish_axes, fit_order, save_figure, subplots
+from ..metrics import fit_order
+from ..plots import finish_axes, save_figure, subplots
+from ..records import FULL, StudyResult
 
 ORDER = (1.8, 2.6)
 

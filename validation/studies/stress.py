@@ -12,7 +12,7 @@ import mitsuba as mi
 from dvr_mi.rays import render_rays
 from dvr_mi.references import box_chord, emission_absorption
 
-from .common import FULL, StudyResult
+from ..records import FULL, StudyResult
 
 TOL = 1e-4
 #: Long rays: the emitted colour and the optical depth are compensated sums, held to 1e-5.

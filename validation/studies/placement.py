@@ -8,7 +8,7 @@ only the integrator, for a ``heterogeneous`` medium and a ``tfmedium`` on the sa
 absorption only (albedo 0 / a black transfer function under a constant environment; ``volpath``
 with ``max_depth`` 64) and with single scattering (a directional light; ``volpath`` with
 ``max_depth`` 2 at 4x the samples, as in the single-scattering study). The statistics are the
-absorption study's (:mod:`dvr_mi.validation.study_volpath`): Welch's t per pixel over K independent
+absorption study's (:mod:`dvr_mi.validation.volpath_comparison`): Welch's t per pixel over K independent
 renders of each, Bonferroni-corrected, mean and spread of t, bias with its 95 % interval.
 """
 from __future__ import annotations
@@ -20,10 +20,9 @@ import mitsuba as mi
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 
-from .absorption_scenes import BLACK_TF
-from .common import FULL, StudyResult, sensor
-from .study_single_scatter import COLOURED_TF, VOLPATH_SPP_FACTOR
-from .study_volpath import binomial_ok, luminance, run_comparisons
+from ..records import FULL, StudyResult
+from ..scenes import BLACK_TF, COLOURED_TF, VOLPATH_SPP_FACTOR, sensor
+from ..volpath_comparison import binomial_ok, luminance, run_comparisons
 
 BACKGROUND = 0.8
 #: A narrower view than the other studies': the smaller grids fill more of the image.

@@ -1,5 +1,5 @@
-"""Inverse problems solved with dvr's gradients (``mi.ad.Adam``), as a script and as the
-validator's inverse study:
+"""Inverse problems solved with dvr's gradients (``mi.ad.Adam``), for the validator's inverse
+study and the example script ``examples/inverse.py``:
 
 * density: recover an absorption-only volume (Marschner-Lobb on an N^3 grid, ``heterogeneous``
   with albedo 0 under a constant environment: the images are transmittances) from V views of
@@ -13,14 +13,9 @@ Each iteration renders every view once (jitter on, a new seed per iteration), ba
 mean squared error against the target images and takes one Adam step; the parameters are then
 clamped to their valid range (extinction >= 0, colours in [0, 1]).
 
-    python validation/inverse.py density|transfer_function [--quick] [--out DIR]
 """
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import sys
 import time
 
 import numpy as np
@@ -156,7 +151,7 @@ def transfer_function(quick=False, progress=None):
 
 
 def figure(record, out_dir, name):
-    from dvr_mi.validation.common import finish_axes, save_figure, subplots
+    from .plots import finish_axes, save_figure, subplots
     h = np.array(record["history"], np.float64)
     fig, axes = subplots(2)
     axes[0].semilogy(h[:-1, 0], h[:-1, 2], label="image loss (MSE)")
@@ -169,25 +164,3 @@ def figure(record, out_dir, name):
         axes[1].semilogy(h[:, 0], h[:, 3], label="transfer-function error")
         finish_axes(axes[1], "iteration", "error")
     return save_figure(fig, out_dir, name, f"{record['problem']} reconstruction with dvr's gradients")
-
-
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("problem", choices=["density", "transfer_function"])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="build/inverse")
-    args = ap.parse_args(argv)
-    mi.set_variant("llvm_ad_rgb")
-    os.makedirs(args.out, exist_ok=True)
-    fn = density if args.problem == "density" else transfer_function
-    record = fn(args.quick, progress=lambda it, h: print(f"iteration {it:3d}  {h[1]:7.1f} s  loss {h[2]:.3e}  "
-                                                         f"error {h[3]:.4g}", flush=True))
-    figure(record, args.out, f"inverse_{args.problem}.png")
-    with open(os.path.join(args.out, f"inverse_{args.problem}.json"), "w") as f:
-        json.dump(record, f, indent=1)
-    print(json.dumps({k: v for k, v in record.items() if k not in ("history", "truth", "recovered", "x")}))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

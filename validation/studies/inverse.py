@@ -1,4 +1,4 @@
-"""Study: the two inverse problems of :mod:`dvr_mi.validation.inverse` converge.
+"""Study: the two inverse problems of :mod:`dvr_mi.validation.inverse_problems` converge.
 
 Density (Marschner-Lobb, absorption only, from views of the known volume) and the CT head's
 transfer function (from renderings with the true one), each optimised with ``mi.ad.Adam`` on
@@ -6,8 +6,8 @@ dvr's gradients from a constant start. Verdicts: the image loss falls to a tenth
 less, and the parameter error (volume RMSE; transfer-function error) to half or less."""
 from __future__ import annotations
 
-from .common import FULL, StudyResult
-from .inverse import density, figure, transfer_function
+from ..records import FULL, StudyResult
+from ..inverse_problems import density, figure, transfer_function
 
 
 def run(mode, progress=None, out_dir=None):

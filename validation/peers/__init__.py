@@ -1,0 +1,1 @@
+"""Peer renderers the benchmarks compare with (VTK)."""
