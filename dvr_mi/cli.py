@@ -12,6 +12,7 @@ import warnings
 
 from .errors import error_line
 
+
 def fail(exc, args, scene=None):
     """Exit with the error's one line (and, with --verbose, the full traceback and text)."""
     if getattr(args, "verbose", False):

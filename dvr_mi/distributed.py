@@ -114,9 +114,13 @@ class ScenePlan:
             raise DistributedRenderError("bricked rendering needs one integrator of type 'dvr'")
         return nodes[0]
 
+    def _volume_media(self):
+        """The scene's tfmedium elements that read a volume file (what bricks split)."""
+        return [m for m in self.root.iter("medium") if m.get("type") == "tfmedium"
+                and any(c.get("name") == "filename" for c in m)]
+
     def volume_medium(self):
-        media = [m for m in self.root.iter("medium") if m.get("type") == "tfmedium"
-                 and any(c.get("name") == "filename" for c in m)]
+        media = self._volume_media()
         if len(media) != 1 or len(list(self.root.iter("medium"))) != 1:
             raise DistributedRenderError(
                 f"bricked rendering needs exactly one medium, a tfmedium with "
@@ -124,9 +128,8 @@ class ScenePlan:
         return media[0]
 
     def has_volume_file(self):
-        """The scene has a tfmedium that reads a volume file (what bricks split)."""
-        return any(m.get("type") == "tfmedium" and any(c.get("name") == "filename" for c in m)
-                   for m in self.root.iter("medium"))
+        """The scene has a tfmedium that reads a volume file."""
+        return bool(self._volume_media())
 
     def volume_file(self):
         node = next(c for c in self.volume_medium() if c.get("name") == "filename")

@@ -24,6 +24,7 @@ from ..records import FULL, StudyResult
 from ..scenes import BACKGROUND, AbsorptionScene, converged_dvr
 from ..volpath_comparison import binomial_ok, luminance, run_comparisons
 
+
 def scenes(mode):
     scales = [1.0, 4.0, 16.0] if mode == FULL else [1.0, 8.0]
     return [AbsorptionScene(kind, s, 32) for kind in ("heterogeneous", "tfmedium") for s in scales]
