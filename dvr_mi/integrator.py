@@ -331,7 +331,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             background=self.background and len(scene.emitters()) > 0,
             box=None if box is None else (mi.Point3f(*[consts[2 + i] for i in range(3)]),
                                           mi.Point3f(*[consts[5 + i] for i in range(3)])))
-        ctx.shade = SHADING_MODES[self.shading](self.shading_params, scene, ctx, self)
+        ctx.shade = SHADING_MODES[self.shading](
+            self.shading_params, scene, ctx,
+            lambda p, d, dist, idx, active: self.transmittance(scene, ctx, p, d, dist, idx, active))
         return ctx
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):

@@ -58,11 +58,15 @@ class ShadingParams:
 
 
 class Emission:
-    """Classical DVR: emitted colour = classified colour."""
+    """Classical DVR: emitted colour = classified colour.
+
+    Every shading mode is built once per render from its parameters, the scene, the prepared
+    render context and ``transmittance(p, d, dist, idx, active)``: the transmittance from p (in
+    medium idx) along d over dist (inf: out of the scene), which only shadow rays need."""
 
     needs_gradient = False
 
-    def __init__(self, params: ShadingParams, scene, ctx, tracer):
+    def __init__(self, params: ShadingParams, scene, ctx, transmittance):
         media = ctx.media
         self.params, self.media = params, media
         self.modulate = params.gradient_opacity is not None
@@ -90,8 +94,8 @@ class Phong(Emission):
 
     needs_gradient = True
 
-    def __init__(self, params: ShadingParams, scene, ctx, tracer):
-        super().__init__(params, scene, ctx, tracer)
+    def __init__(self, params: ShadingParams, scene, ctx, transmittance):
+        super().__init__(params, scene, ctx, transmittance)
         self.lights = SceneLights(scene)
         self.ambient = params.ambient
 
@@ -129,15 +133,15 @@ class Phong(Emission):
 class SingleScatter(Emission):
     """Physically based single scattering: at each sample, the colour c (the albedo) times the
     in-scattered radiance sum_lights phase(wo, wi) L_light T(sample -> light), with the shadow
-    transmittance marched through the media by the same quadrature (``tracer.transmittance``).
+    transmittance marched through the media by the same quadrature (``transmittance``).
     Delta lights (directional, point, spot) are evaluated exactly; an environment is sampled,
     one direction per sample and per spp (Monte Carlo, converging with spp). No multiple
     scattering. Without lights the samples are black (nothing is traced)."""
 
-    def __init__(self, params: ShadingParams, scene, ctx, tracer):
-        super().__init__(params, scene, ctx, tracer)
+    def __init__(self, params: ShadingParams, scene, ctx, transmittance):
+        super().__init__(params, scene, ctx, transmittance)
         self.lights = SceneLights(scene)
-        self.scene, self.ctx, self.tracer = scene, ctx, tracer
+        self.ctx, self.transmittance = ctx, transmittance
         self.phases = [m.phase_function() for m in self.media.media]
 
     def phase(self, idx, p, wo, wi, wavelengths, active):
@@ -163,7 +167,7 @@ class SingleScatter(Emission):
             wi, dist, E = self.lights.sample(light, p, wavelengths, lit)
             if mi.has_flag(light.flags(), mi.EmitterFlags.DeltaDirection):
                 dist = mi.Float(dr.inf)
-            T = self.tracer.transmittance(self.scene, self.ctx, p, wi, dist, idx, lit)
+            T = self.transmittance(p, wi, dist, idx, lit)
             inscatter += self.phase(idx, p, wo, wi, wavelengths, lit) * E * T
         env = self.lights.environment
         if env is not None:
@@ -171,7 +175,7 @@ class SingleScatter(Emission):
             it.p, it.wavelengths = p, wavelengths
             ds, weight = env.sample_direction(it, self.ctx.sampler.next_2d(lit), lit)
             ok = lit & (ds.pdf > 0)
-            T = self.tracer.transmittance(self.scene, self.ctx, p, ds.d, mi.Float(dr.inf), idx, ok)
+            T = self.transmittance(p, ds.d, mi.Float(dr.inf), idx, ok)
             inscatter += dr.select(ok, self.phase(idx, p, wo, ds.d, wavelengths, ok) * mi.Spectrum(weight) * T, 0.0)
         return colour * inscatter, sigma
 
