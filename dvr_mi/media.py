@@ -17,6 +17,7 @@ With one medium in the scene no per-sample dispatch is emitted.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 import drjit as dr
@@ -39,6 +40,59 @@ def has_own_optics(medium) -> bool:
 
 
 # -- adapters ---------------------------------------------------------------------------------
+
+class MediumAdapter(Protocol):
+    """What the integrator needs from one medium of the scene; :class:`SceneMedia` holds one
+    adapter per medium (``_TFAdapter`` for ``tfmedium``, ``_MitsubaAdapter`` for Mitsuba's own
+    media) and dispatches each lane to its medium's. Points and rays are in world space."""
+
+    adjoint: object              # the dr.ADMode of an adjoint pass, None in a primal one
+
+    def optics(self, p, wavelengths, active):
+        """(sigma_t, colour) at points p."""
+
+    def clip(self, ray, a, b):
+        """[a, b] of the ray clipped to where the medium is not empty (its grid's box)."""
+
+    def field(self, p, wavelengths, active):
+        """The scalar the extinction is a function of (the data; sigma_t for Mitsuba's media)."""
+
+    def owned(self, ray):
+        """(hit, t0, t1): the stretch of the ray whose samples this medium owns (a brick's box)."""
+
+    def owned_box(self):
+        """The world box of the samples a brick owns; None for a whole medium."""
+
+    def default_step(self) -> float:
+        """The step the integrator takes by default in this medium (world units)."""
+
+    def macrocells(self, block):
+        """The skipping grid of ``block``^3 voxels (:class:`dvr_mi.skipping.MacrocellGrid`)."""
+
+    def skipping_keeps_gradients(self) -> bool:
+        """Whether skipped (empty) samples have no derivative in an adjoint pass."""
+
+    def gradients(self):
+        """The field's gradient (normals for shading)."""
+
+    def prepare_preintegration(self, dx):
+        """Build what the pre-integrated rules read at step dx."""
+
+    def segment(self, front, back, h, full, wavelengths, active):
+        """The pre-integrated step of length h between data samples front and back."""
+
+    def segment_depth(self, front, back, h, active):
+        """That step's optical depth alone (shadow rays)."""
+
+    def segment_exact(self, front, back, h, active):
+        """The step integrated exactly, without the table (clipped steps)."""
+
+    def next_kink(self, ray, t):
+        """The next distance past t where the trilinear field along the ray has a kink."""
+
+    def hides_features(self, s0, s_mid, s1, active):
+        """Lanes where the data may bend between three samples far enough to hide a control point."""
+
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
 
@@ -148,8 +202,11 @@ class _TFAdapter:
         m = self.medium
         return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
 
+    def owned_box(self):
+        return self.medium.owned_box()
+
     def owned(self, ray):
-        box = self.medium.owned_box()
+        box = self.owned_box()
         if box is None:
             return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
         return ray_box(ray.o, ray.d, box.min, box.max)
@@ -272,6 +329,10 @@ class _MitsubaAdapter:
     def owned(ray):
         return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
 
+    @staticmethod
+    def owned_box():
+        return None
+
     def segment(self, front, back, h, full, wavelengths, active):
         tau, C = self.segment_exact(front, back, h, active)
         alpha = 1.0 - dr.exp(-tau)
@@ -352,8 +413,8 @@ class SceneMedia:
         if self.sensor_medium is not None and not any(self.sensor_medium is m for m in self.media):
             self.media.append(self.sensor_medium)
             shapes.append(None)
-        self.adapters = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
-                         for m, s in zip(self.media, shapes)]
+        self.adapters: list[MediumAdapter] = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
+                                              for m, s in zip(self.media, shapes)]
         for adapter in self.adapters:
             adapter.adjoint = adjoint
         # pointers read from memory: a new scene of the same structure reuses the compiled kernel
@@ -367,7 +428,7 @@ class SceneMedia:
     @property
     def bricked(self) -> bool:
         """Some medium is a brick of a larger volume (it owns only part of its samples)."""
-        return any(getattr(m, "owned_box", lambda: None)() is not None for m in self.media)
+        return any(a.owned_box() is not None for a in self.adapters)
 
     def owned(self, idx, ray):
         """(hit, t0, t1): the stretch of each lane's ray whose samples its medium owns (a brick's
