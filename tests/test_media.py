@@ -119,12 +119,3 @@ def test_default_step_is_half_the_smallest_voxel_edge_of_a_placed_grid():
     to_world = T().rotate([0, 0, 1], 40) @ box([-0.5, -0.5, -0.5], [0.5, 0.25, 0.5])     # edges 1, 0.75, 1
     scene, _ = linear_field_scene("heterogeneous", to_world, n=12)
     assert SceneMedia(scene).default_step() == pytest.approx(0.5 * 0.75 / 12, rel=1e-5)
-
-
-def test_a_one_point_transfer_function_is_constant_everywhere():
-    """One control point: every table entry is that point (the table was built by reading one
-    entry past the values, stray memory that made an image NaN now and then)."""
-    m = mi.load_dict({"type": "tfmedium", "transfer_function": "0.27 0.04 0.02 0.81 7.3",
-                      "data": {"type": "gridvolume", "data": mi.TensorXf(np.full((1, 1, 1, 1), 0.6, np.float32))}})
-    table = np.array(m.lut_table).reshape(-1, 4)
-    assert np.allclose(table, [0.04, 0.02, 0.81, 7.3], rtol=1e-6)

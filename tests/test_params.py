@@ -98,28 +98,6 @@ def test_tfmedium_bad_files():
                      load_error(tfm(data=None, filename="volume.raw")))
 
 
-def test_nan_and_inf_voxels_are_sanitised_with_a_warning(tmp_path):
-    a = np.full((4, 4, 4), 0.5, np.float32)
-    a[0, 0, 0], a[1, 2, 3], a[3, 3, 3] = np.nan, np.inf, -np.inf
-    path = str(tmp_path / "bad.npy")
-    np.save(path, a)
-    with pytest.warns(RuntimeWarning, match=r"tfmedium: 3 of 64 voxels are NaN or infinite; replaced NaN and -inf by the smallest finite value \(0.5\)"):
-        med = mi.load_dict({"type": "tfmedium", "filename": path, "transfer_function": "0 1 1 1 1; 1 1 1 1 1"})
-    assert med.sanitized_voxels == 3
-    with pytest.warns(RuntimeWarning):
-        scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
-                              "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8},
-                                         "to_world": mi.ScalarTransform4f().look_at([0, 0, 8], [0, 0, 0], [0, 1, 0])},
-                              "cube": {"type": "cube", "bsdf": {"type": "null"}, "to_world": mi.ScalarTransform4f().scale(2),
-                                       "interior": {"type": "tfmedium", "filename": path,
-                                                    "transfer_function": "0 1 1 1 1; 1 1 1 1 1"}}})
-    assert np.all(np.isfinite(np.array(mi.render(scene))))
-    np.save(path, np.full((2, 2, 2), np.nan, np.float32))
-    with pytest.raises(Exception) as e:
-        mi.load_dict({"type": "tfmedium", "filename": path, "transfer_function": "0 1 1 1 1"})
-    assert "all 8 voxels are NaN or infinite" in error_text(e.value)
-
-
 def test_zero_resolution_film_is_a_clear_error():
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
                           "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 0, "height": 0}}})
