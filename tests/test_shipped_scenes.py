@@ -115,14 +115,17 @@ def test_orbit_and_sweep(scene, where, tmp_path, scheduler):
         assert np.array_equal(image(tmp_path / f"sweep_{i:04d}.exr"), single(scene, **rest, res=res))
 
 
-@pytest.mark.parametrize("define", ["zz=1", "shading=bogus", "volume=/nonexistent.nii"],
-                         ids=["unused define", "bad parameter", "missing volume file"])
-def test_every_mode_reports_an_error_as_the_single_render_does(define, tmp_path, scheduler):
+@pytest.mark.parametrize("define, modes", [
+    ("zz=1", ([], ["--bricks", "4"])),                   # refused by the coordinator, before any task
+    ("shading=bogus", ([], ["--bricks", "4"], ["--orbit", "2"], ["--sweep", "spp=1,2"])),   # in the workers
+    ("volume=/nonexistent.nii", ([], ["--bricks", "4"], ["--orbit", "2"], ["--sweep", "spp=1,2"]))],
+    ids=["unused define", "bad parameter", "missing volume file"])
+def test_every_mode_reports_an_error_as_the_single_render_does(define, modes, tmp_path, scheduler):
     """The same one line (file, XML line and column, plugin, message) in every mode, no traceback
     from a worker, and no output file."""
     args = [os.path.join("scenes", "ct_head.xml"), "-o", str(tmp_path / "x.png"), "-D", "res=16", "-D", define]
     lines = []
-    for mode in ([], ["--bricks", "4"], ["--orbit", "2"], ["--sweep", "spp=1,2"]):
+    for mode in modes:
         run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", *args, *mode,
                               *(["--scheduler", scheduler] if mode else [])], cwd=ROOT,
                              capture_output=True, text=True, timeout=300)

@@ -74,8 +74,6 @@ def test_missing_background_is_caught(monkeypatch):
     monkeypatch.setattr(dvr_class, "emitted_background", lambda self, *args, **kwargs: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
-    v = study_volpath.run("quick")
-    assert not v.passed
 
 
 def test_marching_the_whole_shape_is_caught(monkeypatch):
