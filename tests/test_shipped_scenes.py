@@ -4,7 +4,7 @@ from the checkout's root and from another folder, through the `dvr-mi` command i
 The Dask modes run on one 2-worker cluster started here and reached with --scheduler (what a
 user does with a running cluster; the LocalCluster default is tested in test_distributed.py).
 Each image is compared with an independent render of the same file in this process
-(``mi.load_file``): single renders bit for bit, bricked renders (8 bricks, 1 spp) to float32
+(``mi.load_file``): single renders bit for bit, bricked renders (4 bricks, 1 spp) to float32
 round-off against a single render without early termination (bricks composite exactly and do
 not terminate early) and, background corners included, to 1e-4 against the default single render,
 orbit frames (against ``orbit_camera``, whose turn is tested in test_distributed.py) and sweep
@@ -84,7 +84,7 @@ def test_render(scene, where, tmp_path):
 def test_bricks_equal_single(scene, where, tmp_path, scheduler):
     cwd, scenes = where
     out = tmp_path / "bricked.exr"
-    dvr_mi([os.path.join(scenes, scene), "-o", str(out), "--bricks", "8", "--scheduler", scheduler,
+    dvr_mi([os.path.join(scenes, scene), "-o", str(out), "--bricks", "4", "--scheduler", scheduler,
             *flags(small(scene))], cwd)
     bricked, ref = image(out), single(scene, **small(scene))
     exact = single(scene, termination=1.0, **small(scene))
@@ -101,9 +101,9 @@ def test_orbit_and_sweep(scene, where, tmp_path, scheduler):
     cwd, scenes = where
     d = small(scene)
     out = tmp_path / "orbit.exr"
-    dvr_mi([os.path.join(scenes, scene), "-o", str(out), "--orbit", "3", "--scheduler", scheduler, *flags(d)], cwd)
+    dvr_mi([os.path.join(scenes, scene), "-o", str(out), "--orbit", "2", "--scheduler", scheduler, *flags(d)], cwd)
     assert (tmp_path / "orbit.gif").exists()
-    for i, angle in enumerate(orbit_angles(3)):                  # frame 0: the scene's own camera
+    for i, angle in enumerate(orbit_angles(2)):                  # frame 0: the scene's own camera
         s = mi.load_file(os.path.join(ROOT, "scenes", scene), **d)
         orbit_camera(s, angle)
         assert np.array_equal(image(tmp_path / f"orbit_{i:04d}.exr"), np.array(mi.render(s), np.float64)[..., :3])

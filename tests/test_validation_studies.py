@@ -81,6 +81,7 @@ def test_marching_the_whole_shape_is_caught(monkeypatch):
     whole bounding shape instead of its own box."""
     from dvr_mi.media import _MitsubaAdapter
     monkeypatch.setattr(_MitsubaAdapter, "clip", lambda self, ray, a, b: (a, b))
+    monkeypatch.setattr(study_placement, "PHYSICS", ("absorption",))     # where the mistake shows
     r = study_placement.run("quick", only=["grid partly outside the shape"])
     assert not r.passed
     assert all("heterogeneous" in name for name in failed(r))
