@@ -359,16 +359,13 @@ def _gather(client, futures, names, diagnose=None):
     for i, (fut, name) in enumerate(zip(futures, names)):
         try:
             out.append(fut.result())
-            continue
         except Exception as e:                      # noqa: BLE001 (the reason is reported)
-            failure = e
-        for f in futures:
-            f.cancel()
-        local = diagnose(i) if diagnose is not None else None     # outside the handler: its own chain
-        if local is not None:
-            raise DistributedRenderError(error_line(local)) from failure
-        raise DistributedRenderError(f"{name} failed: {type(innermost(failure)).__name__}: "
-                                     f"{error_line(failure)}") from failure
+            for f in futures:
+                f.cancel()
+            local = diagnose(i) if diagnose is not None else None
+            if local is not None:
+                raise DistributedRenderError(error_line(local)) from e
+            raise DistributedRenderError(f"{name} failed: {type(innermost(e)).__name__}: {error_line(e)}") from e
     return out
 
 

@@ -45,11 +45,11 @@ def gridvolume_from(data: VolumeData, to_world=None):
     # a tensor whose first axis has 3 entries is also tried as a 3-vector by Mitsuba's dict
     # reader (nanobind prints a failed conversion per load): hand such a volume over as a grid
     values = data.array[..., None]
-    source = ("grid", mi.VolumeGrid(np.ascontiguousarray(values, np.float32))) if values.shape[0] == 3 else \
-        ("data", owned_tensor(values))
+    voxels = {"grid": mi.VolumeGrid(np.ascontiguousarray(values, np.float32))} if values.shape[0] == 3 else \
+        {"data": owned_tensor(values)}
     return mi.load_dict({
         "type": "gridvolume",
-        source[0]: source[1],
+        **voxels,
         "filter_type": "trilinear",
         "wrap_mode": "clamp",
         "to_world": unit_to_world,

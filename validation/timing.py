@@ -33,11 +33,11 @@ def timed(fn, repeats=3):
 
 
 def fresh_process_json(module, *args, timeout=1800):
-    """Run ``python -m module --child args`` in a fresh interpreter (its own peak memory, its own
-    kernels) and return the JSON of its last output line; its stderr tail on failure. The
-    module's ``main`` hands ``--child`` to its ``child(argv)``."""
-    r = subprocess.run([sys.executable, "-m", module, "--child", *map(str, args)], capture_output=True, text=True,
-                       timeout=timeout)
+    """Run ``module.child(args)`` in a fresh interpreter (its own peak memory, its own kernels:
+    ``python -m dvr_mi.validation.timing MODULE ARGS``) and return the JSON of its last output
+    line; its stderr tail on failure."""
+    r = subprocess.run([sys.executable, "-m", __spec__.name, module, *map(str, args)], capture_output=True,
+                       text=True, timeout=timeout)
     if r.returncode != 0:
         raise RuntimeError(r.stderr[-2000:])
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -54,3 +54,8 @@ def machine_info():
             "platform": platform.platform(), "variant": mi.variant(),
             "llvm": ".".join(map(str, dr.detail.llvm_version())), "mitsuba": mi.__version__,
             "drjit": dr.__version__, "date": time.strftime("%Y-%m-%d %H:%M")}
+
+
+if __name__ == "__main__":               # the fresh interpreter of fresh_process_json
+    import importlib
+    sys.exit(importlib.import_module(sys.argv[1]).child(sys.argv[2:]))

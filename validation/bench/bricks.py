@@ -13,8 +13,9 @@ A benchmark, not a test: prints a table and writes JSON with --json.
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import sys
+import resource
 import tempfile
 import time
 
@@ -43,10 +44,6 @@ MODULE = "dvr_mi.validation.bench.bricks"
 
 def child(argv):
     """The single-process render of the scene file, in this (fresh) process: its time and peak memory, the image saved."""
-    import json
-    import resource
-    import time
-    import numpy as np
     import drjit as dr
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
@@ -91,9 +88,6 @@ def peak_mib(client):
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["--child"]:
-        return child(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=768)
     ap.add_argument("--res", type=int, default=512)

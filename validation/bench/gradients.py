@@ -15,8 +15,12 @@ number of samples per ray, each configuration in a fresh process (so the peak is
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import sys
+import time
+
 
 from ..records import write_json
 from ..timing import fresh_process_json
@@ -29,9 +33,6 @@ MODULE = "dvr_mi.validation.bench.gradients"
 
 def child(argv):
     """One pass (primal or reverse mode of some keys), in this (fresh) process: median time and peak memory."""
-    import json
-    import resource
-    import time
     import dvr_mi  # noqa: F401  (LLVM check, plugins)
     import drjit as dr
     import mitsuba as mi
@@ -84,9 +85,6 @@ def measure(size, res, step, mode, repeats=3):
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["--child"]:
-        return child(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--res", type=int, default=512)

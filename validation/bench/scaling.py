@@ -8,8 +8,14 @@ A benchmark, not a test: prints tables and writes JSON with --json.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import sys
+import time
+
+
+import numpy as np
 
 from ..records import write_json
 from ..timing import fresh_process_json
@@ -22,9 +28,6 @@ MODULE = "dvr_mi.validation.bench.scaling"
 
 def child(argv):
     """One configuration, in this (fresh) process: its median render time, samples and peak memory."""
-    import json
-    import resource
-    import time
     import dvr_mi  # noqa: F401  (LLVM check, plugins)
     import drjit as dr
     import mitsuba as mi
@@ -47,7 +50,6 @@ def child(argv):
     for i in range(3):
         t = time.perf_counter(); img = mi.render(scene, seed=i + 1); dr.eval(img); dr.sync_thread()
         times.append(time.perf_counter() - t)
-    import numpy as np
     samples = float(np.array(img, dtype=np.float64)[..., 3].sum())
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # MiB (Linux: KiB)
     print(json.dumps({"median_s": sorted(times)[1], "samples": samples, "peak_mib": peak}))
@@ -59,9 +61,6 @@ def run(size, res, step_factor=0.5, shading="emission"):
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["--child"]:
-        return child(argv[1:])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true")
