@@ -4,7 +4,7 @@ A grid of resolution (X, Y, Z) is split into N boxes of voxels, a x b x c = N al
 factors that keep the bricks closest to cubes; any N up to the voxel count, not only divisors
 of the resolution: the edges along an axis of n bricks sit at floor(i R / n)). A brick *owns*
 its voxels' box in world space: the samples of a ray that fall in it (each sample of the global
-sample grid in exactly one brick, see :meth:`DVRIntegrator.march_start`); it *reads* that box
+sample grid in exactly one brick, :func:`owned_steps`); it *reads* that box
 grown by GHOST voxels on every side (clipped to the grid), so that trilinear interpolation,
 precomputed gradients (central differences at voxel centres) and on-the-fly gradients of every
 owned sample see the same voxels as in the whole grid.
@@ -15,6 +15,11 @@ Worked numbers: 5 bricks of a 10 x 4 x 4 grid are 5 x 1 x 1, owning x voxels [0,
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+from .compositing import least
 
 #: Voxels read around a brick: 1 for trilinear interpolation, 1 more for central differences at
 #: voxel centres (precomputed gradients), 1 more for central differences of the interpolated field.
@@ -105,3 +110,27 @@ def world_box(lo, hi, resolution, bbox_min, bbox_max):
     """World (min, max) corners of the voxel box [lo, hi) of a grid filling [bbox_min, bbox_max]."""
     size = [(b - a) / r for a, b, r in zip(bbox_min, bbox_max, resolution)]
     return ([a + l * s for a, l, s in zip(bbox_min, lo, size)], [a + h * s for a, h, s in zip(bbox_min, hi, size)])
+
+
+# -- what a brick's render marches and reports ---------------------------------------------------
+def owned_steps(media, rule, seg, n):
+    """(first step, end step) of the ``n`` steps of a segment that its brick owns: those of the
+    global sample grid from the first at or past the ray's entry into the brick's owned box to the
+    last before its exit (a sample on a face belongs to the far brick; ``rule.first_at_or_past``
+    counts the clipped last step right). No steps where the ray misses the box."""
+    hit, o0, o1 = media.owned(seg.idx, seg.ray)
+    first = rule.first_at_or_past(seg, o0, n)
+    last = dr.maximum(rule.first_at_or_past(seg, o1, n), first)
+    return dr.select(hit, first, n), dr.select(hit, last, n)
+
+
+def brick_aovs(media, bricked, ray, tau):
+    """The AOVs of a brick's render: [transmittance, t_entry] (where the ray enters the brick's
+    owned box, at 0 for a camera inside it, inf where it misses: the visibility order in which
+    :mod:`dvr_mi.distributed` composites the bricks); t_entry = 0 for a whole volume."""
+    T = dr.exp(-least(tau))
+    if not bricked:
+        return [T, mi.Float(0.0)]
+    hit, t0, t1 = media.owned(mi.UInt32(0), ray)
+    t_entry = dr.maximum(t0, 0.0)
+    return [T, dr.select(hit & (t1 > t_entry), t_entry, dr.inf)]

@@ -9,6 +9,7 @@ tau_i = sigma_i dx the optical depth of step i and alpha_i = 1 - exp(-tau_i) its
 from __future__ import annotations
 
 import drjit as dr
+import mitsuba as mi
 
 #: Below this optical depth, 1 - exp(-tau) is evaluated by its Taylor series: the truncation error
 #: tau^4/120 (relative) and the float32 cancellation error of 1 - exp(-tau) (~6e-8/tau) are both
@@ -101,6 +102,12 @@ def under(C, comp, alpha, c):
     step with alpha = 0.5 and c = 1 gives 0.75, equal to the 'over' result 0.5 + 0.25 * 1.
     """
     return kahan_add(C, comp, type(C)(alpha * (c - compensated(C, comp))))
+
+
+def least(tau):
+    """The smallest channel of an optical depth (a Float already is one: no lane reduction):
+    the one that decides early ray termination and a brick's transmittance."""
+    return tau if isinstance(tau, mi.Float) else dr.min(tau)
 
 
 def compensated(s, comp):

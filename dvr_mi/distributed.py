@@ -252,8 +252,7 @@ def _empty_brick(scene):
     import drjit as dr
     a = medium.data_tensor().array                  # reduced on the device: no host copy
     lo, hi = float(dr.min(a, axis=None)[0]), float(dr.max(a, axis=None)[0])
-    bound = max_sigma_over_ranges(medium.tf, np.array([lo]), np.array([hi]),
-                                  medium.tf.table_size(medium.lut_size), medium.scale_value)
+    bound = max_sigma_over_ranges(medium.compiled, np.array([lo]), np.array([hi]), medium.scale_value)
     return float(np.max(bound)) == 0.0
 
 

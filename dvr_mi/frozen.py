@@ -26,6 +26,13 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .transfer_function import CompiledTransferFunction, TransferFunction
+
+
+#: What a frame reads only while preparing on the host (never an input of its kernels).
+HOST_SIDE = (np.ndarray, TransferFunction, CompiledTransferFunction, type, types.FunctionType, types.MethodType,
+             types.BuiltinFunctionType, types.ModuleType)
+
 
 def _is_texture(obj) -> bool:
     return type(obj).__module__.startswith("drjit") and type(obj).__name__.startswith("Texture")
@@ -49,8 +56,7 @@ def frame_inputs(obj) -> list:
         if isinstance(x, (bool, int, float, str)) or x is None:
             out.append(x)
             return
-        if id(x) in seen or isinstance(x, (np.ndarray, type, types.FunctionType, types.MethodType,
-                                           types.BuiltinFunctionType, types.ModuleType)):
+        if id(x) in seen or isinstance(x, HOST_SIDE):
             return
         seen.add(id(x))
         if dr.is_array_v(x):

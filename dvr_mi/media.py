@@ -234,15 +234,15 @@ class _TFAdapter:
     def macrocells(self, block):
         m = self.medium
         tensor = m.data_tensor()
-        key = (id(m), tensor.array.index, id(m.tf), m.scale_value, m.lut_size, block)
+        key = (id(m), tensor.array.index, id(m.compiled), m.scale_value, block)
 
         def build():
             # the data ranges depend on the data only: a new transfer function reuses them
             lo, hi = _cached_macrocells((id(m), tensor.array.index, block), (m, tensor), lambda: cell_ranges(
                 np.array(tensor.array).reshape(tensor.shape[:3]), block))
-            return MacrocellGrid(max_sigma_over_ranges(m.tf, lo, hi, m.tf.table_size(m.lut_size), m.scale_value),
+            return MacrocellGrid(max_sigma_over_ranges(m.compiled, lo, hi, m.scale_value),
                                  m.world_to_unit(), tensor.shape[2::-1], block)
-        return _cached_macrocells(key, (m, tensor, m.tf), build)
+        return _cached_macrocells(key, (m, tensor, m.compiled), build)
 
 
 _WARNED: set = set()

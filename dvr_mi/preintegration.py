@@ -371,14 +371,15 @@ class TransferFunctionSegments:
         if mi.is_monochromatic:
             values = np.stack([values[:, :3] @ np.array([0.212671, 0.715160, 0.072169]), values[:, 3]], 1)
         self.colours = values.shape[1] - 1
-        x0, x1 = medium.tf.x_range
+        knots = medium.compiled.x
+        x0, x1 = medium.compiled.x_range
         lo, hi = min(data_range[0], x0), max(data_range[1], x1)
         if not hi > lo:
             hi = lo + 1.0
-        size = table_resolution(medium.tf_x, lo, hi)
-        self.table = PreintegrationTable(KnotProfile(medium.tf_x, values, self.colours, medium.scale_value,
+        size = table_resolution(knots, lo, hi)
+        self.table = PreintegrationTable(KnotProfile(knots, values, self.colours, medium.scale_value,
                                                      mi.Float64), lo, hi, dx, size)
-        self.profile = KnotProfile(medium.tf_x, values, self.colours, medium.scale_param, mi.Float)
+        self.profile = KnotProfile(knots, values, self.colours, medium.scale_param, mi.Float)
         self.depth = DepthTable(medium.lut_sigma, x0, x1, medium.scale_param)
 
     def mean_sigma(self, sf, sb, active=True):

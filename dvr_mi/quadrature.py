@@ -1,13 +1,15 @@
 """Quadrature rules of the ``dvr`` integrator: where the steps of a ray segment go, and what one
 step contributes (its effective extinction and colour).
 
-A rule splits the segment [a, b] of a ray (inside one medium) into n steps. For step k it gives
-(:meth:`step`) the position t_k where the step is shaded, its length h_k (steps tile the segment
+A rule splits a :class:`Segment` (the stretch [a, b] of a ray inside one medium, marched with
+the step dx and the ray's jitter u) into n steps. For step k it gives (:meth:`step`) a
+:class:`Step`: the position t_k where the step is shaded, its length h_k (steps tile the segment
 exactly: sum h_k = b - a) and the interval [t_lo, t_hi] that must be empty for the step to be
 skipped; :meth:`optics` gives the step's extinction sigma_k and colour c_k, composited as
 alpha_k = 1 - exp(-sigma_k h_k) with colour c_k (:mod:`dvr_mi.compositing`); :meth:`depth` the
-optical depth sigma_k h_k alone (shadow rays). The integrator's walks call only these, with a
-rule-specific ``carry`` (what one step hands the next), so they do not change shape per rule.
+optical depth sigma_k h_k alone (shadow rays). The marches (:mod:`dvr_mi.marches`) call only
+these, with a rule-specific ``carry`` (what one step hands the next), so they do not change
+shape per rule.
 
 * :class:`RiemannRule`: the seed's Riemann sum, one sample per step.
 * :class:`PreintegratedRule`: steps between consecutive data samples, each integrated exactly
@@ -18,11 +20,49 @@ rule-specific ``carry`` (what one step hands the next), so they do not change sh
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import drjit as dr
 import mitsuba as mi
 
 #: A carry that holds no sample (never equal to a step index).
 NO_SAMPLE = 0xFFFFFFFF
+
+
+@dataclass
+class Segment:
+    """The stretch of a ray that one march covers: [a, b] along ``ray`` inside medium ``idx``,
+    with the step dx and the ray's jitter u (Dr.Jit traverses it as loop state)."""
+    ray: mi.Ray3f
+    idx: mi.UInt32
+    a: mi.Float
+    b: mi.Float
+    dx: mi.Float
+    u: mi.Float
+
+    def at(self, t):
+        """The world point at ray parameter t."""
+        return self.ray(t)
+
+
+@dataclass
+class Seen:
+    """What a front-to-back march has seen when it reaches a step: the radiance L so far, the
+    transmittance T in front of the step, and ``level``, the ray's radiance from a pilot pass
+    (None without one). The adaptive rule's error budget is relative to it."""
+    L: mi.Spectrum
+    T: mi.Float
+    level: object = None
+
+
+@dataclass
+class Step:
+    """Step k of a segment: shaded at t, of length h, skipped only where [lo, hi] is empty."""
+    k: mi.UInt32
+    t: mi.Float
+    h: mi.Float
+    lo: mi.Float
+    hi: mi.Float
 
 
 class RiemannRule:
@@ -48,29 +88,29 @@ class RiemannRule:
     def prepare(self, media, dx):
         """What the rule needs built before tracing (nothing)."""
 
-    def num_steps(self, a, b, dx, max_steps, u=0.0):
-        """Number of steps for [a, b] (0 for an empty segment), at most ``max_steps``."""
-        n = dr.ceil(dr.maximum(b - a, 0.0) / dx)
+    def num_steps(self, seg: Segment, max_steps):
+        """Number of steps of the segment (0 where it is empty), at most ``max_steps``."""
+        n = dr.ceil(dr.maximum(seg.b - seg.a, 0.0) / seg.dx)
         return mi.UInt32(dr.minimum(n, float(max_steps)))
 
-    def step(self, a, b, dx, k, u):
-        """(t_k, h_k, t_lo, t_hi) of step k: the sample, the length, the interval that decides
-        skipping (the sample itself)."""
-        front = dr.fma(mi.Float(k), dx, a)
-        h = dr.clip(b - front, 0.0, dx)
-        t = dr.fma(u, h, front)
-        return t, h, t, t
+    def step(self, seg: Segment, k) -> Step:
+        """Step k: sampled at its front end plus u times its length; skipped where the sample
+        itself is empty."""
+        front = dr.fma(mi.Float(k), seg.dx, seg.a)
+        h = dr.clip(seg.b - front, 0.0, seg.dx)
+        t = dr.fma(seg.u, h, front)
+        return Step(k, t, h, t, t)
 
-    def index_past(self, t, a, dx, u):
+    def index_past(self, seg: Segment, t):
         """The first step whose sample lies at or past t (a float index, possibly negative), as
         if no step were clipped (the last one is: :meth:`first_at_or_past`)."""
-        return dr.ceil((t - a) / dx - u)
+        return dr.ceil((t - seg.a) / seg.dx - seg.u)
 
-    def marker(self, a, b, dx, k, u):
+    def marker(self, seg: Segment, k):
         """Where step k sits for :meth:`index_past`: its sample."""
-        return self.step(a, b, dx, k, u)[0]
+        return self.step(seg, k).t
 
-    def first_at_or_past(self, t, a, b, dx, u, n):
+    def first_at_or_past(self, seg: Segment, t, n):
         """The first of the ``n`` steps of [a, b] whose :meth:`marker` lies at or past t (0..n):
         :meth:`index_past`, corrected for the last step, which is clipped to b and so sits
         before where the unclipped grid puts it (with jitter u, its sample is at
@@ -78,25 +118,25 @@ class RiemannRule:
 
         Worked numbers: a = 0, b = 2.5, dx = 1, u = 0.8: samples at 0.8, 1.8, 2.4; the first at or
         past t = 2.45 is step 3 (none), where the unclipped grid (2.8) would say step 2."""
-        k = mi.UInt32(dr.clip(self.index_past(t, a, dx, u), 0.0, mi.Float(n)))
+        k = mi.UInt32(dr.clip(self.index_past(seg, t), 0.0, mi.Float(n)))
         last = dr.maximum(n, 1) - 1
-        return dr.select((n > 0) & (k == last) & (self.marker(a, b, dx, last, u) < t), n, k)
+        return dr.select((n > 0) & (k == last) & (self.marker(seg, last) < t), n, k)
 
     def start(self, media):
         """The carry before the first step (nothing)."""
         return mi.UInt32(NO_SAMPLE)
 
-    def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
-        """(sigma_k, c_k, carry) of step k: the medium at its sample. ``seen``: (radiance so far,
-        transmittance in front of the step) of a front-to-back march (the adaptive rule's
-        tolerance is relative to the radiance)."""
-        sigma, c = media.eval(idx, ray(t), ray.wavelengths, active)
+    def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
+        """(sigma_k, c_k, carry) of the step: the medium at its sample. ``forward``: the march
+        runs front to back; ``seen``: the :class:`Seen` state of a front-to-back march (the
+        adaptive rule's tolerance is relative to the radiance)."""
+        sigma, c = media.eval(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)
         return sigma, c, carry
 
-    def depth(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active):
-        """(optical depth of step k, carry): sigma(t_k) h_k."""
-        sigma, _ = media.eval(idx, ray(t), ray.wavelengths, active)
-        return sigma * h, carry
+    def depth(self, media, seg: Segment, step: Step, carry, active):
+        """(optical depth of the step, carry): sigma(t_k) h_k."""
+        sigma, _ = media.eval(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)
+        return sigma * step.h, carry
 
 
 class PreintegratedRule(RiemannRule):
@@ -118,52 +158,52 @@ class PreintegratedRule(RiemannRule):
     def prepare(self, media, dx):
         media.prepare_preintegration(dx)
 
-    def num_steps(self, a, b, dx, max_steps, u=0.0):
-        n = dr.select(b > a, dr.ceil(dr.maximum(b - a, 0.0) / dx + u), 0.0)
+    def num_steps(self, seg: Segment, max_steps):
+        n = dr.select(seg.b > seg.a, dr.ceil(dr.maximum(seg.b - seg.a, 0.0) / seg.dx + seg.u), 0.0)
         return mi.UInt32(dr.minimum(n, float(max_steps)))
 
-    def boundary(self, a, b, dx, j, u):
+    def boundary(self, seg: Segment, j):
         """Position of boundary j (step k runs from boundary k to k + 1)."""
-        x = dr.fma(mi.Float(j) - u, dx, a)
-        return dr.select(j == 0, a, dr.minimum(b, x))
+        x = dr.fma(mi.Float(j) - seg.u, seg.dx, seg.a)
+        return dr.select(j == 0, seg.a, dr.minimum(seg.b, x))
 
-    def step(self, a, b, dx, k, u):
-        lo = self.boundary(a, b, dx, k, u)
-        hi = self.boundary(a, b, dx, k + 1, u)
-        return 0.5 * (lo + hi), hi - lo, lo, hi
+    def step(self, seg: Segment, k) -> Step:
+        lo = self.boundary(seg, k)
+        hi = self.boundary(seg, k + 1)
+        return Step(k, 0.5 * (lo + hi), hi - lo, lo, hi)
 
-    def index_past(self, t, a, dx, u):
+    def index_past(self, seg: Segment, t):
         """The first step whose back boundary lies at or past t."""
-        return dr.ceil((t - a) / dx + u - 1.0)
+        return dr.ceil((t - seg.a) / seg.dx + seg.u - 1.0)
 
-    def marker(self, a, b, dx, k, u):
+    def marker(self, seg: Segment, k):
         """Where step k sits for :meth:`index_past`: its back boundary."""
-        return self.boundary(a, b, dx, k + 1, u)
+        return self.boundary(seg, k + 1)
 
     @dr.syntax
-    def samples(self, media, idx, ray, a, b, dx, k, u, carry, active, forward):
+    def samples(self, media, seg: Segment, k, carry, active, forward):
         """(front, back, carry): the data samples at both ends of step k, one taken from the
         carry where the previous step (forward: step k - 1; backward: k + 1) shared it."""
         j, stored = carry
         front, back = stored, stored
-        lo, hi = self.boundary(a, b, dx, k, u), self.boundary(a, b, dx, k + 1, u)
+        lo, hi = self.boundary(seg, k), self.boundary(seg, k + 1)
         if active & (j != k):
-            front = media.field(idx, ray(lo), ray.wavelengths, active & (j != k))
+            front = media.field(seg.idx, seg.at(lo), seg.ray.wavelengths, active & (j != k))
         if active & (j != k + 1):
-            back = media.field(idx, ray(hi), ray.wavelengths, active & (j != k + 1))
+            back = media.field(seg.idx, seg.at(hi), seg.ray.wavelengths, active & (j != k + 1))
         return front, back, (k + 1, back) if forward else (k, front)
 
     def start(self, media):
         return (mi.UInt32(NO_SAMPLE), media.no_field())
 
-    def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
-        front, back, carry = self.samples(media, idx, ray, a, b, dx, k, u, carry, active, forward)
-        sigma, c = media.segment(idx, front, back, h, h >= dx, ray.wavelengths, active)
+    def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
+        front, back, carry = self.samples(media, seg, step.k, carry, active, forward)
+        sigma, c = media.segment(seg.idx, front, back, step.h, step.h >= seg.dx, seg.ray.wavelengths, active)
         return sigma, c, carry
 
-    def depth(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active):
-        front, back, carry = self.samples(media, idx, ray, a, b, dx, k, u, carry, active, True)
-        return media.segment_depth(idx, front, back, h, active), carry
+    def depth(self, media, seg: Segment, step: Step, carry, active):
+        front, back, carry = self.samples(media, seg, step.k, carry, active, True)
+        return media.segment_depth(seg.idx, front, back, step.h, active), carry
 
 
 class AdaptiveRule(PreintegratedRule):
@@ -203,16 +243,26 @@ class AdaptiveRule(PreintegratedRule):
         super().__init__(tolerance)
         self.pilot = PreintegratedRule()
 
+    def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
+        front, back, carry = self.samples(media, seg, step.k, carry, active, forward)
+        if seen is None or seen.level is None:
+            seen = Seen(mi.Spectrum(0.0), mi.Float(1.0), mi.Float(1e-3))
+        tau, C = self.refine(media, seg, step, front, back, seen, active)
+        h = step.h
+        alpha = 1.0 - dr.exp(-tau)
+        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
+        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
+
     @dr.syntax
-    def optics(self, media, idx, ray, a, b, dx, k, u, t, h, carry, active, forward=True, seen=None):
-        front, back, carry = self.samples(media, idx, ray, a, b, dx, k, u, carry, active, forward)
-        L_seen, T_seen, level = seen if seen is not None and seen[2] is not None else (
-            mi.Spectrum(0.0), mi.Float(1.0), mi.Float(1e-3))
+    def refine(self, media, seg: Segment, step: Step, front, back, seen: Seen, active):
+        """(tau, C) of the step from accepted sub-steps (see the class docstring), from its
+        front to its back sample."""
+        idx, ray, h, T_seen = seg.idx, seg.ray, step.h, seen.T
         # the radiance still to come from behind a sub-step, as seen at the eye (weights its
         # optical-depth error), and the error the whole ray may have
-        behind = dr.maximum(level - dr.max(L_seen), 0.0)
-        lo = self.boundary(a, b, dx, k, u)
-        budget = self.tolerance * dr.maximum(level, 1e-3) / dr.maximum(b - a, 1e-30)
+        behind = dr.maximum(seen.level - dr.max(seen.L), 0.0)
+        lo = self.boundary(seg, step.k)
+        budget = self.tolerance * dr.maximum(seen.level, 1e-3) / dr.maximum(seg.b - seg.a, 1e-30)
         tau, C = mi.Spectrum(0.0), mi.Spectrum(0.0)
         t0, l = mi.Float(0.0), mi.Float(h)
         s0, s1 = front, back
@@ -232,17 +282,9 @@ class AdaptiveRule(PreintegratedRule):
                 s1 = back
             l = end - t0
             s_mid = media.field(idx, ray(lo + t0 + 0.5 * l), ray.wavelengths, active)
-            tau_c, C_c = media.segment_exact(idx, s0, s1, l, active)
-            tau_a, C_a = media.segment_exact(idx, s0, s_mid, 0.5 * l, active)
-            tau_b, C_b = media.segment_exact(idx, s_mid, s1, 0.5 * l, active)
-            tau_f, C_f = tau_a + tau_b, C_a + dr.exp(-tau_a) * C_b
             T = T_seen * dr.exp(-dr.min(tau))
-            err = T * dr.max(dr.abs(C_c - C_f)) + behind * dr.max(dr.abs(tau_c - tau_f))
-            hidden = media.hides_features(idx, s0, s_mid, s1, active)
-            # float32 rounding of the sub-step's own values: no finer step can resolve less
-            noise = 1e-6 * (T * dr.max(C_f) + behind * dr.max(tau_f))
-            accept = (((err <= dr.maximum(budget * l, noise)) & ~hidden) | (l <= h * (0.5 ** self.MAX_DEPTH))
-                      | (tries >= self.MAX_TRIES))
+            tau_f, C_f, good = self.embedded(media, idx, s0, s_mid, s1, l, T, behind, budget, active)
+            accept = good | (l <= h * (0.5 ** self.MAX_DEPTH)) | (tries >= self.MAX_TRIES)
             tries += 1
             if accept:
                 C += dr.exp(-tau) * C_f
@@ -256,9 +298,23 @@ class AdaptiveRule(PreintegratedRule):
                 s1 = s_mid
                 l = 0.5 * l
                 fresh = mi.Bool(True)
-        alpha = 1.0 - dr.exp(-tau)
-        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
-        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
+        return tau, C
+
+    @staticmethod
+    def embedded(media, idx, s0, s_mid, s1, l, T, behind, budget, active):
+        """(tau, C, good) of a sub-step of length l from its two halves (each exact for data
+        linear along it), and whether they meet the budget against the whole sub-step: the
+        embedded error estimate, weighted by the transmittance T in front and the radiance
+        ``behind``, and no feature hidden between the three samples."""
+        tau_c, C_c = media.segment_exact(idx, s0, s1, l, active)
+        tau_a, C_a = media.segment_exact(idx, s0, s_mid, 0.5 * l, active)
+        tau_b, C_b = media.segment_exact(idx, s_mid, s1, 0.5 * l, active)
+        tau_f, C_f = tau_a + tau_b, C_a + dr.exp(-tau_a) * C_b
+        err = T * dr.max(dr.abs(C_c - C_f)) + behind * dr.max(dr.abs(tau_c - tau_f))
+        hidden = media.hides_features(idx, s0, s_mid, s1, active)
+        # float32 rounding of the sub-step's own values: no finer step can resolve less
+        noise = 1e-6 * (T * dr.max(C_f) + behind * dr.max(tau_f))
+        return tau_f, C_f, (err <= dr.maximum(budget * l, noise)) & ~hidden
 
 
 #: Quadrature rules by the ``quadrature`` parameter of the ``dvr`` integrator.

@@ -60,14 +60,16 @@ class ShadingParams:
 class Emission:
     """Classical DVR: emitted colour = classified colour.
 
-    Every shading mode is built once per render from its parameters, the scene, the prepared
-    render context and ``transmittance(p, d, dist, idx, active)``: the transmittance from p (in
-    medium idx) along d over dist (inf: out of the scene), which only shadow rays need."""
+    Every shading mode is built once per render from its parameters, the scene, its media
+    (:class:`dvr_mi.media.SceneMedia`) and ``transmittance(p, d, dist, idx, active, u)``: the
+    transmittance from p (in medium idx) along d over dist (inf: out of the scene) marched with
+    the jitter u, which only shadow rays need. It is called per sample with the ray's
+    :class:`dvr_mi.context.RayInputs` (its sampler and jitter: a ray's own state, not the
+    mode's)."""
 
     needs_gradient = False
 
-    def __init__(self, params: ShadingParams, scene, ctx, transmittance):
-        media = ctx.media
+    def __init__(self, params: ShadingParams, scene, media, transmittance):
         self.params, self.media = params, media
         self.modulate = params.gradient_opacity is not None
         if self.modulate or self.needs_gradient:
@@ -82,7 +84,7 @@ class Emission:
         xs, ys = self.params.gradient_opacity
         return sigma * piecewise_linear(dr.norm(g), xs, [[y] for y in ys], inverse_widths(xs))[0]
 
-    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
+    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
         if self.modulate:
             g, _ = self.gradient(idx, p, active)
             sigma = self.modulated(sigma, g)
@@ -94,8 +96,8 @@ class Phong(Emission):
 
     needs_gradient = True
 
-    def __init__(self, params: ShadingParams, scene, ctx, transmittance):
-        super().__init__(params, scene, ctx, transmittance)
+    def __init__(self, params: ShadingParams, scene, media, transmittance):
+        super().__init__(params, scene, media, transmittance)
         self.lights = SceneLights(scene)
         self.ambient = params.ambient
 
@@ -107,7 +109,7 @@ class Phong(Emission):
             return mi.Spectrum(1.0)
         return mi.Spectrum(self.ambient)
 
-    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
+    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
         P = self.params
         g, floor = self.gradient(idx, p, active)
         sigma = self.modulated(sigma, g)
@@ -138,18 +140,18 @@ class SingleScatter(Emission):
     one direction per sample and per spp (Monte Carlo, converging with spp). No multiple
     scattering. Without lights the samples are black (nothing is traced)."""
 
-    def __init__(self, params: ShadingParams, scene, ctx, transmittance):
-        super().__init__(params, scene, ctx, transmittance)
+    def __init__(self, params: ShadingParams, scene, media, transmittance):
+        super().__init__(params, scene, media, transmittance)
         self.lights = SceneLights(scene)
-        self.ctx, self.transmittance = ctx, transmittance
+        self.transmittance = transmittance
         self.phases = [m.phase_function() for m in self.media.media]
 
-    def phase(self, idx, p, wo, wi, wavelengths, active):
+    def phase(self, idx, p, wo, wi, wavelengths, active, sampler):
         """phase(wo -> wi) of each lane's medium (Mitsuba's convention: mei.wi towards the eye)."""
         mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
         mei.p, mei.wi, mei.wavelengths = p, wo, wavelengths
         mei.sh_frame = mi.Frame3f(wo)
-        pctx = mi.PhaseFunctionContext(self.ctx.sampler)
+        pctx = mi.PhaseFunctionContext(sampler)
         out = mi.Float(0.0)
         for k, ph in enumerate(self.phases):
             sel = active & (idx == k) if len(self.phases) > 1 else mi.Bool(active)
@@ -157,7 +159,7 @@ class SingleScatter(Emission):
             out = dr.select(sel, mi.Float(val[0] if dr.size_v(val) > 0 and not isinstance(val, mi.Float) else val), out)
         return out
 
-    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active):
+    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
         if self.modulate:
             g, _ = self.gradient(idx, p, active)
             sigma = self.modulated(sigma, g)
@@ -167,16 +169,16 @@ class SingleScatter(Emission):
             wi, dist, E = self.lights.sample(light, p, wavelengths, lit)
             if mi.has_flag(light.flags(), mi.EmitterFlags.DeltaDirection):
                 dist = mi.Float(dr.inf)
-            T = self.transmittance(p, wi, dist, idx, lit)
-            inscatter += self.phase(idx, p, wo, wi, wavelengths, lit) * E * T
+            T = self.transmittance(p, wi, dist, idx, lit, inputs.u)
+            inscatter += self.phase(idx, p, wo, wi, wavelengths, lit, inputs.sampler) * E * T
         env = self.lights.environment
         if env is not None:
             it = dr.zeros(mi.Interaction3f, dr.width(p))
             it.p, it.wavelengths = p, wavelengths
-            ds, weight = env.sample_direction(it, self.ctx.sampler.next_2d(lit), lit)
+            ds, weight = env.sample_direction(it, inputs.sampler.next_2d(lit), lit)
             ok = lit & (ds.pdf > 0)
-            T = self.transmittance(p, ds.d, mi.Float(dr.inf), idx, ok)
-            inscatter += dr.select(ok, self.phase(idx, p, wo, ds.d, wavelengths, ok) * mi.Spectrum(weight) * T, 0.0)
+            T = self.transmittance(p, ds.d, mi.Float(dr.inf), idx, ok, inputs.u)
+            inscatter += dr.select(ok, self.phase(idx, p, wo, ds.d, wavelengths, ok, inputs.sampler) * mi.Spectrum(weight) * T, 0.0)
         return colour * inscatter, sigma
 
 

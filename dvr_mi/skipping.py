@@ -19,8 +19,6 @@ on GPUs).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import drjit as dr
 import mitsuba as mi
@@ -82,11 +80,14 @@ def cell_ranges(array, block):
     return _window_reduce(a, block, np.minimum), _window_reduce(a, block, np.maximum)
 
 
-def max_sigma_over_ranges(tf, lo, hi, lut_size, scale=1.0):
-    """Largest extinction of a transfer function over data intervals [lo, hi] (arrays), widened
-    by one lookup-table entry each way (the table interpolates between entries)."""
-    x0, x1 = tf.x_range
-    pad = (x1 - x0) / max(lut_size - 1, 1)
+def max_sigma_over_ranges(compiled, lo, hi, scale=1.0):
+    """Largest extinction of a transfer function (a
+    :class:`dvr_mi.transfer_function.CompiledTransferFunction`) over data intervals [lo, hi]
+    (arrays), widened by one lookup-table entry each way (the table interpolates between
+    entries)."""
+    tf = compiled.tf
+    x0, x1 = compiled.x_range
+    pad = (x1 - x0) / max(compiled.entries - 1, 1)
     lo, hi = lo.astype(np.float64) - pad, hi.astype(np.float64) + pad
     best = np.maximum(tf.extinction(lo), tf.extinction(hi))
     for x, s in zip(tf.sigma_x, tf.sigma):
@@ -116,24 +117,6 @@ def chebyshev_distance(empty, cap=MAX_DISTANCE):
         if reached.all():
             break
     return dist
-
-
-def extinction_support(sigma_table, x0, x1):
-    """(lo, hi): the data values outside the open interval (lo, hi) have extinction exactly 0 in
-    a lookup table of entries ``sigma_table`` evenly spaced over [x0, x1] (linear between
-    entries, clamped at the ends), with one entry of margin each way for the rounding of the
-    table coordinate; +-inf where the non-zero entries reach an end; (inf, -inf) for a table
-    of zeros.
-
-    Worked numbers: entries [0, 0, 0, 1, 0, 0, 0, 0] over [0, 7] give (1, 5)."""
-    nz = np.flatnonzero(np.asarray(sigma_table) > 0)
-    if nz.size == 0:
-        return math.inf, -math.inf
-    n = len(sigma_table)
-    step = (x1 - x0) / (n - 1)
-    lo = -math.inf if nz[0] <= 1 else x0 + (nz[0] - 2) * step
-    hi = math.inf if nz[-1] >= n - 2 else x0 + (nz[-1] + 2) * step
-    return lo, hi
 
 
 def opaque_transform(transform):

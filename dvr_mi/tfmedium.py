@@ -16,8 +16,7 @@ from .geometry import ray_box
 from .knots import KnotFunction
 from .grids import texels, trilinear, voxel_size, world_to_unit
 from .params import PropReader
-from .skipping import extinction_support
-from .transfer_function import (TransferFunctionError, control_points, from_control_points, interpolation_weights,
+from .transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
 from .volume_io import VolumeData, VolumeFileError, load_volume
 
@@ -176,7 +175,7 @@ class TFMedium(mi.Medium):
         if data.channel_count() != 1:
             raise r.error("data", f"must have 1 channel (a scalar field), got {data.channel_count()}")
         try:
-            self.tf = load_transfer_function(spec, opacity_unit_distance=unit, resolve=resolve_path)
+            tf = load_transfer_function(spec, opacity_unit_distance=unit, resolve=resolve_path)
         except TransferFunctionError as e:
             raise TransferFunctionError(f"tfmedium: parameter 'transfer_function': {e}") from None
 
@@ -191,33 +190,36 @@ class TFMedium(mi.Medium):
         self.m_sample_emitters = True
         # differentiable parameters: the scale, and the transfer function's control-point values
         self.scale_param = owned_floats([self.scale_value])
-        self._use_transfer_function(self.tf)
+        self._use_transfer_function(tf)
 
     # -- transfer-function table ----------------------------------------------------------------
     def _use_transfer_function(self, tf):
-        """Take ``tf``: its control points (x fixed) and values (the differentiable parameter
+        """Take ``tf``, compiled (:func:`dvr_mi.transfer_function.compile_transfer_function`):
+        its control points (x fixed) and values (the differentiable parameter
         ``transfer_function.values``), then the lookup table."""
-        self.tf = tf
-        self.tf_x, values = control_points(tf)
-        self.tf_values = owned_tensor(values.astype(np.float32))
+        self.compiled = compile_transfer_function(tf, self.lut_size)
+        self.tf_values = owned_tensor(self.compiled.values.astype(np.float32))
         self._build_lut()
+
+    @property
+    def tf(self):
+        """The transfer function (float64, :class:`dvr_mi.transfer_function.TransferFunction`)."""
+        return self.compiled.tf
+
+    @property
+    def tf_x(self):
+        """The control points' data values (fixed; ``transfer_function.values`` holds theirs)."""
+        return self.compiled.x
 
     def _build_lut(self):
         """The lookup table from the control-point values, by Dr.Jit gathers (so differentiable
-        in the values: a table entry is a fixed blend of two control points)."""
-        n = self.tf.table_size(self.lut_size)
-        x0, x1 = self.tf.x_range
-        # The texture has N = 2^k >= n texels (the tail repeats the last entry), so that
-        # transfer functions of different table sizes share one kernel.
-        N = 1 << max(int(n - 1).bit_length(), 1)
-        i, w = interpolation_weights(self.tf_x, np.linspace(x0, x1, n))
-        i, w = np.concatenate([i, np.repeat(i[-1:], N - n)]), np.concatenate([w, np.repeat(w[-1:], N - n)])
+        in the values: a table entry is a fixed blend of two control points,
+        :class:`dvr_mi.transfer_function.CompiledTransferFunction`)."""
+        tfc = self.compiled
+        N = tfc.texels
         values = self.tf_values.array
-        # the upper control point of each entry: the last one for a one-point transfer function
-        # (reading past the values array read stray memory: a NaN now and then in the image)
-        upper = np.minimum(i + 1, len(self.tf_x) - 1)
-        lo, hi = mi.UInt32(owned_floats(4 * i)), mi.UInt32(owned_floats(4 * upper))
-        wf = owned_floats(w)
+        lo, hi = mi.UInt32(owned_floats(4 * tfc.lower)), mi.UInt32(owned_floats(4 * tfc.upper))
+        wf = owned_floats(tfc.weight)
         rgba = [dr.lerp(dr.gather(mi.Float, values, lo + c), dr.gather(mi.Float, values, hi + c), wf)
                 for c in range(4)]
         if mi.is_spectral:
@@ -237,18 +239,13 @@ class TFMedium(mi.Medium):
                                 filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
         self.lut_table = table
         # few control points: classified in arithmetic, exactly (no table read; bench_lookups)
-        few = len(self.tf_x) <= MAX_ARITHMETIC_KNOTS and not mi.is_spectral
-        self.knots = KnotFunction(self.tf_x, values, 4) if few else None
-        # Texture coordinate of data value s: entries sit at x0 + i (x1 - x0) / (n - 1), texel
-        # centres at (i + 0.5) / N. Opaque, so a new transfer function does not recompile.
-        k = (n - 1) / (N * (x1 - x0))
+        few = len(tfc.x) <= MAX_ARITHMETIC_KNOTS and not mi.is_spectral
+        self.knots = KnotFunction(tfc.x, values, 4) if few else None
         self._lut_sigma = None          # read back from the table when needed (lut_sigma)
         self._segments = None
-        # read from memory in the kernel: a new transfer function reuses the compiled kernel.
-        # The support from the float64 function at the entries: where it is 0 so is the float32
-        # blend of the same two control points (the converse may fail only by underflow: safe)
-        c = KernelConstants([k, 0.5 / N - x0 * k, self.tf.max_sigma * self.scale_value,
-                             *extinction_support(self.tf.extinction(np.linspace(x0, x1, n)), x0, x1)])
+        # read from memory in the kernel (the texture coordinate's coefficients, the majorant,
+        # the support): a new transfer function reuses the compiled kernel
+        c = KernelConstants([*tfc.texture_coordinate(), tfc.max_sigma * self.scale_value, *tfc.support])
         self._lut_a, self._lut_b, self._majorant, self._support_lo, self._support_hi = (c[i] for i in range(5))
 
     @property
@@ -256,8 +253,7 @@ class TFMedium(mi.Medium):
         """The table's extinction entries (float64, for pre-integrated depths), read back from
         the device once per table."""
         if self._lut_sigma is None:
-            n = self.tf.table_size(self.lut_size)
-            self._lut_sigma = np.array(self.lut_table, np.float64)[3::4][:n]
+            self._lut_sigma = np.array(self.lut_table, np.float64)[3::4][:self.compiled.entries]
         return self._lut_sigma
 
     def set_transfer_function(self, tf):
@@ -363,7 +359,7 @@ class TFMedium(mi.Medium):
                              "monochromatic variant (the spectral colour model is not linear); use "
                              "quadrature 'riemann' in spectral variants")
         tensor = self.data_tensor()
-        key = (id(self.tf), self.scale_value, float(dx), tensor.array.index)
+        key = (id(self.compiled), self.scale_value, float(dx), tensor.array.index)
         if self._segments is None or self._segments[0] != key:
             lo, hi = float(dr.min(tensor.array)[0]), float(dr.max(tensor.array)[0])
             from .preintegration import TransferFunctionSegments
@@ -405,9 +401,10 @@ class TFMedium(mi.Medium):
                     f"tfmedium: parameter 'transfer_function.values' must have shape ({len(self.tf_x)}, 4) "
                     f"(r, g, b, extinction at the {len(self.tf_x)} fixed control points), got {self.tf_values.shape}")
             try:
-                self.tf = from_control_points(self.tf_x, values.reshape(-1, 4))
+                tf = from_control_points(self.tf_x, values.reshape(-1, 4))
             except TransferFunctionError as e:
                 raise TransferFunctionError(f"tfmedium: parameter 'transfer_function.values': {e}") from None
+            self.compiled = compile_transfer_function(tf, self.lut_size)
             self._build_lut()
 
     def to_string(self):

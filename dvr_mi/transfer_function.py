@@ -13,7 +13,8 @@ Sources, all through :func:`load_transfer_function`:
   converted with sigma = -ln(1 - a) / unit).
 
 This module is numpy-only (float64): :meth:`TransferFunction.evaluate` is the exact reference, and
-:meth:`TransferFunction.table` the dense lookup table the Dr.Jit plugins interpolate.
+:func:`compile_transfer_function` turns a transfer function, once, into the form the renderer reads
+(:class:`CompiledTransferFunction`: control points, lookup-table layout, extinction support).
 """
 from __future__ import annotations
 
@@ -203,6 +204,89 @@ def _check_points(what, xs):
         raise TransferFunctionError(
             f"transfer function: {what} control points must be sorted by x (non-decreasing); "
             f"point {i + 2} has x={xs[i + 1]:g} after x={xs[i]:g}")
+
+
+# -- the renderer's form ------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CompiledTransferFunction:
+    """A transfer function in the form the renderer reads, built once per transfer function
+    (:func:`compile_transfer_function`, float64, on the host): ``tfmedium`` makes its device
+    arrays from it, the macrocells (:mod:`dvr_mi.skipping`) and pre-integration
+    (:mod:`dvr_mi.preintegration`) read it.
+
+    * ``tf``: the transfer function itself (the float64 reference);
+    * ``x``, ``values``: its control points on one set of x (colour and extinction points
+      merged, :func:`control_points`) and r, g, b, extinction there;
+    * ``x_range``: the data range the lookup table spans;
+    * ``entries``: the table's entries over it (every control point on an entry where they lie on
+      a common grid, :meth:`TransferFunction.table_size`);
+    * ``texels``: the texture's size, the power of two >= entries (the tail repeats the last
+      entry), so that transfer functions of different table sizes share one kernel;
+    * ``lower``, ``upper``, ``weight``: each texel as the blend (1 - w) v[lower] + w v[upper] of
+      two control points (a table that is differentiable in the values);
+    * ``support``: (lo, hi), the open data interval outside which the table's extinction is
+      exactly 0 (:func:`extinction_support`); ``max_sigma``: its largest extinction.
+    """
+    tf: TransferFunction
+    x: np.ndarray
+    values: np.ndarray
+    x_range: tuple
+    entries: int
+    texels: int
+    lower: np.ndarray
+    upper: np.ndarray
+    weight: np.ndarray
+    support: tuple
+    max_sigma: float
+
+    def texture_coordinate(self) -> tuple[float, float]:
+        """(k, offset): data value s sits at texture coordinate s k + offset (entries at
+        x0 + i (x1 - x0) / (entries - 1), texel centres at (i + 0.5) / texels)."""
+        x0, x1 = self.x_range
+        k = (self.entries - 1) / (self.texels * (x1 - x0))
+        return k, 0.5 / self.texels - x0 * k
+
+
+def compile_transfer_function(tf: TransferFunction, min_entries: int) -> CompiledTransferFunction:
+    """The :class:`CompiledTransferFunction` of ``tf`` with a lookup table of at least
+    ``min_entries`` entries.
+
+    Worked numbers: "0 0 0 0 0; 0.5 1 1 1 1; 1 0 0 0 0" with 4 entries at least gives 5 entries
+    (the control points on a grid of halves: 4 cells) in 8 texels, support (-inf, inf) (the
+    extinction is non-zero within one entry of both ends), texture coordinate 0.5 s + 0.0625.
+    """
+    x, values = control_points(tf)
+    x0, x1 = tf.x_range
+    n = tf.table_size(min_entries)
+    N = 1 << max(int(n - 1).bit_length(), 1)
+    entries = np.linspace(x0, x1, n)
+    i, w = interpolation_weights(x, entries)
+    i, w = np.concatenate([i, np.repeat(i[-1:], N - n)]), np.concatenate([w, np.repeat(w[-1:], N - n)])
+    # the upper control point of each entry: the last one for a one-point transfer function
+    # (reading past the values array read stray memory: a NaN now and then in the image)
+    upper = np.minimum(i + 1, len(x) - 1)
+    # the support from the float64 function at the entries: where it is 0 so is the float32
+    # blend of the same two control points (the converse may fail only by underflow: safe)
+    return CompiledTransferFunction(tf, x, values, (x0, x1), n, N, i, upper, w,
+                                    extinction_support(tf.extinction(entries), x0, x1), tf.max_sigma)
+
+
+def extinction_support(sigma_table, x0, x1):
+    """(lo, hi): the data values outside the open interval (lo, hi) have extinction exactly 0 in
+    a lookup table of entries ``sigma_table`` evenly spaced over [x0, x1] (linear between
+    entries, clamped at the ends), with one entry of margin each way for the rounding of the
+    table coordinate; +-inf where the non-zero entries reach an end; (inf, -inf) for a table
+    of zeros.
+
+    Worked numbers: entries [0, 0, 0, 1, 0, 0, 0, 0] over [0, 7] give (1, 5)."""
+    nz = np.flatnonzero(np.asarray(sigma_table) > 0)
+    if nz.size == 0:
+        return math.inf, -math.inf
+    n = len(sigma_table)
+    step = (x1 - x0) / (n - 1)
+    lo = -math.inf if nz[0] <= 1 else x0 + (nz[0] - 2) * step
+    hi = math.inf if nz[-1] >= n - 2 else x0 + (nz[-1] + 2) * step
+    return lo, hi
 
 
 # -- parsers ------------------------------------------------------------------------------------

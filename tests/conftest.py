@@ -49,6 +49,25 @@ def scene_path(name):
     return os.path.join(SCENES, name)
 
 
+def perspective(origin, res, *, target=(0, 0, 0), up=(0, 0, 1), fov=40, spp=1, sampler="independent",
+                rfilter="box", **film):
+    """A perspective sensor (dict) at ``origin`` looking at ``target``, with a film of res x res
+    (or (width, height)) pixels, box-filtered unless ``rfilter`` is None (Mitsuba's default
+    then), more film keys from ``film``, and ``spp`` samples of the ``sampler`` type."""
+    w, h = (res, res) if isinstance(res, int) else res
+    f = {"type": "hdrfilm", "width": w, "height": h, **film}
+    if rfilter is not None:
+        f["rfilter"] = {"type": rfilter}
+    smp = {"type": sampler, "sample_count": spp} if isinstance(sampler, str) else sampler
+    return {"type": "perspective", "fov": fov, "to_world": mi.ScalarTransform4f().look_at(list(origin), list(target), list(up)),
+            "film": f, "sampler": smp}
+
+
+def first_medium(scene):
+    """The interior medium of the scene's first shape that has one."""
+    return next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
+
+
 def ortho_cube_scene(interior, *, integrator=None, background=0.5, res=48, spp=1, extra=None):
     """Cube [-1,1]^3 seen along -z by an orthographic camera covering [-1.5, 1.5]^2: with res a
     multiple of 3 * 2 pixel edges fall on the cube's edges, so each pixel is inside (D = 2) or out."""

@@ -212,7 +212,7 @@ def test_zero_extinction_control_point_has_its_gradient_with_skipping():
 def test_the_wrong_replay_order_is_caught(monkeypatch):
     """Forming a step's contribution from L before peeling the step's own emission (the known
     ordering mistake) fails the finite-difference check."""
-    import dvr_mi.integrator
+    import dvr_mi.marches
     from dvr_mi.compositing import alpha_from_optical_depth, compensated, kahan_add
 
     def wrong_order(L, L_comp, T, tau, tau_comp, tau_k, c):
@@ -222,7 +222,7 @@ def test_the_wrong_replay_order_is_caught(monkeypatch):
         tau_next, tau_comp_next = kahan_add(tau, tau_comp, tau_k0)
         L_next, L_comp_next = kahan_add(L, L_comp, type(L)(-dr.detach(Le)))
         return L_next, L_comp_next, tau_next, tau_comp_next, dr.exp(-tau_next), Lo
-    monkeypatch.setattr(dvr_mi.integrator, "over_adjoint", wrong_order)
+    monkeypatch.setattr(dvr_mi.marches, "over_adjoint", wrong_order)
     scene = make_scene("tfmedium")
     key = "cube.interior_medium.data.data"
     rev, fwd, fd, magnitude = directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3)

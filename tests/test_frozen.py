@@ -8,6 +8,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
+from conftest import first_medium, perspective
 from dvr_mi.constants import owned_tensor
 from dvr_mi.frozen import FrozenRenderer, frame_inputs
 
@@ -22,18 +23,12 @@ def scene(shading="emission", jitter=True, res=24):
     return mi.load_dict({
         "type": "scene",
         "integrator": {"type": "dvr", "shading": shading, "jitter": jitter},
-        "sensor": {"type": "perspective", "fov": 40, "to_world": camera(0.3),
-                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}},
-                   "sampler": {"type": "independent", "sample_count": 1}},
+        "sensor": perspective((3 * math.cos(0.3), 3 * math.sin(0.3), 1.2), res),      # camera(0.3)
         "env": {"type": "constant", "radiance": 0.2},
         "light": {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0},
         "cube": {"type": "cube", "bsdf": {"type": "null"},
                  "interior": {"type": "tfmedium", "filename": "marschner-lobb:20",
                               "transfer_function": TF.format(lo=0.45)}}})
-
-
-def medium_of(sc):
-    return next(s.interior_medium() for s in sc.shapes() if s.interior_medium() is not None)
 
 
 def assert_same(frozen, traced):
@@ -56,7 +51,7 @@ def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, no_o
     sc = scene(shading)
     fr = FrozenRenderer(sc)
     params = mi.traverse(sc)
-    medium = medium_of(sc)
+    medium = first_medium(sc)
     key = next(k for k in params.keys() if k.endswith("interior_medium.data.data"))
     data = np.array(params[key])
     changes = [

@@ -7,7 +7,9 @@ import pytest
 
 import mitsuba as mi
 
-import dvr_mi.integrator as integrator_module
+from conftest import perspective
+import dvr_mi.context as context_module
+import dvr_mi.walks as walks
 from dvr_mi.geometry import box_of_mesh, single_box
 
 
@@ -46,9 +48,7 @@ def test_other_meshes_are_not_boxes():
 
 
 def scene_dict(shapes, sensor_medium=None, integrator=None, env=True):
-    sensor = {"type": "perspective", "fov": 40,
-              "to_world": mi.ScalarTransform4f().look_at([2.2, 1.4, 1.7], [0, 0, 0], [0, 0, 1]),
-              "film": {"type": "hdrfilm", "width": 20, "height": 20, "rfilter": {"type": "box"}}}
+    sensor = perspective((2.2, 1.4, 1.7), 20)
     if sensor_medium is not None:
         sensor["to_world"] = mi.ScalarTransform4f().look_at([0.2, 0.1, 0.0], [1, 0.3, 0.2], [0, 0, 1])
         sensor["medium"] = {"type": "ref", "id": sensor_medium}
@@ -81,13 +81,18 @@ def test_which_scenes_are_one_box():
 
 
 def render(sc, walk, seed=3):
-    original = integrator_module.single_box
+    """The image by the box walk, or (``walk``) by the surface walk: checked to be the one run."""
+    original, surface = context_module.single_box, walks.surface_front_to_back
+    calls = []
+    walks.surface_front_to_back = lambda *args: calls.append(1) or surface(*args)
     if walk:
-        integrator_module.single_box = lambda *a, **k: None
+        context_module.single_box = lambda *a, **k: None
     try:
-        return np.array(mi.render(sc, seed=seed), np.float64)
+        img = np.array(mi.render(sc, seed=seed), np.float64)
     finally:
-        integrator_module.single_box = original
+        context_module.single_box, walks.surface_front_to_back = original, surface
+    assert bool(calls) == walk
+    return img
 
 
 @pytest.mark.parametrize("integrator, inside, env", [

@@ -6,7 +6,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from conftest import (constant_grid, error_text, emission_absorption, inside_mask, ortho_cube_scene,
+from conftest import (constant_grid, perspective, error_text, emission_absorption, inside_mask, ortho_cube_scene,
                       scene_path)
 from dvr_mi.rays import render_rays
 from dvr_mi.validation.scenes import radiancemeter
@@ -117,11 +117,8 @@ def test_perspective_sphere_pixel_footprints(sigma):
     res, spp, fov = 24, 256, 35.0
     scene = mi.load_dict({
         "type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
-        "sensor": {"type": "perspective", "fov": fov,
-                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
-                            "pixel_format": "rgb"},
-                   "sampler": {"type": "stratified", "sample_count": spp}},
+        "sensor": perspective((0, 0, 4), res, up=(0, 1, 0), fov=fov, spp=spp, sampler="stratified",
+                              pixel_format="rgb"),
         "env": {"type": "constant", "radiance": 0.5},
         "sphere": {"type": "sphere", "bsdf": {"type": "null"}, "interior": homogeneous(sigma)}})
     img = np.array(mi.render(scene), dtype=np.float64)[..., 0]

@@ -34,6 +34,8 @@ def load_error(d):
     ({"jitter": 1}, r"dvr: parameter 'jitter' must be a boolean"),
     ({"max_steps": 0}, r"dvr: parameter 'max_steps' must be an integer in \[1, 2147483648\], got 0"),
     ({"max_steps": 2.5}, r"dvr: parameter 'max_steps' must be an integer, got float 2.5"),
+    ({"brick_aovs": True, "compositing": "back_to_front"},
+     r"dvr: parameter 'brick_aovs' needs compositing 'front_to_back'"),
     ({"step_szie": 0.1}, r"dvr: unknown parameter 'step_szie' \(did you mean 'step_size'\?\); known parameters: .*compositing"),
 ])
 def test_dvr_bad_parameters(params, message):

@@ -5,7 +5,7 @@ import drjit as dr
 import mitsuba as mi
 
 from dvr_mi import preintegration as P
-from dvr_mi.quadrature import PreintegratedRule, RiemannRule
+from dvr_mi.quadrature import PreintegratedRule, RiemannRule, Segment
 from dvr_mi.rays import render_rays
 from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
 from dvr_mi.transfer_function import control_points, parse_inline
@@ -148,35 +148,52 @@ def test_preintegrated_is_not_differentiable():
         dr.backward(img)
 
 
+def segment(a, b, dx, u=0.0):
+    """A segment [a, b] of a ray along x with step dx and jitter u."""
+    ray = mi.Ray3f(mi.Point3f(0.0), mi.Vector3f(1, 0, 0))
+    return Segment(ray, mi.UInt32(0), mi.Float(a), mi.Float(b), mi.Float(dx), mi.Float(u))
+
+
+def steps(rule, seg):
+    """(t, h, lo, hi) of every step of the segment, as numpy arrays."""
+    st = rule.step(seg, dr.arange(mi.UInt32, rule.num_steps(seg, 1 << 20)[0]))
+    return tuple(np.array(x) for x in (st.t, st.h, st.lo, st.hi))
+
+
 def test_riemann_steps_tile_the_segment():
     rule = RiemannRule()
     a, b, dx = 0.3, 1.7, 0.4
     for u in (0.0, 0.5, 0.999):
-        n = rule.num_steps(mi.Float(a), mi.Float(b), mi.Float(dx), 1 << 20)[0]
-        k = dr.arange(mi.UInt32, n)
-        t, h, *_ = rule.step(mi.Float(a), mi.Float(b), mi.Float(dx), k, mi.Float(u))
-        t, h = np.array(t), np.array(h)
-        assert n == 4 and np.sum(h) == pytest.approx(b - a, rel=1e-6)
-        front = a + np.arange(n) * dx
+        assert rule.num_steps(segment(a, b, dx, u), 1 << 20)[0] == 4
+        t, h, *_ = steps(rule, segment(a, b, dx, u))
+        assert np.sum(h) == pytest.approx(b - a, rel=1e-6)
+        front = a + np.arange(4) * dx
         assert np.all((t >= front - 1e-7) & (t <= front + h + 1e-7))
-    t, h, *_ = rule.step(mi.Float(0.0), mi.Float(1.0), mi.Float(0.4), dr.arange(mi.UInt32, 3), mi.Float(0.5))
-    np.testing.assert_allclose(np.array(t), [0.2, 0.6, 0.9], rtol=1e-6)
-    np.testing.assert_allclose(np.array(h), [0.4, 0.4, 0.2], rtol=1e-6)
-    assert rule.num_steps(mi.Float(1.0), mi.Float(0.5), mi.Float(0.1), 100)[0] == 0
-    assert rule.num_steps(mi.Float(0.0), mi.Float(dr.inf), mi.Float(0.1), 100)[0] == 100
+    t, h, *_ = steps(rule, segment(0.0, 1.0, 0.4, 0.5))
+    np.testing.assert_allclose(t, [0.2, 0.6, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(h, [0.4, 0.4, 0.2], rtol=1e-6)
+    assert rule.num_steps(segment(1.0, 0.5, 0.1), 100)[0] == 0
+    assert rule.num_steps(segment(0.0, dr.inf, 0.1), 100)[0] == 100
+
+
+def test_first_at_or_past_counts_the_clipped_last_step():
+    """The docstring's worked numbers: samples at 0.8, 1.8, 2.4; past 2.45 there is none."""
+    rule = RiemannRule()
+    seg = segment(0.0, 2.5, 1.0, 0.8)
+    n = rule.num_steps(seg, 100)
+    assert [rule.first_at_or_past(seg, mi.Float(t), n)[0] for t in (0.5, 1.0, 2.3, 2.45)] == [0, 1, 2, 3]
 
 
 def test_preintegrated_steps_run_between_samples():
     rule = PreintegratedRule()
-    a, b, dx = mi.Float(0.0), mi.Float(1.0), mi.Float(0.4)
     for u, lo_ref in ((0.0, [0.0, 0.4, 0.8]), (0.5, [0.0, 0.2, 0.6])):
-        n = rule.num_steps(a, b, dx, 100, mi.Float(u))[0]
-        assert n == 3
-        t, h, lo, hi = (np.array(x) for x in rule.step(a, b, dx, dr.arange(mi.UInt32, n), mi.Float(u)))
+        seg = segment(0.0, 1.0, 0.4, u)
+        assert rule.num_steps(seg, 100)[0] == 3
+        t, h, lo, hi = steps(rule, seg)
         np.testing.assert_allclose(lo, lo_ref, atol=1e-7)
         np.testing.assert_allclose(hi, lo_ref[1:] + [1.0], atol=1e-7)
         np.testing.assert_allclose(t, 0.5 * (lo + hi), atol=1e-7)
         assert np.sum(h) == pytest.approx(1.0, rel=1e-6)
         # the first step whose back boundary reaches t
-        assert rule.index_past(mi.Float(0.5), a, dx, mi.Float(u))[0] == (1 if u == 0.0 else 1)
-    assert rule.num_steps(mi.Float(1.0), mi.Float(0.5), mi.Float(0.1), 100)[0] == 0
+        assert rule.index_past(seg, mi.Float(0.5))[0] == 1
+    assert rule.num_steps(segment(1.0, 0.5, 0.1), 100)[0] == 0

@@ -4,6 +4,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
+from conftest import perspective
 from dvr_mi.rays import tiled_pixels
 
 
@@ -29,13 +30,10 @@ def test_dvr_crop_window_matches_the_full_image():
     """With the tiled order, every pixel still gets its own ray: a crop window (odd size, offset)
     of a deterministic render equals that window of the full image."""
     def scene(crop):
-        film = {"type": "hdrfilm", "width": 32, "height": 24, "rfilter": {"type": "box"}, "pixel_format": "rgb"}
-        film.update(crop)
         return mi.load_dict({
             "type": "scene", "integrator": {"type": "dvr", "jitter": False},
-            "sensor": {"type": "perspective", "fov": 40, "film": film,
-                       "to_world": mi.ScalarTransform4f().look_at([2.5, 1.5, 3.0], [0, 0, 0], [0, 1, 0]),
-                       "sampler": {"type": "stratified", "sample_count": 1, "jitter": False}},   # centres
+            "sensor": perspective((2.5, 1.5, 3.0), (32, 24), up=(0, 1, 0), pixel_format="rgb", **crop,
+                                  sampler={"type": "stratified", "sample_count": 1, "jitter": False}),  # centres
             "env": {"type": "constant", "radiance": 0.3},
             "cube": {"type": "cube", "bsdf": {"type": "null"},
                      "interior": {"type": "tfmedium", "filename": "marschner-lobb:16",

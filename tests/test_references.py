@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
+from conftest import perspective
 from dvr_mi.references import (box_chord, emission_absorption, footprint_average, linear_density_depth,
                                pixel_rays, slabs_radiance, sphere_chord)
 
@@ -32,10 +33,7 @@ def test_pixel_rays_follow_mitsubas_image_orientation():
     pixel, which fails if pixel_rays flipped or transposed the image."""
     scene = mi.load_dict({
         "type": "scene", "integrator": {"type": "dvr", "jitter": False, "termination": 1.0},
-        "sensor": {"type": "perspective", "fov": 40,
-                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 5], [0, 0, 0], [0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": 16, "height": 12, "rfilter": {"type": "box"}},
-                   "sampler": {"type": "stratified", "sample_count": 64}},
+        "sensor": perspective((0, 0, 5), (16, 12), up=(0, 1, 0), spp=64, sampler="stratified"),
         "env": {"type": "constant", "radiance": 0.5},
         "cube": {"type": "cube", "bsdf": {"type": "null"},
                  "to_world": mi.ScalarTransform4f().translate([0.9, 0.5, 0]) @ mi.ScalarTransform4f().scale(0.6),

@@ -5,7 +5,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from conftest import constant_grid, emission_absorption, inside_mask, ortho_cube_scene
+from conftest import constant_grid, perspective, emission_absorption, inside_mask, ortho_cube_scene
 from dvr_mi.media import SceneMedia
 from dvr_mi.rays import render_rays
 from dvr_mi.reference_integrator import GridField
@@ -166,9 +166,7 @@ def test_phong_in_other_variants(variant):
     mi.set_variant(variant)
     scene = mi.load_dict({
         "type": "scene", "integrator": {"type": "dvr", "shading": "phong", "termination": 1.0},
-        "sensor": {"type": "perspective", "fov": 30,
-                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": 16, "height": 16}, "sampler": {"type": "independent", "sample_count": 4}},
+        "sensor": perspective((0, 0, 4), 16, up=(0, 1, 0), fov=30, spp=4, rfilter=None),
         "sun": {"type": "directional", "direction": [-1, -1, -1], "irradiance": 1.5},
         "lamp": {"type": "point", "position": [2, 2, 2], "intensity": 4.0},
         "cube": {"type": "cube", "bsdf": {"type": "null"},

@@ -7,7 +7,8 @@ import mitsuba as mi
 
 from conftest import CT_HEAD, scene_path
 from dvr_mi.reference_integrator import GridField
-from dvr_mi.skipping import cell_ranges, chebyshev_distance, extinction_support, max_sigma_over_ranges, signed_distance
+from dvr_mi.skipping import cell_ranges, chebyshev_distance, max_sigma_over_ranges, signed_distance
+from dvr_mi.transfer_function import compile_transfer_function, extinction_support
 from dvr_mi.transfer_function import parse_inline
 from dvr_mi.validation.scenes import grid_volume, sensor
 
@@ -32,7 +33,7 @@ def test_max_sigma_is_conservative():
     rng = np.random.default_rng(1)
     lo = rng.uniform(0, 1, 500)
     hi = np.minimum(lo + rng.uniform(0, 0.2, 500), 1)
-    bound = max_sigma_over_ranges(tf, lo, hi, 4096)
+    bound = max_sigma_over_ranges(compile_transfer_function(tf, 4096), lo, hi)
     for l, h, b in zip(lo, hi, bound):
         dense = tf.evaluate(np.linspace(l, h, 400))[1].max()
         assert b >= dense - 1e-12

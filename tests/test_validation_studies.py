@@ -6,7 +6,8 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-import dvr_mi.integrator
+import dvr_mi.marches
+import dvr_mi.walks
 from conftest import CT_HEAD
 from dvr_mi.validation.studies import analytic as study_analytic, convergence as study_convergence, \
     gradients as study_gradients, inverse as study_inverse, normals as study_normals, placement as study_placement, \
@@ -63,15 +64,14 @@ def broken_over(C, C_comp, T, tau, comp, tau_k, c):
 
 
 def test_unclamped_alpha_is_caught(monkeypatch):
-    monkeypatch.setattr(dvr_mi.integrator, "over", broken_over)
+    monkeypatch.setattr(dvr_mi.marches, "over", broken_over)
     r = study_analytic.run("quick")
     assert not r.passed
     assert any("sigma 50" in name for name in failed(r))
 
 
 def test_missing_background_is_caught(monkeypatch):
-    dvr_class = type(mi.load_dict({"type": "dvr"}))     # this variant's registered class
-    monkeypatch.setattr(dvr_class, "emitted_background", lambda self, *args, **kwargs: mi.Spectrum(0.0))
+    monkeypatch.setattr(dvr_mi.walks, "emitted_background", lambda *args, **kwargs: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
 
@@ -95,7 +95,7 @@ def emission_only_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c):
 
 
 def test_a_broken_adjoint_is_caught_by_prbvolpath(monkeypatch):
-    monkeypatch.setattr(dvr_mi.integrator, "over_adjoint", emission_only_adjoint)
+    monkeypatch.setattr(dvr_mi.marches, "over_adjoint", emission_only_adjoint)
     r = study_gradients.run("quick")
     assert not r.passed
 
