@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from . import walks
 from .constants import KernelConstants
 from .geometry import single_box
 from .media import SceneMedia
@@ -104,7 +105,6 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     """The :class:`RenderContext` of a render of ``scene`` by the ``dvr`` ``integrator``;
     ``adjoint``: the dr.ADMode of an adjoint pass, which skips empty space only where no skipped
     sample has a derivative (:meth:`dvr_mi.media.SceneMedia.prepare_skipping`)."""
-    from . import walks
     media = SceneMedia(scene, sensor, adjoint)
     bbox = scene.bbox()
     diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0

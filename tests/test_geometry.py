@@ -1,6 +1,5 @@
 """dvr_mi/geometry.py: which meshes are axis-aligned boxes, which scenes are one box of medium, and
 the box walk of the integrator against its general walk through surfaces."""
-import math
 
 import numpy as np
 import pytest
