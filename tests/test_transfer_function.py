@@ -103,3 +103,17 @@ def test_unreadable_json_file(tmp_path):
         load_transfer_function(str(p))
     with pytest.raises(TransferFunctionError, match="empty string"):
         parse_inline(" ; ")
+
+
+def test_compiled_form_worked_numbers():
+    """compile_transfer_function's docstring: control points on halves give 5 entries in 8
+    texels; the extinction reaches within one entry of both ends, so no support bound; texel
+    centres put data value s at 0.5 s + 0.0625."""
+    from dvr_mi.transfer_function import compile_transfer_function
+    c = compile_transfer_function(parse_inline("0 0 0 0 0; 0.5 1 1 1 1; 1 0 0 0 0"), 4)
+    assert (c.entries, c.texels, c.x_range, c.max_sigma) == (5, 8, (0.0, 1.0), 1.0)
+    assert c.support == (-np.inf, np.inf)
+    assert c.texture_coordinate() == (0.5, 0.0625)
+    # every texel blends two neighbouring control points; the tail repeats the last entry
+    assert c.lower.tolist() == [0, 0, 1, 1, 1, 1, 1, 1] and c.upper.tolist() == [1, 1, 2, 2, 2, 2, 2, 2]
+    assert c.weight.tolist() == [0.0, 0.5, 0.0, 0.5, 1.0, 1.0, 1.0, 1.0]
