@@ -94,12 +94,15 @@ def crossing(a, t0, t1, x, iterations=24):
 
 def linear_extinction_depth(a, s_knot, sigma_knot, slope, ta, tb):
     """The optical depth from ta to tb of an extinction linear in the data,
-    sigma(s) = sigma_knot + slope (s - s_knot), with s = f(t) the cubic a: exactly
-    (sigma_knot - slope s_knot)(tb - ta) + slope [a0 t + a1 t^2/2 + a2 t^3/3 + a3 t^4/4]_ta^tb.
+    sigma(s) = sigma_knot + slope (s - s_knot), with s = f(t) the cubic a: exactly, with f
+    expanded about ta (f(ta + v) = f(ta) + b1 v + b2 v^2 + b3 v^3), so that a short piece is not
+    the difference of two large antiderivatives:
+    v (sigma(f(ta)) + slope v (b1 / 2 + v (b2 / 3 + v b3 / 4))), v = tb - ta.
 
     Worked numbers: f = t (a = (0, 1, 0, 0)), sigma(s) = 2 s, from 0 to 1: 1."""
-    a0, a1, a2, a3 = a
-
-    def antiderivative(t):
-        return t * dr.fma(t, dr.fma(t, dr.fma(t, 0.25 * a3, a2 / 3.0), 0.5 * a1), a0)
-    return dr.fma(sigma_knot - slope * s_knot, tb - ta, slope * (antiderivative(tb) - antiderivative(ta)))
+    _, a1, a2, a3 = a
+    v = tb - ta
+    b1 = dr.fma(dr.fma(3.0 * a3, ta, 2.0 * a2), ta, a1)
+    b2 = dr.fma(3.0 * a3, ta, a2)
+    sigma_a = dr.fma(slope, cubic(a, ta) - s_knot, sigma_knot)
+    return v * dr.fma(slope * v, dr.fma(v, dr.fma(v, 0.25 * a3, b2 / 3.0), 0.5 * b1), sigma_a)

@@ -11,6 +11,9 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+#: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses): a colour in mono variants.
+LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
+
 
 class KernelConstants:
     """A few scalars (``mi.Float`` by default) in one device array; ``c[i]`` is entry i read

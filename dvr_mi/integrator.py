@@ -52,8 +52,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - step_size
        - |float|
        - Ray-marching step in world units (``adaptive``: the largest sub-step). (Default: half
-         the smallest voxel edge of the scene's media, a quarter for ``adaptive``; for
-         homogeneous media the bounding-shape diagonal / 512)
+         the smallest voxel edge of the scene's media, a quarter for ``adaptive``, a whole one
+         for ``split``; for homogeneous media the bounding-shape diagonal / 512)
      * - compositing
        - |string|
        - ``front_to_back`` ('over', with early ray termination) or ``back_to_front`` ('under',
@@ -121,12 +121,15 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          sum, one sample per step), ``preintegrated`` (the exact emission-absorption integral of
          each step for data linear between its two samples: a 2-D table over the front and back
          values for full steps, exact integration for clipped ones; ``tfmedium`` and Mitsuba's
-         media, RGB and monochromatic variants) or ``adaptive`` (pre-integrated steps halved
-         until an embedded error estimate meets ``tolerance``). ``riemann`` only in adjoint
+         media, RGB and monochromatic variants), ``adaptive`` (pre-integrated steps halved
+         until an embedded error estimate meets ``tolerance``) or ``split`` (each trilinear
+         cell split where the data crosses a control point: exact optical depth, Gauss-Legendre
+         emission; ``tfmedium``, RGB and monochromatic variants). ``riemann`` only in adjoint
          passes. (Default: ``riemann``)
      * - tolerance
        - |float|
-       - ``adaptive``: the relative error (of max(L, 1e-3)) a ray may have. (Default: 1e-3)
+       - ``adaptive``: the relative error (of max(L, 1e-3)) a ray may have; ``split``: sets the
+         optical depth of its quadrature panels. (Default: 1e-3)
      * - brick_aovs
        - |bool|
        - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the

@@ -23,13 +23,15 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants
+from .constants import LUMINANCE, KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from . import geometry
 from .geometry import ray_box
+from .knots import KnotFunction
 from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
+from .splitting import MAX_SPLIT_KNOTS, KnotTable, cubic_through, integrate_cell, panel_depth_for
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -92,6 +94,12 @@ class MediumAdapter(Protocol):
 
     def hides_features(self, s0, s_mid, s1, active):
         """Lanes where the data may bend between three samples far enough to hide a control point."""
+
+    def prepare_split(self, tolerance):
+        """Build what the ``split`` rule reads (before tracing)."""
+
+    def split(self, ray, lo, hi, active):
+        """(tau, C) of the ray's stretch [lo, hi], split at cells and control points."""
 
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
@@ -196,6 +204,44 @@ class _TFAdapter:
 
     def segment_exact(self, front, back, h, active):
         tau, C, _ = self.segments.exact(front[0], back[0], h, active)
+        return mi.Spectrum(tau), spectrum_of(C)
+
+    # -- analytic ray splitting (dvr_mi.splitting)
+    def prepare_split(self, tolerance):
+        m = self.medium
+        if mi.is_spectral:
+            raise ValueError("dvr: quadrature 'split' needs an RGB or monochromatic variant (the spectral "
+                             "colour model is not linear); use quadrature 'riemann' in spectral variants")
+        if len(m.tf_x) > MAX_SPLIT_KNOTS:
+            raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
+                             f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
+                             "'adaptive'")
+        self.knot_table = KnotTable(KnotFunction(m.tf_x, m.tf_values.array, 4))
+        self.panel_depth = panel_depth_for(tolerance)
+
+    @dr.syntax
+    def split(self, ray, lo, hi, active):
+        """(tau, C) over [lo, hi]: cell by cell (between planes through voxel centres the data is
+        a cubic, fitted through 4 samples), each split at its turning points and control points
+        (:func:`dvr_mi.splitting.integrate_cell`), composited front to back."""
+        m, table = self.medium, self.knot_table
+        scale = m.scale_param[0] if dr.width(m.scale_param) == 1 else m.scale_param
+        t = mi.Float(lo)
+        tau, C = mi.Float(0.0), [mi.Float(0.0)] * 3
+        floor = 1e-6 * (hi - lo)
+        active = mi.Bool(active) & (hi > lo)
+        while dr.hint(active, label="dvr: split cells"):
+            end = dr.clip(self.next_kink(ray, t), t + floor, hi)
+            l = end - t
+            s = [m.eval_data(ray(dr.fma(q, l, t)), active) for q in (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)]
+            tau_c, C_c = integrate_cell(table, cubic_through(*s), l, scale, self.panel_depth, active)
+            T = dr.exp(-tau)
+            C = [dr.fma(T, C_c[i], C[i]) for i in range(3)]
+            tau += tau_c
+            t = end
+            active &= t < hi
+        if mi.is_monochromatic:
+            C = [sum(float(LUMINANCE[c]) * C[c] for c in range(3))]
         return mi.Spectrum(tau), spectrum_of(C)
 
     def next_kink(self, ray, t):
@@ -310,6 +356,10 @@ class _MitsubaAdapter:
         if mi.is_spectral:
             raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
                              "monochromatic variant; use quadrature 'riemann' in spectral variants")
+
+    def prepare_split(self, tolerance):
+        raise ValueError(f"dvr: quadrature 'split' needs tfmedium media (a transfer function to split at), "
+                         f"got a '{self.medium.class_name()}' medium; use 'preintegrated' or 'adaptive'")
 
     def segment_exact(self, front, back, h, active):
         ends = LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
@@ -494,6 +544,17 @@ class SceneMedia:
         """Build each medium's pre-integration tables for the step dx (before tracing)."""
         for adapter in self.adapters:
             adapter.prepare_preintegration(dx)
+
+    def prepare_split(self, tolerance):
+        """Build what the ``split`` rule reads of each medium (before tracing)."""
+        for adapter in self.adapters:
+            adapter.prepare_split(tolerance)
+
+    def split(self, idx, ray, lo, hi, active):
+        """(tau, C) of each lane's stretch [lo, hi] of the ray in its medium, exactly split
+        (:meth:`_TFAdapter.split`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     def segment(self, idx, front, back, h, full, wavelengths, active):
         """(sigma, colour) of a step of length h between the samples ``front`` and ``back``

@@ -33,6 +33,8 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .constants import LUMINANCE
+
 #: 4-point Gauss-Legendre nodes and weights on [0, 1].
 GL_NODES = (0.0694318442029737, 0.3300094782075719, 0.6699905217924281, 0.9305681557970263)
 GL_WEIGHTS = (0.1739274225687269, 0.3260725774312731, 0.3260725774312731, 0.1739274225687269)
@@ -369,7 +371,7 @@ class TransferFunctionSegments:
     def __init__(self, medium, dx, data_range):
         values = np.array(dr.detach(medium.tf_values.array), np.float64).reshape(-1, 4)
         if mi.is_monochromatic:
-            values = np.stack([values[:, :3] @ np.array([0.212671, 0.715160, 0.072169]), values[:, 3]], 1)
+            values = np.stack([values[:, :3] @ LUMINANCE, values[:, 3]], 1)
         self.colours = values.shape[1] - 1
         knots = medium.compiled.x
         x0, x1 = medium.compiled.x_range

@@ -317,5 +317,50 @@ class AdaptiveRule(PreintegratedRule):
         return tau_f, C_f, (err <= dr.maximum(budget * l, noise)) & ~hidden
 
 
+class SplitRule(PreintegratedRule):
+    """Analytic ray splitting (:mod:`dvr_mi.splitting`): steps of dx from the segment's entry (no
+    jitter: nothing is sampled at a point of the step), each integrated over every trilinear cell
+    it crosses, the cell's stretch split where the data's cubic turns and where it crosses a
+    control point of the transfer function; the optical depth of each piece exact, its emission
+    by Gauss-Legendre quadrature on panels whose optical depth the tolerance sets. ``tfmedium``
+    only, RGB and monochromatic variants, primal passes. The step is shaded at its midpoint.
+
+    Worked numbers: a = 0, b = 1, dx = 0.4 gives steps [0, 0.4], [0.4, 0.8], [0.8, 1] whatever
+    the jitter."""
+
+    name = "split"
+    default_step_factor = 2.0          # one voxel: a step spans a cell or two
+
+    def prepare(self, media, dx):
+        media.prepare_split(self.tolerance)
+
+    @staticmethod
+    def _unjittered(seg: Segment) -> Segment:
+        return Segment(seg.ray, seg.idx, seg.a, seg.b, seg.dx, mi.Float(0.0))
+
+    def num_steps(self, seg: Segment, max_steps):
+        return super().num_steps(self._unjittered(seg), max_steps)
+
+    def boundary(self, seg: Segment, j):
+        return super().boundary(self._unjittered(seg), j)
+
+    def index_past(self, seg: Segment, t):
+        return super().index_past(self._unjittered(seg), t)
+
+    def start(self, media):
+        return mi.UInt32(NO_SAMPLE)
+
+    def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
+        tau, C = media.split(seg.idx, seg.ray, step.lo, step.hi, active)
+        h = step.h
+        alpha = 1.0 - dr.exp(-tau)
+        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
+        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
+
+    def depth(self, media, seg: Segment, step: Step, carry, active):
+        tau, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, active)
+        return tau, carry
+
+
 #: Quadrature rules by the ``quadrature`` parameter of the ``dvr`` integrator.
-RULES = {"riemann": RiemannRule, "preintegrated": PreintegratedRule, "adaptive": AdaptiveRule}
+RULES = {"riemann": RiemannRule, "preintegrated": PreintegratedRule, "adaptive": AdaptiveRule, "split": SplitRule}

@@ -11,7 +11,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants, owned_floats, owned_tensor
+from .constants import LUMINANCE, KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
 from .knots import KnotFunction
 from .grids import texels, trilinear, voxel_size, world_to_unit
@@ -26,8 +26,6 @@ from .volume_io import VolumeData, VolumeFileError, load_volume
 #: 8 knots 0.66-0.77, 16 knots 0.53-0.67, the table 0.53-0.60: 12 keeps a margin.
 MAX_ARITHMETIC_KNOTS = 12
 
-#: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses), for mono variants.
-_LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
 
 
 def resolve_path(path: str) -> str:
@@ -229,7 +227,7 @@ class TFMedium(mi.Medium):
             coeff = np.array([list(mi.srgb_model_fetch(mi.ScalarColor3f(*c))) for c in rgb], np.float32)
             rgba[:3] = [mi.Float(coeff[:, c]) for c in range(3)]
         elif mi.is_monochromatic:
-            rgba[:3] = [sum(float(_LUMINANCE[c]) * rgba[c] for c in range(3)),
+            rgba[:3] = [sum(float(LUMINANCE[c]) * rgba[c] for c in range(3)),
                         dr.zeros(mi.Float, N), dr.zeros(mi.Float, N)]
         table = dr.zeros(mi.Float, 4 * N)
         for c in range(4):
@@ -338,7 +336,7 @@ class TFMedium(mi.Medium):
         if self.knots is not None and not expand:
             v = self.knots(s)
             if mi.is_monochromatic:
-                v[0] = sum(float(_LUMINANCE[c]) * v[c] for c in range(3))
+                v[0] = sum(float(LUMINANCE[c]) * v[c] for c in range(3))
         else:
             v = self.lookup(dr.fma(s, self._lut_a, self._lut_b), active, expand)
         sigma = dr.select(active, v[3] * self.scale_param, 0.0)

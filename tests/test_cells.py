@@ -92,3 +92,19 @@ def test_linear_extinction_depth_is_the_integral():
     f = trilinear(np.repeat(c, len(s), 0), (p[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3)).reshape(200, -1)
     ref = np.trapezoid(sigma_knot + slope * (f - s_knot), t, axis=1)   # the integrand is a cubic: trapezoid error ~1e-7
     assert np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1.0)) < 1e-5
+
+
+def test_a_cubic_through_four_samples():
+    from dvr_mi.splitting import cubic_through
+    u = np.array([0.0, 1 / 3, 2 / 3, 1.0])
+    a = cubic_through(*[mi.Float(v) for v in u ** 3])
+    assert np.allclose([float(v[0]) for v in a], [0, 0, 0, 1], atol=1e-6)
+    c, p, d, t_exit = rays()
+    exact = coefficients(c, p, d)
+    # the same cubic in u = t / t_exit, fitted through 4 samples along the ray
+    s = [trilinear(c, p + (q * t_exit)[:, None] * d) for q in u]
+    fit = cubic_through(*[mi.Float(v) for v in s])
+    for q in (0.1, 0.5, 0.9):
+        got = np.array(cubic(fit, mi.Float(q)), np.float64)
+        ref = np.array(cubic(exact, mi.Float(q * t_exit)), np.float64)
+        assert np.max(np.abs(got - ref)) < 1e-5

@@ -1,4 +1,6 @@
-"""dvr_mi.quadrature through the integrator: the preintegrated and adaptive rules."""
+"""dvr_mi.quadrature through the integrator: the preintegrated, adaptive and split rules."""
+import re
+
 import numpy as np
 import pytest
 import drjit as dr
@@ -197,3 +199,60 @@ def test_preintegrated_steps_run_between_samples():
         # the first step whose back boundary reaches t
         assert rule.index_past(seg, mi.Float(0.5))[0] == 1
     assert rule.num_steps(segment(1.0, 0.5, 0.1), 100)[0] == 0
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(compositing="back_to_front"), dict(empty_space_skipping=False),
+                                dict(step_size=2.7 * 2.0 / 16), dict(step_size=0.3 * 2.0 / 16)],
+                         ids=["default_step", "back_to_front", "no_skipping", "long_steps", "short_steps"])
+def test_split_is_exact_for_the_ramp_at_any_step(kw):
+    """The band is split at its control points, so the step does not matter: float32 round-off
+    (1e-6 measured) against the float64 closed form, where preintegrated needs its table (1.5e-4)."""
+    _, scene = ramp_scene()
+    o, d = axis_rays()
+    got = render_rays(scene, o, d, integrator=dvr(quadrature="split", **kw))
+    ref = exact_ramp()
+    assert np.max(np.abs(got - ref) / ref) <= 2e-5, (got, ref)
+
+
+def test_split_meets_the_float64_reference_on_marschner_lobb():
+    """Oblique rays through Marschner-Lobb 16^3 and a band 1/50 of the data range wide: every ray
+    within 1e-4 of the float64 reference integrator (relative to max(L, 1e-3)), at the default
+    step of one voxel (riemann there is off by more than 10 %)."""
+    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    n = 16
+    grid = marschner_lobb_grid(n).astype(np.float32)
+    scene = mi.load_dict({
+        "type": "scene", "env": {"type": "constant", "radiance": BG},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "transfer_function": SHARP,
+                              "data": {"type": "gridvolume", "data": mi.TensorXf(grid[..., None].copy()),
+                                       "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+    rng = np.random.default_rng(5)
+    o = rng.uniform(-0.9, 0.9, (64, 3)) + [0, 0, -3.0]
+    target = rng.uniform(-0.9, 0.9, (64, 3))
+    d = (target - o) / np.linalg.norm(target - o, axis=1, keepdims=True)
+    ref, _, ref_err = reference_radiance(GridField(grid, (-1, -1, -1), (1, 1, 1)), TFOptics(parse_inline(SHARP)),
+                                         o, d, BG, rtol=1e-8, kmax=16)
+    assert ref_err < 1e-6
+
+    def worst(**kw):
+        got = render_rays(scene, o, d, integrator=dvr(**kw))
+        return float(np.max(np.abs(got - ref).max(axis=1) / np.maximum(ref.max(axis=1), 1e-3)))
+    split = worst(quadrature="split", tolerance=1e-4)
+    print("split: worst ray error", split)
+    assert split <= 1e-4
+    assert worst(step_size=2.0 / n) > 0.1
+
+
+def test_split_refuses_what_it_cannot_split():
+    from conftest import error_text
+    sensor = mi.load_dict({"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}})
+    many = "; ".join(f"{i / 40:g} 1 1 1 {i % 2}" for i in range(41))
+    for interior, message in (
+            ({"type": "homogeneous", "sigma_t": 1.0}, "quadrature 'split' needs tfmedium media.*'HomogeneousMedium'"),
+            ({"type": "tfmedium", "filename": "marschner-lobb:8", "transfer_function": many},
+             "up to 32 control points, this tfmedium's has 41")):
+        scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": interior}})
+        with pytest.raises(Exception) as e:
+            mi.render(scene, sensor=sensor, integrator=dvr(quadrature="split"))
+        assert re.search(message, error_text(e.value)), error_text(e.value)

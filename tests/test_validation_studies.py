@@ -153,12 +153,20 @@ def test_quadrature_study_on_a_small_scene(monkeypatch):
     r = study_quadrature.run("quick")
     assert r.passed, failed(r)
     assert set(r.data["fronts"]) == {f"ml16/{k}" for k in study_quadrature.TF_SHAPES}
-    assert len(r.tables["time to reach"][1]) == 9 and len(r.tables["pre-integration tables"][1]) == 3
+    assert len(r.tables["time to reach"][1]) == 12 and len(r.tables["pre-integration tables"][1]) == 3
     entries, mib, build, rebuild = r.tables["pre-integration tables"][1][0][1:]
     assert 513 <= entries <= 1025 and mib == pytest.approx(16 * entries ** 2 / 2 ** 20) and rebuild > 0
     # the preintegrated rule beats the Riemann sum at the finest step on the smooth function
     front = r.data["fronts"]["ml16/smooth"]
     assert front["preintegrated"][-1]["max_error"] < front["riemann"][-1]["max_error"]
+    # split at its loosest tolerance: every ray within 1e-4 on every transfer function, and on the
+    # sharp one better than every other rule's best (both at float32's floor on the others)
+    for shape in study_quadrature.TF_SHAPES:
+        curves = r.data["fronts"][f"ml16/{shape}"]
+        assert curves["split"][0]["max_error"] < 1e-4, (shape, curves["split"][0])
+    curves = r.data["fronts"]["ml16/sharp"]
+    best_other = min(p["max_error"] for rule in ("riemann", "preintegrated", "adaptive") for p in curves[rule])
+    assert curves["split"][0]["max_error"] < best_other
     assert study_quadrature.time_to([(1.0, 1e-1), (2.0, 1e-3)], 1e-2) == (pytest.approx(np.sqrt(2.0)), True)
     assert study_quadrature.time_to([(1.0, 1e-1)], 1e-2) == (1.0, False)
 

@@ -1,11 +1,12 @@
-"""Study: accuracy per unit time of the three quadrature rules (riemann, preintegrated, adaptive).
+"""Study: accuracy per unit time of the quadrature rules (riemann, preintegrated, adaptive, split).
 
 Scenes: the Marschner-Lobb signal on a 64^3 grid (an oblique camera) and the MRI head of
 ``mricron-data`` (181 x 217 x 181, values 0..254, seen from the front), each through a sharp
 (a narrow extinction band), a moderate (tents) and a smooth (ramps) transfer function. On the
 pixel-centre rays of the camera, every rule runs with jitter off and early termination off:
 ``riemann`` and ``preintegrated`` at steps from 2 to 1/16 voxel, ``adaptive`` at tolerances
-1e-2 .. 1e-4 (its step, the largest sub-step it takes, a quarter voxel: its default). The error of a ray is
+1e-2 .. 1e-4 (its step, the largest sub-step it takes, a quarter voxel: its default), ``split`` at
+tolerances 1e-2 .. 1e-6 (its default step, one voxel). The error of a ray is
 |L - L_ref| / max(L_ref, 1e-3) (largest channel), L_ref from the float64 reference integrator;
 a rule's error is the largest over the rays (and the relative RMSE is kept too). Times are those
 of the same camera at 4x the rays per axis in the full run (so that a frame's work, not the call's
@@ -36,6 +37,7 @@ MRI = "/usr/share/mricron/templates/ch2.nii.gz"
 BACKGROUND = 0.2
 TARGETS = (1e-2, 1e-3, 1e-4)
 TOLERANCES = (1e-2, 1e-3, 1e-4)
+SPLIT_TOLERANCES = (1e-2, 1e-4, 1e-6)
 
 #: Transfer functions over the data range [0, top]: knots at fractions of it.
 TF_SHAPES = {
@@ -133,7 +135,7 @@ def time_to(points, target):
 
 
 def run(mode, progress=None, out_dir=None):
-    res = StudyResult("quadrature", "Quadrature: accuracy per unit time of riemann, preintegrated, adaptive")
+    res = StudyResult("quadrature", "Quadrature: accuracy per unit time of riemann, preintegrated, adaptive, split")
     factors = [2, 1, 0.5, 0.25, 0.125, 0.0625] if mode == FULL else [1, 0.5, 0.25, 0.125]
     repeats = 3 if mode == FULL else 1
     rows, times_rows, fronts, table_rows = [], [], {}, []
@@ -150,7 +152,7 @@ def run(mode, progress=None, out_dir=None):
             ref, _, ref_err = reference_radiance(field, TFOptics(parse_inline(text)), o, d, BACKGROUND, rtol=1e-7,
                                                  kmax=16)
             key = f"{sc.name}/{shape}"
-            curves = {"riemann": [], "preintegrated": [], "adaptive": []}
+            curves = {"riemann": [], "preintegrated": [], "adaptive": [], "split": []}
 
             def measure(rule, param, **kw):
                 integ = mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0, "quadrature": rule, **kw})
@@ -165,6 +167,8 @@ def run(mode, progress=None, out_dir=None):
                     measure(rule, f, step_size=f * sc.voxel)
             for tol in TOLERANCES:
                 measure("adaptive", tol, step_size=0.25 * sc.voxel, tolerance=tol)
+            for tol in SPLIT_TOLERANCES:
+                measure("split", tol, tolerance=tol)
             table_rows.append([key] + _table_cost(scene, 0.125 * sc.voxel))
             if progress:
                 progress(key)
@@ -221,13 +225,15 @@ def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
         _target(res, f"{key}: preintegrated / riemann at equal step h", p[h] / r[h], 3.0)
     worst = max(q["max_error"] / q["param"] for q in curves["adaptive"])
     _target(res, f"{key}: adaptive, worst ray error / tolerance (tolerances 1e-2..1e-4)", worst, 2.0)
+    worst = max(q["max_error"] / q["param"] for q in curves["split"])
+    _target(res, f"{key}: split, worst ray error / tolerance (tolerances 1e-2..1e-6)", worst, 1.0)
 
 
 def _plot(fronts, name, out_dir):
     fig, axes = subplots(len(fronts))
     axes = np.atleast_1d(axes)
     for ax, (key, curves) in zip(axes, sorted(fronts.items())):
-        for rule, marker in (("riemann", "o-"), ("preintegrated", "s-"), ("adaptive", "^-")):
+        for rule, marker in (("riemann", "o-"), ("preintegrated", "s-"), ("adaptive", "^-"), ("split", "d-")):
             c = curves[rule]
             ax.loglog([p["seconds"] for p in c], [p["max_error"] for p in c], marker, label=rule)
         for t in TARGETS:
