@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from .compositing import alpha_from_optical_depth
+
 #: A carry that holds no sample (never equal to a step index).
 NO_SAMPLE = 0xFFFFFFFF
 
@@ -353,7 +355,9 @@ class SplitRule(PreintegratedRule):
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
         tau, C = media.split(seg.idx, seg.ray, step.lo, step.hi, active)
         h = step.h
-        alpha = 1.0 - dr.exp(-tau)
+        # the opacity the compositing applies to this colour (its series for small depths), so
+        # that alpha times the colour is C again
+        alpha = alpha_from_optical_depth(tau)
         colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
         return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
 

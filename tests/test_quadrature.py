@@ -138,15 +138,16 @@ def test_bad_quadrature_parameters_are_refused():
         dvr(quadrature="adaptive", tolerance=0.0)
 
 
-def test_preintegrated_is_not_differentiable():
+@pytest.mark.parametrize("rule", ["preintegrated", "adaptive", "split"])
+def test_the_exact_rules_are_not_differentiable(rule):
     _, scene = ramp_scene(4)
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("scale"))
     dr.enable_grad(params[key])
     params.update()
     sensor = mi.load_dict({"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}})
-    with pytest.raises(NotImplementedError, match="quadrature 'preintegrated' is not differentiable"):
-        img = mi.render(scene, params, sensor=sensor, integrator=dvr(quadrature="preintegrated"))
+    with pytest.raises(NotImplementedError, match=f"quadrature '{rule}' is not differentiable"):
+        img = mi.render(scene, params, sensor=sensor, integrator=dvr(quadrature=rule))
         dr.backward(img)
 
 
