@@ -151,7 +151,9 @@ def integrate_cell(table, a, l, scale, panel_depth, active):
 
 
 def panel_depth_for(tolerance):
-    """The optical depth of a quadrature panel for a tolerance: 4-point Gauss-Legendre with T at
-    its nodes exact errs by about (panel depth)^8 / 8! relative (the exponential's Taylor term the
-    rule misses), so depth = (8! tolerance / 10)^(1/8), at most 1."""
+    """The optical depth of a quadrature panel for a tolerance, (8! tolerance / 10)^(1/8), at
+    most 1: a heuristic, not a bound. 4-point Gauss-Legendre integrates c sigma (degree 6)
+    exactly and misses the exponential's terms from about depth^8 / 8! on. Measured: the results
+    did not change between tolerances 1e-2 and 1e-6 (float32's floor dominates,
+    docs/quadrature.md)."""
     return min(1.0, (math.factorial(8) * tolerance / 10.0) ** 0.125)
