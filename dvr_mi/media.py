@@ -31,7 +31,7 @@ from .knots import KnotFunction
 from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
-from .splitting import MAX_SPLIT_KNOTS, KnotTable, cubic_through, integrate_cell, panel_depth_for
+from .splitting import MAX_SPLIT_KNOTS, KnotTable, behind, cubic_through, integrate_cell, panel_depth_for
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -235,9 +235,7 @@ class _TFAdapter:
             l = end - t
             s = [m.eval_data(ray(dr.fma(q, l, t)), active) for q in (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)]
             tau_c, C_c = integrate_cell(table, cubic_through(*s), l, scale, self.panel_depth, active)
-            T = dr.exp(-tau)
-            C = [dr.fma(T, C_c[i], C[i]) for i in range(3)]
-            tau += tau_c
+            tau, C = behind(tau, C, tau_c, C_c)
             t = end
             active &= t < hi
         if mi.is_monochromatic:

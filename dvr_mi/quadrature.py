@@ -67,6 +67,17 @@ class Step:
     hi: mi.Float
 
 
+def step_optics(tau, C, h, alpha):
+    """(sigma, colour) that composite like a step of length h with optical depth tau and emission
+    C (seen from its front): sigma = tau / h, colour = C / alpha (0 where h or alpha is 0), for
+    the rules that integrate a step whole.
+
+    Worked numbers: tau = ln 2 over h = 0.5 with C = 0.25 gives sigma = 1.386 and, with
+    alpha = 0.5, colour 0.5."""
+    colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
+    return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour
+
+
 class RiemannRule:
     """The seed's Riemann sum: steps of length dx from a, the last one clipped to b, each sampled
     at its front end plus ``u`` times its length.
@@ -251,9 +262,8 @@ class AdaptiveRule(PreintegratedRule):
             seen = Seen(mi.Spectrum(0.0), mi.Float(1.0), mi.Float(1e-3))
         tau, C = self.refine(media, seg, step, front, back, seen, active)
         h = step.h
-        alpha = 1.0 - dr.exp(-tau)
-        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
-        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
+        sigma, colour = step_optics(tau, C, h, 1.0 - dr.exp(-tau))
+        return sigma, colour, carry
 
     @dr.syntax
     def refine(self, media, seg: Segment, step: Step, front, back, seen: Seen, active):
@@ -354,12 +364,10 @@ class SplitRule(PreintegratedRule):
 
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
         tau, C = media.split(seg.idx, seg.ray, step.lo, step.hi, active)
-        h = step.h
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
-        alpha = alpha_from_optical_depth(tau)
-        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
-        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour, carry
+        sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
+        return sigma, colour, carry
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         tau, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, active)

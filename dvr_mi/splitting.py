@@ -40,9 +40,13 @@ def cubic_through(s0, s1, s2, s3):
     return (s0, 3.0 * d1 - 1.5 * d2 + d3, 4.5 * (d2 - d3), 4.5 * d3)
 
 
-def cubic_slope(a, u):
-    """f'(u) of the cubic a."""
-    return dr.fma(dr.fma(3.0 * a[3], u, 2.0 * a[2]), u, a[1])
+def behind(tau, C, tau_p, C_p):
+    """(tau, C rgb) of what lies in front (tau, C) followed by a piece (tau_p, C_p): the piece's
+    emission attenuated by the transmittance in front of it.
+
+    Worked numbers: (ln 2, [0.5] * 3) then (ln 2, [0.5] * 3) gives (ln 4, [0.75] * 3)."""
+    T = dr.exp(-tau)
+    return tau + tau_p, [dr.fma(T, C_p[i], C[i]) for i in range(3)]
 
 
 class KnotTable:
@@ -128,9 +132,7 @@ def integrate_monotone(table, a, u0, u1, l, scale, panel_depth, active):
         passes = dr.select(rising, x < f1, x > f1)
         ub = dr.maximum(dr.select(passes, crossing(a, u, u1, x), u1), u)
         tau_p, C_p = integrate_piece(table, a, u, ub, l, scale, panel_depth, active)
-        T = dr.exp(-tau)
-        C = [dr.fma(T, C_p[i], C[i]) for i in range(3)]
-        tau += tau_p
+        tau, C = behind(tau, C, tau_p, C_p)
         u, s = ub, x
         pieces += 1
         active &= passes & (pieces <= table.count)
@@ -144,9 +146,7 @@ def integrate_cell(table, a, l, scale, panel_depth, active):
     tau, C = mi.Float(0.0), [mi.Float(0.0)] * 3
     for lo, hi in ((mi.Float(0.0), e0), (e0, e1), (e1, mi.Float(1.0))):
         tau_p, C_p = integrate_monotone(table, a, lo, hi, l, scale, panel_depth, active)
-        T = dr.exp(-tau)
-        C = [dr.fma(T, cp, c) for cp, c in zip(C_p, C)]
-        tau += tau_p
+        tau, C = behind(tau, C, tau_p, C_p)
     return tau, C
 
 
