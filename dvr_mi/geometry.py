@@ -15,12 +15,13 @@ import mitsuba as mi
 def ray_box(o, d, lo, hi):
     """(hit, t0, t1): the ray o + t d is inside the box [lo, hi] for t in [t0, t1].
 
-    Axis-parallel rays (d_i = 0) are inside the slab of axis i iff lo_i <= o_i <= hi_i.
+    Axis-parallel rays (d_i = 0) are inside the slab of axis i iff lo_i <= o_i <= hi_i. o and d
+    are 3-vectors or lists of 3 lanes (float32 or float64).
 
     >>> # a ray from z = 4 towards -z through the cube [-1, 1]^3: hit, t0 = 3, t1 = 5
     """
-    t0 = dr.full(type(o.x), -dr.inf, dr.width(o))
-    t1 = dr.full(type(o.x), dr.inf, dr.width(o))
+    t0 = dr.full(type(o[0]), -dr.inf, dr.width(o[0]))
+    t1 = dr.full(type(o[0]), dr.inf, dr.width(o[0]))
     for i in range(3):
         parallel = d[i] == 0
         inside = (o[i] >= lo[i]) & (o[i] <= hi[i])

@@ -48,15 +48,37 @@ def printed_to_local(volume):
     return np.array(values, np.float64).reshape(4, 4)
 
 
-def world_to_unit(volume):
-    """ScalarTransform4f from world space into the unit cube of a Mitsuba grid volume (see the
-    module docstring for how exact it is)."""
+def _placement(volume):
+    """(lo, hi, printed world-to-local matrix or None where the grid is axis-aligned)."""
     bb = volume.bbox()
     lo, hi = [float(bb.min[i]) for i in range(3)], [float(bb.max[i]) for i in range(3)]
     m = printed_to_local(volume)
     if m is None or np.count_nonzero(m[:3, :3] - np.diag(np.diag(m[:3, :3]))) == 0:
-        return box_transform(lo, hi)
-    return mi.ScalarTransform4f(m.tolist())
+        return lo, hi, None
+    return lo, hi, m
+
+
+def world_to_unit(volume):
+    """ScalarTransform4f from world space into the unit cube of a Mitsuba grid volume (see the
+    module docstring for how exact it is)."""
+    lo, hi, m = _placement(volume)
+    return box_transform(lo, hi) if m is None else mi.ScalarTransform4f(m.tolist())
+
+
+def world_to_unit64(volume):
+    """:func:`world_to_unit` as a float64 4x4 array: an axis-aligned grid's bounding box (its
+    float32 corners) mapped onto the unit cube in float64, no rounding of a float32 inverse.
+
+    >>> world_to_unit64(volume)[:3, 3]      # a grid over [-1, 1]^3: [0.5, 0.5, 0.5]
+    """
+    lo, hi, m = _placement(volume)
+    if m is not None:
+        return m
+    ext = np.maximum(np.subtract(hi, lo), 1e-30)
+    out = np.eye(4)
+    out[:3, :3] = np.diag(1.0 / ext)
+    out[:3, 3] = -np.asarray(lo) / ext
+    return out
 
 
 def voxel_size(world_to_unit_transform, resolution):
@@ -117,22 +139,75 @@ def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, 
     return out
 
 
+def next_plane(g0, gd, t):
+    """The ray parameter, after t, at which g0 + t gd (a ray in voxel coordinates: voxel
+    centres at integers) next crosses a plane through voxel centres; inf for a ray parallel to
+    every plane. In the lanes' own precision (float32 or float64).
+
+    Worked numbers: g0 = (-0.5, 0, 0), gd = (4, 0, 0) (4 voxels along x over the unit cube):
+    after t = 0 the next plane is at 0.125, after t = 0.125 at 0.375."""
+    Real = type(t)
+    out = Real(dr.inf)
+    for i in range(3):
+        g = dr.fma(gd[i], t, g0[i])
+        target = dr.select(gd[i] > 0.0, dr.floor(g) + 1.0, dr.ceil(g) - 1.0)
+        ti = dr.select(gd[i] != 0.0, t + (target - g) / dr.select(gd[i] != 0.0, gd[i], 1.0), dr.inf)
+        out = dr.minimum(out, dr.select(ti > t, ti, dr.inf))
+    return out
+
+
 def next_cell_plane(world_to_unit_transform, res, ray, t):
     """The ray parameter, after t, at which ``ray`` next crosses a plane through voxel centres
     of a grid of resolution ``res`` (X, Y, Z) placed by ``world_to_unit_transform``: where the
     trilinear interpolant along the ray has a kink (between two such planes it is a cubic in t).
-    inf for a ray parallel to every plane.
-
-    Worked numbers: 4 voxels along x over the unit cube (centres at 1/8, 3/8, ...), a ray along
-    +x from x = 0: after t = 0 the next plane is at 0.125, after t = 0.125 at 0.375."""
+    inf for a ray parallel to every plane (:func:`next_plane`, in float32)."""
     W = mi.Transform4f(world_to_unit_transform)
     o, d = W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
-    out = mi.Float(dr.inf)
+    n = [mi.Float(res[i]) for i in range(3)]
+    return next_plane([dr.fma(o[i], n[i], -0.5) for i in range(3)], [d[i] * n[i] for i in range(3)], t)
+
+
+def grid_frame(world_to_unit_matrix, res):
+    """The 12 host floats (3 x 4, row-major) of the float64 map from world points to voxel
+    coordinates g = res u - 1/2 (voxel centres at integers) of a grid of resolution ``res``
+    (X, Y, Z) placed by a float64 4x4 world-to-unit matrix."""
+    m = np.asarray(world_to_unit_matrix, np.float64)[:3] * np.asarray(res, np.float64)[:, None]
+    m[:, 3] -= 0.5
+    return [float(v) for v in m.ravel()]
+
+
+def grid_ray(frame, ray):
+    """(g0, gd): the ray in voxel coordinates, g(t) = g0 + t gd, in float64 (``frame``: the
+    kernel constants of :func:`grid_frame`)."""
+    o = [mi.Float64(ray.o[i]) for i in range(3)]
+    d = [mi.Float64(ray.d[i]) for i in range(3)]
+    g0 = [dr.fma(frame[4 * i], o[0], dr.fma(frame[4 * i + 1], o[1], dr.fma(frame[4 * i + 2], o[2], frame[4 * i + 3])))
+          for i in range(3)]
+    gd = [dr.fma(frame[4 * i], d[0], dr.fma(frame[4 * i + 1], d[1], frame[4 * i + 2] * d[2])) for i in range(3)]
+    return g0, gd
+
+
+def cell_at(values, res, g0, gd, t, end, active=True):
+    """(corner values c[i][j][k] in float64, the cell coordinates of g(t)) of the trilinear cell
+    (corners at 8 voxel centres) that holds the ray from t to end, a flat (Z, Y, X) array
+    ``values`` of resolution ``res`` (X, Y, Z); clamped at the grid's border as Mitsuba's
+    ``gridvolume`` is (both corners of an axis outside the outer centres are the edge voxel).
+
+    Worked numbers: 2 voxels along x, g(t) = 0.25 gives corners x = 0, 1 and coordinate 0.25;
+    g(t) = -0.25 gives corners 0, 0 and coordinate 0.75."""
+    mid = 0.5 * (t + end)
+    base, p, lo, hi = [], [], [], []
     for i in range(3):
-        n = mi.Float(res[i])
-        g = dr.fma(dr.fma(d[i], t, o[i]), n, -0.5)              # voxel centres at integers
-        dg = d[i] * n
-        target = dr.select(dg > 0.0, dr.floor(g) + 1.0, dr.ceil(g) - 1.0)
-        ti = dr.select(dg != 0.0, t + (target - g) / dr.select(dg != 0.0, dg, 1.0), dr.inf)
-        out = dr.minimum(out, dr.select(ti > t, ti, dr.inf))
-    return out
+        b = dr.floor(dr.fma(gd[i], mid, g0[i]))
+        p.append(dr.fma(gd[i], t, g0[i]) - b)
+        top = mi.Int32(res[i] - 1)
+        lo.append(mi.UInt32(dr.clip(mi.Int32(b), 0, top)))
+        hi.append(mi.UInt32(dr.clip(mi.Int32(b) + 1, 0, top)))
+    c = [[[None, None], [None, None]], [[None, None], [None, None]]]
+    for i in (0, 1):
+        for j in (0, 1):
+            for k in (0, 1):
+                ix, iy, iz = (hi[0] if i else lo[0]), (hi[1] if j else lo[1]), (hi[2] if k else lo[2])
+                idx = dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
+                c[i][j][k] = mi.Float64(dr.gather(mi.Float, values, idx, active))
+    return c, p

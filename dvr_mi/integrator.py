@@ -123,13 +123,15 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          values for full steps, exact integration for clipped ones; ``tfmedium`` and Mitsuba's
          media, RGB and monochromatic variants), ``adaptive`` (pre-integrated steps halved
          until an embedded error estimate meets ``tolerance``) or ``split`` (each trilinear
-         cell split where the data crosses a control point: exact optical depth, Gauss-Legendre
-         emission; ``tfmedium``, RGB and monochromatic variants). ``riemann`` only in adjoint
-         passes. (Default: ``riemann``)
+         cell split where the data crosses a control point, in float64: exact optical depth,
+         emission by parts with Gauss-Legendre on panels an error bound counts; ``tfmedium``,
+         RGB and monochromatic variants). ``riemann`` only in adjoint passes.
+         (Default: ``riemann``)
      * - tolerance
        - |float|
-       - ``adaptive``: the relative error (of max(L, 1e-3)) a ray may have; ``split``: sets the
-         optical depth of its quadrature panels. (Default: 1e-3)
+       - The relative error (of max(L, 1e-3), per channel) a ray may have: for ``adaptive`` an
+         estimate, for ``split`` a bound on its quadrature (float32's output rounding, 3e-7,
+         aside). (Default: 1e-3)
      * - brick_aovs
        - |bool|
        - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the

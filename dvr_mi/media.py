@@ -28,10 +28,11 @@ from .gradients import GradientTexture, on_the_fly
 from . import geometry
 from .geometry import ray_box
 from .knots import KnotFunction
-from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
+from .cells import cell_cubic
+from .grids import cell_at, grid_frame, grid_ray, grid_volume_of, next_cell_plane, next_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
-from .splitting import MAX_SPLIT_KNOTS, KnotTable, behind, cubic_through, integrate_cell, panel_depth_for
+from .splitting import MAX_SPLIT_KNOTS, KnotTable, behind, integrate_cell, real
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -95,11 +96,13 @@ class MediumAdapter(Protocol):
     def hides_features(self, s0, s_mid, s1, active):
         """Lanes where the data may bend between three samples far enough to hide a control point."""
 
-    def prepare_split(self, tolerance):
+    def prepare_split(self):
         """Build what the ``split`` rule reads (before tracing)."""
 
-    def split(self, ray, lo, hi, active):
-        """(tau, C) of the ray's stretch [lo, hi], split at cells and control points."""
+    def split(self, ray, lo, hi, ends, allow, active):
+        """(tau, C) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry, hi its
+        exit), split at cells and control points, each piece within its share of ``allow``
+        (None: tau alone, C 0)."""
 
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
@@ -207,7 +210,7 @@ class _TFAdapter:
         return mi.Spectrum(tau), spectrum_of(C)
 
     # -- analytic ray splitting (dvr_mi.splitting)
-    def prepare_split(self, tolerance):
+    def prepare_split(self):
         m = self.medium
         if mi.is_spectral:
             raise ValueError("dvr: quadrature 'split' needs an RGB or monochromatic variant (the spectral "
@@ -216,31 +219,58 @@ class _TFAdapter:
             raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
                              f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
                              "'adaptive'")
-        self.knot_table = KnotTable(KnotFunction(m.tf_x, m.tf_values.array, 4))
-        self.panel_depth = panel_depth_for(tolerance)
+        self.knot_table = KnotTable(m.tf_x, m.tf_values.array)
+        self.grid_frame = KernelConstants(grid_frame(m.world_to_unit64(), m.volume.resolution()), mi.Float64)
+        box = m.bbox()
+        self.box64 = KernelConstants([*box.min, *box.max], mi.Float64)
+
+    def box_ends(self, ray, lo, hi, ends):
+        """[lo, hi] in float64, an end that is the volume box's face (``ends``: lo is the
+        segment's entry, hi its exit) moved onto the face as float64 puts it: the float32 entry
+        and exit are off by up to a rounding unit of t (6e-5 at t = 500), which, where the data
+        at the face is seen, is an error of the same relative size."""
+        o = [real(ray.o[i]) for i in range(3)]
+        d = [real(ray.d[i]) for i in range(3)]
+        b = self.box64
+        _, t0, t1 = ray_box(o, d, [b[0], b[1], b[2]], [b[3], b[4], b[5]])
+        lo, hi = real(lo), real(hi)
+        near = 4e-7 * dr.maximum(dr.abs(t0), dr.abs(t1))
+        lo = dr.select(ends[0] & (dr.abs(lo - t0) <= near), t0, lo)
+        hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
+        return lo, hi
 
     @dr.syntax
-    def split(self, ray, lo, hi, active):
-        """(tau, C) over [lo, hi]: cell by cell (between planes through voxel centres the data is
-        a cubic, fitted through 4 samples), each split at its turning points and control points
-        (:func:`dvr_mi.splitting.integrate_cell`), composited front to back."""
+    def split(self, ray, lo, hi, ends, allow, active):
+        """(tau, C) over [lo, hi] (its ends on the box's faces in float64: :meth:`box_ends`),
+        in float64: cell by cell (between planes through voxel centres
+        the data along the ray is the cubic of the cell's 8 corners), each split at its turning
+        points and control points (:func:`dvr_mi.splitting.integrate_cell`), composited front to
+        back. ``allow``: per channel the error the stretch may make per unit of transmittance
+        share (tolerance x max(L so far, 1e-3)); None: the optical depth alone."""
         m, table = self.medium, self.knot_table
-        scale = m.scale_param[0] if dr.width(m.scale_param) == 1 else m.scale_param
-        t = mi.Float(lo)
-        tau, C = mi.Float(0.0), [mi.Float(0.0)] * 3
-        floor = 1e-6 * (hi - lo)
-        active = mi.Bool(active) & (hi > lo)
+        scale = real(m.scale_param[0] if dr.width(m.scale_param) == 1 else m.scale_param)
+        values, res = m.data_tensor().array, m.volume.resolution()
+        allow = None if allow is None else [real(v) for v in allow]
+        g0, gd = grid_ray(self.grid_frame, ray)
+        t, t_end = self.box_ends(ray, lo, hi, ends)
+        floor = 1e-9 * (t_end - t)
+        tau, C = real(0.0), [real(0.0)] * 3
+        active = mi.Bool(active) & (t_end > t)
         while dr.hint(active, label="dvr: split cells"):
-            end = dr.clip(self.next_kink(ray, t), t + floor, hi)
+            end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
             l = end - t
-            s = [m.eval_data(ray(dr.fma(q, l, t)), active) for q in (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0)]
-            tau_c, C_c = integrate_cell(table, cubic_through(*s), l, scale, self.panel_depth, active)
-            tau, C = behind(tau, C, tau_c, C_c)
+            corners, p = cell_at(values, res, g0, gd, t, end, active)
+            a = cell_cubic(corners, p, [gd[i] * l for i in range(3)])
+            tau_c, C_c, _ = integrate_cell(table, a, l, scale, allow, active)
+            if dr.hint(allow is None, mode="scalar"):
+                tau += tau_c
+            else:
+                tau, C = behind(tau, C, tau_c, C_c)
             t = end
-            active &= t < hi
+            active &= t < t_end
         if mi.is_monochromatic:
             C = [sum(float(LUMINANCE[c]) * C[c] for c in range(3))]
-        return mi.Spectrum(tau), spectrum_of(C)
+        return mi.Spectrum(mi.Float(tau)), spectrum_of([mi.Float(c) for c in C])
 
     def next_kink(self, ray, t):
         m = self.medium
@@ -355,7 +385,7 @@ class _MitsubaAdapter:
             raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
                              "monochromatic variant; use quadrature 'riemann' in spectral variants")
 
-    def prepare_split(self, tolerance):
+    def prepare_split(self):
         raise ValueError(f"dvr: quadrature 'split' needs tfmedium media (a transfer function to split at), "
                          f"got a '{self.medium.class_name()}' medium; use 'preintegrated' or 'adaptive'")
 
@@ -543,15 +573,15 @@ class SceneMedia:
         for adapter in self.adapters:
             adapter.prepare_preintegration(dx)
 
-    def prepare_split(self, tolerance):
+    def prepare_split(self):
         """Build what the ``split`` rule reads of each medium (before tracing)."""
         for adapter in self.adapters:
-            adapter.prepare_split(tolerance)
+            adapter.prepare_split()
 
-    def split(self, idx, ray, lo, hi, active):
-        """(tau, C) of each lane's stretch [lo, hi] of the ray in its medium, exactly split
-        (:meth:`_TFAdapter.split`)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, m),
+    def split(self, idx, ray, lo, hi, ends, allow, active):
+        """(tau, C) of each lane's stretch [lo, hi] of the ray in its medium, split with each
+        piece's error bounded (:meth:`_TFAdapter.split`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     def segment(self, idx, front, back, h, full, wavelengths, active):

@@ -334,7 +334,7 @@ class SplitRule(PreintegratedRule):
     jitter: nothing is sampled at a point of the step), each integrated over every trilinear cell
     it crosses, the cell's stretch split where the data's cubic turns and where it crosses a
     control point of the transfer function; the optical depth of each piece exact, its emission
-    by Gauss-Legendre quadrature on panels whose optical depth the tolerance sets. ``tfmedium``
+    by parts, Gauss-Legendre on as many panels as its error bound needs (float64). ``tfmedium``
     only, RGB and monochromatic variants, primal passes. The step is shaded at its midpoint.
 
     Worked numbers: a = 0, b = 1, dx = 0.4 gives steps [0, 0.4], [0.4, 0.8], [0.8, 1] whatever
@@ -344,7 +344,7 @@ class SplitRule(PreintegratedRule):
     default_step_factor = 2.0          # one voxel: a step spans a cell or two
 
     def prepare(self, media, dx):
-        media.prepare_split(self.tolerance)
+        media.prepare_split()
 
     @staticmethod
     def _unjittered(seg: Segment) -> Segment:
@@ -362,15 +362,27 @@ class SplitRule(PreintegratedRule):
     def start(self, media):
         return mi.UInt32(NO_SAMPLE)
 
+    @staticmethod
+    def ends(seg: Segment, step: Step):
+        """(the step starts the segment, the step ends it)."""
+        return step.lo == seg.a, step.hi == seg.b
+
+    def allowance(self, seen):
+        """Per channel (r, g, b) the error the step may make per unit of transmittance share:
+        tolerance x max(L so far, 1e-3) (L so far never exceeds the final L;
+        :func:`dvr_mi.splitting.piece_room` shares it out)."""
+        L = seen.L if seen is not None else mi.Spectrum(0.0)
+        return [self.tolerance * dr.maximum(L[min(c, len(L) - 1)], 1e-3) for c in range(3)]
+
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
-        tau, C = media.split(seg.idx, seg.ray, step.lo, step.hi, active)
+        tau, C = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), self.allowance(seen), active)
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
         return sigma, colour, carry
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
-        tau, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, active)
+        tau, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active)
         return tau, carry
 
 

@@ -12,6 +12,19 @@ import mitsuba as mi
 from .constants import owned_floats
 
 
+def as_traced(origins, directions):
+    """(o, d) as float64 arrays (N, 3) holding exactly the float32 rays :func:`trace_rays`
+    traces (directions normalised in float64, then rounded): what a float64 reference must
+    integrate along to be compared ray by ray to float32 at 1e-6 (a direction off by a rounding
+    unit moves the far end of a 500-unit ray by 3e-5).
+
+    Worked numbers: the direction (1, 1, 0) becomes (0.70710677, 0.70710677, 0), float32's."""
+    o = np.asarray(origins, np.float32).reshape(-1, 3).astype(np.float64)
+    d = np.asarray(directions, np.float64).reshape(-1, 3)
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32).astype(np.float64)
+    return o, d
+
+
 def trace_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrator=None,
                sampler: str = "independent"):
     """Radiance of each ray (origins, directions: (N, 3); directions are normalised), spp
@@ -21,9 +34,7 @@ def trace_rays(scene, origins, directions, spp: int = 1, seed: int = 0, integrat
     if mi.is_spectral:
         raise NotImplementedError("trace_rays: spectral variants are not supported; use rgb or mono")
     integrator = integrator or scene.integrator()
-    o = np.repeat(np.asarray(origins, np.float32).reshape(-1, 3), spp, axis=0)
-    d = np.repeat(np.asarray(directions, np.float64).reshape(-1, 3), spp, axis=0)
-    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    o, d = (np.repeat(v.astype(np.float32), spp, axis=0) for v in as_traced(origins, directions))
     sampler = mi.load_dict({"type": sampler, "sample_count": spp})
     sampler.set_samples_per_wavefront(spp)
     sampler.seed(seed, len(o))

@@ -1,43 +1,56 @@
 """Analytic ray splitting: the emission-absorption integral over one trilinear cell, where the
-data along the ray is a cubic, classified by a piecewise-linear transfer function.
+data along the ray is a cubic, classified by a piecewise-linear transfer function, to an error
+bound per piece.
 
 The cell's stretch of the ray is cut where the cubic turns (:func:`dvr_mi.cells.turning_points`)
 and where it crosses a control point of the transfer function (:func:`dvr_mi.cells.crossing`).
 On each piece the transfer function is one linear segment, so the extinction is a cubic in t and
-the optical depth is exact (:func:`dvr_mi.cells.linear_extinction_depth`); only the emission
-c sigma T is left to quadrature: Gauss-Legendre with 4 nodes (exact for c sigma, a polynomial of
-degree 6, where T is constant) on panels of optical depth at most ``panel_depth``, with T at each
-node exact. Weiss and Westermann, "Analytic Ray Splitting for Controlled Precision DVR" (EuroVis
-2021), split the same way.
+the optical depth is exact (:func:`dvr_mi.cells.linear_extinction_depth`). The emission is
+integrated by parts (sigma T = -dT/dt):
 
-The cubic is fitted through 4 samples of the data at u = 0, 1/3, 2/3, 1 of the stretch (the
-trilinear field along a ray inside one cell is exactly a cubic, so 4 samples determine it; no
-corner values are read).
+    int c sigma T dt = c(a) - c(b) T(b) + int c'(t) T(t) dt,
+
+exact but for the last integral, whose integrand is zero where the colour is constant and
+otherwise c' (a quadratic in t) times T. That one is 4-point Gauss-Legendre on P equal panels,
+P doubled until a bound on the quadrature error (:func:`emission_error_bound`) is within the
+piece's share of the ray's budget (:func:`piece_room`). Weiss and Westermann, "Analytic Ray
+Splitting for Controlled Precision DVR" (EuroVis 2021), split the same way; their node counts
+are clamped to [2, 100] without a bound per ray.
+
+Everything here is float64 (``mi.Float64``, on every backend): the cubic's coefficients are sums
+of eight products that cancel (a band 1/100 of the data range wide is crossed where the data
+is known to 1e-7 of its range in float32, so a crossing moves by 1e-5 of the band, measured
+1.2e-4 of the radiance on the MRI head), and so are the emission's two end terms.
 """
 from __future__ import annotations
 
-import math
-
+import numpy as np
 import drjit as dr
 import mitsuba as mi
 
 from .cells import crossing, cubic, linear_extinction_depth, turning_points
+from .constants import KernelConstants
+from .knots import inverse_widths
 from .preintegration import GL_NODES, GL_WEIGHTS
 
 #: Most control points a transfer function may have for ``split`` (each piece scans them all).
 MAX_SPLIT_KNOTS = 32
 
-#: Most quadrature panels on one piece.
-MAX_PANELS = 64
+#: Most quadrature panels on one piece (a bound not met with these many is counted, not hidden:
+#: :func:`integrate_piece` returns it).
+MAX_PANELS = 1024
+
+#: Bernstein ellipses E_rho the error bound tries: (rho, the semi-major axis (rho + 1 / rho) / 2,
+#: the 4-node Gauss-Legendre factor 64 / (15 (rho^2 - 1) rho^8)), after Trefethen, "Is Gauss
+#: quadrature better than Clenshaw-Curtis?" (SIAM Review 2008), Theorem 4.5: on [-1, 1], for f
+#: analytic inside E_rho with |f| <= M there, |I - I_n| <= 64 M / (15 (rho^2 - 1) rho^(2n)).
+ELLIPSES = tuple((r, 0.5 * (r + 1.0 / r), 64.0 / (15.0 * (r * r - 1.0) * r ** 8))
+                 for r in (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0, 64.0))
 
 
-def cubic_through(s0, s1, s2, s3):
-    """(a0, a1, a2, a3): the cubic in u with values s0..s3 at u = 0, 1/3, 2/3, 1 (Newton's
-    forward differences, in monomial form).
-
-    Worked numbers: samples of u^3 (0, 1/27, 8/27, 1) give (0, 0, 0, 1)."""
-    d1, d2, d3 = s1 - s0, s2 - 2.0 * s1 + s0, s3 - 3.0 * s2 + 3.0 * s1 - s0
-    return (s0, 3.0 * d1 - 1.5 * d2 + d3, 4.5 * (d2 - d3), 4.5 * d3)
+def real(x=0.0):
+    """A float64 lane value (the arithmetic of this module)."""
+    return mi.Float64(x)
 
 
 def behind(tau, C, tau_p, C_p):
@@ -50,22 +63,27 @@ def behind(tau, C, tau_p, C_p):
 
 
 class KnotTable:
-    """A transfer function's control points as the splitting reads them: knots xs (kernel
-    constants, sorted), per knot the values (r, g, b, extinction x scale), per segment its slopes;
-    built once per render from a ``tfmedium`` (before tracing)."""
+    """A transfer function's control points as the splitting reads them, in float64: knots xs
+    (kernel constants, sorted, the host's float64 values), per knot its values (r, g, b,
+    extinction; read from the medium's differentiable ``transfer_function.values``), per segment
+    its inverse width; built once per render (before tracing)."""
 
-    def __init__(self, knots):
-        self.xs = knots.xs
-        self.count = len(knots.xs)
-        self.ys = knots.ys
-        self.iw = knots.iw
+    def __init__(self, xs, values, channels=4):
+        xs = np.asarray(xs, np.float64)
+        iw = inverse_widths(xs)
+        c = KernelConstants([*xs, *[0.0 if w is None else w for w in iw]], mi.Float64)
+        self.xs = [c[i] for i in range(len(xs))]
+        self.iw = [None if w is None else c[len(xs) + i] for i, w in enumerate(iw)]
+        self.count = len(xs)
+        self.ys = [[real(dr.gather(mi.Float, values, mi.UInt32(channels * i + j))) for j in range(channels)]
+                   for i in range(len(xs))]
 
     def segment_at(self, s):
         """(x0, values at x0, slopes) of the linear piece holding data value s (clamped beyond
-        the ends: slope 0), each a list of 4 channels."""
+        the ends: slope 0), each a list of 4 channels (r, g, b, extinction)."""
         x0 = self.xs[0]
         v0 = list(self.ys[0])
-        m = [mi.Float(0.0)] * 4
+        m = [real(0.0)] * 4
         for i, iw in enumerate(self.iw):
             if iw is None:
                 continue
@@ -82,78 +100,161 @@ class KnotTable:
     def next_knot(self, s, rising, limit):
         """The first knot strictly past s in the direction of travel (rising: above s, else below)
         and not past ``limit``; ``limit`` where there is none."""
-        out = mi.Float(limit)
+        out = real(limit)
         for x in self.xs:
             ahead = dr.select(rising, (x > s) & (x < out), (x < s) & (x > out))
             out = dr.select(ahead, x, out)
         return out
 
 
+class PieceBound:
+    """What bounds the integrand c'(u) T(u) of a piece u in [ua, ua + W] (the data the cubic a,
+    the extinction rate l (sigma0 + slope (s - x0)) per unit u): the bounds D1, D2, D3 of |s'|,
+    |s''|, |s'''| on the piece, and of the optical depth's Taylor coefficients about any point
+    of it (tau1 <= l sigma_max, |tau_k| <= l |slope| D_(k-1) / k!)."""
+
+    def __init__(self, a, ua, W, l, sig_m, sig_max):
+        _, a1, a2, a3 = a
+        b1 = dr.fma(dr.fma(3.0 * a3, ua, 2.0 * a2), ua, a1)          # s'(ua)
+        b2 = dr.fma(3.0 * a3, ua, a2)                                  # s''(ua) / 2
+        b3 = dr.abs(a3)
+        self.W = W
+        self.D1 = dr.abs(b1) + W * (2.0 * dr.abs(b2) + 3.0 * b3 * W)
+        self.D2 = 2.0 * dr.abs(b2) + 6.0 * b3 * W
+        self.D3 = 6.0 * b3
+        rate = l * dr.abs(sig_m)
+        self.tau = (l * sig_max, rate * self.D1 / 2.0, rate * self.D2 / 6.0, rate * self.D3 / 24.0)
+
+
+def emission_error_bound(pb: PieceBound, depth, h):
+    """A bound on the error of 4-point Gauss-Legendre on panels of half-width h (in u) for
+    int s'(u) T(u) du over the piece (per unit colour slope): Trefethen's bound on each panel,
+    the panel's Bernstein ellipse E_rho (semi-major axis h A) holding |s'| <= S(hA) =
+    D1 + D2 hA + D3 (hA)^2 / 2 and |T| <= exp(tau1 hA + ... + tau4 (hA)^4) =: exp(E), or, since the
+    rule integrates s' exactly, |T - 1| <= exp(depth + E) - 1; summed over the panels (W / 2h of
+    them) and minimised over the ellipses of :data:`ELLIPSES`.
+
+    Worked numbers: s = u (D1 = 1, D2 = D3 = 0) on W = 1, no extinction: 0 for any h."""
+    t1, t2, t3, t4 = pb.tau
+    best = real(dr.inf)
+    for _, A, G in ELLIPSES:
+        r = h * A
+        S = dr.fma(r, dr.fma(0.5 * r, pb.D3, pb.D2), pb.D1)
+        E = r * dr.fma(r, dr.fma(r, dr.fma(r, t4, t3), t2), t1)
+        M = S * dr.minimum(dr.exp(E), dr.exp(depth + E) - 1.0)
+        best = dr.minimum(best, 0.5 * pb.W * G * M)
+    return best
+
+
+def piece_room(depth):
+    """The error a piece of optical depth ``depth`` may make, per unit of the ray's allowance
+    (tolerance x max(L so far, 1e-3)), seen from its front: 1 - exp(-depth), its share of the
+    transmittance. An error e made behind transmittance T reaches the pixel as T e, and these
+    shares T (1 - exp(-depth)) sum to 1 - T_end <= 1 over the ray, whatever lies in which
+    medium; L so far never exceeds the final L.
+
+    Worked numbers: depth ln 2 gives 0.5; depth 1e-6 gives 1e-6 (the series: no cancellation)."""
+    return dr.select(depth < 1e-4, depth * dr.fma(-0.5, depth, 1.0), 1.0 - dr.exp(-depth))
+
+
 @dr.syntax
-def integrate_piece(table, a, ua, ub, l, scale, panel_depth, active):
-    """(tau, C rgb): optical depth and emission (seen from the piece's front) over u in [ua, ub]
-    of a stretch of length l, where the data (the cubic a) stays within one linear segment of the
-    transfer function."""
+def panels_for(pb: PieceBound, depth, weight, active):
+    """(panels, met): the fewest panels P (a power of 2, at most :data:`MAX_PANELS`) whose
+    :func:`emission_error_bound` times ``weight`` (max over channels of |colour slope| /
+    allowed error) is within :func:`piece_room`; 0 panels where the colour is constant."""
+    room = piece_room(depth)
+    panels = dr.select(active & (weight > 0.0), mi.UInt32(1), mi.UInt32(0))
+    # depth 0: T = 1 on the piece, where one panel is exact (c' is a quadratic)
+    grow = (panels > 0) & (depth > 0.0) & (weight * emission_error_bound(pb, depth, 0.5 * pb.W) > room)
+    while dr.hint(grow, label="dvr: split panel count"):
+        panels *= 2
+        grow &= (weight * emission_error_bound(pb, depth, pb.W / (2.0 * real(panels))) > room) & \
+            (panels < MAX_PANELS)
+    met = (panels == 0) | (depth <= 0.0) | \
+        (weight * emission_error_bound(pb, depth, pb.W / (2.0 * real(dr.maximum(panels, 1)))) <= room)
+    return panels, met
+
+
+def integrate_piece(table, a, ua, ub, l, scale, allow, active):
+    """(tau, C rgb, bound met) over u in [ua, ub] of a stretch of length l, where the data (the
+    cubic a) stays within one linear segment of the transfer function. ``allow``: per channel
+    the error allowed per unit of transmittance share (tolerance x max(L so far, 1e-3)), or None
+    for the optical depth alone (shadow rays: C None)."""
     x0, v0, m = table.segment_at(cubic(a, 0.5 * (ua + ub)))
     sig0, sig_m = v0[3] * scale, m[3] * scale
     tau = l * linear_extinction_depth(a, x0, sig0, sig_m, ua, ub)
-    panels = mi.UInt32(dr.clip(dr.ceil(tau / panel_depth), 1.0, float(MAX_PANELS)))
-    width = (ub - ua) / mi.Float(panels)
-    C = [mi.Float(0.0)] * 3
-    j = mi.UInt32(0)
-    active = mi.Bool(active) & (ub > ua)
-    while dr.hint(active & (j < panels), label="dvr: split panels"):
-        start = dr.fma(mi.Float(j), width, ua)
-        for node, weight in zip(GL_NODES, GL_WEIGHTS):
-            u = dr.fma(node, width, start)
-            s = cubic(a, u)
-            sigma = dr.maximum(dr.fma(sig_m, s - x0, sig0), 0.0)
-            T = dr.exp(-l * linear_extinction_depth(a, x0, sig0, sig_m, ua, u))
-            w = weight * width * l * sigma * T
-            C = [dr.fma(w, dr.clip(dr.fma(m[i], s - x0, v0[i]), 0.0, 1.0), C[i]) for i in range(3)]
-        j += 1
-    return tau, C
+    if allow is None:
+        return tau, None, mi.Bool(True)
+    C, met = piece_emission(a, ua, ub, l, (x0, v0, m, sig0, sig_m), tau, allow, active)
+    return tau, C, met
 
 
 @dr.syntax
-def integrate_monotone(table, a, u0, u1, l, scale, panel_depth, active):
-    """(tau, C rgb) over u in [u0, u1], where the cubic is monotone: pieces between the control
-    points it crosses, in the order it crosses them (each knot at most once: the next one is
-    sought past the last one crossed, so the loop ends), composited front to back."""
+def piece_emission(a, ua, ub, l, segment, tau, allow, active):
+    """(C rgb, bound met): the emission of a piece of optical depth tau seen from its front, by
+    parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the integral on the
+    panels of :func:`panels_for` (``segment``: the transfer function's linear piece, x0, its
+    values v0 and slopes m, and the scaled extinction sig0 and slope sig_m)."""
+    x0, v0, m, sig0, sig_m = segment
+    sa, sb = cubic(a, ua), cubic(a, ub)
+    T_end = dr.exp(-tau)
+    C = [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
+    sig_max = dr.maximum(dr.fma(sig_m, sa - x0, sig0), dr.fma(sig_m, sb - x0, sig0))
+    pb = PieceBound(a, ua, ub - ua, l, sig_m, dr.maximum(sig_max, 0.0))
+    weight = dr.maximum(dr.maximum(dr.abs(m[0]) / allow[0], dr.abs(m[1]) / allow[1]), dr.abs(m[2]) / allow[2])
+    panels, met = panels_for(pb, tau, weight, active & (ub > ua))
+    width = (ub - ua) / real(dr.maximum(panels, 1))
+    _, a1, a2, a3 = a
+    g = real(0.0)
+    j = mi.UInt32(0)
+    while dr.hint(j < panels, label="dvr: split panels"):
+        start = dr.fma(real(j), width, ua)
+        for node, w in zip(GL_NODES, GL_WEIGHTS):
+            u = dr.fma(node, width, start)
+            slope = dr.fma(dr.fma(3.0 * a3, u, 2.0 * a2), u, a1)
+            g = dr.fma(w * width * slope, dr.exp(-l * linear_extinction_depth(a, x0, sig0, sig_m, ua, u)), g)
+        j += 1
+    return [dr.fma(m[i], g, C[i]) for i in range(3)], met
+
+
+@dr.syntax
+def integrate_monotone(table, a, u0, u1, l, scale, allow, active):
+    """(tau, C rgb, bound met) over u in [u0, u1], where the cubic is monotone: pieces between the
+    control points it crosses, in the order it crosses them (each knot at most once: the next one
+    is sought past the last one crossed, so the loop ends), composited front to back."""
     f1 = cubic(a, u1)
     s = cubic(a, u0)
     rising = f1 >= s
-    tau, C = mi.Float(0.0), [mi.Float(0.0)] * 3
-    u = mi.Float(u0)
+    tau, C, met = real(0.0), [real(0.0)] * 3, mi.Bool(True)
+    u = real(u0)
     pieces = mi.UInt32(0)
     active = mi.Bool(active) & (u1 > u0)
     while dr.hint(active, label="dvr: split pieces"):
         x = table.next_knot(s, rising, f1)
         passes = dr.select(rising, x < f1, x > f1)
         ub = dr.maximum(dr.select(passes, crossing(a, u, u1, x), u1), u)
-        tau_p, C_p = integrate_piece(table, a, u, ub, l, scale, panel_depth, active)
-        tau, C = behind(tau, C, tau_p, C_p)
+        tau_p, C_p, met_p = integrate_piece(table, a, u, ub, l, scale, allow, active)
+        if dr.hint(allow is None, mode="scalar"):
+            tau += tau_p
+        else:
+            tau, C = behind(tau, C, tau_p, C_p)
+            met &= met_p
         u, s = ub, x
         pieces += 1
         active &= passes & (pieces <= table.count)
-    return tau, C
+    return tau, C, met
 
 
-def integrate_cell(table, a, l, scale, panel_depth, active):
-    """(tau, C rgb) over a stretch of length l inside one cell, the data along it the cubic a in
-    u = t / l in [0, 1]: split at its turning points, then at control points."""
-    e0, e1 = turning_points(a, mi.Float(1.0))
-    tau, C = mi.Float(0.0), [mi.Float(0.0)] * 3
-    for lo, hi in ((mi.Float(0.0), e0), (e0, e1), (e1, mi.Float(1.0))):
-        tau_p, C_p = integrate_monotone(table, a, lo, hi, l, scale, panel_depth, active)
-        tau, C = behind(tau, C, tau_p, C_p)
-    return tau, C
-
-
-def panel_depth_for(tolerance):
-    """The optical depth of a quadrature panel for a tolerance, (8! tolerance / 10)^(1/8), at
-    most 1: a heuristic, not a bound. 4-point Gauss-Legendre integrates c sigma (degree 6)
-    exactly and misses the exponential's terms from about depth^8 / 8! on. Measured: the results
-    did not change between tolerances 1e-2 and 1e-6 (float32's floor dominates,
-    docs/quadrature.md)."""
-    return min(1.0, (math.factorial(8) * tolerance / 10.0) ** 0.125)
+def integrate_cell(table, a, l, scale, allow, active):
+    """(tau, C rgb, bound met) over a stretch of length l inside one cell, the data along it the
+    cubic a in u = t / l in [0, 1]: split at its turning points, then at control points."""
+    e0, e1 = turning_points(a, real(1.0))
+    tau, C, met = real(0.0), [real(0.0)] * 3, mi.Bool(True)
+    for lo, hi in ((real(0.0), e0), (e0, e1), (e1, real(1.0))):
+        tau_p, C_p, met_p = integrate_monotone(table, a, lo, hi, l, scale, allow, active)
+        if allow is None:
+            tau += tau_p
+        else:
+            tau, C = behind(tau, C, tau_p, C_p)
+            met &= met_p
+    return tau, C, met

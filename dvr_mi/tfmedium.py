@@ -14,7 +14,7 @@ import mitsuba as mi
 from .constants import LUMINANCE, KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
 from .knots import KnotFunction
-from .grids import texels, trilinear, voxel_size, world_to_unit
+from .grids import texels, trilinear, voxel_size, world_to_unit, world_to_unit64
 from .params import PropReader
 from .transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
@@ -183,6 +183,8 @@ class TFMedium(mi.Medium):
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.grids)
         self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
+        self._world_to_unit64 = (world_to_unit64(data) if unit_to_world is None
+                                 else np.linalg.inv(np.array(unit_to_world.matrix, np.float64)))
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.m_sample_emitters = True
@@ -295,6 +297,11 @@ class TFMedium(mi.Medium):
     def world_to_unit(self):
         return self._unit_to_world.inverse()
 
+    def world_to_unit64(self):
+        """:meth:`world_to_unit` in float64 (a 4x4 array): a file's placement inverted in
+        float64, a nested volume's from its bounding box (:func:`dvr_mi.grids.world_to_unit64`)."""
+        return self._world_to_unit64
+
     def eval_data(self, p, active=True, expand=False):
         """The interpolated scalar field at world points p. ``expand``: by explicit gathers whose
         reverse-mode scatters accumulate per thread (``dr.ReduceMode.Expand``), not by the
@@ -367,6 +374,10 @@ class TFMedium(mi.Medium):
     # -- the mi.Medium interface (volpath, prbvolpath) --------------------------------------
     def get_majorant(self, mei, active=True):
         return mi.Spectrum(self._majorant)
+
+    def bbox(self):
+        """The volume's world box (the whole volume's, for a brick): empty outside it."""
+        return self._bbox
 
     def intersect_aabb(self, ray):
         return ray_box(ray.o, ray.d, self._bbox.min, self._bbox.max)

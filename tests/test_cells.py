@@ -57,6 +57,17 @@ def test_the_cubic_is_the_trilinear_interpolant_along_the_ray():
         assert np.max(np.abs(got - ref)) < 2e-6, s          # corners in [-1, 1]: float32 round-off
 
 
+def test_in_float64_the_cubic_is_exact_to_round_off():
+    """What the split rule computes in (float64): the same functions, float64 lanes."""
+    c, p, d, t_exit = rays()
+    C = [[[mi.Float64(c[:, i, j, k]) for k in (0, 1)] for j in (0, 1)] for i in (0, 1)]
+    a = cell_cubic(C, [mi.Float64(p[:, i]) for i in range(3)], [mi.Float64(d[:, i]) for i in range(3)])
+    for s in (0.0, 0.3, 0.77, 1.0):
+        t = s * t_exit
+        got = np.array(cubic(a, mi.Float64(t)), np.float64)
+        assert np.max(np.abs(got - trilinear(c, p + t[:, None] * d))) < 1e-14, s
+
+
 def test_pieces_between_turning_points_are_monotone():
     c, p, d, t_exit = rays()
     e0, e1 = (np.array(e, np.float64) for e in turning_points(coefficients(c, p, d), mi.Float(t_exit)))
@@ -92,19 +103,3 @@ def test_linear_extinction_depth_is_the_integral():
     f = trilinear(np.repeat(c, len(s), 0), (p[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3)).reshape(200, -1)
     ref = np.trapezoid(sigma_knot + slope * (f - s_knot), t, axis=1)   # the integrand is a cubic: trapezoid error ~1e-7
     assert np.max(np.abs(got - ref) / np.maximum(np.abs(ref), 1.0)) < 1e-5
-
-
-def test_a_cubic_through_four_samples():
-    from dvr_mi.splitting import cubic_through
-    u = np.array([0.0, 1 / 3, 2 / 3, 1.0])
-    a = cubic_through(*[mi.Float(v) for v in u ** 3])
-    assert np.allclose([float(v[0]) for v in a], [0, 0, 0, 1], atol=1e-6)
-    c, p, d, t_exit = rays()
-    exact = coefficients(c, p, d)
-    # the same cubic in u = t / t_exit, fitted through 4 samples along the ray
-    s = [trilinear(c, p + (q * t_exit)[:, None] * d) for q in u]
-    fit = cubic_through(*[mi.Float(v) for v in s])
-    for q in (0.1, 0.5, 0.9):
-        got = np.array(cubic(fit, mi.Float(q)), np.float64)
-        ref = np.array(cubic(exact, mi.Float(q * t_exit)), np.float64)
-        assert np.max(np.abs(got - ref)) < 1e-5

@@ -88,3 +88,29 @@ def test_trilinear_is_the_gridvolumes_own_interpolation(name):
     ref = np.array(v.eval_1(it))
     got = np.array(trilinear(data.array, data.shape[2::-1], world_to_unit(v), p))
     np.testing.assert_allclose(got, ref, atol=2e-4 if name != "axis-aligned" else 1e-5)
+
+
+def test_next_plane_and_cell_at_worked_numbers():
+    """The float64 cell walk of the split rule: planes through voxel centres, the cell holding a
+    stretch, clamped at the border as gridvolume clamps."""
+    from dvr_mi.grids import cell_at, next_plane
+    F = mi.Float64
+    g0, gd = [F(-0.5), F(0.0), F(0.0)], [F(4.0), F(0.0), F(0.0)]
+    assert float(next_plane(g0, gd, F(0.0))[0]) == 0.125
+    assert float(next_plane(g0, gd, F(0.125))[0]) == 0.375
+    values = mi.Float([10.0, 20.0])                     # 2 x 1 x 1 voxels
+    c, p = cell_at(values, (2, 1, 1), [F(0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
+    assert [float(c[i][0][0][0]) for i in (0, 1)] == [10.0, 20.0] and float(p[0][0]) == 0.25
+    c, p = cell_at(values, (2, 1, 1), [F(-0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
+    assert [float(c[i][0][0][0]) for i in (0, 1)] == [10.0, 10.0] and float(p[0][0]) == 0.75
+
+
+def test_world_to_unit64_is_the_float32_box_in_float64():
+    from dvr_mi.grids import world_to_unit64
+    vol = mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(np.zeros((2, 2, 2, 1), np.float32)),
+                        "to_world": mi.ScalarTransform4f().translate([0.1, -1, 2]).scale([0.3, 2, 1])})
+    m = world_to_unit64(vol)
+    bb = vol.bbox()
+    lo, hi = np.array(list(bb.min), np.float64), np.array(list(bb.max), np.float64)
+    np.testing.assert_allclose(m[:3, :3] @ lo + m[:3, 3], 0, atol=1e-15)
+    np.testing.assert_allclose(m[:3, :3] @ hi + m[:3, 3], 1, atol=1e-15)

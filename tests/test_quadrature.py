@@ -215,11 +215,13 @@ def test_split_is_exact_for_the_ramp_at_any_step(kw):
     assert np.max(np.abs(got - ref) / ref) <= 2e-5, (got, ref)
 
 
-def test_split_meets_the_float64_reference_on_marschner_lobb():
+def test_split_meets_its_tolerance_on_marschner_lobb():
     """Oblique rays through Marschner-Lobb 16^3 and a band 1/50 of the data range wide: every ray
-    within 1e-4 of the float64 reference integrator (relative to max(L, 1e-3)), at the default
-    step of one voxel (riemann there is off by more than 10 %)."""
+    and channel within the tolerance (1x, relative to max(L, 1e-3)) of the float64 reference
+    integrator along the same float32 rays, at tolerances 1e-2 to 1e-6, at the default step of
+    one voxel (riemann there is off by more than 10 %)."""
     from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.rays import as_traced
     n = 16
     grid = marschner_lobb_grid(n).astype(np.float32)
     scene = mi.load_dict({
@@ -231,17 +233,18 @@ def test_split_meets_the_float64_reference_on_marschner_lobb():
     rng = np.random.default_rng(5)
     o = rng.uniform(-0.9, 0.9, (64, 3)) + [0, 0, -3.0]
     target = rng.uniform(-0.9, 0.9, (64, 3))
-    d = (target - o) / np.linalg.norm(target - o, axis=1, keepdims=True)
+    o, d = as_traced(o, target - o)
     ref, _, ref_err = reference_radiance(GridField(grid, (-1, -1, -1), (1, 1, 1)), TFOptics(parse_inline(SHARP)),
-                                         o, d, BG, rtol=1e-8, kmax=16)
-    assert ref_err < 1e-6
+                                         o, d, BG, rtol=1e-10, kmax=32)
+    assert ref_err < 1e-9
 
     def worst(**kw):
         got = render_rays(scene, o, d, integrator=dvr(**kw))
-        return float(np.max(np.abs(got - ref).max(axis=1) / np.maximum(ref.max(axis=1), 1e-3)))
-    split = worst(quadrature="split", tolerance=1e-4)
-    print("split: worst ray error", split)
-    assert split <= 1e-4
+        return float(np.max(np.abs(got - ref) / np.maximum(ref, 1e-3)))
+    for tol in (1e-2, 1e-4, 1e-6):
+        split = worst(quadrature="split", tolerance=tol)
+        print(f"split at {tol:g}: worst ray error", split)
+        assert split <= tol
     assert worst(step_size=2.0 / n) > 0.1
 
 

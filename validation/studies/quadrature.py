@@ -6,8 +6,10 @@ Scenes: the Marschner-Lobb signal on a 64^3 grid (an oblique camera) and the MRI
 pixel-centre rays of the camera, every rule runs with jitter off and early termination off:
 ``riemann`` and ``preintegrated`` at steps from 2 to 1/16 voxel, ``adaptive`` at tolerances
 1e-2 .. 1e-4 (its step, the largest sub-step it takes, a quarter voxel: its default), ``split`` at
-tolerances 1e-2 .. 1e-6 (its default step, one voxel). The error of a ray is
-|L - L_ref| / max(L_ref, 1e-3) (largest channel), L_ref from the float64 reference integrator;
+tolerances 1e-1 .. 1e-6 (quick: 1e-2 .. 1e-5; its default step, one voxel). The error of a ray is
+|L - L_ref| / max(L_ref, 1e-3) (largest channel), L_ref from the float64 reference integrator
+along the float32 rays the integrator traces, through the volume's box as Mitsuba holds it
+(float32 corners);
 a rule's error is the largest over the rays (and the relative RMSE is kept too). Times are those
 of the same camera at 4x the rays per axis in the full run (so that a frame's work, not the call's
 overhead, is timed; the quick run times the error rays), the median of repeats after compilation
@@ -23,7 +25,7 @@ import numpy as np
 import mitsuba as mi
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.rays import trace_rays
+from dvr_mi.rays import as_traced, trace_rays
 from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
 from dvr_mi.transfer_function import parse_inline
 
@@ -37,7 +39,9 @@ MRI = "/usr/share/mricron/templates/ch2.nii.gz"
 BACKGROUND = 0.2
 TARGETS = (1e-2, 1e-3, 1e-4)
 TOLERANCES = (1e-2, 1e-3, 1e-4)
-SPLIT_TOLERANCES = (1e-2, 1e-4, 1e-6)
+SPLIT_TOLERANCES = {FULL: (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6), "quick": (1e-2, 1e-3, 1e-4, 1e-5)}
+#: The tolerances at which every ray must be within 1x.
+GUARANTEED = (1e-2, 1e-3, 1e-4, 1e-5)
 
 #: Transfer functions over the data range [0, top]: knots at fractions of it.
 TF_SHAPES = {
@@ -140,17 +144,18 @@ def run(mode, progress=None, out_dir=None):
     repeats = 3 if mode == FULL else 1
     rows, times_rows, fronts, table_rows = [], [], {}, []
     for sc in scenes(mode):
-        o, d = pixel_centre_rays(mi.load_dict(sc.camera))
+        o, d = as_traced(*pixel_centre_rays(mi.load_dict(sc.camera)))
         k = 4 if mode == FULL else 1          # timing rays per axis: 4x the error rays (full), the same (quick)
         dense = dict(sc.camera, film=dict(sc.camera["film"], width=k * sc.camera["film"]["width"],
                                           height=k * sc.camera["film"]["height"]))
         o_t, d_t = pixel_centre_rays(mi.load_dict(dense))
-        field = GridField(sc.grid, sc.lo, sc.hi)
         for shape in TF_SHAPES:
             text = transfer_function(shape, sc.top, sc.sigma)
             scene = sc.scene(text)
-            ref, _, ref_err = reference_radiance(field, TFOptics(parse_inline(text)), o, d, BACKGROUND, rtol=1e-7,
-                                                 kmax=16)
+            box = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None).bbox()
+            field = GridField(sc.grid, list(box.min), list(box.max))
+            ref, _, ref_err = reference_radiance(field, TFOptics(parse_inline(text)), o, d, BACKGROUND, rtol=1e-9,
+                                                 kmax=32)
             key = f"{sc.name}/{shape}"
             curves = {"riemann": [], "preintegrated": [], "adaptive": [], "split": []}
 
@@ -167,7 +172,7 @@ def run(mode, progress=None, out_dir=None):
                     measure(rule, f, step_size=f * sc.voxel)
             for tol in TOLERANCES:
                 measure("adaptive", tol, step_size=0.25 * sc.voxel, tolerance=tol)
-            for tol in SPLIT_TOLERANCES:
+            for tol in SPLIT_TOLERANCES.get(mode, SPLIT_TOLERANCES["quick"]):
                 measure("split", tol, tolerance=tol)
             table_rows.append([key] + _table_cost(scene, 0.125 * sc.voxel))
             if progress:
@@ -198,7 +203,7 @@ def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
     """Tables, fitted orders and the targets for one scene and transfer function; the
     study's checks are the reference's convergence and that no image holds a NaN."""
     shape = key.split("/")[1]
-    res.check(f"{key}: reference integrator converged (error estimate)", ref_err, 1e-6)
+    res.check(f"{key}: reference integrator converged (error estimate)", ref_err, 1e-8)
     res.check(f"{key}: every rule's images finite", 0.0, 0.0,
               all(np.isfinite(p["max_error"]) for c in curves.values() for p in c))
     res.data.setdefault("reference_error", {})[key] = ref_err
@@ -225,8 +230,12 @@ def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
         _target(res, f"{key}: preintegrated / riemann at equal step h", p[h] / r[h], 3.0)
     worst = max(q["max_error"] / q["param"] for q in curves["adaptive"])
     _target(res, f"{key}: adaptive, worst ray error / tolerance (tolerances 1e-2..1e-4)", worst, 2.0)
-    worst = max(q["max_error"] / q["param"] for q in curves["split"])
-    _target(res, f"{key}: split, worst ray error / tolerance (tolerances 1e-2..1e-6)", worst, 1.0)
+    held = [q["max_error"] / q["param"] for q in curves["split"] if q["param"] in GUARANTEED]
+    res.check(f"{key}: split, every ray within the tolerance (worst ray error / tolerance, 1e-2..1e-5)",
+              max(held), 1.0)
+    least = min(q["max_error"] / q["param"] for q in curves["split"])
+    _target(res, f"{key}: split, worst ray error / tolerance at its loosest (>= 1e-2: not wasteful)", least,
+            1e-2, least >= 1e-2)
 
 
 def _plot(fronts, name, out_dir):
