@@ -196,7 +196,7 @@ def cell_at(values, res, g0, gd, t, end, active=True):
     Worked numbers: 2 voxels along x, g(t) = 0.25 gives corners x = 0, 1 and coordinate 0.25;
     g(t) = -0.25 gives corners 0, 0 and coordinate 0.75."""
     mid = 0.5 * (t + end)
-    base, p, lo, hi = [], [], [], []
+    p, lo, hi = [], [], []
     for i in range(3):
         b = dr.floor(dr.fma(gd[i], mid, g0[i]))
         p.append(dr.fma(gd[i], t, g0[i]) - b)
@@ -211,3 +211,15 @@ def cell_at(values, res, g0, gd, t, end, active=True):
                 idx = dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
                 c[i][j][k] = mi.Float64(dr.gather(mi.Float, values, idx, active))
     return c, p
+
+
+def corner_range(c):
+    """(least, largest) of a cell's 8 corner values c[i][j][k]: the trilinear interpolant's
+    range inside the cell.
+
+    Worked numbers: corners 0..7 give (0, 7)."""
+    flat = [c[i][j][k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    lo, hi = flat[0], flat[0]
+    for v in flat[1:]:
+        lo, hi = dr.minimum(lo, v), dr.maximum(hi, v)
+    return lo, hi

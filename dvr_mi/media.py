@@ -27,12 +27,12 @@ from .constants import LUMINANCE, KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from . import geometry
 from .geometry import ray_box
-from .knots import KnotFunction
 from .cells import cell_cubic
-from .grids import cell_at, grid_frame, grid_ray, grid_volume_of, next_cell_plane, next_plane, voxel_size, world_to_unit
+from .grids import cell_at, corner_range, grid_frame, grid_ray, grid_volume_of, next_cell_plane, next_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 from .splitting import MAX_SPLIT_KNOTS, KnotTable, behind, integrate_cell, real
+from .transfer_function import knot_support
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -220,6 +220,7 @@ class _TFAdapter:
                              f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
                              "'adaptive'")
         self.knot_table = KnotTable(m.tf_x, m.tf_values.array)
+        self.support = KernelConstants(knot_support(m.tf_x, m.compiled.values[:, 3]), mi.Float64)
         self.grid_frame = KernelConstants(grid_frame(m.world_to_unit64(), m.volume.resolution()), mi.Float64)
         box = m.bbox()
         self.box64 = KernelConstants([*box.min, *box.max], mi.Float64)
@@ -260,12 +261,17 @@ class _TFAdapter:
             end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
             l = end - t
             corners, p = cell_at(values, res, g0, gd, t, end, active)
-            a = cell_cubic(corners, p, [gd[i] * l for i in range(3)])
-            tau_c, C_c, _ = integrate_cell(table, a, l, scale, allow, active)
-            if dr.hint(allow is None, mode="scalar"):
-                tau += tau_c
-            else:
-                tau, C = behind(tau, C, tau_c, C_c)
+            # the trilinear field stays within its corners' range: a cell whose range has no
+            # extinction adds nothing (a branch: the rest of the cell's work is skipped)
+            lo_c, hi_c = corner_range(corners)
+            seen = active & (hi_c > self.support[0]) & (lo_c < self.support[1])
+            if seen:
+                a = cell_cubic(corners, p, [gd[i] * l for i in range(3)])
+                tau_c, C_c, _ = integrate_cell(table, a, l, scale, allow, seen)
+                if dr.hint(allow is None, mode="scalar"):
+                    tau += tau_c
+                else:
+                    tau, C = behind(tau, C, tau_c, C_c)
             t = end
             active &= t < t_end
         if mi.is_monochromatic:

@@ -40,12 +40,17 @@ MAX_SPLIT_KNOTS = 32
 #: :func:`integrate_piece` returns it).
 MAX_PANELS = 1024
 
+#: Halvings of a crossing's bracket before its secant step: 12 leave 2.4e-4 of the piece, the
+#: secant step's error is then ~(f'' / 2 f') 6e-8 of it, and a crossing misplaced by e moves the
+#: integral by ~e^2 times the jump in the transfer function's slope (below 1e-12 here).
+CROSSING_HALVINGS = 12
+
 #: Bernstein ellipses E_rho the error bound tries: (rho, the semi-major axis (rho + 1 / rho) / 2,
 #: the 4-node Gauss-Legendre factor 64 / (15 (rho^2 - 1) rho^8)), after Trefethen, "Is Gauss
 #: quadrature better than Clenshaw-Curtis?" (SIAM Review 2008), Theorem 4.5: on [-1, 1], for f
 #: analytic inside E_rho with |f| <= M there, |I - I_n| <= 64 M / (15 (rho^2 - 1) rho^(2n)).
 ELLIPSES = tuple((r, 0.5 * (r + 1.0 / r), 64.0 / (15.0 * (r * r - 1.0) * r ** 8))
-                 for r in (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0, 64.0))
+                 for r in (2.0, 4.0, 8.0, 16.0, 64.0))
 
 
 def real(x=0.0):
@@ -137,11 +142,12 @@ def emission_error_bound(pb: PieceBound, depth, h):
     Worked numbers: s = u (D1 = 1, D2 = D3 = 0) on W = 1, no extinction: 0 for any h."""
     t1, t2, t3, t4 = pb.tau
     best = real(dr.inf)
+    grow = dr.exp(dr.minimum(depth, 700.0))                # exp(depth + E) = grow exp(E)
     for _, A, G in ELLIPSES:
         r = h * A
         S = dr.fma(r, dr.fma(0.5 * r, pb.D3, pb.D2), pb.D1)
-        E = r * dr.fma(r, dr.fma(r, dr.fma(r, t4, t3), t2), t1)
-        M = S * dr.minimum(dr.exp(E), dr.exp(depth + E) - 1.0)
+        e = dr.exp(r * dr.fma(r, dr.fma(r, dr.fma(r, t4, t3), t2), t1))
+        M = S * dr.minimum(e, dr.fma(grow, e, -1.0))
         best = dr.minimum(best, 0.5 * pb.W * G * M)
     return best
 
@@ -165,14 +171,13 @@ def panels_for(pb: PieceBound, depth, weight, active):
     room = piece_room(depth)
     panels = dr.select(active & (weight > 0.0), mi.UInt32(1), mi.UInt32(0))
     # depth 0: T = 1 on the piece, where one panel is exact (c' is a quadratic)
-    grow = (panels > 0) & (depth > 0.0) & (weight * emission_error_bound(pb, depth, 0.5 * pb.W) > room)
+    over = (panels > 0) & (depth > 0.0) & (weight * emission_error_bound(pb, depth, 0.5 * pb.W) > room)
+    grow = mi.Bool(over)
     while dr.hint(grow, label="dvr: split panel count"):
         panels *= 2
-        grow &= (weight * emission_error_bound(pb, depth, pb.W / (2.0 * real(panels))) > room) & \
-            (panels < MAX_PANELS)
-    met = (panels == 0) | (depth <= 0.0) | \
-        (weight * emission_error_bound(pb, depth, pb.W / (2.0 * real(dr.maximum(panels, 1)))) <= room)
-    return panels, met
+        over = weight * emission_error_bound(pb, depth, pb.W / (2.0 * real(panels))) > room
+        grow &= over & (panels < MAX_PANELS)
+    return panels, ~over
 
 
 def integrate_piece(table, a, ua, ub, l, scale, allow, active):
@@ -185,8 +190,9 @@ def integrate_piece(table, a, ua, ub, l, scale, allow, active):
     tau = l * linear_extinction_depth(a, x0, sig0, sig_m, ua, ub)
     if allow is None:
         return tau, None, mi.Bool(True)
-    C, met = piece_emission(a, ua, ub, l, (x0, v0, m, sig0, sig_m), tau, allow, active)
-    return tau, C, met
+    # no extinction, no emission (the by-parts terms would cancel only to round-off)
+    C, met = piece_emission(a, ua, ub, l, (x0, v0, m, sig0, sig_m), tau, allow, active & (tau > 0.0))
+    return tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met
 
 
 @dr.syntax
@@ -232,7 +238,7 @@ def integrate_monotone(table, a, u0, u1, l, scale, allow, active):
     while dr.hint(active, label="dvr: split pieces"):
         x = table.next_knot(s, rising, f1)
         passes = dr.select(rising, x < f1, x > f1)
-        ub = dr.maximum(dr.select(passes, crossing(a, u, u1, x), u1), u)
+        ub = dr.maximum(dr.select(passes, crossing(a, u, u1, x, CROSSING_HALVINGS), u1), u)
         tau_p, C_p, met_p = integrate_piece(table, a, u, ub, l, scale, allow, active)
         if dr.hint(allow is None, mode="scalar"):
             tau += tau_p

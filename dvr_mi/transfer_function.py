@@ -289,6 +289,21 @@ def extinction_support(sigma_table, x0, x1):
     return lo, hi
 
 
+def knot_support(xs, sigma):
+    """(lo, hi): the data values outside the open interval (lo, hi) have extinction exactly 0
+    for the piecewise-linear extinction through the knots (xs, sigma), clamped beyond the ends;
+    +-inf where the first or last knot's extinction is not 0; (inf, -inf) where all are 0.
+
+    Worked numbers: knots 0, 1, 2, 3 with extinctions 0, 0, 2, 0 give (1, 3)."""
+    sigma = np.asarray(sigma, np.float64)
+    nz = np.flatnonzero(sigma > 0)
+    if nz.size == 0:
+        return math.inf, -math.inf
+    lo = -math.inf if nz[0] == 0 else float(xs[nz[0] - 1])
+    hi = math.inf if nz[-1] == len(sigma) - 1 else float(xs[nz[-1] + 1])
+    return lo, hi
+
+
 # -- parsers ------------------------------------------------------------------------------------
 def parse_inline(text: str) -> TransferFunction:
     """Parse ``"x r g b a; x r g b a; ..."`` (colour linear RGB in [0, 1], a = extinction).

@@ -114,3 +114,10 @@ def test_world_to_unit64_is_the_float32_box_in_float64():
     lo, hi = np.array(list(bb.min), np.float64), np.array(list(bb.max), np.float64)
     np.testing.assert_allclose(m[:3, :3] @ lo + m[:3, 3], 0, atol=1e-15)
     np.testing.assert_allclose(m[:3, :3] @ hi + m[:3, 3], 1, atol=1e-15)
+
+
+def test_corner_range():
+    from dvr_mi.grids import corner_range
+    c = [[[mi.Float64(4 * i + 2 * j + k) for k in (0, 1)] for j in (0, 1)] for i in (0, 1)]
+    lo, hi = corner_range(c)
+    assert (float(lo[0]), float(hi[0])) == (0.0, 7.0)

@@ -117,3 +117,11 @@ def test_compiled_form_worked_numbers():
     # every texel blends two neighbouring control points; the tail repeats the last entry
     assert c.lower.tolist() == [0, 0, 1, 1, 1, 1, 1, 1] and c.upper.tolist() == [1, 1, 2, 2, 2, 2, 2, 2]
     assert c.weight.tolist() == [0.0, 0.5, 0.0, 0.5, 1.0, 1.0, 1.0, 1.0]
+
+
+def test_knot_support_is_where_the_extinction_may_be_non_zero():
+    import math
+    from dvr_mi.transfer_function import knot_support
+    assert knot_support([0, 1, 2, 3], [0, 0, 2, 0]) == (1.0, 3.0)
+    assert knot_support([0, 1, 2], [1, 0, 0]) == (-math.inf, 1.0)
+    assert knot_support([0, 1], [0, 0]) == (math.inf, -math.inf)
