@@ -20,6 +20,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .compositing import least
+from .quadrature import Segment
 
 #: Voxels read around a brick: 1 for trilinear interpolation, 1 more for central differences at
 #: voxel centres (precomputed gradients), 1 more for central differences of the interpolated field.
@@ -122,6 +123,16 @@ def owned_steps(media, rule, seg, n):
     first = rule.first_at_or_past(seg, o0, n)
     last = dr.maximum(rule.first_at_or_past(seg, o1, n), first)
     return dr.select(hit, first, n), dr.select(hit, last, n)
+
+
+def owned_segment(media, seg):
+    """The segment clipped to its brick's owned box (empty where the ray misses it): for a rule
+    exact on any partition of a segment (``split``), the bricks' parts of a ray add up to the
+    whole, the face between two bricks at the same float32 t in both."""
+    hit, o0, o1 = media.owned(seg.idx, seg.ray)
+    a = dr.maximum(seg.a, o0)
+    b = dr.select(hit, dr.maximum(dr.minimum(seg.b, o1), a), a)
+    return Segment(seg.ray, seg.idx, a, b, seg.dx, seg.u)
 
 
 def brick_aovs(media, bricked, ray, tau):

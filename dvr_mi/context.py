@@ -92,13 +92,19 @@ def step_size(integrator, media, diag) -> float:
 
 def check_bricked(integrator, media):
     """A brick renders with the rules whose samples belong to one brick each."""
-    if media.bricked and (integrator.quadrature != "riemann" or integrator.compositing != "front_to_back"
+    if media.bricked and integrator.quadrature == "split" and integrator.shading != "emission":
+        raise ValueError(
+            f"dvr: a tfmedium 'brick' renders quadrature 'split' with shading 'emission' only, got "
+            f"'{integrator.shading}' (a split step is shaded at its midpoint, and a brick's steps end "
+            "at its faces: the bricks' shading would differ from a whole render's)")
+    if media.bricked and (integrator.quadrature not in ("riemann", "split")
+                          or integrator.compositing != "front_to_back"
                           or integrator.shading == "single_scatter" or len(media) != 1):
         raise ValueError(
-            "dvr: a tfmedium 'brick' renders with quadrature 'riemann', compositing 'front_to_back' "
-            "and shading 'emission' or 'phong', as the only medium of its scene (each sample of the "
-            "global grid belongs to one brick; pre-integrated steps, back-to-front walks and shadow "
-            "rays would cross into other bricks)")
+            "dvr: a tfmedium 'brick' renders with quadrature 'riemann' or 'split', compositing "
+            "'front_to_back' and shading 'emission' or 'phong', as the only medium of its scene (each "
+            "sample of the global grid, or each part of a ray, belongs to one brick; pre-integrated "
+            "steps, back-to-front walks and shadow rays would cross into other bricks)")
 
 
 def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderContext:

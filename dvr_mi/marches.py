@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from .bricks import owned_steps
+from .bricks import owned_segment, owned_steps
 from .compositing import alpha_from_optical_depth, compensated, least, over, over_adjoint, under
 from .quadrature import Seen
 
@@ -96,12 +96,16 @@ def skip(ctx, seg, step, skipper, active):
 
 
 def step_range(ctx, seg):
-    """(first step, end step) of the segment that this render marches: all of them, or a
-    brick's own (:func:`dvr_mi.bricks.owned_steps`)."""
+    """(segment, first step, end step) that this render marches: all of it, or a brick's own:
+    its own samples of the global step grid (:func:`dvr_mi.bricks.owned_steps`), or, for a rule
+    exact on any partition of a segment, the segment clipped to the brick
+    (:func:`dvr_mi.bricks.owned_segment`)."""
+    if ctx.bricked and ctx.rule.partition_exact:
+        seg = owned_segment(ctx.media, seg)
     n = ctx.rule.num_steps(seg, ctx.max_steps)
-    if ctx.bricked:
-        return owned_steps(ctx.media, ctx.rule, seg, n)
-    return mi.UInt32(0), n
+    if ctx.bricked and not ctx.rule.partition_exact:
+        return (seg, *owned_steps(ctx.media, ctx.rule, seg, n))
+    return seg, mi.UInt32(0), n
 
 
 @dr.syntax
@@ -120,7 +124,7 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
     primal = mode == dr.ADMode.Primal
     rule, media, ray = ctx.rule, ctx.media, seg.ray
     L, tau, steps, δL_out = acc.L, acc.tau, acc.steps, acc.δL
-    k, n = step_range(ctx, seg)
+    seg, k, n = step_range(ctx, seg)
     active = active & (k < n) & (least(tau) < ctx.tau_stop)
     skipper = Skipper.start(ctx, seg)
     T, tau_comp, L_comp = dr.exp(-tau), type(tau)(0.0), mi.Spectrum(0.0)

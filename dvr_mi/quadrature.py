@@ -92,6 +92,7 @@ class RiemannRule:
 
     name = "riemann"
     differentiable = True
+    partition_exact = False       # a brick marches its own samples of the global step grid
     pilot = None       # a rule whose pass must run first (the adaptive rule's error budget)
     default_step_factor = 1.0      # of the media's default step (half a voxel)
 
@@ -342,6 +343,7 @@ class SplitRule(PreintegratedRule):
 
     name = "split"
     default_step_factor = 2.0          # one voxel: a step spans a cell or two
+    partition_exact = True             # a brick integrates its own part of each segment
 
     def prepare(self, media, dx):
         media.prepare_split()

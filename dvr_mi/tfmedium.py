@@ -34,11 +34,16 @@ def resolve_path(path: str) -> str:
 
 
 def gridvolume_from(data: VolumeData, to_world=None):
-    """A trilinear ``gridvolume`` holding ``data`` over its box (then ``to_world``), and the
-    transform from its unit cube to world space."""
-    lo, hi = np.array(data.bbox_min), np.array(data.bbox_max)
+    """A trilinear ``gridvolume`` holding ``data`` over its box (then ``to_world``), the
+    transform from its unit cube to world space, and that transform's inverse in float64 (a 4x4
+    array: the placement the ``split`` rule computes with; a brick's and its whole volume's agree
+    to float64 round-off)."""
+    lo, hi = np.array(data.bbox_min, np.float64), np.array(data.bbox_max, np.float64)
     box = mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())
     unit_to_world = box if to_world is None else to_world @ box
+    box64 = np.eye(4)
+    box64[:3, :3], box64[:3, 3] = np.diag(hi - lo), lo
+    world_to_unit64 = np.linalg.inv(box64 if to_world is None else np.array(to_world.matrix, np.float64) @ box64)
     # a tensor whose first axis has 3 entries is also tried as a 3-vector by Mitsuba's dict
     # reader (nanobind prints a failed conversion per load): hand such a volume over as a grid
     values = data.array[..., None]
@@ -50,7 +55,7 @@ def gridvolume_from(data: VolumeData, to_world=None):
         "filter_type": "trilinear",
         "wrap_mode": "clamp",
         "to_world": unit_to_world,
-    }), unit_to_world
+    }), unit_to_world, world_to_unit64
 
 
 def sanitize_volume(volume):
@@ -151,7 +156,7 @@ class TFMedium(mi.Medium):
                                   "(a nested volume, or a volume file path)")
         if spec is None:
             raise r.error("transfer_function", "is required: a .json path or 'x r g b a; ...'")
-        unit_to_world, self._owned, global_box, self._voxel = None, None, None, None
+        unit_to_world, self._owned, global_box, self._voxel, placement64 = None, None, None, None, None
         if brick is not None and filename is None:
             raise r.error("brick", "applies to 'filename' volumes only (the brick is read from the file)")
         if filename is not None:
@@ -159,10 +164,11 @@ class TFMedium(mi.Medium):
             try:
                 if brick is None:
                     vol = load_volume(path)
-                    data, unit_to_world = gridvolume_from(vol, to_world)
+                    data, unit_to_world, placement64 = gridvolume_from(vol, to_world)
                     self._voxel = _placed_voxel(vol.voxel_size, to_world)
                 else:
-                    data, unit_to_world, global_box, self._owned, self._voxel = brick_volume(path, brick, to_world)
+                    data, unit_to_world, placement64, global_box, self._owned, self._voxel = brick_volume(
+                        path, brick, to_world)
             except VolumeFileError as e:
                 raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
             except ValueError as e:
@@ -183,8 +189,7 @@ class TFMedium(mi.Medium):
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.grids)
         self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
-        self._world_to_unit64 = (world_to_unit64(data) if unit_to_world is None
-                                 else np.linalg.inv(np.array(unit_to_world.matrix, np.float64)))
+        self._world_to_unit64 = world_to_unit64(data) if placement64 is None else placement64
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
         self.m_sample_emitters = True
@@ -298,8 +303,9 @@ class TFMedium(mi.Medium):
         return self._unit_to_world.inverse()
 
     def world_to_unit64(self):
-        """:meth:`world_to_unit` in float64 (a 4x4 array): a file's placement inverted in
-        float64, a nested volume's from its bounding box (:func:`dvr_mi.grids.world_to_unit64`)."""
+        """:meth:`world_to_unit` in float64 (a 4x4 array): a file's placement composed and
+        inverted in float64 (:func:`gridvolume_from`), a nested volume's from its bounding box
+        (:func:`dvr_mi.grids.world_to_unit64`)."""
         return self._world_to_unit64
 
     def eval_data(self, p, active=True, expand=False):
@@ -431,7 +437,8 @@ def _placed_voxel(voxel, to_world):
 
 
 def brick_volume(path, spec, to_world):
-    """(gridvolume of the brick's voxels and ghost, its unit-to-world transform, the whole
+    """(gridvolume of the brick's voxels and ghost, its unit-to-world transform and world-to-unit
+    float64 array, the whole
     volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.bricks`). The
     placement must be axis-aligned (bricks are boxes in world space)."""
@@ -448,7 +455,7 @@ def brick_volume(path, spec, to_world):
     rhi = tuple(max(h, min(l + 1, n)) for l, h, n in zip(rlo, rhi, res))   # a brick that owns nothing reads one voxel
     wlo, whi = world_box(rlo, rhi, res, bmin, bmax)
     data = VolumeData(load_region(path, rlo, rhi), tuple(wlo), tuple(whi), path)
-    volume, unit_to_world = gridvolume_from(data, to_world)
+    volume, unit_to_world, placement64 = gridvolume_from(data, to_world)
 
     def placed(a, b):
         box = mi.ScalarBoundingBox3f()
@@ -457,7 +464,7 @@ def brick_volume(path, spec, to_world):
             box.expand(to_world @ mi.ScalarPoint3f(q) if to_world is not None else mi.ScalarPoint3f(q))
         return box
     voxel = [(b - a) / n for a, b, n in zip(bmin, bmax, res)]
-    return volume, unit_to_world, placed(bmin, bmax), placed(*world_box(lo, hi, res, bmin, bmax)), \
+    return volume, unit_to_world, placement64, placed(bmin, bmax), placed(*world_box(lo, hi, res, bmin, bmax)), \
         _placed_voxel(voxel, to_world)
 
 

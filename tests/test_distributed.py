@@ -18,8 +18,9 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers b
 
 SCENE = """<scene version="3.0.0">
 <default name="density" value="1"/>
+<default name="quadrature" value="riemann"/>
 <integrator type="dvr"><boolean name="jitter" value="false"/><float name="termination" value="1"/>
- <string name="shading" value="{shading}"/></integrator>
+ <string name="shading" value="{shading}"/><string name="quadrature" value="$quadrature"/></integrator>
 <sensor type="perspective"><float name="fov" value="{fov}"/>
  <transform name="to_world"><lookat origin="{origin}" target="0, 0, 0" up="0, 0, 1"/></transform>
  <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="32"/>
@@ -66,6 +67,19 @@ def client():
 def test_bricked_equals_single(tmp_path, client, shading, bricks, origin):
     path = write_scene(tmp_path, shading, origin, fov=40 if "30" in origin or "25" in origin else 80)
     assert_same(render_bricked(path, bricks, client=client), single(path))
+
+
+@pytest.mark.parametrize("bricks, origin", [(5, "30, 20, 25"), (8, "25, 25, 25"), (7, "0.5, 0.7, 0.3")])
+def test_bricked_split_equals_single_split(tmp_path, client, bricks, origin):
+    """Each brick integrates its own part of every ray (split is exact on any partition): the
+    composite is the single render to 1e-5, through the central edges and from inside."""
+    path = write_scene(tmp_path, "emission", origin, fov=80 if bricks == 7 else 40)
+    defines = {"quadrature": "split"}
+    assert_same(render_bricked(path, bricks, client=client, defines=defines), single(path, **defines))
+    # shaded at each step's midpoint, which a brick's face moves: refused by name
+    path = write_scene(tmp_path, "phong", origin)
+    with pytest.raises(DistributedRenderError, match="renders quadrature 'split' with shading 'emission' only"):
+        render_bricked(path, bricks, client=client, defines=defines)
 
 
 def test_composite_worked_numbers():
