@@ -66,11 +66,13 @@ class RenderContext:
 class RayInputs:
     """What each ray of one render brings: the render's ``sampler`` (Monte Carlo light
     sampling), the ray's jitter ``u`` in [0, 1) (0 without jitter) and ``pilot``, its radiance
-    from a pilot pass (the adaptive rule's error budget; None without one). A dataclass, so that
+    from a pilot pass (the adaptive rule's error budget; None without one), ``primal``, in an
+    adjoint pass its primal radiance (None in the primal). A dataclass, so that
     Dr.Jit carries the sampler's state through the loops that use it."""
     sampler: object
     u: mi.Float
     pilot: object = None
+    primal: object = None
 
 
 def step_size(integrator, media, diag) -> float:

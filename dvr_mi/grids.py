@@ -187,11 +187,12 @@ def grid_ray(frame, ray):
     return g0, gd
 
 
-def cell_at(values, res, g0, gd, t, end, active=True):
-    """(corner values c[i][j][k] in float64, the cell coordinates of g(t)) of the trilinear cell
-    (corners at 8 voxel centres) that holds the ray from t to end, a flat (Z, Y, X) array
-    ``values`` of resolution ``res`` (X, Y, Z); clamped at the grid's border as Mitsuba's
-    ``gridvolume`` is (both corners of an axis outside the outer centres are the edge voxel).
+def cell_at(res, g0, gd, t, end):
+    """(the 8 corners' indices in a flat (Z, Y, X) array of resolution ``res`` (X, Y, Z), corner
+    (i, j, k) along (x, y, z) at 4 i + 2 j + k; the cell coordinates of g(t)) of the trilinear
+    cell (corners at 8 voxel centres) that holds the ray from t to end; clamped at the grid's
+    border as Mitsuba's ``gridvolume`` is (both corners of an axis outside the outer centres are
+    the edge voxel).
 
     Worked numbers: 2 voxels along x, g(t) = 0.25 gives corners x = 0, 1 and coordinate 0.25;
     g(t) = -0.25 gives corners 0, 0 and coordinate 0.75."""
@@ -203,14 +204,13 @@ def cell_at(values, res, g0, gd, t, end, active=True):
         top = mi.Int32(res[i] - 1)
         lo.append(mi.UInt32(dr.clip(mi.Int32(b), 0, top)))
         hi.append(mi.UInt32(dr.clip(mi.Int32(b) + 1, 0, top)))
-    c = [[[None, None], [None, None]], [[None, None], [None, None]]]
+    index = []
     for i in (0, 1):
         for j in (0, 1):
             for k in (0, 1):
                 ix, iy, iz = (hi[0] if i else lo[0]), (hi[1] if j else lo[1]), (hi[2] if k else lo[2])
-                idx = dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix)
-                c[i][j][k] = mi.Float64(dr.gather(mi.Float, values, idx, active))
-    return c, p
+                index.append(dr.fma(dr.fma(iz, mi.UInt32(res[1]), iy), mi.UInt32(res[0]), ix))
+    return index, p
 
 
 def corner_range(c):

@@ -272,6 +272,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise NotImplementedError(
                 f"dvr: quadrature '{self.quadrature}' is not differentiable (its tables and "
                 "sub-steps have no adjoint pass); use quadrature 'riemann' for gradients")
+        if self.quadrature == "split" and self.shading != "emission":
+            raise NotImplementedError(
+                f"dvr: quadrature 'split' is differentiable with shading 'emission' only, got "
+                f"'{self.shading}' (its adjoint replays each piece's emission, not the step's "
+                "shading); use quadrature 'riemann' for shaded gradients")
         if self.shading == "single_scatter":
             raise NotImplementedError(
                 "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "
@@ -295,6 +300,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         active = mi.Bool(active)
         inputs = RayInputs(sampler, sampler.next_1d(active) if self.jitter else mi.Float(0.0))
         if not primal:
+            inputs.primal = mi.Spectrum(state_in)
             end = walks.front_to_back(scene, ctx, ray, inputs, active, True, mode, L=mi.Spectrum(state_in),
                                       δL=mi.Spectrum(δL if δL is not None else 0.0))
             return end.acc.δL, active, [], mi.Spectrum(state_in)

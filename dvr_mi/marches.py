@@ -108,6 +108,15 @@ def step_range(ctx, seg):
     return seg, mi.UInt32(0), n
 
 
+def seen_at(L, T, inputs, primal, mode, δL) -> Seen:
+    """What the march has seen at a step (:class:`dvr_mi.quadrature.Seen`): in the primal the
+    radiance so far; in an adjoint pass, where ``L`` is the radiance still to come, the primal's
+    radiance so far (the ray's primal value less L) and that rest."""
+    if primal:
+        return Seen(L, T, inputs.pilot)
+    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(mode, δL))
+
+
 @dr.syntax
 def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.Primal, δL=None) -> Radiance:
     """March the segment front to back: C += T alpha c, tau += sigma h, T = exp(-tau) (both sums
@@ -139,7 +148,8 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
         evaluate = sample if primal else True
         if evaluate:
             with dr.resume_grad(when=not primal):
-                sigma, c, carry = rule.optics(media, seg, step, carry, sample, seen=Seen(L, T, inputs.pilot))
+                seen = seen_at(L, T, inputs, primal, mode, δL)
+                sigma, c, carry = rule.optics(media, seg, step, carry, sample, seen=seen)
                 # the primal shades only what is seen; the adjoint also what has a derivative
                 shaded = sample & (dr.max(sigma) > 0.0) if primal else sample
                 evaluate = shaded if primal else True
@@ -152,6 +162,8 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
                         tau_k = dr.select(shaded, tau_k, 0.0)
                         L, L_comp, tau, tau_comp, T, Lo = over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, Le)
                         δL_out = propagate(mode, δL, Lo, shaded, δL_out)
+                        if dr.hint(seen.tangent is not None, mode="scalar"):
+                            δL_out += seen.tangent          # a rule that propagated its own
             if dr.hint(primal and ctx.count_steps, mode="scalar"):
                 steps += 1
         k = k_next

@@ -23,15 +23,14 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import LUMINANCE, KernelConstants
+from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from . import geometry
 from .geometry import ray_box
-from .cells import cell_cubic
 from .grids import cell_at, corner_range, grid_frame, grid_ray, grid_volume_of, next_cell_plane, next_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
-from .splitting import MAX_SPLIT_KNOTS, KnotTable, behind, integrate_cell, real
+from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
 from .transfer_function import knot_support
 
 #: Index of "no medium" (vacuum between media).
@@ -99,10 +98,10 @@ class MediumAdapter(Protocol):
     def prepare_split(self):
         """Build what the ``split`` rule reads (before tracing)."""
 
-    def split(self, ray, lo, hi, ends, allow, active):
-        """(tau, C) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry, hi its
-        exit), split at cells and control points, each piece within its share of ``allow``
-        (None: tau alone, C 0)."""
+    def split(self, ray, lo, hi, ends, allow, active, replay=None):
+        """(tau, C, tangent) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry,
+        hi its exit), split at cells and control points, each piece within its share of
+        ``allow`` (None: tau alone, C 0); ``replay``: an adjoint pass."""
 
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
@@ -219,7 +218,7 @@ class _TFAdapter:
             raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
                              f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
                              "'adaptive'")
-        self.knot_table = KnotTable(m.tf_x, m.tf_values.array)
+        self.knot_table = KnotTable(m.tf_x, m.tf_values.array, m.scale_param)
         self.support = KernelConstants(knot_support(m.tf_x, m.compiled.values[:, 3]), mi.Float64)
         self.grid_frame = KernelConstants(grid_frame(m.world_to_unit64(), m.volume.resolution()), mi.Float64)
         box = m.bbox()
@@ -241,42 +240,44 @@ class _TFAdapter:
         return lo, hi
 
     @dr.syntax
-    def split(self, ray, lo, hi, ends, allow, active):
-        """(tau, C) over [lo, hi] (its ends on the box's faces in float64: :meth:`box_ends`),
-        in float64: cell by cell (between planes through voxel centres
-        the data along the ray is the cubic of the cell's 8 corners), each split at its turning
+    def split(self, ray, lo, hi, ends, allow, active, replay=None):
+        """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
+        :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
+        data along the ray is the cubic of the cell's 8 corners), each split at its turning
         points and control points (:func:`dvr_mi.splitting.integrate_cell`), composited front to
         back. ``allow``: per channel the error the stretch may make per unit of transmittance
-        share (tolerance x max(L so far, 1e-3)); None: the optical depth alone."""
-        m, table = self.medium, self.knot_table
-        scale = real(m.scale_param[0] if dr.width(m.scale_param) == 1 else m.scale_param)
-        values, res = m.data_tensor().array, m.volume.resolution()
+        share (tolerance x max(L so far, 1e-3)); None: the optical depth alone. ``replay``: an
+        adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces propagate their own
+        contributions; tangent: the forward-mode image tangent of the stretch (else 0)."""
+        table, values, res = self.knot_table, self.medium.data_tensor().array, self.medium.volume.resolution()
         allow = None if allow is None else [real(v) for v in allow]
         g0, gd = grid_ray(self.grid_frame, ray)
         t, t_end = self.box_ends(ray, lo, hi, ends)
         floor = 1e-9 * (t_end - t)
-        tau, C = real(0.0), [real(0.0)] * 3
+        acc = StepSum.start(1 if mi.is_monochromatic else 3)
         active = mi.Bool(active) & (t_end > t)
         while dr.hint(active, label="dvr: split cells"):
             end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
-            l = end - t
-            corners, p = cell_at(values, res, g0, gd, t, end, active)
-            # the trilinear field stays within its corners' range: a cell whose range has no
-            # extinction adds nothing (a branch: the rest of the cell's work is skipped)
-            lo_c, hi_c = corner_range(corners)
-            seen = active & (hi_c > self.support[0]) & (lo_c < self.support[1])
-            if seen:
-                a = cell_cubic(corners, p, [gd[i] * l for i in range(3)])
-                tau_c, C_c, _ = integrate_cell(table, a, l, scale, allow, seen)
-                if dr.hint(allow is None, mode="scalar"):
-                    tau += tau_c
-                else:
-                    tau, C = behind(tau, C, tau_c, C_c)
+            index, p = cell_at(res, g0, gd, t, end)
+            cell = Cell(values, index, p, [gd[i] * (end - t) for i in range(3)], end - t)
+            if dr.hint(replay is not None, mode="scalar"):
+                # every cell: a derivative can be non-zero where the extinction is 0
+                acc = integrate_cell(table, dr.detach(cell.cubic()), cell.l, allow, acc, active, replay, cell)
+            else:
+                corners = cell.corners()
+                # the trilinear field stays within its corners' range: a cell whose range has no
+                # extinction adds nothing (a branch: the rest of the cell's work is skipped)
+                lo_c, hi_c = corner_range(corners)
+                seen = active & (hi_c > self.support[0]) & (lo_c < self.support[1])
+                if seen:
+                    acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, seen)
             t = end
             active &= t < t_end
-        if mi.is_monochromatic:
-            C = [sum(float(LUMINANCE[c]) * C[c] for c in range(3))]
-        return mi.Spectrum(mi.Float(tau)), spectrum_of([mi.Float(c) for c in C])
+        # detached: a loop whose body propagated derivatives returns AD-enabled outputs
+        # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
+        C = to_channels(dr.detach(acc.C))
+        return mi.Spectrum(mi.Float(dr.detach(acc.tau))), spectrum_of([mi.Float(c) for c in C]), \
+            mi.Spectrum(*[mi.Float(dr.detach(v)) for v in acc.tangent])
 
     def next_kink(self, ray, t):
         m = self.medium
@@ -584,11 +585,11 @@ class SceneMedia:
         for adapter in self.adapters:
             adapter.prepare_split()
 
-    def split(self, idx, ray, lo, hi, ends, allow, active):
-        """(tau, C) of each lane's stretch [lo, hi] of the ray in its medium, split with each
-        piece's error bounded (:meth:`_TFAdapter.split`)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m),
-                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None):
+        """(tau, C, tangent) of each lane's stretch [lo, hi] of the ray in its medium, split with
+        each piece's error bounded (:meth:`_TFAdapter.split`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     def segment(self, idx, front, back, h, full, wavelengths, active):
         """(sigma, colour) of a step of length h between the samples ``front`` and ``back``

@@ -26,6 +26,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .compositing import alpha_from_optical_depth
+from .splitting import Replay
 
 #: A carry that holds no sample (never equal to a step index).
 NO_SAMPLE = 0xFFFFFFFF
@@ -51,10 +52,16 @@ class Segment:
 class Seen:
     """What a front-to-back march has seen when it reaches a step: the radiance L so far, the
     transmittance T in front of the step, and ``level``, the ray's radiance from a pilot pass
-    (None without one). The adaptive rule's error budget is relative to it."""
+    (None without one). The adaptive and split rules' error budgets are relative to it. In an
+    adjoint pass also ``rest`` (the radiance still to come from the step on, peeled), ``adjoint``
+    ((mode, δL)), and, set by a rule that propagates its own contributions (``split``), the
+    step's forward-mode image ``tangent``."""
     L: mi.Spectrum
     T: mi.Float
     level: object = None
+    rest: object = None
+    adjoint: object = None
+    tangent: object = None
 
 
 @dataclass
@@ -342,6 +349,7 @@ class SplitRule(PreintegratedRule):
     the jitter."""
 
     name = "split"
+    differentiable = True
     default_step_factor = 2.0          # one voxel: a step spans a cell or two
     partition_exact = True             # a brick integrates its own part of each segment
 
@@ -377,14 +385,22 @@ class SplitRule(PreintegratedRule):
         return [self.tolerance * dr.maximum(L[min(c, len(L) - 1)], 1e-3) for c in range(3)]
 
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
-        tau, C = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), self.allowance(seen), active)
+        replay = None
+        if seen is not None and seen.adjoint is not None:
+            # the pieces propagate their own contributions (:func:`dvr_mi.splitting.replay_piece`)
+            # and return detached values; a forward-mode tangent comes back in ``seen``
+            replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest)
+        tau, C, tangent = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step),
+                                      self.allowance(seen), active, replay)
+        if replay is not None:
+            seen.tangent = tangent
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
         return sigma, colour, carry
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
-        tau, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active)
+        tau, _, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active)
         return tau, carry
 
 

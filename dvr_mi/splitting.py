@@ -24,12 +24,14 @@ is known to 1e-7 of its range in float32, so a crossing moves by 1e-5 of the ban
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .cells import crossing, cubic, linear_extinction_depth, turning_points
-from .constants import KernelConstants
+from .cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
+from .constants import LUMINANCE, KernelConstants
 from .knots import inverse_widths
 from .preintegration import GL_NODES, GL_WEIGHTS
 
@@ -68,38 +70,51 @@ def behind(tau, C, tau_p, C_p):
 
 
 class KnotTable:
-    """A transfer function's control points as the splitting reads them, in float64: knots xs
-    (kernel constants, sorted, the host's float64 values), per knot its values (r, g, b,
-    extinction; read from the medium's differentiable ``transfer_function.values``), per segment
-    its inverse width; built once per render (before tracing)."""
+    """A transfer function as the splitting reads it, in float64: its knots xs (kernel constants,
+    sorted, the host's float64 values) and inverse segment widths, and the medium's
+    differentiable parameters, the control points' values (r, g, b, extinction; flat K x 4) and
+    the scale, read where a piece needs them (in an adjoint pass, inside the loop body that
+    backpropagates: Dr.Jit's derivatives do not cross a loop's boundary)."""
 
-    def __init__(self, xs, values, channels=4):
+    def __init__(self, xs, values, scale, channels=4):
         xs = np.asarray(xs, np.float64)
         iw = inverse_widths(xs)
-        c = KernelConstants([*xs, *[0.0 if w is None else w for w in iw]], mi.Float64)
-        self.xs = [c[i] for i in range(len(xs))]
-        self.iw = [None if w is None else c[len(xs) + i] for i, w in enumerate(iw)]
         self.count = len(xs)
-        self.ys = [[real(dr.gather(mi.Float, values, mi.UInt32(channels * i + j))) for j in range(channels)]
-                   for i in range(len(xs))]
+        self.knots = KernelConstants(list(xs), mi.Float64)
+        self.xs = [self.knots[i] for i in range(self.count)]
+        self.inverse_widths = KernelConstants([0.0 if w is None else w for w in iw] + [0.0], mi.Float64)
+        self.values, self.scale_values, self.channels = values, scale, channels
 
-    def segment_at(self, s):
-        """(x0, values at x0, slopes) of the linear piece holding data value s (clamped beyond
-        the ends: slope 0), each a list of 4 channels (r, g, b, extinction)."""
-        x0 = self.xs[0]
-        v0 = list(self.ys[0])
-        m = [real(0.0)] * 4
-        for i, iw in enumerate(self.iw):
-            if iw is None:
-                continue
-            inside = s >= self.xs[i]
-            x0 = dr.select(inside, self.xs[i], x0)
-            v0 = [dr.select(inside, a, c) for a, c in zip(self.ys[i], v0)]
-            m = [dr.select(inside, (b - a) * iw, c) for a, b, c in zip(self.ys[i], self.ys[i + 1], m)]
-        last = s >= self.xs[-1]
-        x0 = dr.select(last, self.xs[-1], x0)
-        v0 = [dr.select(last, a, c) for a, c in zip(self.ys[-1], v0)]
-        m = [dr.select(last, 0.0, c) for c in m]
+    def scale(self, lanes):
+        """The medium's extinction scale (one value, or one per lane), for ``lanes`` lanes."""
+        idx = dr.zeros(mi.UInt32, lanes) if dr.width(self.scale_values) == 1 else \
+            dr.arange(mi.UInt32, dr.width(self.scale_values))
+        return real(dr.gather(mi.Float, self.scale_values, idx, mode=dr.ReduceMode.Expand))
+
+    def segment_index(self, s):
+        """The linear piece holding data value s: the last knot at or below s (of equal knots, the
+        last), -1 below the first.
+
+        Worked numbers: knots 0, 1, 1, 2 and s = 1 give 2; s = -1 gives -1."""
+        i = mi.Int32(-1)
+        for x in self.xs:
+            i += dr.select(s >= x, 1, 0)
+        return i
+
+    def segment(self, i):
+        """(x0, values at x0, slopes) of piece i (:meth:`segment_index`; clamped beyond the ends:
+        slope 0), each a list of 4 channels (r, g, b, extinction x scale), gathered from the
+        parameters (reverse-mode scatters accumulate per thread: ``dr.ReduceMode.Expand``)."""
+        top = self.count - 1
+        lo, hi = mi.UInt32(dr.clip(i, 0, top)), mi.UInt32(dr.clip(i + 1, 0, top))
+        x0 = dr.gather(mi.Float64, self.knots.array, lo)
+        iw = dr.gather(mi.Float64, self.inverse_widths.array, lo)
+        read = [[real(dr.gather(mi.Float, self.values, self.channels * k + c, mode=dr.ReduceMode.Expand))
+                 for c in range(4)] for k in (lo, hi)]
+        m = [(b - a) * iw for a, b in zip(*read)]
+        v0 = read[0]
+        scale = self.scale(dr.width(i))
+        v0[3], m[3] = v0[3] * scale, m[3] * scale
         return x0, v0, m
 
     def next_knot(self, s, rising, limit):
@@ -110,6 +125,81 @@ class KnotTable:
             ahead = dr.select(rising, (x > s) & (x < out), (x < s) & (x > out))
             out = dr.select(ahead, x, out)
         return out
+
+
+class Cell:
+    """One cell's stretch of a ray (read only inside the loops below): the 8 corners' indices in
+    the flat data array ``values`` (i, j, k = corner along x, y, z; index 4 i + 2 j + k), the cell
+    coordinates p of the stretch's start, its extent dl (u in [0, 1] spans the stretch) and its
+    length l."""
+
+    def __init__(self, values, index, p, dl, l):
+        self.values, self.index, self.p, self.dl, self.l = values, index, p, dl, l
+
+    def corners(self):
+        """c[i][j][k], float64, gathered (in an adjoint pass attached to the data)."""
+        v = [real(dr.gather(mi.Float, self.values, idx, mode=dr.ReduceMode.Expand)) for idx in self.index]
+        return [[[v[4 * i + 2 * j + k] for k in (0, 1)] for j in (0, 1)] for i in (0, 1)]
+
+    def cubic(self, corners=None):
+        """The data along the stretch, a cubic in u (:func:`dvr_mi.cells.cell_cubic`)."""
+        return cell_cubic(self.corners() if corners is None else corners, self.p, self.dl)
+
+
+@dataclass
+class StepSum:
+    """The pieces of one step so far, front to back (Dr.Jit loop state): their optical depth,
+    their emission seen from the step's front (r, g, b), whether every piece's error bound was
+    met, and in a forward-mode adjoint pass the image tangent so far (the variant's channels)."""
+    tau: object
+    C: list
+    met: object
+    tangent: list
+
+    @staticmethod
+    def start(channels=3) -> "StepSum":
+        return StepSum(real(0.0), [real(0.0)] * 3, mi.Bool(True), [real(0.0)] * channels)
+
+    def then(self, tau_p, C_p=None, met_p=True, tangent=None) -> "StepSum":
+        """This followed by a piece (tau_p, C_p) (:func:`behind`; C_p None: optical depth only)."""
+        tau, C = (self.tau + tau_p, self.C) if C_p is None else behind(self.tau, self.C, tau_p, C_p)
+        return StepSum(tau, C, self.met & met_p, self.tangent if tangent is None else tangent)
+
+
+class Replay:
+    """An adjoint pass's view of one step (read only): ``mode`` (dr.ADMode.Backward or
+    Forward), the ray's adjoint radiance ``δL``, the transmittance ``T`` in front of the step and
+    ``rest``, the radiance still to come from the step on as the eye sees it (the primal's, peeled
+    step by step), each in the variant's channels (:func:`to_channels`)."""
+
+    def __init__(self, mode, δL, T, rest):
+        self.mode = mode
+        self.δL = [real(δL[c]) for c in range(len(δL))]
+        self.T = real(T)
+        self.rest = [real(rest[c]) for c in range(len(rest))]
+
+
+def to_channels(C):
+    """An r, g, b list in the variant's channels: itself, or its luminance (monochromatic)."""
+    if mi.is_monochromatic:
+        return [sum(float(LUMINANCE[c]) * C[c] for c in range(3))]
+    return list(C)
+
+
+def propagate(replay, Lo, active, tangent):
+    """One differentiable contribution Lo (the variant's channels) of a replayed piece:
+    backpropagated as sum δL Lo (Backward; ``tangent`` unchanged) or its tangent added
+    (Forward), as :func:`dvr_mi.marches.propagate` does for a step."""
+    Lo = [dr.select(active & dr.isfinite(v), v, 0.0) for v in Lo]
+    flags = dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
+    if replay.mode == dr.ADMode.Backward:
+        dr.backward_from(sum(d * v for d, v in zip(replay.δL, Lo)), flags=flags)
+        return tangent
+    # one traversal for all channels: a traversal clears the edges it used, so a second one
+    # over the same graph would miss what the channels share
+    grads = dr.forward_to(*Lo, flags=flags)
+    grads = grads if isinstance(grads, tuple) else (grads,)
+    return [t + real(g) for t, g in zip(tangent, grads)]
 
 
 class PieceBound:
@@ -180,19 +270,53 @@ def panels_for(pb: PieceBound, depth, weight, active):
     return panels, ~over
 
 
-def integrate_piece(table, a, ua, ub, l, scale, allow, active):
-    """(tau, C rgb, bound met) over u in [ua, ub] of a stretch of length l, where the data (the
+def integrate_piece(table, a, ua, ub, l, allow, acc: StepSum, active, replay=None, cell=None) -> StepSum:
+    """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
     cubic a) stays within one linear segment of the transfer function. ``allow``: per channel
     the error allowed per unit of transmittance share (tolerance x max(L so far, 1e-3)), or None
-    for the optical depth alone (shadow rays: C None)."""
-    x0, v0, m = table.segment_at(cubic(a, 0.5 * (ua + ub)))
-    sig0, sig_m = v0[3] * scale, m[3] * scale
-    tau = l * linear_extinction_depth(a, x0, sig0, sig_m, ua, ub)
+    for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
+    the piece's ``cell`` read again for it)."""
+    i = table.segment_index(cubic(a, 0.5 * (ua + ub)))
+    if replay is not None:
+        return replay_piece(table, cell, i, ua, ub, allow, acc, active, replay)
+    x0, v0, m = table.segment(i)
+    tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
     if allow is None:
-        return tau, None, mi.Bool(True)
+        return acc.then(tau)
     # no extinction, no emission (the by-parts terms would cancel only to round-off)
-    C, met = piece_emission(a, ua, ub, l, (x0, v0, m, sig0, sig_m), tau, allow, active & (tau > 0.0))
-    return tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met
+    C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, allow, active & (tau > 0.0))
+    return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met)
+
+
+def emission_ends(a, ua, ub, segment, tau):
+    """The exact terms c(ua) - c(ub) T(ub) of a piece's emission by parts (r, g, b)."""
+    x0, v0, m = segment
+    sa, sb = cubic(a, ua), cubic(a, ub)
+    T_end = dr.exp(-tau)
+    return [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
+
+
+def piece_panels(a, ua, ub, l, segment, tau, allow, active):
+    """(panels, met) of a piece's emission integral (:func:`panels_for`, the piece's bound)."""
+    x0, v0, m = segment
+    sa, sb = cubic(a, ua), cubic(a, ub)
+    sig_max = dr.maximum(dr.fma(m[3], sa - x0, v0[3]), dr.fma(m[3], sb - x0, v0[3]))
+    pb = PieceBound(a, ua, ub - ua, l, m[3], dr.maximum(sig_max, 0.0))
+    weight = dr.maximum(dr.maximum(dr.abs(m[0]) / allow[0], dr.abs(m[1]) / allow[1]), dr.abs(m[2]) / allow[2])
+    return panels_for(pb, tau, weight, active & (ub > ua))
+
+
+def panel_sum(a, ua, width, start, l, segment):
+    """4-point Gauss-Legendre of s'(u) T(u) on the panel [start, start + width] of a piece that
+    starts at ua (T from ua)."""
+    x0, v0, m = segment
+    _, a1, a2, a3 = a
+    g = real(0.0)
+    for node, w in zip(GL_NODES, GL_WEIGHTS):
+        u = dr.fma(node, width, start)
+        slope = dr.fma(dr.fma(3.0 * a3, u, 2.0 * a2), u, a1)
+        g = dr.fma(w * width * slope, dr.exp(-l * linear_extinction_depth(a, x0, v0[3], m[3], ua, u)), g)
+    return g
 
 
 @dr.syntax
@@ -200,38 +324,67 @@ def piece_emission(a, ua, ub, l, segment, tau, allow, active):
     """(C rgb, bound met): the emission of a piece of optical depth tau seen from its front, by
     parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the integral on the
     panels of :func:`panels_for` (``segment``: the transfer function's linear piece, x0, its
-    values v0 and slopes m, and the scaled extinction sig0 and slope sig_m)."""
-    x0, v0, m, sig0, sig_m = segment
-    sa, sb = cubic(a, ua), cubic(a, ub)
-    T_end = dr.exp(-tau)
-    C = [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
-    sig_max = dr.maximum(dr.fma(sig_m, sa - x0, sig0), dr.fma(sig_m, sb - x0, sig0))
-    pb = PieceBound(a, ua, ub - ua, l, sig_m, dr.maximum(sig_max, 0.0))
-    weight = dr.maximum(dr.maximum(dr.abs(m[0]) / allow[0], dr.abs(m[1]) / allow[1]), dr.abs(m[2]) / allow[2])
-    panels, met = panels_for(pb, tau, weight, active & (ub > ua))
+    values v0 and slopes m, extinction scaled)."""
+    C = emission_ends(a, ua, ub, segment, tau)
+    panels, met = piece_panels(a, ua, ub, l, segment, tau, allow, active)
     width = (ub - ua) / real(dr.maximum(panels, 1))
-    _, a1, a2, a3 = a
     g = real(0.0)
     j = mi.UInt32(0)
     while dr.hint(j < panels, label="dvr: split panels"):
-        start = dr.fma(real(j), width, ua)
-        for node, w in zip(GL_NODES, GL_WEIGHTS):
-            u = dr.fma(node, width, start)
-            slope = dr.fma(dr.fma(3.0 * a3, u, 2.0 * a2), u, a1)
-            g = dr.fma(w * width * slope, dr.exp(-l * linear_extinction_depth(a, x0, sig0, sig_m, ua, u)), g)
+        g += panel_sum(a, ua, width, dr.fma(real(j), width, ua), l, segment)
         j += 1
+    m = segment[2]
     return [dr.fma(m[i], g, C[i]) for i in range(3)], met
 
 
 @dr.syntax
-def integrate_monotone(table, a, u0, u1, l, scale, allow, active):
-    """(tau, C rgb, bound met) over u in [u0, u1], where the cubic is monotone: pieces between the
-    control points it crosses, in the order it crosses them (each knot at most once: the next one
-    is sought past the last one crossed, so the loop ends), composited front to back."""
+def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Replay) -> StepSum:
+    """The adjoint side of :func:`integrate_piece` (as :func:`dvr_mi.compositing.over_adjoint` is
+    of a step): the piece's emission C and depth tau evaluated again attached to the parameters
+    (the crossings ua, ub detached: the transfer function is continuous at its control points, so
+    the boundary terms of neighbouring pieces cancel), and its contribution
+    T (T_in C - B tau) propagated, T_in the transmittance in front of it within the step, B the
+    radiance behind it (the step's rest, less this step's emission up to and including the
+    piece). The attached values are formed inside the loop body that propagates them: once per
+    panel for the panels' sum (its colour slope detached), once after it for the rest."""
+    l = cell.l
+    a_d = dr.detach(cell.cubic())
+    seg_d = dr.detach(table.segment(i))
+    tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
+    panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active)
+    front = replay.T * dr.exp(-acc.tau)                  # transmittance from the eye to the piece
+    width = (ub - ua) / real(dr.maximum(panels, 1))
+    g = real(0.0)
+    tangent = list(acc.tangent)
+    j = mi.UInt32(0)
+    while dr.hint(j < panels, label="dvr: split panels (adjoint)"):
+        segment = table.segment(i)
+        gj = panel_sum(cell.cubic(), ua, width, dr.fma(real(j), width, ua), l, segment)
+        g += dr.detach(gj)
+        tangent = propagate(replay, to_channels([front * dr.detach(segment[2][c]) * gj for c in range(3)]),
+                            active, tangent)
+        j += 1
+    a = cell.cubic()
+    segment = table.segment(i)
+    tau = l * linear_extinction_depth(a, segment[0], segment[1][3], segment[2][3], ua, ub)
+    ends = emission_ends(a, ua, ub, segment, tau)
+    C = [dr.fma(segment[2][c], g, ends[c]) for c in range(3)]
+    C_d = [dr.detach(c) for c in C]
+    emitted = to_channels([replay.T * dr.fma(dr.exp(-acc.tau), C_d[c], acc.C[c]) for c in range(3)])
+    seen = to_channels([front * c for c in C])
+    Lo = [seen[c] - (replay.rest[c] - emitted[c]) * tau for c in range(len(seen))]
+    tangent = propagate(replay, Lo, active, tangent)
+    return acc.then(dr.detach(tau), C_d, met, tangent)
+
+
+@dr.syntax
+def integrate_monotone(table, a, u0, u1, l, allow, acc: StepSum, active, replay=None, cell=None) -> StepSum:
+    """``acc`` followed by u in [u0, u1], where the cubic is monotone: pieces between the control
+    points it crosses, in the order it crosses them (each knot at most once: the next one is
+    sought past the last one crossed, so the loop ends)."""
     f1 = cubic(a, u1)
     s = cubic(a, u0)
     rising = f1 >= s
-    tau, C, met = real(0.0), [real(0.0)] * 3, mi.Bool(True)
     u = real(u0)
     pieces = mi.UInt32(0)
     active = mi.Bool(active) & (u1 > u0)
@@ -239,28 +392,17 @@ def integrate_monotone(table, a, u0, u1, l, scale, allow, active):
         x = table.next_knot(s, rising, f1)
         passes = dr.select(rising, x < f1, x > f1)
         ub = dr.maximum(dr.select(passes, crossing(a, u, u1, x, CROSSING_HALVINGS), u1), u)
-        tau_p, C_p, met_p = integrate_piece(table, a, u, ub, l, scale, allow, active)
-        if dr.hint(allow is None, mode="scalar"):
-            tau += tau_p
-        else:
-            tau, C = behind(tau, C, tau_p, C_p)
-            met &= met_p
+        acc = integrate_piece(table, a, u, ub, l, allow, acc, active, replay, cell)
         u, s = ub, x
         pieces += 1
         active &= passes & (pieces <= table.count)
-    return tau, C, met
+    return acc
 
 
-def integrate_cell(table, a, l, scale, allow, active):
-    """(tau, C rgb, bound met) over a stretch of length l inside one cell, the data along it the
-    cubic a in u = t / l in [0, 1]: split at its turning points, then at control points."""
+def integrate_cell(table, a, l, allow, acc: StepSum, active, replay=None, cell=None) -> StepSum:
+    """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
+    (detached) in u = t / l in [0, 1]: split at its turning points, then at control points."""
     e0, e1 = turning_points(a, real(1.0))
-    tau, C, met = real(0.0), [real(0.0)] * 3, mi.Bool(True)
     for lo, hi in ((real(0.0), e0), (e0, e1), (e1, real(1.0))):
-        tau_p, C_p, met_p = integrate_monotone(table, a, lo, hi, l, scale, allow, active)
-        if allow is None:
-            tau += tau_p
-        else:
-            tau, C = behind(tau, C, tau_p, C_p)
-            met &= met_p
-    return tau, C, met
+        acc = integrate_monotone(table, a, lo, hi, l, allow, acc, active, replay, cell)
+    return acc

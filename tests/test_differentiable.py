@@ -182,13 +182,15 @@ def test_phong_gradients(gradient):
     check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
 
 
-def test_zero_extinction_control_point_has_its_gradient_with_skipping():
+@pytest.mark.parametrize("quadrature", ["riemann", "split"])
+def test_zero_extinction_control_point_has_its_gradient_with_skipping(quadrature):
     """A control point at zero extinction: skipping leaves the samples it reaches out of the
-    primal (their extinction is 0), but they have a derivative; forward differences (the
-    extinction cannot go below 0)."""
+    primal (their extinction is 0; ``split`` also skips the cells and pieces without
+    extinction), but they have a derivative; forward differences (the extinction cannot go
+    below 0)."""
     tf = "0 0.5 0.5 0.5 0; 0.3 0.5 0.5 0.5 0; 0.5 0.9 0.5 0.1 3; 1 0.3 0.3 0.3 1"
     medium = {"type": "tfmedium", "data": grid(), "transfer_function": tf}
-    scene = make_scene(medium=medium, empty_space_skipping=True)
+    scene = make_scene(medium=medium, empty_space_skipping=True, quadrature=quadrature)
     key = "cube.interior_medium.transfer_function.values"
     params = mi.traverse(scene)
     v = np.zeros((4, 4))
@@ -229,6 +231,25 @@ def test_the_wrong_replay_order_is_caught(monkeypatch):
     assert abs(rev - fd[1]) > 0.05 * abs(fd[1])
     with pytest.raises(AssertionError):
         check(rev, fwd, fd, magnitude)
+
+
+def test_split_in_mono_and_refused_with_phong():
+    """Mono: the pieces' colour is its luminance in the replay as in the primal. Phong: the
+    replay differentiates each piece's emission, not the step's shading, so it is refused."""
+    mi.set_variant("llvm_ad_mono")
+    scene = make_scene("tfmedium", quadrature="split")
+    key = "cube.interior_medium.data.data"
+    check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
+    mi.set_variant("llvm_ad_rgb")
+    lights = {"sun": {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0}}
+    scene = make_scene("tfmedium", quadrature="split", shading="phong", lights=lights)
+    params = mi.traverse(scene)
+    dr.enable_grad(params["cube.interior_medium.scale"])
+    params.update()
+    with pytest.raises(Exception) as e:
+        dr.backward(dr.mean(mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD), axis=None))
+    from conftest import error_text
+    assert "quadrature 'split' is differentiable with shading 'emission' only, got 'phong'" in error_text(e.value)
 
 
 def test_single_scatter_is_refused_with_a_clear_error():
@@ -294,3 +315,16 @@ def test_bad_scale_is_refused():
         params.update()
     from conftest import error_text
     assert "parameter 'scale' must be one finite value >= 0" in error_text(e.value)
+
+
+@pytest.mark.parametrize("name", ["tfmedium data", "tfmedium transfer function values", "tfmedium scale"])
+def test_split_gradients_against_finite_differences(name):
+    """The split rule's replay (each piece's emission and depth attached, its crossings
+    detached): within 1e-2 of central differences, forward = reverse to 1e-4, for the data grid,
+    the transfer-function values and the scale."""
+    kind, suffix, eps = PARAMETERS[name]
+    scene = make_scene(kind, quadrature="split", tolerance=1e-6)
+    key = "cube." + suffix
+    value = np.array(mi.traverse(scene)[key])
+    mask = interior_values_mask(value, eps) if suffix.endswith("values") else None
+    check(*directional(scene, key, random_direction(value.shape, mask=mask), eps))

@@ -7,8 +7,8 @@ import drjit as dr
 import mitsuba as mi
 
 from dvr_mi.preintegration import GL_NODES, GL_WEIGHTS
-from dvr_mi.splitting import (KnotTable, PieceBound, behind, emission_error_bound, integrate_cell, panels_for,
-                              piece_room)
+from dvr_mi.splitting import (KnotTable, PieceBound, StepSum, behind, emission_error_bound, integrate_cell,
+                              panels_for, piece_room)
 from dvr_mi.transfer_function import control_points, parse_inline
 
 #: A narrow band and a tent: knots the cubics cross, some twice on one ray.
@@ -47,16 +47,16 @@ def test_one_cell_meets_its_allowance(tol):
     shares of the allowance, :func:`piece_room`, sum to that), and its depth exact."""
     tf = parse_inline(TF)
     x, values = control_points(tf)
-    table = KnotTable(x, mi.Float(values.astype(np.float32).ravel()))
+    table = KnotTable(x, mi.Float(values.astype(np.float32).ravel()), mi.Float([1.0]))
     rng = np.random.default_rng(3)
     # cubics through the band: values in [0.3, 1], some turning inside the cell
     A = rng.uniform(-1, 1, (64, 4)) * [0.2, 1.0, 1.5, 1.0] + [0.6, 0, 0, 0]
     l = 0.7
     allow = [F(np.full(len(A), tol))] * 3
-    tau, C, met = integrate_cell(table, [F(A[:, i]) for i in range(4)], F(l), F(1.0), allow, mi.Bool(True))
-    assert bool(dr.all(met))
-    tau = np.array(tau, np.float64)
-    C = np.stack([np.array(c, np.float64) for c in C], 1)
+    acc = integrate_cell(table, [F(A[:, i]) for i in range(4)], F(l), allow, StepSum.start(), mi.Bool(True))
+    assert bool(dr.all(acc.met))
+    tau = np.array(acc.tau, np.float64)
+    C = np.stack([np.array(c, np.float64) for c in acc.C], 1)
     v32 = values.astype(np.float32).astype(np.float64)       # the values as the medium holds them
     tf32 = parse_inline("; ".join(f"{xi!r} {r!r} {g!r} {b!r} {s!r}" for xi, (r, g, b, s) in zip(x, v32)))
     for i in range(len(A)):
