@@ -125,8 +125,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          until an embedded error estimate meets ``tolerance``) or ``split`` (each trilinear
          cell split where the data crosses a control point, in float64: exact optical depth,
          emission by parts with Gauss-Legendre on panels an error bound counts; ``tfmedium``,
-         RGB and monochromatic variants). ``riemann`` only in adjoint passes.
-         (Default: ``riemann``)
+         RGB and monochromatic variants). ``riemann`` and ``split`` (shading ``emission``)
+         in adjoint passes. (Default: ``riemann``)
      * - tolerance
        - |float|
        - The relative error (of max(L, 1e-3), per channel) a ray may have: for ``adaptive`` an

@@ -27,11 +27,10 @@ from .constants import KernelConstants
 from .gradients import GradientTexture, on_the_fly
 from . import geometry
 from .geometry import ray_box
-from .grids import cell_at, corner_range, grid_frame, grid_ray, grid_volume_of, next_cell_plane, next_plane, voxel_size, world_to_unit
+from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import LinearEnds, segment_integral
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
-from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
-from .transfer_function import knot_support
+from .split_volume import SplitVolume
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -208,76 +207,12 @@ class _TFAdapter:
         tau, C, _ = self.segments.exact(front[0], back[0], h, active)
         return mi.Spectrum(tau), spectrum_of(C)
 
-    # -- analytic ray splitting (dvr_mi.splitting)
+    # -- analytic ray splitting (dvr_mi.split_volume)
     def prepare_split(self):
-        m = self.medium
-        if mi.is_spectral:
-            raise ValueError("dvr: quadrature 'split' needs an RGB or monochromatic variant (the spectral "
-                             "colour model is not linear); use quadrature 'riemann' in spectral variants")
-        if len(m.tf_x) > MAX_SPLIT_KNOTS:
-            raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
-                             f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
-                             "'adaptive'")
-        self.knot_table = KnotTable(m.tf_x, m.tf_values.array, m.scale_param)
-        self.support = KernelConstants(knot_support(m.tf_x, m.compiled.values[:, 3]), mi.Float64)
-        self.grid_frame = KernelConstants(grid_frame(m.world_to_unit64(), m.volume.resolution()), mi.Float64)
-        box = m.bbox()
-        self.box64 = KernelConstants([*box.min, *box.max], mi.Float64)
+        self.split_volume = SplitVolume.of_tfmedium(self.medium)
 
-    def box_ends(self, ray, lo, hi, ends):
-        """[lo, hi] in float64, an end that is the volume box's face (``ends``: lo is the
-        segment's entry, hi its exit) moved onto the face as float64 puts it: the float32 entry
-        and exit are off by up to a rounding unit of t (6e-5 at t = 500), which, where the data
-        at the face is seen, is an error of the same relative size."""
-        o = [real(ray.o[i]) for i in range(3)]
-        d = [real(ray.d[i]) for i in range(3)]
-        b = self.box64
-        _, t0, t1 = ray_box(o, d, [b[0], b[1], b[2]], [b[3], b[4], b[5]])
-        lo, hi = real(lo), real(hi)
-        near = 4e-7 * dr.maximum(dr.abs(t0), dr.abs(t1))
-        lo = dr.select(ends[0] & (dr.abs(lo - t0) <= near), t0, lo)
-        hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
-        return lo, hi
-
-    @dr.syntax
     def split(self, ray, lo, hi, ends, allow, active, replay=None):
-        """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
-        :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
-        data along the ray is the cubic of the cell's 8 corners), each split at its turning
-        points and control points (:func:`dvr_mi.splitting.integrate_cell`), composited front to
-        back. ``allow``: per channel the error the stretch may make per unit of transmittance
-        share (tolerance x max(L so far, 1e-3)); None: the optical depth alone. ``replay``: an
-        adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces propagate their own
-        contributions; tangent: the forward-mode image tangent of the stretch (else 0)."""
-        table, values, res = self.knot_table, self.medium.data_tensor().array, self.medium.volume.resolution()
-        allow = None if allow is None else [real(v) for v in allow]
-        g0, gd = grid_ray(self.grid_frame, ray)
-        t, t_end = self.box_ends(ray, lo, hi, ends)
-        floor = 1e-9 * (t_end - t)
-        acc = StepSum.start(1 if mi.is_monochromatic else 3)
-        active = mi.Bool(active) & (t_end > t)
-        while dr.hint(active, label="dvr: split cells"):
-            end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
-            index, p = cell_at(res, g0, gd, t, end)
-            cell = Cell(values, index, p, [gd[i] * (end - t) for i in range(3)], end - t)
-            if dr.hint(replay is not None, mode="scalar"):
-                # every cell: a derivative can be non-zero where the extinction is 0
-                acc = integrate_cell(table, dr.detach(cell.cubic()), cell.l, allow, acc, active, replay, cell)
-            else:
-                corners = cell.corners()
-                # the trilinear field stays within its corners' range: a cell whose range has no
-                # extinction adds nothing (a branch: the rest of the cell's work is skipped)
-                lo_c, hi_c = corner_range(corners)
-                seen = active & (hi_c > self.support[0]) & (lo_c < self.support[1])
-                if seen:
-                    acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, seen)
-            t = end
-            active &= t < t_end
-        # detached: a loop whose body propagated derivatives returns AD-enabled outputs
-        # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
-        C = to_channels(dr.detach(acc.C))
-        return mi.Spectrum(mi.Float(dr.detach(acc.tau))), spectrum_of([mi.Float(c) for c in C]), \
-            mi.Spectrum(*[mi.Float(dr.detach(v)) for v in acc.tangent])
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay)
 
     def next_kink(self, ray, t):
         m = self.medium
@@ -355,9 +290,9 @@ class _MitsubaAdapter:
         self.medium, self.shape = medium, shape
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
-        volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)
+        self.volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)
         if self.tensor is not None:
-            self.world_to_unit = world_to_unit(volume)
+            self.world_to_unit = world_to_unit(self.volume)
             self.resolution = self.tensor.shape[2::-1]                    # (X, Y, Z)
             self.voxel = voxel_size(self.world_to_unit, self.resolution)
         _warn_bad_extinction(medium, self.tensor)
@@ -393,8 +328,14 @@ class _MitsubaAdapter:
                              "monochromatic variant; use quadrature 'riemann' in spectral variants")
 
     def prepare_split(self):
-        raise ValueError(f"dvr: quadrature 'split' needs tfmedium media (a transfer function to split at), "
-                         f"got a '{self.medium.class_name()}' medium; use 'preintegrated' or 'adaptive'")
+        if self.tensor is None:
+            raise ValueError(f"dvr: quadrature 'split' needs tfmedium or heterogeneous media (a grid to "
+                             f"split at), got a '{self.medium.class_name()}' medium; use 'preintegrated' "
+                             "or 'adaptive'")
+        self.split_volume = SplitVolume.of_heterogeneous(self.medium, self.volume, self.tensor)
+
+    def split(self, ray, lo, hi, ends, allow, active, replay=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay)
 
     def segment_exact(self, front, back, h, active):
         ends = LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))

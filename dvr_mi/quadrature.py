@@ -343,7 +343,8 @@ class SplitRule(PreintegratedRule):
     it crosses, the cell's stretch split where the data's cubic turns and where it crosses a
     control point of the transfer function; the optical depth of each piece exact, its emission
     by parts, Gauss-Legendre on as many panels as its error bound needs (float64). ``tfmedium``
-    only, RGB and monochromatic variants, primal passes. The step is shaded at its midpoint.
+    only, RGB and monochromatic variants; its adjoint replays each piece (shading ``emission``).
+    The step is shaded at its midpoint.
 
     Worked numbers: a = 0, b = 1, dx = 0.4 gives steps [0, 0.4], [0.4, 0.8], [0.8, 1] whatever
     the jitter."""

@@ -79,7 +79,7 @@ class KnotTable:
     def __init__(self, xs, values, scale, channels=4):
         xs = np.asarray(xs, np.float64)
         iw = inverse_widths(xs)
-        self.count = len(xs)
+        self.count, self.host_xs = len(xs), xs
         self.knots = KernelConstants(list(xs), mi.Float64)
         self.xs = [self.knots[i] for i in range(self.count)]
         self.inverse_widths = KernelConstants([0.0 if w is None else w for w in iw] + [0.0], mi.Float64)
@@ -170,13 +170,18 @@ class Replay:
     """An adjoint pass's view of one step (read only): ``mode`` (dr.ADMode.Backward or
     Forward), the ray's adjoint radiance ``δL``, the transmittance ``T`` in front of the step and
     ``rest``, the radiance still to come from the step on as the eye sees it (the primal's, peeled
-    step by step), each in the variant's channels (:func:`to_channels`)."""
+    step by step), each in the variant's channels (:func:`to_channels`; T grey or per channel)."""
 
     def __init__(self, mode, δL, T, rest):
         self.mode = mode
         self.δL = [real(δL[c]) for c in range(len(δL))]
-        self.T = real(T)
+        self.T = [real(T)] * len(δL) if isinstance(T, mi.Float) else [real(T[c]) for c in range(len(δL))]
         self.rest = [real(rest[c]) for c in range(len(rest))]
+
+    def from_eye(self, C):
+        """An r, g, b emission seen from the step's front, as the eye sees it (the variant's
+        channels, times the transmittance in front of the step)."""
+        return [T * c for T, c in zip(self.T, to_channels(C))]
 
 
 def to_channels(C):
@@ -352,7 +357,7 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
     seg_d = dr.detach(table.segment(i))
     tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
     panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active)
-    front = replay.T * dr.exp(-acc.tau)                  # transmittance from the eye to the piece
+    T_in = dr.exp(-acc.tau)                              # in front of the piece, within the step
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     tangent = list(acc.tangent)
@@ -361,7 +366,7 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
         segment = table.segment(i)
         gj = panel_sum(cell.cubic(), ua, width, dr.fma(real(j), width, ua), l, segment)
         g += dr.detach(gj)
-        tangent = propagate(replay, to_channels([front * dr.detach(segment[2][c]) * gj for c in range(3)]),
+        tangent = propagate(replay, replay.from_eye([T_in * dr.detach(segment[2][c]) * gj for c in range(3)]),
                             active, tangent)
         j += 1
     a = cell.cubic()
@@ -370,8 +375,8 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
     ends = emission_ends(a, ua, ub, segment, tau)
     C = [dr.fma(segment[2][c], g, ends[c]) for c in range(3)]
     C_d = [dr.detach(c) for c in C]
-    emitted = to_channels([replay.T * dr.fma(dr.exp(-acc.tau), C_d[c], acc.C[c]) for c in range(3)])
-    seen = to_channels([front * c for c in C])
+    emitted = replay.from_eye([dr.fma(T_in, C_d[c], acc.C[c]) for c in range(3)])
+    seen = replay.from_eye([T_in * c for c in C])
     Lo = [seen[c] - (replay.rest[c] - emitted[c]) * tau for c in range(len(seen))]
     tangent = propagate(replay, Lo, active, tangent)
     return acc.then(dr.detach(tau), C_d, met, tangent)

@@ -317,11 +317,12 @@ def test_bad_scale_is_refused():
     assert "parameter 'scale' must be one finite value >= 0" in error_text(e.value)
 
 
-@pytest.mark.parametrize("name", ["tfmedium data", "tfmedium transfer function values", "tfmedium scale"])
+@pytest.mark.parametrize("name", ["tfmedium data", "tfmedium transfer function values", "tfmedium scale",
+                                  "heterogeneous sigma_t grid"])
 def test_split_gradients_against_finite_differences(name):
     """The split rule's replay (each piece's emission and depth attached, its crossings
     detached): within 1e-2 of central differences, forward = reverse to 1e-4, for the data grid,
-    the transfer-function values and the scale."""
+    the transfer-function values and the scale, and a heterogeneous medium's grid."""
     kind, suffix, eps = PARAMETERS[name]
     scene = make_scene(kind, quadrature="split", tolerance=1e-6)
     key = "cube." + suffix

@@ -98,11 +98,11 @@ def test_next_plane_and_cell_at_worked_numbers():
     g0, gd = [F(-0.5), F(0.0), F(0.0)], [F(4.0), F(0.0), F(0.0)]
     assert float(next_plane(g0, gd, F(0.0))[0]) == 0.125
     assert float(next_plane(g0, gd, F(0.125))[0]) == 0.375
-    values = mi.Float([10.0, 20.0])                     # 2 x 1 x 1 voxels
-    c, p = cell_at(values, (2, 1, 1), [F(0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
-    assert [float(c[i][0][0][0]) for i in (0, 1)] == [10.0, 20.0] and float(p[0][0]) == 0.25
-    c, p = cell_at(values, (2, 1, 1), [F(-0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
-    assert [float(c[i][0][0][0]) for i in (0, 1)] == [10.0, 10.0] and float(p[0][0]) == 0.75
+    # 2 x 1 x 1 voxels: corner (i, j, k) at 4 i + 2 j + k, x first
+    index, p = cell_at((2, 1, 1), [F(0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
+    assert [int(index[4 * i][0]) for i in (0, 1)] == [0, 1] and float(p[0][0]) == 0.25
+    index, p = cell_at((2, 1, 1), [F(-0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
+    assert [int(index[4 * i][0]) for i in (0, 1)] == [0, 0] and float(p[0][0]) == 0.75
 
 
 def test_world_to_unit64_is_the_float32_box_in_float64():

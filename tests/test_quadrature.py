@@ -248,12 +248,40 @@ def test_split_meets_its_tolerance_on_marschner_lobb():
     assert worst(step_size=2.0 / n) > 0.1
 
 
+def test_split_integrates_a_heterogeneous_medium_exactly():
+    """Mitsuba's heterogeneous medium (sigma_t = scale x grid, constant albedo): no control
+    points, only the cells split the ray; every ray and channel within 1e-6 of the float64
+    reference along the same rays (the albedo as a colour, the extinction scale x data)."""
+    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.rays import as_traced
+    grid = marschner_lobb_grid(16).astype(np.float32)
+    albedo, scale = [0.9, 0.5, 0.2], 3.0
+    scene = mi.load_dict({
+        "type": "scene", "env": {"type": "constant", "radiance": BG},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "heterogeneous", "scale": scale, "albedo": {"type": "rgb", "value": albedo},
+                              "sigma_t": {"type": "gridvolume", "data": mi.TensorXf(grid[..., None].copy()),
+                                          "to_world": mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)}}}})
+    rng = np.random.default_rng(8)
+    o = rng.uniform(-0.9, 0.9, (64, 3)) + [0, 0, -3.0]
+    o, d = as_traced(o, rng.uniform(-0.9, 0.9, (64, 3)) - o)
+    lo, hi = float(grid.min()), float(grid.max())
+    tf = parse_inline(f"{lo!r} {albedo[0]} {albedo[1]} {albedo[2]} {lo * scale!r}; "
+                      f"{hi!r} {albedo[0]} {albedo[1]} {albedo[2]} {hi * scale!r}")
+    ref, _, _ = reference_radiance(GridField(grid, (-1, -1, -1), (1, 1, 1)), TFOptics(tf), o, d, BG, rtol=1e-10,
+                                   kmax=32)
+    got = render_rays(scene, o, d, integrator=dvr(quadrature="split", tolerance=1e-6))
+    err = float(np.max(np.abs(got - ref) / np.maximum(ref, 1e-3)))
+    print("heterogeneous split: worst ray error", err)
+    assert err <= 1e-6
+
+
 def test_split_refuses_what_it_cannot_split():
     from conftest import error_text
     sensor = mi.load_dict({"type": "orthographic", "film": {"type": "hdrfilm", "width": 2, "height": 2}})
     many = "; ".join(f"{i / 40:g} 1 1 1 {i % 2}" for i in range(41))
     for interior, message in (
-            ({"type": "homogeneous", "sigma_t": 1.0}, "quadrature 'split' needs tfmedium media.*'HomogeneousMedium'"),
+            ({"type": "homogeneous", "sigma_t": 1.0}, "quadrature 'split' needs tfmedium or heterogeneous media.*'HomogeneousMedium'"),
             ({"type": "tfmedium", "filename": "marschner-lobb:8", "transfer_function": many},
              "up to 32 control points, this tfmedium's has 41")):
         scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": interior}})

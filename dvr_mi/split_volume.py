@@ -1,0 +1,125 @@
+"""A volume as the ``split`` rule walks it: its grid in float64 (voxel coordinates, corners, box),
+its extinction and colour as a piecewise-linear function of the data (:class:`KnotTable`), and
+the walk itself, cell by cell (:meth:`SplitVolume.split`).
+
+Two kinds of volume give one: a ``tfmedium`` (its transfer function's control points) and
+Mitsuba's ``heterogeneous`` medium with a constant albedo (sigma_t = scale x grid: one linear
+segment over the grid's range, so only the cells split the ray and the transmittance is exact).
+"""
+from __future__ import annotations
+
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+from .constants import KernelConstants, owned_floats
+from .geometry import ray_box
+from .grids import cell_at, corner_range, grid_frame, grid_ray, next_plane
+from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
+from .transfer_function import knot_support
+
+
+def refuse_spectral():
+    if mi.is_spectral:
+        raise ValueError("dvr: quadrature 'split' needs an RGB or monochromatic variant (the spectral "
+                         "colour model is not linear); use quadrature 'riemann' in spectral variants")
+
+
+class SplitVolume:
+    """What the ``split`` rule reads of one medium, built before tracing: ``values`` (the flat
+    (Z, Y, X) data array, the medium's differentiable parameter), its resolution ``res``
+    (X, Y, Z), its float64 world-to-unit matrix, its world ``box`` (empty outside it), the
+    ``table`` of its extinction and colour in the data, and ``sigma`` (the extinction at the
+    table's knots, host floats: where it is 0 a cell is skipped)."""
+
+    def __init__(self, values, res, world_to_unit64, box, table, sigma):
+        self.values, self.res, self.table = values, tuple(int(r) for r in res), table
+        self.frame = KernelConstants(grid_frame(world_to_unit64, self.res), mi.Float64)
+        self.box = KernelConstants([*box.min, *box.max], mi.Float64)
+        self.support = KernelConstants(knot_support([float(x) for x in table.host_xs], sigma), mi.Float64)
+
+    @staticmethod
+    def of_tfmedium(m) -> "SplitVolume":
+        refuse_spectral()
+        if len(m.tf_x) > MAX_SPLIT_KNOTS:
+            raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
+                             f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
+                             "'adaptive'")
+        return SplitVolume(m.data_tensor().array, m.volume.resolution(), m.world_to_unit64(), m.bbox(),
+                           KnotTable(m.tf_x, m.tf_values.array, m.scale_param), m.compiled.values[:, 3])
+
+    @staticmethod
+    def of_heterogeneous(medium, volume, tensor) -> "SplitVolume":
+        """sigma_t = scale x grid, the albedo constant: one segment over the grid's value range
+        (the data never leave it), colour the albedo."""
+        from .grids import world_to_unit64
+        refuse_spectral()
+        params = mi.traverse(medium)
+        name = medium.class_name()
+        if tensor is None or tensor.shape[3] != 1 or "albedo.value.value" not in params.keys():
+            raise ValueError(f"dvr: quadrature 'split' takes a '{name}' medium with a one-channel sigma_t grid "
+                             "and a constant albedo (sigma_t linear in the grid: the cells split the ray); "
+                             "use 'preintegrated' or 'adaptive'")
+        albedo = np.broadcast_to(np.array(params["albedo.value.value"], np.float64).ravel(), (3,))
+        data = np.array(dr.detach(tensor.array), np.float64)
+        lo, hi = (float(data.min()), float(data.max())) if data.size else (0.0, 1.0)
+        hi = hi if hi > lo else lo + 1.0
+        values = np.array([[*albedo, lo], [*albedo, hi]])
+        table = KnotTable([lo, hi], owned_floats(values), owned_floats([float(params["scale"])]))
+        return SplitVolume(tensor.array, tensor.shape[2::-1], world_to_unit64(volume), volume.bbox(), table,
+                           values[:, 3])
+
+    def box_ends(self, ray, lo, hi, ends):
+        """[lo, hi] in float64, an end that is the volume box's face (``ends``: lo is the
+        segment's entry, hi its exit) moved onto the face as float64 puts it: the float32 entry
+        and exit are off by up to a rounding unit of t (6e-5 at t = 500), which, where the data
+        at the face is seen, is an error of the same relative size."""
+        o = [real(ray.o[i]) for i in range(3)]
+        d = [real(ray.d[i]) for i in range(3)]
+        b = self.box
+        _, t0, t1 = ray_box(o, d, [b[0], b[1], b[2]], [b[3], b[4], b[5]])
+        lo, hi = real(lo), real(hi)
+        near = 4e-7 * dr.maximum(dr.abs(t0), dr.abs(t1))
+        lo = dr.select(ends[0] & (dr.abs(lo - t0) <= near), t0, lo)
+        hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
+        return lo, hi
+
+    @dr.syntax
+    def split(self, ray, lo, hi, ends, allow, active, replay=None):
+        """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
+        :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
+        data along the ray is the cubic of the cell's 8 corners), each split at its turning
+        points and control points (:func:`dvr_mi.splitting.integrate_cell`), composited front to
+        back. ``allow``: per channel the error the stretch may make per unit of transmittance
+        share (tolerance x max(L so far, 1e-3)); None: the optical depth alone. ``replay``: an
+        adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces propagate their own
+        contributions; tangent: the forward-mode image tangent of the stretch (else 0)."""
+        table, values, res = self.table, self.values, self.res
+        allow = None if allow is None else [real(v) for v in allow]
+        g0, gd = grid_ray(self.frame, ray)
+        t, t_end = self.box_ends(ray, lo, hi, ends)
+        floor = 1e-9 * (t_end - t)
+        acc = StepSum.start(1 if mi.is_monochromatic else 3)
+        active = mi.Bool(active) & (t_end > t)
+        while dr.hint(active, label="dvr: split cells"):
+            end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
+            index, p = cell_at(res, g0, gd, t, end)
+            cell = Cell(values, index, p, [gd[i] * (end - t) for i in range(3)], end - t)
+            if dr.hint(replay is not None, mode="scalar"):
+                # every cell: a derivative can be non-zero where the extinction is 0
+                acc = integrate_cell(table, dr.detach(cell.cubic()), cell.l, allow, acc, active, replay, cell)
+            else:
+                corners = cell.corners()
+                # the trilinear field stays within its corners' range: a cell whose range has no
+                # extinction adds nothing (a branch: the rest of the cell's work is skipped)
+                lo_c, hi_c = corner_range(corners)
+                seen = active & (hi_c > self.support[0]) & (lo_c < self.support[1])
+                if seen:
+                    acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, seen)
+            t = end
+            active &= t < t_end
+        # detached: a loop whose body propagated derivatives returns AD-enabled outputs
+        # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
+        C = to_channels(dr.detach(acc.C))
+        return mi.Spectrum(mi.Float(dr.detach(acc.tau))), mi.Spectrum(*[mi.Float(c) for c in C]), \
+            mi.Spectrum(*[mi.Float(dr.detach(v)) for v in acc.tangent])
