@@ -124,8 +124,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          media, RGB and monochromatic variants), ``adaptive`` (pre-integrated steps halved
          until an embedded error estimate meets ``tolerance``) or ``split`` (each trilinear
          cell split where the data crosses a control point, in float64: exact optical depth,
-         emission by parts with Gauss-Legendre on panels an error bound counts; ``tfmedium``,
-         RGB and monochromatic variants). ``riemann`` and ``split`` (shading ``emission``)
+         emission by parts with Gauss-Legendre on panels an error bound counts; ``tfmedium`` and
+         ``heterogeneous`` with a constant albedo, RGB and monochromatic variants). ``riemann`` and ``split`` (shading ``emission``)
          in adjoint passes. (Default: ``riemann``)
      * - tolerance
        - |float|
