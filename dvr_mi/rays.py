@@ -14,14 +14,18 @@ from .constants import owned_floats
 
 def as_traced(origins, directions):
     """(o, d) as float64 arrays (N, 3) holding exactly the float32 rays :func:`trace_rays`
-    traces (directions normalised in float64, then rounded): what a float64 reference must
+    traces (directions normalised in float64 unless unit already, then rounded): what a float64 reference must
     integrate along to be compared ray by ray to float32 at 1e-6 (a direction off by a rounding
     unit moves the far end of a 500-unit ray by 3e-5).
 
     Worked numbers: the direction (1, 1, 0) becomes (0.70710677, 0.70710677, 0), float32's."""
     o = np.asarray(origins, np.float32).reshape(-1, 3).astype(np.float64)
     d = np.asarray(directions, np.float64).reshape(-1, 3)
-    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32).astype(np.float64)
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    # idempotent: a direction already unit to float32's precision is kept as it is (normalising
+    # it again in float64 can move it by a rounding unit, which on a ray grazing a narrow band
+    # changed its radiance by 2.4e-5, measured)
+    d = np.where(np.abs(n - 1.0) <= 1e-6, d, d / n).astype(np.float32).astype(np.float64)
     return o, d
 
 

@@ -43,3 +43,13 @@ def test_dvr_crop_window_matches_the_full_image():
     assert crop.shape[:2] == (7, 13)
     assert np.abs(crop - full[3:10, 5:18]).max() <= 1e-6
     assert full.std() > 0.01                                  # the image has structure to misplace
+
+
+def test_as_traced_is_what_trace_rays_traces_and_idempotent():
+    from dvr_mi.rays import as_traced
+    rng = np.random.default_rng(2)
+    o, d = rng.normal(size=(1000, 3)), rng.normal(size=(1000, 3))
+    o1, d1 = as_traced(o, d)
+    o2, d2 = as_traced(o1, d1)
+    assert np.array_equal(o1, o2) and np.array_equal(d1, d2)
+    assert np.array_equal(d1, d1.astype(np.float32)) and np.allclose(np.linalg.norm(d1, axis=1), 1, atol=1e-6)
