@@ -1,7 +1,9 @@
 """Study: accuracy per unit time of the quadrature rules (riemann, preintegrated, adaptive, split).
 
-Scenes: the Marschner-Lobb signal on a 64^3 grid (an oblique camera) and the MRI head of
-``mricron-data`` (181 x 217 x 181, values 0..254, seen from the front), each through a sharp
+Scenes: the Marschner-Lobb signal on a 64^3 grid (an oblique camera), the MRI head of
+``mricron-data`` (181 x 217 x 181, values 0..254, seen from the front) and, in the full run, the
+CT head of ``invesalius-examples`` (256 x 256 x 108, -1024..2986 HU, the shipped scene's
+camera), each through a sharp
 (a narrow extinction band), a moderate (tents) and a smooth (ramps) transfer function. On the
 pixel-centre rays of the camera, every rule runs with jitter off and early termination off:
 ``riemann`` and ``preintegrated`` at steps from 2 to 1/16 voxel, ``adaptive`` at tolerances
@@ -36,6 +38,7 @@ from ..scenes import pixel_centre_rays, sensor
 from ..timing import timed
 
 MRI = "/usr/share/mricron/templates/ch2.nii.gz"
+CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 BACKGROUND = 0.2
 TARGETS = (1e-2, 1e-3, 1e-4)
 TOLERANCES = (1e-2, 1e-3, 1e-4)
@@ -56,18 +59,20 @@ TF_SHAPES = {
 }
 
 
-def transfer_function(shape, top, sigma):
-    """Inline text of a TF_SHAPES entry over [0, top], extinction scaled to ``sigma`` per
+def transfer_function(shape, top, sigma, bottom=0.0):
+    """Inline text of a TF_SHAPES entry over [bottom, top], extinction scaled to ``sigma`` per
     world unit at its peak."""
-    return "; ".join(f"{x * top:.6g} {r:g} {g:g} {b:g} {a * sigma:.6g}" for x, r, g, b, a in TF_SHAPES[shape])
+    return "; ".join(f"{bottom + x * (top - bottom):.6g} {r:g} {g:g} {b:g} {a * sigma:.6g}"
+                     for x, r, g, b, a in TF_SHAPES[shape])
 
 
 class QuadratureScene:
-    """One data set: (name, grid (Z, Y, X), world box, camera, peak extinction, voxel size)."""
+    """One data set: (name, grid (Z, Y, X), world box, camera, peak extinction, the data range
+    [bottom, top] the transfer functions span)."""
 
-    def __init__(self, name, grid, lo, hi, camera, sigma, top):
+    def __init__(self, name, grid, lo, hi, camera, sigma, top, bottom=0.0):
         self.name, self.grid, self.lo, self.hi = name, grid, np.asarray(lo, float), np.asarray(hi, float)
-        self.camera, self.sigma, self.top = camera, sigma, top
+        self.camera, self.sigma, self.top, self.bottom = camera, sigma, top, bottom
         self.voxel = float(np.min((self.hi - self.lo) / np.array(grid.shape[::-1])))
 
     def scene(self, tf_text):
@@ -98,6 +103,15 @@ def scenes(mode):
                "sampler": {"type": "independent", "sample_count": 1}}
         out.append(QuadratureScene("mri-head", v.array.astype(np.float32), v.bbox_min, v.bbox_max, cam,
                                    sigma=0.5, top=255.0))
+    if mode == FULL and os.path.exists(CT):
+        from dvr_mi.volume_io import load_volume
+        v = load_volume(CT)
+        cam = {"type": "perspective", "fov": 30,
+               "to_world": mi.ScalarTransform4f().look_at([250, 560, 250], [0, 0, 0], [0, 0, 1]),
+               "film": {"type": "hdrfilm", "width": res // 2, "height": res // 2, "rfilter": {"type": "box"}},
+               "sampler": {"type": "independent", "sample_count": 1}}
+        out.append(QuadratureScene("ct-head", v.array.astype(np.float32), v.bbox_min, v.bbox_max, cam,
+                                   sigma=0.5, top=float(v.array.max()), bottom=float(v.array.min())))
     return out
 
 
@@ -150,7 +164,7 @@ def run(mode, progress=None, out_dir=None):
                                           height=k * sc.camera["film"]["height"]))
         o_t, d_t = pixel_centre_rays(mi.load_dict(dense))
         for shape in TF_SHAPES:
-            text = transfer_function(shape, sc.top, sc.sigma)
+            text = transfer_function(shape, sc.top, sc.sigma, sc.bottom)
             scene = sc.scene(text)
             box = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None).bbox()
             field = GridField(sc.grid, list(box.min), list(box.max))
@@ -252,4 +266,4 @@ def _plot(fronts, name, out_dir):
 
 
 def count(mode):
-    return 3 * (2 if os.path.exists(MRI) else 1)
+    return 3 * (1 + os.path.exists(MRI) + (mode == FULL and os.path.exists(CT)))
