@@ -145,14 +145,22 @@ def next_plane(g0, gd, t):
     every plane. In the lanes' own precision (float32 or float64).
 
     Worked numbers: g0 = (-0.5, 0, 0), gd = (4, 0, 0) (4 voxels along x over the unit cube):
-    after t = 0 the next plane is at 0.125, after t = 0.125 at 0.375."""
+    after t = 0 the next plane is at 0.125, after t = 0.125 at 0.375, and after a t rounded to
+    just below 0.125 (g = -1e-16 off the plane) at 0.375, not at t itself."""
     Real = type(t)
+    # t on a plane but rounded to just before it: that plane is t itself, the next is one on
+    # (else a walk from plane to plane stops twice at it, or, where t + the gap rounds to t,
+    # never passes it along that axis)
+    near = (1e-12 if Real is mi.Float64 else 1e-6) * (dr.abs(t) + 1.0)
     out = Real(dr.inf)
     for i in range(3):
         g = dr.fma(gd[i], t, g0[i])
-        target = dr.select(gd[i] > 0.0, dr.floor(g) + 1.0, dr.ceil(g) - 1.0)
-        ti = dr.select(gd[i] != 0.0, t + (target - g) / dr.select(gd[i] != 0.0, gd[i], 1.0), dr.inf)
-        out = dr.minimum(out, dr.select(ti > t, ti, dr.inf))
+        up = gd[i] > 0.0
+        target = dr.select(up, dr.floor(g) + 1.0, dr.ceil(g) - 1.0)
+        inv = dr.select(gd[i] != 0.0, 1.0 / dr.select(gd[i] != 0.0, gd[i], 1.0), dr.inf)
+        ti = t + (target - g) * inv
+        ti = dr.select(ti > t + near, ti, t + (target + dr.select(up, 1.0, -1.0) - g) * inv)
+        out = dr.minimum(out, dr.select((gd[i] != 0.0) & (ti > t), ti, dr.inf))
     return out
 
 

@@ -98,6 +98,21 @@ def test_next_plane_and_cell_at_worked_numbers():
     g0, gd = [F(-0.5), F(0.0), F(0.0)], [F(4.0), F(0.0), F(0.0)]
     assert float(next_plane(g0, gd, F(0.0))[0]) == 0.125
     assert float(next_plane(g0, gd, F(0.125))[0]) == 0.375
+    # walking from plane to plane misses none: a t that lands on a plane rounded to just
+    # before it must not stop the walk along that axis (the count of planes crossed)
+    rng = np.random.default_rng(4)
+    n = 2000
+    g0 = [F(rng.uniform(-0.5, 20, n)) for _ in range(3)]
+    gd = [F(rng.uniform(-9, 9, n)) for _ in range(3)]
+    t, steps = F(np.zeros(n)), np.zeros(n, int)
+    for _ in range(40):
+        t_next = dr.minimum(next_plane(g0, gd, t), 1.0)
+        steps += np.array(t_next < 1.0)
+        t = F(np.array(t_next))
+    expected = sum(np.abs(np.floor(np.array(g0[i]) + np.array(gd[i])) - np.floor(np.array(g0[i])))
+                   for i in range(3))
+    bad = np.flatnonzero(steps != expected)
+    assert bad.size == 0, (bad[:5], steps[bad[:5]], expected[bad[:5]])
     # 2 x 1 x 1 voxels: corner (i, j, k) at 4 i + 2 j + k, x first
     index, p = cell_at((2, 1, 1), [F(0.25), F(0.0), F(0.0)], [F(0.0)] * 3, F(0.0), F(0.0))
     assert [int(index[4 * i][0]) for i in (0, 1)] == [0, 1] and float(p[0][0]) == 0.25

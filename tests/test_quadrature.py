@@ -245,6 +245,11 @@ def test_split_meets_its_tolerance_on_marschner_lobb():
         split = worst(quadrature="split", tolerance=tol)
         print(f"split at {tol:g}: worst ray error", split)
         assert split <= tol
+    # steps of several cells: the walk from plane to plane inside a step misses none
+    for voxels in (2, 4, 8):
+        split = worst(quadrature="split", tolerance=1e-6, step_size=voxels * 2.0 / n)
+        print(f"split at 1e-6, steps of {voxels} voxels: worst ray error", split)
+        assert split <= 1e-6
     assert worst(step_size=2.0 / n) > 0.1
 
 
