@@ -92,6 +92,19 @@ def over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c):
     return L_next, L_comp_next, tau_next, tau_comp_next, dr.exp(-tau_next), Lo
 
 
+def propagate(mode, δL, Lo, active, δL_out):
+    """One differentiable contribution Lo (a ``mi.Spectrum``) of an adjoint pass: backpropagated
+    as δL Lo (Backward; returns δL_out unchanged) or its tangent added to δL_out (Forward), all
+    channels in one traversal (a traversal clears the edges it used: a second one over the same
+    graph would miss what the channels share). Lanes outside ``active`` contribute nothing; a
+    contribution that does not depend on any parameter is no error."""
+    Lo = dr.select(active & dr.isfinite(Lo), Lo, 0.0)
+    if mode == dr.ADMode.Backward:
+        dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        return δL_out
+    return δL_out + type(δL_out)(dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad))
+
+
 def under(C, comp, alpha, c):
     """One back-to-front step: returns (C', comp') with C' = alpha c + (1 - alpha) C (the seed's
     alpha blending), C = the running value, its Kahan compensation ``comp`` carried as in

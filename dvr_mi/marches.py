@@ -18,7 +18,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .bricks import owned_segment, owned_steps
-from .compositing import alpha_from_optical_depth, compensated, least, over, over_adjoint, under
+from .compositing import alpha_from_optical_depth, compensated, least, over, over_adjoint, propagate, under
 from .quadrature import Seen
 
 #: Shadow rays stop marching beyond this optical depth (transmittance < 1e-7).
@@ -43,17 +43,6 @@ class Radiance:
         """Nothing seen yet; ``L``: the primal radiance an adjoint pass peels."""
         return Radiance(mi.Spectrum(0.0 if L is None else L), mi.Float(0.0) if ctx.grey else mi.Spectrum(0.0),
                         mi.UInt32(0), mi.Spectrum(0.0))
-
-
-def propagate(mode, δL, Lo, active, δL_out):
-    """One differentiable contribution Lo of an adjoint pass: backpropagated as δL Lo (Backward;
-    returns δL_out unchanged) or its tangent added to δL_out (Forward). Lanes outside ``active``
-    contribute nothing; a contribution that does not depend on any parameter is no error."""
-    Lo = dr.select(active & dr.isfinite(Lo), Lo, 0.0)
-    if mode == dr.ADMode.Backward:
-        dr.backward_from(δL * Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-        return δL_out
-    return δL_out + type(δL_out)(dr.forward_to(Lo, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad))
 
 
 @dataclass

@@ -14,7 +14,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants, owned_floats
 from .geometry import ray_box
-from .grids import cell_at, corner_range, grid_frame, grid_ray, next_plane
+from .grids import cell_at, corner_range, grid_frame, grid_ray, next_plane, world_to_unit64
 from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
 from .transfer_function import knot_support
 
@@ -52,7 +52,6 @@ class SplitVolume:
     def of_heterogeneous(medium, volume, tensor) -> "SplitVolume":
         """sigma_t = scale x grid, the albedo constant: one segment over the grid's value range
         (the data never leave it), colour the albedo."""
-        from .grids import world_to_unit64
         refuse_spectral()
         params = mi.traverse(medium)
         name = medium.class_name()
@@ -99,7 +98,7 @@ class SplitVolume:
         g0, gd = grid_ray(self.frame, ray)
         t, t_end = self.box_ends(ray, lo, hi, ends)
         floor = 1e-9 * (t_end - t)
-        acc = StepSum.start(1 if mi.is_monochromatic else 3)
+        acc = StepSum.start()
         active = mi.Bool(active) & (t_end > t)
         while dr.hint(active, label="dvr: split cells"):
             end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
@@ -122,4 +121,4 @@ class SplitVolume:
         # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
         C = to_channels(dr.detach(acc.C))
         return mi.Spectrum(mi.Float(dr.detach(acc.tau))), mi.Spectrum(*[mi.Float(c) for c in C]), \
-            mi.Spectrum(*[mi.Float(dr.detach(v)) for v in acc.tangent])
+            dr.detach(acc.tangent)

@@ -31,6 +31,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
+from .compositing import propagate
 from .constants import LUMINANCE, KernelConstants
 from .knots import inverse_widths
 from .preintegration import GL_NODES, GL_WEIGHTS
@@ -154,11 +155,11 @@ class StepSum:
     tau: object
     C: list
     met: object
-    tangent: list
+    tangent: mi.Spectrum
 
     @staticmethod
-    def start(channels=3) -> "StepSum":
-        return StepSum(real(0.0), [real(0.0)] * 3, mi.Bool(True), [real(0.0)] * channels)
+    def start() -> "StepSum":
+        return StepSum(real(0.0), [real(0.0)] * 3, mi.Bool(True), mi.Spectrum(0.0))
 
     def then(self, tau_p, C_p=None, met_p=True, tangent=None) -> "StepSum":
         """This followed by a piece (tau_p, C_p) (:func:`behind`; C_p None: optical depth only)."""
@@ -174,7 +175,7 @@ class Replay:
 
     def __init__(self, mode, δL, T, rest):
         self.mode = mode
-        self.δL = [real(δL[c]) for c in range(len(δL))]
+        self.δL = δL
         self.T = [real(T)] * len(δL) if isinstance(T, mi.Float) else [real(T[c]) for c in range(len(δL))]
         self.rest = [real(rest[c]) for c in range(len(rest))]
 
@@ -191,20 +192,10 @@ def to_channels(C):
     return list(C)
 
 
-def propagate(replay, Lo, active, tangent):
-    """One differentiable contribution Lo (the variant's channels) of a replayed piece:
-    backpropagated as sum δL Lo (Backward; ``tangent`` unchanged) or its tangent added
-    (Forward), as :func:`dvr_mi.marches.propagate` does for a step."""
-    Lo = [dr.select(active & dr.isfinite(v), v, 0.0) for v in Lo]
-    flags = dr.ADFlag.Default | dr.ADFlag.AllowNoGrad
-    if replay.mode == dr.ADMode.Backward:
-        dr.backward_from(sum(d * v for d, v in zip(replay.δL, Lo)), flags=flags)
-        return tangent
-    # one traversal for all channels: a traversal clears the edges it used, so a second one
-    # over the same graph would miss what the channels share
-    grads = dr.forward_to(*Lo, flags=flags)
-    grads = grads if isinstance(grads, tuple) else (grads,)
-    return [t + real(g) for t, g in zip(tangent, grads)]
+def contribute(replay, Lo, active, tangent):
+    """A replayed piece's contribution Lo (float64, the variant's channels) propagated as a
+    step's is (:func:`dvr_mi.compositing.propagate`)."""
+    return propagate(replay.mode, replay.δL, mi.Spectrum(*[mi.Float(v) for v in Lo]), active, tangent)
 
 
 class PieceBound:
@@ -353,21 +344,22 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
     piece). The attached values are formed inside the loop body that propagates them: once per
     panel for the panels' sum (its colour slope detached), once after it for the rest."""
     l = cell.l
-    a_d = dr.detach(cell.cubic())
-    seg_d = dr.detach(table.segment(i))
-    tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
-    panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active)
+    with dr.suspend_grad():                              # what the primal computed, detached
+        a_d = cell.cubic()
+        seg_d = table.segment(i)
+        tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
+        panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active)
     T_in = dr.exp(-acc.tau)                              # in front of the piece, within the step
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
-    tangent = list(acc.tangent)
+    tangent = mi.Spectrum(acc.tangent)
     j = mi.UInt32(0)
     while dr.hint(j < panels, label="dvr: split panels (adjoint)"):
         segment = table.segment(i)
         gj = panel_sum(cell.cubic(), ua, width, dr.fma(real(j), width, ua), l, segment)
         g += dr.detach(gj)
-        tangent = propagate(replay, replay.from_eye([T_in * dr.detach(segment[2][c]) * gj for c in range(3)]),
-                            active, tangent)
+        tangent = contribute(replay, replay.from_eye([T_in * dr.detach(segment[2][c]) * gj for c in range(3)]),
+                             active, tangent)
         j += 1
     a = cell.cubic()
     segment = table.segment(i)
@@ -378,7 +370,7 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
     emitted = replay.from_eye([dr.fma(T_in, C_d[c], acc.C[c]) for c in range(3)])
     seen = replay.from_eye([T_in * c for c in C])
     Lo = [seen[c] - (replay.rest[c] - emitted[c]) * tau for c in range(len(seen))]
-    tangent = propagate(replay, Lo, active, tangent)
+    tangent = contribute(replay, Lo, active, tangent)
     return acc.then(dr.detach(tau), C_d, met, tangent)
 
 
