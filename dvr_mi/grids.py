@@ -65,6 +65,18 @@ def world_to_unit(volume):
     return box_transform(lo, hi) if m is None else mi.ScalarTransform4f(m.tolist())
 
 
+def box_to_unit64(lo, hi, to_world=None):
+    """float64 4x4 world -> unit cube of the box [lo, hi] placed by ``to_world`` (a
+    ScalarTransform4f, or None): the float64 inverse of the composed unit-to-world matrix.
+
+    >>> box_to_unit64([-1, -1, -1], [1, 1, 1])[:3, 3]      # [0.5, 0.5, 0.5]
+    """
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    box = np.eye(4)
+    box[:3, :3], box[:3, 3] = np.diag(np.maximum(hi - lo, 1e-30)), lo
+    return np.linalg.inv(box if to_world is None else np.array(to_world.matrix, np.float64) @ box)
+
+
 def world_to_unit64(volume):
     """:func:`world_to_unit` as a float64 4x4 array: an axis-aligned grid's bounding box (its
     float32 corners) mapped onto the unit cube in float64, no rounding of a float32 inverse.
@@ -72,13 +84,7 @@ def world_to_unit64(volume):
     >>> world_to_unit64(volume)[:3, 3]      # a grid over [-1, 1]^3: [0.5, 0.5, 0.5]
     """
     lo, hi, m = _placement(volume)
-    if m is not None:
-        return m
-    ext = np.maximum(np.subtract(hi, lo), 1e-30)
-    out = np.eye(4)
-    out[:3, :3] = np.diag(1.0 / ext)
-    out[:3, 3] = -np.asarray(lo) / ext
-    return out
+    return box_to_unit64(lo, hi) if m is None else m
 
 
 def voxel_size(world_to_unit_transform, resolution):

@@ -14,7 +14,7 @@ import mitsuba as mi
 from .constants import LUMINANCE, KernelConstants, owned_floats, owned_tensor
 from .geometry import ray_box
 from .knots import KnotFunction
-from .grids import texels, trilinear, voxel_size, world_to_unit, world_to_unit64
+from .grids import box_to_unit64, texels, trilinear, voxel_size, world_to_unit, world_to_unit64
 from .params import PropReader
 from .transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
@@ -41,9 +41,7 @@ def gridvolume_from(data: VolumeData, to_world=None):
     lo, hi = np.array(data.bbox_min, np.float64), np.array(data.bbox_max, np.float64)
     box = mi.ScalarTransform4f().translate(lo.tolist()).scale((hi - lo).tolist())
     unit_to_world = box if to_world is None else to_world @ box
-    box64 = np.eye(4)
-    box64[:3, :3], box64[:3, 3] = np.diag(hi - lo), lo
-    world_to_unit64 = np.linalg.inv(box64 if to_world is None else np.array(to_world.matrix, np.float64) @ box64)
+    world_to_unit64 = box_to_unit64(lo, hi, to_world)
     # a tensor whose first axis has 3 entries is also tried as a 3-vector by Mitsuba's dict
     # reader (nanobind prints a failed conversion per load): hand such a volume over as a grid
     values = data.array[..., None]
