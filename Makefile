@@ -22,6 +22,7 @@ validate: setup
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench $(SETUP)
 	$(PY) -m dvr_mi.validation.bench.throughput --json $(OUT)/bench.json
+	$(PY) -m dvr_mi.validation.bench.rules --json $(OUT)/rules.json
 	$(PY) -m dvr_mi.validation.bench.lookups --json $(OUT)/lookups.json
 	$(PY) -m dvr_mi.validation.bench.scaling --json $(OUT)/scaling.json
 	$(PY) -m dvr_mi.validation.bench.gradients --json $(OUT)/gradients.json

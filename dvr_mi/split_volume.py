@@ -16,7 +16,7 @@ from .constants import KernelConstants, owned_floats
 from .geometry import ray_box
 from .grids import cell_at, corner_range, grid_frame, grid_ray, next_plane, world_to_unit64
 from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
-from .transfer_function import knot_support
+from .transfer_function import zero_runs
 
 
 def refuse_spectral():
@@ -30,13 +30,13 @@ class SplitVolume:
     (Z, Y, X) data array, the medium's differentiable parameter), its resolution ``res``
     (X, Y, Z), its float64 world-to-unit matrix, its world ``box`` (empty outside it), the
     ``table`` of its extinction and colour in the data, and ``sigma`` (the extinction at the
-    table's knots, host floats: where it is 0 a cell is skipped)."""
+    table's knots, host floats: a cell whose data stays where it is 0 is skipped)."""
 
     def __init__(self, values, res, world_to_unit64, box, table, sigma):
         self.values, self.res, self.table = values, tuple(int(r) for r in res), table
         self.frame = KernelConstants(grid_frame(world_to_unit64, self.res), mi.Float64)
         self.box = KernelConstants([*box.min, *box.max], mi.Float64)
-        self.support = KernelConstants(knot_support([float(x) for x in table.host_xs], sigma), mi.Float64)
+        self.clear = KernelConstants([x for run in zero_runs(table.host_xs, sigma) for x in run], mi.Float64)
 
     @staticmethod
     def of_tfmedium(m) -> "SplitVolume":
@@ -67,6 +67,14 @@ class SplitVolume:
         table = KnotTable([lo, hi], owned_floats(values), owned_floats([float(params["scale"])]))
         return SplitVolume(tensor.array, tensor.shape[2::-1], world_to_unit64(volume), volume.bbox(), table,
                            values[:, 3])
+
+    def transparent(self, lo, hi):
+        """Whether data values in [lo, hi] have no extinction (inside one of the table's
+        :func:`dvr_mi.transfer_function.zero_runs`)."""
+        out = mi.Bool(False)
+        for r in range(len(self.clear) // 2):
+            out |= (lo >= self.clear[2 * r]) & (hi <= self.clear[2 * r + 1])
+        return out
 
     def box_ends(self, ray, lo, hi, ends):
         """[lo, hi] in float64, an end that is the volume box's face (``ends``: lo is the
@@ -106,15 +114,18 @@ class SplitVolume:
             cell = Cell(values, index, p, [gd[i] * (end - t) for i in range(3)], end - t)
             if dr.hint(replay is not None, mode="scalar"):
                 # every cell: a derivative can be non-zero where the extinction is 0
-                acc = integrate_cell(table, dr.detach(cell.cubic()), cell.l, allow, acc, active, replay, cell)
+                with dr.suspend_grad():
+                    corners = cell.corners()
+                acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, active, replay, cell,
+                                     corner_range(corners))
             else:
                 corners = cell.corners()
                 # the trilinear field stays within its corners' range: a cell whose range has no
                 # extinction adds nothing (a branch: the rest of the cell's work is skipped)
                 lo_c, hi_c = corner_range(corners)
-                seen = active & (hi_c > self.support[0]) & (lo_c < self.support[1])
+                seen = active & ~self.transparent(lo_c, hi_c)
                 if seen:
-                    acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, seen)
+                    acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, seen, reach=(lo_c, hi_c))
             t = end
             active &= t < t_end
         # detached: a loop whose body propagated derivatives returns AD-enabled outputs

@@ -55,6 +55,9 @@ CROSSING_HALVINGS = 12
 ELLIPSES = tuple((r, 0.5 * (r + 1.0 / r), 64.0 / (15.0 * (r * r - 1.0) * r ** 8))
                  for r in (2.0, 4.0, 8.0, 16.0, 64.0))
 
+#: The ellipse a piece's one panel is tried on before all of them (:func:`panels_for`).
+FIRST_ELLIPSE = 0
+
 
 def real(x=0.0):
     """A float64 lane value (the arithmetic of this module)."""
@@ -117,6 +120,15 @@ class KnotTable:
         scale = self.scale(dr.width(i))
         v0[3], m[3] = v0[3] * scale, m[3] * scale
         return x0, v0, m
+
+    def knot_between(self, lo, hi):
+        """Whether a knot lies strictly between lo and hi.
+
+        Worked numbers: knots 0, 1, 2: (0.5, 1.5) yes, (1, 2) no."""
+        out = mi.Bool(False)
+        for x in self.xs:
+            out |= (x > lo) & (x < hi)
+        return out
 
     def next_knot(self, s, rising, limit):
         """The first knot strictly past s in the direction of travel (rising: above s, else below)
@@ -217,19 +229,19 @@ class PieceBound:
         self.tau = (l * sig_max, rate * self.D1 / 2.0, rate * self.D2 / 6.0, rate * self.D3 / 24.0)
 
 
-def emission_error_bound(pb: PieceBound, depth, h):
+def emission_error_bound(pb: PieceBound, depth, h, ellipses=ELLIPSES):
     """A bound on the error of 4-point Gauss-Legendre on panels of half-width h (in u) for
     int s'(u) T(u) du over the piece (per unit colour slope): Trefethen's bound on each panel,
     the panel's Bernstein ellipse E_rho (semi-major axis h A) holding |s'| <= S(hA) =
     D1 + D2 hA + D3 (hA)^2 / 2 and |T| <= exp(tau1 hA + ... + tau4 (hA)^4) =: exp(E), or, since the
     rule integrates s' exactly, |T - 1| <= exp(depth + E) - 1; summed over the panels (W / 2h of
-    them) and minimised over the ellipses of :data:`ELLIPSES`.
+    them) and minimised over ``ellipses`` (those of :data:`ELLIPSES`; each alone gives a bound).
 
     Worked numbers: s = u (D1 = 1, D2 = D3 = 0) on W = 1, no extinction: 0 for any h."""
     t1, t2, t3, t4 = pb.tau
     best = real(dr.inf)
     grow = dr.exp(dr.minimum(depth, 700.0))                # exp(depth + E) = grow exp(E)
-    for _, A, G in ELLIPSES:
+    for _, A, G in ellipses:
         r = h * A
         S = dr.fma(r, dr.fma(0.5 * r, pb.D3, pb.D2), pb.D1)
         e = dr.exp(r * dr.fma(r, dr.fma(r, dr.fma(r, t4, t3), t2), t1))
@@ -256,8 +268,12 @@ def panels_for(pb: PieceBound, depth, weight, active):
     allowed error) is within :func:`piece_room`; 0 panels where the colour is constant."""
     room = piece_room(depth)
     panels = dr.select(active & (weight > 0.0), mi.UInt32(1), mi.UInt32(0))
-    # depth 0: T = 1 on the piece, where one panel is exact (c' is a quadratic)
-    over = (panels > 0) & (depth > 0.0) & (weight * emission_error_bound(pb, depth, 0.5 * pb.W) > room)
+    # depth 0: T = 1 on the piece, where one panel is exact (c' is a quadratic); one panel is
+    # tried on one ellipse first (most pieces need no more), then on all of them
+    over = (panels > 0) & (depth > 0.0) & \
+        (weight * emission_error_bound(pb, depth, 0.5 * pb.W, ELLIPSES[FIRST_ELLIPSE:FIRST_ELLIPSE + 1]) > room)
+    if over:
+        over = weight * emission_error_bound(pb, depth, 0.5 * pb.W) > room
     grow = mi.Bool(over)
     while dr.hint(grow, label="dvr: split panel count"):
         panels *= 2
@@ -266,21 +282,23 @@ def panels_for(pb: PieceBound, depth, weight, active):
     return panels, ~over
 
 
-def integrate_piece(table, a, ua, ub, l, allow, acc: StepSum, active, replay=None, cell=None) -> StepSum:
+def integrate_piece(table, a, ua, ub, l, allow, acc: StepSum, active, replay=None, cell=None,
+                    reach=None) -> StepSum:
     """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
     cubic a) stays within one linear segment of the transfer function. ``allow``: per channel
     the error allowed per unit of transmittance share (tolerance x max(L so far, 1e-3)), or None
     for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
-    the piece's ``cell`` read again for it)."""
+    the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
+    piece; None: its ends' values (a monotone piece)."""
     i = table.segment_index(cubic(a, 0.5 * (ua + ub)))
     if replay is not None:
-        return replay_piece(table, cell, i, ua, ub, allow, acc, active, replay)
+        return replay_piece(table, cell, i, ua, ub, allow, acc, active, replay, reach)
     x0, v0, m = table.segment(i)
     tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
     if allow is None:
         return acc.then(tau)
     # no extinction, no emission (the by-parts terms would cancel only to round-off)
-    C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, allow, active & (tau > 0.0))
+    C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, allow, active & (tau > 0.0), reach)
     return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met)
 
 
@@ -292,10 +310,12 @@ def emission_ends(a, ua, ub, segment, tau):
     return [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
 
 
-def piece_panels(a, ua, ub, l, segment, tau, allow, active):
-    """(panels, met) of a piece's emission integral (:func:`panels_for`, the piece's bound)."""
+def piece_panels(a, ua, ub, l, segment, tau, allow, active, reach=None):
+    """(panels, met) of a piece's emission integral (:func:`panels_for`, the piece's bound; the
+    extinction's largest value at an end of ``reach``, the data's range on the piece, its ends'
+    values where None)."""
     x0, v0, m = segment
-    sa, sb = cubic(a, ua), cubic(a, ub)
+    sa, sb = (cubic(a, ua), cubic(a, ub)) if reach is None else reach
     sig_max = dr.maximum(dr.fma(m[3], sa - x0, v0[3]), dr.fma(m[3], sb - x0, v0[3]))
     pb = PieceBound(a, ua, ub - ua, l, m[3], dr.maximum(sig_max, 0.0))
     weight = dr.maximum(dr.maximum(dr.abs(m[0]) / allow[0], dr.abs(m[1]) / allow[1]), dr.abs(m[2]) / allow[2])
@@ -316,13 +336,13 @@ def panel_sum(a, ua, width, start, l, segment):
 
 
 @dr.syntax
-def piece_emission(a, ua, ub, l, segment, tau, allow, active):
+def piece_emission(a, ua, ub, l, segment, tau, allow, active, reach=None):
     """(C rgb, bound met): the emission of a piece of optical depth tau seen from its front, by
     parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the integral on the
     panels of :func:`panels_for` (``segment``: the transfer function's linear piece, x0, its
     values v0 and slopes m, extinction scaled)."""
     C = emission_ends(a, ua, ub, segment, tau)
-    panels, met = piece_panels(a, ua, ub, l, segment, tau, allow, active)
+    panels, met = piece_panels(a, ua, ub, l, segment, tau, allow, active, reach)
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     j = mi.UInt32(0)
@@ -334,7 +354,7 @@ def piece_emission(a, ua, ub, l, segment, tau, allow, active):
 
 
 @dr.syntax
-def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Replay) -> StepSum:
+def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Replay, reach=None) -> StepSum:
     """The adjoint side of :func:`integrate_piece` (as :func:`dvr_mi.compositing.over_adjoint` is
     of a step): the piece's emission C and depth tau evaluated again attached to the parameters
     (the crossings ua, ub detached: the transfer function is continuous at its control points, so
@@ -348,7 +368,7 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
         a_d = cell.cubic()
         seg_d = table.segment(i)
         tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
-        panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active)
+        panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active, reach)
     T_in = dr.exp(-acc.tau)                              # in front of the piece, within the step
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
@@ -375,31 +395,36 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
 
 
 @dr.syntax
-def integrate_monotone(table, a, u0, u1, l, allow, acc: StepSum, active, replay=None, cell=None) -> StepSum:
-    """``acc`` followed by u in [u0, u1], where the cubic is monotone: pieces between the control
-    points it crosses, in the order it crosses them (each knot at most once: the next one is
-    sought past the last one crossed, so the loop ends)."""
-    f1 = cubic(a, u1)
-    s = cubic(a, u0)
-    rising = f1 >= s
-    u = real(u0)
+def integrate_cell(table, a, l, allow, acc: StepSum, active, replay=None, cell=None, reach=None) -> StepSum:
+    """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
+    (detached) in u = t / l in [0, 1], piece by piece in one loop: the stretch's monotone
+    sections (between the cubic's turning points) are cut where they cross a control point, in
+    the order they cross them (each knot at most once per section: the next one is sought past
+    the last one crossed, so the loop ends). ``reach``: (lo, hi), the cell's corner range (the
+    trilinear field stays within it); where no control point lies strictly inside it the
+    stretch is one piece, whatever the cubic does."""
+    e0, e1 = turning_points(a, real(1.0))
+    one = mi.Bool(False)
+    if dr.hint(reach is not None, mode="scalar"):
+        one = ~table.knot_between(reach[0], reach[1])
+        e0, e1 = dr.select(one, 1.0, e0), dr.select(one, 1.0, e1)
+    u, stop = real(0.0), real(e0)                 # the piece's start, its section's end
+    s, f1 = cubic(a, u), cubic(a, stop)
     pieces = mi.UInt32(0)
-    active = mi.Bool(active) & (u1 > u0)
+    active = mi.Bool(active)
     while dr.hint(active, label="dvr: split pieces"):
+        rising = f1 >= s
         x = table.next_knot(s, rising, f1)
         passes = dr.select(rising, x < f1, x > f1)
-        ub = dr.maximum(dr.select(passes, crossing(a, u, u1, x, CROSSING_HALVINGS), u1), u)
-        acc = integrate_piece(table, a, u, ub, l, allow, acc, active, replay, cell)
-        u, s = ub, x
+        ub = dr.maximum(dr.select(passes, crossing(a, u, stop, x, CROSSING_HALVINGS), stop), u)
+        whole = (reach[0], reach[1]) if reach is not None else (s, f1)
+        # the piece's data range: the cell's where it is one piece, else its ends (monotone)
+        span = (dr.select(one, whole[0], s), dr.select(one, whole[1], dr.select(passes, x, f1)))
+        acc = integrate_piece(table, a, u, ub, l, allow, acc, active, replay, cell, span)
+        # on past the crossing, or into the next section
+        u, s = ub, dr.select(passes, x, f1)
+        stop = dr.select(passes, stop, dr.select(stop < e1, e1, 1.0))
+        f1 = dr.select(passes, f1, cubic(a, stop))
         pieces += 1
-        active &= passes & (pieces <= table.count)
-    return acc
-
-
-def integrate_cell(table, a, l, allow, acc: StepSum, active, replay=None, cell=None) -> StepSum:
-    """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
-    (detached) in u = t / l in [0, 1]: split at its turning points, then at control points."""
-    e0, e1 = turning_points(a, real(1.0))
-    for lo, hi in ((real(0.0), e0), (e0, e1), (e1, real(1.0))):
-        acc = integrate_monotone(table, a, lo, hi, l, allow, acc, active, replay, cell)
+        active &= (u < 1.0) & (pieces <= 3 * table.count + 3)
     return acc

@@ -304,6 +304,31 @@ def knot_support(xs, sigma):
     return lo, hi
 
 
+def zero_runs(xs, sigma):
+    """The maximal intervals [lo, hi] of data values on which the piecewise-linear extinction
+    through the knots (xs sorted, sigma), clamped beyond the ends, is exactly 0 (+-inf at the
+    ends); a stretch of data that stays inside one of them is transparent.
+
+    Worked numbers: knots 0, 1, 2, 3 with extinctions 0, 0, 2, 0 give [(-inf, 1), (3, inf)];
+    0, 1, 2 with 1, 0, 1 give [(1, 1)].
+
+    >>> zero_runs([0, 1, 2, 3], [0, 0, 2, 0])
+    [(-inf, 1.0), (3.0, inf)]
+    """
+    xs, sigma = [float(x) for x in xs], [float(v) for v in sigma]
+    runs = []
+    for i, (x, v) in enumerate(zip(xs, sigma)):
+        if v != 0.0:
+            continue
+        lo = -math.inf if i == 0 else x
+        hi = math.inf if i == len(xs) - 1 else x
+        if i > 0 and sigma[i - 1] == 0.0:
+            runs[-1] = (runs[-1][0], hi)
+        else:
+            runs.append((lo, hi))
+    return runs
+
+
 # -- parsers ------------------------------------------------------------------------------------
 def parse_inline(text: str) -> TransferFunction:
     """Parse ``"x r g b a; x r g b a; ..."`` (colour linear RGB in [0, 1], a = extinction).

@@ -125,3 +125,16 @@ def test_knot_support_is_where_the_extinction_may_be_non_zero():
     assert knot_support([0, 1, 2, 3], [0, 0, 2, 0]) == (1.0, 3.0)
     assert knot_support([0, 1, 2], [1, 0, 0]) == (-math.inf, 1.0)
     assert knot_support([0, 1], [0, 0]) == (math.inf, -math.inf)
+
+
+def test_zero_runs_are_where_the_extinction_is_exactly_zero():
+    import math
+    from dvr_mi.transfer_function import zero_runs
+    assert zero_runs([0, 1, 2, 3], [0, 0, 2, 0]) == [(-math.inf, 1.0), (3.0, math.inf)]
+    assert zero_runs([0, 1, 2], [1, 0, 1]) == [(1.0, 1.0)]
+    assert zero_runs([0, 1, 2, 3, 4], [1, 0, 0, 0, 1]) == [(1.0, 3.0)]
+    assert zero_runs([0, 1], [0, 0]) == [(-math.inf, math.inf)]
+    assert zero_runs([0, 1], [1, 1]) == []
+    # the CT scene's bone function: air and soft tissue are transparent, the skin band is not
+    assert zero_runs([-1024, -600, -350, -150, 200, 450], [0, 0, 0.03, 0, 0, 0.3]) == \
+        [(-math.inf, -600.0), (-150.0, 200.0)]
