@@ -135,10 +135,17 @@ def owned_segment(media, seg):
     return Segment(seg.ray, seg.idx, a, b, seg.dx, seg.u)
 
 
+def meets_owned(media, ray):
+    """Lanes whose ray meets its brick's owned box ahead of its origin (a brick's render masks
+    off the others before tracing: they would add nothing)."""
+    hit, _, t1 = media.owned(mi.UInt32(0), ray)
+    return hit & (t1 >= 0.0)
+
+
 def brick_aovs(media, bricked, ray, tau):
     """The AOVs of a brick's render: [transmittance, t_entry] (where the ray enters the brick's
     owned box, at 0 for a camera inside it, inf where it misses: the visibility order in which
-    :mod:`dvr_mi.distributed` composites the bricks); t_entry = 0 for a whole volume."""
+    :mod:`dvr_mi.bricked` composites the bricks); t_entry = 0 for a whole volume."""
     T = dr.exp(-least(tau))
     if not bricked:
         return [T, mi.Float(0.0)]

@@ -123,10 +123,8 @@ def write_animation(frames, path, seconds=4.0):
 
 
 def cmd_render_distributed(args, defines):
-    """--bricks (one frame, sort-last), --orbit / --sweep (frames as tasks), on Dask."""
-    from .distributed import DistributedRenderError, orbit_angles, render_bricked, render_frames
-    if args.bricks and (args.orbit or args.sweep):
-        raise SystemExit("dvr-mi: --bricks renders one frame; use it without --orbit and --sweep")
+    """--bricks (sort-last, the bricks resident on the workers), --orbit / --sweep (frames), on Dask."""
+    from .distributed import DistributedRenderError, render_frames
     if args.orbit and args.sweep:
         raise SystemExit("dvr-mi: use --orbit or --sweep, not both")
     if (args.bricks or 0) < 0 or (args.orbit or 0) < 0 or (args.workers or 0) < 0:
@@ -136,16 +134,10 @@ def cmd_render_distributed(args, defines):
     options = dict(workers=args.workers, scheduler=args.scheduler, spp=args.spp or 0, seed=args.seed,
                    variant=args.variant, defines=defines)
     try:
+        frames = frame_list(args)
         if args.bricks:
-            img = render_bricked(args.scene, args.bricks, **options)
-        elif args.orbit:
-            frames = [({}, a) for a in orbit_angles(args.orbit)]
+            images = bricked_frames(args, frames, options)
         else:
-            if "=" not in args.sweep:
-                raise SystemExit(f"dvr-mi: --sweep expects KEY=V1,V2,..., got '{args.sweep}'")
-            key, values = args.sweep.split("=", 1)
-            frames = [({key.strip(): v.strip()}, None) for v in values.split(",") if v.strip()]
-        if not args.bricks:
             images = render_frames(args.scene, frames, **options)
     except DistributedRenderError as e:            # one line already; the worker's error is its cause
         if args.verbose:
@@ -154,7 +146,8 @@ def cmd_render_distributed(args, defines):
         raise SystemExit(f"dvr-mi: {line}")
     except Exception as e:                          # a volume file, the scene
         fail(e, args, args.scene)
-    if args.bricks:
+    img = images[0]
+    if args.bricks and not (args.orbit or args.sweep):
         for out in args.output:
             write_image(img, out)
             print(f"wrote {out}")
@@ -170,6 +163,40 @@ def cmd_render_distributed(args, defines):
         print(f"wrote {gif}")
     print(f"{len(images)} frames, {time.perf_counter() - t0:.2f} s")
     return 0
+
+
+def frame_list(args):
+    """The frames of --orbit / --sweep: [(XML defaults to set, orbit angle or None)]; one frame
+    (the scene as it is) without either."""
+    from .distributed import orbit_angles
+    if args.orbit:
+        return [({}, a) for a in orbit_angles(args.orbit)]
+    if not args.sweep:
+        return [({}, None)]
+    if "=" not in args.sweep:
+        raise SystemExit(f"dvr-mi: --sweep expects KEY=V1,V2,..., got '{args.sweep}'")
+    key, values = args.sweep.split("=", 1)
+    return [({key.strip(): v.strip()}, None) for v in values.split(",") if v.strip()]
+
+
+def bricked_frames(args, frames, options):
+    """The frames, each rendered in --bricks bricks on one cluster: an orbit loads each brick once
+    (the camera turns on the workers), a sweep loads them once per value (a default may change
+    anything, the volume file included)."""
+    from .bricked import BrickedRenderer, render_bricked
+    from .distributed import dask_client
+    if len(frames) == 1 and not frames[0][0] and frames[0][1] is None:
+        return [render_bricked(args.scene, args.bricks, **options)]
+    workers, scheduler, defines = options.pop("workers"), options.pop("scheduler"), options.pop("defines")
+    images = []
+    with dask_client(workers, scheduler) as client:
+        sweeps = [d for d, _ in frames] if args.sweep else [{}]
+        for extra in sweeps:
+            with BrickedRenderer(args.scene, args.bricks, client, defines={**defines, **extra}, **options) as r:
+                for d, angle in (frames if not args.sweep else [(extra, None)]):
+                    r.set_camera(angle=angle)
+                    images.append(r.render())
+    return images
 
 
 def cmd_validate(args):
@@ -193,7 +220,8 @@ def main(argv=None):
     r.add_argument("-v", "--verbose", action="store_true",
                    help="on an error, print the full traceback, not only its one-line summary")
     r.add_argument("--bricks", type=int, default=0, metavar="N",
-                   help="render the scene's tfmedium volume file in N bricks on Dask (sort-last)")
+                   help="render the scene's tfmedium volume file in N bricks on Dask (sort-last, each brick "
+                        "loaded once on its worker; with --orbit or --sweep)")
     r.add_argument("--orbit", type=int, default=0, metavar="N",
                    help="render a turntable of N frames on Dask (numbered images and a .gif)")
     r.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...",
@@ -208,6 +236,8 @@ def main(argv=None):
     g.add_argument("--quick", action="store_true", help="small studies, < 3 minutes (default)")
     g.add_argument("--full", action="store_true", help="the studies behind the README's numbers")
     v.add_argument("--out", default="build/validation", help="report folder (default: build/validation)")
+    v.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run each study as a task on the Dask cluster at ADDRESS (its renders on the workers)")
     v.set_defaults(func=cmd_validate)
     args = ap.parse_args(argv)
     return args.func(args)

@@ -1,19 +1,8 @@
-"""Beyond one process, on Dask: sort-last (brick-parallel) rendering of a frame, and batches of
-frames (a turntable orbit, a sweep of an XML default).
-
-Sort-last rendering. The scene's one ``tfmedium`` volume file is split into bricks
-(:mod:`dvr_mi.bricks`); each brick is a task that reads only its voxels (and ghost voxels) and
-renders, on the whole volume's sample grid, the emission of its own samples (background off) with
-the transmittance and the distance at which each ray enters it (the ``brick_aovs`` of ``dvr``). One
-more task renders the background alone (a brick that owns nothing). Per pixel the pieces are
-composited 'over' in visibility order (by entry distance), the background last:
-
-    L = sum_b (prod_{b' in front of b} T_b') L_b + (prod_b T_b) I0,
-
-the seed's compositing rule applied to pieces of rays instead of samples: equal to the
-single-process render up to float32 round-off. A multi-sample render is one such composite per
-sample pass (box filter: a pass's pixel is one ray), averaged. A brick whose data the transfer
-function makes empty returns (0, T = 1) without rendering.
+"""Beyond one process, on Dask: what the coordinator and the workers share (the scene file read
+for distribution, the tasks' Mitsuba set-up, the cluster, failures reported by name, the
+per-pixel sort-last composite) and batches of whole frames (a turntable orbit, a sweep of an XML
+default) as tasks. Sort-last rendering of one volume in bricks is :mod:`dvr_mi.bricked` (its
+bricks resident on the workers: :mod:`dvr_mi.resident`).
 
 Frames. ``render_frames`` renders whole frames as tasks (each a complete render of the scene,
 with a camera or an XML default changed).
@@ -29,25 +18,14 @@ import copy
 import logging
 import math
 import os
-import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from .bricks import layout
 from .errors import error_line, innermost
-from .volume_io import volume_header
-
-#: The brick that owns no voxel: its render is the background alone.
-NO_VOXELS = "0 0 0 0 0 0"
-
 
 class DistributedRenderError(RuntimeError):
     """A brick or frame failed (the message names it and the reason)."""
-
-
-class BrickingWarning(UserWarning):
-    """A bricked render that could not be split (it ran as one task)."""
 
 
 # -- the scene file -------------------------------------------------------------------------------
@@ -216,23 +194,6 @@ def load_scene_text(xml_text, search_path):
         mi.set_file_resolver(saved)
 
 
-def render_piece(xml_text, variant, seed, search_path, threads=0):
-    """One brick (or the background) of one sample pass: (H, W, 5) float32, channels L (r, g, b),
-    T and t_entry. A brick whose data the transfer function makes empty is not rendered (the
-    background piece always is: it holds I0)."""
-    mi = _mitsuba(variant, threads)
-    scene = load_scene_text(xml_text, search_path)
-    film = scene.sensors()[0].film()
-    if not scene.integrator().background and _empty_brick(scene):
-        w, h = film.crop_size()
-        out = np.zeros((h, w, 5), np.float32)
-        out[..., 3], out[..., 4] = 1.0, np.inf
-        return out
-    img = np.array(mi.render(scene, seed=seed), np.float32)[..., [0, 1, 2, -2, -1]]
-    _release(scene)
-    return img
-
-
 def _release(scene):
     """Free a task's device memory now (Dr.Jit keeps freed blocks for reuse: a worker that
     renders brick after brick would hold the largest ones)."""
@@ -370,7 +331,11 @@ def _gather(client, futures, names, diagnose=None):
 
 def composite(pieces, background):
     """Sort-last 'over' of brick renders (each (H, W, 5): L, T, t_entry) in visibility order,
-    then the background (H, W, >= 3): (H, W, 3).
+    then the background (H, W, >= 3): (H, W, 3). Per pixel, the pieces sorted by entry distance:
+
+        L = sum_b (prod_{b' in front of b} T_b') L_b + (prod_b T_b) I0,
+
+    the seed's compositing rule applied to pieces of rays instead of samples.
 
     Worked numbers: two bricks along a ray, the nearer (t_entry 1) with L = 0.5, T = 0.5, the
     farther (t_entry 2) with L = 0.2, T = 0.8, background 1: 0.5 + 0.5 0.2 + 0.5 0.8 1 = 1.0."""
@@ -383,46 +348,6 @@ def composite(pieces, background):
         L += T[..., None] * piece[..., :3]
         T *= piece[..., 3]
     return (L + T[..., None] * np.asarray(background, np.float64)[..., :3]).astype(np.float32)
-
-
-def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
-                   defines=None, client=None, task=render_piece):
-    """Render a scene brick-parallel (module docstring): returns the (H, W, 3) image. ``client``:
-    an existing Dask client (else one from :func:`dask_client`); ``task``: what renders a piece
-    (:func:`render_piece`; tests wrap it to kill a worker)."""
-    _mitsuba(variant, 0)
-    plan = ScenePlan(scene_path, defines)
-    if not plan.has_volume_file():
-        warnings.warn(f"{plan.given}: no tfmedium volume file to split into bricks (a medium defined "
-                      "in the scene); rendered whole, as one task", BrickingWarning, stacklevel=2)
-        return render_frames(scene_path, [({}, None)], workers, scheduler, spp, seed, variant, defines,
-                             client)[0][..., :3]
-    plan.integrator()
-    plan.volume_medium()
-    plan.check_film()
-    try:
-        resolution, _, _ = volume_header(plan.volume_file())
-    except Exception as e:                          # noqa: BLE001: reported as a single render reports it
-        local = plan.diagnose()
-        raise DistributedRenderError(error_line(local if local is not None else e)) from e
-    pieces = layout(int(bricks), resolution)
-    passes = spp or plan.sample_count()
-    common = {"brick_aovs": ("boolean", "true"), "termination": ("float", "1"),
-              "compositing": ("string", "front_to_back")}
-    texts = [plan.text({**common, "background": ("boolean", "false")}, {"brick": ("string", b.spec)}, samples=1)
-             for b in pieces]
-    background = plan.text({**common, "background": ("boolean", "true")}, {"brick": ("string", NO_VOXELS)},
-                           samples=1)
-    names = [f"brick {b.index} (voxels {list(b.lo)}..{list(b.hi)})" for b in pieces] + ["the background"]
-    with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
-        threads = _threads(c)
-        images = []
-        for p in range(passes):
-            futures = [c.submit(task, t, variant, seed * passes + p, plan.search_path, threads, pure=False)
-                       for t in texts + [background]]
-            results = _gather(c, futures, [f"{n}, pass {p}" for n in names], lambda i: plan.diagnose())
-            images.append(composite(results[:-1], results[-1]))
-    return np.mean(images, axis=0).astype(np.float32)
 
 
 def orbit_angles(frames):

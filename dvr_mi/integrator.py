@@ -17,7 +17,7 @@ import drjit as dr
 import mitsuba as mi
 
 from . import walks
-from .bricks import brick_aovs
+from .bricks import brick_aovs, meets_owned
 from .context import RayInputs, RenderContext, prepare_context
 from .params import PropReader
 from .quadrature import RULES
@@ -136,7 +136,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
        - |bool|
        - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the
          scene's ``tfmedium`` brick): what sort-last compositing needs
-         (:mod:`dvr_mi.distributed` sets it). (Default: |false|)
+         (:mod:`dvr_mi.bricked` sets it; a brick's rays that miss its owned box are then not
+         traced, unless ``background`` is on). (Default: |false|)
      * - steps_aov
        - |bool|
        - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
@@ -299,6 +300,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
         inputs = RayInputs(sampler, sampler.next_1d(active) if self.jitter else mi.Float(0.0))
+        if ctx.bricked and not self.background:
+            active &= meets_owned(ctx.media, ray)      # after the draws: the same jitter as a whole render
         if not primal:
             inputs.primal = mi.Spectrum(state_in)
             end = walks.front_to_back(scene, ctx, ray, inputs, active, True, mode, L=mi.Spectrum(state_in),

@@ -17,6 +17,7 @@ With one medium in the scene no per-sample dispatch is emitted.
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Protocol
 
 import numpy as np
@@ -102,6 +103,23 @@ class MediumAdapter(Protocol):
         hi its exit), split at cells and control points, each piece within its share of
         ``allow`` (None: tau alone, C 0); ``replay``: an adjoint pass."""
 
+#: Each cache's entries per owner that takes weak references (a ``tfmedium``), gone with it.
+_OWNED = {}
+
+
+def owner_store(owner, name, shared):
+    """(the dict a cache ``name`` keeps ``owner``'s entries in, whether it is ``shared``): the
+    owner's own, held by a weak reference to the owner (a ``tfmedium``: its entries go with it,
+    and the bricks resident in one process each keep theirs; not an attribute, which a frozen
+    frame would traverse as an input), else the ``shared`` dict, whose entries must hold the
+    owner so that its id is not recycled while cached."""
+    try:
+        per_owner = _OWNED.setdefault(name, weakref.WeakKeyDictionary())
+        return per_owner.setdefault(owner, {}), False
+    except TypeError:                                   # no weak references (Mitsuba's C++ media)
+        return shared, True
+
+
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
 
@@ -116,18 +134,19 @@ class _GridGradients:
         self.world_to_unit, self.voxel, self.field = world_to_unit, voxel, field
         self.data, self.attached = data_tensor, None
         key = (id(owner), data_tensor.array.index)
-        entry = _GridGradients._cache.get(key)
+        store, shared = owner_store(owner, "_dvr_gradients", _GridGradients._cache)
+        entry = store.get(key)
         if entry is None:
             span = float((dr.max(data_tensor.array, axis=None) - dr.min(data_tensor.array, axis=None))[0]) \
                 if dr.width(data_tensor.array) else 0.0
             # a new Python array holding the same Dr.Jit variable (traverse() gives a view of the
             # volume's member, which an update would overwrite in place)
-            entry = {"owner": owner, "tensor": type(data_tensor)(data_tensor), "texture": None,
+            entry = {"owner": owner if shared else None, "tensor": type(data_tensor)(data_tensor), "texture": None,
                      # below this |gradient| a sample counts as flat: 1e-6 of the steepest possible
                      "floor": 1e-6 * span / max(min(voxel), 1e-300)}
-            if len(_GridGradients._cache) >= self.MAX_CACHED:
-                _GridGradients._cache.pop(next(iter(_GridGradients._cache)))
-            _GridGradients._cache[key] = entry
+            if len(store) >= self.MAX_CACHED:
+                store.pop(next(iter(store)))
+            store[key] = entry
         self.entry = entry
         self.floor = entry["floor"]
 
@@ -412,15 +431,19 @@ _MACROCELLS: dict = {}
 
 
 def _cached_macrocells(key, keep_alive, build):
-    """Macrocell grids (and data ranges) by (owner, data variable, ...). The entry holds what the
-    key names by id or index (owner, transfer function, and a reference to the data tensor), so
-    that no id or variable index can be recycled while cached (latest eight kept)."""
-    entry = _MACROCELLS.get(key)
+    """Macrocell grids (and data ranges) by (owner, data variable, ...), the owner
+    ``keep_alive[0]``. The entry holds what the key names by id or index (owner, transfer
+    function, and a reference to the data tensor), so that no id or variable index can be
+    recycled while cached. An owner that takes attributes (a ``tfmedium``) keeps its own latest
+    eight (:func:`owner_store`); the others share the latest eight."""
+    store, shared = owner_store(keep_alive[0], "_dvr_macrocells", _MACROCELLS)
+    entry = store.get(key)
     if entry is None:
-        if len(_MACROCELLS) >= 8:
-            _MACROCELLS.pop(next(iter(_MACROCELLS)))
-        alive = tuple(type(x)(x) if isinstance(x, mi.TensorXf) else x for x in keep_alive)
-        entry = _MACROCELLS[key] = (alive, build())
+        if len(store) >= 8:
+            store.pop(next(iter(store)))
+        held = keep_alive if shared else keep_alive[1:]
+        alive = tuple(type(x)(x) if isinstance(x, mi.TensorXf) else x for x in held)
+        entry = store[key] = (alive, build())
     return entry[1]
 
 
@@ -628,5 +651,6 @@ def clear_caches():
     import gc
     _MACROCELLS.clear()
     _GridGradients._cache.clear()
+    _OWNED.clear()
     geometry._BOXES.clear()
     gc.collect()

@@ -118,7 +118,7 @@ class TFMedium(mi.Medium):
        - |string|
        - ``"x0 y0 z0 x1 y1 z1"``: read only these voxels of the ``filename`` volume (and the
          ghost voxels around them, :mod:`dvr_mi.bricks`) and let ``dvr`` sample only inside them,
-         on the whole volume's sample grid (sort-last rendering, :mod:`dvr_mi.distributed`).
+         on the whole volume's sample grid (sort-last rendering, :mod:`dvr_mi.bricked`).
          (Default: the whole volume)
      * - lut_size
        - |int|

@@ -1,8 +1,10 @@
-"""Scalar volumes from files, with their physical extent: ``.vol``, ``.npy``, NIfTI, InVesalius.
+"""Scalar volumes from files, with their physical extent: ``.vol``, ``.npy``, NIfTI, InVesalius,
+Zarr (an array, or an OME-Zarr multiscale image: ``image.zarr`` its full-resolution level,
+``image.zarr/N`` the level stored as dataset ``N``).
 
 :func:`load_volume` returns a :class:`VolumeData`: a float32 array in Mitsuba's (Z, Y, X) layout
 (x fastest) and the world-space box it fills. Files without an explicit box (``.npy``, NIfTI,
-``.inv3``) are centred on the origin with extent = resolution x voxel spacing, in the file's units
+``.inv3``, Zarr) are centred on the origin with extent = resolution x voxel spacing, in the file's units
 (millimetres for the CT and MRI files). Values sit at cell centres, Mitsuba's convention.
 
 Pseudo-paths ``marschner-lobb:N`` generate the Marschner-Lobb signal on an N^3 grid over [-1, 1]^3
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import os
 import plistlib
+import re
 import struct
 import tarfile
 from dataclasses import dataclass
@@ -52,7 +55,16 @@ def centred(array, spacing=(1.0, 1.0, 1.0), source="") -> VolumeData:
     return VolumeData(array, *centred_box(array.shape[::-1], spacing), source)
 
 
-SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3")
+SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3", ".zarr")
+
+
+def is_zarr(path: str) -> bool:
+    """A Zarr store's path: a ``.zarr`` folder, or a node inside one.
+
+    >>> is_zarr("ct.zarr"), is_zarr("ct.zarr/1"), is_zarr("ct.npy")
+    (True, True, False)
+    """
+    return re.search(r"\.zarr(/|$)", path.lower().rstrip("/") + "/") is not None
 
 
 def load_volume(path: str) -> VolumeData:
@@ -66,12 +78,12 @@ def load_volume(path: str) -> VolumeData:
             raise VolumeFileError(f"volume '{path}': N must lie in [2, 1024], got {n}")
         return VolumeData(marschner_lobb_grid(n), (-1.0, -1.0, -1.0), (1.0, 1.0, 1.0), path)
     lower = path.lower()
-    loader = next((f for s, f in _LOADERS if lower.endswith(s)), None)
+    loader = _load_zarr if is_zarr(path) else next((f for s, f in _LOADERS if lower.endswith(s)), None)
     if loader is None:
         raise VolumeFileError(
             f"volume file '{path}': unknown extension; supported: {', '.join(SUFFIXES)} "
             "and 'marschner-lobb:N'")
-    if not os.path.isfile(path):
+    if not (os.path.exists(path) if loader is _load_zarr else os.path.isfile(path)):
         raise VolumeFileError(f"volume file '{path}' not found")
     try:
         vol = loader(path)
@@ -119,6 +131,11 @@ def _load_inv3(path):
     return centred(a, tuple(float(s) for s in meta["spacing"]), path)
 
 
+def _load_zarr(path):
+    arr, index, spacing = _zarr(path)
+    return centred(np.asarray(arr[index], np.float32), spacing, path)
+
+
 _LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
             (".nii", _load_nifti), (".inv3", _load_inv3))
 
@@ -148,14 +165,19 @@ def _header(path):
     if lower.endswith(".vol") and os.path.isfile(path):
         nx, ny, nz, bbox = _vol_header(path)
         return (nx, ny, nz), tuple(bbox[:3]), tuple(bbox[3:])
+    if is_zarr(path) and os.path.exists(path):
+        arr, _, spacing = _zarr(path)
+        res = tuple(int(n) for n in arr.shape[:-4:-1])
+        return res, *centred_box(res, spacing)
     vol = load_volume(path)
     return vol.resolution, vol.bbox_min, vol.bbox_max
 
 
 def load_region(path: str, lo, hi) -> np.ndarray:
     """The voxels [lo, hi) (x, y, z index ranges) of a volume file as a (Z, Y, X) float32 array,
-    reading only that region where the format allows: ``.npy`` memory-mapped, NIfTI through
-    nibabel's array proxy, ``.vol`` memory-mapped; other sources are read whole, then sliced."""
+    reading only that region where the format allows: ``.npy`` and ``.vol`` row by row, NIfTI
+    through nibabel's array proxy, Zarr only the chunks the region touches; other sources are
+    read whole, then sliced."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
     lower = path.lower()
     try:
@@ -170,6 +192,12 @@ def load_region(path: str, lo, hi) -> np.ndarray:
         if lower.endswith(".vol") and os.path.isfile(path):
             nx, ny, nz, _ = _vol_header(path)
             return _read_rows(path, 48, (nz, ny, nx), np.dtype("<f4"), lo, hi)
+        if is_zarr(path) and os.path.exists(path):
+            arr, index, _ = _zarr(path)
+            region = index[:-3] + (slice(z0, z1), slice(y0, y1), slice(x0, x1))
+            return np.ascontiguousarray(arr[region], np.float32)
+    except VolumeFileError:
+        raise
     except (OSError, ValueError) as e:
         raise VolumeFileError(f"volume file '{path}': voxels {list(lo)}..{list(hi)} could not be read: "
                               f"{type(e).__name__}: {e}") from None
@@ -220,6 +248,63 @@ def _nifti(path):
     if len(img.shape) not in (3, 4) or (len(img.shape) == 4 and img.shape[3] != 1):
         raise VolumeFileError(f"volume file '{path}': expected a 3-D image, got shape {list(img.shape)}")
     return img
+
+
+def _zarr(path):
+    """(array, index of its (Z, Y, X) volume, spacing (x, y, z)) of a Zarr store: an array (its
+    last three axes z, y, x, any before them of length 1), or an OME-Zarr multiscale image (a
+    group: its first dataset, the full resolution; a dataset in one: that level), the spacing
+    from the multiscale's ``scale`` transformations (1 for a plain array)."""
+    try:
+        import zarr
+    except ImportError:
+        raise VolumeFileError(f"volume file '{path}': reading Zarr needs zarr (pip install zarr)") from None
+    try:
+        node = zarr.open(path, mode="r")
+    except Exception as e:                          # noqa: BLE001 (not a store, unreadable metadata)
+        raise VolumeFileError(f"volume file '{path}': not a Zarr array or group ({type(e).__name__}: {e})") from None
+    spacing = (1.0, 1.0, 1.0)
+    if isinstance(node, zarr.Group):
+        multiscale = _multiscale(node)
+        if multiscale is None:
+            raise VolumeFileError(f"volume file '{path}': a Zarr group without OME-Zarr 'multiscales' metadata; "
+                                  f"name one of its arrays: {', '.join(sorted(node.array_keys())) or 'none'}")
+        dataset = multiscale["datasets"][0]
+        node, spacing = node[dataset["path"]], _ome_spacing(multiscale, dataset)
+    else:
+        parent, name = os.path.split(os.path.normpath(path))
+        try:
+            multiscale = _multiscale(zarr.open_group(parent, mode="r"))
+        except Exception:                           # noqa: BLE001 (no group above: a plain array)
+            multiscale = None
+        dataset = next((d for d in (multiscale or {}).get("datasets", []) if d.get("path") == name), None)
+        if dataset is not None:
+            spacing = _ome_spacing(multiscale, dataset)
+    shape = tuple(node.shape)
+    if len(shape) < 3 or any(n != 1 for n in shape[:-3]):
+        raise VolumeFileError(f"volume file '{path}': expected a 3-D (Z, Y, X) array (axes before them of "
+                              f"length 1), got shape {list(shape)}")
+    return node, (0,) * (len(shape) - 3) + (slice(None),) * 3, spacing
+
+
+def _multiscale(group):
+    """The first OME-Zarr multiscale of a group (0.4: ``multiscales``; 0.5: ``ome.multiscales``)."""
+    attrs = dict(group.attrs)
+    found = attrs.get("multiscales") or attrs.get("ome", {}).get("multiscales")
+    return found[0] if found else None
+
+
+def _ome_spacing(multiscale, dataset):
+    """(x, y, z) spacing of a multiscale dataset: the product of its and the multiscale's
+    ``scale`` transformations, the last three axes."""
+    scale = None
+    for t in dataset.get("coordinateTransformations", []) + multiscale.get("coordinateTransformations", []):
+        if t.get("type") == "scale":
+            s = np.asarray(t["scale"], np.float64)
+            scale = s if scale is None else scale * s
+    if scale is None:
+        return (1.0, 1.0, 1.0)
+    return tuple(float(v) for v in scale[-1:-4:-1])
 
 
 def _vol_header(path):

@@ -1,7 +1,6 @@
 """dvr_mi.distributed on a real Dask LocalCluster of 2 worker processes: bricked renders equal
 single renders, orbit and sweep frames equal single renders, a killed worker loses no frame, a
 failing brick fails the render by name and leaves no output file."""
-import os
 import subprocess
 import sys
 
@@ -10,8 +9,10 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
+from dvr_mi.bricked import render_bricked
 from dvr_mi.distributed import (DistributedRenderError, composite, dask_client, orbit_angles, orbit_camera,
-                                render_bricked, render_frames, render_piece)
+                                render_frames)
+from dvr_mi.resident import render_resident
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers below run in the workers
@@ -101,26 +102,10 @@ def test_orbit_and_sweep_frames_equal_single_renders(tmp_path, client):
     assert np.abs(frames[0][..., :3] - frames[1][..., :3]).max() > 1e-2        # the camera did turn
 
 
-def kill_once(marker, *args):
-    """Kill this worker process the first time any task runs; afterwards render normally."""
-    if not os.path.exists(marker):
-        open(marker, "w").close()
-        os._exit(1)
-    return render_piece(*args)
-
-
-def test_a_killed_worker_loses_no_frame(tmp_path, client):
-    path = write_scene(tmp_path)
-    marker = str(tmp_path / "killed")
-    img = render_bricked(path, 4, client=client, task=lambda *a: kill_once(marker, *a))
-    assert os.path.exists(marker)                  # a worker did die
-    assert_same(img, single(path))
-
-
 def fail_brick_two(*args):
-    if '"2 0 0 ' in args[0] or 'value="10 0 0' in args[0]:
+    if args[5] is not None and 'value="10 0 0' in args[1]:
         raise MemoryError("out of memory (injected)")
-    return render_piece(*args)
+    return render_resident(*args)
 
 
 def test_a_failing_brick_fails_the_render_by_name(tmp_path, client):

@@ -17,8 +17,8 @@ README = os.path.join(ROOT, "README.md")
 FENCE = re.compile(r"(?:<!-- readme-test: skip \((?P<why>[^)]+)\) -->\n)?```(?P<lang>\w+)\n(?P<body>.*?)```", re.S)
 
 
-def blocks(lang):
-    text = open(README).read()
+def blocks(lang, page=README):
+    text = open(page).read()
     found = [(m["body"], m["why"]) for m in FENCE.finditer(text) if m["lang"] == lang]
     return [pytest.param(body, why, id=f"{lang}-{i}") for i, (body, why) in enumerate(found)]
 
@@ -34,6 +34,14 @@ def run(args, **kw):
 def test_python_blocks_run(body, why):
     assert why is None, "every Python block runs"
     run([sys.executable, "-c", body])
+
+
+@pytest.mark.parametrize("body, why", blocks("python", os.path.join(ROOT, "docs", "distributed.md")))
+def test_the_distributed_guides_python_runs(body, why, tmp_path):
+    """As a user saves it to a file and runs it from the checkout (Dask's workers start anew)."""
+    script = tmp_path / "example.py"
+    script.write_text(body)
+    run([sys.executable, str(script)])
 
 
 @pytest.mark.parametrize("body, why", blocks("sh"))

@@ -177,24 +177,48 @@ def test_phong_in_other_variants(variant):
 
 def test_precomputed_gradients_are_built_once_and_rebuilt_on_new_data():
     from dvr_mi import media
-    media._GridGradients._cache.clear()
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "shading": "phong"},
                           "sun": {"type": "directional", "direction": [0, 0, -1]},
                           "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 8, "height": 8}},
                           "cube": {"type": "cube", "bsdf": {"type": "null"},
                                    "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()),
                                                 "transfer_function": TF}}})
+    medium = scene.shapes()[0].interior_medium()
+    store, shared = media.owner_store(medium, "_dvr_gradients", media._GridGradients._cache)
+    assert not shared                          # a tfmedium keeps its own entries
     mi.render(scene)
-    first = [e["texture"] for e in media._GridGradients._cache.values()]
+    first = [e["texture"] for e in store.values()]
     mi.render(scene, seed=1)
-    assert [e["texture"] for e in media._GridGradients._cache.values()] == first and first[0] is not None
+    assert [e["texture"] for e in store.values()] == first and first[0] is not None
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("data.data"))
     params[key] = mi.TensorXf(np.asarray(sphere_field(), np.float32)[..., None] * 0.5)
     params.update()
     mi.render(scene, seed=2)
-    textures = [e["texture"] for e in media._GridGradients._cache.values()]
+    textures = [e["texture"] for e in store.values()]
     assert len(textures) == 2 and textures[-1] is not first[0]
+
+
+def test_resident_media_keep_their_own_caches():
+    """Nine tfmedia rendered in turn (the bricks of one worker) each keep their macrocells: the
+    second round builds none (the shared cache held the latest eight entries in all)."""
+    from dvr_mi import media, skipping
+    scenes = [mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
+                            "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 4, "height": 4}},
+                            "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                     "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()),
+                                                  "transfer_function": TF, "scale": 1.0 + i}}}) for i in range(9)]
+    for s in scenes:
+        mi.render(s)
+    built = []
+    original = skipping.cell_ranges
+    try:
+        skipping.cell_ranges = media.cell_ranges = lambda *a: built.append(1) or original(*a)
+        for s in scenes:
+            mi.render(s, seed=1)
+    finally:
+        skipping.cell_ranges = media.cell_ranges = original
+    assert built == []
 
 
 # -- single scattering ------------------------------------------------------------------------

@@ -170,3 +170,16 @@ def test_quadrature_study_on_a_small_scene(monkeypatch):
     assert study_quadrature.time_to([(1.0, 1e-1), (2.0, 1e-3)], 1e-2) == (pytest.approx(np.sqrt(2.0)), True)
     assert study_quadrature.time_to([(1.0, 1e-1)], 1e-2) == (1.0, False)
 
+
+
+def test_runner_on_a_dask_cluster_writes_the_same_verdicts(tmp_path):
+    """`dvr-mi validate --scheduler`: the studies as tasks on a `dask scheduler` with two `dask
+    worker` processes; the report names the workers' machine and gives the verdicts of a run
+    here."""
+    from conftest import dask_cli_cluster
+    with dask_cli_cluster(tmp_path) as address:
+        results, path, _ = run("quick", str(tmp_path / "out"), studies=(study_analytic,),
+                               stream=open("/dev/null", "w"), scheduler=address)
+    here, _, _ = run("quick", str(tmp_path / "here"), studies=(study_analytic,), stream=open("/dev/null", "w"))
+    assert "Verdict: **PASS**" in open(path).read() and f"Dask workers at {address}" in open(path).read()
+    assert [(c.name, c.passed) for c in results[0].checks] == [(c.name, c.passed) for c in here[0].checks]

@@ -136,3 +136,102 @@ def test_marschner_lobb_grid_and_gradient():
     h = 1e-6
     fd = [(marschner_lobb(*(p + h * e)) - marschner_lobb(*(p - h * e))) / (2 * h) for e in np.eye(3)]
     np.testing.assert_allclose(marschner_lobb_gradient(*p), fd, rtol=1e-6)
+
+
+# -- Zarr ---------------------------------------------------------------------------------------
+def write_ome_zarr(path, data, spacing_zyx=(1.5, 0.5, 0.5), zarr_format=2):
+    """An OME-Zarr 0.4 multiscale image of two levels (the second every other voxel), chunked and
+    compressed, as OME-Zarr writers store one."""
+    import zarr
+    group = zarr.open_group(str(path), mode="w", zarr_format=zarr_format)
+    levels = [data, data[::2, ::2, ::2]]
+    for i, level in enumerate(levels):
+        a = group.create_array(str(i), shape=level.shape, chunks=(8, 8, 8), dtype=level.dtype)
+        a[:] = level
+    group.attrs["multiscales"] = [{
+        "version": "0.4", "axes": [{"name": n, "type": "space", "unit": "millimeter"} for n in "zyx"],
+        "datasets": [{"path": str(i), "coordinateTransformations": [
+            {"type": "scale", "scale": [s * 2 ** i for s in spacing_zyx]}]} for i in range(2)]}]
+    return levels
+
+
+@pytest.mark.parametrize("zarr_format", [2, 3])
+def test_zarr_array_equals_the_npy_volume(tmp_path, zarr_format):
+    import zarr
+    from dvr_mi.volume_io import load_region, volume_header
+    data = marschner_lobb_grid(20)
+    np.save(tmp_path / "v.npy", data)
+    a = zarr.create_array(str(tmp_path / "v.zarr"), shape=data.shape, chunks=(7, 6, 5), dtype="float32",
+                          zarr_format=zarr_format)
+    a[:] = data
+    ref, vol = load_volume(str(tmp_path / "v.npy")), load_volume(str(tmp_path / "v.zarr"))
+    assert np.array_equal(vol.array, ref.array) and (vol.bbox_min, vol.bbox_max) == (ref.bbox_min, ref.bbox_max)
+    assert volume_header(str(tmp_path / "v.zarr")) == (ref.resolution, ref.bbox_min, ref.bbox_max)
+    assert np.array_equal(load_region(str(tmp_path / "v.zarr"), (3, 1, 4), (11, 19, 9)), data[4:9, 1:19, 3:11])
+
+
+def test_ome_zarr_levels_keep_the_physical_extent(tmp_path):
+    from dvr_mi.volume_io import volume_header
+    data = marschner_lobb_grid(16)
+    levels = write_ome_zarr(tmp_path / "img.zarr", data)
+    full = load_volume(str(tmp_path / "img.zarr"))                      # the group: level 0
+    half = load_volume(str(tmp_path / "img.zarr/1"))
+    assert np.array_equal(full.array, levels[0]) and np.array_equal(half.array, levels[1])
+    assert full.voxel_size == pytest.approx((0.5, 0.5, 1.5)) and half.voxel_size == pytest.approx((1.0, 1.0, 3.0))
+    assert full.bbox_max == pytest.approx((4.0, 4.0, 12.0)) and half.bbox_max == pytest.approx(full.bbox_max)
+    assert volume_header(str(tmp_path / "img.zarr/1"))[0] == (8, 8, 8)
+
+
+def test_a_brick_reads_only_the_chunks_it_touches(tmp_path, monkeypatch):
+    import zarr
+    from zarr.storage import LocalStore
+    from dvr_mi.volume_io import load_region
+    data = marschner_lobb_grid(32)
+    a = zarr.create_array(str(tmp_path / "v.zarr"), shape=data.shape, chunks=(8, 8, 8), dtype="float32")
+    a[:] = data
+    read = []
+    original = LocalStore.get
+
+    async def logged(self, key, *args, **kw):
+        read.append(key)
+        return await original(self, key, *args, **kw)
+    monkeypatch.setattr(LocalStore, "get", logged)
+    region = load_region(str(tmp_path / "v.zarr"), (0, 0, 0), (10, 8, 8))      # x 0..10: 2 chunks
+    assert np.array_equal(region, data[:8, :8, :10])
+    chunks = [k for k in read if k.startswith("c/")]
+    assert sorted(chunks) == ["c/0/0/0", "c/0/0/1"], read
+
+
+def test_bad_zarr_stores_are_named(tmp_path):
+    import zarr
+    group = zarr.open_group(str(tmp_path / "g.zarr"), mode="w")
+    group.create_array("density", shape=(4, 4, 4), dtype="float32")
+    with pytest.raises(VolumeFileError, match=r"g.zarr': a Zarr group without OME-Zarr 'multiscales' metadata; "
+                                              r"name one of its arrays: density"):
+        load_volume(str(tmp_path / "g.zarr"))
+    zarr.create_array(str(tmp_path / "rgb.zarr"), shape=(3, 4, 4, 4), dtype="float32")
+    with pytest.raises(VolumeFileError, match=r"expected a 3-D \(Z, Y, X\) array .* got shape \[3, 4, 4, 4\]"):
+        load_volume(str(tmp_path / "rgb.zarr"))
+    (tmp_path / "empty.zarr").mkdir()
+    with pytest.raises(VolumeFileError, match="empty.zarr': not a Zarr array or group"):
+        load_volume(str(tmp_path / "empty.zarr"))
+    with pytest.raises(VolumeFileError, match="missing.zarr' not found"):
+        load_volume(str(tmp_path / "missing.zarr"))
+
+
+def test_tfmedium_renders_a_zarr_volume_as_the_npy_one(tmp_path):
+    import zarr
+    data = marschner_lobb_grid(16)
+    np.save(tmp_path / "v.npy", data)
+    a = zarr.create_array(str(tmp_path / "v.zarr"), shape=data.shape, chunks=(8, 8, 8), dtype="float32")
+    a[:] = data
+
+    def render(name):
+        return np.array(mi.render(mi.load_dict({
+            "type": "scene", "integrator": {"type": "dvr"},
+            "sensor": {"type": "perspective", "to_world": mi.ScalarTransform4f().look_at([30, 20, 25], [0, 0, 0], [0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 16, "height": 16}},
+            "cube": {"type": "cube", "bsdf": {"type": "null"}, "to_world": mi.ScalarTransform4f().scale(8),
+                     "interior": {"type": "tfmedium", "filename": str(tmp_path / name),
+                                  "transfer_function": "0 0 0 0 0; 0.5 1 0.5 0.2 0.3; 1 1 1 1 0"}}})))
+    assert np.array_equal(render("v.zarr"), render("v.npy"))

@@ -37,8 +37,41 @@ class Progress:
             self.stream.write("\n")
 
 
-def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stderr):
-    """Run the studies; returns (results, report path)."""
+def run_study(name, mode, out_dir):
+    """One study by module name, timed: its result (a Dask task of ``--scheduler``, run where
+    the worker is: its renders, its plots in ``out_dir`` on the worker's file system)."""
+    import importlib
+    import os
+    import mitsuba as mi
+    if mi.variant() not in ("llvm_ad_rgb", "cuda_ad_rgb"):
+        mi.set_variant("llvm_ad_rgb")
+    os.makedirs(out_dir, exist_ok=True)
+    t = time.perf_counter()
+    r = importlib.import_module(name).run(mode, progress=None, out_dir=out_dir)
+    r.seconds = time.perf_counter() - t
+    return r
+
+
+def on_cluster(studies, mode, out_dir, scheduler, progress):
+    """The studies' results, each study a task on the Dask cluster at ``scheduler`` (in the
+    order given; ``progress`` ticks as each one finishes)."""
+    import os
+    from distributed import Client, as_completed
+    with Client(scheduler) as client:
+        futures = [client.submit(run_study, s.__name__, mode, os.path.abspath(out_dir), pure=False) for s in studies]
+        for fut in as_completed(futures):
+            study = studies[futures.index(fut)]
+            for _ in range(study.count(mode)):
+                progress(study.__name__.rsplit(".", 1)[-1])
+        # the timings were taken on the workers: the report names their machine
+        machine = next(iter(client.run(machine_info).values()))
+        machine["cpu"] += f" (Dask workers at {scheduler})"
+        return [f.result() for f in futures], machine
+
+
+def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stderr, scheduler=None):
+    """Run the studies (here, or each as a task on the Dask cluster at ``scheduler``); returns
+    (results, report path, seconds)."""
     import os
     import mitsuba as mi
     os.makedirs(out_dir, exist_ok=True)
@@ -46,6 +79,11 @@ def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stde
         mi.set_variant("llvm_ad_rgb")
     progress = Progress(sum(s.count(mode) for s in studies), stream)
     results, t0, machine = [], time.perf_counter(), machine_info()
+    if scheduler:
+        results, machine = on_cluster(studies, mode, out_dir, scheduler, progress)
+        progress.close()
+        seconds = time.perf_counter() - t0
+        return results, write(out_dir, mode, machine, results, seconds, planned=len(studies)), seconds
     try:
         for study in studies:
             t = time.perf_counter()
@@ -86,7 +124,7 @@ def summary(results):
 def main(args):
     mode = FULL if args.full else QUICK
     try:
-        results, path, seconds = run(mode, args.out)
+        results, path, seconds = run(mode, args.out, scheduler=getattr(args, "scheduler", None))
     except Interrupted as e:
         print(summary(e.results))
         print(f"INTERRUPTED after {len(e.results)} of {len(STUDIES)} studies; report of those: {e.path}")

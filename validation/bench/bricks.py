@@ -1,14 +1,19 @@
-"""Sort-last rendering on Dask: a 768^3 float32 volume (1.7 GiB, a .npy file) rendered at 512^2 in
-bricks on a LocalCluster whose workers' ``memory_limit`` is below the volume's size, against the
-single-process render of the same scene. Prints per-worker peak memory (resident set of each
-worker process during the timed render, and during the first render, which compiles the
-kernels), the frame times on one and two workers, the 2-worker
-efficiency t(1 worker) / (2 t(2 workers)), the compositing share of the frame, and the largest
-difference to the single render.
+"""Sort-last rendering on Dask with resident bricks: a 512^3 float32 volume (512 MiB, a .npy file)
+rendered at 512^2 in bricks on a LocalCluster of 1 and of 2 workers (:class:`dvr_mi.bricked.
+BrickedRenderer`), against the single-process render of the same scene (a fresh process, its
+second frame). Prints, per cluster: the time to load the bricks, the first frame (compiling in
+every worker), the warm frame (median, the camera turned before each), the compositing share of
+the warm frame, the pixels the bricks traced (in frames), each worker's peak memory and the
+largest difference to the single render; then the ratios to the single process.
+
+With ``--zarr --workers 4 --limit-mib L`` the volume is a chunked, compressed Zarr array and each
+of 4 workers runs under a ``memory_limit`` of L MiB (a worker over it would be restarted by its
+nanny, and its bricks loaded again): a volume larger than any one worker's memory.
 
 A benchmark, not a test: prints a table and writes JSON with --json.
 
-    python -m dvr_mi.validation.bench.bricks [--size 768] [--res 512] [--bricks 27] [--json out.json]
+    python -m dvr_mi.validation.bench.bricks [--size 512] [--res 512] [--bricks 8] [--frames 5] [--json out.json]
+    python -m dvr_mi.validation.bench.bricks --size 864 --zarr --workers 4 --bricks 16 --limit-mib 1200
 """
 from __future__ import annotations
 
@@ -57,17 +62,31 @@ def child(argv):
     return 0
 
 
-def write_volume(path, n):
-    """A smooth n^3 field (sums of sines, in [0, 1]) written slice by slice to a .npy file."""
-    out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(n, n, n))
+def write_volume(path, n, chunk=64):
+    """A smooth n^3 field (sums of sines, in [0, 1]) written slab by slab to a .npy file, or
+    to a Zarr array (``path`` ending in .zarr: chunks of ``chunk``^3, Zarr's default
+    compression)."""
+    if path.endswith(".zarr"):
+        import zarr
+        out = zarr.create_array(path, shape=(n, n, n), chunks=(chunk,) * 3, dtype="float32")
+    else:
+        out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32, shape=(n, n, n))
     x = (np.arange(n) + 0.5) / n * 2 - 1
     X, Y = np.meshgrid(x, x, indexing="xy")
-    for k in range(n):
-        z = x[k]
+    for k0 in range(0, n, chunk):
+        z = x[k0:k0 + chunk, None, None]
         r = np.sqrt(X * X + Y * Y + z * z)
-        out[k] = (0.5 + 0.25 * np.cos(6.0 * r) + 0.25 * np.sin(3 * X) * np.cos(2 * Y + z)).astype(np.float32)
-    out.flush()
+        out[k0:k0 + chunk] = (0.5 + 0.25 * np.cos(6.0 * r) + 0.25 * np.sin(3 * X) * np.cos(2 * Y + z)).astype(np.float32)
+    if not path.endswith(".zarr"):
+        out.flush()
     del out
+
+
+def stored_mib(path):
+    """MiB a volume file (or a Zarr folder) holds on disk."""
+    if os.path.isdir(path):
+        return sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(path) for f in files) / 2 ** 20
+    return os.path.getsize(path) / 2 ** 20
 
 
 def _peak():
@@ -87,25 +106,41 @@ def peak_mib(client):
     return sorted(client.run(_peak).values())
 
 
+def warm_frames(renderer, frames, spent):
+    """Median seconds of ``frames`` warm frames, the camera turned a little before each (a
+    camera move on resident bricks), and the compositing seconds among them."""
+    times, spent["composite"] = [], 0.0
+    for i in range(frames):
+        renderer.set_camera(angle=0.02 * (i + 1))
+        t0 = time.perf_counter()
+        renderer.render()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), spent["composite"] / frames
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=768)
+    ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--res", type=int, default=512)
-    ap.add_argument("--bricks", type=int, default=27)
-    ap.add_argument("--limit-mib", type=int, default=0, help="worker memory_limit (default: 0.9 x the volume)")
+    ap.add_argument("--bricks", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=5)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--limit-mib", type=int, default=0, help="each worker's memory_limit (default: Dask's)")
+    ap.add_argument("--zarr", action="store_true", help="store the volume as a chunked, compressed Zarr array")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
-    from dvr_mi.distributed import composite, dask_client, render_bricked
-    import dvr_mi.distributed as D
+    from dvr_mi.distributed import dask_client
+    import dvr_mi.bricked as B
 
     folder = tempfile.mkdtemp(prefix="dvr-bricks-")
-    volume = os.path.join(folder, "volume.npy")
+    volume = os.path.join(folder, "volume.zarr" if args.zarr else "volume.npy")
     t = time.perf_counter()
     write_volume(volume, args.size)
-    volume_mib = os.path.getsize(volume) / 2 ** 20
-    print(f"volume {args.size}^3 float32: {volume_mib:.0f} MiB, written in {time.perf_counter() - t:.1f} s")
+    volume_mib = args.size ** 3 * 4 / 2 ** 20
+    print(f"volume {args.size}^3 float32: {volume_mib:.0f} MiB ({stored_mib(volume):.0f} MiB stored as "
+          f"{os.path.basename(volume)}), written in {time.perf_counter() - t:.1f} s")
     scene = os.path.join(folder, "scene.xml")
     with open(scene, "w") as f:
         f.write(SCENE.format(res=args.res, half=args.size / 2, volume=volume, tf=TF))
@@ -113,48 +148,60 @@ def main(argv=None):
     ref_path = os.path.join(folder, "single.npy")
     single = fresh_process_json(MODULE, scene, ref_path)
     ref = np.load(ref_path)[..., :3]
-    print(f"single process: {single['seconds']:.2f} s, peak {single['peak_mib']:.0f} MiB")
+    print(f"single process: {single['seconds']:.2f} s a warm frame, peak {single['peak_mib']:.0f} MiB")
 
-    limit = args.limit_mib or int(0.9 * volume_mib)
     rows, out = [], {"machine": machine_info(), "volume_mib": volume_mib, "size": args.size, "res": args.res,
-                     "bricks": args.bricks, "memory_limit_mib": limit, "single": single}
-    # time spent compositing, measured in the coordinator
+                     "bricks": args.bricks, "single": single, "memory_limit_mib": args.limit_mib or None,
+                     "stored_as": os.path.basename(volume), "stored_mib": stored_mib(volume)}
     spent = {"composite": 0.0}
-    original = D.composite
+    original = B.composite_pieces
 
     def timed_composite(*a):
         t0 = time.perf_counter()
         r = original(*a)
         spent["composite"] += time.perf_counter() - t0
         return r
-    D.composite = timed_composite
+    B.composite_pieces = timed_composite
     try:
-        for workers in (1, 2):
-            with dask_client(workers, memory_limit=f"{limit}MiB") as client:
-                render_bricked(scene, args.bricks, client=client)              # compile in every worker
-                compile_peaks = peak_mib(client)
-                client.run(_reset_peak)
-                spent["composite"] = 0.0
+        for workers in args.workers:
+            limit = f"{args.limit_mib}MiB" if args.limit_mib else "auto"
+            with dask_client(workers, memory_limit=limit) as client:
+                started = set(client.scheduler_info()["workers"])
                 t0 = time.perf_counter()
-                img = render_bricked(scene, args.bricks, client=client)
-                seconds = time.perf_counter() - t0
-                peaks = peak_mib(client)
-            err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
-            out[f"workers_{workers}"] = {"seconds": seconds, "peak_mib": peaks, "first_render_peak_mib": compile_peaks,
-                                         "composite_s": spent["composite"], "max_rel_diff": err}
-            rows.append((workers, seconds, peaks, compile_peaks, spent["composite"] / seconds, err))
+                with B.BrickedRenderer(scene, args.bricks, client) as r:
+                    load_s = time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    img = r.render()                                     # compiles in every worker
+                    first_s = time.perf_counter() - t0
+                    err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
+                    seconds, comp = warm_frames(r, args.frames, spent)
+                    (pieces,) = r.pieces()
+                    traced = sum(p.pixels.shape[0] * p.pixels.shape[1] for p in pieces[:-1] if p.pixels is not None)
+                    peaks = peak_mib(client)
+                    # a worker over its memory_limit is restarted by its nanny (a new address)
+                    restarted = len(started - set(client.scheduler_info()["workers"]))
+            share = traced / (args.res * args.res)
+            out[f"workers_{workers}"] = {"load_s": load_s, "first_frame_s": first_s, "seconds": seconds,
+                                         "composite_s": comp, "peak_mib": peaks, "max_rel_diff": err,
+                                         "pixels_traced_frames": share, "workers_restarted": restarted}
+            rows.append((workers, load_s, first_s, seconds, comp / seconds, share, peaks, err, restarted))
     finally:
-        D.composite = original
-    eff = rows[0][1] / (2 * rows[1][1])
-    out["efficiency_2_workers"] = eff
-    print(f"\n{args.bricks} bricks, workers' memory_limit {limit} MiB (volume {volume_mib:.0f} MiB), "
-          f"{args.res}^2 frame")
-    print(f"{'workers':>8} {'frame s':>8} {'peak MiB per worker':>20} {'(first render)':>15} {'compositing':>12} "
-          f"{'max rel diff':>13}")
-    for w, s, p, p0, c, e in rows:
-        print(f"{w:>8} {s:>8.2f} {', '.join(f'{x:.0f}' for x in p):>20} {', '.join(f'{x:.0f}' for x in p0):>15} "
-              f"{100 * c:>11.1f}% {e:>13.2e}")
-    print(f"single process {single['seconds']:.2f} s; 2-worker efficiency t1 / (2 t2) = {eff:.2f}")
+        B.composite_pieces = original
+    times = {row[0]: row[3] for row in rows}
+    if 1 in times:
+        out["one_worker_over_single"] = times[1] / single["seconds"]
+    if 2 in times:
+        out["single_over_two_workers"] = single["seconds"] / times[2]
+    print(f"\n{args.bricks} bricks resident, {args.res}^2 frames, warm frame: median of {args.frames}, "
+          f"the camera turned before each")
+    print(f"{'workers':>8} {'load s':>7} {'1st frame s':>12} {'warm frame s':>13} {'compositing':>12} "
+          f"{'pixels traced':>14} {'peak MiB per worker':>24} {'max rel diff':>13} {'restarted':>10}")
+    for w, ls, fs, s, c, px, p, e, rs in rows:
+        print(f"{w:>8} {ls:>7.2f} {fs:>12.2f} {s:>13.2f} {100 * c:>11.1f}% {px:>13.2f}x "
+              f"{', '.join(f'{x:.0f}' for x in p):>24} {e:>13.2e} {rs:>10}")
+    limit = f", each worker's memory_limit {args.limit_mib} MiB" if args.limit_mib else ""
+    print(f"single process {single['seconds']:.2f} s (volume {volume_mib:.0f} MiB{limit}); "
+          + "; ".join(f"{k.replace('_', ' ')} = {v:.2f}" for k, v in out.items() if k.endswith(("single", "workers"))))
     if args.json:
         write_json(args.json, out)
     return out

@@ -1,0 +1,132 @@
+"""dvr_mi.bricked on a Dask LocalCluster of 2 worker processes and on a cluster started as users
+start one (``dask scheduler``, two ``dask worker`` processes on 127.0.0.1): resident bricks give
+frames equal to single renders after camera, transfer-function and integrator changes without
+loading a brick twice, each brick returns only the pixels it met, a worker killed during an orbit
+leaves every frame exact."""
+import os
+import subprocess
+import sys
+
+import cloudpickle
+import numpy as np
+import pytest
+import mitsuba as mi
+
+from dvr_mi.bricked import BrickedRenderer
+from dvr_mi.distributed import dask_client, orbit_angles, orbit_camera
+from dvr_mi.resident import loads, render_resident
+
+from conftest import dask_cli_cluster
+from test_distributed import assert_same, write_scene
+
+cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers below run in the workers
+
+OTHER_TF = "0 0 0 0 0; 0.3 0.2 1 0.4 0.3; 0.7 1 0.3 0.1 0.1; 1 1 1 1 0"
+
+
+@pytest.fixture(scope="module")
+def client():
+    with dask_client(workers=2) as c:
+        yield c
+
+
+def reference(path, angle=None, tf=None, spp=1, seed=0, **integrator):
+    """The single render of the scene with the same changes (the test scene's integrator
+    parameters, then ``integrator``'s)."""
+    scene = mi.load_file(path)
+    if angle:
+        orbit_camera(scene, angle)
+    if tf is not None:
+        next(s.interior_medium() for s in scene.shapes() if s.interior_medium()).set_transfer_function(tf)
+    params = {"type": "dvr", "jitter": False, "termination": 1.0, "shading": "emission", **integrator}
+    return np.array(mi.render(scene, integrator=mi.load_dict(params), spp=spp, seed=seed), np.float64)[..., :3]
+
+
+def test_resident_frames_equal_single_renders_without_reloading(tmp_path, client):
+    path = write_scene(tmp_path)
+    with BrickedRenderer(path, 5, client) as r:
+        assert_same(r.render(), reference(path))
+        r.set_camera(angle=1.0)
+        assert_same(r.render(), reference(path, angle=1.0))
+        r.set_transfer_function(OTHER_TF)
+        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF))
+        r.set_integrator(step_size=0.37)
+        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, step_size=0.37))
+        r.set_integrator(step_size=None, quadrature="split", tolerance=1e-3)
+        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="split", tolerance=1e-3))
+        r.set_camera()
+        r.set_transfer_function(None)
+        r.set_integrator(quadrature=None, tolerance=None, compositing="back_to_front")
+        assert_same(r.render(), reference(path, compositing="back_to_front"))
+        counts = {}
+        for per_worker in client.run(loads, r.prefix).values():
+            counts.update(per_worker)
+        assert sorted(counts) == sorted(r.prefix + str(k) for k in range(6)) and set(counts.values()) == {1}
+
+
+def test_each_brick_returns_only_the_pixels_it_met(tmp_path, client):
+    path = write_scene(tmp_path, origin="30, 20, 25")
+    with BrickedRenderer(path, 8, client) as r:
+        (pieces,) = r.pieces()
+    H, W = pieces[-1].pixels.shape[:2]
+    areas = [p.pixels.shape[0] * p.pixels.shape[1] / (H * W) for p in pieces[:-1] if p.pixels is not None]
+    assert max(areas) < 0.6 and sum(areas) < 3.0, areas           # 8 bricks, not 8 frames (measured 2.5)
+
+
+def test_samples_per_pixel_with_jitter_equal_a_single_renders_passes(tmp_path, client):
+    path = write_scene(tmp_path)
+    with BrickedRenderer(path, 4, client, seed=3) as r:
+        r.set_integrator(jitter=True)
+        img = r.render(spp=2)
+    ref = np.mean([reference(path, jitter=True, seed=3 * 2 + p) for p in range(2)], axis=0)
+    assert_same(img, ref)
+    assert np.abs(ref - reference(path)).max() > 1e-4             # the jitter did move the samples
+
+
+def kill_once(marker, *args):
+    """Kill this worker process the first time it renders a frame (not a load)."""
+    if args[5] is not None and not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    return render_resident(*args)
+
+
+def test_a_worker_killed_during_an_orbit_leaves_every_frame_exact(tmp_path, client):
+    path = write_scene(tmp_path)
+    marker = str(tmp_path / "killed")
+    with BrickedRenderer(path, 4, client, task=lambda *a: kill_once(marker, *a)) as r:
+        for angle in orbit_angles(3):
+            r.set_camera(angle=angle)
+            assert_same(r.render(), reference(path, angle=angle))
+    assert os.path.exists(marker)                                  # a worker did die
+
+
+def test_cli_bricked_orbit_on_a_scheduler_and_two_workers(tmp_path):
+    """`dask scheduler` and two `dask worker` processes, as users start them: `dvr-mi render
+    --bricks 4 --orbit 2 --scheduler ADDRESS` gives the single renders' frames."""
+    path = write_scene(tmp_path)
+    with dask_cli_cluster(tmp_path) as address:
+        out = tmp_path / "orbit.exr"
+        run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", path, "-o", str(out), "--bricks", "4",
+                              "--orbit", "2", "--scheduler", address], capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr
+    from dvr_mi.cli import numbered
+    for i, angle in enumerate(orbit_angles(2)):
+        written = np.asarray(mi.Bitmap(numbered(str(out), i)), np.float64)
+        assert_same(written, reference(path, angle=angle))
+
+
+def test_bricks_of_a_zarr_volume_equal_the_single_render(tmp_path, client):
+    """The scene's volume as a chunked, compressed Zarr array: each brick reads its region's
+    chunks; the composite is the single render of the same file."""
+    import zarr
+    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    path = write_scene(tmp_path)
+    data = marschner_lobb_grid(21).astype(np.float32)
+    a = zarr.create_array(str(tmp_path / "ml.zarr"), shape=data.shape, chunks=(8, 8, 8), dtype="float32")
+    a[:] = data
+    zpath = tmp_path / "zarr_scene.xml"
+    zpath.write_text(open(path).read().replace("ml.npy", "ml.zarr"))
+    with BrickedRenderer(str(zpath), 6, client) as r:
+        assert_same(r.render(), reference(str(zpath)))
+    assert_same(reference(str(zpath)), reference(path))
