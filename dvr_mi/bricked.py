@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import contextlib
 import uuid
+from collections import Counter
 import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
 from .bricks import layout, split_counts
-from .distributed import DistributedRenderError, ScenePlan, _gather, _mitsuba, _threads, composite, dask_client
+from .distributed import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, ScenePlan, _gather, _mitsuba, _threads,
+                          composite, dask_client)
 from .errors import error_line
 from .resident import Frame, render_resident, release, visibility_order
 from .volume_io import volume_header
@@ -95,8 +97,10 @@ class BrickedRenderer:
         self.homes = {}
         try:
             self._rehome()
-            # load every brick now, where it lives (the first frame then only compiles)
-            self._run(None, "loading")
+            # load every brick now, where it lives (the first frame then only compiles); the
+            # whole volume's data range, which pre-integration tables span
+            ranges = [r for r in self._run(None, "loading")[0] if r is not None]
+            self.data_range = (min(r[0] for r in ranges), max(r[1] for r in ranges)) if ranges else None
         except BaseException:
             self.close()
             raise
@@ -152,7 +156,7 @@ class BrickedRenderer:
         seed = self.seed if seed is None else seed
         bricks, background = self.integrator_text(False), self.integrator_text(True)
         frames = [[Frame(background if i == len(self.texts) - 1 else bricks, seed * spp + p, self.camera, self.angle,
-                         self.tf) for i in range(len(self.texts))] for p in range(spp)]
+                         self.tf, self.data_range) for i in range(len(self.texts))] for p in range(spp)]
         return self._run(frames, "pass")
 
     def _grid_index(self):
@@ -162,8 +166,12 @@ class BrickedRenderer:
     def _rehome(self):
         """Give each brick without a live home the live worker with the fewest bricks."""
         live = sorted(self.client.scheduler_info()["workers"])
+        if not live:                                # between a worker's death and its restart
+            with contextlib.suppress(TimeoutError):
+                self.client.wait_for_workers(1, timeout=60)
+            live = sorted(self.client.scheduler_info()["workers"])
         if not live:
-            raise DistributedRenderError("the Dask cluster has no workers")
+            raise DistributedRenderError("the Dask cluster has no workers (none came within 60 s)")
         load = {w: 0 for w in live}
         for k, w in list(self.homes.items()):
             if w in load:
@@ -176,18 +184,46 @@ class BrickedRenderer:
                 load[self.homes[k]] += 1
 
     def _run(self, frames, what):
-        """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home
-        (another worker where it is gone): [[Piece of each brick] per pass]."""
+        """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home:
+        [[Piece of each brick] per pass]. A task whose home dies is sent to the brick's new home
+        (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at most
+        :data:`dvr_mi.distributed.MAX_LOST_WORKERS` times a brick."""
+        from distributed import wait
         self._rehome()
-        c = self.client
-        passes = frames if frames is not None else [[None] * len(self.texts)]
-        futures = [[c.submit(self.task, self.prefix + str(k), self.texts[k], self.variant, self.plan.search_path,
-                             self.threads, f[k], workers=[self.homes[k]], allow_other_workers=True, pure=False)
-                    for k in range(len(self.texts))] for f in passes]
-        names = [f"{n}, {what} {p}" for p in range(len(passes)) for n in self.names]
-        flat = _gather(c, [f for row in futures for f in row], names, lambda i: self.plan.diagnose())
         n = len(self.texts)
+        passes = frames if frames is not None else [[None] * n]
+        jobs = [(p, k) for p in range(len(passes)) for k in range(n)]
+        futures = {(p, k): self._submit(k, passes[p][k]) for p, k in jobs}
+        lost = Counter()
+        while True:
+            try:
+                wait(list(futures.values()), timeout=1.0)
+                break
+            except TimeoutError:
+                pass
+            live = set(self.client.scheduler_info()["workers"])
+            gone = {k for k, w in self.homes.items() if w not in live}
+            if not gone:
+                continue
+            self._rehome()
+            for (p, k), fut in futures.items():
+                if k in gone and fut.status == "pending":
+                    lost[k] += 1
+                    if lost[k] > MAX_LOST_WORKERS:
+                        for f in futures.values():
+                            f.cancel()
+                        raise DistributedRenderError(f"{self.names[k]}, {what} {p}: its worker died {lost[k]} times "
+                                                     f"({MEMORY_HINT})")
+                    fut.cancel()
+                    futures[(p, k)] = self._submit(k, passes[p][k])
+        names = [f"{self.names[k]}, {what} {p}" for p, k in jobs]
+        flat = _gather(self.client, [futures[j] for j in jobs], names, lambda i: self.plan.diagnose())
         return [flat[p * n:(p + 1) * n] for p in range(len(passes))]
+
+    def _submit(self, k, frame):
+        """Brick k's task for ``frame`` at its home (another worker where it is gone)."""
+        return self.client.submit(self.task, self.prefix + str(k), self.texts[k], self.variant, self.plan.search_path,
+                                  self.threads, frame, workers=[self.homes[k]], allow_other_workers=True, pure=False)
 
     def close(self):
         """Drop the bricks from the workers (and close a cluster started here)."""

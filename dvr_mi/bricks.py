@@ -117,11 +117,12 @@ def world_box(lo, hi, resolution, bbox_min, bbox_max):
 def owned_steps(media, rule, seg, n):
     """(first step, end step) of the ``n`` steps of a segment that its brick owns: those of the
     global sample grid from the first at or past the ray's entry into the brick's owned box to the
-    last before its exit (a sample on a face belongs to the far brick; ``rule.first_at_or_past``
-    counts the clipped last step right). No steps where the ray misses the box."""
+    last before its exit (``rule.first_owned``: a sample on a face belongs to the far brick, a
+    pre-integrated step to the brick of its back end; the clipped last step counted right). No
+    steps where the ray misses the box."""
     hit, o0, o1 = media.owned(seg.idx, seg.ray)
-    first = rule.first_at_or_past(seg, o0, n)
-    last = dr.maximum(rule.first_at_or_past(seg, o1, n), first)
+    first = rule.first_owned(seg, o0, n)
+    last = dr.maximum(rule.first_owned(seg, o1, n), first)
     return dr.select(hit, first, n), dr.select(hit, last, n)
 
 

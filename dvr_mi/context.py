@@ -92,21 +92,33 @@ def step_size(integrator, media, diag) -> float:
     return step
 
 
-def check_bricked(integrator, media):
-    """A brick renders with the rules whose samples belong to one brick each."""
-    if media.bricked and integrator.quadrature == "split" and integrator.shading != "emission":
+def check_bricked(integrator, media, step):
+    """A brick renders with the rules whose samples belong to one brick each: ``riemann`` (a
+    sample's brick), ``preintegrated`` (a step's, by its back end: its front sample, up to a step
+    before the brick's face, is read from the ghost voxels, so the step may be at most
+    GHOST - 1 voxels long) and ``split`` (each part of a ray)."""
+    if not media.bricked:
+        return
+    from .bricks import GHOST
+    if integrator.quadrature == "split" and integrator.shading != "emission":
         raise ValueError(
             f"dvr: a tfmedium 'brick' renders quadrature 'split' with shading 'emission' only, got "
             f"'{integrator.shading}' (a split step is shaded at its midpoint, and a brick's steps end "
             "at its faces: the bricks' shading would differ from a whole render's)")
-    if media.bricked and (integrator.quadrature not in ("riemann", "split")
-                          or integrator.compositing != "front_to_back"
-                          or integrator.shading == "single_scatter" or len(media) != 1):
+    if (integrator.quadrature not in ("riemann", "preintegrated", "split") or integrator.compositing != "front_to_back"
+            or integrator.shading == "single_scatter" or len(media) != 1):
         raise ValueError(
-            "dvr: a tfmedium 'brick' renders with quadrature 'riemann' or 'split', compositing "
+            "dvr: a tfmedium 'brick' renders with quadrature 'riemann', 'preintegrated' or 'split', compositing "
             "'front_to_back' and shading 'emission' or 'phong', as the only medium of its scene (each "
-            "sample of the global grid, or each part of a ray, belongs to one brick; pre-integrated "
-            "steps, back-to-front walks and shadow rays would cross into other bricks)")
+            "sample of the global grid, each pre-integrated step or each part of a ray belongs to one brick; "
+            "adaptive sub-steps follow a pilot pass over the whole ray, back-to-front walks and shadow rays "
+            "would cross into other bricks)")
+    reach = (GHOST - 1) * min(m.min_voxel_size() for m in media.media)
+    if integrator.quadrature == "preintegrated" and step > reach * (1 + 1e-6):
+        raise ValueError(
+            f"dvr: a tfmedium 'brick' renders quadrature 'preintegrated' with steps of at most {GHOST - 1} voxels "
+            f"({reach:g}: a step's front sample is read from the brick's {GHOST} ghost voxels), got "
+            f"step_size = {step:g}")
 
 
 def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderContext:
@@ -122,7 +134,7 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     tau_stop = math.inf if no_stop else -math.log1p(-integrator.termination)
     skipping = integrator.skipping and media.prepare_skipping(integrator.macrocell_size)
     integrator.rule.prepare(media, step)
-    check_bricked(integrator, media)
+    check_bricked(integrator, media, step)
     box = single_box(scene, sensor)
     consts = KernelConstants([step, tau_stop] + ([*box[0], *box[1]] if box else []))
     ctx = None

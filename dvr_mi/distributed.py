@@ -310,6 +310,14 @@ def _threads(client):
     return max(1, cores // max(per_host.values())) if per_host else 0
 
 
+#: Times a brick's task may lose its worker in one frame (it is then run again elsewhere).
+MAX_LOST_WORKERS = 3
+
+#: What a task that lost its worker too often probably needs.
+MEMORY_HINT = ("a worker over its memory_limit is restarted, and its task with it; give the workers more memory, "
+               "or use more bricks and more workers")
+
+
 def _gather(client, futures, names, diagnose=None):
     """The results of ``futures``. A failure raises :class:`DistributedRenderError` with one
     line: the scene's own load error where loading it here fails the same way (``diagnose(i)``:
@@ -325,7 +333,9 @@ def _gather(client, futures, names, diagnose=None):
             local = diagnose(i) if diagnose is not None else None
             if local is not None:
                 raise DistributedRenderError(error_line(local)) from e
-            raise DistributedRenderError(f"{name} failed: {type(innermost(e)).__name__}: {error_line(e)}") from e
+            kind = type(innermost(e)).__name__
+            hint = f" ({MEMORY_HINT})" if kind == "KilledWorker" else ""
+            raise DistributedRenderError(f"{name} failed: {kind}: {error_line(e)}{hint}") from e
     return out
 
 

@@ -143,6 +143,13 @@ class RiemannRule:
         last = dr.maximum(n, 1) - 1
         return dr.select((n > 0) & (k == last) & (self.marker(seg, last) < t), n, k)
 
+    def first_owned(self, seg: Segment, t, n):
+        """The first of the ``n`` steps that a brick whose owned stretch of the ray starts at t
+        owns: the first whose sample lies at or past t (:meth:`first_at_or_past`; a sample on a
+        face belongs to the far brick). A brick owns the steps from this index at its entry to
+        this index at its exit."""
+        return self.first_at_or_past(seg, t, n)
+
     def start(self, media):
         """The carry before the first step (nothing)."""
         return mi.UInt32(NO_SAMPLE)
@@ -200,6 +207,19 @@ class PreintegratedRule(RiemannRule):
     def marker(self, seg: Segment, k):
         """Where step k sits for :meth:`index_past`: its back boundary."""
         return self.boundary(seg, k + 1)
+
+    def first_owned(self, seg: Segment, t, n):
+        """The first of the ``n`` steps whose back boundary lies strictly past t: a step belongs
+        to the brick that holds its back end, and one that ends on a face lies wholly in the near
+        brick (its front sample, up to a step before the far brick's face, is read from the ghost
+        voxels).
+
+        Worked numbers: a = 0, b = 1, dx = 0.4, u = 0 (boundaries 0, 0.4, 0.8, 1): t = 0.4 gives
+        step 1, t = 1 gives 3 (none), t = 0.1 gives 0."""
+        k = mi.UInt32(dr.clip(dr.floor((t - seg.a) / seg.dx + seg.u - 1.0) + 1.0, 0.0, mi.Float(n)))
+        # a step whose back boundary is not past t (the clipped last one, or round-off) is not owned
+        k = dr.select((k < n) & (self.marker(seg, dr.minimum(k, dr.maximum(n, 1) - 1)) <= t), k + 1, k)
+        return dr.minimum(k, n)
 
     @dr.syntax
     def samples(self, media, seg: Segment, k, carry, active, forward):

@@ -31,13 +31,15 @@ class Frame:
     """What one sample pass of a frame asks of every brick: the ``integrator`` (its XML element,
     the brick parameters set), the ``seed``, the camera (``camera``: a row-major 4x4 to_world,
     None: the scene's own; then ``angle``: a turntable turn in radians, see
-    :func:`dvr_mi.distributed.orbit_camera`) and the transfer function (``transfer_function``:
-    (version, TransferFunction), None: the scene's own)."""
+    :func:`dvr_mi.distributed.orbit_camera`), the transfer function (``transfer_function``:
+    (version, TransferFunction), None: the scene's own) and the whole volume's ``data_range``
+    (lo, hi), which pre-integration tables span."""
     integrator: str
     seed: int
     camera: tuple = None
     angle: float = None
     transfer_function: tuple = None
+    data_range: tuple = None
 
 
 @dataclass
@@ -71,6 +73,10 @@ class BrickState:
         self.empty = None
         self.integrators = {}
 
+    def data_range(self):
+        """(lo, hi) of the brick's data (None without a volume medium)."""
+        return self.medium.data_range() if hasattr(self.medium, "data_range") else None
+
     def integrator(self, text):
         """The integrator of an XML element (loaded once per distinct element, the last 4 kept)."""
         import mitsuba as mi
@@ -97,6 +103,8 @@ class BrickState:
             self.tf_version, self.empty = version, None
         if self.empty is None:
             self.empty = _empty_brick(self.scene)
+        if self.medium is not None and hasattr(self.medium, "set_table_range"):
+            self.medium.set_table_range(frame.data_range)
 
     def render(self, frame: Frame) -> Piece:
         import mitsuba as mi
@@ -136,15 +144,15 @@ def crop(img, side):
 
 def render_resident(key, xml_text, variant, search_path, threads, frame):
     """A worker's task: the :class:`Piece` of brick ``key`` for ``frame``, the brick loaded from
-    ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render
-    nothing)."""
+    ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
+    return its data's range, :meth:`BrickState.data_range`)."""
     from .distributed import _mitsuba
     _mitsuba(variant, threads)
     state = RESIDENT.get(key)
     if state is None:
         state = RESIDENT[key] = BrickState(xml_text, search_path)
         LOADS[key] += 1
-    return None if frame is None else state.render(frame)
+    return state.data_range() if frame is None else state.render(frame)
 
 
 def loads(prefix):

@@ -259,6 +259,17 @@ class TFMedium(mi.Medium):
             self._lut_sigma = np.array(self.lut_table, np.float64)[3::4][:self.compiled.entries]
         return self._lut_sigma
 
+    def set_table_range(self, span):
+        """The data range (lo, hi) the pre-integration table spans (None: this medium's data's
+        own range): the bricks of one volume take the whole volume's, so that every brick's
+        table is the single render's."""
+        self._table_range = None if span is None else (float(span[0]), float(span[1]))
+
+    def data_range(self):
+        """(lowest, highest) value of this medium's data (a brick's: its voxels and ghost voxels)."""
+        a = self.data_tensor().array
+        return float(dr.min(a, axis=None)[0]), float(dr.max(a, axis=None)[0])
+
     def set_transfer_function(self, tf):
         """Replace the transfer function (a TransferFunction, a .json path or inline text) and
         rebuild the lookup table; the table's coefficients are opaque and its texture keeps its
@@ -368,9 +379,10 @@ class TFMedium(mi.Medium):
                              "monochromatic variant (the spectral colour model is not linear); use "
                              "quadrature 'riemann' in spectral variants")
         tensor = self.data_tensor()
-        key = (id(self.compiled), self.scale_value, float(dx), tensor.array.index)
+        span = getattr(self, "_table_range", None)
+        key = (id(self.compiled), self.scale_value, float(dx), tensor.array.index, span)
         if self._segments is None or self._segments[0] != key:
-            lo, hi = float(dr.min(tensor.array)[0]), float(dr.max(tensor.array)[0])
+            lo, hi = span or (float(dr.min(tensor.array)[0]), float(dr.max(tensor.array)[0]))
             from .preintegration import TransferFunctionSegments
             self._segments = (key, TransferFunctionSegments(self, dx, (lo, hi)), tensor)
         return self._segments[1]

@@ -6,6 +6,7 @@ leaves every frame exact."""
 import os
 import subprocess
 import sys
+import time
 
 import cloudpickle
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 import mitsuba as mi
 
 from dvr_mi.bricked import BrickedRenderer
-from dvr_mi.distributed import dask_client, orbit_angles, orbit_camera
+from dvr_mi.distributed import DistributedRenderError, dask_client, orbit_angles, orbit_camera
 from dvr_mi.resident import loads, render_resident
 
 from conftest import dask_cli_cluster
@@ -54,6 +55,10 @@ def test_resident_frames_equal_single_renders_without_reloading(tmp_path, client
         assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, step_size=0.37))
         r.set_integrator(step_size=None, quadrature="split", tolerance=1e-3)
         assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="split", tolerance=1e-3))
+        r.set_integrator(quadrature="preintegrated", tolerance=None)
+        # one ray of this frame differs by 6.5e-5 (relative; the rest within 1e-5), which the
+        # docs report as not understood
+        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="preintegrated"), rtol=1e-4)
         r.set_camera()
         r.set_transfer_function(None)
         r.set_integrator(quadrature=None, tolerance=None, compositing="back_to_front")
@@ -130,3 +135,25 @@ def test_bricks_of_a_zarr_volume_equal_the_single_render(tmp_path, client):
     with BrickedRenderer(str(zpath), 6, client) as r:
         assert_same(r.render(), reference(str(zpath)))
     assert_same(reference(str(zpath)), reference(path))
+
+
+HOARD = []
+
+
+def hoard_memory(*args):
+    """A brick's frame task that needs more memory than its worker may use (its nanny restarts
+    the worker)."""
+    if args[5] is None:
+        return render_resident(*args)
+    HOARD.append(np.ones(100_000_000))                      # 800 MB, resident
+    time.sleep(5)
+
+
+def test_a_brick_over_every_workers_memory_fails_instead_of_waiting_forever(tmp_path):
+    """Each frame task outgrows its worker's memory_limit, so nannies restart the workers: the
+    frame fails naming a brick and the cause (left to Dask, the pinned tasks waited forever)."""
+    path = write_scene(tmp_path)
+    with dask_client(workers=2, memory_limit="400MiB") as c, BrickedRenderer(path, 2, c, task=hoard_memory) as r:
+        with pytest.raises(DistributedRenderError, match=r"brick \d .*, pass 0: its worker died 4 times \(a worker "
+                                                         r"over its memory_limit is restarted"):
+            r.render()

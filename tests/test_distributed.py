@@ -147,3 +147,27 @@ def test_orbit_turns_about_the_world_up_axis_without_roll(tmp_path):
     assert np.isclose(np.hypot(*after[:2, 3]), np.hypot(*before[:2, 3]), rtol=1e-6)
     angle = np.arctan2(after[1, 3], after[0, 3]) - np.arctan2(before[1, 3], before[0, 3])
     assert np.isclose(np.mod(angle, 2 * np.pi), np.pi / 3, atol=1e-5)
+
+
+@pytest.mark.parametrize("shading, bricks, origin", [("emission", 5, "30, 20, 25"), ("phong", 8, "25, 25, 25"),
+                                                     ("emission", 7, "0.5, 0.7, 0.3")])
+def test_bricked_preintegrated_equals_single_preintegrated(tmp_path, client, shading, bricks, origin):
+    """A pre-integrated step belongs to the brick of its back end, its front sample read from the
+    ghost voxels: the composite is the single render to 1e-5, with jitter off and on."""
+    path = write_scene(tmp_path, shading, origin, fov=80 if bricks == 7 else 40)
+    defines = {"quadrature": "preintegrated"}
+    assert_same(render_bricked(path, bricks, client=client, defines=defines), single(path, **defines))
+
+
+def test_rules_a_brick_cannot_take_are_refused_by_name(tmp_path, client):
+    path = write_scene(tmp_path)
+    with pytest.raises(DistributedRenderError, match="adaptive sub-steps follow a pilot pass over the whole ray"):
+        render_bricked(path, 3, client=client, defines={"quadrature": "adaptive"})
+    text = open(path).read().replace('<string name="quadrature" value="$quadrature"/>',
+                                     '<string name="quadrature" value="$quadrature"/><float name="step_size" value="2.5"/>')
+    long_steps = tmp_path / "long_steps.xml"
+    long_steps.write_text(text)
+    with pytest.raises(DistributedRenderError, match=r"'preintegrated' with steps of at most 2 voxels \(2: .* "
+                                                     r"got step_size = 2.5"):
+        render_bricked(str(long_steps), 3, client=client, defines={"quadrature": "preintegrated"})
+

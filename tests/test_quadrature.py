@@ -179,6 +179,25 @@ def test_riemann_steps_tile_the_segment():
     assert rule.num_steps(segment(0.0, dr.inf, 0.1), 100)[0] == 100
 
 
+def test_a_preintegrated_step_belongs_to_the_brick_of_its_back_end():
+    """The docstring's worked numbers (boundaries 0, 0.4, 0.8, 1), and on random partitions of
+    jittered segments every step is owned by exactly one part."""
+    rule = PreintegratedRule()
+    seg = segment(0.0, 1.0, 0.4)
+    n = rule.num_steps(seg, 100)
+    assert [int(rule.first_owned(seg, mi.Float(t), n)[0]) for t in (0.4, 1.0, 0.1, 0.0)] == [1, 3, 0, 0]
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        a, b, dx, u = 0.0, float(rng.uniform(1, 5)), float(rng.uniform(0.1, 0.7)), float(rng.uniform(0, 1))
+        seg = segment(a, b, dx, u)
+        n = rule.num_steps(seg, 1000)
+        faces = [a] + sorted(rng.uniform(a, b, 3).tolist()) + [b]
+        owned = [(int(rule.first_owned(seg, mi.Float(lo), n)[0]), int(rule.first_owned(seg, mi.Float(hi), n)[0]))
+                 for lo, hi in zip(faces, faces[1:])]
+        assert owned[0][0] == 0 and owned[-1][1] == int(n[0])
+        assert all(p[1] == q[0] for p, q in zip(owned, owned[1:]))            # no step twice, none left out
+
+
 def test_first_at_or_past_counts_the_clipped_last_step():
     """The docstring's worked numbers: samples at 0.8, 1.8, 2.4; past 2.45 there is none."""
     rule = RiemannRule()
