@@ -63,9 +63,11 @@ class BrickState:
         self.sensor = self.scene.sensors()[0]
         self.params = mi.traverse(self.sensor)
         self.camera_key = next((k for k in self.params.keys() if k.endswith("to_world")), None)
-        # a copy: the parameter is the sensor's own transform, which an update overwrites
+        # a copy (with its inverse as loaded: rebuilt from the matrix, the inverse differs in its
+        # last bits, and so would the rays): the parameter is the sensor's own transform, which
+        # an update overwrites
         self.base_camera = None if self.camera_key is None else \
-            tuple(tuple(float(v) for v in row) for row in np.array(self.params[self.camera_key].matrix).reshape(4, 4))
+            type(self.params[self.camera_key])(self.params[self.camera_key])
         self.medium = next((s.interior_medium() for s in self.scene.shapes() if s.interior_medium() is not None),
                            None)
         self.base_tf = getattr(self.medium, "tf", None)
@@ -91,9 +93,9 @@ class BrickState:
         import mitsuba as mi
         from .distributed import _empty_brick, orbit_camera
         if self.camera_key is not None:
-            rows = self.base_camera if frame.camera is None else frame.camera
             current = self.params[self.camera_key]
-            self.params[self.camera_key] = type(current)(mi.ScalarTransform4f([list(r) for r in rows]).matrix)
+            self.params[self.camera_key] = type(current)(self.base_camera) if frame.camera is None else \
+                type(current)(mi.ScalarTransform4f([list(r) for r in frame.camera]).matrix)
             self.params.update()
             if frame.angle:
                 orbit_camera(self.scene, frame.angle)

@@ -98,8 +98,10 @@ class TFMedium(mi.Medium):
      * - filename
        - |string|
        - Volume file loaded in Python with its physical spacing: ``.vol``, ``.npy``, ``.nii``,
-         ``.nii.gz``, InVesalius ``.inv3``, or ``marschner-lobb:N`` (generated). Files without an
-         explicit box are centred on the origin, extent = resolution x spacing (file units).
+         ``.nii.gz``, InVesalius ``.inv3``, a Zarr array (``.zarr``; an OME-Zarr multiscale
+         image: ``image.zarr`` its full resolution, ``image.zarr/N`` level N), or
+         ``marschner-lobb:N`` (generated). Files without an explicit box are centred on the
+         origin, extent = resolution x spacing (file units).
      * - to_world
        - |transform|
        - Placement of a ``filename`` volume. (Default: none)

@@ -6,14 +6,14 @@ every worker), the warm frame (median, the camera turned before each), the compo
 the warm frame, the pixels the bricks traced (in frames), each worker's peak memory and the
 largest difference to the single render; then the ratios to the single process.
 
-With ``--zarr --workers 4 --limit-mib L`` the volume is a chunked, compressed Zarr array and each
-of 4 workers runs under a ``memory_limit`` of L MiB (a worker over it would be restarted by its
+With ``--zarr --workers K --limit-mib L`` the volume is a chunked, compressed Zarr array and each
+of K workers runs under a ``memory_limit`` of L MiB (a worker over it would be restarted by its
 nanny, and its bricks loaded again): a volume larger than any one worker's memory.
 
 A benchmark, not a test: prints a table and writes JSON with --json.
 
     python -m dvr_mi.validation.bench.bricks [--size 512] [--res 512] [--bricks 8] [--frames 5] [--json out.json]
-    python -m dvr_mi.validation.bench.bricks --size 864 --zarr --workers 4 --bricks 16 --limit-mib 1200
+    python -m dvr_mi.validation.bench.bricks --size 864 --zarr --workers 8 --bricks 48 --limit-mib 1230
 """
 from __future__ import annotations
 
@@ -201,7 +201,7 @@ def main(argv=None):
               f"{', '.join(f'{x:.0f}' for x in p):>24} {e:>13.2e} {rs:>10}")
     limit = f", each worker's memory_limit {args.limit_mib} MiB" if args.limit_mib else ""
     print(f"single process {single['seconds']:.2f} s (volume {volume_mib:.0f} MiB{limit}); "
-          + "; ".join(f"{k.replace('_', ' ')} = {v:.2f}" for k, v in out.items() if k.endswith(("single", "workers"))))
+          + "; ".join(f"{k.replace('_', ' ')} = {v:.2f}" for k, v in out.items() if k.endswith(("_single", "_workers"))))
     if args.json:
         write_json(args.json, out)
     return out
