@@ -386,7 +386,9 @@ class TFMedium(mi.Medium):
         if self._segments is None or self._segments[0] != key:
             lo, hi = span or (float(dr.min(tensor.array)[0]), float(dr.max(tensor.array)[0]))
             from .preintegration import TransferFunctionSegments
-            self._segments = (key, TransferFunctionSegments(self, dx, (lo, hi)), tensor)
+            # the entry holds what its key names by id (the compiled function, the data), so
+            # that no id is recycled while cached
+            self._segments = (key, TransferFunctionSegments(self, dx, (lo, hi)), tensor, self.compiled)
         return self._segments[1]
 
     # -- the mi.Medium interface (volpath, prbvolpath) --------------------------------------
