@@ -317,7 +317,8 @@ class DepthTable:
     between them by the difference of prefix integrals.
 
     Worked numbers: entries 0, 1, 2 (x = 0, 1, 2) with sigma 0, 2, 0: s_f = 0, s_b = 2 give the
-    mean sigma 1; s_f = s_b = 0.5 gives sigma(0.5) = 1."""
+    mean sigma 1; s_f = s_b = 0.5 gives sigma(0.5) = 1; s_f = 0.25, s_b = 0.75 (one cell) give
+    sigma(0.5) = 1."""
 
     def __init__(self, sigma, x0, x1, scale_param):
         from .constants import KernelConstants, owned_floats
@@ -357,6 +358,11 @@ class DepthTable:
         length = hi - lo
         point = dr.select(lo < x0, s_first, dr.select(lo > x1, s_last, a[2] + (a[3] - a[2]) * da * inv))
         mean = dr.select(length > 0.0, (inside + outside) / dr.select(length > 0.0, length, 1.0), point)
+        # within one cell sigma is linear, so its mean is sigma at the midpoint: no quotient of two
+        # differences of nearly equal values (for ends a few float32 units apart, the offsets'
+        # difference and the ends' difference round apart: measured 1e-3 off)
+        one_cell = (i == j) & (lo >= x0) & (hi <= x1)
+        mean = dr.select(one_cell, a[2] + (a[3] - a[2]) * (0.5 * (da + db)) * inv, mean)
         return dr.maximum(mean, 0.0) * self.scale
 
 

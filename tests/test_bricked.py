@@ -56,9 +56,7 @@ def test_resident_frames_equal_single_renders_without_reloading(tmp_path, client
         r.set_integrator(step_size=None, quadrature="split", tolerance=1e-3)
         assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="split", tolerance=1e-3))
         r.set_integrator(quadrature="preintegrated", tolerance=None)
-        # one ray of this frame differs by 6.5e-5 (relative; the rest within 1e-5), which the
-        # docs report as not understood
-        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="preintegrated"), rtol=1e-4)
+        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="preintegrated"))
         r.set_camera()
         r.set_transfer_function(None)
         r.set_integrator(quadrature=None, tolerance=None, compositing="back_to_front")

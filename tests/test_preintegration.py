@@ -111,6 +111,22 @@ def test_table_entries_are_the_direct_integral():
         assert np.max(np.abs(np.array([C[c][k] for c in range(3)]) - ref_C)) <= 1e-5
 
 
+def test_depth_table_mean_for_ends_a_few_float32_units_apart():
+    """A ray through nearly constant data: ends 1 to 3 float32 units apart in a fine table
+    (4101 entries over [0, 1], as a tfmedium's), where a cell offset's rounding is as large as
+    the ends' difference. The mean is sigma there (it was up to 1e-3 off: a quotient of two tiny
+    differences that round apart)."""
+    x = np.linspace(0.0, 1.0, 4101)
+    sigma = np.interp(x, [0.0, 0.3, 0.7, 1.0], [0.0, 0.3, 0.1, 0.0])
+    depth = P.DepthTable(sigma, 0.0, 1.0, mi.Float(1.0))
+    rng = np.random.default_rng(2)
+    sf = rng.uniform(0.01, 0.99, 400).astype(np.float32)
+    sb = sf + (np.arange(400) % 3 + 1).astype(np.float32) * np.spacing(sf)
+    got = np.array(depth.mean_sigma(mi.Float(sf), mi.Float(sb)))
+    ref = np.interp(0.5 * (sf.astype(np.float64) + sb), x, sigma)
+    assert np.max(np.abs(got - ref) / ref) <= 1e-5, np.max(np.abs(got - ref) / ref)
+
+
 def test_depth_table_is_exact_for_any_pair():
     tf = parse_inline(SHARP)
     n = 256
