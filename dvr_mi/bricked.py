@@ -90,7 +90,7 @@ class BrickedRenderer:
         self.names = [f"brick {b.index} (voxels {list(b.lo)}..{list(b.hi)})" for b in self.bricks] + ["the background"]
         self.prefix = f"dvr-{uuid.uuid4().hex}-"
         self.integrator_params = {}
-        self.camera, self.angle, self.tf = None, None, None
+        self.camera, self.angle, self.tf, self._tf_versions = None, None, None, 0
         self._stack = contextlib.ExitStack()
         self.client = client if client is not None else self._stack.enter_context(dask_client(workers, scheduler))
         self.threads = _threads(self.client)
@@ -121,7 +121,9 @@ class BrickedRenderer:
         if tf is not None and not hasattr(tf, "max_sigma"):
             from .transfer_function import load_transfer_function
             tf = load_transfer_function(tf, resolve=self.plan.resolve)
-        self.tf = None if tf is None else ((self.tf[0] + 1) if self.tf else 1, tf)
+        # a new version each time (a worker rebuilds only when the version it holds differs)
+        self._tf_versions += 1
+        self.tf = None if tf is None else (self._tf_versions, tf)
 
     def set_integrator(self, **params):
         """The dvr parameters of the next frames, over the scene's (``step_size=0.5``,

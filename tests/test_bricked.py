@@ -23,6 +23,7 @@ from test_distributed import assert_same, write_scene
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers below run in the workers
 
 OTHER_TF = "0 0 0 0 0; 0.3 0.2 1 0.4 0.3; 0.7 1 0.3 0.1 0.1; 1 1 1 1 0"
+THIRD_TF = "0 0 0 0 0; 0.5 1 0.2 0.2 0.5; 1 0 0 0 0"
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +62,12 @@ def test_resident_frames_equal_single_renders_without_reloading(tmp_path, client
         r.set_transfer_function(None)
         r.set_integrator(quadrature=None, tolerance=None, compositing="back_to_front")
         assert_same(r.render(), reference(path, compositing="back_to_front"))
+        # back to the other function; then to the scene's and a third, with no frame between
+        r.set_transfer_function(OTHER_TF)
+        assert_same(r.render(), reference(path, tf=OTHER_TF, compositing="back_to_front"))
+        r.set_transfer_function(None)
+        r.set_transfer_function(THIRD_TF)
+        assert_same(r.render(), reference(path, tf=THIRD_TF, compositing="back_to_front"))
         counts = {}
         for per_worker in client.run(loads, r.prefix).values():
             counts.update(per_worker)
