@@ -32,10 +32,10 @@ def client():
         yield c
 
 
-def reference(path, angle=None, tf=None, spp=1, seed=0, **integrator):
-    """The single render of the scene with the same changes (the test scene's integrator
-    parameters, then ``integrator``'s)."""
-    scene = mi.load_file(path)
+def reference(path, angle=None, tf=None, spp=1, seed=0, defines=None, **integrator):
+    """The single render of the scene (``defines``: its XML defaults) with the same changes (the
+    test scene's integrator parameters, then ``integrator``'s)."""
+    scene = mi.load_file(path, **(defines or {}))
     if angle:
         orbit_camera(scene, angle)
     if tf is not None:
@@ -162,3 +162,18 @@ def test_a_brick_over_every_workers_memory_fails_instead_of_waiting_forever(tmp_
         with pytest.raises(DistributedRenderError, match=r"brick \d .*, pass 0: its worker died 4 times \(a worker "
                                                          r"over its memory_limit is restarted"):
             r.render()
+
+
+def test_cli_bricked_sweep_frames_equal_single_renders(tmp_path, client):
+    """`--bricks 3 --sweep density=1,2.5`: the bricks loaded once per value, each frame the
+    single render of that value."""
+    path = write_scene(tmp_path)
+    out = tmp_path / "sweep.exr"
+    run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", path, "-o", str(out), "--bricks", "3",
+                          "--sweep", "density=1,2.5", "--scheduler", client.scheduler.address],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    from dvr_mi.cli import numbered
+    for i, density in enumerate(("1", "2.5")):
+        written = np.asarray(mi.Bitmap(numbered(str(out), i)), np.float64)
+        assert_same(written, reference(path, defines={"density": density}))
