@@ -277,16 +277,24 @@ def composite_pieces(pieces, background, grid_index, counts):
     return (L + T[..., None] * bg[..., :3]).astype(np.float32)
 
 
+def splittable(scene_path, defines=None):
+    """Whether the scene has a ``tfmedium`` volume file to split into bricks; where it has none
+    (a medium defined in the scene) a :class:`BrickingWarning` says that it renders whole."""
+    if ScenePlan(scene_path, defines).has_volume_file():
+        return True
+    warnings.warn(f"{scene_path}: no tfmedium volume file to split into bricks (a medium defined "
+                  "in the scene); rendered whole, as one task", BrickingWarning, stacklevel=3)
+    return False
+
+
 def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
                    defines=None, client=None, task=render_resident):
     """One frame of a scene rendered brick-parallel (:class:`BrickedRenderer`, its bricks
     dropped after): the (H, W, 3) image. A scene without a ``tfmedium`` volume file is rendered
     whole, as one task (with a :class:`BrickingWarning`)."""
     _mitsuba(variant, 0)
-    if not ScenePlan(scene_path, defines).has_volume_file():
+    if not splittable(scene_path, defines):
         from .distributed import render_frames
-        warnings.warn(f"{scene_path}: no tfmedium volume file to split into bricks (a medium defined "
-                      "in the scene); rendered whole, as one task", BrickingWarning, stacklevel=2)
         return render_frames(scene_path, [({}, None)], workers, scheduler, spp, seed, variant, defines,
                              client)[0][..., :3]
     with BrickedRenderer(scene_path, bricks, client, scheduler, workers, defines, variant, spp, seed, task) as r:

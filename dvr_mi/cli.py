@@ -183,10 +183,12 @@ def bricked_frames(args, frames, options):
     """The frames, each rendered in --bricks bricks on one cluster: an orbit loads each brick once
     (the camera turns on the workers), a sweep loads them once per value (a default may change
     anything, the volume file included)."""
-    from .bricked import BrickedRenderer, render_bricked
-    from .distributed import dask_client
+    from .bricked import BrickedRenderer, render_bricked, splittable
+    from .distributed import dask_client, render_frames
     if len(frames) == 1 and not frames[0][0] and frames[0][1] is None:
         return [render_bricked(args.scene, args.bricks, **options)]
+    if not splittable(args.scene, options["defines"]):
+        return render_frames(args.scene, frames, **options)
     workers, scheduler, defines = options.pop("workers"), options.pop("scheduler"), options.pop("defines")
     images = []
     with dask_client(workers, scheduler) as client:

@@ -210,9 +210,7 @@ def _empty_brick(scene):
     medium = next((s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None), None)
     if medium is None or getattr(medium, "owned_box", lambda: None)() is None:
         return False
-    import drjit as dr
-    a = medium.data_tensor().array                  # reduced on the device: no host copy
-    lo, hi = float(dr.min(a, axis=None)[0]), float(dr.max(a, axis=None)[0])
+    lo, hi = medium.data_range()                    # reduced on the device: no host copy
     bound = max_sigma_over_ranges(medium.compiled, np.array([lo]), np.array([hi]), medium.scale_value)
     return float(np.max(bound)) == 0.0
 

@@ -268,7 +268,8 @@ class TFMedium(mi.Medium):
         self._table_range = None if span is None else (float(span[0]), float(span[1]))
 
     def data_range(self):
-        """(lowest, highest) value of this medium's data (a brick's: its voxels and ghost voxels)."""
+        """(lowest, highest) value of this medium's data (a brick's: its voxels and ghost voxels),
+        reduced on the device."""
         a = self.data_tensor().array
         return float(dr.min(a, axis=None)[0]), float(dr.max(a, axis=None)[0])
 
@@ -384,7 +385,7 @@ class TFMedium(mi.Medium):
         span = getattr(self, "_table_range", None)
         key = (id(self.compiled), self.scale_value, float(dx), tensor.array.index, span)
         if self._segments is None or self._segments[0] != key:
-            lo, hi = span or (float(dr.min(tensor.array)[0]), float(dr.max(tensor.array)[0]))
+            lo, hi = span or self.data_range()
             from .preintegration import TransferFunctionSegments
             # the entry holds what its key names by id (the compiled function, the data), so
             # that no id is recycled while cached

@@ -177,3 +177,17 @@ def test_cli_bricked_sweep_frames_equal_single_renders(tmp_path, client):
     for i, density in enumerate(("1", "2.5")):
         written = np.asarray(mi.Bitmap(numbered(str(out), i)), np.float64)
         assert_same(written, reference(path, defines={"density": density}))
+
+
+def test_cli_bricked_orbit_of_a_scene_without_a_volume_file_renders_it_whole(tmp_path, client):
+    """A medium defined in the scene has nothing to split: `--bricks 2 --orbit 2` says so and
+    renders the orbit whole, as `--bricks 2` alone does."""
+    scene = os.path.join(os.path.dirname(__file__), "..", "scenes", "constant_cube.xml")
+    out = tmp_path / "cube.exr"
+    run = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", scene, "-o", str(out), "--bricks", "2",
+                          "--orbit", "2", "-D", "res=16", "--scheduler", client.scheduler.address],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "no tfmedium volume file to split into bricks" in run.stderr and "rendered whole" in run.stderr
+    from dvr_mi.cli import numbered
+    assert all(os.path.exists(numbered(str(out), i)) for i in range(2))
