@@ -75,6 +75,11 @@ def cmd_render(args):
     import drjit as dr
     import mitsuba as mi
 
+    if not is_scene(args.scene):
+        return cmd_render_volume(args)
+    if args.preset or args.save_scene or args.placement:
+        raise SystemExit("dvr-mi: --preset, --placement and --save-scene apply to a volume file, not to a "
+                         f"scene ('{args.scene}' sets its own)")
     if not os.path.isfile(args.scene):
         raise SystemExit(f"dvr-mi: scene file '{args.scene}' not found")
     try:
@@ -102,6 +107,49 @@ def cmd_render(args):
         print(f"wrote {out}")
     print(f"load {t1 - t0:.2f} s, render {t2 - t1:.2f} s ({args.variant}, "
           f"{img.shape[1]}x{img.shape[0]})")
+    return 0
+
+
+def is_scene(path):
+    """A Mitsuba scene file (``.xml``), not a volume."""
+    return path.lower().endswith(".xml")
+
+
+def cmd_render_volume(args):
+    """``dvr-mi render VOLUME``: the volume in a scene of its own (:mod:`dvr_mi.volume_scene`),
+    with the transfer function of ``--preset`` (default ``auto``)."""
+    from .transfer_function import TransferFunctionError
+    from .volume_io import VolumeFileError, load_volume
+    from .volume_scene import write_scene
+    for out in args.output:
+        if os.path.splitext(out)[1].lower() not in (".exr", ".png"):
+            raise SystemExit(f"dvr-mi: output '{out}': unsupported extension; use .exr or .png")
+    try:
+        vol = load_volume(args.scene)
+    except VolumeFileError as e:
+        raise SystemExit(f"dvr-mi: {e}")
+    with tempfile.TemporaryDirectory() as folder:
+        xml = args.save_scene or os.path.join(folder, "scene.xml")
+        try:
+            write_scene(args.scene, vol, args.preset or "auto", xml, args.placement or "file")
+        except (TransferFunctionError, ValueError) as e:
+            raise SystemExit(f"dvr-mi: volume file '{args.scene}': {e}")
+        if args.save_scene:
+            print(f"wrote {xml}")
+        del vol
+        args.preset = args.placement = args.save_scene = None
+        args.scene = xml
+        return cmd_render(args)
+
+
+def cmd_info(args):
+    """``dvr-mi info VOLUME``: what the file holds and where it lies."""
+    from .volume_info import describe
+    from .volume_io import VolumeFileError, load_volume
+    try:
+        print(describe(load_volume(args.volume), bins=args.bins))
+    except VolumeFileError as e:
+        raise SystemExit(f"dvr-mi: {e}")
     return 0
 
 
@@ -210,8 +258,11 @@ def cmd_validate(args):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="dvr-mi", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("render", help="render a Mitsuba scene XML with the dvr-mi plugins")
-    r.add_argument("scene")
+    r = sub.add_parser("render", help="render a Mitsuba scene XML with the dvr-mi plugins, or a volume file "
+                                      "in a scene made for it")
+    r.add_argument("scene", metavar="SCENE_OR_VOLUME",
+                   help="a scene .xml, or a volume: DICOM folder or file, .nrrd/.nhdr, .mha/.mhd, .vti, .nii(.gz), "
+                        ".inv3, .npy, .vol, .zarr")
     r.add_argument("-o", "--output", action="append", required=True,
                    help="output image, .exr (linear) or .png (sRGB); repeat for both")
     r.add_argument("--spp", type=int, default=0, help="samples per pixel (default: the scene's)")
@@ -232,7 +283,19 @@ def main(argv=None):
                    help="worker processes of the local Dask cluster (default: the core count)")
     r.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a running Dask scheduler to use instead of a local cluster")
+    r.add_argument("--preset", default=None, metavar="NAME",
+                   help="a volume's transfer function: auto (from its histogram, the default), ct-bone, "
+                        "ct-soft-tissue, ct-lung, ct-skin, mr-default")
+    r.add_argument("--placement", default=None, choices=("file", "centred"),
+                   help="a volume's place: where the file puts it (default) or centred on the origin")
+    r.add_argument("--save-scene", default=None, metavar="FILE.xml",
+                   help="keep the scene made for a volume (and its transfer function) to edit or render again")
     r.set_defaults(func=cmd_render)
+    i = sub.add_parser("info", help="print a volume file's shape, spacing, placement, units, value range "
+                                    "and histogram")
+    i.add_argument("volume")
+    i.add_argument("--bins", type=int, default=24, help="histogram bins (default 24)")
+    i.set_defaults(func=cmd_info)
     v = sub.add_parser("validate", help="run the physics validator and write its report")
     g = v.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="small studies, < 3 minutes (default)")

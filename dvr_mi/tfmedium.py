@@ -18,7 +18,7 @@ from .grids import box_to_unit64, texels, trilinear, voxel_size, world_to_unit, 
 from .params import PropReader
 from .transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
-from .volume_io import VolumeData, VolumeFileError, load_volume
+from .volume_io import PLACEMENTS, VolumeData, VolumeFileError, load_volume, placement
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
 #: rather than through the table. ``dvr_mi.validation.bench.lookups`` (2-core Xeon, 2026-12-16, two
@@ -100,11 +100,18 @@ class TFMedium(mi.Medium):
        - Volume file loaded in Python with its physical spacing: ``.vol``, ``.npy``, ``.nii``,
          ``.nii.gz``, InVesalius ``.inv3``, a Zarr array (``.zarr``; an OME-Zarr multiscale
          image: ``image.zarr`` its full resolution, ``image.zarr/N`` level N), or
-         ``marschner-lobb:N`` (generated). Files without an explicit box are centred on the
-         origin, extent = resolution x spacing (file units).
+         ``marschner-lobb:N`` (generated), a DICOM series (a folder, or one file), NRRD
+         (``.nrrd``, ``.nhdr``), MetaImage (``.mha``, ``.mhd``) or VTK image data (``.vti``).
+         Extent = resolution x spacing, in the file's length unit (mm for medical files).
+     * - placement
+       - |string|
+       - Where a ``filename`` volume lies: ``file`` (where its spacing, origin and direction
+         put it, in RAS world axes: :mod:`dvr_mi.volume_io`) or ``centred`` (the same
+         orientation, centred on the origin). Files without a position are centred either way.
+         (Default: ``file``)
      * - to_world
        - |transform|
-       - Placement of a ``filename`` volume. (Default: none)
+       - Placement of a ``filename`` volume, applied after ``placement``. (Default: none)
      * - transfer_function
        - |string|
        - Path of a JSON file (ours or a ParaView preset), or inline control points
@@ -144,6 +151,7 @@ class TFMedium(mi.Medium):
         data = r.object("data", mi.Volume, "a nested volume (e.g. gridvolume)")
         filename = r.string("filename", None)
         to_world = _transform(r, "to_world")
+        mode = r.enum("placement", "file", PLACEMENTS + ("centered",))
         brick = r.string("brick", None)
         spec = r.string("transfer_function", None)
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
@@ -164,18 +172,19 @@ class TFMedium(mi.Medium):
             try:
                 if brick is None:
                     vol = load_volume(path)
-                    data, unit_to_world, placement64 = gridvolume_from(vol, to_world)
-                    self._voxel = _placed_voxel(vol.voxel_size, to_world)
+                    placed = _placed(to_world, vol, mode)
+                    data, unit_to_world, placement64 = gridvolume_from(vol, placed)
+                    self._voxel = _placed_voxel(vol.voxel_size, placed)
                 else:
                     data, unit_to_world, placement64, global_box, self._owned, self._voxel = brick_volume(
-                        path, brick, to_world)
+                        path, brick, to_world, mode)
             except VolumeFileError as e:
                 raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
             except ValueError as e:
                 raise r.error("brick", str(e).split("parameter 'brick' ", 1)[-1]) from None
-        elif to_world is not None:
-            raise r.error("to_world", "applies to 'filename' volumes only; give a nested volume "
-                                      "its own to_world")
+        elif to_world is not None or mode != "file":
+            raise r.error("to_world" if to_world is not None else "placement",
+                          "applies to 'filename' volumes only; give a nested volume its own to_world")
         if data.channel_count() != 1:
             raise r.error("data", f"must have 1 channel (a scalar field), got {data.channel_count()}")
         try:
@@ -189,6 +198,11 @@ class TFMedium(mi.Medium):
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.grids)
         self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
+        # a rotated or sheared grid fills a box its bounding box is larger than: such a grid's
+        # medium is the box (its unit cube), not the bounding box, where the clamped grid would
+        # repeat its faces (bricks are axis-aligned)
+        lin = np.abs(np.array(self._unit_to_world.matrix, np.float64)[:3, :3])
+        self._oriented = global_box is None and bool(np.any(lin - np.diag(np.diag(lin)) > 1e-9 * lin.max()))
         self._world_to_unit64 = world_to_unit64(data) if placement64 is None else placement64
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
@@ -288,7 +302,11 @@ class TFMedium(mi.Medium):
     def contains(self, p):
         """Lanes whose world point p lies in the volume's bounding box, widened by 1e-3 voxel:
         a sample on a face (the entry point of a segment, rounded to float32 just outside)
-        belongs to the volume."""
+        belongs to the volume. A rotated grid: its own box, in its unit cube."""
+        if self._oriented:
+            u = mi.Transform4f(self.world_to_unit()) @ mi.Point3f(p)
+            pad = mi.ScalarVector3f([1e-3 / n for n in self.volume.resolution()])
+            return dr.all((u >= -pad) & (u <= 1 + pad))
         pad = 1e-3 * self.min_voxel_size()
         lo, hi = self._bbox.min - pad, self._bbox.max + pad
         return dr.all((p >= lo) & (p <= hi))
@@ -401,6 +419,11 @@ class TFMedium(mi.Medium):
         return self._bbox
 
     def intersect_aabb(self, ray):
+        """The ray's interval in the volume's box: its bounding box, or a rotated grid's own
+        box (the ray in the grid's unit cube, where t is the same)."""
+        if self._oriented:
+            m = mi.Transform4f(self.world_to_unit())
+            return ray_box(m @ mi.Point3f(ray.o), m @ mi.Vector3f(ray.d), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
         return ray_box(ray.o, ray.d, self._bbox.min, self._bbox.max)
 
     def get_scattering_coefficients(self, mei, active=True):
@@ -451,25 +474,36 @@ def _placed_voxel(voxel, to_world):
     return tuple(float(np.linalg.norm(lin[:, i]) * voxel[i]) for i in range(3))
 
 
-def brick_volume(path, spec, to_world):
+def _placed(to_world, header, mode):
+    """``to_world`` after the file's placement of its box (:func:`dvr_mi.volume_io.placement`)."""
+    frame = placement(header, mode)
+    if frame is None:
+        return to_world
+    frame = mi.ScalarTransform4f(frame.tolist())
+    return frame if to_world is None else to_world @ frame
+
+
+def brick_volume(path, spec, to_world, mode="file"):
     """(gridvolume of the brick's voxels and ghost, its unit-to-world transform and world-to-unit
     float64 array, the whole
     volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.bricks`). The
     placement must be axis-aligned (bricks are boxes in world space)."""
     from .bricks import parse_spec, read_region, world_box
-    from .volume_io import load_region, volume_header
+    from .volume_io import boxed, load_region, volume_header
+    header = volume_header(path)
+    to_world = _placed(to_world, header, mode)
     if to_world is not None:
         lin = np.array(to_world.matrix, np.float64)[:3, :3]
         if np.count_nonzero(lin - np.diag(np.diag(lin))) or np.any(np.diag(lin) <= 0):
             raise ValueError("parameter 'brick' needs an axis-aligned placement (to_world of scales "
-                             "and translations only)")
-    res, bmin, bmax = volume_header(path)
+                             "and translations only, the file's direction included)")
+    res, bmin, bmax = header.resolution, header.bbox_min, header.bbox_max
     lo, hi = parse_spec(spec, res)
     rlo, rhi = read_region(lo, hi, res)
     rhi = tuple(max(h, min(l + 1, n)) for l, h, n in zip(rlo, rhi, res))   # a brick that owns nothing reads one voxel
     wlo, whi = world_box(rlo, rhi, res, bmin, bmax)
-    data = VolumeData(load_region(path, rlo, rhi), tuple(wlo), tuple(whi), path)
+    data = boxed(load_region(path, rlo, rhi), wlo, whi, path)
     volume, unit_to_world, placement64 = gridvolume_from(data, to_world)
 
     def placed(a, b):

@@ -379,6 +379,15 @@ def from_dict(doc, *, opacity_unit_distance: float = 1.0, source: str = "JSON") 
         "'RGBPoints'")
 
 
+def to_dict(tf: TransferFunction, comment: str = "") -> dict:
+    """A transfer function as our JSON format (linear colour), which :func:`from_dict` reads back
+    exactly."""
+    doc = {"format": "dvr-mi/transfer-function", "comment": comment, "color_space": "linear",
+           "color": [[float(x), *map(float, c)] for x, c in zip(tf.color_x, tf.color_rgb)],
+           "extinction": [[float(x), float(s)] for x, s in zip(tf.sigma_x, tf.sigma)]}
+    return doc if comment else {k: v for k, v in doc.items() if k != "comment"}
+
+
 def _array(value, width, key, source):
     try:
         a = np.array(value, dtype=np.float64)

@@ -1,11 +1,19 @@
-"""Scalar volumes from files, with their physical extent: ``.vol``, ``.npy``, NIfTI, InVesalius,
+"""Scalar volumes from files, in their physical place: ``.vol``, ``.npy``, NIfTI, InVesalius,
 Zarr (an array, or an OME-Zarr multiscale image: ``image.zarr`` its full-resolution level,
-``image.zarr/N`` the level stored as dataset ``N``).
+``image.zarr/N`` the level stored as dataset ``N``), DICOM (:mod:`dvr_mi.dicom_series`), NRRD,
+MetaImage and VTK image data (:mod:`dvr_mi.image_formats`).
 
 :func:`load_volume` returns a :class:`VolumeData`: a float32 array in Mitsuba's (Z, Y, X) layout
-(x fastest) and the world-space box it fills. Files without an explicit box (``.npy``, NIfTI,
-``.inv3``, Zarr) are centred on the origin with extent = resolution x voxel spacing, in the file's units
-(millimetres for the CT and MRI files). Values sit at cell centres, Mitsuba's convention.
+(x fastest), the box it fills in its own frame (centred on the origin, extent = resolution x
+voxel spacing, in the file's length unit: millimetres for medical files) and the file's
+placement of that box in the world (:attr:`VolumeData.frame`: spacing, origin and direction
+as one 4x4 matrix). Values sit at cell centres, Mitsuba's convention; a file's origin is the
+centre of its first voxel (DICOM, NRRD, ITK, NIfTI and VTK all say so). World space is RAS
+(x to the patient's right, y anterior, z superior, as NIfTI and 3D Slicer): DICOM, NRRD in
+``left-posterior-superior`` and MetaImage (ITK's LPS) are turned into it. :func:`placement`
+gives the frame a renderer uses: the file's (``"file"``), or the same orientation with the box
+centred on the origin (``"centred"``). Files without a position (``.npy``, ``.inv3``, Zarr) are
+centred either way; a ``.vol`` file's box is its position.
 
 Pseudo-paths ``marschner-lobb:N`` generate the Marschner-Lobb signal on an N^3 grid over [-1, 1]^3
 (no file needed; see :mod:`dvr_mi.marschner_lobb`).
@@ -17,7 +25,7 @@ import plistlib
 import re
 import struct
 import tarfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,22 +37,54 @@ class VolumeFileError(ValueError):
 
 
 @dataclass(frozen=True)
-class VolumeData:
-    array: np.ndarray                  # (Z, Y, X) float32
+class VolumeHeader:
+    """What a volume file says about its voxels without them: resolution, box, placement, units."""
+    resolution: tuple[int, int, int]           # (X, Y, Z)
     bbox_min: tuple[float, float, float]
     bbox_max: tuple[float, float, float]
     source: str = ""
-
-    @property
-    def resolution(self):
-        """(X, Y, Z) voxel counts."""
-        z, y, x = self.array.shape
-        return x, y, z
+    frame: np.ndarray | None = None            # 4x4 float64: box coordinates -> world; None: identity
+    placed: bool = False                       # the file gives a position (a frame or a box)
+    units: str = ""                            # of the values: "HU", "Gy", "" (unknown)
 
     @property
     def voxel_size(self):
-        """(dx, dy, dz) world size of one voxel."""
+        """(dx, dy, dz) size of one voxel, in the file's length unit."""
         return tuple((hi - lo) / n for lo, hi, n in zip(self.bbox_min, self.bbox_max, self.resolution))
+
+    @property
+    def direction(self):
+        """3x3 float64: the world directions (columns) of the x, y and z index axes."""
+        lin = np.eye(3) if self.frame is None else np.asarray(self.frame, np.float64)[:3, :3]
+        return lin / np.linalg.norm(lin, axis=0)
+
+    @property
+    def origin(self):
+        """World position of the first voxel's centre under the file's placement."""
+        first = np.asarray(self.bbox_min, np.float64) + 0.5 * np.asarray(self.voxel_size)
+        return tuple(float(v) for v in _apply(self.frame, first))
+
+    def world_corners(self, mode="file"):
+        """(8, 3) float64: the box's corners in world space under :func:`placement` ``mode``."""
+        lo, hi = np.asarray(self.bbox_min, np.float64), np.asarray(self.bbox_max, np.float64)
+        corners = np.array([[hi[i] if c >> i & 1 else lo[i] for i in range(3)] for c in range(8)])
+        return _apply(placement(self, mode), corners)
+
+
+@dataclass(frozen=True)
+class VolumeData(VolumeHeader):
+    array: np.ndarray | None = None            # (Z, Y, X) float32
+
+    @property
+    def header(self) -> VolumeHeader:
+        return VolumeHeader(self.resolution, self.bbox_min, self.bbox_max, self.source, self.frame,
+                            self.placed, self.units)
+
+
+def boxed(array, bbox_min, bbox_max, source="", **frame) -> VolumeData:
+    """A (Z, Y, X) float32 array filling the box [bbox_min, bbox_max] (``frame``: see :class:`VolumeHeader`)."""
+    z, y, x = array.shape
+    return VolumeData((x, y, z), tuple(bbox_min), tuple(bbox_max), source, array=array, **frame)
 
 
 def centred(array, spacing=(1.0, 1.0, 1.0), source="") -> VolumeData:
@@ -52,10 +92,76 @@ def centred(array, spacing=(1.0, 1.0, 1.0), source="") -> VolumeData:
     array = np.ascontiguousarray(array, dtype=np.float32)
     if array.ndim != 3 or min(array.shape) < 1:
         raise VolumeFileError(f"volume {source or ''}: expected a 3-D array, got shape {list(array.shape)}")
-    return VolumeData(array, *centred_box(array.shape[::-1], spacing), source)
+    return boxed(array, *centred_box(array.shape[::-1], spacing), source)
 
 
-SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3", ".zarr")
+#: World axes (RAS) from a file's patient axes: LPS (DICOM, ITK) flips x and y.
+LPS = (-1.0, -1.0, 1.0)
+
+
+def in_frame(array, spacing, origin, direction, source="", units="", axes=(1.0, 1.0, 1.0)) -> VolumeData:
+    """A (Z, Y, X) array placed as medical files place one: (x, y, z) ``spacing``, the world
+    position ``origin`` of the first voxel's centre, and ``direction`` (3x3, its columns the
+    directions of the x, y and z index axes), in patient axes that ``axes`` turns into RAS
+    (:data:`LPS` for DICOM and ITK).
+
+    >>> v = in_frame(np.zeros((2, 1, 1)), (1, 1, 3), (10, 20, 30), np.eye(3), axes=LPS)
+    >>> v.origin, v.bbox_min, v.bbox_max                # first voxel at (-10, -20, 30) in RAS
+    ((-10.0, -20.0, 30.0), (-0.5, -0.5, -3.0), (0.5, 0.5, 3.0))
+    """
+    vol = centred(array, tuple(float(s) for s in spacing), source)
+    return VolumeData(**vars(framed(vol.resolution, spacing, origin, direction, source, units, axes)),
+                      array=vol.array)
+
+
+def framed(resolution, spacing, origin, direction, source="", units="", axes=(1.0, 1.0, 1.0)) -> VolumeHeader:
+    """The :class:`VolumeHeader` of :func:`in_frame` for a grid of (X, Y, Z) ``resolution``."""
+    spacing = np.asarray(spacing, np.float64)
+    lin = np.asarray(direction, np.float64).reshape(3, 3)
+    norms = np.linalg.norm(lin, axis=0)
+    if not np.all(np.isfinite(lin)) or np.any(norms < 1e-6) or abs(np.linalg.det(lin / norms)) < 1e-3:
+        raise VolumeFileError(f"volume file '{source}': its direction matrix {lin.tolist()} is singular")
+    if not np.all(np.isfinite(origin)) or not np.all(np.isfinite(spacing)) or spacing.min() <= 0:
+        raise VolumeFileError(f"volume file '{source}': spacing {spacing.tolist()} must be positive and the "
+                              f"origin {list(origin)} finite")
+    flip = np.diag(np.asarray(axes, np.float64))
+    lin, o = flip @ (lin / norms), flip @ np.asarray(origin, np.float64)
+    lo, hi = centred_box(resolution, spacing)
+    frame = np.eye(4)
+    frame[:3, :3], frame[:3, 3] = lin, o - lin @ (np.asarray(lo) + 0.5 * spacing)
+    return VolumeHeader(tuple(int(n) for n in resolution), lo, hi, source, frame, True, units)
+
+
+PLACEMENTS = ("file", "centred")
+
+
+def placement(header: VolumeHeader, mode="file"):
+    """4x4 float64 from a volume's box to world under ``mode`` (``"file"``: where the file puts
+    it; ``"centred"``: the same orientation, the box's centre at the origin), or None for the
+    identity.
+
+    >>> v = in_frame(np.zeros((2, 1, 1)), (1, 1, 3), (10, 20, 30), np.eye(3))
+    >>> placement(v, "centred") is None, placement(v)[:3, 3].tolist()
+    (True, [10.0, 20.0, 31.5])
+    """
+    if mode == "centered":
+        mode = "centred"
+    if mode not in PLACEMENTS:
+        raise ValueError(f"placement must be one of {', '.join(PLACEMENTS)}, got '{mode}'")
+    frame = np.eye(4) if header.frame is None else np.array(header.frame, np.float64)
+    if mode == "centred" and header.placed:
+        centre = 0.5 * (np.asarray(header.bbox_min) + np.asarray(header.bbox_max))
+        frame[:3, 3] -= _apply(frame, centre)
+    return None if np.allclose(frame, np.eye(4), rtol=0, atol=1e-12) else frame
+
+
+def _apply(frame, points):
+    points = np.asarray(points, np.float64)
+    return points if frame is None else points @ np.asarray(frame)[:3, :3].T + np.asarray(frame)[:3, 3]
+
+
+SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3", ".zarr", ".dcm", ".nrrd", ".nhdr", ".mha", ".mhd",
+            ".vti")
 
 
 def is_zarr(path: str) -> bool:
@@ -67,8 +173,12 @@ def is_zarr(path: str) -> bool:
     return re.search(r"\.zarr(/|$)", path.lower().rstrip("/") + "/") is not None
 
 
-def load_volume(path: str) -> VolumeData:
-    """Load a scalar volume; raises :class:`VolumeFileError` with a clear message on bad input."""
+def load_volume(path) -> VolumeData:
+    """Load a scalar volume (a path, or a list of DICOM slice files); raises
+    :class:`VolumeFileError` with a clear message on bad input."""
+    if not isinstance(path, str):
+        from .dicom_series import load_dicom
+        return _checked(path, load_dicom)
     if path.startswith("marschner-lobb:"):
         try:
             n = int(path.split(":", 1)[1])
@@ -76,21 +186,37 @@ def load_volume(path: str) -> VolumeData:
             raise VolumeFileError(f"volume '{path}': expected 'marschner-lobb:N' with an integer N") from None
         if not 2 <= n <= 1024:
             raise VolumeFileError(f"volume '{path}': N must lie in [2, 1024], got {n}")
-        return VolumeData(marschner_lobb_grid(n), (-1.0, -1.0, -1.0), (1.0, 1.0, 1.0), path)
-    lower = path.lower()
-    loader = _load_zarr if is_zarr(path) else next((f for s, f in _LOADERS if lower.endswith(s)), None)
+        return boxed(marschner_lobb_grid(n), (-1.0, -1.0, -1.0), (1.0, 1.0, 1.0), path)
+    loader = _loader(path)
     if loader is None:
         raise VolumeFileError(
-            f"volume file '{path}': unknown extension; supported: {', '.join(SUFFIXES)} "
-            "and 'marschner-lobb:N'")
-    if not (os.path.exists(path) if loader is _load_zarr else os.path.isfile(path)):
+            f"volume file '{path}': unknown extension; supported: {', '.join(SUFFIXES)}, a DICOM folder "
+            "or file, and 'marschner-lobb:N'")
+    if not os.path.exists(path.rstrip("/")):
         raise VolumeFileError(f"volume file '{path}' not found")
+    return _checked(path, loader)
+
+
+def _loader(path):
+    from .dicom_series import is_dicom, load_dicom
+    from .image_formats import load_metaimage, load_nrrd, load_vti
+    lower = path.lower()
+    if is_zarr(path):
+        return _load_zarr
+    found = next((f for s, f in _LOADERS if lower.endswith(s)), None)
+    found = found or {".nrrd": load_nrrd, ".nhdr": load_nrrd, ".mha": load_metaimage, ".mhd": load_metaimage,
+                      ".vti": load_vti}.get(os.path.splitext(lower)[1])
+    return found or (load_dicom if is_dicom(path) else None)
+
+
+def _checked(path, loader):
     try:
         vol = loader(path)
     except VolumeFileError:
         raise
     except Exception as e:  # corrupt archives, truncated data, wrong headers
-        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: {e}") from None
+        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: "
+                              f"{(str(e).splitlines() or [''])[0]}") from None
     if vol.array.size == 0:
         raise VolumeFileError(f"volume file '{path}' holds no voxels")
     return vol
@@ -99,7 +225,7 @@ def load_volume(path: str) -> VolumeData:
 def _load_vol(path):
     nx, ny, nz, bbox = _vol_header(path)
     data = np.fromfile(path, dtype="<f4", offset=48)
-    return VolumeData(data.reshape(nz, ny, nx).astype(np.float32), bbox[:3], bbox[3:], path)
+    return boxed(data.reshape(nz, ny, nx).astype(np.float32), bbox[:3], bbox[3:], path, placed=True)
 
 
 def _load_npy(path):
@@ -108,9 +234,20 @@ def _load_npy(path):
 
 def _load_nifti(path):
     img = _nifti(path)
-    a = np.asarray(img.dataobj, dtype=np.float32).reshape(img.shape[:3])
-    spacing = tuple(float(s) for s in img.header.get_zooms()[:3])
-    return centred(np.transpose(a, (2, 1, 0)), spacing, path)   # NIfTI is (X, Y, Z)
+    a = np.transpose(np.asarray(img.dataobj, dtype=np.float32).reshape(img.shape[:3]), (2, 1, 0))
+    return VolumeData(**vars(_nifti_header(img, path)), array=np.ascontiguousarray(a))   # NIfTI is (X, Y, Z)
+
+
+def _nifti_header(img, path):
+    """A NIfTI image's header: placed by the voxel-to-RAS affine it states (its sform, else its
+    qform); centred with its voxel size when it states neither."""
+    res = tuple(int(n) for n in img.shape[:3])
+    for get in (img.header.get_sform, img.header.get_qform):
+        affine, code = get(coded=True)
+        if affine is not None and code > 0:
+            lin = np.asarray(affine, np.float64)[:3, :3]
+            return framed(res, np.linalg.norm(lin, axis=0), np.asarray(affine)[:3, 3], lin, path)
+    return VolumeHeader(res, *centred_box(res, tuple(float(s) for s in img.header.get_zooms()[:3])), path)
 
 
 def _load_inv3(path):
@@ -128,7 +265,8 @@ def _load_inv3(path):
             f"volume file '{path}': matrix truncated, expected {np.prod(shape)} voxels of "
             f"{dtype}, found {len(raw)} bytes")
     a = np.frombuffer(raw, dtype=dtype).reshape(shape)           # (Z, Y, X)
-    return centred(a, tuple(float(s) for s in meta["spacing"]), path)
+    vol = centred(a, tuple(float(s) for s in meta["spacing"]), path)
+    return replace(vol, units="HU") if str(meta.get("modality", "")).upper() == "CT" else vol
 
 
 def _load_zarr(path):
@@ -141,9 +279,9 @@ _LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
 
 
 # -- regions of a volume file (bricks) ------------------------------------------------------
-def volume_header(path: str):
-    """(resolution (X, Y, Z), bbox_min, bbox_max) of a volume file, without reading its voxels
-    where the format allows (``.vol``, ``.npy``, NIfTI); other sources are read whole."""
+def volume_header(path: str) -> VolumeHeader:
+    """The :class:`VolumeHeader` of a volume file, without reading its voxels where the format
+    allows (``.vol``, ``.npy``, NIfTI, Zarr); other sources are read whole."""
     try:
         return _header(path)
     except VolumeFileError:
@@ -155,22 +293,18 @@ def volume_header(path: str):
 def _header(path):
     lower = path.lower()
     if lower.endswith(".npy") and os.path.isfile(path):
-        a = _npy_map(path)
-        spacing_box = centred_box(a.shape[2::-1], (1.0, 1.0, 1.0))
-        return (a.shape[2], a.shape[1], a.shape[0]), *spacing_box
+        res = _npy_map(path).shape[2::-1]
+        return VolumeHeader(res, *centred_box(res, (1.0, 1.0, 1.0)), path)
     if (lower.endswith(".nii") or lower.endswith(".nii.gz")) and os.path.isfile(path):
-        img = _nifti(path)
-        shape = img.shape[:3]
-        return tuple(int(s) for s in shape), *centred_box(shape, tuple(float(s) for s in img.header.get_zooms()[:3]))
+        return _nifti_header(_nifti(path), path)
     if lower.endswith(".vol") and os.path.isfile(path):
         nx, ny, nz, bbox = _vol_header(path)
-        return (nx, ny, nz), tuple(bbox[:3]), tuple(bbox[3:])
+        return VolumeHeader((nx, ny, nz), tuple(bbox[:3]), tuple(bbox[3:]), path, placed=True)
     if is_zarr(path) and os.path.exists(path):
         arr, _, spacing = _zarr(path)
         res = tuple(int(n) for n in arr.shape[:-4:-1])
-        return res, *centred_box(res, spacing)
-    vol = load_volume(path)
-    return vol.resolution, vol.bbox_min, vol.bbox_max
+        return VolumeHeader(res, *centred_box(res, spacing), path)
+    return load_volume(path).header
 
 
 def load_region(path: str, lo, hi) -> np.ndarray:

@@ -1,10 +1,10 @@
 <scene version="3.0.0">
     <!-- A T1-weighted MRI head (the Colin 27 'ch2' template, 181x217x181 voxels of 1 mm) from the
-         Debian package mricron-data (apt-get install mricron-data). World units: mm; x left to
-         right, y back to front, z up. Keys for mi.traverse: sensor.*, environment.*, medium.* -->
+         Debian package mricron-data (apt-get install mricron-data), where its NIfTI affine puts it
+         (RAS, mm: x left to right, y back to front, z up; centred at 0, -17, 19). Keys for mi.traverse: sensor.*, environment.*, medium.* -->
     <default name="volume" value="/usr/share/mricron/templates/ch2.nii.gz"/>
     <default name="transfer_function" value="tf/mri_t1_head.json"/>
-    <default name="eye" value="330, 480, 180"/>
+    <default name="eye" value="330, 463, 199"/>
     <default name="spp" value="4"/>
     <default name="res" value="512"/>
     <default name="shading" value="emission"/>
@@ -16,7 +16,7 @@
     <sensor type="perspective" id="sensor">
         <float name="fov" value="30"/>
         <transform name="to_world">
-            <lookat origin="$eye" target="0, 0, 0" up="0, 0, 1"/>
+            <lookat origin="$eye" target="0, -17, 19" up="0, 0, 1"/>
         </transform>
         <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
         <film type="hdrfilm" id="film">
@@ -38,7 +38,7 @@
     </medium>
     <!-- the box that holds the medium: the volume's extent (217 mm along y) and a margin -->
     <shape type="cube" id="volume">
-        <transform name="to_world"><scale value="112"/></transform>
+        <transform name="to_world"><scale value="112"/><translate value="0, -17, 19"/></transform>
         <bsdf type="null"/>
         <ref name="interior" id="medium"/>
     </shape>

@@ -1,5 +1,6 @@
 import contextlib
 import os
+import random
 
 import numpy as np
 import pytest
@@ -12,10 +13,23 @@ mi.set_variant("llvm_ad_rgb")   # at collection time too (parametrize values use
 SCENES = os.path.join(os.path.dirname(__file__), "..", "scenes")
 CT_HEAD = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 MRI_HEAD = "/usr/share/mricron/templates/ch2.nii.gz"
+#: ITK's example images: MetaImage and NRRD headers with their raw data (Debian insighttoolkit5-examples).
+ITK_DATA = "/usr/share/doc/insighttoolkit5-examples/examples/Data"
 
 
 #: Debian package of each real data set the tests read (installed by .ci/setup-env).
-DATA_PACKAGES = {CT_HEAD: "invesalius-examples", MRI_HEAD: "mricron-data"}
+DATA_PACKAGES = {CT_HEAD: "invesalius-examples", MRI_HEAD: "mricron-data", ITK_DATA: "insighttoolkit5-examples"}
+
+
+def package_file(package, *parts):
+    """A data file shipped inside an installed Python package (nibabel's and pydicom's test files)."""
+    import importlib.util
+    return os.path.join(os.path.dirname(importlib.util.find_spec(package).origin), *parts)
+
+
+#: Scanner files inside the reader packages' wheels.
+PYDICOM_FILES = ("pydicom", "data", "test_files")
+NIBABEL_DICOM = ("nibabel", "nicom", "tests", "data")
 
 
 def under_ci():
@@ -149,3 +163,43 @@ def dask_cli_cluster(folder, workers=2):
             p.terminate()
         for p in procs:
             p.wait(timeout=60)
+
+
+def write_ct_series(folder, every=2, slices=range(0, 108, 3), tilt=np.radians(20)):
+    """The real CT head (InVesalius' Cranium.inv3) written as a single-frame CT series through
+    pydicom: uint16 with RescaleIntercept -1024 (so the Hounsfield units come back exactly),
+    rotated about the patient's z axis by ``tilt``, files in a shuffled order and named
+    without numbers. Returns (HU array (Z, Y, X), spacing (x, y, z), origin, direction), LPS."""
+    import pydicom
+    from pydicom.dataset import FileDataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+    from dvr_mi.volume_io import load_volume
+    head = load_volume(CT_HEAD)
+    hu = head.array[list(slices), ::every, ::every]
+    dx = head.voxel_size[0] * every
+    dz = head.voxel_size[2] * (slices[1] - slices[0])
+    c, s = np.cos(tilt), np.sin(tilt)
+    row, col, normal = np.array([c, s, 0.0]), np.array([-s, c, 0.0]), np.array([0.0, 0.0, 1.0])
+    origin = np.array([-120.0, 95.0, -310.0])
+    series, study = generate_uid(), generate_uid()
+    names = [f"img{random.Random(k).getrandbits(32):08x}" for k in range(len(hu))]
+    for k in random.Random(1).sample(range(len(hu)), len(hu)):
+        meta = FileMetaDataset()
+        meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID = CTImageStorage, generate_uid()
+        meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds = FileDataset(names[k], {}, file_meta=meta, preamble=b"\0" * 128)
+        ds.SOPClassUID, ds.SOPInstanceUID = CTImageStorage, meta.MediaStorageSOPInstanceUID
+        ds.Modality, ds.SeriesInstanceUID, ds.StudyInstanceUID = "CT", series, study
+        ds.SeriesDescription = "Cranium.inv3 written as DICOM"
+        ds.Rows, ds.Columns = hu.shape[1:]
+        ds.PixelSpacing = [f"{dx:.6f}", f"{dx:.6f}"]
+        ds.SliceThickness = "1.0"                   # a thickness, not the step: the reader must not use it
+        ds.ImageOrientationPatient = [f"{v:.6f}" for v in (*row, *col)]
+        ds.ImagePositionPatient = [f"{v:.4f}" for v in origin + k * dz * normal]
+        ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 0
+        ds.RescaleIntercept, ds.RescaleSlope, ds.RescaleType = "-1024", "1", "HU"
+        ds.PixelData = (hu[k] + 1024).astype(np.uint16).tobytes()
+        pydicom.dcmwrite(os.path.join(folder, names[k]), ds, enforce_file_format=True)
+    direction = np.stack([np.round(row, 6), np.round(col, 6), normal], axis=1)
+    return hu, (dx, dx, dz), origin, direction

@@ -67,7 +67,8 @@ def test_region_reads_equal_slices_of_the_whole_volume(files, name):
     folder, a = files
     path = str(folder / name)
     whole = load_volume(path)
-    res, lo, hi = volume_header(path)
+    h = volume_header(path)
+    res, lo, hi = h.resolution, h.bbox_min, h.bbox_max
     assert res == whole.resolution
     np.testing.assert_allclose(lo, whole.bbox_min, rtol=1e-12)
     np.testing.assert_allclose(hi, whole.bbox_max, rtol=1e-12)

@@ -36,9 +36,11 @@ def test_python_blocks_run(body, why):
     run([sys.executable, "-c", body])
 
 
-@pytest.mark.parametrize("body, why", blocks("python", os.path.join(ROOT, "docs", "distributed.md")))
-def test_the_distributed_guides_python_runs(body, why, tmp_path):
-    """As a user saves it to a file and runs it from the checkout (Dask's workers start anew)."""
+@pytest.mark.parametrize("body, why", blocks("python", os.path.join(ROOT, "docs", "distributed.md"))
+                         + blocks("python", os.path.join(ROOT, "docs", "speed.md")))
+def test_the_guides_python_runs(body, why, tmp_path):
+    """The distributed and speed guides' examples, as a user saves one to a file and runs it from
+    the checkout (Dask's workers start anew)."""
     script = tmp_path / "example.py"
     script.write_text(body)
     run([sys.executable, str(script)])
@@ -81,8 +83,8 @@ def test_the_guide_is_short_and_speaks_of_the_project_only():
     assert len(text.splitlines()) <= 300
     for page in ["README.md"] + [os.path.join("docs", f) for f in os.listdir(os.path.join(ROOT, "docs")) if f.endswith(".md")]:
         words = open(os.path.join(ROOT, page)).read().lower()
-        for word in ("session", "issue ", "issue's", "previous readme"):
-            assert word not in words, (page, word)
+        for word in (r"\bsession", r"\bissue\b", r"previous readme"):     # "tissue" is no issue
+            assert not re.search(word, words), (page, word)
     for page in ["README.md"] + [os.path.join("docs", f) for f in os.listdir(os.path.join(ROOT, "docs")) if f.endswith(".md")]:
         folder = os.path.dirname(os.path.join(ROOT, page))
         for link in re.findall(r"\]\(([^)#]+)\)", open(os.path.join(ROOT, page)).read()):   # links and pictures exist

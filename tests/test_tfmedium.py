@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from conftest import error_text
+from conftest import error_text, perspective
 from dvr_mi.transfer_function import parse_inline
 
 TF = "0 0.1 0.2 0.9 0; 0.3 0.8 0.4 0.1 2.5; 0.55 1 1 0.5 9; 1 0 0.3 0.3 1"
@@ -92,3 +92,66 @@ def test_nan_and_inf_voxels_are_sanitised_with_a_warning(tmp_path):
     with pytest.raises(Exception) as e:
         mi.load_dict({"type": "tfmedium", "filename": path, "transfer_function": "0 1 1 1 1"})
     assert "all 8 voxels are NaN or infinite" in error_text(e.value)
+
+
+def _nifti_scene(path, affine, eye, target, up, quadrature, tmp_name):
+    """A scene of a NIfTI file written with ``affine`` (the Marschner-Lobb signal, 20^3), its cube
+    fitted to the placed box, seen from ``eye``."""
+    import nibabel
+    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.volume_io import load_volume
+    from dvr_mi.volume_scene import cube_matrix
+    file = str(path / tmp_name)
+    nibabel.save(nibabel.Nifti1Image(np.transpose(marschner_lobb_grid(20), (2, 1, 0)), affine), file)
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "dvr", "jitter": False, "quadrature": quadrature, "step_size": 0.5},
+        "sensor": perspective(eye, 40, target=target, up=up, fov=35),
+        "light": {"type": "constant", "radiance": 0.1},
+        "cube": {"type": "cube", "bsdf": {"type": "null"}, "to_world": mi.ScalarTransform4f(cube_matrix(load_volume(file)).tolist()),
+                 "interior": {"type": "tfmedium", "filename": file,
+                              "transfer_function": "0 0.2 0.3 0.9 0; 0.5 0.9 0.6 0.2 0.4; 1 1 1 1 0.8"}},
+    })
+
+
+@pytest.mark.parametrize("quadrature", ["riemann", "split"])
+def test_a_file_direction_places_the_grid_as_a_rigid_motion_of_the_scene(tmp_path, quadrature):
+    """A grid placed by a rotated, translated NIfTI affine, seen by the camera moved with it,
+    renders the same image as the unrotated grid: placement by the file's direction is a rigid
+    motion of the whole scene, under the Riemann sum and the exact ray splitting alike."""
+    s = np.diag([1.5, 1.0, 2.0])
+    c, n = np.cos(0.7), np.sin(0.7)
+    rotation = np.array([[c, -n, 0], [n * 0.6, c * 0.6, -0.8], [n * 0.8, c * 0.8, 0.6]])
+    o_ref, t = np.array([-14.0, -9.5, -19.0]), np.array([40.0, -25.0, 7.0])
+
+    def affine(lin, origin):
+        a = np.eye(4)
+        a[:3, :3], a[:3, 3] = lin, origin
+        return a
+
+    def move(p):
+        return rotation @ (np.asarray(p) - o_ref) + t
+    eye, target, up = np.array([50.0, 70.0, 40.0]), np.zeros(3), np.array([0.0, 0.0, 1.0])
+    ref = mi.render(_nifti_scene(tmp_path, affine(s, o_ref), eye, target, up, quadrature, "ref.nii"), seed=3)
+    rot = mi.render(_nifti_scene(tmp_path, affine(rotation @ s, t), move(eye), move(target), rotation @ up,
+                                 quadrature, "rot.nii"), seed=3)
+    ref, rot = np.array(ref), np.array(rot)
+    assert ref.std() > 0.05                                   # the volume fills much of the view
+    assert np.abs(ref - rot).mean() < 1e-4 and np.abs(ref - rot).max() < 5e-3
+
+
+def test_placement_file_and_centred(tmp_path):
+    import nibabel
+    a = np.diag([2.0, 1.0, 1.0, 1.0])
+    a[:3, 3] = [100.0, -50.0, 20.0]
+    nibabel.save(nibabel.Nifti1Image(np.zeros((4, 6, 8), np.float32), a), str(tmp_path / "v.nii"))
+    boxes = {}
+    for mode in ("file", "centred"):
+        m = mi.load_dict({"type": "tfmedium", "filename": str(tmp_path / "v.nii"), "placement": mode,
+                          "transfer_function": "0 1 1 1 1"})
+        boxes[mode] = (np.array(m.bbox().min), np.array(m.bbox().max))
+    np.testing.assert_allclose(boxes["file"], [[99, -50.5, 19.5], [107, -44.5, 27.5]])   # voxel 0's centre at a[:3, 3]
+    np.testing.assert_allclose(boxes["centred"], [[-4, -3, -4], [4, 3, 4]])
+    with pytest.raises(Exception, match="parameter 'placement'.*allowed values: 'file', 'centred'"):
+        mi.load_dict({"type": "tfmedium", "filename": str(tmp_path / "v.nii"), "placement": "middle",
+                      "transfer_function": "0 1 1 1 1"})

@@ -166,7 +166,8 @@ def test_zarr_array_equals_the_npy_volume(tmp_path, zarr_format):
     a[:] = data
     ref, vol = load_volume(str(tmp_path / "v.npy")), load_volume(str(tmp_path / "v.zarr"))
     assert np.array_equal(vol.array, ref.array) and (vol.bbox_min, vol.bbox_max) == (ref.bbox_min, ref.bbox_max)
-    assert volume_header(str(tmp_path / "v.zarr")) == (ref.resolution, ref.bbox_min, ref.bbox_max)
+    h = volume_header(str(tmp_path / "v.zarr"))
+    assert (h.resolution, h.bbox_min, h.bbox_max) == (ref.resolution, ref.bbox_min, ref.bbox_max)
     assert np.array_equal(load_region(str(tmp_path / "v.zarr"), (3, 1, 4), (11, 19, 9)), data[4:9, 1:19, 3:11])
 
 
@@ -179,7 +180,7 @@ def test_ome_zarr_levels_keep_the_physical_extent(tmp_path):
     assert np.array_equal(full.array, levels[0]) and np.array_equal(half.array, levels[1])
     assert full.voxel_size == pytest.approx((0.5, 0.5, 1.5)) and half.voxel_size == pytest.approx((1.0, 1.0, 3.0))
     assert full.bbox_max == pytest.approx((4.0, 4.0, 12.0)) and half.bbox_max == pytest.approx(full.bbox_max)
-    assert volume_header(str(tmp_path / "img.zarr/1"))[0] == (8, 8, 8)
+    assert volume_header(str(tmp_path / "img.zarr/1")).resolution == (8, 8, 8)
 
 
 def test_a_brick_reads_only_the_chunks_it_touches(tmp_path, monkeypatch):

@@ -1,0 +1,153 @@
+"""``dvr-mi render VOLUME --preset NAME`` and ``dvr-mi info VOLUME`` on files that no one here wrote
+(scanner files from pydicom's and nibabel's wheels, ITK's examples, the CT head and the MRI), on
+files written from the real heads through the formats' writers, and on bad files."""
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import mitsuba as mi
+
+from conftest import (CT_HEAD, ITK_DATA, MRI_HEAD, NIBABEL_DICOM, PYDICOM_FILES, package_file,
+                      write_ct_series)
+from dvr_mi.cli import main
+
+ITK_FILES = ["BrainProtonDensity3Slices.mha", "BrainProtonDensitySliceShifted13x17yDirectionPlus30.mhd",
+             "BrainT1SliceBorder20DirectionPlus30.nhdr", "KmeansTest_T1UCharRaw.nii.gz"]
+PYDICOM = ["CT_small.dcm", "MR_small.dcm", "rtdose.dcm", "MR_small_jp2klossless.dcm", "JPEG2000.dcm"]
+
+
+def real_files():
+    return ([package_file(*PYDICOM_FILES, f) for f in PYDICOM] + [os.path.join(ITK_DATA, f) for f in ITK_FILES]
+            + [CT_HEAD, MRI_HEAD])
+
+
+@pytest.fixture(scope="module")
+def written_files(tmp_path_factory):
+    """A CT DICOM series (pydicom), a 3-D NRRD (pynrrd) and a .vti (VTK) written from the real heads."""
+    import nrrd
+    from dvr_mi.volume_io import load_volume
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
+    root = tmp_path_factory.mktemp("written")
+    series = root / "ct_series"
+    series.mkdir()
+    write_ct_series(str(series))
+    mri = load_volume(MRI_HEAD)
+    nrrd.write(str(root / "mri.nrrd"), mri.array[::2, ::2, ::2].copy(), {"space": "left-posterior-superior",
+               "space directions": np.diag([-2.0, -2.0, 2.0]), "space origin": [90.0, 125.0, -71.0]},
+               index_order="C")
+    ct = load_volume(CT_HEAD)
+    image = vtkImageData()
+    image.SetDimensions(*ct.resolution)
+    image.SetSpacing(*ct.voxel_size)
+    image.GetPointData().SetScalars(numpy_to_vtk(ct.array.reshape(-1), deep=True))
+    writer = vtkXMLImageDataWriter()
+    writer.SetFileName(str(root / "ct.vti"))
+    writer.SetInputData(image)
+    assert writer.Write() == 1
+    return [str(series), str(root / "mri.nrrd"), str(root / "ct.vti")]
+
+
+def render_stats(path):
+    """(share of pixels that differ from the background, share with a saturated channel) of a PNG."""
+    img = np.array(mi.Bitmap(str(path)), dtype=np.int64)[..., :3]
+    background = np.median(np.r_[img[0], img[-1], img[:, 0], img[:, -1]], axis=0)   # the image's border
+    shown = np.abs(img - background).max(axis=-1) > 12
+    return shown.mean(), (img >= 254).any(axis=-1).mean()
+
+
+def render(volume, out, *extra):
+    return main(["render", volume, "-o", str(out), "-D", "res=48", "-D", "spp=1", *extra])
+
+
+@pytest.mark.needs_data(ITK_DATA)
+@pytest.mark.needs_data(CT_HEAD)
+@pytest.mark.needs_data(MRI_HEAD)
+def test_every_test_file_renders_with_auto(tmp_path, written_files, capsys):
+    for k, volume in enumerate(real_files() + written_files):
+        out = tmp_path / f"{k}.png"
+        assert render(volume, out) == 0, volume
+        shown, saturated = render_stats(out)
+        assert shown > 0.02 and saturated < 0.01, (volume, shown, saturated)
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_ct_presets_render_the_ct_head_in_its_tissues(tmp_path):
+    shares = {}
+    for preset in ("ct-bone", "ct-soft-tissue", "ct-lung", "ct-skin", "auto"):
+        render(CT_HEAD, tmp_path / f"{preset}.png", "--preset", preset)
+        shares[preset], saturated = render_stats(tmp_path / f"{preset}.png")
+        assert saturated < 0.01, preset
+    assert min(shares.values()) > 0.05
+    assert shares["ct-bone"] < shares["ct-skin"]             # the skull lies inside the skin
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_saved_scene_renders_again_and_places_the_file(tmp_path, written_files):
+    series = written_files[0]
+    xml = tmp_path / "scene" / "ct.xml"
+    os.makedirs(xml.parent)
+    assert render(series, tmp_path / "a.exr", "--preset", "auto", "--save-scene", str(xml)) == 0
+    assert (tmp_path / "scene" / "ct.tf.json").is_file()
+    assert main(["render", str(xml), "-o", str(tmp_path / "b.exr"), "-D", "res=48", "-D", "spp=1"]) == 0
+    a, b = (np.array(mi.Bitmap(str(tmp_path / n))) for n in ("a.exr", "b.exr"))
+    np.testing.assert_array_equal(a, b)
+    scene = mi.load_file(str(xml), res=8, spp=1)
+    medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
+    from dvr_mi.volume_io import load_volume
+    corners = load_volume(series).world_corners()
+    bbox = medium.bbox()
+    np.testing.assert_allclose([bbox.min, bbox.max], [corners.min(0), corners.max(0)], atol=1e-3)
+
+
+def test_volume_render_from_another_folder(tmp_path):
+    f = package_file(*PYDICOM_FILES, "CT_small.dcm")
+    shutil.copy(f, tmp_path / "slice.dcm")
+    r = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", "slice.dcm", "-o", "out.png", "--preset",
+                        "ct-soft-tissue", "-D", "res=32", "-D", "spp=1"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out.png").is_file() and render_stats(str(tmp_path / "out.png"))[0] > 0.02
+
+
+def test_info_prints_shape_spacing_units_range_and_histogram(capsys):
+    assert main(["info", package_file(*PYDICOM_FILES, "CT_small.dcm"), "--bins", "8"]) == 0
+    text = capsys.readouterr().out
+    for expected in ("voxels      128 x 128 x 1", "spacing     0.661468, 0.661468, 5", "units       HU",
+                     "min -896,", "max 1167,", "histogram   (8 bins)", "placed      by the file"):
+        assert expected in text, expected
+    assert len([ln for ln in text.splitlines() if ln.startswith(" ") and ln.endswith("%")]) == 8
+
+
+@pytest.mark.needs_data(ITK_DATA)
+@pytest.mark.needs_data(CT_HEAD)
+def test_bad_files_one_line_error_no_output(tmp_path, written_files):
+    shutil.copy(os.path.join(ITK_DATA, "BrainProtonDensity3Slices.mha"), tmp_path / "lost.mha")
+    gap = tmp_path / "gap"
+    shutil.copytree(written_files[0], gap)
+    import pydicom
+    names = sorted(os.listdir(gap), key=lambda f: float(pydicom.dcmread(gap / f).ImagePositionPatient[2]))
+    os.remove(gap / names[5])
+    mixed = tmp_path / "mixed"
+    shutil.copytree(written_files[0], mixed)
+    shutil.copy(package_file(*PYDICOM_FILES, "CT_small.dcm"), mixed / "x.dcm")
+    cases = [(package_file(*PYDICOM_FILES, "MR_truncated.dcm"), "less than expected"),
+             (str(tmp_path / "lost.mha"), "is missing"),
+             (package_file(*PYDICOM_FILES, "MR_small_jpeg_ls_lossless.dcm"), "compressed as JPEG-LS"),
+             (str(gap), "slice spacing is not uniform"),
+             (str(mixed), "holds 2 DICOM series"),
+             # nibabel's scanner files with blanked pixels: nothing to show, said
+             (package_file(*NIBABEL_DICOM, "siemens_dwi_1000.dcm.gz"), r"holds one value \(0\) in every voxel"),
+             (package_file(*NIBABEL_DICOM, "decimal_rescale.dcm"), r"holds one value \(-4096\) in every voxel")]
+    for k, (volume, problem) in enumerate(cases):
+        out = tmp_path / f"bad{k}.png"
+        with pytest.raises(SystemExit) as e:
+            render(volume, out)
+        message = str(e.value)
+        assert message.startswith(f"dvr-mi: volume file '{volume}") and "\n" not in message, message
+        assert pytest.importorskip("re").search(problem, message), message
+        assert not out.exists() and not list(tmp_path.glob(f"bad{k}*"))
