@@ -137,9 +137,12 @@ def cmd_render_volume(args):
         if args.save_scene:
             print(f"wrote {xml}")
         del vol
+        volume, saved, args.scene = args.scene, args.save_scene, xml
         args.preset = args.placement = args.save_scene = None
-        args.scene = xml
-        return cmd_render(args)
+        try:
+            return cmd_render(args)
+        except SystemExit as e:                 # name the volume, not a scene file the user never saw
+            raise SystemExit(str(e) if saved else str(e).replace(xml, f"{volume} (in its scene)")) from None
 
 
 def cmd_info(args):

@@ -198,11 +198,13 @@ class TFMedium(mi.Medium):
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.grids)
         self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
-        # a rotated or sheared grid fills a box its bounding box is larger than: such a grid's
-        # medium is the box (its unit cube), not the bounding box, where the clamped grid would
-        # repeat its faces (bricks are axis-aligned)
+        # a file's rotated or sheared grid fills a box its bounding box is larger than: its medium
+        # is that box (the grid's unit cube), not the bounding box, where the clamped grid would
+        # repeat its faces. A nested volume keeps Mitsuba's semantics (its bounding box, as
+        # `heterogeneous` has it); bricks are axis-aligned.
         lin = np.abs(np.array(self._unit_to_world.matrix, np.float64)[:3, :3])
-        self._oriented = global_box is None and bool(np.any(lin - np.diag(np.diag(lin)) > 1e-9 * lin.max()))
+        self._oriented = filename is not None and global_box is None and \
+            bool(np.any(lin - np.diag(np.diag(lin)) > 1e-9 * lin.max()))
         self._world_to_unit64 = world_to_unit64(data) if placement64 is None else placement64
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
@@ -302,7 +304,7 @@ class TFMedium(mi.Medium):
     def contains(self, p):
         """Lanes whose world point p lies in the volume's bounding box, widened by 1e-3 voxel:
         a sample on a face (the entry point of a segment, rounded to float32 just outside)
-        belongs to the volume. A rotated grid: its own box, in its unit cube."""
+        belongs to the volume. A file's rotated grid: its own box, in its unit cube."""
         if self._oriented:
             u = mi.Transform4f(self.world_to_unit()) @ mi.Point3f(p)
             pad = mi.ScalarVector3f([1e-3 / n for n in self.volume.resolution()])
@@ -419,8 +421,8 @@ class TFMedium(mi.Medium):
         return self._bbox
 
     def intersect_aabb(self, ray):
-        """The ray's interval in the volume's box: its bounding box, or a rotated grid's own
-        box (the ray in the grid's unit cube, where t is the same)."""
+        """The ray's interval in the volume's box: its bounding box, or a file's rotated grid's
+        own box (the ray in the grid's unit cube, where t is the same)."""
         if self._oriented:
             m = mi.Transform4f(self.world_to_unit())
             return ray_box(m @ mi.Point3f(ray.o), m @ mi.Vector3f(ray.d), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))

@@ -87,6 +87,24 @@ def test_ct_presets_render_the_ct_head_in_its_tissues(tmp_path):
 
 
 @pytest.mark.needs_data(CT_HEAD)
+@pytest.mark.needs_data(MRI_HEAD)
+def test_a_dicom_series_and_an_mri_with_their_presets(tmp_path, written_files):
+    for volume, preset in ((written_files[0], "ct-bone"), (MRI_HEAD, "mr-default"), (written_files[1], "mr-default")):
+        assert render(volume, tmp_path / "x.png", "--preset", preset) == 0
+        shown, saturated = render_stats(tmp_path / "x.png")
+        assert shown > 0.02 and saturated < 0.01, (volume, preset, shown, saturated)
+
+
+@pytest.mark.needs_data(ITK_DATA)
+def test_bricks_of_a_rotated_volume_are_refused_naming_the_volume(tmp_path):
+    volume = os.path.join(ITK_DATA, "BrainProtonDensitySliceBorder20DirectionPlus30.nhdr")
+    with pytest.raises(SystemExit) as e:
+        render(volume, tmp_path / "x.png", "--bricks", "2", "--workers", "1")
+    assert f"{volume} (in its scene)" in str(e.value) and "needs an axis-aligned placement" in str(e.value)
+    assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.needs_data(CT_HEAD)
 def test_saved_scene_renders_again_and_places_the_file(tmp_path, written_files):
     series = written_files[0]
     xml = tmp_path / "scene" / "ct.xml"

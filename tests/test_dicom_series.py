@@ -100,6 +100,19 @@ def test_written_ct_series_sorted_exact_and_placed_as_simpleitk_reads_it(ct_seri
 
 
 @pytest.mark.needs_data(CT_HEAD)
+def test_a_series_is_read_into_one_float32_volume(ct_series):
+    """Slices are decoded one at a time into the volume: the peak of Python's allocations while
+    reading is the float32 volume, the headers and a few slices, not two volumes."""
+    import tracemalloc
+    folder, (hu, _, _, _) = ct_series
+    tracemalloc.start()
+    v = load_volume(folder)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert v.array.nbytes == hu.nbytes and peak < 1.5 * hu.nbytes, peak / hu.nbytes   # measured 1.36: 36 headers
+
+
+@pytest.mark.needs_data(CT_HEAD)
 def test_series_refusals_name_the_problem(ct_series, tmp_path):
     folder, _ = ct_series
     files = sorted(os.listdir(folder))
