@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import re
+import zlib
 
 import numpy as np
 
@@ -54,6 +55,10 @@ def load_nrrd(path: str):
         raise VolumeFileError(f"volume file '{path}': the data file '{e.filename}' it names is missing") from None
     except nrrd.NRRDError as e:
         raise VolumeFileError(f"volume file '{path}': {_nrrd_problem(str(e), header)}") from None
+    except (ValueError, EOFError, OSError, zlib.error) as e:       # a data stream that ends early
+        raise VolumeFileError(f"volume file '{path}': truncated or corrupt {header.get('encoding', 'raw')} data: "
+                              f"sizes {list(header['sizes'])} of {header.get('type')} need more than it holds "
+                              f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'ends early'})") from None
     dim = int(header["dimension"])
     if dim not in (2, 3) or data.ndim != dim:
         raise VolumeFileError(f"volume file '{path}': a {dim}-D NRRD of sizes {list(header['sizes'])} (kinds "
@@ -182,9 +187,15 @@ def load_vti(path: str):
         from vtkmodules.vtkIOXML import vtkXMLImageDataReader
     except ImportError:
         raise VolumeFileError(f"volume file '{path}': reading .vti needs VTK (pip install vtk)") from None
+    from vtkmodules.util.misc import calldata_type
+    from vtkmodules.util.vtkConstants import VTK_STRING
     reader = vtkXMLImageDataReader()
     errors = []
-    reader.AddObserver(vtkCommand.ErrorEvent, lambda _o, _e: errors.append(reader.GetErrorCode() or "error"))
+
+    @calldata_type(VTK_STRING)
+    def on_error(_obj, _event, message):
+        errors.append(message)
+    reader.AddObserver(vtkCommand.ErrorEvent, on_error)     # the error becomes the exception's message
     if not reader.CanReadFile(path):
         raise VolumeFileError(f"volume file '{path}': not a VTK XML image data file")
     reader.SetFileName(path)
@@ -222,6 +233,7 @@ def _vtk_scalars(image):
 
 
 def _vtk_error(errors):
-    text = " ".join(str(e) for e in errors)
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.strip().startswith(("ERROR:", "vtk"))]
-    return (lines[0] if lines else text.strip().splitlines()[-1])[:300]
+    """VTK's first error message without its source line and object address."""
+    lines = [ln.strip() for e in errors for ln in str(e).splitlines()
+             if ln.strip() and not ln.strip().startswith("ERROR: In ")]
+    return re.sub(r"^vtk\w+ \(0x[0-9a-f]+\): ", "", lines[0] if lines else "unknown error")[:300]

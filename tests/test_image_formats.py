@@ -18,6 +18,18 @@ def itk(name):
     return os.path.join(ITK_DATA, name)
 
 
+def refused_when_cut(path, short, part):
+    """The first 1/``part`` of ``path`` copied to ``short`` is refused in one line naming it."""
+    with open(path, "rb") as f:
+        data = f.read()
+    with open(short, "wb") as f:
+        f.write(data[:len(data) // part])
+    with pytest.raises(VolumeFileError, match=f"volume file '{short}'") as e:
+        load_volume(short)
+    assert "\n" not in str(e.value)
+    return str(e.value)
+
+
 @pytest.mark.needs_data(ITK_DATA)
 def test_metaimage_3d_with_raw_data_file():
     v = load_volume(itk("BrainProtonDensity3Slices.mha"))
@@ -92,14 +104,7 @@ def test_nrrd_written_from_the_mri_reads_back_in_ras_as_simpleitk_places_it(mri_
     np.testing.assert_allclose(v.origin, LPS @ np.array(image.GetOrigin()), atol=1e-6)
     np.testing.assert_allclose(v.direction, LPS @ np.array(image.GetDirection()).reshape(3, 3), atol=1e-6)
     np.testing.assert_allclose(v.voxel_size, image.GetSpacing(), rtol=1e-9)
-    truncated = path.replace("mri.nrrd", "short.nrrd")
-    with open(path, "rb") as f:
-        data = f.read()
-    with open(truncated, "wb") as f:
-        f.write(data[:len(data) // 2])
-    with pytest.raises(VolumeFileError, match=f"volume file '{truncated}'") as e:
-        load_volume(truncated)
-    assert "\n" not in str(e.value)
+    print(refused_when_cut(path, path.replace("mri.nrrd", "short.nrrd"), 2))
 
 
 @pytest.fixture(scope="module")
@@ -136,11 +141,4 @@ def test_vti_written_from_the_ct_head(ct_vti, tmp_path):
     np.testing.assert_allclose(v.direction, [[0, 0, 1], [1, 0, 0], [0, 1, 0]])
     extent = np.array(ct.resolution) * np.array(ct.voxel_size)
     np.testing.assert_allclose(np.ptp(v.world_corners(), axis=0), extent[[2, 0, 1]], rtol=1e-6)
-    short = str(tmp_path / "short.vti")
-    with open(path, "rb") as f:
-        data = f.read()
-    with open(short, "wb") as f:
-        f.write(data[:len(data) // 3])
-    with pytest.raises(VolumeFileError, match=f"volume file '{short}'") as e:
-        load_volume(short)
-    assert "\n" not in str(e.value)
+    print(refused_when_cut(path, str(tmp_path / "short.vti"), 3))
