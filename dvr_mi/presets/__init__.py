@@ -1,7 +1,8 @@
 """Transfer-function presets for volumes as they come: CT in Hounsfield units, MRI, and ``auto``.
 
 The presets are ParaView colour-map presets (JSON, ``RGBPoints`` in sRGB, opacity ``Points`` per
-millimetre) in this folder, named as 3D Slicer names its volume-rendering presets:
+millimetre) in this folder, named in the style of 3D Slicer's volume-rendering presets (the
+control points are this project's own):
 
 * ``ct-bone``, ``ct-soft-tissue``, ``ct-lung``, ``ct-skin``: absolute, in Hounsfield units;
 * ``mr-default``: relative (``"dvr-mi:domain": "foreground"``): x = 0 is the foreground's lower
