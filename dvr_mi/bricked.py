@@ -79,7 +79,7 @@ class BrickedRenderer:
         plan.volume_medium()
         plan.check_film()
         try:
-            resolution = volume_header(plan.volume_file()).resolution
+            resolution = volume_header(plan.volume_file(), plan.medium_value("series")).resolution
         except Exception as e:                      # noqa: BLE001: reported as a single render reports it
             local = plan.diagnose()
             raise DistributedRenderError(error_line(local if local is not None else e)) from e

@@ -77,9 +77,9 @@ def cmd_render(args):
 
     if not is_scene(args.scene):
         return cmd_render_volume(args)
-    if args.preset or args.save_scene or args.placement:
-        raise SystemExit("dvr-mi: --preset, --placement and --save-scene apply to a volume file, not to a "
-                         f"scene ('{args.scene}' sets its own)")
+    if args.preset or args.save_scene or args.placement or args.series:
+        raise SystemExit("dvr-mi: --preset, --placement, --series and --save-scene apply to a volume file, not "
+                         f"to a scene ('{args.scene}' sets its own)")
     if not os.path.isfile(args.scene):
         raise SystemExit(f"dvr-mi: scene file '{args.scene}' not found")
     try:
@@ -125,20 +125,20 @@ def cmd_render_volume(args):
         if os.path.splitext(out)[1].lower() not in (".exr", ".png"):
             raise SystemExit(f"dvr-mi: output '{out}': unsupported extension; use .exr or .png")
     try:
-        vol = load_volume(args.scene)
+        vol = load_volume(args.scene, args.series)
     except VolumeFileError as e:
         raise SystemExit(f"dvr-mi: {e}")
     with tempfile.TemporaryDirectory() as folder:
         xml = args.save_scene or os.path.join(folder, "scene.xml")
         try:
-            write_scene(args.scene, vol, args.preset or "auto", xml, args.placement or "file")
+            write_scene(args.scene, vol, args.preset or "auto", xml, args.placement or "file", series=args.series)
         except (TransferFunctionError, ValueError) as e:
             raise SystemExit(f"dvr-mi: volume file '{args.scene}': {e}")
         if args.save_scene:
             print(f"wrote {xml}")
         del vol
         volume, saved, args.scene = args.scene, args.save_scene, xml
-        args.preset = args.placement = args.save_scene = None
+        args.preset = args.placement = args.save_scene = args.series = None
         try:
             return cmd_render(args)
         except SystemExit as e:                 # name the volume, not a scene file the user never saw
@@ -150,7 +150,7 @@ def cmd_info(args):
     from .volume_info import describe
     from .volume_io import VolumeFileError, load_volume
     try:
-        print(describe(load_volume(args.volume), bins=args.bins))
+        print(describe(load_volume(args.volume, args.series), bins=args.bins))
     except VolumeFileError as e:
         raise SystemExit(f"dvr-mi: {e}")
     return 0
@@ -291,6 +291,8 @@ def main(argv=None):
                         "ct-soft-tissue, ct-lung, ct-skin, mr-default")
     r.add_argument("--placement", default=None, choices=("file", "centred"),
                    help="a volume's place: where the file puts it (default) or centred on the origin")
+    r.add_argument("--series", default=None, metavar="UID",
+                   help="a DICOM folder of several series: the SeriesInstanceUID of the one to render")
     r.add_argument("--save-scene", default=None, metavar="FILE.xml",
                    help="keep the scene made for a volume (and its transfer function) to edit or render again")
     r.set_defaults(func=cmd_render)
@@ -298,6 +300,7 @@ def main(argv=None):
                                     "and histogram")
     i.add_argument("volume")
     i.add_argument("--bins", type=int, default=24, help="histogram bins (default 24)")
+    i.add_argument("--series", default=None, metavar="UID", help="a DICOM folder's series to describe")
     i.set_defaults(func=cmd_info)
     v = sub.add_parser("validate", help="run the physics validator and write its report")
     g = v.add_mutually_exclusive_group()

@@ -53,27 +53,36 @@ def is_dicom(path: str) -> bool:
         return False
 
 
-def load_dicom(source) -> VolumeData:
-    """The volume of a DICOM folder, file, or list of slice files (see the module docstring)."""
+def load_dicom(source, series=None) -> VolumeData:
+    """The volume of a DICOM folder, file, or list of slice files (see the module docstring);
+    ``series``: the ``SeriesInstanceUID`` to read where they hold several."""
     name = source if isinstance(source, str) else f"{len(source)} DICOM files"
     files = _files(source, name)
     headers = _headers(files, skip_others=isinstance(source, str) and os.path.isdir(source), name=name)
     if not headers:
         raise VolumeFileError(f"volume file '{name}': no DICOM files in it")
-    series = {}
+    found, chosen = {}, series
     for f, ds in headers:
-        series.setdefault(str(getattr(ds, "SeriesInstanceUID", "")), []).append((f, ds))
-    if len(series) > 1:
-        listed = "; ".join(f"{uid or '(none)'}: {len(v)} file(s), {getattr(v[0][1], 'Modality', '?')} "
-                           f"'{getattr(v[0][1], 'SeriesDescription', '')}'" for uid, v in series.items())
-        raise VolumeFileError(f"volume file '{name}': holds {len(series)} DICOM series; give one series' "
-                              f"files (by SeriesInstanceUID): {listed}")
-    (_, slices), = series.items()
+        found.setdefault(str(getattr(ds, "SeriesInstanceUID", "")), []).append((f, ds))
+    if chosen is not None:
+        if chosen not in found:
+            raise VolumeFileError(f"volume file '{name}': no DICOM series {chosen} in it; it holds: {_listed(found)}")
+        found = {chosen: found[chosen]}
+    if len(found) > 1:
+        raise VolumeFileError(f"volume file '{name}': holds {len(found)} DICOM series; choose one by its "
+                              f"SeriesInstanceUID (tfmedium 'series', dvr-mi --series): {_listed(found)}")
+    (_, slices), = found.items()
     first = slices[0][1]
     _check_decodable(*slices[0])
     if len(slices) == 1 and (int(getattr(first, "NumberOfFrames", 1) or 1) > 1 or _is_mosaic(first)):
         return _multiframe(slices[0][0], name)
     return _slice_series(slices, name)
+
+
+def _listed(found):
+    """The series of a folder: UID, file count, modality and description of each."""
+    return "; ".join(f"{uid or '(none)'}: {len(v)} file(s), {getattr(v[0][1], 'Modality', '?')} "
+                     f"'{getattr(v[0][1], 'SeriesDescription', '')}'" for uid, v in found.items())
 
 
 def _files(source, name):

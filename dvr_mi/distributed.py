@@ -110,8 +110,12 @@ class ScenePlan:
         return bool(self._volume_media())
 
     def volume_file(self):
-        node = next(c for c in self.volume_medium() if c.get("name") == "filename")
-        return self.resolve(substitute(node.get("value", ""), self.params()))
+        return self.resolve(self.medium_value("filename"))
+
+    def medium_value(self, name):
+        """The volume medium's parameter ``name`` ($defaults filled), or None."""
+        node = next((c for c in self.volume_medium() if c.get("name") == name), None)
+        return None if node is None else substitute(node.get("value", ""), self.params())
 
     def check_film(self):
         for rf in self.root.iter("rfilter"):

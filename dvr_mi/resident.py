@@ -121,14 +121,20 @@ class BrickState:
         return crop(img, side)
 
     def side(self):
-        """Where the camera lies against the owned box, per axis (:class:`Piece`); None for a
-        camera other than a pinhole perspective one."""
+        """Where the camera lies against the owned box, per axis of the volume's grid (its unit
+        cube: a placement that flips or permutes axes keeps the bricks' order) (:class:`Piece`);
+        None for a camera other than a pinhole perspective one."""
         box = self.medium.owned_box() if self.medium is not None else None
         if box is None or self.sensor.class_name() != "PerspectiveCamera":
             return None
         import mitsuba as mi
-        p = self.sensor.world_transform() @ mi.ScalarPoint3f(0.0, 0.0, 0.0)
-        return tuple(-1 if p[i] < box.min[i] else (1 if p[i] > box.max[i] else 0) for i in range(3))
+        to_unit = self.medium.world_to_unit()
+        eye = np.array(self.sensor.world_transform() @ mi.ScalarPoint3f(0.0, 0.0, 0.0)).ravel()
+        p = to_unit @ mi.ScalarPoint3f(eye.tolist())
+        corners = np.array([list(to_unit @ mi.ScalarPoint3f([box.max[i] if c >> i & 1 else box.min[i]
+                                                              for i in range(3)])) for c in range(8)])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        return tuple(-1 if p[i] < lo[i] else (1 if p[i] > hi[i] else 0) for i in range(3))
 
 
 def crop(img, side):

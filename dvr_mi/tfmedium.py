@@ -103,6 +103,10 @@ class TFMedium(mi.Medium):
          ``marschner-lobb:N`` (generated), a DICOM series (a folder, or one file), NRRD
          (``.nrrd``, ``.nhdr``), MetaImage (``.mha``, ``.mhd``) or VTK image data (``.vti``).
          Extent = resolution x spacing, in the file's length unit (mm for medical files).
+     * - series
+       - |string|
+       - A DICOM folder holding several series: the ``SeriesInstanceUID`` of the one to read
+         (an error lists them). (Default: the folder's only series)
      * - placement
        - |string|
        - Where a ``filename`` volume lies: ``file`` (where its spacing, origin and direction
@@ -152,6 +156,7 @@ class TFMedium(mi.Medium):
         filename = r.string("filename", None)
         to_world = _transform(r, "to_world")
         mode = r.enum("placement", "file", PLACEMENTS + ("centered",))
+        series = r.string("series", None)
         brick = r.string("brick", None)
         spec = r.string("transfer_function", None)
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
@@ -171,13 +176,13 @@ class TFMedium(mi.Medium):
             path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
             try:
                 if brick is None:
-                    vol = load_volume(path)
+                    vol = load_volume(path, series)
                     placed = _placed(to_world, vol, mode)
                     data, unit_to_world, placement64 = gridvolume_from(vol, placed)
                     self._voxel = _placed_voxel(vol.voxel_size, placed)
                 else:
                     data, unit_to_world, placement64, global_box, self._owned, self._voxel = brick_volume(
-                        path, brick, to_world, mode)
+                        path, brick, to_world, mode, series)
             except VolumeFileError as e:
                 raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
             except ValueError as e:
@@ -202,9 +207,8 @@ class TFMedium(mi.Medium):
         # is that box (the grid's unit cube), not the bounding box, where the clamped grid would
         # repeat its faces. A nested volume keeps Mitsuba's semantics (its bounding box, as
         # `heterogeneous` has it); bricks are axis-aligned.
-        lin = np.abs(np.array(self._unit_to_world.matrix, np.float64)[:3, :3])
-        self._oriented = filename is not None and global_box is None and \
-            bool(np.any(lin - np.diag(np.diag(lin)) > 1e-9 * lin.max()))
+        lin = np.array(self._unit_to_world.matrix, np.float64)[:3, :3]
+        self._oriented = filename is not None and global_box is None and not axis_aligned(lin)
         self._world_to_unit64 = world_to_unit64(data) if placement64 is None else placement64
         self.m_is_homogeneous = False
         self.m_has_spectral_extinction = False
@@ -485,27 +489,36 @@ def _placed(to_world, header, mode):
     return frame if to_world is None else to_world @ frame
 
 
-def brick_volume(path, spec, to_world, mode="file"):
+def axis_aligned(lin):
+    """A 3x3 linear map that takes boxes to boxes: one non-zero entry in each row and column
+    (scales, flips, axis permutations).
+
+    >>> axis_aligned(np.array([[0, -2, 0], [1, 0, 0], [0, 0, 3]])), axis_aligned(np.ones((3, 3)))
+    (True, False)
+    """
+    nonzero = np.abs(np.asarray(lin, np.float64)) > 1e-9 * np.abs(lin).max()
+    return bool(np.all(nonzero.sum(axis=0) == 1) and np.all(nonzero.sum(axis=1) == 1))
+
+
+def brick_volume(path, spec, to_world, mode="file", series=None):
     """(gridvolume of the brick's voxels and ghost, its unit-to-world transform and world-to-unit
     float64 array, the whole
     volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.bricks`). The
-    placement must be axis-aligned (bricks are boxes in world space)."""
+    placement must take boxes to boxes (:func:`axis_aligned`: bricks are boxes in world space)."""
     from .bricks import parse_spec, read_region, world_box
     from .volume_io import boxed, load_region, volume_header
-    header = volume_header(path)
+    header = volume_header(path, series)
     to_world = _placed(to_world, header, mode)
-    if to_world is not None:
-        lin = np.array(to_world.matrix, np.float64)[:3, :3]
-        if np.count_nonzero(lin - np.diag(np.diag(lin))) or np.any(np.diag(lin) <= 0):
-            raise ValueError("parameter 'brick' needs an axis-aligned placement (to_world of scales "
-                             "and translations only, the file's direction included)")
+    if to_world is not None and not axis_aligned(np.array(to_world.matrix, np.float64)[:3, :3]):
+        raise ValueError("parameter 'brick' needs an axis-aligned placement (to_world of scales, flips, "
+                         "axis permutations and translations only, the file's direction included)")
     res, bmin, bmax = header.resolution, header.bbox_min, header.bbox_max
     lo, hi = parse_spec(spec, res)
     rlo, rhi = read_region(lo, hi, res)
     rhi = tuple(max(h, min(l + 1, n)) for l, h, n in zip(rlo, rhi, res))   # a brick that owns nothing reads one voxel
     wlo, whi = world_box(rlo, rhi, res, bmin, bmax)
-    data = boxed(load_region(path, rlo, rhi), wlo, whi, path)
+    data = boxed(load_region(path, rlo, rhi, series), wlo, whi, path)
     volume, unit_to_world, placement64 = gridvolume_from(data, to_world)
 
     def placed(a, b):

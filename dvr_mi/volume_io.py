@@ -173,12 +173,13 @@ def is_zarr(path: str) -> bool:
     return re.search(r"\.zarr(/|$)", path.lower().rstrip("/") + "/") is not None
 
 
-def load_volume(path) -> VolumeData:
-    """Load a scalar volume (a path, or a list of DICOM slice files); raises
-    :class:`VolumeFileError` with a clear message on bad input."""
+def load_volume(path, series=None) -> VolumeData:
+    """Load a scalar volume (a path, or a list of DICOM slice files; ``series``: the DICOM
+    ``SeriesInstanceUID`` to read from a folder of several); raises :class:`VolumeFileError`
+    with a clear message on bad input."""
+    from .dicom_series import load_dicom
     if not isinstance(path, str):
-        from .dicom_series import load_dicom
-        return _checked(path, load_dicom)
+        return _checked(path, lambda p: load_dicom(p, series))
     if path.startswith("marschner-lobb:"):
         try:
             n = int(path.split(":", 1)[1])
@@ -194,6 +195,10 @@ def load_volume(path) -> VolumeData:
             "or file, and 'marschner-lobb:N'")
     if not os.path.exists(path.rstrip("/")):
         raise VolumeFileError(f"volume file '{path}' not found")
+    if series is not None:
+        if loader is not load_dicom:
+            raise VolumeFileError(f"volume file '{path}': a series applies to DICOM folders only")
+        return _checked(path, lambda p: load_dicom(p, series))
     return _checked(path, loader)
 
 
@@ -279,9 +284,11 @@ _LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
 
 
 # -- regions of a volume file (bricks) ------------------------------------------------------
-def volume_header(path: str) -> VolumeHeader:
+def volume_header(path: str, series=None) -> VolumeHeader:
     """The :class:`VolumeHeader` of a volume file, without reading its voxels where the format
     allows (``.vol``, ``.npy``, NIfTI, Zarr); other sources are read whole."""
+    if series is not None:
+        return load_volume(path, series).header
     try:
         return _header(path)
     except VolumeFileError:
@@ -307,13 +314,15 @@ def _header(path):
     return load_volume(path).header
 
 
-def load_region(path: str, lo, hi) -> np.ndarray:
+def load_region(path: str, lo, hi, series=None) -> np.ndarray:
     """The voxels [lo, hi) (x, y, z index ranges) of a volume file as a (Z, Y, X) float32 array,
     reading only that region where the format allows: ``.npy`` and ``.vol`` row by row, NIfTI
     through nibabel's array proxy, Zarr only the chunks the region touches; other sources are
     read whole, then sliced."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
     lower = path.lower()
+    if series is not None:
+        return np.ascontiguousarray(load_volume(path, series).array[z0:z1, y0:y1, x0:x1])
     try:
         if lower.endswith(".npy") and os.path.isfile(path):
             a = _npy_map(path)

@@ -6,7 +6,7 @@ integrator, a perspective camera looking at the volume's centre from the front, 
 (RAS axes: +y anterior, +z superior) at a distance where its bounding sphere fills the view, a
 dim constant environment, a key light for ``shading="phong"``, the ``tfmedium`` and a cube
 fitted to the volume's placed box. The XML keeps the shipped scenes' defaults (``spp``, ``res``,
-``shading``, ``gradient``), so ``-D`` sets them as it does there.
+``shading``, ``gradient``) and ``termination``, so ``-D`` sets them as it does there.
 """
 from __future__ import annotations
 
@@ -80,8 +80,10 @@ def _vec(v):
     return ", ".join(f"{float(x):.9g}" for x in v)
 
 
-def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=512, spp=4):
-    """The scene XML text (see the module docstring); ``transfer_function`` is a JSON path."""
+def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=512, spp=4, series=None):
+    """The scene XML text (see the module docstring); ``transfer_function`` is a JSON path,
+    ``series`` a DICOM series UID."""
+    chosen = "" if series is None else f"\n        <string name=\"series\" value={quoteattr(series)}/>"
     view = view_of(vol)
     eye, target = framing(vol.world_corners(mode), view=view)
     cube = " ".join(f"{float(x):.9g}" for x in cube_matrix(vol, mode).reshape(-1))
@@ -92,9 +94,11 @@ def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=
     <default name="res" value="{res}"/>
     <default name="shading" value="emission"/>
     <default name="gradient" value="precomputed"/>
+    <default name="termination" value="0.999"/>
     <integrator type="dvr" id="integrator">
         <string name="shading" value="$shading"/>
         <string name="gradient" value="$gradient"/>
+        <float name="termination" value="$termination"/>
     </integrator>
     <sensor type="perspective" id="sensor">
         <float name="fov" value="{FOV:g}"/>
@@ -116,7 +120,7 @@ def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=
     </emitter>
     <medium type="tfmedium" id="medium">
         <string name="filename" value={quoteattr(os.path.abspath(str(volume_path)))}/>
-        <string name="placement" value="{mode}"/>
+        <string name="placement" value="{mode}"/>{chosen}
         <string name="transfer_function" value={quoteattr(os.path.abspath(transfer_function))}/>
     </medium>
     <shape type="cube" id="volume">

@@ -169,3 +169,25 @@ def test_bad_files_one_line_error_no_output(tmp_path, written_files):
         assert message.startswith(f"dvr-mi: volume file '{volume}") and "\n" not in message, message
         assert pytest.importorskip("re").search(problem, message), message
         assert not out.exists() and not list(tmp_path.glob(f"bad{k}*"))
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_a_series_chosen_from_a_mixed_folder_renders_whole_and_in_bricks(tmp_path):
+    import pydicom
+    """An upright series (its LPS axes flip x and y in RAS: bricks take flips) and a CT slice in one folder."""
+    alone, mixed = tmp_path / "alone", tmp_path / "mixed"
+    alone.mkdir()
+    write_ct_series(str(alone), slices=range(0, 108, 6), tilt=0.0)
+    shutil.copytree(alone, mixed)
+    shutil.copy(package_file(*PYDICOM_FILES, "CT_small.dcm"), mixed / "x.dcm")
+    uid = str(pydicom.dcmread(os.path.join(alone, os.listdir(alone)[0])).SeriesInstanceUID)
+    assert render(str(mixed), tmp_path / "one.exr", "--series", uid, "--preset", "ct-bone") == 0
+    assert render(str(mixed), tmp_path / "bricks.exr", "--series", uid, "--preset", "ct-bone", "--bricks", "3",
+                  "--workers", "1") == 0
+    assert render(str(alone), tmp_path / "alone.exr", "--preset", "ct-bone") == 0
+    assert render(str(alone), tmp_path / "exact.exr", "--preset", "ct-bone", "-D", "termination=1") == 0
+    one, bricks, alone, exact = (np.array(mi.Bitmap(str(tmp_path / f"{n}.exr")))
+                                 for n in ("one", "bricks", "alone", "exact"))
+    np.testing.assert_array_equal(one, alone)
+    assert np.abs(bricks - exact).max() < 2e-5     # no early stop in bricks; float32 sums in another order (1.2e-5)
+

@@ -114,11 +114,11 @@ def test_a_series_is_read_into_one_float32_volume(ct_series):
 
 @pytest.mark.needs_data(CT_HEAD)
 def test_series_refusals_name_the_problem(ct_series, tmp_path):
+    import pydicom
     folder, _ = ct_series
     files = sorted(os.listdir(folder))
     gap = tmp_path / "gap"
     shutil.copytree(folder, gap)
-    import pydicom
     by_z = sorted(files, key=lambda f: float(pydicom.dcmread(os.path.join(folder, f)).ImagePositionPatient[2]))
     os.remove(gap / by_z[10])                                         # a slice missing
     with pytest.raises(VolumeFileError, match=r"slice spacing is not uniform: 4.5 to 9 mm .*a slice may be missing"):
@@ -126,8 +126,14 @@ def test_series_refusals_name_the_problem(ct_series, tmp_path):
     mixed = tmp_path / "mixed"
     shutil.copytree(folder, mixed)
     shutil.copy(pydicom_file("CT_small.dcm"), mixed / "other.dcm")
-    with pytest.raises(VolumeFileError, match=r"holds 2 DICOM series.*Cranium.inv3 written as DICOM.*1 file\(s\), CT"):
+    with pytest.raises(VolumeFileError, match=r"holds 2 DICOM series; choose one by its SeriesInstanceUID "
+                                              r"\(tfmedium 'series', dvr-mi --series\): .*Cranium.inv3 written as DICOM"
+                                              r".*1 file\(s\), CT"):
         load_volume(str(mixed))
+    uid = str(pydicom.dcmread(os.path.join(folder, files[0])).SeriesInstanceUID)
+    np.testing.assert_array_equal(load_volume(str(mixed), series=uid).array, load_volume(folder).array)
+    with pytest.raises(VolumeFileError, match="no DICOM series 1.2.3 in it; it holds: "):
+        load_volume(str(mixed), series="1.2.3")
     twice = tmp_path / "twice"
     shutil.copytree(folder, twice)
     ds = pydicom.dcmread(os.path.join(folder, files[0]))
