@@ -152,8 +152,13 @@ def test_quadrature_study_on_a_small_scene(monkeypatch):
     monkeypatch.setattr(study_quadrature, "scenes", lambda mode: [small])
     r = study_quadrature.run("quick")
     assert r.passed, failed(r)
-    assert set(r.data["fronts"]) == {f"ml16/{k}" for k in study_quadrature.TF_SHAPES}
-    assert len(r.tables["time to reach"][1]) == 12 and len(r.tables["pre-integration tables"][1]) == 3
+    assert set(r.data["fronts"]) == {f"ml16/{k}" for k in (*study_quadrature.TF_SHAPES, "absorption")}
+    assert len(r.tables["time to reach"][1]) == 16 and len(r.tables["pre-integration tables"][1]) == 3
+    # absorption only: volpath (Monte Carlo) converges, as 1/sqrt(spp) within the noise, and the
+    # deterministic rules are far below it
+    vp = r.data["fronts"]["ml16/absorption"]["volpath"]
+    assert [p["param"] for p in vp] == [1, 4, 16] and vp[2]["rmse"] < 0.5 * vp[0]["rmse"]
+    assert r.data["fronts"]["ml16/absorption"]["split"][0]["max_error"] < 1e-4 < vp[-1]["max_error"]
     entries, mib, build, rebuild = r.tables["pre-integration tables"][1][0][1:]
     assert 513 <= entries <= 1025 and mib == pytest.approx(16 * entries ** 2 / 2 ** 20) and rebuild > 0
     # the preintegrated rule beats the Riemann sum at the finest step on the smooth function

@@ -18,6 +18,11 @@ overhead, is timed; the quick run times the error rays), the median of repeats a
 (this process, this machine). From the fronts: the fitted
 orders, the time each rule needs to reach 1e-2, 1e-3 and 1e-4 (log-log interpolation; '>'
 where its sweep does not reach it), and its targets in a table.
+
+Each scene also has an absorption-only panel (the smooth ramps' extinction, colour 0: L is the
+background times the transmittance): riemann, preintegrated and split as above, and Mitsuba's
+``volpath`` (Monte Carlo, unbiased: its worst-ray error falls as 1/sqrt(spp)) at 1 to 256
+samples per ray (quick: 1 to 16), on the same rays.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ import numpy as np
 import mitsuba as mi
 
 from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.rays import as_traced, trace_rays
+from dvr_mi.rays import as_traced, render_rays, trace_rays
 from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
 from dvr_mi.transfer_function import parse_inline
 
@@ -46,6 +51,11 @@ SPLIT_TOLERANCES = {FULL: (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6), "quick": (1e-2, 
 #: The tolerances at which every ray must be within 1x.
 GUARANTEED = (1e-2, 1e-3, 1e-4, 1e-5)
 
+#: volpath's samples per ray on the absorption-only panel.
+VOLPATH_SPP = {FULL: (1, 4, 16, 64, 256), "quick": (1, 4, 16)}
+#: The panel where the medium only absorbs (:func:`transfer_function` with ``colour=False``).
+ABSORPTION = "absorption"
+
 #: Transfer functions over the data range [0, top]: knots at fractions of it.
 TF_SHAPES = {
     # a band 3/255 of the range wide (a 3-unit band of 0..255)
@@ -61,9 +71,10 @@ TF_SHAPES = {
 
 def transfer_function(shape, top, sigma, bottom=0.0):
     """Inline text of a TF_SHAPES entry over [bottom, top], extinction scaled to ``sigma`` per
-    world unit at its peak."""
-    return "; ".join(f"{bottom + x * (top - bottom):.6g} {r:g} {g:g} {b:g} {a * sigma:.6g}"
-                     for x, r, g, b, a in TF_SHAPES[shape])
+    world unit at its peak; :data:`ABSORPTION`: the smooth ramps' extinction with colour 0."""
+    dark = shape == ABSORPTION
+    return "; ".join(f"{bottom + x * (top - bottom):.6g} {0 if dark else r:g} {0 if dark else g:g} "
+                     f"{0 if dark else b:g} {a * sigma:.6g}" for x, r, g, b, a in TF_SHAPES["smooth" if dark else shape])
 
 
 class QuadratureScene:
@@ -158,42 +169,46 @@ def run(mode, progress=None, out_dir=None):
     repeats = 3 if mode == FULL else 1
     rows, times_rows, fronts, table_rows = [], [], {}, []
     for sc in scenes(mode):
-        o, d = as_traced(*pixel_centre_rays(mi.load_dict(sc.camera)))
+        rays = as_traced(*pixel_centre_rays(mi.load_dict(sc.camera)))
         k = 4 if mode == FULL else 1          # timing rays per axis: 4x the error rays (full), the same (quick)
         dense = dict(sc.camera, film=dict(sc.camera["film"], width=k * sc.camera["film"]["width"],
                                           height=k * sc.camera["film"]["height"]))
-        o_t, d_t = pixel_centre_rays(mi.load_dict(dense))
-        for shape in TF_SHAPES:
+        timing = pixel_centre_rays(mi.load_dict(dense))
+        for shape in (*TF_SHAPES, ABSORPTION):
             text = transfer_function(shape, sc.top, sc.sigma, sc.bottom)
             scene = sc.scene(text)
             box = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None).bbox()
             field = GridField(sc.grid, list(box.min), list(box.max))
-            ref, _, ref_err = reference_radiance(field, TFOptics(parse_inline(text)), o, d, BACKGROUND, rtol=1e-9,
+            ref, _, ref_err = reference_radiance(field, TFOptics(parse_inline(text)), *rays, BACKGROUND, rtol=1e-9,
                                                  kmax=32)
             key = f"{sc.name}/{shape}"
-            curves = {"riemann": [], "preintegrated": [], "adaptive": [], "split": []}
+            curves = {"riemann": [], "preintegrated": [], "split": []}
+            curves.update({"adaptive": []} if shape != ABSORPTION else {"volpath": []})
 
-            def measure(rule, param, **kw):
-                integ = mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0, "quadrature": rule, **kw})
-                t, _, _ = timed(lambda: trace_rays(scene, o_t, d_t, 1, 0, integ), repeats)
-                L = trace_rays(scene, o, d, 1, 0, integ)
-                img = np.stack([np.array(L[i], np.float64) for i in range(3)], 1)
+            def measure(rule, param, spp=1, **kw):
+                integ = mi.load_dict({"type": "volpath"} if rule == "volpath" else
+                                     {"type": "dvr", "jitter": False, "termination": 1.0, "quadrature": rule, **kw})
+                t, _, _ = timed(lambda: trace_rays(scene, *timing, spp, 0, integ), repeats)
+                img = render_rays(scene, *rays, spp, 1, integ)[:, :3]
                 e = ray_errors(img, ref)
                 curves[rule].append({"param": param, "seconds": t, "max_error": float(e.max()),
                                      "rmse": relative_rmse(img, ref), "ray_errors": e})
             for f in factors:
                 for rule in ("riemann", "preintegrated"):
                     measure(rule, f, step_size=f * sc.voxel)
-            for tol in TOLERANCES:
+            for tol in (TOLERANCES if shape != ABSORPTION else ()):
                 measure("adaptive", tol, step_size=0.25 * sc.voxel, tolerance=tol)
             for tol in SPLIT_TOLERANCES.get(mode, SPLIT_TOLERANCES["quick"]):
                 measure("split", tol, tolerance=tol)
-            table_rows.append([key] + _table_cost(scene, 0.125 * sc.voxel))
+            for spp in (VOLPATH_SPP.get(mode, VOLPATH_SPP["quick"]) if shape == ABSORPTION else ()):
+                measure("volpath", spp, spp=spp)
+            if shape != ABSORPTION:
+                table_rows.append([key] + _table_cost(scene, 0.125 * sc.voxel))
             if progress:
                 progress(key)
             fronts[key] = curves
             _summarise(res, key, curves, factors, ref_err, rows, times_rows)
-    res.tables["errors"] = (["scene / TF", "rule", "step (voxels) or tolerance", "max ray error", "rel. RMSE",
+    res.tables["errors"] = (["scene / TF", "rule", "step (voxels), tolerance or spp", "max ray error", "rel. RMSE",
                              "time (s)"], rows)
     res.tables["pre-integration tables"] = (["scene / TF", "entries per axis", "MiB", "build (s)",
                                              "rebuild after set_transfer_function (s)"], table_rows)
@@ -235,6 +250,14 @@ def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
     err = {rule: {p["param"]: p["max_error"] for p in curves[rule]} for rule in ("riemann", "preintegrated")}
     h = min(factors)
     r, p = err["riemann"], err["preintegrated"]
+    held = [q["max_error"] / q["param"] for q in curves["split"] if q["param"] in GUARANTEED]
+    res.check(f"{key}: split, every ray within the tolerance (worst ray error / tolerance, 1e-2..1e-5)",
+              max(held), 1.0)
+    least = min(q["max_error"] / q["param"] for q in curves["split"])
+    _target(res, f"{key}: split, worst ray error / tolerance at its loosest (>= 1e-2: not wasteful)", least,
+            1e-2, least >= 1e-2)
+    if shape == ABSORPTION:
+        return
     if shape == "sharp":
         _target(res, f"{key}: preintegrated at 4h / riemann at h (h = {h:g} voxel)", p[4 * h] / r[h], 1.0)
         _target(res, f"{key}: riemann / preintegrated at equal step h (>= 5)", r[h] / p[h], 5.0, r[h] / p[h] >= 5.0)
@@ -244,20 +267,15 @@ def _summarise(res, key, curves, factors, ref_err, rows, times_rows):
         _target(res, f"{key}: preintegrated / riemann at equal step h", p[h] / r[h], 3.0)
     worst = max(q["max_error"] / q["param"] for q in curves["adaptive"])
     _target(res, f"{key}: adaptive, worst ray error / tolerance (tolerances 1e-2..1e-4)", worst, 2.0)
-    held = [q["max_error"] / q["param"] for q in curves["split"] if q["param"] in GUARANTEED]
-    res.check(f"{key}: split, every ray within the tolerance (worst ray error / tolerance, 1e-2..1e-5)",
-              max(held), 1.0)
-    least = min(q["max_error"] / q["param"] for q in curves["split"])
-    _target(res, f"{key}: split, worst ray error / tolerance at its loosest (>= 1e-2: not wasteful)", least,
-            1e-2, least >= 1e-2)
 
 
 def _plot(fronts, name, out_dir):
     fig, axes = subplots(len(fronts))
     axes = np.atleast_1d(axes)
     for ax, (key, curves) in zip(axes, sorted(fronts.items())):
-        for rule, marker in (("riemann", "o-"), ("preintegrated", "s-"), ("adaptive", "^-"), ("split", "d-")):
-            c = curves[rule]
+        for rule, marker in (("riemann", "o-"), ("preintegrated", "s-"), ("adaptive", "^-"), ("split", "d-"),
+                             ("volpath", "x-")):
+            c = curves.get(rule, [])
             ax.loglog([p["seconds"] for p in c], [p["max_error"] for p in c], marker, label=rule)
         for t in TARGETS:
             ax.axhline(t, color="grey", lw=0.5, ls=":")
@@ -266,4 +284,4 @@ def _plot(fronts, name, out_dir):
 
 
 def count(mode):
-    return 3 * (1 + os.path.exists(MRI) + (mode == FULL and os.path.exists(CT)))
+    return (len(TF_SHAPES) + 1) * (1 + os.path.exists(MRI) + (mode == FULL and os.path.exists(CT)))
