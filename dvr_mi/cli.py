@@ -121,9 +121,12 @@ def cmd_render_volume(args):
     from .transfer_function import TransferFunctionError
     from .volume_io import VolumeFileError, load_volume
     from .volume_scene import write_scene
+    from . import presets
     for out in args.output:
         if os.path.splitext(out)[1].lower() not in (".exr", ".png"):
             raise SystemExit(f"dvr-mi: output '{out}': unsupported extension; use .exr or .png")
+    if args.preset and args.preset.lower().replace("_", "-") not in presets.names():   # before a long load
+        raise SystemExit(f"dvr-mi: unknown preset '{args.preset}'; presets: {', '.join(presets.names())}")
     try:
         vol = load_volume(args.scene, args.series)
     except VolumeFileError as e:

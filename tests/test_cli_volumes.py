@@ -153,6 +153,8 @@ def test_bad_files_one_line_error_no_output(tmp_path, written_files):
     mixed = tmp_path / "mixed"
     shutil.copytree(written_files[0], mixed)
     shutil.copy(package_file(*PYDICOM_FILES, "CT_small.dcm"), mixed / "x.dcm")
+    with pytest.raises(SystemExit, match="unknown preset 'ct-liver'; presets: ct-bone, ct-lung, "):
+        render(CT_HEAD, tmp_path / "bad.png", "--preset", "ct-liver")
     cases = [(package_file(*PYDICOM_FILES, "MR_truncated.dcm"), "less than expected"),
              (str(tmp_path / "lost.mha"), "is missing"),
              (package_file(*PYDICOM_FILES, "MR_small_jpeg_ls_lossless.dcm"), "compressed as JPEG-LS"),

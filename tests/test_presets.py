@@ -17,7 +17,7 @@ def test_names_and_files_are_paraview_presets():
             doc = json.load(f)
         assert isinstance(doc, list) and {"Name", "RGBPoints", "Points", "ColorSpace"} <= set(doc[0])
     assert presets.path_of("CT-Bone") == presets.path_of("ct-bone")
-    with pytest.raises(TransferFunctionError, match="preset 'ct-liver' is not a preset file; presets: ct-bone, "):
+    with pytest.raises(TransferFunctionError, match="unknown preset 'ct-liver'; presets: ct-bone, "):
         presets.path_of("ct-liver")
 
 

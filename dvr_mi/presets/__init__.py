@@ -41,8 +41,10 @@ def path_of(name: str) -> str:
     """The JSON file of a file preset (case-insensitive: ``CT-Bone`` is ``ct-bone``)."""
     key = name.lower().replace("_", "-")
     path = os.path.join(FOLDER, f"{key}.json")
-    if key == "auto" or not os.path.isfile(path):
-        raise TransferFunctionError(f"preset '{name}' is not a preset file; presets: {', '.join(names())}")
+    if key == "auto":
+        raise TransferFunctionError("preset 'auto' is computed from a volume's histogram; it has no file")
+    if not os.path.isfile(path):
+        raise TransferFunctionError(f"unknown preset '{name}'; presets: {', '.join(names())}")
     return path
 
 

@@ -275,7 +275,9 @@ def _plot(fronts, name, out_dir):
     for ax, (key, curves) in zip(axes, sorted(fronts.items())):
         for rule, marker in (("riemann", "o-"), ("preintegrated", "s-"), ("adaptive", "^-"), ("split", "d-"),
                              ("volpath", "x-")):
-            c = curves.get(rule, [])
+            if rule not in curves:
+                continue
+            c = curves[rule]
             ax.loglog([p["seconds"] for p in c], [p["max_error"] for p in c], marker, label=rule)
         for t in TARGETS:
             ax.axhline(t, color="grey", lw=0.5, ls=":")
