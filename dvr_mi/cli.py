@@ -119,7 +119,7 @@ def cmd_render_volume(args):
     """``dvr-mi render VOLUME``: the volume in a scene of its own (:mod:`dvr_mi.volume_scene`),
     with the transfer function of ``--preset`` (default ``auto``)."""
     from .transfer_function import TransferFunctionError
-    from .volume_io import VolumeFileError, load_volume
+    from .volume_io import VolumeFileError, load_volume, preloaded
     from .volume_scene import write_scene
     from . import presets
     for out in args.output:
@@ -139,11 +139,12 @@ def cmd_render_volume(args):
             raise SystemExit(f"dvr-mi: volume file '{args.scene}': {e}")
         if args.save_scene:
             print(f"wrote {xml}")
-        del vol
-        volume, saved, args.scene = args.scene, args.save_scene, xml
+        volume, saved, series, args.scene = args.scene, args.save_scene, args.series, xml
         args.preset = args.placement = args.save_scene = args.series = None
         try:
-            return cmd_render(args)
+            with preloaded(vol, volume, series):       # the scene's tfmedium takes it, not the file again
+                del vol
+                return cmd_render(args)
         except SystemExit as e:                 # name the volume, not a scene file the user never saw
             raise SystemExit(str(e) if saved else str(e).replace(xml, f"{volume} (in its scene)")) from None
 

@@ -1,5 +1,6 @@
 """Volume files: each format loads with its physical extent; bad files get clear errors."""
 import io
+import os
 import plistlib
 import tarfile
 
@@ -235,4 +236,19 @@ def test_tfmedium_renders_a_zarr_volume_as_the_npy_one(tmp_path):
             "cube": {"type": "cube", "bsdf": {"type": "null"}, "to_world": mi.ScalarTransform4f().scale(8),
                      "interior": {"type": "tfmedium", "filename": str(tmp_path / name),
                                   "transfer_function": "0 0 0 0 0; 0.5 1 0.5 0.2 0.3; 1 1 1 1 0"}}})))
-    assert np.array_equal(render("v.zarr"), render("v.npy"))
+    # the same voxels: the same image, but for the order in which the film's threads add their
+    # samples (a float32 rounding unit: 3e-7 measured at 0.83, in some runs)
+    np.testing.assert_allclose(render("v.zarr"), render("v.npy"), rtol=0, atol=1e-6)
+
+
+def test_a_preloaded_volume_is_handed_to_the_next_load_of_its_path_once(tmp_path):
+    from dvr_mi.volume_io import preloaded
+    p = str(tmp_path / "v.npy")
+    np.save(p, np.arange(24, dtype=np.float32).reshape(2, 3, 4))
+    vol = load_volume(p)
+    with preloaded(vol, p):
+        assert load_volume(os.path.relpath(p)) is vol                 # the same path, however written
+        again = load_volume(p)                                        # once: then the file
+        assert again is not vol and np.array_equal(again.array, vol.array)
+    with preloaded(vol, p, series="1.2.3"):                           # another series: the file
+        assert load_volume(p) is not vol
