@@ -182,13 +182,13 @@ def load_vti(path: str):
     """VTK XML image data (``.vti``): its point scalars (else its cell scalars), placed by its
     origin, spacing and direction."""
     try:
+        from vtkmodules.util.misc import calldata_type
         from vtkmodules.util.numpy_support import vtk_to_numpy
+        from vtkmodules.util.vtkConstants import VTK_STRING
         from vtkmodules.vtkCommonCore import vtkCommand
         from vtkmodules.vtkIOXML import vtkXMLImageDataReader
     except ImportError:
         raise VolumeFileError(f"volume file '{path}': reading .vti needs VTK (pip install vtk)") from None
-    from vtkmodules.util.misc import calldata_type
-    from vtkmodules.util.vtkConstants import VTK_STRING
     reader = vtkXMLImageDataReader()
     errors = []
 
