@@ -336,15 +336,21 @@ def _header(path):
     return load_volume(path).header
 
 
-def load_region(path: str, lo, hi, series=None) -> np.ndarray:
+def reads_regions(path: str) -> bool:
+    """Whether :func:`volume_header` and :func:`load_region` read a file's header and a region
+    without its other voxels (``.npy``, ``.vol``, NIfTI, Zarr); other files are read whole."""
+    lower = path.lower()
+    return (lower.endswith((".npy", ".vol", ".nii", ".nii.gz")) and os.path.isfile(path)) or \
+        (is_zarr(path) and os.path.exists(path))
+
+
+def load_region(path: str, lo, hi) -> np.ndarray:
     """The voxels [lo, hi) (x, y, z index ranges) of a volume file as a (Z, Y, X) float32 array,
     reading only that region where the format allows: ``.npy`` and ``.vol`` row by row, NIfTI
     through nibabel's array proxy, Zarr only the chunks the region touches; other sources are
     read whole, then sliced."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
     lower = path.lower()
-    if series is not None:
-        return np.ascontiguousarray(load_volume(path, series).array[z0:z1, y0:y1, x0:x1])
     try:
         if lower.endswith(".npy") and os.path.isfile(path):
             a = _npy_map(path)
