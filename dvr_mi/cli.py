@@ -125,8 +125,10 @@ def cmd_render_volume(args):
     for out in args.output:
         if os.path.splitext(out)[1].lower() not in (".exr", ".png"):
             raise SystemExit(f"dvr-mi: output '{out}': unsupported extension; use .exr or .png")
-    if args.preset and args.preset.lower().replace("_", "-") not in presets.names():   # before a long load
-        raise SystemExit(f"dvr-mi: unknown preset '{args.preset}'; presets: {', '.join(presets.names())}")
+    try:
+        presets.known(args.preset or "auto")                # before a long load
+    except TransferFunctionError as e:
+        raise SystemExit(f"dvr-mi: {e}")
     try:
         vol = load_volume(args.scene, args.series)
     except VolumeFileError as e:

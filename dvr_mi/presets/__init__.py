@@ -37,15 +37,21 @@ def names():
     return sorted(f[:-5] for f in os.listdir(FOLDER) if f.endswith(".json")) + ["auto"]
 
 
-def path_of(name: str) -> str:
-    """The JSON file of a file preset (case-insensitive: ``CT-Bone`` is ``ct-bone``)."""
+def known(name: str) -> str:
+    """A preset's name as :func:`names` spells it (case and ``_`` aside: ``CT_Bone`` is
+    ``ct-bone``); raises :class:`TransferFunctionError` naming the presets for another name."""
     key = name.lower().replace("_", "-")
-    path = os.path.join(FOLDER, f"{key}.json")
+    if key not in names():
+        raise TransferFunctionError(f"unknown preset '{name}'; presets: {', '.join(names())}")
+    return key
+
+
+def path_of(name: str) -> str:
+    """The JSON file of a file preset (:func:`known` names)."""
+    key = known(name)
     if key == "auto":
         raise TransferFunctionError("preset 'auto' is computed from a volume's histogram; it has no file")
-    if not os.path.isfile(path):
-        raise TransferFunctionError(f"unknown preset '{name}'; presets: {', '.join(names())}")
-    return path
+    return os.path.join(FOLDER, f"{key}.json")
 
 
 def sample(array, voxels=HISTOGRAM_VOXELS):
@@ -106,7 +112,7 @@ def auto_transfer_function(volume) -> TransferFunction:
 def transfer_function_for(name: str, volume) -> TransferFunction:
     """The preset ``name`` for ``volume``: ``auto``, a relative preset rescaled to the volume's
     foreground, or an absolute one as it is."""
-    if name.lower() == "auto":
+    if known(name) == "auto":
         return auto_transfer_function(volume)
     path = path_of(name)
     with open(path, encoding="utf-8") as f:
