@@ -13,8 +13,9 @@ format, in RAS world axes (:mod:`dvr_mi.volume_io`):
   else cell data (whose samples sit half a cell further in).
 
 A 2-D image is a volume one slice thick (its thickness the smaller in-plane spacing). A file
-with several components per voxel is refused. Each reader holds the file's array in its own
-type and the float32 volume, never two float32 copies.
+with several components per voxel is refused. Memory: a float32 NRRD's array is the volume
+itself; MetaImage and ``.vti`` hold the library's array and the float32 volume together while
+converting, then only the volume.
 """
 from __future__ import annotations
 
