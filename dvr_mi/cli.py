@@ -155,6 +155,8 @@ def cmd_info(args):
     """``dvr-mi info VOLUME``: what the file holds and where it lies."""
     from .volume_info import describe
     from .volume_io import VolumeFileError, load_volume
+    if not 1 <= args.bins <= 1000:
+        raise SystemExit(f"dvr-mi: --bins must lie in [1, 1000], got {args.bins}")
     try:
         print(describe(load_volume(args.volume, args.series), bins=args.bins))
     except VolumeFileError as e:

@@ -139,6 +139,10 @@ def test_info_prints_shape_spacing_units_range_and_histogram(capsys):
                      "min -896,", "max 1167,", "histogram   (8 bins)", "placed      by the file"):
         assert expected in text, expected
     assert len([ln for ln in text.splitlines() if ln.startswith(" ") and ln.endswith("%")]) == 8
+    with pytest.raises(SystemExit, match=r"--bins must lie in \[1, 1000\], got 0"):
+        main(["info", package_file(*PYDICOM_FILES, "CT_small.dcm"), "--bins", "0"])
+    with pytest.raises(SystemExit, match="volume file 'nowhere.nrrd' not found"):
+        main(["info", "nowhere.nrrd"])
 
 
 @pytest.mark.needs_data(ITK_DATA)
