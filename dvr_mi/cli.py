@@ -129,12 +129,15 @@ def cmd_render_volume(args):
         presets.known(args.preset or "auto")                # before a long load
     except TransferFunctionError as e:
         raise SystemExit(f"dvr-mi: {e}")
+    if args.save_scene and not is_scene(args.save_scene):
+        raise SystemExit(f"dvr-mi: --save-scene '{args.save_scene}': a scene file ends in .xml")
     try:
         vol = load_volume(args.scene, args.series)
     except VolumeFileError as e:
         raise SystemExit(f"dvr-mi: {e}")
     with tempfile.TemporaryDirectory() as folder:
         xml = args.save_scene or os.path.join(folder, "scene.xml")
+        os.makedirs(os.path.dirname(os.path.abspath(xml)), exist_ok=True)
         try:
             write_scene(args.scene, vol, args.preset or "auto", xml, args.placement or "file", series=args.series)
         except (TransferFunctionError, ValueError) as e:

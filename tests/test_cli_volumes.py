@@ -107,8 +107,9 @@ def test_bricks_of_a_rotated_volume_are_refused_naming_the_volume(tmp_path):
 @pytest.mark.needs_data(CT_HEAD)
 def test_saved_scene_renders_again_and_places_the_file(tmp_path, written_files):
     series = written_files[0]
-    xml = tmp_path / "scene" / "ct.xml"
-    os.makedirs(xml.parent)
+    xml = tmp_path / "scene" / "ct.xml"                      # its folder is made
+    with pytest.raises(SystemExit, match="--save-scene '.*ct.txt': a scene file ends in .xml"):
+        render(series, tmp_path / "a.exr", "--save-scene", str(tmp_path / "ct.txt"))
     assert render(series, tmp_path / "a.exr", "--preset", "auto", "--save-scene", str(xml)) == 0
     assert (tmp_path / "scene" / "ct.tf.json").is_file()
     assert main(["render", str(xml), "-o", str(tmp_path / "b.exr"), "-D", "res=48", "-D", "spp=1"]) == 0
