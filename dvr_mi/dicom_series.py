@@ -31,7 +31,7 @@ import warnings
 
 import numpy as np
 
-from .volume_io import LPS, VolumeData, VolumeFileError, in_frame
+from .volume_io import LPS, VolumeData, VolumeFileError, framed, in_frame
 
 #: Largest relative deviation of one slice step from the median step that still counts as a
 #: uniform spacing (scanners write positions to about 1e-5 mm; a missing slice is a 100 % step).
@@ -56,6 +56,26 @@ def is_dicom(path: str) -> bool:
 def load_dicom(source, series=None) -> VolumeData:
     """The volume of a DICOM folder, file, or list of slice files (see the module docstring);
     ``series``: the ``SeriesInstanceUID`` to read where they hold several."""
+    name, slices = _series(source, series)
+    first = slices[0][1]
+    if len(slices) == 1 and (int(getattr(first, "NumberOfFrames", 1) or 1) > 1 or _is_mosaic(first)):
+        return _multiframe(slices[0][0], name)
+    geometry = SliceSeries(slices, name)
+    return geometry.volume(geometry.pixels())
+
+
+def dicom_slices(source, series=None):
+    """The :class:`SliceSeries` of a series of single-frame slices (its geometry from the
+    headers, no pixel decoded), or None for a multi-frame file (read whole)."""
+    name, slices = _series(source, series)
+    first = slices[0][1]
+    if len(slices) == 1 and (int(getattr(first, "NumberOfFrames", 1) or 1) > 1 or _is_mosaic(first)):
+        return None
+    return SliceSeries(slices, name)
+
+
+def _series(source, series):
+    """(name, [(file, header)]) of the one series to read, checked decodable."""
     name = source if isinstance(source, str) else f"{len(source)} DICOM files"
     files = _files(source, name)
     headers = _headers(files, skip_others=isinstance(source, str) and os.path.isdir(source), name=name)
@@ -72,11 +92,8 @@ def load_dicom(source, series=None) -> VolumeData:
         raise VolumeFileError(f"volume file '{name}': holds {len(found)} DICOM series; choose one by its "
                               f"SeriesInstanceUID (tfmedium 'series', dvr-mi --series): {_listed(found)}")
     (_, slices), = found.items()
-    first = slices[0][1]
     _check_decodable(*slices[0])
-    if len(slices) == 1 and (int(getattr(first, "NumberOfFrames", 1) or 1) > 1 or _is_mosaic(first)):
-        return _multiframe(slices[0][0], name)
-    return _slice_series(slices, name)
+    return name, slices
 
 
 def _listed(found):
@@ -158,52 +175,72 @@ def _vector(ds, key, n, f, default=None):
     return np.asarray([float(v) for v in value], np.float64)
 
 
-def _slice_series(slices, name):
-    """Single-frame slices, sorted along their normal, spacing from their positions."""
-    f0, ds0 = slices[0]
-    single = len(slices) == 1          # one image without patient geometry lies at the origin, unrotated
-    cosines = _vector(ds0, "ImageOrientationPatient", 6, f0, (1, 0, 0, 0, 1, 0) if single else None)
-    row, col = cosines[:3], cosines[3:]
-    normal = np.cross(row, col)
-    shape = (int(ds0.Rows), int(ds0.Columns))
-    for f, ds in slices[1:]:
-        if (int(ds.Rows), int(ds.Columns)) != shape:
-            raise VolumeFileError(f"volume file '{name}': slice '{f}' is {ds.Rows}x{ds.Columns}, the series' first "
-                                  f"is {shape[0]}x{shape[1]}")
-        if np.abs(_vector(ds, "ImageOrientationPatient", 6, f) - cosines).max() > 1e-4:
-            raise VolumeFileError(f"volume file '{name}': slice '{f}' has another orientation than '{f0}'")
-    positions = np.array([_vector(ds, "ImagePositionPatient", 3, f, (0, 0, 0) if single else None)
-                          for f, ds in slices])
-    order = np.argsort(positions @ normal, kind="stable")
-    slices, positions = [slices[i] for i in order], positions[order]
-    pixel = _vector(ds0, "PixelSpacing", 2, f0, (1, 1) if single else None)   # (between rows, columns)
-    if len(slices) > 1:
-        steps = np.diff(positions @ normal)
-        median = float(np.median(steps))
-        if median <= 1e-6 or steps.min() <= 1e-3 * median:
-            k = int(np.argmin(steps))
-            raise VolumeFileError(f"volume file '{name}': slices '{slices[k][0]}' and '{slices[k + 1][0]}' lie at "
-                                  "the same position (several acquisitions, echoes or time points in one "
-                                  "series?); give one of them")
-        bad = np.abs(steps - median) > SPACING_TOLERANCE * median
-        if bad.any():
-            k = int(np.argmax(np.abs(steps - median)))
-            raise VolumeFileError(
-                f"volume file '{name}': slice spacing is not uniform: {steps.min():.4g} to {steps.max():.4g} mm "
-                f"(median {median:.4g} mm; {int(bad.sum())} step(s) off, the largest between '{slices[k][0]}' and "
-                f"'{slices[k + 1][0]}'); a slice may be missing. Resample the series to one spacing first")
-        step = (positions[-1] - positions[0]) / (len(slices) - 1)    # gantry tilt: a sheared grid
-    else:
-        thickness = getattr(ds0, "SpacingBetweenSlices", None) or getattr(ds0, "SliceThickness", None) or 1.0
-        step = normal * float(thickness)
-    out = np.empty((len(slices),) + shape, np.float32)
-    units = "HU" if str(getattr(ds0, "Modality", "")).upper() == "CT" else str(getattr(ds0, "RescaleType", ""))
-    for k, (f, _) in enumerate(slices):
-        ds = _read(f)
-        out[k] = _pixels(ds, f)
-    direction = np.stack([row, col, step / np.linalg.norm(step)], axis=1)
-    return in_frame(out, (pixel[1], pixel[0], float(np.linalg.norm(step))), positions[0], direction,
-                    name, units, axes=LPS)
+class SliceSeries:
+    """Single-frame slices sorted along their normal, their spacing from their positions: the
+    geometry from the headers (``header``, a :class:`~dvr_mi.volume_io.VolumeHeader`), the
+    pixels decoded on demand, all of them or a region's (:meth:`pixels`)."""
+
+    def __init__(self, slices, name):
+        self.name = name
+        f0, ds0 = slices[0]
+        single = len(slices) == 1      # one image without patient geometry lies at the origin, unrotated
+        cosines = _vector(ds0, "ImageOrientationPatient", 6, f0, (1, 0, 0, 0, 1, 0) if single else None)
+        row, col = cosines[:3], cosines[3:]
+        normal = np.cross(row, col)
+        shape = (int(ds0.Rows), int(ds0.Columns))
+        for f, ds in slices[1:]:
+            if (int(ds.Rows), int(ds.Columns)) != shape:
+                raise VolumeFileError(f"volume file '{name}': slice '{f}' is {ds.Rows}x{ds.Columns}, the series' "
+                                      f"first is {shape[0]}x{shape[1]}")
+            if np.abs(_vector(ds, "ImageOrientationPatient", 6, f) - cosines).max() > 1e-4:
+                raise VolumeFileError(f"volume file '{name}': slice '{f}' has another orientation than '{f0}'")
+        positions = np.array([_vector(ds, "ImagePositionPatient", 3, f, (0, 0, 0) if single else None)
+                              for f, ds in slices])
+        order = np.argsort(positions @ normal, kind="stable")
+        slices, positions = [slices[i] for i in order], positions[order]
+        pixel = _vector(ds0, "PixelSpacing", 2, f0, (1, 1) if single else None)   # (between rows, columns)
+        step = _slice_step(slices, positions, normal, name) if len(slices) > 1 else \
+            normal * float(getattr(ds0, "SpacingBetweenSlices", None) or getattr(ds0, "SliceThickness", None) or 1.0)
+        units = "HU" if str(getattr(ds0, "Modality", "")).upper() == "CT" else str(getattr(ds0, "RescaleType", ""))
+        direction = np.stack([row, col, step / np.linalg.norm(step)], axis=1)
+        self.files = [f for f, _ in slices]
+        self.shape = shape
+        self.frame = ((pixel[1], pixel[0], float(np.linalg.norm(step))), positions[0], direction, units)
+        self.header = framed((shape[1], shape[0], len(slices)), *self.frame[:3], name, units, axes=LPS)
+
+    def pixels(self, lo=(0, 0, 0), hi=None):
+        """The voxels [lo, hi) (x, y, z) as a (Z, Y, X) float32 array: only the slices in
+        [lo_z, hi_z) are decoded, one at a time."""
+        (x0, y0, z0), (x1, y1, z1) = lo, hi or self.header.resolution
+        out = np.empty((z1 - z0, y1 - y0, x1 - x0), np.float32)
+        for k, f in enumerate(self.files[z0:z1]):
+            out[k] = _pixels(_read(f), f)[y0:y1, x0:x1]
+        return out
+
+    def volume(self, array) -> VolumeData:
+        """The whole series' volume of its :meth:`pixels`."""
+        spacing, origin, direction, units = self.frame
+        return in_frame(array, spacing, origin, direction, self.name, units, axes=LPS)
+
+
+def _slice_step(slices, positions, normal, name):
+    """The step vector between sorted slices (a tilted gantry: not along the normal; a sheared
+    grid), refusing two slices at one position and uneven spacing."""
+    steps = np.diff(positions @ normal)
+    median = float(np.median(steps))
+    if median <= 1e-6 or steps.min() <= 1e-3 * median:
+        k = int(np.argmin(steps))
+        raise VolumeFileError(f"volume file '{name}': slices '{slices[k][0]}' and '{slices[k + 1][0]}' lie at "
+                              "the same position (several acquisitions, echoes or time points in one "
+                              "series?); give one of them")
+    bad = np.abs(steps - median) > SPACING_TOLERANCE * median
+    if bad.any():
+        k = int(np.argmax(np.abs(steps - median)))
+        raise VolumeFileError(
+            f"volume file '{name}': slice spacing is not uniform: {steps.min():.4g} to {steps.max():.4g} mm "
+            f"(median {median:.4g} mm; {int(bad.sum())} step(s) off, the largest between '{slices[k][0]}' and "
+            f"'{slices[k + 1][0]}'); a slice may be missing. Resample the series to one spacing first")
+    return (positions[-1] - positions[0]) / (len(slices) - 1)
 
 
 def _pixels(ds, f):

@@ -507,10 +507,8 @@ def brick_volume(path, spec, to_world, mode="file", series=None):
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.bricks`). The
     placement must take boxes to boxes (:func:`axis_aligned`: bricks are boxes in world space)."""
     from .bricks import parse_spec, read_region, world_box
-    from .volume_io import boxed, load_region, reads_regions, volume_header
-    # a file without region reads (DICOM, NRRD, MetaImage, .vti, .inv3) is read once, whole
-    whole = None if reads_regions(path) and series is None else load_volume(path, series)
-    header = volume_header(path) if whole is None else whole.header
+    from .volume_io import boxed, region_reader
+    header, read = region_reader(path, series)
     to_world = _placed(to_world, header, mode)
     if to_world is not None and not axis_aligned(np.array(to_world.matrix, np.float64)[:3, :3]):
         raise ValueError("parameter 'brick' needs an axis-aligned placement (to_world of scales, flips, "
@@ -520,9 +518,7 @@ def brick_volume(path, spec, to_world, mode="file", series=None):
     rlo, rhi = read_region(lo, hi, res)
     rhi = tuple(max(h, min(l + 1, n)) for l, h, n in zip(rlo, rhi, res))   # a brick that owns nothing reads one voxel
     wlo, whi = world_box(rlo, rhi, res, bmin, bmax)
-    voxels = load_region(path, rlo, rhi) if whole is None else \
-        np.ascontiguousarray(whole.array[rlo[2]:rhi[2], rlo[1]:rhi[1], rlo[0]:rhi[0]])
-    data = boxed(voxels, wlo, whi, path)
+    data = boxed(read(rlo, rhi), wlo, whi, path)
     volume, unit_to_world, placement64 = gridvolume_from(data, to_world)
 
     def placed(a, b):

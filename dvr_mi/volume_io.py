@@ -237,13 +237,7 @@ def _loader(path):
 
 
 def _checked(path, loader):
-    try:
-        vol = loader(path)
-    except VolumeFileError:
-        raise
-    except Exception as e:  # corrupt archives, truncated data, wrong headers
-        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: "
-                              f"{(str(e).splitlines() or [''])[0]}") from None
+    vol = _checked_call(path, lambda: loader(path))
     if vol.array.size == 0:
         raise VolumeFileError(f"volume file '{path}' holds no voxels")
     return vol
@@ -308,9 +302,10 @@ _LOADERS = ((".vol", _load_vol), (".npy", _load_npy), (".nii.gz", _load_nifti),
 # -- regions of a volume file (bricks) ------------------------------------------------------
 def volume_header(path: str, series=None) -> VolumeHeader:
     """The :class:`VolumeHeader` of a volume file, without reading its voxels where the format
-    allows (``.vol``, ``.npy``, NIfTI, Zarr); other sources are read whole."""
-    if series is not None:
-        return load_volume(path, series).header
+    allows (``.vol``, ``.npy``, NIfTI, Zarr, a DICOM series of single-frame slices); other
+    sources are read whole."""
+    if series is not None or not reads_regions(path):
+        return region_reader(path, series)[0]
     try:
         return _header(path)
     except VolumeFileError:
@@ -334,6 +329,34 @@ def _header(path):
         res = tuple(int(n) for n in arr.shape[:-4:-1])
         return VolumeHeader(res, *centred_box(res, spacing), path)
     return load_volume(path).header
+
+
+def region_reader(path: str, series=None):
+    """(header, read) of a volume file, ``read(lo, hi)`` its voxels [lo, hi) (x, y, z) as a
+    (Z, Y, X) float32 array, each reading only what it needs where the format allows:
+    :func:`volume_header` and :func:`load_region` (``.npy``, ``.vol``, NIfTI, Zarr), the slices'
+    headers and then only the region's slices (a DICOM series of single-frame slices,
+    :class:`dvr_mi.dicom_series.SliceSeries`); other files are read once, whole."""
+    from .dicom_series import dicom_slices, load_dicom
+    if series is None and reads_regions(path):
+        return volume_header(path), lambda lo, hi: load_region(path, lo, hi)
+    if isinstance(path, str) and os.path.exists(path.rstrip("/")) and _loader(path) is load_dicom:
+        slices = _checked_call(path, lambda: dicom_slices(path, series))
+        if slices is not None:
+            return slices.header, lambda lo, hi: _checked_call(path, lambda: slices.pixels(lo, hi))
+    vol = load_volume(path, series)
+    return vol.header, lambda lo, hi: np.ascontiguousarray(vol.array[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]])
+
+
+def _checked_call(path, fn):
+    """``fn()``, an unexpected error of a reader as a :class:`VolumeFileError` naming ``path``."""
+    try:
+        return fn()
+    except VolumeFileError:
+        raise
+    except Exception as e:  # corrupt headers, truncated data
+        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: "
+                              f"{(str(e).splitlines() or [''])[0]}") from None
 
 
 def reads_regions(path: str) -> bool:

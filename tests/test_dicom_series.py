@@ -155,3 +155,23 @@ def test_bad_dicom_files_one_line_each():
             load_volume(f)
         assert f in str(e.value) and "\n" not in str(e.value)
         assert e.match(problem)
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_a_region_of_a_series_decodes_only_its_slices(ct_series, monkeypatch):
+    """What a brick reads of a series: the geometry from the headers, then only the slices of its
+    region (a brick's worker never holds the whole series)."""
+    import dvr_mi.dicom_series as dicom
+    from dvr_mi.volume_io import region_reader, volume_header
+    folder, (hu, _, _, _) = ct_series
+    decoded = []
+    pixels = dicom._pixels
+    monkeypatch.setattr(dicom, "_pixels", lambda ds, f: decoded.append(f) or pixels(ds, f))
+    header, read = region_reader(folder)
+    whole = load_volume(folder)
+    for h in (header, volume_header(folder)):
+        assert (h.resolution, h.bbox_min, h.bbox_max, h.units) == (whole.resolution, whole.bbox_min, whole.bbox_max, "HU")
+        np.testing.assert_array_equal(h.frame, whole.frame)
+    decoded.clear()
+    np.testing.assert_array_equal(read((10, 20, 5), (70, 90, 12)), hu[5:12, 20:90, 10:70])
+    assert len(decoded) == 7                                       # slices 5..11 only
