@@ -306,15 +306,11 @@ def volume_header(path: str, series=None) -> VolumeHeader:
     sources are read whole."""
     if series is not None or not reads_regions(path):
         return region_reader(path, series)[0]
-    try:
-        return _header(path)
-    except VolumeFileError:
-        raise
-    except Exception as e:      # truncated or corrupt headers and data
-        raise VolumeFileError(f"volume file '{path}' could not be read: {type(e).__name__}: {e}") from None
+    return _checked_call(path, lambda: _header(path))
 
 
 def _header(path):
+    """The header of a file :func:`reads_regions` reads by region."""
     lower = path.lower()
     if lower.endswith(".npy") and os.path.isfile(path):
         res = _npy_map(path).shape[2::-1]
@@ -328,7 +324,7 @@ def _header(path):
         arr, _, spacing = _zarr(path)
         res = tuple(int(n) for n in arr.shape[:-4:-1])
         return VolumeHeader(res, *centred_box(res, spacing), path)
-    return load_volume(path).header
+    raise VolumeFileError(f"volume file '{path}': no header of its own to read")
 
 
 def region_reader(path: str, series=None):
@@ -370,8 +366,8 @@ def reads_regions(path: str) -> bool:
 def load_region(path: str, lo, hi) -> np.ndarray:
     """The voxels [lo, hi) (x, y, z index ranges) of a volume file as a (Z, Y, X) float32 array,
     reading only that region where the format allows: ``.npy`` and ``.vol`` row by row, NIfTI
-    through nibabel's array proxy, Zarr only the chunks the region touches; other sources are
-    read whole, then sliced."""
+    through nibabel's array proxy, Zarr only the chunks the region touches; other sources as
+    :func:`region_reader` reads them (a DICOM series: the region's slices; else whole)."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
     lower = path.lower()
     try:
@@ -395,7 +391,7 @@ def load_region(path: str, lo, hi) -> np.ndarray:
     except (OSError, ValueError) as e:
         raise VolumeFileError(f"volume file '{path}': voxels {list(lo)}..{list(hi)} could not be read: "
                               f"{type(e).__name__}: {e}") from None
-    return np.ascontiguousarray(load_volume(path).array[z0:z1, y0:y1, x0:x1])
+    return region_reader(path)[1](lo, hi)
 
 
 def _read_rows(path, offset, shape, dtype, lo, hi):

@@ -137,7 +137,7 @@ def write_scene(volume_path, vol: VolumeData, preset: str, xml_path: str, mode="
     of ``preset`` to ``xml_path``; a preset computed from the data goes beside it as
     ``<name>.tf.json``. Returns ``xml_path``."""
     tf = presets.transfer_function_for(preset, vol)     # checks the name, and that the data has a structure
-    if presets.known(preset) == "auto" or _relative(preset):
+    if presets.from_data(preset):
         tf_path = os.path.splitext(xml_path)[0] + ".tf.json"
         with open(tf_path, "w", encoding="utf-8") as f:
             json.dump(to_dict(tf, f"preset '{preset}' for {os.path.basename(str(volume_path))}"), f, indent=1)
@@ -147,7 +147,3 @@ def write_scene(volume_path, vol: VolumeData, preset: str, xml_path: str, mode="
         f.write(scene_xml(volume_path, vol, tf_path, mode, **options))
     return xml_path
 
-
-def _relative(preset):
-    with open(presets.path_of(preset), encoding="utf-8") as f:
-        return json.load(f)[0].get("dvr-mi:domain") is not None

@@ -114,13 +114,26 @@ def transfer_function_for(name: str, volume) -> TransferFunction:
     foreground, or an absolute one as it is."""
     if known(name) == "auto":
         return auto_transfer_function(volume)
-    path = path_of(name)
-    with open(path, encoding="utf-8") as f:
-        doc = json.load(f)
-    if doc[0].get("dvr-mi:domain") == "foreground":
+    doc = _document(name)
+    if _relative(doc):
         t, h = foreground(volume.array)
         doc = [dict(doc[0], RGBPoints=_rescaled(doc[0]["RGBPoints"], t, h), Points=_rescaled(doc[0]["Points"], t, h))]
     return from_dict(doc, source=f"preset '{name}'")
+
+
+def from_data(name: str) -> bool:
+    """Whether the preset ``name`` is computed from a volume (``auto``, or rescaled to its
+    foreground), not used as its file says."""
+    return known(name) == "auto" or _relative(_document(name))
+
+
+def _document(name):
+    with open(path_of(name), encoding="utf-8") as f:
+        return json.load(f)
+
+
+def _relative(doc):
+    return doc[0].get("dvr-mi:domain") == "foreground"
 
 
 def _rescaled(flat, lo, hi):
