@@ -14,6 +14,9 @@ import mitsuba as mi
 #: Luminance weights of linear sRGB (the ones ``mi.luminance`` uses): a colour in mono variants.
 LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
 
+#: Shadow rays stop marching beyond this optical depth (transmittance < 1e-7).
+SHADOW_DEPTH = 16.0
+
 
 class KernelConstants:
     """A few scalars (``mi.Float`` by default) in one device array; ``c[i]`` is entry i read

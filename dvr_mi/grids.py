@@ -145,10 +145,11 @@ def trilinear(values, res, world_to_unit_transform, p, dtype=None, active=True, 
     return out
 
 
-def next_plane(g0, gd, t):
+def next_plane(g0, gd, t, inv=None):
     """The ray parameter, after t, at which g0 + t gd (a ray in voxel coordinates: voxel
     centres at integers) next crosses a plane through voxel centres; inf for a ray parallel to
-    every plane. In the lanes' own precision (float32 or float64).
+    every plane. In the lanes' own precision (float32 or float64). ``inv``: the 1 / gd of
+    :func:`inverse_direction`, where a walk computed them once.
 
     Worked numbers: g0 = (-0.5, 0, 0), gd = (4, 0, 0) (4 voxels along x over the unit cube):
     after t = 0 the next plane is at 0.125, after t = 0.125 at 0.375, and after a t rounded to
@@ -159,15 +160,20 @@ def next_plane(g0, gd, t):
     # never passes it along that axis)
     near = (1e-12 if Real is mi.Float64 else 1e-6) * (dr.abs(t) + 1.0)
     out = Real(dr.inf)
+    inv = inverse_direction(gd) if inv is None else inv
     for i in range(3):
         g = dr.fma(gd[i], t, g0[i])
         up = gd[i] > 0.0
         target = dr.select(up, dr.floor(g) + 1.0, dr.ceil(g) - 1.0)
-        inv = dr.select(gd[i] != 0.0, 1.0 / dr.select(gd[i] != 0.0, gd[i], 1.0), dr.inf)
-        ti = t + (target - g) * inv
-        ti = dr.select(ti > t + near, ti, t + (target + dr.select(up, 1.0, -1.0) - g) * inv)
+        ti = t + (target - g) * inv[i]
+        ti = dr.select(ti > t + near, ti, t + (target + dr.select(up, 1.0, -1.0) - g) * inv[i])
         out = dr.minimum(out, dr.select((gd[i] != 0.0) & (ti > t), ti, dr.inf))
     return out
+
+
+def inverse_direction(gd):
+    """1 / gd per axis (inf along an axis the ray is parallel to), for :func:`next_plane`."""
+    return [dr.select(d != 0.0, 1.0 / dr.select(d != 0.0, d, 1.0), dr.inf) for d in gd]
 
 
 def next_cell_plane(world_to_unit_transform, res, ray, t):

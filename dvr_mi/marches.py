@@ -19,10 +19,9 @@ import mitsuba as mi
 
 from .bricks import owned_segment, owned_steps
 from .compositing import alpha_from_optical_depth, compensated, least, over, over_adjoint, propagate, under
+from .constants import SHADOW_DEPTH
 from .quadrature import Seen
 
-#: Shadow rays stop marching beyond this optical depth (transmittance < 1e-7).
-SHADOW_DEPTH = 16.0
 
 
 @dataclass
@@ -97,13 +96,14 @@ def step_range(ctx, seg):
     return seg, mi.UInt32(0), n
 
 
-def seen_at(L, T, inputs, primal, mode, δL) -> Seen:
+def seen_at(L, T, depth_left, inputs, primal, mode, δL) -> Seen:
     """What the march has seen at a step (:class:`dvr_mi.quadrature.Seen`): in the primal the
     radiance so far; in an adjoint pass, where ``L`` is the radiance still to come, the primal's
-    radiance so far (the ray's primal value less L) and that rest."""
+    radiance so far (the ray's primal value less L) and that rest; in both the optical depth
+    left before the march stops."""
     if primal:
-        return Seen(L, T, inputs.pilot)
-    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(mode, δL))
+        return Seen(L, T, inputs.pilot, depth_left=depth_left)
+    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(mode, δL), depth_left=depth_left)
 
 
 @dr.syntax
@@ -137,7 +137,7 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
         evaluate = sample if primal else True
         if evaluate:
             with dr.resume_grad(when=not primal):
-                seen = seen_at(L, T, inputs, primal, mode, δL)
+                seen = seen_at(L, T, ctx.tau_stop - least(tau), inputs, primal, mode, δL)
                 sigma, c, carry = rule.optics(media, seg, step, carry, sample, seen=seen)
                 # the primal shades only what is seen; the adjoint also what has a derivative
                 shaded = sample & (dr.max(sigma) > 0.0) if primal else sample

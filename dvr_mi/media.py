@@ -98,10 +98,11 @@ class MediumAdapter(Protocol):
     def prepare_split(self):
         """Build what the ``split`` rule reads (before tracing)."""
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None):
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None):
         """(tau, C, tangent) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry,
         hi its exit), split at cells and control points, each piece within its share of
-        ``allow`` (None: tau alone, C 0); ``replay``: an adjoint pass."""
+        ``allow`` (None: tau alone, C 0), passing over empty macrocells; ``replay``: an adjoint
+        pass; ``depth_left``: the optical depth at which the stretch stops (None: never)."""
 
 #: Each cache's entries per owner that takes weak references (a ``tfmedium``), gone with it.
 _OWNED = {}
@@ -230,8 +231,8 @@ class _TFAdapter:
     def prepare_split(self):
         self.split_volume = SplitVolume.of_tfmedium(self.medium)
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None):
-        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay)
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left)
 
     def next_kink(self, ray, t):
         m = self.medium
@@ -353,8 +354,8 @@ class _MitsubaAdapter:
                              "or 'adaptive'")
         self.split_volume = SplitVolume.of_heterogeneous(self.medium, self.volume, self.tensor)
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None):
-        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay)
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left)
 
     def segment_exact(self, front, back, h, active):
         ends = LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
@@ -549,10 +550,10 @@ class SceneMedia:
         for adapter in self.adapters:
             adapter.prepare_split()
 
-    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None):
+    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None, depth_left=None):
         """(tau, C, tangent) of each lane's stretch [lo, hi] of the ray in its medium, split with
         each piece's error bounded (:meth:`_TFAdapter.split`)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay),
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     def segment(self, idx, front, back, h, full, wavelengths, active):

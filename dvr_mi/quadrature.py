@@ -26,6 +26,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .compositing import alpha_from_optical_depth
+from .constants import SHADOW_DEPTH
 from .splitting import Replay
 
 #: A carry that holds no sample (never equal to a step index).
@@ -55,13 +56,15 @@ class Seen:
     (None without one). The adaptive and split rules' error budgets are relative to it. In an
     adjoint pass also ``rest`` (the radiance still to come from the step on, peeled), ``adjoint``
     ((mode, δL)), and, set by a rule that propagates its own contributions (``split``), the
-    step's forward-mode image ``tangent``."""
+    step's forward-mode image ``tangent``. ``depth_left``: the optical depth after which the
+    march stops (early ray termination; None: never), for a rule that can stop inside a step."""
     L: mi.Spectrum
     T: mi.Float
     level: object = None
     rest: object = None
     adjoint: object = None
     tangent: object = None
+    depth_left: object = None
 
 
 @dataclass
@@ -102,6 +105,8 @@ class RiemannRule:
     partition_exact = False       # a brick marches its own samples of the global step grid
     pilot = None       # a rule whose pass must run first (the adaptive rule's error budget)
     default_step_factor = 1.0      # of the media's default step (half a voxel)
+    whole_segments = False         # nothing shaded at a point of a step (a rule may then take a
+                                   # segment as one step: ``split``)
 
     def __init__(self, tolerance=None):
         self.tolerance = tolerance
@@ -358,16 +363,21 @@ class AdaptiveRule(PreintegratedRule):
 
 
 class SplitRule(PreintegratedRule):
-    """Analytic ray splitting (:mod:`dvr_mi.splitting`): steps of dx from the segment's entry (no
-    jitter: nothing is sampled at a point of the step), each integrated over every trilinear cell
-    it crosses, the cell's stretch split where the data's cubic turns and where it crosses a
+    """Analytic ray splitting (:mod:`dvr_mi.splitting`): each step integrated over every trilinear
+    cell it crosses, the cell's stretch split where the data's cubic turns and where it crosses a
     control point of the transfer function; the optical depth of each piece exact, its emission
     by parts, Gauss-Legendre on as many panels as its error bound needs (float64). ``tfmedium``
-    only, RGB and monochromatic variants; its adjoint replays each piece (shading ``emission``).
-    The step is shaded at its midpoint.
+    and ``heterogeneous`` media, RGB and monochromatic variants; its adjoint replays each piece
+    (shading ``emission``).
+
+    Where nothing is shaded at a point of a step (``whole_segments``: shading ``emission``
+    without gradient opacity) a segment is one step, walked whole (the walk skips empty
+    macrocells and stops where the ray is opaque, cell by cell). Otherwise steps of dx from the
+    segment's entry (no jitter: nothing is sampled at a point of the step), each shaded at its
+    midpoint.
 
     Worked numbers: a = 0, b = 1, dx = 0.4 gives steps [0, 0.4], [0.4, 0.8], [0.8, 1] whatever
-    the jitter."""
+    the jitter; with ``whole_segments``, one step [0, 1]."""
 
     name = "split"
     differentiable = True
@@ -382,12 +392,18 @@ class SplitRule(PreintegratedRule):
         return Segment(seg.ray, seg.idx, seg.a, seg.b, seg.dx, mi.Float(0.0))
 
     def num_steps(self, seg: Segment, max_steps):
+        if self.whole_segments:
+            return dr.select(seg.b > seg.a, mi.UInt32(1), mi.UInt32(0))
         return super().num_steps(self._unjittered(seg), max_steps)
 
     def boundary(self, seg: Segment, j):
+        if self.whole_segments:
+            return dr.select(j == 0, seg.a, seg.b)
         return super().boundary(self._unjittered(seg), j)
 
     def index_past(self, seg: Segment, t):
+        if self.whole_segments:
+            return dr.select(seg.b >= t, 0.0, 1.0)
         return super().index_past(self._unjittered(seg), t)
 
     def start(self, media):
@@ -412,7 +428,8 @@ class SplitRule(PreintegratedRule):
             # and return detached values; a forward-mode tangent comes back in ``seen``
             replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest)
         tau, C, tangent = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step),
-                                      self.allowance(seen), active, replay)
+                                      self.allowance(seen), active, replay,
+                                      None if seen is None else seen.depth_left)
         if replay is not None:
             seen.tangent = tangent
         # the opacity the compositing applies to this colour (its series for small depths), so
@@ -421,7 +438,8 @@ class SplitRule(PreintegratedRule):
         return sigma, colour, carry
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
-        tau, _, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active)
+        tau, _, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active,
+                                depth_left=SHADOW_DEPTH)
         return tau, carry
 
 

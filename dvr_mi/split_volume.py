@@ -14,7 +14,7 @@ import mitsuba as mi
 
 from .constants import KernelConstants, owned_floats
 from .geometry import ray_box
-from .grids import cell_at, corner_range, grid_frame, grid_ray, next_plane, world_to_unit64
+from .grids import cell_at, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
 from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
 from .transfer_function import zero_runs
 
@@ -23,6 +23,13 @@ def refuse_spectral():
     if mi.is_spectral:
         raise ValueError("dvr: quadrature 'split' needs an RGB or monochromatic variant (the spectral "
                          "colour model is not linear); use quadrature 'riemann' in spectral variants")
+
+
+#: Cells the primal walk tests per iteration before it integrates the ones found: a lane that
+#: found its cell waits for the others' search, and a lane that found none goes on searching in
+#: the next iteration (measured on the CT head frame: 1 cell 0.316 s, 3 cells 0.277 s, 8 cells
+#: 0.290 s, no limit 0.311 s).
+SEARCH_CELLS = 3
 
 
 class SplitVolume:
@@ -91,8 +98,7 @@ class SplitVolume:
         hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
         return lo, hi
 
-    @dr.syntax
-    def split(self, ray, lo, hi, ends, allow, active, replay=None):
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, grid=None, depth_left=None):
         """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
         :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
         data along the ray is the cubic of the cell's 8 corners), each split at its turning
@@ -100,36 +106,111 @@ class SplitVolume:
         back. ``allow``: per channel the error the stretch may make per unit of transmittance
         share (tolerance x max(L so far, 1e-3)); None: the optical depth alone. ``replay``: an
         adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces propagate their own
-        contributions; tangent: the forward-mode image tangent of the stretch (else 0)."""
-        table, values, res = self.table, self.values, self.res
+        contributions; tangent: the forward-mode image tangent of the stretch (else 0).
+        ``grid``: the medium's macrocells (:class:`dvr_mi.skipping.MacrocellGrid`; None: no
+        skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
+        depth reaches it (early ray termination; None: never)."""
         allow = None if allow is None else [real(v) for v in allow]
-        g0, gd = grid_ray(self.frame, ray)
         t, t_end = self.box_ends(ray, lo, hi, ends)
-        floor = 1e-9 * (t_end - t)
-        acc = StepSum.start()
+        walk = CellWalk(self, ray, t, t_end, grid)
+        stop = real(dr.inf) if depth_left is None else real(depth_left)
         active = mi.Bool(active) & (t_end > t)
-        while dr.hint(active, label="dvr: split cells"):
-            end = dr.clip(next_plane(g0, gd, t), t + floor, t_end)
-            index, p = cell_at(res, g0, gd, t, end)
-            cell = Cell(values, index, p, [gd[i] * (end - t) for i in range(3)], end - t)
-            if dr.hint(replay is not None, mode="scalar"):
-                # every cell: a derivative can be non-zero where the extinction is 0
-                with dr.suspend_grad():
-                    corners = cell.corners()
-                acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, active, replay, cell,
-                                     corner_range(corners))
-            else:
-                corners = cell.corners()
-                # the trilinear field stays within its corners' range: a cell whose range has no
-                # extinction adds nothing (a branch: the rest of the cell's work is skipped)
-                lo_c, hi_c = corner_range(corners)
-                seen = active & ~self.transparent(lo_c, hi_c)
-                if seen:
-                    acc = integrate_cell(table, cell.cubic(corners), cell.l, allow, acc, seen, reach=(lo_c, hi_c))
-            t = end
-            active &= t < t_end
+        if replay is None:
+            acc = self.seen_cells(walk, t, allow, active, stop)
+        else:
+            acc = self.every_cell(walk, t, allow, active, stop, replay)
         # detached: a loop whose body propagated derivatives returns AD-enabled outputs
         # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
         C = to_channels(dr.detach(acc.C))
         return mi.Spectrum(mi.Float(dr.detach(acc.tau))), mi.Spectrum(*[mi.Float(c) for c in C]), \
             dr.detach(acc.tangent)
+
+    @dr.syntax
+    def seen_cells(self, walk, t, allow, active, stop) -> StepSum:
+        """The primal walk from t: per iteration, the next cell that has extinction, found by
+        :meth:`to_seen` (the transparent ones before it passed over), integrated: the cells'
+        integration is not repeated for lanes that hold no such cell."""
+        acc = StepSum.start()
+        t_check = real(-dr.inf)
+        while dr.hint(active, label="dvr: split cells"):
+            t, t_check, found = self.to_seen(walk, t, t_check, active)
+            cell, end = walk.cell(t)
+            corners = cell.corners()
+            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, allow, acc, found,
+                                 reach=corner_range(corners))
+            t = dr.select(found, end, t)
+            active &= (t < walk.t_end) & (acc.tau < stop)
+        return acc
+
+    @dr.syntax
+    def to_seen(self, walk, t, t_check, active):
+        """(t, t_check, found): t moved on, cell by cell, to the first cell stretch whose corner
+        range has extinction (the trilinear field stays within its corners' range, so a cell
+        whose range has none adds nothing; ``found``), to the walk's end, or by
+        :data:`SEARCH_CELLS` cells (not found: the search goes on in the next iteration); the
+        float32 corners suffice for the test. With macrocells, the block around t is looked up
+        once t passes ``t_check`` (the last block's exit): an empty block is jumped over to just
+        before its exit, where the cell test takes over."""
+        searching = mi.Bool(active) & (t < walk.t_end)
+        tries = mi.UInt32(0)
+        found = mi.Bool(False)
+        while dr.hint(searching, label="dvr: split cells (to the next one seen)"):
+            if dr.hint(walk.grid is not None, mode="scalar"):
+                look = searching & (t >= t_check)
+                if look:
+                    empty, t_exit = walk.grid.empty_exit(walk.unit_ray, mi.Float(t), look)
+                    exit64 = real(t_exit)
+                    t = dr.select(empty, dr.minimum(dr.maximum(t, exit64 - walk.margin(exit64)), walk.t_end), t)
+                    t_check = exit64
+            cell, end = walk.cell(t)
+            lo_c, hi_c = corner_range(cell.corners(float64=False))
+            clear = self.transparent(real(lo_c), real(hi_c)) | (t >= walk.t_end)
+            found = searching & ~clear
+            t = dr.select(searching & clear, end, t)
+            tries += 1
+            searching &= clear & (t < walk.t_end) & (tries < SEARCH_CELLS)
+        return t, t_check, found
+
+    @dr.syntax
+    def every_cell(self, walk, t, allow, active, stop, replay) -> StepSum:
+        """The adjoint walk from t: every cell (a derivative can be non-zero where the extinction
+        is 0), each replayed (:func:`dvr_mi.splitting.replay_piece`); it stops where the primal
+        stopped (transparent cells add exactly 0 to the optical depth)."""
+        acc = StepSum.start()
+        while dr.hint(active, label="dvr: split cells (adjoint)"):
+            cell, end = walk.cell(t)
+            with dr.suspend_grad():
+                corners = cell.corners()
+            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, allow, acc, active, replay, cell,
+                                 corner_range(corners))
+            t = end
+            active &= (t < walk.t_end) & (acc.tau < stop)
+        return acc
+
+
+class CellWalk:
+    """A ray's walk over a :class:`SplitVolume`'s cells (read only inside the loops): the ray in
+    voxel coordinates, g(t) = g0 + t gd, with 1 / gd (float64), the walk's end ``t_end``, the
+    least stretch it takes (1e-9 of the walk: every iteration moves on), and the macrocells
+    (``grid``, None: no skipping) with the ray in their unit cube."""
+
+    def __init__(self, volume, ray, t, t_end, grid):
+        self.volume, self.t_end, self.grid = volume, t_end, grid
+        self.g0, self.gd = grid_ray(volume.frame, ray)
+        self.inv = inverse_direction(self.gd)
+        self.floor = 1e-9 * (t_end - t)
+        self.unit_ray = None if grid is None else grid.unit_ray(ray)
+        # 1e-3 voxel in t
+        self.voxel_t = 1e-3 / dr.maximum(dr.maximum(dr.abs(self.gd[0]), dr.abs(self.gd[1])), dr.abs(self.gd[2]))
+
+    def margin(self, t_exit):
+        """How far short of an empty block's exit a jump stops: 1e-3 voxel, and the float32
+        rounding of the exit's t."""
+        return self.voxel_t + 1e-6 * dr.abs(t_exit)
+
+    def cell(self, t):
+        """(the :class:`dvr_mi.splitting.Cell` of the stretch from t to the next plane through
+        voxel centres (or the walk's end), that stretch's end)."""
+        end = dr.clip(next_plane(self.g0, self.gd, t, self.inv), t + self.floor, self.t_end)
+        index, p = cell_at(self.volume.res, self.g0, self.gd, t, end)
+        return Cell(self.volume.values, index, p, [self.gd[i] * (end - t) for i in range(3)], end - t), end

@@ -43,6 +43,7 @@ MAX_SPLIT_KNOTS = 32
 #: :func:`integrate_piece` returns it).
 MAX_PANELS = 1024
 
+
 #: Halvings of a crossing's bracket before its secant step: 12 leave 2.4e-4 of the piece, the
 #: secant step's error is then ~(f'' / 2 f') 6e-8 of it, and a crossing misplaced by e moves the
 #: integral by ~e^2 times the jump in the transfer function's slope (below 1e-12 here).
@@ -149,9 +150,11 @@ class Cell:
     def __init__(self, values, index, p, dl, l):
         self.values, self.index, self.p, self.dl, self.l = values, index, p, dl, l
 
-    def corners(self):
-        """c[i][j][k], float64, gathered (in an adjoint pass attached to the data)."""
-        v = [real(dr.gather(mi.Float, self.values, idx, mode=dr.ReduceMode.Expand)) for idx in self.index]
+    def corners(self, float64=True):
+        """c[i][j][k], float64 (or the data's float32), gathered (in an adjoint pass attached to
+        the data)."""
+        v = [dr.gather(mi.Float, self.values, idx, mode=dr.ReduceMode.Expand) for idx in self.index]
+        v = [real(x) for x in v] if float64 else v
         return [[[v[4 * i + 2 * j + k] for k in (0, 1)] for j in (0, 1)] for i in (0, 1)]
 
     def cubic(self, corners=None):

@@ -21,7 +21,8 @@ import mitsuba as mi
 
 from .compositing import least
 from .geometry import ray_box
-from .marches import SHADOW_DEPTH, Radiance, march_back_to_front, march_front_to_back, optical_depth, propagate
+from .constants import SHADOW_DEPTH
+from .marches import Radiance, march_back_to_front, march_front_to_back, optical_depth, propagate
 from .media import NO_MEDIUM
 from .quadrature import Segment
 
