@@ -44,7 +44,16 @@ def owned_floats(a):
     may be unaligned, which changes the kernel (an 'align 1' load) and so defeats the kernel
     cache from one call to the next (measured: two kernels alternating over a transfer-function
     sweep); the product with an opaque 1 is a new, aligned buffer."""
-    x = mi.Float(np.ascontiguousarray(a, dtype=np.float32).ravel()) * dr.opaque(mi.Float, 1.0)
+    return _owned(a, mi.Float, np.float32)
+
+
+def owned_words(a):
+    """:func:`owned_floats` for a numpy array of uint32 words (``mi.UInt32``; bit masks)."""
+    return _owned(a, mi.UInt32, np.uint32)
+
+
+def _owned(a, dtype, np_dtype):
+    x = dtype(np.ascontiguousarray(a, dtype=np_dtype).ravel()) * dr.opaque(dtype, 1)
     dr.eval(x)        # alone: a kernel per input keeps its own few alignment variants cached
     return x
 

@@ -207,6 +207,14 @@ def grid_ray(frame, ray):
     return g0, gd
 
 
+def cell_base(g0, gd, t, end):
+    """Per axis (Int32) the voxel coordinate below the stretch from t to end, floor(g) at its
+    midpoint: the cell's lower corner before clamping (-1 in the half voxel before the first
+    centre)."""
+    mid = 0.5 * (t + end)
+    return [mi.Int32(dr.floor(dr.fma(gd[i], mid, g0[i]))) for i in range(3)]
+
+
 def cell_at(res, g0, gd, t, end):
     """(the 8 corners' indices in a flat (Z, Y, X) array of resolution ``res`` (X, Y, Z), corner
     (i, j, k) along (x, y, z) at 4 i + 2 j + k; the cell coordinates of g(t)) of the trilinear
@@ -216,14 +224,13 @@ def cell_at(res, g0, gd, t, end):
 
     Worked numbers: 2 voxels along x, g(t) = 0.25 gives corners x = 0, 1 and coordinate 0.25;
     g(t) = -0.25 gives corners 0, 0 and coordinate 0.75."""
-    mid = 0.5 * (t + end)
+    base = cell_base(g0, gd, t, end)
     p, lo, hi = [], [], []
     for i in range(3):
-        b = dr.floor(dr.fma(gd[i], mid, g0[i]))
-        p.append(dr.fma(gd[i], t, g0[i]) - b)
+        p.append(dr.fma(gd[i], t, g0[i]) - type(t)(base[i]))
         top = mi.Int32(res[i] - 1)
-        lo.append(mi.UInt32(dr.clip(mi.Int32(b), 0, top)))
-        hi.append(mi.UInt32(dr.clip(mi.Int32(b) + 1, 0, top)))
+        lo.append(mi.UInt32(dr.clip(base[i], 0, top)))
+        hi.append(mi.UInt32(dr.clip(base[i] + 1, 0, top)))
     index = []
     for i in (0, 1):
         for j in (0, 1):

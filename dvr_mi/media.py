@@ -229,7 +229,10 @@ class _TFAdapter:
 
     # -- analytic ray splitting (dvr_mi.split_volume)
     def prepare_split(self):
-        self.split_volume = SplitVolume.of_tfmedium(self.medium)
+        m = self.medium
+        tensor = m.data_tensor()
+        self.split_volume = SplitVolume.of_tfmedium(
+            m, lambda key, build: _cached_macrocells((id(m), tensor.array.index) + key, (m, tensor), build))
 
     def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None):
         return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left)
@@ -352,7 +355,10 @@ class _MitsubaAdapter:
             raise ValueError(f"dvr: quadrature 'split' needs tfmedium or heterogeneous media (a grid to "
                              f"split at), got a '{self.medium.class_name()}' medium; use 'preintegrated' "
                              "or 'adaptive'")
-        self.split_volume = SplitVolume.of_heterogeneous(self.medium, self.volume, self.tensor)
+        medium, tensor = self.medium, self.tensor
+        self.split_volume = SplitVolume.of_heterogeneous(
+            medium, self.volume, tensor,
+            lambda key, build: _cached_macrocells((id(medium), tensor.array.index) + key, (medium, tensor), build))
 
     def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None):
         return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left)

@@ -176,3 +176,44 @@ class MacrocellGrid:
             t_i = dr.select(du[i] != 0, (bound - ou[i]) / du[i], dr.inf)
             t_exit = dr.minimum(t_exit, t_i)
         return inside & (d > 0.0), dr.select(inside, t_exit, t)
+
+
+#: Cell layers (along z) of :func:`clear_cells` built at a time (bounds its temporaries).
+CLEAR_SLAB = 16
+
+
+def clear_cells(data, runs):
+    """Per trilinear cell of a (Z, Y, X) grid, whether the range of its 8 corners lies inside one
+    of ``runs`` (intervals of data values with no extinction, float64: the cell adds nothing),
+    packed 32 cells to a uint32 word (bit i % 32 of word i // 32, cell i =
+    (cz (Y + 1) + cy) (X + 1) + cx). The cells lie between voxel centres, one more per axis than
+    voxels: cell c of an axis spans coordinates [c - 1, c] (voxel centres at integers), its
+    corners the voxels c - 1 and c clamped to the grid (as Mitsuba's ``gridvolume`` clamps), so
+    the half-voxel borders are cells 0 and X. The same test as the corners' (float32 values,
+    compared in float64), one bit instead of 8 values; built CLEAR_SLAB layers at a time.
+
+    Worked numbers: a 1-voxel grid holding 0 with runs [(-inf, 1)] has 2 x 2 x 2 cells, all
+    clear: one word, 0xFF."""
+    a = np.asarray(data, np.float32)
+    Z, Y, X = a.shape
+    p = np.pad(a, 1, mode="edge")                       # voxel c - 1 of the cells at index c
+    out = np.empty((Z + 1, Y + 1, X + 1), bool)
+    for z0 in range(0, Z + 1, CLEAR_SLAB):
+        z1 = min(z0 + CLEAR_SLAB, Z + 1)
+        s = p[z0:z1 + 1]
+        lo, hi = _cell_window(s, np.minimum), _cell_window(s, np.maximum)
+        lo, hi = lo.astype(np.float64), hi.astype(np.float64)
+        clear = np.zeros(lo.shape, bool)
+        for r_lo, r_hi in runs:
+            clear |= (lo >= r_lo) & (hi <= r_hi)
+        out[z0:z1] = clear
+    bits = np.packbits(out.ravel(), bitorder="little")
+    bits = np.pad(bits, (0, -len(bits) % 4))
+    return bits.view("<u4").astype(np.uint32)
+
+
+def _cell_window(p, op):
+    """op over each 2 x 2 x 2 window of p (one fewer per axis): a cell's 8 corners."""
+    p = op(p[:-1], p[1:])
+    p = op(p[:, :-1], p[:, 1:])
+    return op(p[:, :, :-1], p[:, :, 1:])

@@ -12,9 +12,10 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .constants import KernelConstants, owned_floats
+from .constants import KernelConstants, owned_floats, owned_words
 from .geometry import ray_box
-from .grids import cell_at, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
+from .grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
+from .skipping import clear_cells
 from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
 from .transfer_function import zero_runs
 
@@ -39,24 +40,32 @@ class SplitVolume:
     ``table`` of its extinction and colour in the data, and ``sigma`` (the extinction at the
     table's knots, host floats: a cell whose data stays where it is 0 is skipped)."""
 
-    def __init__(self, values, res, world_to_unit64, box, table, sigma):
+    def __init__(self, values, res, world_to_unit64, box, table, sigma, cached=None):
         self.values, self.res, self.table = values, tuple(int(r) for r in res), table
         self.frame = KernelConstants(grid_frame(world_to_unit64, self.res), mi.Float64)
         self.box = KernelConstants([*box.min, *box.max], mi.Float64)
-        self.clear = KernelConstants([x for run in zero_runs(table.host_xs, sigma) for x in run], mi.Float64)
+        runs = zero_runs(table.host_xs, sigma)
+        self.clear = KernelConstants([x for run in runs for x in run], mi.Float64)
+
+        def build():
+            return owned_words(clear_cells(np.array(dr.detach(values)).reshape(self.res[::-1]), runs))
+        # the cells' transparency depends on the data and the runs only
+        self.clear_bits = build() if cached is None else cached(("clear cells", tuple(runs)), build)
+        c = KernelConstants([r + 1 for r in self.res], mi.UInt32)
+        self.cells = [c[i] for i in range(3)]
 
     @staticmethod
-    def of_tfmedium(m) -> "SplitVolume":
+    def of_tfmedium(m, cached=None) -> "SplitVolume":
         refuse_spectral()
         if len(m.tf_x) > MAX_SPLIT_KNOTS:
             raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
                              f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
                              "'adaptive'")
         return SplitVolume(m.data_tensor().array, m.volume.resolution(), m.world_to_unit64(), m.bbox(),
-                           KnotTable(m.tf_x, m.tf_values.array, m.scale_param), m.compiled.values[:, 3])
+                           KnotTable(m.tf_x, m.tf_values.array, m.scale_param), m.compiled.values[:, 3], cached)
 
     @staticmethod
-    def of_heterogeneous(medium, volume, tensor) -> "SplitVolume":
+    def of_heterogeneous(medium, volume, tensor, cached=None) -> "SplitVolume":
         """sigma_t = scale x grid, the albedo constant: one segment over the grid's value range
         (the data never leave it), colour the albedo."""
         refuse_spectral()
@@ -73,7 +82,7 @@ class SplitVolume:
         values = np.array([[*albedo, lo], [*albedo, hi]])
         table = KnotTable([lo, hi], owned_floats(values), owned_floats([float(params["scale"])]))
         return SplitVolume(tensor.array, tensor.shape[2::-1], world_to_unit64(volume), volume.bbox(), table,
-                           values[:, 3])
+                           values[:, 3], cached)
 
     def transparent(self, lo, hi):
         """Whether data values in [lo, hi] have no extinction (inside one of the table's
@@ -82,6 +91,14 @@ class SplitVolume:
         for r in range(len(self.clear) // 2):
             out |= (lo >= self.clear[2 * r]) & (hi <= self.clear[2 * r + 1])
         return out
+
+    def cell_clear(self, base):
+        """Whether the cells above the voxel coordinates ``base`` (:func:`dvr_mi.grids.cell_base`)
+        have no extinction: one bit of :func:`dvr_mi.skipping.clear_cells`."""
+        c = [mi.UInt32(dr.clip(base[i] + 1, 0, mi.Int32(self.cells[i] - 1))) for i in range(3)]
+        i = dr.fma(dr.fma(c[2], self.cells[1], c[1]), self.cells[0], c[0])
+        word = dr.gather(mi.UInt32, self.clear_bits, i >> 5)
+        return ((word >> (i & 31)) & 1) != 0
 
     def box_ends(self, ray, lo, hi, ends):
         """[lo, hi] in float64, an end that is the volume box's face (``ends``: lo is the
@@ -162,9 +179,8 @@ class SplitVolume:
                     exit64 = real(t_exit)
                     t = dr.select(empty, dr.minimum(dr.maximum(t, exit64 - walk.margin(exit64)), walk.t_end), t)
                     t_check = exit64
-            cell, end = walk.cell(t)
-            lo_c, hi_c = corner_range(cell.corners(float64=False))
-            clear = self.transparent(real(lo_c), real(hi_c)) | (t >= walk.t_end)
+            end = walk.end(t)
+            clear = self.cell_clear(cell_base(walk.g0, walk.gd, t, end)) | (t >= walk.t_end)
             found = searching & ~clear
             t = dr.select(searching & clear, end, t)
             tries += 1
@@ -208,9 +224,14 @@ class CellWalk:
         rounding of the exit's t."""
         return self.voxel_t + 1e-6 * dr.abs(t_exit)
 
+    def end(self, t):
+        """The end of the cell stretch from t: the next plane through voxel centres (or the
+        walk's end)."""
+        return dr.clip(next_plane(self.g0, self.gd, t, self.inv), t + self.floor, self.t_end)
+
     def cell(self, t):
-        """(the :class:`dvr_mi.splitting.Cell` of the stretch from t to the next plane through
-        voxel centres (or the walk's end), that stretch's end)."""
-        end = dr.clip(next_plane(self.g0, self.gd, t, self.inv), t + self.floor, self.t_end)
+        """(the :class:`dvr_mi.splitting.Cell` of the stretch from t to :meth:`end`, that
+        stretch's end)."""
+        end = self.end(t)
         index, p = cell_at(self.volume.res, self.g0, self.gd, t, end)
         return Cell(self.volume.values, index, p, [self.gd[i] * (end - t) for i in range(3)], end - t), end
