@@ -105,4 +105,4 @@ def linear_extinction_depth(a, s_knot, sigma_knot, slope, ta, tb):
     b1 = dr.fma(dr.fma(3.0 * a3, ta, 2.0 * a2), ta, a1)
     b2 = dr.fma(3.0 * a3, ta, a2)
     sigma_a = dr.fma(slope, cubic(a, ta) - s_knot, sigma_knot)
-    return v * dr.fma(slope * v, dr.fma(v, dr.fma(v, 0.25 * a3, b2 / 3.0), 0.5 * b1), sigma_a)
+    return v * dr.fma(slope * v, dr.fma(v, dr.fma(v, 0.25 * a3, b2 * (1.0 / 3.0)), 0.5 * b1), sigma_a)

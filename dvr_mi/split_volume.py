@@ -127,15 +127,15 @@ class SplitVolume:
         ``grid``: the medium's macrocells (:class:`dvr_mi.skipping.MacrocellGrid`; None: no
         skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
         depth reaches it (early ray termination; None: never)."""
-        allow = None if allow is None else [real(v) for v in allow]
+        inv_allow = None if allow is None else [1.0 / real(v) for v in allow]
         t, t_end = self.box_ends(ray, lo, hi, ends)
         walk = CellWalk(self, ray, t, t_end, grid)
         stop = real(dr.inf) if depth_left is None else real(depth_left)
         active = mi.Bool(active) & (t_end > t)
         if replay is None:
-            acc = self.seen_cells(walk, t, allow, active, stop)
+            acc = self.seen_cells(walk, t, inv_allow, active, stop)
         else:
-            acc = self.every_cell(walk, t, allow, active, stop, replay)
+            acc = self.every_cell(walk, t, inv_allow, active, stop, replay)
         # detached: a loop whose body propagated derivatives returns AD-enabled outputs
         # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
         C = to_channels(dr.detach(acc.C))
@@ -143,7 +143,7 @@ class SplitVolume:
             dr.detach(acc.tangent)
 
     @dr.syntax
-    def seen_cells(self, walk, t, allow, active, stop) -> StepSum:
+    def seen_cells(self, walk, t, inv_allow, active, stop) -> StepSum:
         """The primal walk from t: per iteration, the next cell that has extinction, found by
         :meth:`to_seen` (the transparent ones before it passed over), integrated: the cells'
         integration is not repeated for lanes that hold no such cell."""
@@ -153,7 +153,7 @@ class SplitVolume:
             t, t_check, found = self.to_seen(walk, t, t_check, active)
             cell, end = walk.cell(t)
             corners = cell.corners()
-            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, allow, acc, found,
+            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, inv_allow, acc, found,
                                  reach=corner_range(corners))
             t = dr.select(found, end, t)
             active &= (t < walk.t_end) & (acc.tau < stop)
@@ -188,7 +188,7 @@ class SplitVolume:
         return t, t_check, found
 
     @dr.syntax
-    def every_cell(self, walk, t, allow, active, stop, replay) -> StepSum:
+    def every_cell(self, walk, t, inv_allow, active, stop, replay) -> StepSum:
         """The adjoint walk from t: every cell (a derivative can be non-zero where the extinction
         is 0), each replayed (:func:`dvr_mi.splitting.replay_piece`); it stops where the primal
         stopped (transparent cells add exactly 0 to the optical depth)."""
@@ -197,7 +197,7 @@ class SplitVolume:
             cell, end = walk.cell(t)
             with dr.suspend_grad():
                 corners = cell.corners()
-            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, allow, acc, active, replay, cell,
+            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, inv_allow, acc, active, replay, cell,
                                  corner_range(corners))
             t = end
             active &= (t < walk.t_end) & (acc.tau < stop)

@@ -65,13 +65,14 @@ def real(x=0.0):
     return mi.Float64(x)
 
 
-def behind(tau, C, tau_p, C_p):
-    """(tau, C rgb) of what lies in front (tau, C) followed by a piece (tau_p, C_p): the piece's
-    emission attenuated by the transmittance in front of it.
+def behind(tau, T, C, tau_p, T_p, C_p):
+    """(tau, T, C rgb) of what lies in front (optical depth tau, transmittance T = exp(-tau),
+    emission C) followed by a piece (tau_p, T_p, C_p): the piece's emission attenuated by the
+    transmittance in front of it.
 
-    Worked numbers: (ln 2, [0.5] * 3) then (ln 2, [0.5] * 3) gives (ln 4, [0.75] * 3)."""
-    T = dr.exp(-tau)
-    return tau + tau_p, [dr.fma(T, C_p[i], C[i]) for i in range(3)]
+    Worked numbers: (ln 2, 0.5, [0.5] * 3) then (ln 2, 0.5, [0.5] * 3) gives
+    (ln 4, 0.25, [0.75] * 3)."""
+    return tau + tau_p, T * T_p, [dr.fma(T, C_p[i], C[i]) for i in range(3)]
 
 
 class KnotTable:
@@ -166,20 +167,27 @@ class Cell:
 class StepSum:
     """The pieces of one step so far, front to back (Dr.Jit loop state): their optical depth,
     their emission seen from the step's front (r, g, b), whether every piece's error bound was
-    met, and in a forward-mode adjoint pass the image tangent so far (the variant's channels)."""
+    met, in a forward-mode adjoint pass the image tangent so far (the variant's channels), and
+    their transmittance exp(-tau) (kept where the sum holds emission; 1 in an optical depth
+    alone)."""
     tau: object
     C: list
     met: object
     tangent: mi.Spectrum
+    T: object
 
     @staticmethod
     def start() -> "StepSum":
-        return StepSum(real(0.0), [real(0.0)] * 3, mi.Bool(True), mi.Spectrum(0.0))
+        return StepSum(real(0.0), [real(0.0)] * 3, mi.Bool(True), mi.Spectrum(0.0), real(1.0))
 
-    def then(self, tau_p, C_p=None, met_p=True, tangent=None) -> "StepSum":
-        """This followed by a piece (tau_p, C_p) (:func:`behind`; C_p None: optical depth only)."""
-        tau, C = (self.tau + tau_p, self.C) if C_p is None else behind(self.tau, self.C, tau_p, C_p)
-        return StepSum(tau, C, self.met & met_p, self.tangent if tangent is None else tangent)
+    def then(self, tau_p, C_p=None, met_p=True, tangent=None, T_p=None) -> "StepSum":
+        """This followed by a piece (tau_p, C_p) (:func:`behind`, T_p = exp(-tau_p) where the
+        piece computed it; C_p None: optical depth only)."""
+        tangent = self.tangent if tangent is None else tangent
+        if C_p is None:
+            return StepSum(self.tau + tau_p, self.C, self.met & met_p, tangent, self.T)
+        tau, T, C = behind(self.tau, self.T, self.C, tau_p, dr.exp(-tau_p) if T_p is None else T_p, C_p)
+        return StepSum(tau, C, self.met & met_p, tangent, T)
 
 
 class Replay:
@@ -229,7 +237,7 @@ class PieceBound:
         self.D2 = 2.0 * dr.abs(b2) + 6.0 * b3 * W
         self.D3 = 6.0 * b3
         rate = l * dr.abs(sig_m)
-        self.tau = (l * sig_max, rate * self.D1 / 2.0, rate * self.D2 / 6.0, rate * self.D3 / 24.0)
+        self.tau = (l * sig_max, 0.5 * rate * self.D1, rate * self.D2 * (1.0 / 6.0), rate * self.D3 * (1.0 / 24.0))
 
 
 def emission_error_bound(pb: PieceBound, depth, h, ellipses=ELLIPSES):
@@ -253,23 +261,26 @@ def emission_error_bound(pb: PieceBound, depth, h, ellipses=ELLIPSES):
     return best
 
 
-def piece_room(depth):
+def piece_room(depth, T=None):
     """The error a piece of optical depth ``depth`` may make, per unit of the ray's allowance
     (tolerance x max(L so far, 1e-3)), seen from its front: 1 - exp(-depth), its share of the
     transmittance. An error e made behind transmittance T reaches the pixel as T e, and these
     shares T (1 - exp(-depth)) sum to 1 - T_end <= 1 over the ray, whatever lies in which
     medium; L so far never exceeds the final L.
 
+    ``T``: exp(-depth), where the caller has it.
+
     Worked numbers: depth ln 2 gives 0.5; depth 1e-6 gives 1e-6 (the series: no cancellation)."""
-    return dr.select(depth < 1e-4, depth * dr.fma(-0.5, depth, 1.0), 1.0 - dr.exp(-depth))
+    return dr.select(depth < 1e-4, depth * dr.fma(-0.5, depth, 1.0), 1.0 - (dr.exp(-depth) if T is None else T))
 
 
 @dr.syntax
-def panels_for(pb: PieceBound, depth, weight, active):
+def panels_for(pb: PieceBound, depth, weight, active, T=None):
     """(panels, met): the fewest panels P (a power of 2, at most :data:`MAX_PANELS`) whose
     :func:`emission_error_bound` times ``weight`` (max over channels of |colour slope| /
-    allowed error) is within :func:`piece_room`; 0 panels where the colour is constant."""
-    room = piece_room(depth)
+    allowed error) is within :func:`piece_room` (``T``: exp(-depth), where the caller has it);
+    0 panels where the colour is constant."""
+    room = piece_room(depth, T)
     panels = dr.select(active & (weight > 0.0), mi.UInt32(1), mi.UInt32(0))
     # depth 0: T = 1 on the piece, where one panel is exact (c' is a quadratic); one panel is
     # tried on one ellipse first (most pieces need no more), then on all of them
@@ -285,44 +296,46 @@ def panels_for(pb: PieceBound, depth, weight, active):
     return panels, ~over
 
 
-def integrate_piece(table, a, ua, ub, l, allow, acc: StepSum, active, replay=None, cell=None,
+def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay=None, cell=None,
                     reach=None) -> StepSum:
     """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
-    cubic a) stays within one linear segment of the transfer function. ``allow``: per channel
-    the error allowed per unit of transmittance share (tolerance x max(L so far, 1e-3)), or None
-    for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
+    cubic a) stays within one linear segment of the transfer function. ``inv_allow``: per channel
+    1 / the error allowed per unit of transmittance share (1 / (tolerance x max(L so far,
+    1e-3))), or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
     the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
     piece; None: its ends' values (a monotone piece)."""
     i = table.segment_index(cubic(a, 0.5 * (ua + ub)))
     if replay is not None:
-        return replay_piece(table, cell, i, ua, ub, allow, acc, active, replay, reach)
+        return replay_piece(table, cell, i, ua, ub, inv_allow, acc, active, replay, reach)
     x0, v0, m = table.segment(i)
     tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
-    if allow is None:
+    if inv_allow is None:
         return acc.then(tau)
     # no extinction, no emission (the by-parts terms would cancel only to round-off)
-    C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, allow, active & (tau > 0.0), reach)
-    return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met)
+    T_end = dr.exp(-tau)
+    C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, T_end, inv_allow, active & (tau > 0.0), reach)
+    return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met, T_p=T_end)
 
 
-def emission_ends(a, ua, ub, segment, tau):
-    """The exact terms c(ua) - c(ub) T(ub) of a piece's emission by parts (r, g, b)."""
+def emission_ends(a, ua, ub, segment, T_end):
+    """The exact terms c(ua) - c(ub) T(ub) of a piece's emission by parts (r, g, b; T_end: the
+    piece's transmittance T(ub))."""
     x0, v0, m = segment
     sa, sb = cubic(a, ua), cubic(a, ub)
-    T_end = dr.exp(-tau)
     return [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
 
 
-def piece_panels(a, ua, ub, l, segment, tau, allow, active, reach=None):
+def piece_panels(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=None):
     """(panels, met) of a piece's emission integral (:func:`panels_for`, the piece's bound; the
     extinction's largest value at an end of ``reach``, the data's range on the piece, its ends'
-    values where None)."""
+    values where None; T_end = exp(-tau))."""
     x0, v0, m = segment
     sa, sb = (cubic(a, ua), cubic(a, ub)) if reach is None else reach
     sig_max = dr.maximum(dr.fma(m[3], sa - x0, v0[3]), dr.fma(m[3], sb - x0, v0[3]))
     pb = PieceBound(a, ua, ub - ua, l, m[3], dr.maximum(sig_max, 0.0))
-    weight = dr.maximum(dr.maximum(dr.abs(m[0]) / allow[0], dr.abs(m[1]) / allow[1]), dr.abs(m[2]) / allow[2])
-    return panels_for(pb, tau, weight, active & (ub > ua))
+    weight = dr.maximum(dr.maximum(dr.abs(m[0]) * inv_allow[0], dr.abs(m[1]) * inv_allow[1]),
+                        dr.abs(m[2]) * inv_allow[2])
+    return panels_for(pb, tau, weight, active & (ub > ua), T_end)
 
 
 def panel_sum(a, ua, width, start, l, segment):
@@ -339,13 +352,13 @@ def panel_sum(a, ua, width, start, l, segment):
 
 
 @dr.syntax
-def piece_emission(a, ua, ub, l, segment, tau, allow, active, reach=None):
-    """(C rgb, bound met): the emission of a piece of optical depth tau seen from its front, by
-    parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the integral on the
-    panels of :func:`panels_for` (``segment``: the transfer function's linear piece, x0, its
-    values v0 and slopes m, extinction scaled)."""
-    C = emission_ends(a, ua, ub, segment, tau)
-    panels, met = piece_panels(a, ua, ub, l, segment, tau, allow, active, reach)
+def piece_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=None):
+    """(C rgb, bound met): the emission of a piece of optical depth tau (T_end = exp(-tau)) seen
+    from its front, by parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the
+    integral on the panels of :func:`panels_for` (``segment``: the transfer function's linear
+    piece, x0, its values v0 and slopes m, extinction scaled)."""
+    C = emission_ends(a, ua, ub, segment, T_end)
+    panels, met = piece_panels(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach)
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     j = mi.UInt32(0)
@@ -357,7 +370,7 @@ def piece_emission(a, ua, ub, l, segment, tau, allow, active, reach=None):
 
 
 @dr.syntax
-def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Replay, reach=None) -> StepSum:
+def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay: Replay, reach=None) -> StepSum:
     """The adjoint side of :func:`integrate_piece` (as :func:`dvr_mi.compositing.over_adjoint` is
     of a step): the piece's emission C and depth tau evaluated again attached to the parameters
     (the crossings ua, ub detached: the transfer function is continuous at its control points, so
@@ -371,8 +384,8 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
         a_d = cell.cubic()
         seg_d = table.segment(i)
         tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
-        panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, allow, active, reach)
-    T_in = dr.exp(-acc.tau)                              # in front of the piece, within the step
+        panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, dr.exp(-tau_d), inv_allow, active, reach)
+    T_in = acc.T                                         # in front of the piece, within the step
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     tangent = mi.Spectrum(acc.tangent)
@@ -387,18 +400,19 @@ def replay_piece(table, cell, i, ua, ub, allow, acc: StepSum, active, replay: Re
     a = cell.cubic()
     segment = table.segment(i)
     tau = l * linear_extinction_depth(a, segment[0], segment[1][3], segment[2][3], ua, ub)
-    ends = emission_ends(a, ua, ub, segment, tau)
+    T_end = dr.exp(-tau)
+    ends = emission_ends(a, ua, ub, segment, T_end)
     C = [dr.fma(segment[2][c], g, ends[c]) for c in range(3)]
     C_d = [dr.detach(c) for c in C]
     emitted = replay.from_eye([dr.fma(T_in, C_d[c], acc.C[c]) for c in range(3)])
     seen = replay.from_eye([T_in * c for c in C])
     Lo = [seen[c] - (replay.rest[c] - emitted[c]) * tau for c in range(len(seen))]
     tangent = contribute(replay, Lo, active, tangent)
-    return acc.then(dr.detach(tau), C_d, met, tangent)
+    return acc.then(dr.detach(tau), C_d, met, tangent, dr.detach(T_end))
 
 
 @dr.syntax
-def integrate_cell(table, a, l, allow, acc: StepSum, active, replay=None, cell=None, reach=None) -> StepSum:
+def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, cell=None, reach=None) -> StepSum:
     """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
     (detached) in u = t / l in [0, 1], piece by piece in one loop: the stretch's monotone
     sections (between the cubic's turning points) are cut where they cross a control point, in
@@ -423,7 +437,7 @@ def integrate_cell(table, a, l, allow, acc: StepSum, active, replay=None, cell=N
         whole = (reach[0], reach[1]) if reach is not None else (s, f1)
         # the piece's data range: the cell's where it is one piece, else its ends (monotone)
         span = (dr.select(one, whole[0], s), dr.select(one, whole[1], dr.select(passes, x, f1)))
-        acc = integrate_piece(table, a, u, ub, l, allow, acc, active, replay, cell, span)
+        acc = integrate_piece(table, a, u, ub, l, inv_allow, acc, active, replay, cell, span)
         # on past the crossing, or into the next section
         u, s = ub, dr.select(passes, x, f1)
         stop = dr.select(passes, stop, dr.select(stop < e1, e1, 1.0))

@@ -33,8 +33,9 @@ def reference(a, tf, l, n=400001):
 
 
 def test_worked_numbers():
-    tau, C = behind(F([np.log(2)]), [F([0.5])] * 3, F([np.log(2)]), [F([0.5])] * 3)
+    tau, T, C = behind(F([np.log(2)]), F([0.5]), [F([0.5])] * 3, F([np.log(2)]), F([0.5]), [F([0.5])] * 3)
     assert abs(float(tau[0]) - np.log(4)) < 1e-15 and abs(float(C[0][0]) - 0.75) < 1e-15
+    assert float(T[0]) == 0.25
     assert abs(float(piece_room(F([np.log(2)]))[0]) - 0.5) < 1e-15
     assert float(piece_room(F([1e-6]))[0]) == pytest.approx(1e-6, rel=1e-6)
     pb = PieceBound((F([0]), F([1]), F([0]), F([0])), F([0]), F([1]), F([1]), F([0]), F([0]))
@@ -52,8 +53,8 @@ def test_one_cell_meets_its_allowance(tol):
     # cubics through the band: values in [0.3, 1], some turning inside the cell
     A = rng.uniform(-1, 1, (64, 4)) * [0.2, 1.0, 1.5, 1.0] + [0.6, 0, 0, 0]
     l = 0.7
-    allow = [F(np.full(len(A), tol))] * 3
-    acc = integrate_cell(table, [F(A[:, i]) for i in range(4)], F(l), allow, StepSum.start(), mi.Bool(True))
+    inv_allow = [F(np.full(len(A), 1.0 / tol))] * 3
+    acc = integrate_cell(table, [F(A[:, i]) for i in range(4)], F(l), inv_allow, StepSum.start(), mi.Bool(True))
     assert bool(dr.all(acc.met))
     tau = np.array(acc.tau, np.float64)
     C = np.stack([np.array(c, np.float64) for c in acc.C], 1)
