@@ -22,28 +22,28 @@ def cell_cubic(c, p, d):
     corner values c (indexed c[i][j][k], i along x) at cell coordinates p + t d (p, d: 3 components
     each, the cell being [0, 1]^3).
 
-    Each corner's weight is a product of three linear factors in t: (x0 + t x1) for i = 1, with
-    (x0, x1) = (p_x, d_x), else (1 - p_x, -d_x); likewise y and z. Expanding and summing gives the
-    four coefficients.
+    By nested interpolation, one axis at a time, each a polynomial in t times the linear
+    x(t) = p + t d of its axis: along x, the four edges' values are linear in t; between them
+    along y, the two faces' are quadratic; between those along z, f is cubic. 40 operations
+    where the expanded sum over the corners' weights takes 200, and differences of corner values
+    (exact in float64 for float32 data) instead of products of weights.
 
     Worked numbers: c = 1 at corner (1, 1, 1), 0 elsewhere, along p = (0, 0, 0), d = (1, 1, 1):
     f(t) = t^3, so (0, 0, 0, 1); with all corners 2, f = 2 everywhere: (2, 0, 0, 0)."""
-    factors = []
-    for axis in range(3):
-        factors.append(((1.0 - p[axis], -d[axis]), (p[axis], d[axis])))
-    a0 = a1 = a2 = a3 = 0.0
-    for i in (0, 1):
-        xa, xb = factors[0][i]
-        for j in (0, 1):
-            ya, yb = factors[1][j]
-            for k in (0, 1):
-                za, zb = factors[2][k]
-                v = c[i][j][k]
-                a0 = a0 + v * (xa * ya * za)
-                a1 = a1 + v * (xb * ya * za + xa * yb * za + xa * ya * zb)
-                a2 = a2 + v * (xb * yb * za + xb * ya * zb + xa * yb * zb)
-                a3 = a3 + v * (xb * yb * zb)
-    return a0, a1, a2, a3
+    px, py, pz = p
+    dx, dy, dz = d
+
+    def lerp(lo, hi, q, dq):
+        """lo + (hi - lo) (q + t dq), lo and hi polynomials in t (coefficient lists)."""
+        diff = [b - a for a, b in zip(lo, hi)] + [0.0]
+        out = [dr.fma(diff[0], q, lo[0])]
+        for n in range(1, len(diff)):
+            out.append(dr.fma(diff[n], q, dr.fma(diff[n - 1], dq, lo[n] if n < len(lo) else 0.0)))
+        return out
+
+    edge = [[lerp([c[0][j][k]], [c[1][j][k]], px, dx) for k in (0, 1)] for j in (0, 1)]
+    face = [lerp(edge[0][k], edge[1][k], py, dy) for k in (0, 1)]
+    return tuple(lerp(face[0], face[1], pz, dz))
 
 
 def cubic(a, t):
