@@ -197,8 +197,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise r.error("brick_aovs", "needs compositing 'front_to_back' (the transmittance T is the "
                                         "front-to-back march's), got compositing 'back_to_front'")
         self.rule = RULES[self.quadrature](self.tolerance)
-        # only shading and gradient opacity read a point of a step
-        self.rule.whole_segments = self.shading == "emission" and grad_opacity is None
+        self.rule.configure(self.shading, grad_opacity is not None)
         self._sensor = None
         self._prepared = None
 

@@ -96,14 +96,23 @@ def step_range(ctx, seg):
     return seg, mi.UInt32(0), n
 
 
-def seen_at(L, T, depth_left, inputs, primal, mode, δL) -> Seen:
+def seen_at(ctx, L, T, tau, inputs, primal, mode, δL) -> Seen:
     """What the march has seen at a step (:class:`dvr_mi.quadrature.Seen`): in the primal the
     radiance so far; in an adjoint pass, where ``L`` is the radiance still to come, the primal's
-    radiance so far (the ray's primal value less L) and that rest; in both the optical depth
-    left before the march stops."""
+    radiance so far (the ray's primal value less L) and that rest; in both the transmittance T,
+    the optical depth left before the march stops (``tau``: so far) and the shading."""
+    left = ctx.tau_stop - least(tau)
     if primal:
-        return Seen(L, T, inputs.pilot, depth_left=depth_left)
-    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(mode, δL), depth_left=depth_left)
+        return Seen(L, T, inputs.pilot, depth_left=left, shade=ctx.shade)
+    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(mode, δL), depth_left=left, shade=ctx.shade)
+
+
+def shading(ctx, seg, p, sigma, c, active, inputs):
+    """(emitted colour, sigma) of a step: the shading mode's at p, or the colour itself where
+    the rule shaded its own nodes."""
+    if ctx.rule.node_shading:
+        return c, sigma
+    return ctx.shade(seg.idx, p, -seg.ray.d, seg.ray.wavelengths, sigma, c, active, inputs)
 
 
 @dr.syntax
@@ -120,7 +129,7 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
     Constant memory per ray: nothing is taped. Early termination stops where the primal stopped
     (the same optical depth): the gradient of what was rendered."""
     primal = mode == dr.ADMode.Primal
-    rule, media, ray = ctx.rule, ctx.media, seg.ray
+    rule, media = ctx.rule, ctx.media
     L, tau, steps, δL_out = acc.L, acc.tau, acc.steps, acc.δL
     seg, k, n = step_range(ctx, seg)
     active = active & (k < n) & (least(tau) < ctx.tau_stop)
@@ -137,13 +146,13 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
         evaluate = sample if primal else True
         if evaluate:
             with dr.resume_grad(when=not primal):
-                seen = seen_at(L, T, ctx.tau_stop - least(tau), inputs, primal, mode, δL)
+                seen = seen_at(ctx, L, T, tau, inputs, primal, mode, δL)
                 sigma, c, carry = rule.optics(media, seg, step, carry, sample, seen=seen)
                 # the primal shades only what is seen; the adjoint also what has a derivative
                 shaded = sample & (dr.max(sigma) > 0.0) if primal else sample
                 evaluate = shaded if primal else True
                 if evaluate:
-                    Le, sigma = ctx.shade(seg.idx, p, -ray.d, ray.wavelengths, sigma, c, shaded, inputs)
+                    Le, sigma = shading(ctx, seg, p, sigma, c, shaded, inputs)
                     tau_k = (sigma[0] if ctx.grey else sigma) * step.h
                     if dr.hint(primal, mode="scalar"):
                         L, L_comp, tau, tau_comp, T = over(L, L_comp, T, tau, tau_comp, tau_k, Le)
@@ -165,18 +174,18 @@ def march_back_to_front(ctx, seg, inputs, C, active):
     """March the segment from b to a: C = alpha c + (1 - alpha) C, from the radiance C behind it
     (compensated within the segment, :func:`dvr_mi.compositing.under`); returns the radiance in
     front of it."""
-    rule, media, ray = ctx.rule, ctx.media, seg.ray
+    rule, media = ctx.rule, ctx.media
     k = rule.num_steps(seg, ctx.max_steps)
     active = active & (k > 0)
     comp = mi.Spectrum(0.0)
     carry = rule.start(media)
-    seen = Seen(mi.Spectrum(0.0), mi.Float(1.0), inputs.pilot)
+    seen = Seen(mi.Spectrum(0.0), mi.Float(1.0), inputs.pilot, shade=ctx.shade)
     while dr.hint(active, label="dvr: march (back to front)"):
         k -= 1
         step = rule.step(seg, k)
         p = seg.at(step.t)
         sigma, c, carry = rule.optics(media, seg, step, carry, active, forward=False, seen=seen)
-        Le, sigma = ctx.shade(seg.idx, p, -ray.d, ray.wavelengths, sigma, c, active, inputs)
+        Le, sigma = shading(ctx, seg, p, sigma, c, active, inputs)
         C, comp = under(C, comp, alpha_from_optical_depth(sigma * step.h), Le)
         active &= k > 0
     return compensated(C, comp)

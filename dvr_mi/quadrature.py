@@ -57,7 +57,8 @@ class Seen:
     adjoint pass also ``rest`` (the radiance still to come from the step on, peeled), ``adjoint``
     ((mode, δL)), and, set by a rule that propagates its own contributions (``split``), the
     step's forward-mode image ``tangent``. ``depth_left``: the optical depth after which the
-    march stops (early ray termination; None: never), for a rule that can stop inside a step."""
+    march stops (early ray termination; None: never), for a rule that can stop inside a step;
+    ``shade``: the render's shading mode, for a rule that shades at its own nodes."""
     L: mi.Spectrum
     T: mi.Float
     level: object = None
@@ -65,6 +66,7 @@ class Seen:
     adjoint: object = None
     tangent: object = None
     depth_left: object = None
+    shade: object = None
 
 
 @dataclass
@@ -105,11 +107,15 @@ class RiemannRule:
     partition_exact = False       # a brick marches its own samples of the global step grid
     pilot = None       # a rule whose pass must run first (the adaptive rule's error budget)
     default_step_factor = 1.0      # of the media's default step (half a voxel)
-    whole_segments = False         # nothing shaded at a point of a step (a rule may then take a
-                                   # segment as one step: ``split``)
+    whole_segments = False         # a segment is one step (:meth:`configure`)
+    node_shading = False           # the rule shades its own quadrature nodes (:meth:`configure`)
 
     def __init__(self, tolerance=None):
         self.tolerance = tolerance
+
+    def configure(self, shading, gradient_opacity):
+        """Fit the rule to the integrator's ``shading`` mode and whether ``gradient_opacity``
+        scales the extinction (nothing: every rule but ``split`` shades a step at a point)."""
 
     def prepare(self, media, dx):
         """What the rule needs built before tracing (nothing)."""
@@ -370,11 +376,13 @@ class SplitRule(PreintegratedRule):
     and ``heterogeneous`` media, RGB and monochromatic variants; its adjoint replays each piece
     (shading ``emission``).
 
-    Where nothing is shaded at a point of a step (``whole_segments``: shading ``emission``
-    without gradient opacity) a segment is one step, walked whole (the walk skips empty
-    macrocells and stops where the ray is opaque, cell by cell). Otherwise steps of dx from the
-    segment's entry (no jitter: nothing is sampled at a point of the step), each shaded at its
-    midpoint.
+    With shading ``phong`` the lighting is applied at the emission's quadrature nodes
+    (``node_shading``; :func:`dvr_mi.splitting.shaded_emission`, an estimate, not a bound).
+    Where nothing is shaded at a point of a step (``whole_segments``: shading ``emission`` or
+    ``phong``, without gradient opacity) a segment is one step, walked whole (the walk skips
+    empty macrocells and stops where the ray is opaque, cell by cell). Otherwise steps of dx
+    from the segment's entry (no jitter: nothing is sampled at a point of the step), each
+    shaded at its midpoint.
 
     Worked numbers: a = 0, b = 1, dx = 0.4 gives steps [0, 0.4], [0.4, 0.8], [0.8, 1] whatever
     the jitter; with ``whole_segments``, one step [0, 1]."""
@@ -383,6 +391,10 @@ class SplitRule(PreintegratedRule):
     differentiable = True
     default_step_factor = 2.0          # one voxel: a step spans a cell or two
     partition_exact = True             # a brick integrates its own part of each segment
+
+    def configure(self, shading, gradient_opacity):
+        self.node_shading = shading == "phong" and not gradient_opacity
+        self.whole_segments = shading == "emission" and not gradient_opacity or self.node_shading
 
     def prepare(self, media, dx):
         media.prepare_split()
@@ -429,13 +441,21 @@ class SplitRule(PreintegratedRule):
             replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest)
         tau, C, tangent = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step),
                                       self.allowance(seen), active, replay,
-                                      None if seen is None else seen.depth_left)
+                                      None if seen is None else seen.depth_left, self.lighting(seg, seen))
         if replay is not None:
             seen.tangent = tangent
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
         return sigma, colour, carry
+
+    def lighting(self, seg: Segment, seen):
+        """The lighting factor at world points of the segment's ray (``lighting(p, active)``),
+        where the rule shades its nodes; else None."""
+        if not self.node_shading or seen is None or seen.shade is None:
+            return None
+        shade, ray = seen.shade, seg.ray
+        return lambda p, active: shade.lighting(seg.idx, p, -ray.d, ray.wavelengths, active)[0]
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         tau, _, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active,

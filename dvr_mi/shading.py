@@ -110,9 +110,14 @@ class Phong(Emission):
         return mi.Spectrum(self.ambient)
 
     def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
+        F, g = self.lighting(idx, p, wo, wavelengths, active)
+        return colour * F, self.modulated(sigma, g)
+
+    def lighting(self, idx, p, wo, wavelengths, active):
+        """(F, the field's gradient) at p: the factor the classified colour is multiplied by,
+        k_a I_a + sum_lights I (k_d N . L + k_s (R . V)^n) (ambient only without a normal)."""
         P = self.params
         g, floor = self.gradient(idx, p, active)
-        sigma = self.modulated(sigma, g)
         norm = dr.norm(g)
         has_normal = active & (norm > floor) & dr.isfinite(norm)
         N = dr.select(has_normal, -g / dr.maximum(norm, 1e-30), 0.0)
@@ -129,7 +134,7 @@ class Phong(Emission):
             spec = dr.select(cos > 0, spec, 0.0)
             direct += E * (P.k_diffuse * cos + P.k_specular * spec)
         direct = dr.select(has_normal, direct, 0.0)
-        return colour * (P.k_ambient * self.ambient_light(wavelengths) + direct), sigma
+        return P.k_ambient * self.ambient_light(wavelengths) + direct, g
 
 
 class SingleScatter(Emission):

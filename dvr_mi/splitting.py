@@ -59,6 +59,15 @@ ELLIPSES = tuple((r, 0.5 * (r + 1.0 / r), 64.0 / (15.0 * (r * r - 1.0) * r ** 8)
 #: The ellipse a piece's one panel is tried on before all of them (:func:`panels_for`).
 FIRST_ELLIPSE = 0
 
+#: Most panels of a piece's shaded emission (:func:`shaded_emission`: the lighting has kinks,
+#: where an estimate from successive sums would ask for ever more).
+MAX_SHADED_PANELS = 16
+
+#: 2-point Gauss-Legendre on [0, 1]: the estimate beside the 4-point sum of a shaded piece
+#: (:func:`shaded_emission`).
+GL2_NODES = (0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0))
+GL2_WEIGHTS = (0.5, 0.5)
+
 
 def real(x=0.0):
     """A float64 lane value (the arithmetic of this module)."""
@@ -297,13 +306,14 @@ def panels_for(pb: PieceBound, depth, weight, active, T=None):
 
 
 def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay=None, cell=None,
-                    reach=None) -> StepSum:
+                    reach=None, light=None) -> StepSum:
     """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
     cubic a) stays within one linear segment of the transfer function. ``inv_allow``: per channel
     1 / the error allowed per unit of transmittance share (1 / (tolerance x max(L so far,
     1e-3))), or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
     the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
-    piece; None: its ends' values (a monotone piece)."""
+    piece; None: its ends' values (a monotone piece). ``light``: the shading's lighting at the
+    quadrature nodes (:class:`NodeLight`; :func:`shaded_emission`), None: emission by parts."""
     i = table.segment_index(cubic(a, 0.5 * (ua + ub)))
     if replay is not None:
         return replay_piece(table, cell, i, ua, ub, inv_allow, acc, active, replay, reach)
@@ -313,7 +323,10 @@ def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay
         return acc.then(tau)
     # no extinction, no emission (the by-parts terms would cancel only to round-off)
     T_end = dr.exp(-tau)
-    C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, T_end, inv_allow, active & (tau > 0.0), reach)
+    if light is None:
+        C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, T_end, inv_allow, active & (tau > 0.0), reach)
+    else:
+        C, met = shaded_emission(a, ua, ub, l, (x0, v0, m), tau, T_end, inv_allow, active & (tau > 0.0), light)
     return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met, T_p=T_end)
 
 
@@ -369,6 +382,84 @@ def piece_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=N
     return [dr.fma(m[i], g, C[i]) for i in range(3)], met
 
 
+class NodeLight:
+    """The shading's lighting factor F (:meth:`dvr_mi.shading.Phong.lighting`: k_a I_a plus the
+    delta lights) along one cell stretch of a ray, at u in [0, 1] of the stretch that starts at
+    world t and is l long (float64 in, evaluated at the float32 point ray(t + u l)), as 3 float64
+    channels (a monochromatic F in all three). ``lighting(p, active)``: F at world points."""
+
+    def __init__(self, lighting, ray, t, l):
+        self.lighting, self.ray, self.t, self.l = lighting, ray, t, l
+
+    def __call__(self, u, active):
+        F = self.lighting(self.ray(mi.Float(dr.fma(u, self.l, self.t))), active)
+        n = dr.size_v(mi.Spectrum)
+        return [real(F[min(c, n - 1)]) for c in range(3)]
+
+
+def shaded_panel(a, ua, width, start, l, segment, light, active, nodes=GL_NODES, weights=GL_WEIGHTS):
+    """Gauss-Legendre (``nodes``, ``weights`` on [0, 1]) of the shaded emission
+    c(s) F sigma(s) T l on the panel [start, start + width] of a piece that starts at ua (T from
+    ua; r, g, b)."""
+    x0, v0, m = segment
+    out = [real(0.0)] * 3
+    for node, w in zip(nodes, weights):
+        u = dr.fma(node, width, start)
+        ds = cubic(a, u) - x0
+        k = (w * l) * width * dr.fma(m[3], ds, v0[3]) * \
+            dr.exp(-l * linear_extinction_depth(a, x0, v0[3], m[3], ua, u))
+        F = light(u, active)
+        out = [dr.fma(k * F[c], dr.fma(m[c], ds, v0[c]), out[c]) for c in range(3)]
+    return out
+
+
+@dr.syntax
+def shaded_sum(a, ua, ub, l, segment, light, panels, active, nodes=GL_NODES, weights=GL_WEIGHTS):
+    """Gauss-Legendre sums (:func:`shaded_panel`, r, g, b) of a piece's shaded emission on
+    ``panels`` equal panels."""
+    width = (ub - ua) / real(dr.maximum(panels, 1))
+    g = [real(0.0)] * 3
+    j = mi.UInt32(0)
+    while dr.hint(active & (j < panels), label="dvr: split shaded panels"):
+        p = shaded_panel(a, ua, width, dr.fma(real(j), width, ua), l, segment, light, active, nodes, weights)
+        g = [g[c] + p[c] for c in range(3)]
+        j += 1
+    return g
+
+
+def sums_gap(g, h, inv_allow):
+    """max over channels of |g - h| / the allowed error."""
+    return dr.maximum(dr.maximum(dr.abs(g[0] - h[0]) * inv_allow[0], dr.abs(g[1] - h[1]) * inv_allow[1]),
+                      dr.abs(g[2] - h[2]) * inv_allow[2])
+
+
+@dr.syntax
+def shaded_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, light: NodeLight):
+    """(C rgb, estimate met): a piece's emission with the shading at the quadrature nodes,
+    int c(s) F(u) sigma(s) T(u) l du (F: ``light``), where the lighting is not a polynomial (and
+    has kinks: where N . L or R . V changes sign, where the gradient falls below the flat
+    threshold), so there is no by-parts form and no bound. 4-point Gauss-Legendre on one panel,
+    kept where the 2-point sum differs from it by no more than the piece's room
+    (:func:`piece_room`, per unit of the allowance: the 2-point error, far above the 4-point
+    one where the integrand is smooth, stands for it); else on P = 2, 4, ... panels until two
+    successive sums differ by no more than the room, at most :data:`MAX_SHADED_PANELS` (a
+    piece that still differs is not met). An estimate, not the bound of
+    :func:`piece_emission`."""
+    room = piece_room(tau, T_end)
+    panels = mi.UInt32(1)
+    g = shaded_sum(a, ua, ub, l, segment, light, panels, active)
+    over = active & (sums_gap(g, shaded_sum(a, ua, ub, l, segment, light, panels, active, GL2_NODES, GL2_WEIGHTS),
+                              inv_allow) > room)
+    met = ~over
+    while dr.hint(over, label="dvr: split shaded panel count"):
+        panels *= 2
+        finer = shaded_sum(a, ua, ub, l, segment, light, panels, over)
+        met = sums_gap(finer, g, inv_allow) <= room
+        g = finer
+        over &= ~met & (panels < MAX_SHADED_PANELS)
+    return g, met
+
+
 @dr.syntax
 def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay: Replay, reach=None) -> StepSum:
     """The adjoint side of :func:`integrate_piece` (as :func:`dvr_mi.compositing.over_adjoint` is
@@ -412,14 +503,16 @@ def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay
 
 
 @dr.syntax
-def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, cell=None, reach=None) -> StepSum:
+def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, cell=None, reach=None,
+                   light=None) -> StepSum:
     """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
     (detached) in u = t / l in [0, 1], piece by piece in one loop: the stretch's monotone
     sections (between the cubic's turning points) are cut where they cross a control point, in
     the order they cross them (each knot at most once per section: the next one is sought past
     the last one crossed, so the loop ends). ``reach``: (lo, hi), the cell's corner range (the
     trilinear field stays within it); where no control point lies strictly inside it the
-    stretch is one piece, whatever the cubic does."""
+    stretch is one piece, whatever the cubic does. ``light``: the shading at the quadrature
+    nodes (:class:`NodeLight`), None: emission alone."""
     e0, e1 = turning_points(a, real(1.0))
     one = mi.Bool(False)
     if dr.hint(reach is not None, mode="scalar"):
@@ -437,7 +530,7 @@ def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, ce
         whole = (reach[0], reach[1]) if reach is not None else (s, f1)
         # the piece's data range: the cell's where it is one piece, else its ends (monotone)
         span = (dr.select(one, whole[0], s), dr.select(one, whole[1], dr.select(passes, x, f1)))
-        acc = integrate_piece(table, a, u, ub, l, inv_allow, acc, active, replay, cell, span)
+        acc = integrate_piece(table, a, u, ub, l, inv_allow, acc, active, replay, cell, span, light)
         # on past the crossing, or into the next section
         u, s = ub, dr.select(passes, x, f1)
         stop = dr.select(passes, stop, dr.select(stop < e1, e1, 1.0))

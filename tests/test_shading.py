@@ -72,7 +72,7 @@ def central_differences_numpy(f, voxel):
     return out
 
 
-def phong_reference(o, d, two_sided=True):
+def phong_reference(o, d, two_sided=True, step=STEP):
     f = sphere_field()
     lo, hi = (-1,) * 3, (1,) * 3
     field = GridField(f, lo, hi)
@@ -82,8 +82,8 @@ def phong_reference(o, d, two_sided=True):
     L = np.zeros((len(o), 3))
     for r in range(len(o)):
         a, b = 3.0, 5.0            # the rays run along -z from z = 4 through the cube
-        t = a + np.arange(int(np.ceil((b - a) / STEP))) * STEP
-        h = np.minimum(STEP, b - t)
+        t = a + np.arange(int(np.ceil((b - a) / step))) * step
+        h = np.minimum(step, b - t)
         p = o[r] + t[:, None] * d[r]
         rgb, sigma = tf.evaluate(field.value(p))
         g = np.stack([gf.value(p) for gf in grads], 1)
@@ -125,6 +125,41 @@ def test_phong_matches_the_seed_formula_in_float64(gradient, two_sided):
     flat = render_rays(scene, o, d, integrator=mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0,
                                                              "step_size": STEP}))
     assert np.abs(L - flat).max() > 0.05        # shading changes the image
+
+
+def phong_scene(**kw):
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "dvr", "shading": "phong", "jitter": False, "termination": 1.0, **kw},
+        "env": {"type": "constant", "radiance": BG},
+        "sun": {"type": "directional", "direction": (-LIGHT_TO).tolist(), "irradiance": IRRADIANCE},
+        "cube": {"type": "cube", "bsdf": {"type": "null"},
+                 "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()), "transfer_function": TF}}})
+
+
+def test_split_shades_phong_at_its_quadrature_nodes():
+    """``split`` with Phong applies the lighting at its emission's quadrature nodes: it matches
+    the seed's formula integrated in float64 at a vanishing step (Richardson on steps of 1/32
+    and 1/64 of 0.02: the Riemann sum is first order; the correction is 2.3e-5 at most) to
+    2e-4 at tolerances 1e-2 and 1e-4 (measured 8.7e-5 at both: the float32 gradients' share,
+    which the Riemann test above allows too), where Phong at each one-voxel step's midpoint
+    (gradient opacity keeps those steps) is off by 1.3e-2."""
+    rng = np.random.default_rng(4)
+    o = np.stack([rng.uniform(-0.8, 0.8, 48), rng.uniform(-0.8, 0.8, 48), np.full(48, 4.0)], 1)
+    d = np.tile([0, 0, -1.0], (48, 1))
+    fine, finer = phong_reference(o, d, step=STEP / 32), phong_reference(o, d, step=STEP / 64)
+    ref = 2 * finer - fine
+
+    def error(**kw):
+        return float(np.max(np.abs(render_rays(phong_scene(quadrature="split", **kw), o, d) - ref) / np.maximum(ref, 1e-3)))
+    print("Richardson's correction", np.max(np.abs(finer - ref) / np.maximum(ref, 1e-3)))
+    for tol in (1e-2, 1e-4):
+        err = error(tolerance=tol)
+        print(f"split phong at {tol:g}:", err)
+        assert err < 2e-4
+    midpoint = error(tolerance=1e-4, gradient_opacity="0 1; 1000 1")
+    print("split phong, one-voxel steps shaded at their midpoints:", midpoint)
+    assert midpoint > 1e-2
 
 
 def test_flat_field_falls_back_to_ambient_only():
