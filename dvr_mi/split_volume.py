@@ -38,14 +38,15 @@ class SplitVolume:
     (Z, Y, X) data array, the medium's differentiable parameter), its resolution ``res``
     (X, Y, Z), its float64 world-to-unit matrix, its world ``box`` (empty outside it), the
     ``table`` of its extinction and colour in the data, and ``sigma`` (the extinction at the
-    table's knots, host floats: a cell whose data stays where it is 0 is skipped)."""
+    table's knots, host floats: a cell whose data stays where it is 0 is skipped, by one bit per
+    cell, :func:`dvr_mi.skipping.clear_cells`; ``cached(key, build)``: where those bits are
+    kept between renders, None: built for this one)."""
 
     def __init__(self, values, res, world_to_unit64, box, table, sigma, cached=None):
         self.values, self.res, self.table = values, tuple(int(r) for r in res), table
         self.frame = KernelConstants(grid_frame(world_to_unit64, self.res), mi.Float64)
         self.box = KernelConstants([*box.min, *box.max], mi.Float64)
         runs = zero_runs(table.host_xs, sigma)
-        self.clear = KernelConstants([x for run in runs for x in run], mi.Float64)
 
         def build():
             return owned_words(clear_cells(np.array(dr.detach(values)).reshape(self.res[::-1]), runs))
@@ -83,14 +84,6 @@ class SplitVolume:
         table = KnotTable([lo, hi], owned_floats(values), owned_floats([float(params["scale"])]))
         return SplitVolume(tensor.array, tensor.shape[2::-1], world_to_unit64(volume), volume.bbox(), table,
                            values[:, 3], cached)
-
-    def transparent(self, lo, hi):
-        """Whether data values in [lo, hi] have no extinction (inside one of the table's
-        :func:`dvr_mi.transfer_function.zero_runs`)."""
-        out = mi.Bool(False)
-        for r in range(len(self.clear) // 2):
-            out |= (lo >= self.clear[2 * r]) & (hi <= self.clear[2 * r + 1])
-        return out
 
     def cell_clear(self, base):
         """Whether the cells above the voxel coordinates ``base`` (:func:`dvr_mi.grids.cell_base`)
@@ -167,8 +160,8 @@ class SplitVolume:
         """(t, t_check, found): t moved on, cell by cell, to the first cell stretch whose corner
         range has extinction (the trilinear field stays within its corners' range, so a cell
         whose range has none adds nothing; ``found``), to the walk's end, or by
-        :data:`SEARCH_CELLS` cells (not found: the search goes on in the next iteration); the
-        float32 corners suffice for the test. With macrocells, the block around t is looked up
+        :data:`SEARCH_CELLS` cells (not found: the search goes on in the next iteration); one
+        bit per cell holds the test (:meth:`cell_clear`). With macrocells, the block around t is looked up
         once t passes ``t_check`` (the last block's exit): an empty block is jumped over to just
         before its exit, where the cell test takes over."""
         searching = mi.Bool(active) & (t < walk.t_end)

@@ -7,7 +7,7 @@ import mitsuba as mi
 
 from conftest import CT_HEAD, scene_path
 from dvr_mi.reference_integrator import GridField
-from dvr_mi.skipping import cell_ranges, chebyshev_distance, max_sigma_over_ranges, signed_distance
+from dvr_mi.skipping import cell_ranges, chebyshev_distance, clear_cells, max_sigma_over_ranges, signed_distance
 from dvr_mi.transfer_function import compile_transfer_function, extinction_support
 from dvr_mi.transfer_function import parse_inline
 from dvr_mi.validation.scenes import grid_volume, sensor
@@ -189,3 +189,25 @@ def test_jumps_never_leave_the_grid():
     assert np.all(np.array(empty))
     assert np.all(np.array(t_exit) <= t_box * (1 + 1e-6))
     assert np.mean(np.array(t_exit) > 0.2) > 0.3          # and the blocks are large (no cell-by-cell)
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (3, 4, 5), (17, 2, 33)])
+def test_clear_cells_is_the_corner_test_bit_for_bit(shape):
+    """Every trilinear cell (one more per axis than voxels: the clamped half-voxel borders), its
+    bit against its 8 corners' range tested one by one, across slabs of CLEAR_SLAB layers and
+    with a word's bits in order; the worked numbers of the docstring."""
+    assert list(clear_cells(np.zeros((1, 1, 1), np.float32), [(-np.inf, 1.0)])) == [0xFF]
+    rng = np.random.default_rng(sum(shape))
+    data = rng.integers(0, 5, shape).astype(np.float32)
+    runs = [(-np.inf, 1.0), (2.0, 2.0), (3.5, np.inf)]
+    words = clear_cells(data, runs)
+    Z, Y, X = shape
+    bits = np.unpackbits(words.view(np.uint8), bitorder="little")
+    for cz in range(Z + 1):
+        for cy in range(Y + 1):
+            for cx in range(X + 1):
+                corners = [data[min(max(z, 0), Z - 1), min(max(y, 0), Y - 1), min(max(x, 0), X - 1)]
+                           for z in (cz - 1, cz) for y in (cy - 1, cy) for x in (cx - 1, cx)]
+                lo, hi = float(min(corners)), float(max(corners))
+                clear = any(lo >= a and hi <= b for a, b in runs)
+                assert bits[(cz * (Y + 1) + cy) * (X + 1) + cx] == clear, (cz, cy, cx)
