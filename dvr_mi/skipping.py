@@ -190,17 +190,18 @@ def clear_cells(data, runs):
     voxels: cell c of an axis spans coordinates [c - 1, c] (voxel centres at integers), its
     corners the voxels c - 1 and c clamped to the grid (as Mitsuba's ``gridvolume`` clamps), so
     the half-voxel borders are cells 0 and X. The same test as the corners' (float32 values,
-    compared in float64), one bit instead of 8 values; built CLEAR_SLAB layers at a time.
+    compared in float64), one bit instead of 8 values; built CLEAR_SLAB layers at a time (the
+    temporaries are those layers', beside one byte per cell).
 
     Worked numbers: a 1-voxel grid holding 0 with runs [(-inf, 1)] has 2 x 2 x 2 cells, all
     clear: one word, 0xFF."""
     a = np.asarray(data, np.float32)
     Z, Y, X = a.shape
-    p = np.pad(a, 1, mode="edge")                       # voxel c - 1 of the cells at index c
     out = np.empty((Z + 1, Y + 1, X + 1), bool)
     for z0 in range(0, Z + 1, CLEAR_SLAB):
         z1 = min(z0 + CLEAR_SLAB, Z + 1)
-        s = p[z0:z1 + 1]
+        # the voxel layers c - 1 and c of cells z0 .. z1 - 1, clamped, padded likewise in y, x
+        s = np.pad(a[np.clip(np.arange(z0 - 1, z1), 0, Z - 1)], ((0, 0), (1, 1), (1, 1)), mode="edge")
         lo, hi = _cell_window(s, np.minimum), _cell_window(s, np.maximum)
         lo, hi = lo.astype(np.float64), hi.astype(np.float64)
         clear = np.zeros(lo.shape, bool)

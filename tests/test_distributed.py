@@ -20,8 +20,10 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers b
 SCENE = """<scene version="3.0.0">
 <default name="density" value="1"/>
 <default name="quadrature" value="riemann"/>
+<default name="tolerance" value="1e-3"/>
 <integrator type="dvr"><boolean name="jitter" value="false"/><float name="termination" value="1"/>
- <string name="shading" value="{shading}"/><string name="quadrature" value="$quadrature"/></integrator>
+ <string name="shading" value="{shading}"/><string name="quadrature" value="$quadrature"/>
+ <float name="tolerance" value="$tolerance"/>{extra}</integrator>
 <sensor type="perspective"><float name="fov" value="{fov}"/>
  <transform name="to_world"><lookat origin="{origin}" target="0, 0, 0" up="0, 0, 1"/></transform>
  <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="32"/>
@@ -36,11 +38,12 @@ SCENE = """<scene version="3.0.0">
 </scene>"""
 
 
-def write_scene(folder, shading="emission", origin="30, 20, 25", fov=40):
+def write_scene(folder, shading="emission", origin="30, 20, 25", fov=40, gradient_opacity=None):
     if not (folder / "ml.npy").exists():
         np.save(folder / "ml.npy", marschner_lobb_grid(21).astype(np.float32))
-    path = folder / f"scene_{shading}_{abs(hash(origin))}.xml"
-    path.write_text(SCENE.format(shading=shading, origin=origin, fov=fov))
+    path = folder / f"scene_{shading}_{abs(hash(origin))}_{gradient_opacity is not None}.xml"
+    extra = "" if gradient_opacity is None else f'<string name="gradient_opacity" value="{gradient_opacity}"/>'
+    path.write_text(SCENE.format(shading=shading, origin=origin, fov=fov, extra=extra))
     return str(path)
 
 
@@ -73,14 +76,27 @@ def test_bricked_equals_single(tmp_path, client, shading, bricks, origin):
 @pytest.mark.parametrize("bricks, origin", [(5, "30, 20, 25"), (8, "25, 25, 25"), (7, "0.5, 0.7, 0.3")])
 def test_bricked_split_equals_single_split(tmp_path, client, bricks, origin):
     """Each brick integrates its own part of every ray (split is exact on any partition): the
-    composite is the single render to 1e-5, through the central edges and from inside."""
-    path = write_scene(tmp_path, "emission", origin, fov=80 if bricks == 7 else 40)
+    composite is the single render to 1e-5, through the central edges and from inside; with
+    Phong at the quadrature nodes to PHONG_RTOL (a brick's face cuts a piece, and the pieces'
+    lighting quadrature is an estimate)."""
+    fov = 80 if bricks == 7 else 40
+    path = write_scene(tmp_path, "emission", origin, fov=fov)
     defines = {"quadrature": "split"}
     assert_same(render_bricked(path, bricks, client=client, defines=defines), single(path, **defines))
-    # shaded at each step's midpoint, which a brick's face moves: refused by name
-    path = write_scene(tmp_path, "phong", origin)
-    with pytest.raises(DistributedRenderError, match="renders quadrature 'split' with shading 'emission' only"):
+    path = write_scene(tmp_path, "phong", origin, fov=fov)
+    phong = {**defines, "tolerance": "1e-5"}
+    assert_same(render_bricked(path, bricks, client=client, defines=phong), single(path, **phong), PHONG_RTOL)
+    # gradient opacity keeps steps shaded at their midpoints, which a brick's face moves: refused
+    path = write_scene(tmp_path, "phong", origin, gradient_opacity="0 1; 1000 1")
+    with pytest.raises(DistributedRenderError, match="renders quadrature 'split' with shading 'emission' or 'phong' "
+                                                     "and no gradient opacity only, got shading 'phong' with gradient"):
         render_bricked(path, bricks, client=client, defines=defines)
+
+
+#: Bricked = single for split with Phong at its nodes at tolerance 1e-5: measured 2.0e-5 to 3.7e-5
+#: on the three cases (pieces that a brick's face cuts and that reach the 16-panel cap at a kink
+#: of the lighting; at the default tolerance 1e-3, 5.9e-5 to 2.7e-4, within it).
+PHONG_RTOL = 1e-4
 
 
 def test_composite_worked_numbers():
