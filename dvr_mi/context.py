@@ -100,13 +100,6 @@ def check_bricked(integrator, media, step):
     if not media.bricked:
         return
     from .bricks import GHOST
-    if integrator.quadrature == "split" and not integrator.rule.whole_segments:
-        raise ValueError(
-            f"dvr: a tfmedium 'brick' renders quadrature 'split' with shading 'emission' or 'phong' and no "
-            f"gradient opacity only, got shading '{integrator.shading}'"
-            f"{' with gradient opacity' if integrator.shading_params.gradient_opacity else ''} (then a split "
-            "step is shaded at its midpoint, and a brick's steps end at its faces: the bricks' shading "
-            "would differ from a whole render's)")
     if (integrator.quadrature not in ("riemann", "preintegrated", "split") or integrator.compositing != "front_to_back"
             or integrator.shading == "single_scatter" or len(media) != 1):
         raise ValueError(

@@ -52,8 +52,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - step_size
        - |float|
        - Ray-marching step in world units (``adaptive``: the largest sub-step; ``split`` walks
-         each segment whole with shading ``emission`` or ``phong`` and no gradient opacity,
-         where the step does not apply). (Default: half the smallest voxel edge of the scene's
+         each segment whole with shading ``emission`` or ``phong``, where the step does not
+         apply). (Default: half the smallest voxel edge of the scene's
          media, a quarter for ``adaptive``, a whole one for ``split``; for homogeneous media the
          bounding-shape diagonal / 512)
      * - compositing
@@ -127,14 +127,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          until an embedded error estimate meets ``tolerance``) or ``split`` (each trilinear
          cell split where the data crosses a control point, in float64: exact optical depth,
          emission by parts with Gauss-Legendre on panels an error bound counts, Phong's lighting
-         at those nodes; ``tfmedium`` and ``heterogeneous`` with a constant albedo, RGB and
+         and gradient opacity at those nodes; ``tfmedium`` and ``heterogeneous`` with a constant albedo, RGB and
          monochromatic variants). ``riemann`` and ``split`` (shading ``emission``) in adjoint
          passes. (Default: ``riemann``)
      * - tolerance
        - |float|
        - The relative error (of max(L, 1e-3), per channel) a ray may have: for ``adaptive`` an
          estimate, for ``split`` a bound on its quadrature (float32's output rounding, 3e-7,
-         aside; with shading ``phong`` an estimate). (Default: 1e-3)
+         aside; with shading ``phong`` or gradient opacity an estimate). (Default: 1e-3)
      * - brick_aovs
        - |bool|
        - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the

@@ -98,12 +98,12 @@ class MediumAdapter(Protocol):
     def prepare_split(self):
         """Build what the ``split`` rule reads (before tracing)."""
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, lighting=None):
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
         """(tau, C, tangent) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry,
         hi its exit), split at cells and control points, each piece within its share of
         ``allow`` (None: tau alone, C 0), passing over empty macrocells; ``replay``: an adjoint
         pass; ``depth_left``: the optical depth at which the stretch stops (None: never);
-        ``lighting``: the shading at the emission's quadrature nodes (None: emission)."""
+        ``shading``: the shading at the quadrature nodes (None: emission)."""
 
 #: Each cache's entries per owner that takes weak references (a ``tfmedium``), gone with it.
 _OWNED = {}
@@ -235,8 +235,8 @@ class _TFAdapter:
         self.split_volume = SplitVolume.of_tfmedium(
             m, lambda key, build: _cached_macrocells((id(m), tensor.array.index) + key, (m, tensor), build))
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, lighting=None):
-        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, lighting)
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
 
     def next_kink(self, ray, t):
         m = self.medium
@@ -361,8 +361,8 @@ class _MitsubaAdapter:
             medium, self.volume, tensor,
             lambda key, build: _cached_macrocells((id(medium), tensor.array.index) + key, (medium, tensor), build))
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, lighting=None):
-        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, lighting)
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
 
     def segment_exact(self, front, back, h, active):
         ends = LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
@@ -557,10 +557,10 @@ class SceneMedia:
         for adapter in self.adapters:
             adapter.prepare_split()
 
-    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, lighting=None):
+    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
         """(tau, C, tangent) of each lane's stretch [lo, hi] of the ray in its medium, split with
         each piece's error bounded (:meth:`_TFAdapter.split`)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left, lighting),
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left, shading),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     def segment(self, idx, front, back, h, full, wavelengths, active):

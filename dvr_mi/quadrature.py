@@ -27,7 +27,7 @@ import mitsuba as mi
 
 from .compositing import alpha_from_optical_depth
 from .constants import SHADOW_DEPTH
-from .splitting import Replay
+from .splitting import NodeShading, Replay
 
 #: A carry that holds no sample (never equal to a step index).
 NO_SAMPLE = 0xFFFFFFFF
@@ -376,13 +376,13 @@ class SplitRule(PreintegratedRule):
     and ``heterogeneous`` media, RGB and monochromatic variants; its adjoint replays each piece
     (shading ``emission``).
 
-    With shading ``phong`` the lighting is applied at the emission's quadrature nodes
-    (``node_shading``; :func:`dvr_mi.splitting.shaded_emission`, an estimate, not a bound).
-    Where nothing is shaded at a point of a step (``whole_segments``: shading ``emission`` or
-    ``phong``, without gradient opacity) a segment is one step, walked whole (the walk skips
-    empty macrocells and stops where the ray is opaque, cell by cell). Otherwise steps of dx
-    from the segment's entry (no jitter: nothing is sampled at a point of the step), each
-    shaded at its midpoint.
+    With shading ``phong`` the lighting, and with gradient opacity its factor, are applied at the
+    quadrature nodes (``node_shading``; :func:`dvr_mi.splitting.shaded_emission`,
+    :func:`dvr_mi.splitting.modulated_piece`: estimates, not bounds). With shading ``emission``
+    or ``phong`` nothing is shaded at a point of a step (``whole_segments``): a segment is one
+    step, walked whole (the walk skips empty macrocells and stops where the ray is opaque, cell
+    by cell). With ``single_scatter``, steps of dx from the segment's entry (no jitter: nothing
+    is sampled at a point of the step), each shaded at its midpoint.
 
     Worked numbers: a = 0, b = 1, dx = 0.4 gives steps [0, 0.4], [0.4, 0.8], [0.8, 1] whatever
     the jitter; with ``whole_segments``, one step [0, 1]."""
@@ -393,8 +393,8 @@ class SplitRule(PreintegratedRule):
     partition_exact = True             # a brick integrates its own part of each segment
 
     def configure(self, shading, gradient_opacity):
-        self.node_shading = shading == "phong" and not gradient_opacity
-        self.whole_segments = shading == "emission" and not gradient_opacity or self.node_shading
+        self.whole_segments = shading in ("emission", "phong")
+        self.node_shading = self.whole_segments and (shading == "phong" or gradient_opacity)
 
     def prepare(self, media, dx):
         media.prepare_split()
@@ -429,9 +429,11 @@ class SplitRule(PreintegratedRule):
     def allowance(self, seen):
         """Per channel (r, g, b) the error the step may make per unit of transmittance share:
         tolerance x max(L so far, 1e-3) (L so far never exceeds the final L;
-        :func:`dvr_mi.splitting.piece_room` shares it out)."""
+        :func:`dvr_mi.splitting.piece_room` shares it out), then the tolerance itself (the
+        relative error of an optical depth that is not exact: gradient opacity)."""
         L = seen.L if seen is not None else mi.Spectrum(0.0)
-        return [self.tolerance * dr.maximum(L[min(c, len(L) - 1)], 1e-3) for c in range(3)]
+        return [self.tolerance * dr.maximum(L[min(c, len(L) - 1)], 1e-3) for c in range(3)] + \
+            [mi.Float(self.tolerance)]
 
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
         replay = None
@@ -441,7 +443,7 @@ class SplitRule(PreintegratedRule):
             replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest)
         tau, C, tangent = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step),
                                       self.allowance(seen), active, replay,
-                                      None if seen is None else seen.depth_left, self.lighting(seg, seen))
+                                      None if seen is None else seen.depth_left, self.shading_at_nodes(seg, seen))
         if replay is not None:
             seen.tangent = tangent
         # the opacity the compositing applies to this colour (its series for small depths), so
@@ -449,13 +451,14 @@ class SplitRule(PreintegratedRule):
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
         return sigma, colour, carry
 
-    def lighting(self, seg: Segment, seen):
-        """The lighting factor at world points of the segment's ray (``lighting(p, active)``),
-        where the rule shades its nodes; else None."""
+    def shading_at_nodes(self, seg: Segment, seen):
+        """The shading at the quadrature nodes along the segment's ray
+        (:class:`dvr_mi.splitting.NodeShading`), where the rule shades its nodes; else None."""
         if not self.node_shading or seen is None or seen.shade is None:
             return None
         shade, ray = seen.shade, seg.ray
-        return lambda p, active: shade.lighting(seg.idx, p, -ray.d, ray.wavelengths, active)[0]
+        return NodeShading(lambda p, active: shade.node_factors(seg.idx, p, -ray.d, ray.wavelengths, active),
+                           shade.lit, shade.modulate, ray)
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         tau, _, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active,

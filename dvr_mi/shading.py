@@ -68,6 +68,7 @@ class Emission:
     mode's)."""
 
     needs_gradient = False
+    lit = False                     # the colour is multiplied by a lighting factor (node_factors)
 
     def __init__(self, params: ShadingParams, scene, media, transmittance):
         self.params, self.media = params, media
@@ -78,11 +79,22 @@ class Emission:
     def gradient(self, idx, p, active):
         return self.media.gradient(idx, p, self.params.gradient, active)
 
-    def modulated(self, sigma, g):
-        if not self.modulate:
-            return sigma
+    def opacity(self, g):
+        """The gradient-opacity factor of the extinction where the field's gradient is g."""
         xs, ys = self.params.gradient_opacity
-        return sigma * piecewise_linear(dr.norm(g), xs, [[y] for y in ys], inverse_widths(xs))[0]
+        return piecewise_linear(dr.norm(g), xs, [[y] for y in ys], inverse_widths(xs))[0]
+
+    def modulated(self, sigma, g):
+        return sigma * self.opacity(g) if self.modulate else sigma
+
+    def node_factors(self, idx, p, wo, wavelengths, active):
+        """(F, G) at p, for a quadrature rule that shades its own nodes (``split``): the factor
+        the classified colour is multiplied by (None: 1, this mode) and the gradient-opacity
+        factor of the extinction (None: no gradient opacity)."""
+        if not self.modulate:
+            return None, None
+        g, _ = self.gradient(idx, p, active)
+        return None, self.opacity(g)
 
     def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
         if self.modulate:
@@ -95,11 +107,16 @@ class Phong(Emission):
     """The seed's Phong model at each sample, with the scene's delta lights."""
 
     needs_gradient = True
+    lit = True
 
     def __init__(self, params: ShadingParams, scene, media, transmittance):
         super().__init__(params, scene, media, transmittance)
         self.lights = SceneLights(scene)
         self.ambient = params.ambient
+
+    def node_factors(self, idx, p, wo, wavelengths, active):
+        F, g = self.lighting(idx, p, wo, wavelengths, active)
+        return F, self.opacity(g) if self.modulate else None
 
     def ambient_light(self, wavelengths):
         if self.ambient is None:

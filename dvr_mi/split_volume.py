@@ -16,7 +16,7 @@ from .constants import KernelConstants, owned_floats, owned_words
 from .geometry import ray_box
 from .grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
 from .skipping import clear_cells
-from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, NodeLight, StepSum, integrate_cell, real, to_channels
+from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
 from .transfer_function import zero_runs
 
 
@@ -108,23 +108,24 @@ class SplitVolume:
         hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
         return lo, hi
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, grid=None, depth_left=None, lighting=None):
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, grid=None, depth_left=None, shading=None):
         """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
         :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
         data along the ray is the cubic of the cell's 8 corners), each split at its turning
         points and control points (:func:`dvr_mi.splitting.integrate_cell`), composited front to
         back. ``allow``: per channel the error the stretch may make per unit of transmittance
-        share (tolerance x max(L so far, 1e-3)); None: the optical depth alone. ``replay``: an
+        share (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical
+        depth alone. ``replay``: an
         adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces propagate their own
         contributions; tangent: the forward-mode image tangent of the stretch (else 0).
         ``grid``: the medium's macrocells (:class:`dvr_mi.skipping.MacrocellGrid`; None: no
         skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
-        depth reaches it (early ray termination; None: never); ``lighting(p, active)``: the
-        shading's lighting factor at world points, applied at the emission's quadrature nodes
-        (:func:`dvr_mi.splitting.shaded_emission`; None: emission alone)."""
+        depth reaches it (early ray termination; None: never); ``shading``: the shading at the
+        quadrature nodes (:class:`dvr_mi.splitting.NodeShading` of the ray; None: emission
+        alone)."""
         inv_allow = None if allow is None else [1.0 / real(v) for v in allow]
         t, t_end = self.box_ends(ray, lo, hi, ends)
-        walk = CellWalk(self, ray, t, t_end, grid, lighting)
+        walk = CellWalk(self, ray, t, t_end, grid, shading)
         stop = real(dr.inf) if depth_left is None else real(depth_left)
         active = mi.Bool(active) & (t_end > t)
         if replay is None:
@@ -148,7 +149,7 @@ class SplitVolume:
             t, t_check, found = self.to_seen(walk, t, t_check, active)
             cell, end = walk.cell(t)
             corners = cell.corners()
-            light = None if walk.lighting is None else NodeLight(walk.lighting, walk.ray, mi.Float64(t), cell.l)
+            light = None if walk.shading is None else walk.shading.on(mi.Float64(t), cell.l)
             acc = integrate_cell(self.table, cell.cubic(corners), cell.l, inv_allow, acc, found,
                                  reach=corner_range(corners), light=light)
             t = dr.select(found, end, t)
@@ -204,11 +205,11 @@ class CellWalk:
     """A ray's walk over a :class:`SplitVolume`'s cells (read only inside the loops): the ray in
     voxel coordinates, g(t) = g0 + t gd, with 1 / gd (float64), the walk's end ``t_end``, the
     least stretch it takes (1e-9 of the walk: every iteration moves on), the macrocells
-    (``grid``, None: no skipping) with the ray in their unit cube, and the shading's
-    ``lighting`` (None: emission alone)."""
+    (``grid``, None: no skipping) with the ray in their unit cube, and the ``shading`` at the
+    quadrature nodes (:class:`dvr_mi.splitting.NodeShading`; None: emission alone)."""
 
-    def __init__(self, volume, ray, t, t_end, grid, lighting=None):
-        self.volume, self.ray, self.t_end, self.grid, self.lighting = volume, ray, t_end, grid, lighting
+    def __init__(self, volume, ray, t, t_end, grid, shading=None):
+        self.volume, self.ray, self.t_end, self.grid, self.shading = volume, ray, t_end, grid, shading
         self.g0, self.gd = grid_ray(volume.frame, ray)
         self.inv = inverse_direction(self.gd)
         self.floor = 1e-9 * (t_end - t)

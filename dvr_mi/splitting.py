@@ -312,12 +312,16 @@ def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay
     1 / the error allowed per unit of transmittance share (1 / (tolerance x max(L so far,
     1e-3))), or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
     the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
-    piece; None: its ends' values (a monotone piece). ``light``: the shading's lighting at the
-    quadrature nodes (:class:`NodeLight`; :func:`shaded_emission`), None: emission by parts."""
+    piece; None: its ends' values (a monotone piece). ``light``: the shading at the quadrature
+    nodes (:class:`NodeShading`: the lighting, :func:`shaded_emission`; gradient opacity,
+    :func:`modulated_piece`), None: emission by parts."""
     i = table.segment_index(cubic(a, 0.5 * (ua + ub)))
     if replay is not None:
         return replay_piece(table, cell, i, ua, ub, inv_allow, acc, active, replay, reach)
     x0, v0, m = table.segment(i)
+    if light is not None and light.modulated:
+        tau, C, met = modulated_piece(a, ua, ub, l, (x0, v0, m), inv_allow, active, light)
+        return acc.then(tau, C, met)
     tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
     if inv_allow is None:
         return acc.then(tau)
@@ -382,19 +386,26 @@ def piece_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=N
     return [dr.fma(m[i], g, C[i]) for i in range(3)], met
 
 
-class NodeLight:
-    """The shading's lighting factor F (:meth:`dvr_mi.shading.Phong.lighting`: k_a I_a plus the
-    delta lights) along one cell stretch of a ray, at u in [0, 1] of the stretch that starts at
-    world t and is l long (float64 in, evaluated at the float32 point ray(t + u l)), as 3 float64
-    channels (a monochromatic F in all three). ``lighting(p, active)``: F at world points."""
+class NodeShading:
+    """The shading at a ray's quadrature nodes, for a rule that shades its own nodes:
+    ``factors(p, active)`` -> (F, G) at world points (:meth:`dvr_mi.shading.Emission.node_factors`:
+    the lighting factor of the colour, the gradient-opacity factor of the extinction, each None
+    where the mode has none; ``lit``, ``modulated`` say which it has), bound by :meth:`on` to one
+    cell stretch of the ray: u in [0, 1] of the stretch that starts at world t and is l long
+    (float64 in, evaluated at the float32 point ray(t + u l)); a call gives F as 3 float64
+    channels (a monochromatic F in all three) and G in float64, or None."""
 
-    def __init__(self, lighting, ray, t, l):
-        self.lighting, self.ray, self.t, self.l = lighting, ray, t, l
+    def __init__(self, factors, lit, modulated, ray, t=None, l=None):
+        self.factors, self.lit, self.modulated, self.ray, self.t, self.l = factors, lit, modulated, ray, t, l
+
+    def on(self, t, l) -> "NodeShading":
+        return NodeShading(self.factors, self.lit, self.modulated, self.ray, t, l)
 
     def __call__(self, u, active):
-        F = self.lighting(self.ray(mi.Float(dr.fma(u, self.l, self.t))), active)
+        F, G = self.factors(self.ray(mi.Float(dr.fma(u, self.l, self.t))), active)
         n = dr.size_v(mi.Spectrum)
-        return [real(F[min(c, n - 1)]) for c in range(3)]
+        return (None if F is None else [real(F[min(c, n - 1)]) for c in range(3)],
+                None if G is None else real(G))
 
 
 def shaded_panel(a, ua, width, start, l, segment, light, active, nodes=GL_NODES, weights=GL_WEIGHTS):
@@ -408,7 +419,7 @@ def shaded_panel(a, ua, width, start, l, segment, light, active, nodes=GL_NODES,
         ds = cubic(a, u) - x0
         k = (w * l) * width * dr.fma(m[3], ds, v0[3]) * \
             dr.exp(-l * linear_extinction_depth(a, x0, v0[3], m[3], ua, u))
-        F = light(u, active)
+        F, _ = light(u, active)
         out = [dr.fma(k * F[c], dr.fma(m[c], ds, v0[c]), out[c]) for c in range(3)]
     return out
 
@@ -434,7 +445,7 @@ def sums_gap(g, h, inv_allow):
 
 
 @dr.syntax
-def shaded_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, light: NodeLight):
+def shaded_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, light: NodeShading):
     """(C rgb, estimate met): a piece's emission with the shading at the quadrature nodes,
     int c(s) F(u) sigma(s) T(u) l du (F: ``light``), where the lighting is not a polynomial (and
     has kinks: where N . L or R . V changes sign, where the gradient falls below the flat
@@ -458,6 +469,86 @@ def shaded_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, light:
         g = finer
         over &= ~met & (panels < MAX_SHADED_PANELS)
     return g, met
+
+
+def _integration_matrix(nodes):
+    """A[i][k] = int_0^{x_i} l_k(x) dx for the Lagrange basis l_k of ``nodes`` on [0, 1]: the
+    integral from 0 to node i of the interpolant through values at the nodes (exact for
+    polynomials of degree < len(nodes))."""
+    x = np.asarray(nodes, np.float64)
+    A = np.zeros((len(x), len(x)))
+    for k in range(len(x)):
+        basis = np.poly1d([1.0])
+        for m in range(len(x)):
+            if m != k:
+                basis *= np.poly1d([1.0, -x[m]]) / (x[k] - x[m])
+        A[:, k] = basis.integ()(x)
+    return A
+
+
+#: :func:`_integration_matrix` of the 4-point Gauss-Legendre nodes (the depth from a panel's
+#: start to each node in :func:`modulated_sums`).
+GL_INTEGRATION = _integration_matrix(GL_NODES)
+
+
+@dr.syntax
+def modulated_sums(a, ua, ub, l, segment, light, panels, active):
+    """(tau, C rgb) of a piece whose extinction the gradient opacity scales at the nodes,
+    sigma(s) G(u), on ``panels`` equal panels: per panel 4-point Gauss-Legendre of sigma G for
+    its optical depth and of c(s) F sigma G T for its emission, the depth from the panel's start
+    to each node from the degree-3 interpolant of sigma G at the nodes (:data:`GL_INTEGRATION`,
+    as the reference integrator does), T from the piece's start; F 1 where the mode does not
+    light."""
+    x0, v0, m = segment
+    width = (ub - ua) / real(dr.maximum(panels, 1))
+    tau, C, T0 = real(0.0), [real(0.0)] * 3, real(1.0)
+    j = mi.UInt32(0)
+    while dr.hint(active & (j < panels), label="dvr: split modulated panels"):
+        start = dr.fma(real(j), width, ua)
+        sig, col = [], []
+        for node in GL_NODES:
+            u = dr.fma(node, width, start)
+            ds = cubic(a, u) - x0
+            F, G = light(u, active)
+            sig.append(dr.maximum(dr.fma(m[3], ds, v0[3]), 0.0) * G)
+            col.append([dr.fma(m[c], ds, v0[c]) * (1.0 if F is None else F[c]) for c in range(3)])
+        lw = l * width
+        depth = real(0.0)
+        for i in range(4):
+            into = real(0.0)
+            for k in range(4):
+                into = dr.fma(float(GL_INTEGRATION[i][k]), sig[k], into)
+            T = T0 * dr.exp(-lw * into)
+            C = [dr.fma(GL_WEIGHTS[i] * lw * sig[i] * T, col[i][c], C[c]) for c in range(3)]
+            depth = dr.fma(GL_WEIGHTS[i], sig[i], depth)
+        depth = lw * depth
+        T0 = T0 * dr.exp(-depth)
+        tau += depth
+        j += 1
+    return tau, C
+
+
+@dr.syntax
+def modulated_piece(a, ua, ub, l, segment, inv_allow, active, light: NodeShading):
+    """(tau, C rgb, estimate met) of a piece with gradient opacity at the nodes
+    (:func:`modulated_sums`): neither its depth nor its emission is exact now, so both are
+    summed on P = 1, 2, 4, ... panels until two successive sums differ by no more than the
+    piece's room (:func:`piece_room`), in emission per unit of the allowance and in optical
+    depth per unit of the tolerance (``inv_allow[3]``: a depth error of the tolerance's size
+    changes what lies behind by that relative amount), at most :data:`MAX_SHADED_PANELS`; the
+    finer sums are returned. An estimate, not a bound."""
+    panels = mi.UInt32(1)
+    tau, C = modulated_sums(a, ua, ub, l, segment, light, panels, active)
+    over = mi.Bool(active)
+    met = mi.Bool(True)
+    while dr.hint(over, label="dvr: split modulated panel count"):
+        panels *= 2
+        tau_f, C_f = modulated_sums(a, ua, ub, l, segment, light, panels, over)
+        room = piece_room(tau_f)
+        met = (sums_gap(C_f, C, inv_allow) <= room) & (dr.abs(tau_f - tau) * inv_allow[3] <= room)
+        tau, C = tau_f, C_f
+        over &= ~met & (panels < MAX_SHADED_PANELS)
+    return tau, C, met
 
 
 @dr.syntax
@@ -512,7 +603,7 @@ def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, ce
     the last one crossed, so the loop ends). ``reach``: (lo, hi), the cell's corner range (the
     trilinear field stays within it); where no control point lies strictly inside it the
     stretch is one piece, whatever the cubic does. ``light``: the shading at the quadrature
-    nodes (:class:`NodeLight`), None: emission alone."""
+    nodes (:class:`NodeShading`), None: emission alone."""
     e0, e1 = turning_points(a, real(1.0))
     one = mi.Bool(False)
     if dr.hint(reach is not None, mode="scalar"):

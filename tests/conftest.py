@@ -122,6 +122,16 @@ def emission_absorption(c, sigma, D, bg):
     return c * (1 - T) + bg * T
 
 
+def stepped_split(**params):
+    """A ``dvr`` integrator with quadrature ``split`` on its stepped walk: steps of ``step_size``
+    shaded at their midpoints, as it walks with shading ``single_scatter`` (with ``emission`` and
+    ``phong`` it walks each segment whole), to test that walk with a shading that has a
+    reference."""
+    integrator = mi.load_dict({"type": "dvr", "quadrature": "split", "jitter": False, "termination": 1.0, **params})
+    integrator.rule.whole_segments = integrator.rule.node_shading = False
+    return integrator
+
+
 def error_text(exc):
     """All messages along an exception's cause/context chain (mi.render wraps the real error
     from inside the integrator in a generic 'custom differentiable operation' RuntimeError)."""

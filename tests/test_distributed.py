@@ -23,7 +23,7 @@ SCENE = """<scene version="3.0.0">
 <default name="tolerance" value="1e-3"/>
 <integrator type="dvr"><boolean name="jitter" value="false"/><float name="termination" value="1"/>
  <string name="shading" value="{shading}"/><string name="quadrature" value="$quadrature"/>
- <float name="tolerance" value="$tolerance"/>{extra}</integrator>
+ <float name="tolerance" value="$tolerance"/></integrator>
 <sensor type="perspective"><float name="fov" value="{fov}"/>
  <transform name="to_world"><lookat origin="{origin}" target="0, 0, 0" up="0, 0, 1"/></transform>
  <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="32"/>
@@ -38,12 +38,11 @@ SCENE = """<scene version="3.0.0">
 </scene>"""
 
 
-def write_scene(folder, shading="emission", origin="30, 20, 25", fov=40, gradient_opacity=None):
+def write_scene(folder, shading="emission", origin="30, 20, 25", fov=40):
     if not (folder / "ml.npy").exists():
         np.save(folder / "ml.npy", marschner_lobb_grid(21).astype(np.float32))
-    path = folder / f"scene_{shading}_{abs(hash(origin))}_{gradient_opacity is not None}.xml"
-    extra = "" if gradient_opacity is None else f'<string name="gradient_opacity" value="{gradient_opacity}"/>'
-    path.write_text(SCENE.format(shading=shading, origin=origin, fov=fov, extra=extra))
+    path = folder / f"scene_{shading}_{abs(hash(origin))}.xml"
+    path.write_text(SCENE.format(shading=shading, origin=origin, fov=fov))
     return str(path)
 
 
@@ -86,11 +85,7 @@ def test_bricked_split_equals_single_split(tmp_path, client, bricks, origin):
     path = write_scene(tmp_path, "phong", origin, fov=fov)
     phong = {**defines, "tolerance": "1e-5"}
     assert_same(render_bricked(path, bricks, client=client, defines=phong), single(path, **phong), PHONG_RTOL)
-    # gradient opacity keeps steps shaded at their midpoints, which a brick's face moves: refused
-    path = write_scene(tmp_path, "phong", origin, gradient_opacity="0 1; 1000 1")
-    with pytest.raises(DistributedRenderError, match="renders quadrature 'split' with shading 'emission' or 'phong' "
-                                                     "and no gradient opacity only, got shading 'phong' with gradient"):
-        render_bricked(path, bricks, client=client, defines=defines)
+
 
 
 #: Bricked = single for split with Phong at its nodes at tolerance 1e-5: measured 2.0e-5 to 3.7e-5

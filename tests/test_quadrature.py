@@ -6,6 +6,8 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
+from conftest import stepped_split
+
 from dvr_mi import preintegration as P
 from dvr_mi.quadrature import PreintegratedRule, RiemannRule, Segment
 from dvr_mi.rays import render_rays
@@ -221,21 +223,18 @@ def test_preintegrated_steps_run_between_samples():
     assert rule.num_steps(segment(1.0, 0.5, 0.1), 100)[0] == 0
 
 
-#: A gradient opacity of 1 everywhere: sigma unchanged, but the split rule keeps its steps (shaded
-#: at their midpoints) instead of walking each segment whole
-STEPPED = "0 1; 1000 1"
-
-
 @pytest.mark.parametrize("kw", [dict(), dict(compositing="back_to_front"), dict(empty_space_skipping=False),
-                                dict(step_size=2.7 * 2.0 / 16, gradient_opacity=STEPPED),
-                                dict(step_size=0.3 * 2.0 / 16, gradient_opacity=STEPPED)],
+                                dict(step_size=2.7 * 2.0 / 16, stepped=True),
+                                dict(step_size=0.3 * 2.0 / 16, stepped=True)],
                          ids=["whole_segments", "back_to_front", "no_skipping", "long_steps", "short_steps"])
 def test_split_is_exact_for_the_ramp_at_any_step(kw):
     """The band is split at its control points, so the step does not matter: float32 round-off
-    (1e-6 measured) against the float64 closed form, where preintegrated needs its table (1.5e-4)."""
+    (1e-6 measured) against the float64 closed form, where preintegrated needs its table (1.5e-4);
+    whole segments, and the stepped walk (:func:`conftest.stepped_split`)."""
     _, scene = ramp_scene()
     o, d = axis_rays()
-    got = render_rays(scene, o, d, integrator=dvr(quadrature="split", **kw))
+    stepped = kw.pop("stepped", False)
+    got = render_rays(scene, o, d, integrator=stepped_split(**kw) if stepped else dvr(quadrature="split", **kw))
     ref = exact_ramp()
     assert np.max(np.abs(got - ref) / ref) <= 2e-5, (got, ref)
 
@@ -270,10 +269,11 @@ def test_split_meets_its_tolerance_on_marschner_lobb():
         split = worst(quadrature="split", tolerance=tol)
         print(f"split at {tol:g}: worst ray error", split)
         assert split <= tol
-    # steps of several cells (kept by a gradient opacity of 1): the walk from plane to plane
-    # inside a step misses none
+    # the stepped walk, steps of several cells: the walk from plane to plane inside a step
+    # misses none
     for voxels in (1, 4, 8):
-        split = worst(quadrature="split", tolerance=1e-6, step_size=voxels * 2.0 / n, gradient_opacity=STEPPED)
+        got = render_rays(scene, o, d, integrator=stepped_split(tolerance=1e-6, step_size=voxels * 2.0 / n))
+        split = float(np.max(np.abs(got - ref) / np.maximum(ref, 1e-3)))
         print(f"split at 1e-6, steps of {voxels} voxels: worst ray error", split)
         assert split <= 1e-6
     assert worst(step_size=2.0 / n) > 0.1

@@ -5,7 +5,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from conftest import constant_grid, perspective, emission_absorption, inside_mask, ortho_cube_scene
+from conftest import constant_grid, perspective, emission_absorption, inside_mask, ortho_cube_scene, stepped_split
 from dvr_mi.media import SceneMedia
 from dvr_mi.rays import render_rays
 from dvr_mi.reference_integrator import GridField
@@ -72,7 +72,10 @@ def central_differences_numpy(f, voxel):
     return out
 
 
-def phong_reference(o, d, two_sided=True, step=STEP):
+def phong_reference(o, d, two_sided=True, step=STEP, lit=True, opacity=None):
+    """The seed's formula along the rays in float64 (a left Riemann sum at ``step``): Phong
+    (``lit``; else the classified colour) and, with ``opacity`` = (xs, ys), sigma times the
+    gradient-opacity function of |grad f|."""
     f = sphere_field()
     lo, hi = (-1,) * 3, (1,) * 3
     field = GridField(f, lo, hi)
@@ -88,15 +91,17 @@ def phong_reference(o, d, two_sided=True, step=STEP):
         rgb, sigma = tf.evaluate(field.value(p))
         g = np.stack([gf.value(p) for gf in grads], 1)
         norm = np.linalg.norm(g, axis=1)
-        lit = norm > floor
+        has = norm > floor
         N = -g / np.maximum(norm, 1e-300)[:, None]
         ndl = N @ LIGHT_TO
         n_lit = np.where((ndl < 0)[:, None] & two_sided, -N, N)
         cos = np.abs(ndl) if two_sided else np.maximum(ndl, 0)
         R = 2 * np.sum(n_lit * LIGHT_TO, 1)[:, None] * n_lit - LIGHT_TO
         spec = np.maximum(R @ -d[r], 0) ** SHININESS * (cos > 0)
-        direct = np.where(lit, IRRADIANCE * (KD * cos + KS * spec), 0.0)
-        Le = rgb * (KA * AMBIENT + direct)[:, None]
+        direct = np.where(has, IRRADIANCE * (KD * cos + KS * spec), 0.0)
+        Le = rgb * (KA * AMBIENT + direct)[:, None] if lit else rgb
+        if opacity is not None:
+            sigma = sigma * np.interp(norm, *opacity)
         alpha = -np.expm1(-sigma * h)
         T = np.exp(-np.concatenate([[0.0], np.cumsum(sigma * h)]))
         L[r] = np.sum((T[:-1] * alpha)[:, None] * Le, 0) + T[-1] * BG
@@ -130,7 +135,7 @@ def test_phong_matches_the_seed_formula_in_float64(gradient, two_sided):
 def phong_scene(**kw):
     return mi.load_dict({
         "type": "scene",
-        "integrator": {"type": "dvr", "shading": "phong", "jitter": False, "termination": 1.0, **kw},
+        "integrator": {"type": "dvr", "jitter": False, "termination": 1.0, **{"shading": "phong", **kw}},
         "env": {"type": "constant", "radiance": BG},
         "sun": {"type": "directional", "direction": (-LIGHT_TO).tolist(), "irradiance": IRRADIANCE},
         "cube": {"type": "cube", "bsdf": {"type": "null"},
@@ -143,7 +148,7 @@ def test_split_shades_phong_at_its_quadrature_nodes():
     and 1/64 of 0.02: the Riemann sum is first order; the correction is 2.3e-5 at most) to
     2e-4 at tolerances 1e-2 and 1e-4 (measured 8.7e-5 at both: the float32 gradients' share,
     which the Riemann test above allows too), where Phong at each one-voxel step's midpoint
-    (gradient opacity keeps those steps) is off by 1.3e-2."""
+    (the stepped walk) is off by 1.3e-2."""
     rng = np.random.default_rng(4)
     o = np.stack([rng.uniform(-0.8, 0.8, 48), rng.uniform(-0.8, 0.8, 48), np.full(48, 4.0)], 1)
     d = np.tile([0, 0, -1.0], (48, 1))
@@ -157,9 +162,32 @@ def test_split_shades_phong_at_its_quadrature_nodes():
         err = error(tolerance=tol)
         print(f"split phong at {tol:g}:", err)
         assert err < 2e-4
-    midpoint = error(tolerance=1e-4, gradient_opacity="0 1; 1000 1")
+    got = render_rays(phong_scene(), o, d, integrator=stepped_split(shading="phong", tolerance=1e-4))
+    midpoint = float(np.max(np.abs(got - ref) / np.maximum(ref, 1e-3)))
     print("split phong, one-voxel steps shaded at their midpoints:", midpoint)
     assert midpoint > 1e-2
+
+
+@pytest.mark.parametrize("shading", ["emission", "phong"])
+def test_split_applies_gradient_opacity_at_its_quadrature_nodes(shading):
+    """With gradient opacity ``split`` sums the optical depth too (sigma G at the quadrature
+    nodes, an estimate), still walking segments whole: against the seed's formula integrated in
+    float64 at a vanishing step (Richardson, as above; its correction 2.8e-5 at most) to 2e-4
+    at tolerance 1e-4 (measured 4.9e-6 with emission, 5.5e-6 with Phong)."""
+    opacity = ([0.0, 0.8, 1.6], [0.0, 1.0, 0.3])
+    text = "; ".join(f"{x} {y}" for x, y in zip(*opacity))
+    rng = np.random.default_rng(6)
+    o = np.stack([rng.uniform(-0.8, 0.8, 48), rng.uniform(-0.8, 0.8, 48), np.full(48, 4.0)], 1)
+    d = np.tile([0, 0, -1.0], (48, 1))
+    lit = shading == "phong"
+    fine = phong_reference(o, d, step=STEP / 32, lit=lit, opacity=opacity)
+    ref = 2 * phong_reference(o, d, step=STEP / 64, lit=lit, opacity=opacity) - fine
+    got = render_rays(phong_scene(quadrature="split", tolerance=1e-4, shading=shading, gradient_opacity=text), o, d)
+    err = float(np.max(np.abs(got - ref) / np.maximum(ref, 1e-3)))
+    print(f"split, gradient opacity, {shading}:", err, "Richardson's correction", np.max(np.abs(fine - ref) / np.maximum(ref, 1e-3)))
+    assert err < 2e-4
+    plain = render_rays(phong_scene(quadrature="split", tolerance=1e-4, shading=shading), o, d)
+    assert np.abs(plain - got).max() > 1e-2                     # the opacity changes the image
 
 
 def test_flat_field_falls_back_to_ambient_only():

@@ -119,3 +119,18 @@ def test_the_emission_bound_holds_on_random_pieces_and_panel_counts():
     counts = [c[ok] for c in counts]
     print("panels at weights 1e2, 1e6, 1e10: max", [int(c.max()) for c in counts])
     assert np.all(counts[0] <= counts[1]) and np.all(counts[1] <= counts[2]) and counts[2].max() > counts[0].max()
+
+
+def test_gl_integration_matrix_integrates_cubics_to_each_node():
+    """GL_INTEGRATION[i] applied to a cubic's values at the 4 nodes gives its integral from 0 to
+    node i, exactly (to float64 round-off); worked numbers: f = 1 gives the nodes themselves."""
+    from dvr_mi.preintegration import GL_NODES
+    from dvr_mi.splitting import GL_INTEGRATION
+    x = np.array(GL_NODES)
+    assert np.allclose(GL_INTEGRATION @ np.ones(4), x, atol=1e-15)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        c = rng.normal(size=4)
+        f = np.polyval(c, x)
+        exact = np.polyval(np.polyint(c), x)
+        assert np.allclose(GL_INTEGRATION @ f, exact, atol=1e-14)
