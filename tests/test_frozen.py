@@ -19,10 +19,10 @@ def camera(angle):
     return mi.ScalarTransform4f().look_at([3 * math.cos(angle), 3 * math.sin(angle), 1.2], [0, 0, 0], [0, 0, 1])
 
 
-def scene(shading="emission", jitter=True, res=24):
+def scene(shading="emission", jitter=True, res=24, quadrature="riemann"):
     return mi.load_dict({
         "type": "scene",
-        "integrator": {"type": "dvr", "shading": shading, "jitter": jitter},
+        "integrator": {"type": "dvr", "shading": shading, "jitter": jitter, "quadrature": quadrature},
         "sensor": perspective((3 * math.cos(0.3), 3 * math.sin(0.3), 1.2), res),      # camera(0.3)
         "env": {"type": "constant", "radiance": 0.2},
         "light": {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0},
@@ -46,9 +46,12 @@ def no_other_scenes():
     clear_caches()
 
 
-@pytest.mark.parametrize("shading", ["emission", "phong"])
-def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, no_other_scenes):
-    sc = scene(shading)
+@pytest.mark.parametrize("shading, quadrature", [("emission", "riemann"), ("phong", "riemann"),
+                                                 ("emission", "split"), ("phong", "split")])
+def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, quadrature, no_other_scenes):
+    """``split`` too: its per-cell transparency bits, rebuilt for a new transfer function or
+    new data, are read as the frame's inputs (it walks segments whole: no step to change)."""
+    sc = scene(shading, quadrature=quadrature)
     fr = FrozenRenderer(sc)
     params = mi.traverse(sc)
     medium = first_medium(sc)
@@ -59,7 +62,7 @@ def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, no_o
         lambda: None,           # the second frame may record once more (Dr.Jit's auto-opaque pass)
         lambda: (params.__setitem__("sensor.to_world", camera(1.1)), params.update()),
         lambda: medium.set_transfer_function(TF.format(lo=0.3)),
-        lambda: setattr(sc.integrator(), "step_size", 0.03),
+        *([lambda: setattr(sc.integrator(), "step_size", 0.03)] if quadrature == "riemann" else []),
         lambda: (params.__setitem__(key, owned_tensor(data[::-1])), params.update()),
         lambda: (params.__setitem__("sensor.to_world", camera(2.5)), params.update()),
     ]
