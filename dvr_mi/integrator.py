@@ -277,11 +277,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise NotImplementedError(
                 f"dvr: quadrature '{self.quadrature}' is not differentiable (its tables and "
                 "sub-steps have no adjoint pass); use quadrature 'riemann' for gradients")
-        if self.quadrature == "split" and self.shading != "emission":
+        if self.quadrature == "split" and (self.shading != "emission" or self.rule.node_shading):
             raise NotImplementedError(
-                f"dvr: quadrature 'split' is differentiable with shading 'emission' only, got "
-                f"'{self.shading}' (its adjoint replays each piece's emission, not the step's "
-                "shading); use quadrature 'riemann' for shaded gradients")
+                f"dvr: quadrature 'split' is differentiable with shading 'emission' and no gradient opacity "
+                f"only, got '{self.shading}'{' with gradient opacity' if self.shading_params.gradient_opacity else ''} (its "
+                "adjoint replays each piece's emission by parts, not the shading at its quadrature nodes); "
+                "use quadrature 'riemann' for shaded gradients")
         if self.shading == "single_scatter":
             raise NotImplementedError(
                 "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "

@@ -242,14 +242,18 @@ def test_split_in_mono_and_refused_with_phong():
     check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
     mi.set_variant("llvm_ad_rgb")
     lights = {"sun": {"type": "directional", "direction": [-1, -0.5, -1], "irradiance": 2.0}}
-    scene = make_scene("tfmedium", quadrature="split", shading="phong", lights=lights)
-    params = mi.traverse(scene)
-    dr.enable_grad(params["cube.interior_medium.scale"])
-    params.update()
-    with pytest.raises(Exception) as e:
-        dr.backward(dr.mean(mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD), axis=None))
     from conftest import error_text
-    assert "quadrature 'split' is differentiable with shading 'emission' only, got 'phong'" in error_text(e.value)
+    for kw, got in [(dict(shading="phong", lights=lights), "got 'phong' (its"),
+                    (dict(gradient_opacity="0 0; 1 1"), "got 'emission' with gradient opacity (its")]:
+        lit = kw.pop("lights", None)
+        scene = make_scene("tfmedium", quadrature="split", lights=lit, **kw)
+        params = mi.traverse(scene)
+        dr.enable_grad(params["cube.interior_medium.scale"])
+        params.update()
+        with pytest.raises(Exception) as e:
+            dr.backward(dr.mean(mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD), axis=None))
+        assert ("quadrature 'split' is differentiable with shading 'emission' and no gradient opacity only, "
+                + got) in error_text(e.value)
 
 
 def test_single_scatter_is_refused_with_a_clear_error():
