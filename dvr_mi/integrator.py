@@ -128,8 +128,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          cell split where the data crosses a control point, in float64: exact optical depth,
          emission by parts with Gauss-Legendre on panels an error bound counts, Phong's lighting
          and gradient opacity at those nodes; ``tfmedium`` and ``heterogeneous`` with a constant albedo, RGB and
-         monochromatic variants). ``riemann`` and ``split`` (shading ``emission``) in adjoint
-         passes. (Default: ``riemann``)
+         monochromatic variants). ``riemann`` and ``split`` (shading ``emission``, no gradient
+         opacity) in adjoint passes. (Default: ``riemann``)
      * - tolerance
        - |float|
        - The relative error (of max(L, 1e-3), per channel) a ray may have: for ``adaptive`` an
