@@ -28,8 +28,8 @@ def refuse_spectral():
 
 #: Cells the primal walk tests per iteration before it integrates the ones found: a lane that
 #: found its cell waits for the others' search, and a lane that found none goes on searching in
-#: the next iteration (measured on the CT head frame: 1 cell 0.316 s, 3 cells 0.277 s, 8 cells
-#: 0.290 s, no limit 0.311 s).
+#: the next iteration (measured on the CT head frame at 512^2: 2 cells 0.268 s, 3 cells 0.247 s,
+#: 6 cells 0.261 s, 12 cells 0.266 s).
 SEARCH_CELLS = 3
 
 

@@ -310,7 +310,7 @@ def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay
     """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
     cubic a) stays within one linear segment of the transfer function. ``inv_allow``: per channel
     1 / the error allowed per unit of transmittance share (1 / (tolerance x max(L so far,
-    1e-3))), or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
+    1e-3))), then 1 / the tolerance; or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
     the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
     piece; None: its ends' values (a monotone piece). ``light``: the shading at the quadrature
     nodes (:class:`NodeShading`: the lighting, :func:`shaded_emission`; gradient opacity,
