@@ -593,39 +593,73 @@ def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay
     return acc.then(dr.detach(tau), C_d, met, tangent, dr.detach(T_end))
 
 
+@dataclass
+class PieceWalk:
+    """Where one cell stretch stands in its pieces (Dr.Jit loop state; :func:`integrate_cell`):
+    the next piece's start u, the end ``stop`` of its monotone section (a turning point of the
+    cubic, or 1), the data s at u and f1 at stop, the turning points e0 <= e1, whether the
+    stretch is one piece (``one``: no control point strictly inside its corner range) and the
+    pieces taken."""
+    u: object
+    stop: object
+    s: object
+    f1: object
+    e0: object
+    e1: object
+    one: mi.Bool
+    pieces: mi.UInt32
+
+    @staticmethod
+    def start(table, a, reach=None) -> "PieceWalk":
+        """At the stretch's start (``reach``: its corner range, or None; see
+        :func:`integrate_cell`)."""
+        e0, e1 = turning_points(a, real(1.0))
+        one = mi.Bool(False)
+        if reach is not None:
+            one = ~table.knot_between(reach[0], reach[1])
+            e0, e1 = dr.select(one, 1.0, e0), dr.select(one, 1.0, e1)
+        u, stop = real(0.0), real(e0)
+        return PieceWalk(u, stop, cubic(a, u), cubic(a, stop), e0, e1, one, mi.UInt32(0))
+
+    def piece(self, table, a, reach=None):
+        """(ub, span, passes, x): the next piece ends at ub, where it crosses the knot x if it
+        ``passes`` one, else at its section's end; ``span``: its data range (the cell's corner
+        range where the stretch is one piece, else its ends: it is monotone)."""
+        rising = self.f1 >= self.s
+        x = table.next_knot(self.s, rising, self.f1)
+        passes = dr.select(rising, x < self.f1, x > self.f1)
+        ub = dr.maximum(dr.select(passes, crossing(a, self.u, self.stop, x, CROSSING_HALVINGS), self.stop), self.u)
+        whole = reach if reach is not None else (self.s, self.f1)
+        span = (dr.select(self.one, whole[0], self.s), dr.select(self.one, whole[1], dr.select(passes, x, self.f1)))
+        return ub, span, passes, x
+
+    def past(self, a, ub, passes, x) -> "PieceWalk":
+        """On past the piece that ends at ub: past its crossing, or into the next section."""
+        stop = dr.select(passes, self.stop, dr.select(self.stop < self.e1, self.e1, 1.0))
+        f1 = dr.select(passes, self.f1, cubic(a, stop))
+        return PieceWalk(ub, stop, dr.select(passes, x, self.f1), f1, self.e0, self.e1, self.one, self.pieces + 1)
+
+    def done(self, table):
+        """Whether the stretch is done (each knot is crossed at most once per section)."""
+        return (self.u >= 1.0) | (self.pieces > 3 * table.count + 3)
+
+
 @dr.syntax
 def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, cell=None, reach=None,
                    light=None) -> StepSum:
     """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
-    (detached) in u = t / l in [0, 1], piece by piece in one loop: the stretch's monotone
-    sections (between the cubic's turning points) are cut where they cross a control point, in
-    the order they cross them (each knot at most once per section: the next one is sought past
-    the last one crossed, so the loop ends). ``reach``: (lo, hi), the cell's corner range (the
-    trilinear field stays within it); where no control point lies strictly inside it the
-    stretch is one piece, whatever the cubic does. ``light``: the shading at the quadrature
-    nodes (:class:`NodeShading`), None: emission alone."""
-    e0, e1 = turning_points(a, real(1.0))
-    one = mi.Bool(False)
-    if dr.hint(reach is not None, mode="scalar"):
-        one = ~table.knot_between(reach[0], reach[1])
-        e0, e1 = dr.select(one, 1.0, e0), dr.select(one, 1.0, e1)
-    u, stop = real(0.0), real(e0)                 # the piece's start, its section's end
-    s, f1 = cubic(a, u), cubic(a, stop)
-    pieces = mi.UInt32(0)
+    (detached) in u = t / l in [0, 1], piece by piece in one loop (:class:`PieceWalk`): the
+    stretch's monotone sections (between the cubic's turning points) are cut where they cross a
+    control point, in the order they cross them (each knot at most once per section: the next
+    one is sought past the last one crossed, so the loop ends). ``reach``: (lo, hi), the cell's
+    corner range (the trilinear field stays within it); where no control point lies strictly
+    inside it the stretch is one piece, whatever the cubic does. ``light``: the shading at the
+    quadrature nodes (:class:`NodeShading`), None: emission alone."""
+    walk = PieceWalk.start(table, a, reach)
     active = mi.Bool(active)
     while dr.hint(active, label="dvr: split pieces"):
-        rising = f1 >= s
-        x = table.next_knot(s, rising, f1)
-        passes = dr.select(rising, x < f1, x > f1)
-        ub = dr.maximum(dr.select(passes, crossing(a, u, stop, x, CROSSING_HALVINGS), stop), u)
-        whole = (reach[0], reach[1]) if reach is not None else (s, f1)
-        # the piece's data range: the cell's where it is one piece, else its ends (monotone)
-        span = (dr.select(one, whole[0], s), dr.select(one, whole[1], dr.select(passes, x, f1)))
-        acc = integrate_piece(table, a, u, ub, l, inv_allow, acc, active, replay, cell, span, light)
-        # on past the crossing, or into the next section
-        u, s = ub, dr.select(passes, x, f1)
-        stop = dr.select(passes, stop, dr.select(stop < e1, e1, 1.0))
-        f1 = dr.select(passes, f1, cubic(a, stop))
-        pieces += 1
-        active &= (u < 1.0) & (pieces <= 3 * table.count + 3)
+        ub, span, passes, x = walk.piece(table, a, reach)
+        acc = integrate_piece(table, a, walk.u, ub, l, inv_allow, acc, active, replay, cell, span, light)
+        walk = walk.past(a, ub, passes, x)
+        active &= ~walk.done(table)
     return acc
