@@ -16,7 +16,7 @@ from .constants import KernelConstants, owned_floats, owned_words
 from .geometry import ray_box
 from .grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
 from .skipping import clear_cells
-from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, StepSum, integrate_cell, real, to_channels
+from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real, to_channels
 from .transfer_function import zero_runs
 
 
@@ -26,10 +26,10 @@ def refuse_spectral():
                          "colour model is not linear); use quadrature 'riemann' in spectral variants")
 
 
-#: Cells the primal walk tests per iteration before it integrates the ones found: a lane that
+#: Cells the primal walk tests per iteration before it integrates the pieces found: a lane that
 #: found its cell waits for the others' search, and a lane that found none goes on searching in
-#: the next iteration (measured on the CT head frame at 512^2: 2 cells 0.268 s, 3 cells 0.247 s,
-#: 6 cells 0.261 s, 12 cells 0.266 s).
+#: the next iteration (measured on the CT head frame at 512^2: 1 cell 0.267 s, 2 cells 0.221 s,
+#: 3 cells 0.215 s, 6 cells 0.219 s).
 SEARCH_CELLS = 3
 
 
@@ -140,20 +140,39 @@ class SplitVolume:
 
     @dr.syntax
     def seen_cells(self, walk, t, inv_allow, active, stop) -> StepSum:
-        """The primal walk from t: per iteration, the next cell that has extinction, found by
-        :meth:`to_seen` (the transparent ones before it passed over), integrated: the cells'
-        integration is not repeated for lanes that hold no such cell."""
+        """The primal walk from t, one piece per iteration: a lane whose cell is done takes the
+        next cell that has extinction (:meth:`to_seen`, the transparent ones before it passed
+        over), and every lane that holds a cell integrates its next piece
+        (:class:`dvr_mi.splitting.PieceWalk`), so that a lane does not wait for the pieces of
+        the other lanes' cells (cells hold 1 to 10 pieces). The pieces, their order and their
+        sums are those of :func:`dvr_mi.splitting.integrate_cell`; the ray stops after the cell
+        where its depth reaches ``stop``, as the adjoint's walk does."""
+        table = self.table
         acc = StepSum.start()
         t_check = real(-dr.inf)
-        while dr.hint(active, label="dvr: split cells"):
-            t, t_check, found = self.to_seen(walk, t, t_check, active)
-            cell, end = walk.cell(t)
-            corners = cell.corners()
-            light = None if walk.shading is None else walk.shading.on(mi.Float64(t), cell.l)
-            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, inv_allow, acc, found,
-                                 reach=corner_range(corners), light=light)
-            t = dr.select(found, end, t)
-            active &= (t < walk.t_end) & (acc.tau < stop)
+        held = mi.Bool(False)                         # the lane holds a cell with pieces left
+        z = real(0.0)
+        a, l, end, t_cell, reach = (z, z, z, z), z, z, z, (z, z)
+        pieces = PieceWalk(z, z, z, z, z, z, mi.Bool(False), mi.UInt32(0))
+        while dr.hint(active, label="dvr: split pieces along the ray"):
+            need = active & ~held
+            if need:
+                t, t_check, found = self.to_seen(walk, t, t_check, need)
+                cell, end = walk.cell(t)
+                corners = cell.corners()
+                a, l, t_cell, reach = cell.cubic(corners), cell.l, real(t), corner_range(corners)
+                pieces = PieceWalk.start(table, a, reach)
+                held |= found
+            done = mi.Bool(False)
+            if held:                                  # a lane without a cell adds nothing
+                light = None if walk.shading is None else walk.shading.on(t_cell, l)
+                ub, span, passes, x = pieces.piece(table, a, reach)
+                acc = integrate_piece(table, a, pieces.u, ub, l, inv_allow, acc, held, None, None, span, light)
+                pieces = pieces.past(a, ub, passes, x)
+                done = pieces.done(table)
+            t = dr.select(done, end, t)
+            held &= ~done
+            active &= ~(done & (acc.tau >= stop)) & (held | (t < walk.t_end))
         return acc
 
     @dr.syntax
