@@ -439,10 +439,10 @@ _MACROCELLS: dict = {}
 
 
 def _cached_macrocells(key, keep_alive, build):
-    """Macrocell grids (and data ranges) by (owner, data variable, ...), the owner
-    ``keep_alive[0]``. The entry holds what the key names by id or index (owner, transfer
-    function, and a reference to the data tensor), so that no id or variable index can be
-    recycled while cached. An owner that takes attributes (a ``tfmedium``) keeps its own latest
+    """Macrocell grids (and data ranges, and the split rule's per-cell transparency bits) by
+    (owner, data variable, ...), the owner ``keep_alive[0]``. The entry holds what the key names
+    by id or index (owner, transfer function, and a reference to the data tensor), so that no id
+    or variable index can be recycled while cached. An owner that takes attributes (a ``tfmedium``) keeps its own latest
     eight (:func:`owner_store`); the others share the latest eight."""
     store, shared = owner_store(keep_alive[0], "_dvr_macrocells", _MACROCELLS)
     entry = store.get(key)

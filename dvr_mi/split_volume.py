@@ -112,12 +112,13 @@ class SplitVolume:
         """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
         :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
         data along the ray is the cubic of the cell's 8 corners), each split at its turning
-        points and control points (:func:`dvr_mi.splitting.integrate_cell`), composited front to
-        back. ``allow``: per channel the error the stretch may make per unit of transmittance
-        share (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical
-        depth alone. ``replay``: an
-        adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces propagate their own
-        contributions; tangent: the forward-mode image tangent of the stretch (else 0).
+        points and control points (:class:`dvr_mi.splitting.PieceWalk`), composited front to
+        back: the primal by :meth:`seen_cells`, an adjoint pass by :meth:`every_cell`.
+        ``allow``: per channel the error the stretch may make per unit of transmittance share
+        (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical depth
+        alone. ``replay``: an adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces
+        propagate their own contributions; tangent: the forward-mode image tangent of the
+        stretch (else 0).
         ``grid``: the medium's macrocells (:class:`dvr_mi.skipping.MacrocellGrid`; None: no
         skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
         depth reaches it (early ray termination; None: never); ``shading``: the shading at the
@@ -181,9 +182,9 @@ class SplitVolume:
         range has extinction (the trilinear field stays within its corners' range, so a cell
         whose range has none adds nothing; ``found``), to the walk's end, or by
         :data:`SEARCH_CELLS` cells (not found: the search goes on in the next iteration); one
-        bit per cell holds the test (:meth:`cell_clear`). With macrocells, the block around t is looked up
-        once t passes ``t_check`` (the last block's exit): an empty block is jumped over to just
-        before its exit, where the cell test takes over."""
+        bit per cell holds the test (:meth:`cell_clear`). With macrocells, the block around t is
+        looked up once t passes ``t_check`` (the last block's exit): an empty block is jumped
+        over to just before its exit, where the cell test takes over."""
         searching = mi.Bool(active) & (t < walk.t_end)
         tries = mi.UInt32(0)
         found = mi.Bool(False)

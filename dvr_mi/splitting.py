@@ -17,6 +17,11 @@ piece's share of the ray's budget (:func:`piece_room`). Weiss and Westermann, "A
 Splitting for Controlled Precision DVR" (EuroVis 2021), split the same way; their node counts
 are clamped to [2, 100] without a bound per ray.
 
+Where the shading is applied at the quadrature nodes (:class:`NodeShading`), there is no bound:
+Phong's lighting multiplies the emission inside the integral (:func:`shaded_emission`, the depth
+still exact), and gradient opacity scales the extinction at the nodes, so the depth is summed
+there too (:func:`modulated_piece`); both double their panels to an estimate.
+
 Everything here is float64 (``mi.Float64``, on every backend): the cubic's coefficients are sums
 of eight products that cancel (a band 1/100 of the data range wide is crossed where the data
 is known to 1e-7 of its range in float32, so a crossing moves by 1e-5 of the band, measured
