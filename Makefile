@@ -26,6 +26,7 @@ bench:
 	$(PY) -m dvr_mi.validation.bench.lookups --json $(OUT)/lookups.json
 	$(PY) -m dvr_mi.validation.bench.scaling --json $(OUT)/scaling.json
 	$(PY) -m dvr_mi.validation.bench.gradients --json $(OUT)/gradients.json
+	$(PY) -m dvr_mi.validation.bench.gradients --quadrature preintegrated --json $(OUT)/gradients_preintegrated.json
 	$(PY) -m dvr_mi.validation.bench.interactive --json $(OUT)/interactive.json
 	$(PY) -m dvr_mi.validation.bench.bricks --json $(OUT)/bricks.json
 	$(PY) -m dvr_mi.validation.bench.compare_vtk --out $(OUT)

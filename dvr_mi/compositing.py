@@ -11,6 +11,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from .constants import LUMINANCE
+
 #: Below this optical depth, 1 - exp(-tau) is evaluated by its Taylor series: the truncation error
 #: tau^4/120 (relative) and the float32 cancellation error of 1 - exp(-tau) (~6e-8/tau) are both
 #: below 1e-6 on either side of it.
@@ -126,3 +128,42 @@ def least(tau):
 def compensated(s, comp):
     """The value of a Kahan-compensated sum (s, comp): s - comp."""
     return s - comp
+
+
+class Replay:
+    """An adjoint pass's view of one step, for a rule that replays the parts of its steps and
+    propagates their contributions itself (``split``'s pieces, ``preintegrated``'s panels; read
+    only): ``mode`` (dr.ADMode.Backward or Forward), the ray's adjoint radiance ``δL``, the
+    transmittance ``T`` in front of the step and ``rest``, the radiance still to come from the
+    step on as the eye sees it (the primal's, peeled step by step), each in the variant's
+    channels (:func:`to_channels`; T grey or per channel), as ``Float`` (the rule's arithmetic:
+    float64 for ``split``)."""
+
+    def __init__(self, mode, δL, T, rest, Float=None):
+        Float = Float or mi.Float64
+        self.mode = mode
+        self.δL = δL
+        self.T = [Float(T)] * len(δL) if isinstance(T, mi.Float) else [Float(T[c]) for c in range(len(δL))]
+        self.rest = [Float(rest[c]) for c in range(len(rest))]
+
+    def from_eye(self, C):
+        """An r, g, b emission seen from the step's front, as the eye sees it (the variant's
+        channels, times the transmittance in front of the step)."""
+        return self.at_eye(to_channels(C))
+
+    def at_eye(self, C):
+        """An emission in the variant's channels seen from the step's front, as the eye sees it."""
+        return [T * c for T, c in zip(self.T, C)]
+
+
+def to_channels(C):
+    """An r, g, b list in the variant's channels: itself, or its luminance (monochromatic)."""
+    if mi.is_monochromatic:
+        return [sum(float(LUMINANCE[c]) * C[c] for c in range(3))]
+    return list(C)
+
+
+def contribute(replay, Lo, active, tangent):
+    """A replayed part's contribution Lo (the variant's channels, any float type) propagated as
+    a step's is (:func:`propagate`)."""
+    return propagate(replay.mode, replay.δL, mi.Spectrum(*[mi.Float(v) for v in Lo]), active, tangent)

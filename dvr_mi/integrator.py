@@ -128,8 +128,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          cell split where the data crosses a control point, in float64: exact optical depth,
          emission by parts with Gauss-Legendre on panels an error bound counts, Phong's lighting
          and gradient opacity at those nodes; ``tfmedium`` and ``heterogeneous`` with a constant albedo, RGB and
-         monochromatic variants). ``riemann`` and ``split`` (shading ``emission``, no gradient
-         opacity) in adjoint passes. (Default: ``riemann``)
+         monochromatic variants). All but ``adaptive`` in adjoint passes (``preintegrated`` and
+         ``split`` with shading ``emission`` and no gradient opacity). (Default: ``riemann``)
      * - tolerance
        - |float|
        - The relative error (of max(L, 1e-3), per channel) a ray may have: for ``adaptive`` an
@@ -155,7 +155,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     Differentiable (reverse and forward mode, Mitsuba's RB pattern): the adjoint pass replays the
     front-to-back march from the primal radiance in constant memory
-    (:func:`dvr_mi.compositing.over_adjoint`); ``single_scatter`` is not differentiable.
+    (:func:`dvr_mi.compositing.over_adjoint`; ``preintegrated`` and ``split`` replay the parts of
+    each step, shading ``emission``); ``adaptive`` and ``single_scatter`` are not differentiable.
 
     .. tabs::
 
@@ -275,14 +276,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         """An adjoint pass needs a rule and a shading mode with an adjoint."""
         if not self.rule.differentiable:
             raise NotImplementedError(
-                f"dvr: quadrature '{self.quadrature}' is not differentiable (its tables and "
-                "sub-steps have no adjoint pass); use quadrature 'riemann' for gradients")
-        if self.quadrature == "split" and (self.shading != "emission" or self.rule.node_shading):
+                f"dvr: quadrature '{self.quadrature}' is not differentiable (its sub-steps, chosen "
+                "from an error estimate, have no adjoint pass); use quadrature 'riemann', "
+                "'preintegrated' or 'split' for gradients")
+        replays = {"split": "each piece's emission by parts, not the shading at its quadrature nodes",
+                   "preintegrated": "each step's exact integral, not the shading at its midpoint"}
+        if self.quadrature in replays and (self.shading != "emission" or self.shading_params.gradient_opacity):
             raise NotImplementedError(
-                f"dvr: quadrature 'split' is differentiable with shading 'emission' and no gradient opacity "
-                f"only, got '{self.shading}'{' with gradient opacity' if self.shading_params.gradient_opacity else ''} (its "
-                "adjoint replays each piece's emission by parts, not the shading at its quadrature nodes); "
-                "use quadrature 'riemann' for shaded gradients")
+                f"dvr: quadrature '{self.quadrature}' is differentiable with shading 'emission' and no gradient "
+                f"opacity only, got '{self.shading}'{' with gradient opacity' if self.shading_params.gradient_opacity else ''} "
+                f"(its adjoint replays {replays[self.quadrature]}); use quadrature 'riemann' for shaded gradients")
         if self.shading == "single_scatter":
             raise NotImplementedError(
                 "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "

@@ -29,7 +29,7 @@ from .gradients import GradientTexture, on_the_fly
 from . import geometry
 from .geometry import ray_box
 from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
-from .preintegration import LinearEnds, segment_integral
+from .preintegration import AttachedKnots, LinearEnds, segment_integral, segment_replay
 from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
 from .split_volume import SplitVolume
 
@@ -88,6 +88,10 @@ class MediumAdapter(Protocol):
 
     def segment_exact(self, front, back, h, active):
         """The step integrated exactly, without the table (clipped steps)."""
+
+    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+        """The step's adjoint: its exact integral's panels replayed, the samples at the world
+        points p_front, p_back taken again attached (:func:`dvr_mi.preintegration.segment_replay`)."""
 
     def next_kink(self, ray, t):
         """The next distance past t where the trilinear field along the ray has a kink."""
@@ -228,6 +232,15 @@ class _TFAdapter:
         tau, C, _ = self.segments.exact(front[0], back[0], h, active)
         return mi.Spectrum(tau), spectrum_of(C)
 
+    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+        m, profile = self.medium, self.segments.profile
+        knots = AttachedKnots(profile, m.tf_values.array, m.scale_param)
+        expand = self.adjoint == dr.ADMode.Backward
+
+        def attached():
+            return knots, m.eval_data(p_front, active, expand), m.eval_data(p_back, active, expand)
+        return segment_replay(profile, attached, front[0], back[0], h, replay, active)
+
     # -- analytic ray splitting (dvr_mi.split_volume)
     def prepare_split(self):
         m = self.medium
@@ -365,9 +378,14 @@ class _MitsubaAdapter:
         return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
 
     def segment_exact(self, front, back, h, active):
-        ends = LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
-        tau, C, _ = segment_integral(ends, mi.Float(0.0), mi.Float(1.0), h, active)
+        tau, C, _ = segment_integral(linear_ends(front, back), mi.Float(0.0), mi.Float(1.0), h, active)
         return mi.Spectrum(spectrum_of(tau)), spectrum_of(C)
+
+    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+        def attached():
+            return (linear_ends(self.field(p_front, wavelengths, active), self.field(p_back, wavelengths, active)),
+                    mi.Float(0.0), mi.Float(1.0))
+        return segment_replay(linear_ends(front, back), attached, mi.Float(0.0), mi.Float(1.0), h, replay, active)
 
     @staticmethod
     def hides_features(s0, s_mid, s1, active):
@@ -421,6 +439,12 @@ class _MitsubaAdapter:
                 return self.optics(p, None, active)[0][0]
             self._grads = _GridGradients(self.medium, self.tensor, self.world_to_unit, self.voxel, field)
         return self._grads          # None for homogeneous media: shading falls back
+
+
+def linear_ends(front, back):
+    """The :class:`dvr_mi.preintegration.LinearEnds` profile of a step of a Mitsuba medium
+    between its two samples (:meth:`_MitsubaAdapter.field`: (0, sigma_t, albedo))."""
+    return LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
 
 
 def channels(spectrum):
@@ -574,6 +598,14 @@ class SceneMedia:
         with data linear between its ends, exactly (:func:`dvr_mi.preintegration.segment_integral`)."""
         return self._per_medium(idx, active, lambda ad, m: ad.segment_exact(front, back, h, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment_replay(self, idx, p_front, p_back, front, back, h, wavelengths, replay, active):
+        """An adjoint pass's step of length h between the world points p_front, p_back (its
+        samples ``front``, ``back``): the exact integral's panels replayed, each propagating its
+        contribution; returns the step's forward-mode image tangent (else 0)."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.segment_replay(p_front, p_back, front, back, h,
+                                                                              wavelengths, replay, m),),
+                                (mi.Spectrum(0.0),))[0]
 
     def hides_features(self, idx, s0, s_mid, s1, active):
         """Lanes whose three samples of a sub-step may miss a feature between them (see the

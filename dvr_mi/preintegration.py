@@ -33,6 +33,7 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
+from .compositing import contribute
 from .constants import LUMINANCE
 
 #: 4-point Gauss-Legendre nodes and weights on [0, 1].
@@ -166,10 +167,10 @@ def _composite(tau, C, d_tau, d_C):
     return [a + b for a, b in zip(tau, d_tau)], C
 
 
-def _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C):
-    """One iteration of :func:`segment_integral`: the next panel, from t to the next knot
-    crossing or to optical depth PANEL_DEPTH, whichever comes first, composited onto (tau, C).
-    Returns (t, p, tau, C) after it."""
+def _panel_end(profile, xf, span, flat, h, ascending, step, t, p):
+    """Where the next panel of :func:`segment_integral` from t ends, the next knot crossing or
+    optical depth PANEL_DEPTH, whichever comes first: (its end, the piece index after it, the
+    panel's values (c0, s0, c1, s1): colour and sigma channels at t and at its end)."""
     xa, va = profile.knot(p)
     xc, vc = profile.knot(p + 1)
     far = dr.select(ascending, xc, xa)
@@ -183,9 +184,29 @@ def _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C):
     f = dr.clip(dr.select(cut, _minimum([panel_fraction(l, a, b) for a, b in zip(s0, s1)]), 1.0), 0.0, 1.0)
     s1 = [dr.select(cut, dr.lerp(a, b, f), b) for a, b in zip(s0, s1)]
     c1 = [dr.select(cut, dr.lerp(a, b, f), b) for a, b in zip(c0, c1)]
-    d_tau, d_C = panel(f * l, s0, s1, c0, c1)
+    end = dr.select(cut, t + f * l, t_next)
+    return end, dr.select(cut, p, p + step), (c0, s0, c1, s1)
+
+
+def _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C):
+    """One iteration of :func:`segment_integral`: the next panel (:func:`_panel_end`),
+    composited onto (tau, C). Returns (t, p, tau, C) after it."""
+    end, p, (c0, s0, c1, s1) = _panel_end(profile, xf, span, flat, h, ascending, step, t, p)
+    d_tau, d_C = panel(end - t, s0, s1, c0, c1)
     tau, C = _composite(tau, C, d_tau, d_C)
-    return dr.select(cut, t + f * l, t_next), dr.select(cut, p, p + step), tau, C
+    return end, p, tau, C
+
+
+def _walk_start(profile, xf, xb, h, active):
+    """The state :func:`segment_integral` and :func:`segment_replay` start from: (active,
+    ascending, p, step, span, flat, t, tau, C, iterations, cap)."""
+    Float = type(xf)
+    ascending = xb >= xf
+    span = xb - xf
+    return (mi.Bool(active) & (h > 0), ascending, profile.start(xf, ascending),
+            dr.select(ascending, mi.Int32(1), mi.Int32(-1)), span, span == 0.0, Float(0.0),
+            [Float(0.0) for _ in range(profile.sigmas)], [Float(0.0) for _ in range(profile.colours)],
+            mi.Int32(0), profile.n + 8 + 2 * int(DEPTH_CUTOFF / PANEL_DEPTH))
 
 
 @dr.syntax
@@ -199,23 +220,86 @@ def segment_integral(profile, xf, xb, h, active=True):
     Worked numbers: a grey step transfer function (sigma 0 below x = 1, 2 above, colour 1) with
     xf = 0, xb = 2, h = 1: the back half of the segment has sigma 2, so tau = 1 and
     C = e^0 (1 - e^-1) = 0.63212."""
-    Float = type(xf)
-    active = mi.Bool(active) & (h > 0)
-    ascending = xb >= xf
-    p = profile.start(xf, ascending)
-    step = dr.select(ascending, mi.Int32(1), mi.Int32(-1))
-    span = xb - xf
-    flat = span == 0.0
-    t = Float(0.0)
-    tau = [Float(0.0) for _ in range(profile.sigmas)]
-    C = [Float(0.0) for _ in range(profile.colours)]
-    it = mi.Int32(0)
-    cap = profile.n + 8 + 2 * int(DEPTH_CUTOFF / PANEL_DEPTH)
+    active, ascending, p, step, span, flat, t, tau, C, it, cap = _walk_start(profile, xf, xb, h, active)
     while dr.hint(active, label="dvr: pre-integrated segment"):
         t, p, tau, C = _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C)
         it += 1
         active &= (t < h) & (_minimum(tau) < DEPTH_CUTOFF) & (it < cap)
     return tau, C, 1.0 - dr.exp(-tau[0])
+
+
+class AttachedKnots:
+    """A :class:`KnotProfile`'s knots with their values read from the medium's differentiable
+    parameters where a replay needs them (inside the loop body that propagates, by gathers whose
+    reverse-mode scatters accumulate per thread, ``dr.ReduceMode.Expand``): the control points'
+    values ``values`` (flat K x 4: r, g, b, extinction; the colour's luminance in monochromatic
+    variants) and the extinction ``scale`` (one value)."""
+
+    sigmas = 1
+
+    def __init__(self, profile: KnotProfile, values, scale):
+        self.profile, self.values, self.scale = profile, values, scale
+        self.n, self.colours = profile.n, profile.colours
+
+    def knot(self, p):
+        """(x_p, values at knot p) as :meth:`KnotProfile.knot`, attached."""
+        pc = mi.UInt32(dr.clip(p, 0, self.n - 1))
+        x, _ = self.profile.knot(p)
+        v = [dr.gather(mi.Float, self.values, pc * 4 + c, mode=dr.ReduceMode.Expand) for c in range(4)]
+        scale = dr.gather(mi.Float, self.scale, dr.zeros(mi.UInt32, dr.width(pc)), mode=dr.ReduceMode.Expand)
+        colour = [sum(float(LUMINANCE[c]) * v[c] for c in range(3))] if self.colours == 1 else v[:3]
+        return x, colour + [v[3] * scale]
+
+
+def _replayed_values(profile, xa, va, xc, vc, xf, span, h, t):
+    """:func:`_values_on_piece` as a replay forms it, attached: the piece's linear function at
+    the data xf + span t / h, neither clamped to the piece (the detached walk put t inside it, up
+    to rounding; a clamp at an end that a panel shares with a knot would drop the value's
+    derivative there) nor held at xf where the primal's span is 0 (its derivative is not)."""
+    width = xc - xa
+    finite = dr.isfinite(width) & (width > 0)
+    x = dr.fma(span, t / h, xf)
+    w = dr.select(finite, (x - xa) / dr.select(finite, width, 1.0), dr.select(dr.isinf(xa), 1.0, 0.0))
+    v = [dr.lerp(a, c, w) for a, c in zip(va, vc)]
+    return v[:profile.colours], v[profile.colours:]
+
+
+@dr.syntax
+def segment_replay(profile, attached, xf, xb, h, replay, active=True):
+    """The adjoint side of :func:`segment_integral` (as :func:`dvr_mi.splitting.replay_piece` is
+    of a split piece): the segment's panels walked again detached (``profile``, xf, xb: what the
+    primal read), each panel's (tau, C) formed again attached to the parameters inside the loop
+    body, from ``attached()`` -> (profile, xf, xb) (:class:`AttachedKnots` or a
+    :class:`LinearEnds` of attached samples), at the detached panel ends (a knot crossing moves
+    with the data, but the profile is continuous there, so the boundary terms of neighbouring
+    panels cancel), and its contribution T (T_in C - B tau) propagated
+    (:func:`dvr_mi.compositing.contribute`; ``replay``: :class:`dvr_mi.compositing.Replay`),
+    T_in the transmittance in front of the panel within the segment, B the radiance behind it.
+    Returns the segment's forward-mode image tangent (else 0)."""
+    active, ascending, p, step, span, flat, t, tau, C, it, cap = _walk_start(profile, xf, xb, h, active)
+    tangent = mi.Spectrum(0.0)
+    while dr.hint(active, label="dvr: pre-integrated segment (adjoint)"):
+        with dr.suspend_grad():
+            end, p_next, _ = _panel_end(profile, xf, span, flat, h, ascending, step, t, p)
+        knots, xf_a, xb_a = attached()
+        xa, va = knots.knot(p)
+        xc, vc = knots.knot(p + 1)
+        c0, s0 = _replayed_values(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, h, t)
+        c1, s1 = _replayed_values(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, h, end)
+        d_tau, d_C = panel(end - t, s0, s1, c0, c1)
+        T_in = [dr.exp(-x) for x in tau]
+        k = [ch if len(tau) > 1 else 0 for ch in range(len(C))]
+        C_next = [C[ch] + T_in[k[ch]] * dr.detach(d_C[ch]) for ch in range(len(C))]
+        emitted = replay.at_eye(C_next)            # the segment's emission up to and with the panel
+        seen = replay.at_eye([T_in[k[ch]] * d_C[ch] for ch in range(len(C))])
+        Lo = [seen[ch] - (replay.rest[ch] - emitted[ch]) * d_tau[k[ch]] for ch in range(len(C))]
+        tangent = contribute(replay, Lo, active, tangent)
+        tau = [tau[i] + dr.detach(d_tau[i]) for i in range(len(tau))]
+        C = C_next
+        t, p = end, p_next
+        it += 1
+        active &= (t < h) & (_minimum(tau) < DEPTH_CUTOFF) & (it < cap)
+    return tangent
 
 
 def _select_all(mask, xs, ys):

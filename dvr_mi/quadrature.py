@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from .compositing import alpha_from_optical_depth
+from .compositing import Replay, alpha_from_optical_depth
 from .constants import SHADOW_DEPTH
-from .splitting import NodeShading, Replay
+from .splitting import NodeShading
 
 #: A carry that holds no sample (never equal to a step index).
 NO_SAMPLE = 0xFFFFFFFF
@@ -185,14 +185,18 @@ class PreintegratedRule(RiemannRule):
     samples, with the attenuation inside it kept (:mod:`dvr_mi.preintegration`). Each step
     samples the data once (the back sample is the next step's front); full steps read the
     medium's 2-D table at dx, the clipped first and last steps are integrated exactly at render
-    time. The step is shaded at its midpoint, with the segment's colour.
+    time. The step is shaded at its midpoint, with the segment's colour. Its adjoint (shading
+    ``emission``) replays each step's exact integral panel by panel, attached to the data, the
+    transfer function's values and the scale (:func:`dvr_mi.preintegration.segment_replay`): the
+    gradient of the exact integral, of which the table's full steps are the bilinear
+    interpolation.
 
     Worked numbers: a = 0, b = 1, dx = 0.4, u = 0 gives n = 3 steps [0, 0.4], [0.4, 0.8],
     [0.8, 1] (the last clipped, integrated exactly); u = 0.5 gives [0, 0.2], [0.2, 0.6], [0.6, 1].
     """
 
     name = "preintegrated"
-    differentiable = False
+    differentiable = True
 
     def prepare(self, media, dx):
         media.prepare_preintegration(dx)
@@ -249,8 +253,17 @@ class PreintegratedRule(RiemannRule):
         return (mi.UInt32(NO_SAMPLE), media.no_field())
 
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
-        front, back, carry = self.samples(media, seg, step.k, carry, active, forward)
-        sigma, c = media.segment(seg.idx, front, back, step.h, step.h >= seg.dx, seg.ray.wavelengths, active)
+        replaying = seen is not None and seen.adjoint is not None
+        with dr.suspend_grad(when=replaying):          # a replay returns the primal's values
+            front, back, carry = self.samples(media, seg, step.k, carry, active, forward)
+            sigma, c = media.segment(seg.idx, front, back, step.h, step.h >= seg.dx, seg.ray.wavelengths, active)
+        if replaying:
+            # the step's panels propagate their own contributions
+            # (:func:`dvr_mi.preintegration.segment_replay`); a forward-mode tangent comes back in
+            # ``seen``
+            replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest, mi.Float)
+            seen.tangent = media.segment_replay(seg.idx, seg.at(step.lo), seg.at(step.hi), front, back, step.h,
+                                                seg.ray.wavelengths, replay, active)
         return sigma, c, carry
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
@@ -282,6 +295,7 @@ class AdaptiveRule(PreintegratedRule):
     step costs two samples and three exact segment integrals when its first try is accepted."""
 
     name = "adaptive"
+    differentiable = False
     #: Its step (the largest sub-step) defaults to a quarter voxel: with half a voxel, the
     #: embedded estimate was fooled on some rays of a sharp transfer function (measured 27 x
     #: the tolerance at 1e-4; 1.8 x at a quarter voxel).

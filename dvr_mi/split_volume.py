@@ -16,7 +16,8 @@ from .constants import KernelConstants, owned_floats, owned_words
 from .geometry import ray_box
 from .grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
 from .skipping import clear_cells
-from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real, to_channels
+from .compositing import to_channels
+from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real
 from .transfer_function import zero_runs
 
 
@@ -116,7 +117,7 @@ class SplitVolume:
         back: the primal by :meth:`seen_cells`, an adjoint pass by :meth:`every_cell`.
         ``allow``: per channel the error the stretch may make per unit of transmittance share
         (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical depth
-        alone. ``replay``: an adjoint pass (:class:`dvr_mi.splitting.Replay`), whose pieces
+        alone. ``replay``: an adjoint pass (:class:`dvr_mi.compositing.Replay`), whose pieces
         propagate their own contributions; tangent: the forward-mode image tangent of the
         stretch (else 0).
         ``grid``: the medium's macrocells (:class:`dvr_mi.skipping.MacrocellGrid`; None: no

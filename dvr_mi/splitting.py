@@ -36,8 +36,8 @@ import drjit as dr
 import mitsuba as mi
 
 from .cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
-from .compositing import propagate
-from .constants import LUMINANCE, KernelConstants
+from .compositing import Replay, contribute
+from .constants import KernelConstants
 from .knots import inverse_widths
 from .preintegration import GL_NODES, GL_WEIGHTS
 
@@ -202,37 +202,6 @@ class StepSum:
             return StepSum(self.tau + tau_p, self.C, self.met & met_p, tangent, self.T)
         tau, T, C = behind(self.tau, self.T, self.C, tau_p, dr.exp(-tau_p) if T_p is None else T_p, C_p)
         return StepSum(tau, C, self.met & met_p, tangent, T)
-
-
-class Replay:
-    """An adjoint pass's view of one step (read only): ``mode`` (dr.ADMode.Backward or
-    Forward), the ray's adjoint radiance ``δL``, the transmittance ``T`` in front of the step and
-    ``rest``, the radiance still to come from the step on as the eye sees it (the primal's, peeled
-    step by step), each in the variant's channels (:func:`to_channels`; T grey or per channel)."""
-
-    def __init__(self, mode, δL, T, rest):
-        self.mode = mode
-        self.δL = δL
-        self.T = [real(T)] * len(δL) if isinstance(T, mi.Float) else [real(T[c]) for c in range(len(δL))]
-        self.rest = [real(rest[c]) for c in range(len(rest))]
-
-    def from_eye(self, C):
-        """An r, g, b emission seen from the step's front, as the eye sees it (the variant's
-        channels, times the transmittance in front of the step)."""
-        return [T * c for T, c in zip(self.T, to_channels(C))]
-
-
-def to_channels(C):
-    """An r, g, b list in the variant's channels: itself, or its luminance (monochromatic)."""
-    if mi.is_monochromatic:
-        return [sum(float(LUMINANCE[c]) * C[c] for c in range(3))]
-    return list(C)
-
-
-def contribute(replay, Lo, active, tangent):
-    """A replayed piece's contribution Lo (float64, the variant's channels) propagated as a
-    step's is (:func:`dvr_mi.compositing.propagate`)."""
-    return propagate(replay.mode, replay.δL, mi.Spectrum(*[mi.Float(v) for v in Lo]), active, tangent)
 
 
 class PieceBound:

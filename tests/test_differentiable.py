@@ -133,6 +133,10 @@ PARAMETERS = {
 }
 
 
+#: The rules whose adjoint replays the parts of each step (their own tests below).
+REPLAYED = {"split": dict(quadrature="split", tolerance=1e-6), "preintegrated": dict(quadrature="preintegrated")}
+
+
 @pytest.mark.parametrize("name", PARAMETERS)
 def test_directional_derivative_against_finite_differences(name):
     kind, suffix, eps = PARAMETERS[name]
@@ -157,19 +161,28 @@ def test_gradients_in_mono_and_spectral(variant):
           modes_agree=None if variant == "llvm_ad_spectral" else 1e-4)
 
 
+@pytest.mark.parametrize("quadrature", ["riemann", "preintegrated"])
 @pytest.mark.parametrize("compositing", ["front_to_back", "back_to_front"])
 @pytest.mark.parametrize("settings", [{}, {"termination": 0.95}, {"empty_space_skipping": False}],
                          ids=["default", "early termination", "no skipping"])
-def test_compositing_orders_termination_and_skipping(compositing, settings):
+def test_compositing_orders_termination_and_skipping(quadrature, compositing, settings):
     """Both orders give one gradient; with early termination it is the gradient of what was
-    rendered; skipping in the primal pass changes nothing."""
-    scene = make_scene("tfmedium", compositing=compositing, **settings)
+    rendered; skipping in the primal pass changes nothing. The termination threshold is one that
+    no ray's depth crosses within the differences' steps, where a ray's last step comes or goes
+    and the difference measures that jump (on this scene: 0.9 for ``riemann``, 0.95 for
+    ``preintegrated``; the check's convergence test catches it)."""
+    if quadrature == "preintegrated" and "termination" in settings:
+        settings = {"termination": 0.97}
+    scene = make_scene("tfmedium", compositing=compositing, quadrature=quadrature, **settings)
     key = "cube.interior_medium.data.data"
     check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
 
 
-def test_jitter_on_with_the_gradient_seed():
-    scene = make_scene("tfmedium", jitter=True, res=6)
+@pytest.mark.parametrize("quadrature", ["riemann", "preintegrated"])
+def test_jitter_on_with_the_gradient_seed(quadrature):
+    """With jitter (``preintegrated``: the first step of each segment clipped, integrated
+    exactly), the differences taken at the gradient pass's seed."""
+    scene = make_scene("tfmedium", jitter=True, res=6, quadrature=quadrature)
     key = "cube.interior_medium.data.data"
     check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
 
@@ -182,7 +195,7 @@ def test_phong_gradients(gradient):
     check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
 
 
-@pytest.mark.parametrize("quadrature", ["riemann", "split"])
+@pytest.mark.parametrize("quadrature", ["riemann", "preintegrated", "split"])
 def test_zero_extinction_control_point_has_its_gradient_with_skipping(quadrature):
     """A control point at zero extinction: skipping leaves the samples it reaches out of the
     primal (their extinction is 0; ``split`` also skips the cells and pieces without
@@ -233,11 +246,13 @@ def test_the_wrong_replay_order_is_caught(monkeypatch):
         check(rev, fwd, fd, magnitude)
 
 
-def test_split_in_mono_and_refused_with_phong():
-    """Mono: the pieces' colour is its luminance in the replay as in the primal. Phong: the
-    replay differentiates each piece's emission, not the step's shading, so it is refused."""
+@pytest.mark.parametrize("rule", REPLAYED)
+def test_replayed_rules_in_mono_and_refused_with_phong(rule):
+    """Mono: the parts' colour is its luminance in the replay as in the primal. Phong and
+    gradient opacity: the replay differentiates the emission of each part of a step, not the
+    step's shading, so they are refused by name."""
     mi.set_variant("llvm_ad_mono")
-    scene = make_scene("tfmedium", quadrature="split")
+    scene = make_scene("tfmedium", quadrature=rule)
     key = "cube.interior_medium.data.data"
     check(*directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3))
     mi.set_variant("llvm_ad_rgb")
@@ -246,13 +261,13 @@ def test_split_in_mono_and_refused_with_phong():
     for kw, got in [(dict(shading="phong", lights=lights), "got 'phong' (its"),
                     (dict(gradient_opacity="0 0; 1 1"), "got 'emission' with gradient opacity (its")]:
         lit = kw.pop("lights", None)
-        scene = make_scene("tfmedium", quadrature="split", lights=lit, **kw)
+        scene = make_scene("tfmedium", quadrature=rule, lights=lit, **kw)
         params = mi.traverse(scene)
         dr.enable_grad(params["cube.interior_medium.scale"])
         params.update()
         with pytest.raises(Exception) as e:
             dr.backward(dr.mean(mi.render(scene, params, seed=SEED, seed_grad=SEED_GRAD), axis=None))
-        assert ("quadrature 'split' is differentiable with shading 'emission' and no gradient opacity only, "
+        assert (f"quadrature '{rule}' is differentiable with shading 'emission' and no gradient opacity only, "
                 + got) in error_text(e.value)
 
 
@@ -321,14 +336,17 @@ def test_bad_scale_is_refused():
     assert "parameter 'scale' must be one finite value >= 0" in error_text(e.value)
 
 
+@pytest.mark.parametrize("rule", REPLAYED)
 @pytest.mark.parametrize("name", ["tfmedium data", "tfmedium transfer function values", "tfmedium scale",
                                   "heterogeneous sigma_t grid"])
-def test_split_gradients_against_finite_differences(name):
-    """The split rule's replay (each piece's emission and depth attached, its crossings
-    detached): within 1e-2 of central differences, forward = reverse to 1e-4, for the data grid,
+def test_replayed_rules_gradients_against_finite_differences(rule, name):
+    """The rules whose adjoint replays the parts of each step (``split``: each piece's emission
+    and depth attached, its crossings detached; ``preintegrated``: each step's exact integral,
+    panel by panel, its knot crossings detached, against a primal whose full steps read the
+    table): within 1e-2 of central differences, forward = reverse to 1e-4, for the data grid,
     the transfer-function values and the scale, and a heterogeneous medium's grid."""
     kind, suffix, eps = PARAMETERS[name]
-    scene = make_scene(kind, quadrature="split", tolerance=1e-6)
+    scene = make_scene(kind, **REPLAYED[rule])
     key = "cube." + suffix
     value = np.array(mi.traverse(scene)[key])
     mask = interior_values_mask(value, eps) if suffix.endswith("values") else None

@@ -140,8 +140,8 @@ def test_bad_quadrature_parameters_are_refused():
         dvr(quadrature="adaptive", tolerance=0.0)
 
 
-@pytest.mark.parametrize("rule", ["preintegrated", "adaptive"])
-def test_the_table_rules_are_not_differentiable(rule):
+@pytest.mark.parametrize("rule", ["adaptive"])
+def test_the_adaptive_rule_is_not_differentiable(rule):
     _, scene = ramp_scene(4)
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("scale"))

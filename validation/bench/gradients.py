@@ -10,7 +10,10 @@ number of samples per ray, each configuration in a fresh process (so the peak is
   resident memory of a primal render and of a reverse-mode pass. A taped gradient would grow
   with the samples; the replay does not.
 
-    python -m dvr_mi.validation.bench.gradients [--size 256] [--res 512] [--json out.json]
+--quadrature picks the rule (``riemann`` by default; ``preintegrated`` and ``split`` replay the
+parts of each step).
+
+    python -m dvr_mi.validation.bench.gradients [--size 256] [--res 512] [--quadrature riemann] [--json out.json]
 """
 from __future__ import annotations
 
@@ -38,7 +41,7 @@ def child(argv):
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     size, res, step, mode, repeats = int(argv[0]), int(argv[1]), float(argv[2]), argv[3], int(argv[5])
-    integ = {"type": "dvr", "steps_aov": False}
+    integ = {"type": "dvr", "steps_aov": False, "quadrature": argv[6]}
     if step > 0:
         integ.update(step_size=step, termination=1.0, jitter=False)
     scene = mi.load_dict({
@@ -79,25 +82,27 @@ def child(argv):
     return 0
 
 
-def measure(size, res, step, mode, repeats=3):
+def measure(size, res, step, mode, repeats=3, quadrature="riemann"):
     """One pass measured in a fresh process (:func:`child`)."""
-    return fresh_process_json(MODULE, size, res, step, mode, DEMO_TF, repeats)
+    return fresh_process_json(MODULE, size, res, step, mode, DEMO_TF, repeats, quadrature)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--res", type=int, default=512)
+    ap.add_argument("--quadrature", default="riemann", choices=["riemann", "preintegrated", "split"])
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    out = {"time": {}, "memory": []}
-    print(f"Marschner-Lobb {args.size}^3, {args.res}^2, 1 spp, default settings (fresh process each):")
+    q = args.quadrature
+    out = {"quadrature": q, "time": {}, "memory": []}
+    print(f"Marschner-Lobb {args.size}^3, {args.res}^2, 1 spp, quadrature {q}, default settings (fresh process each):")
     print("| pass | median s | x primal | peak MiB |\n|---|---|---|---|")
     labels = {"primal": "primal render", "reverse:scale": "reverse mode, scale", "reverse:data": "reverse mode, data grid",
               "reverse:tf": "reverse mode, transfer-function values",
               "reverse:data+tf": "reverse mode, data grid + transfer-function values"}
     for mode, label in labels.items():
-        r = out["time"][mode] = measure(args.size, args.res, 0.0, mode)
+        r = out["time"][mode] = measure(args.size, args.res, 0.0, mode, quadrature=q)
         ratio = r["median_s"] / out["time"]["primal"]["median_s"]
         print(f"| {label} | {r['median_s']:.3f} | {ratio:.2f} | {r['peak_mib']:.0f} |", flush=True)
     print()
@@ -105,8 +110,8 @@ def main(argv=None):
     print("| samples per ray | primal s | primal MiB | reverse s | reverse MiB |\n|---|---|---|---|---|")
     for n in (1e3, 1e4, 1e5):
         step = 3.0 / n                              # rays cross about 3 units of the cube
-        row = {"samples_per_ray": n, "primal": measure(64, 64, step, "primal", repeats=1),
-               "reverse": measure(64, 64, step, "reverse:data+tf", repeats=1)}
+        row = {"samples_per_ray": n, "primal": measure(64, 64, step, "primal", repeats=1, quadrature=q),
+               "reverse": measure(64, 64, step, "reverse:data+tf", repeats=1, quadrature=q)}
         out["memory"].append(row)
         print(f"| {n:.0e} | {row['primal']['median_s']:.2f} | {row['primal']['peak_mib']:.0f} | "
               f"{row['reverse']['median_s']:.2f} | {row['reverse']['peak_mib']:.0f} |", flush=True)
