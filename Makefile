@@ -27,6 +27,7 @@ bench:
 	$(PY) -m dvr_mi.validation.bench.scaling --json $(OUT)/scaling.json
 	$(PY) -m dvr_mi.validation.bench.gradients --json $(OUT)/gradients.json
 	$(PY) -m dvr_mi.validation.bench.gradients --quadrature preintegrated --json $(OUT)/gradients_preintegrated.json
+	$(PY) -m dvr_mi.validation.bench.gradients --quadrature split --json $(OUT)/gradients_split.json
 	$(PY) -m dvr_mi.validation.bench.interactive --json $(OUT)/interactive.json
 	$(PY) -m dvr_mi.validation.bench.bricks --json $(OUT)/bricks.json
 	$(PY) -m dvr_mi.validation.bench.compare_vtk --out $(OUT)

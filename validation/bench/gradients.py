@@ -11,7 +11,9 @@ number of samples per ray, each configuration in a fresh process (so the peak is
   with the samples; the replay does not.
 
 --quadrature picks the rule (``riemann`` by default; ``preintegrated`` and ``split`` replay the
-parts of each step).
+parts of each step). ``split`` walks cells whatever the step, so its memory rows change the
+grid's resolution instead: Marschner-Lobb 64^3, 128^3 and 256^3, the transfer function's values
+and the scale differentiated.
 
     python -m dvr_mi.validation.bench.gradients [--size 256] [--res 512] [--quadrature riemann] [--json out.json]
 """
@@ -106,6 +108,17 @@ def main(argv=None):
         ratio = r["median_s"] / out["time"]["primal"]["median_s"]
         print(f"| {label} | {r['median_s']:.3f} | {ratio:.2f} | {r['peak_mib']:.0f} |", flush=True)
     print()
+    if q == "split":
+        memory_against_cells(out)
+    else:
+        memory_against_samples(out, q)
+    if args.json:
+        write_json(args.json, out)
+    return 0
+
+
+def memory_against_samples(out, q):
+    """Peak memory at 1e3, 1e4 and 1e5 samples per ray (the step), grid and values differentiated."""
     print("Peak memory against samples per ray (Marschner-Lobb 64^3, 64^2, jitter off, no termination):")
     print("| samples per ray | primal s | primal MiB | reverse s | reverse MiB |\n|---|---|---|---|---|")
     for n in (1e3, 1e4, 1e5):
@@ -117,9 +130,22 @@ def main(argv=None):
               f"{row['reverse']['median_s']:.2f} | {row['reverse']['peak_mib']:.0f} |", flush=True)
     mem = [row["reverse"]["peak_mib"] for row in out["memory"]]
     print(f"reverse-mode peak at 1e5 / at 1e3 samples per ray: {mem[-1] / mem[0]:.2f}")
-    if args.json:
-        write_json(args.json, out)
-    return 0
+
+
+def memory_against_cells(out):
+    """``split`` walks cells, whatever the step: peak memory against the grid's resolution (cells
+    per ray), the transfer function's values and the scale differentiated (a gradient the size
+    of the grid would grow with it by itself); what the reverse pass adds to the primal's peak
+    is the replay's memory."""
+    print("Peak memory against cells per ray (Marschner-Lobb N^3, 64^2, values + scale differentiated):")
+    print("| N | primal s | primal MiB | reverse s | reverse MiB | reverse - primal MiB |\n|---|---|---|---|---|---|")
+    for n in (64, 128, 256):
+        row = {"size": n, "primal": measure(n, 64, 0.0, "primal", repeats=1, quadrature="split"),
+               "reverse": measure(n, 64, 0.0, "reverse:tf+scale", repeats=1, quadrature="split")}
+        out["memory"].append(row)
+        extra = row["reverse"]["peak_mib"] - row["primal"]["peak_mib"]
+        print(f"| {n} | {row['primal']['median_s']:.2f} | {row['primal']['peak_mib']:.0f} | "
+              f"{row['reverse']['median_s']:.2f} | {row['reverse']['peak_mib']:.0f} | {extra:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
