@@ -137,10 +137,14 @@ PARAMETERS = {
 REPLAYED = {"split": dict(quadrature="split", tolerance=1e-6), "preintegrated": dict(quadrature="preintegrated")}
 
 
+@pytest.mark.parametrize("quadrature", ["riemann", "preintegrated"])
 @pytest.mark.parametrize("name", PARAMETERS)
-def test_directional_derivative_against_finite_differences(name):
+def test_directional_derivative_against_finite_differences(name, quadrature):
+    """Every parameter kind, with the Riemann sum and with ``preintegrated`` (its adjoint
+    replays each step's exact integral panel by panel, its knot crossings detached, against a
+    primal whose full steps read the table)."""
     kind, suffix, eps = PARAMETERS[name]
-    scene = make_scene(kind)
+    scene = make_scene(kind, quadrature=quadrature)
     key = "cube." + suffix if suffix.startswith("interior") else suffix
     value = np.array(mi.traverse(scene)[key])
     mask = interior_values_mask(value, eps) if suffix.endswith("values") else None
@@ -336,17 +340,14 @@ def test_bad_scale_is_refused():
     assert "parameter 'scale' must be one finite value >= 0" in error_text(e.value)
 
 
-@pytest.mark.parametrize("rule", REPLAYED)
 @pytest.mark.parametrize("name", ["tfmedium data", "tfmedium transfer function values", "tfmedium scale",
                                   "heterogeneous sigma_t grid"])
-def test_replayed_rules_gradients_against_finite_differences(rule, name):
-    """The rules whose adjoint replays the parts of each step (``split``: each piece's emission
-    and depth attached, its crossings detached; ``preintegrated``: each step's exact integral,
-    panel by panel, its knot crossings detached, against a primal whose full steps read the
-    table): within 1e-2 of central differences, forward = reverse to 1e-4, for the data grid,
+def test_split_gradients_against_finite_differences(name):
+    """The split rule's replay (each piece's emission and depth attached, its crossings
+    detached): within 1e-2 of central differences, forward = reverse to 1e-4, for the data grid,
     the transfer-function values and the scale, and a heterogeneous medium's grid."""
     kind, suffix, eps = PARAMETERS[name]
-    scene = make_scene(kind, **REPLAYED[rule])
+    scene = make_scene(kind, **REPLAYED["split"])
     key = "cube." + suffix
     value = np.array(mi.traverse(scene)[key])
     mask = interior_values_mask(value, eps) if suffix.endswith("values") else None
