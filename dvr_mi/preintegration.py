@@ -148,14 +148,19 @@ class LinearEnds:
         return mi.Int32(0)
 
 
-def _values_on_piece(profile, xa, va, xc, vc, xf, span, flat, h, t):
+def _values_on_piece(profile, xa, va, xc, vc, xf, span, flat, h, t, replayed=False):
     """(colour channels, sigma channels) at distance t of a segment (data xf + span t / h) on
-    the piece between knots (xa, va) and (xc, vc)."""
-    x = dr.select(flat, xf, dr.fma(span, t / h, xf))
+    the piece between knots (xa, va) and (xc, vc), clamped to the piece.
+
+    ``replayed``: as a replay forms them, attached (:func:`segment_replay`): the piece's linear
+    function neither clamped to the piece (the detached walk put t inside it, up to rounding; a
+    clamp at an end that a panel shares with a knot would drop the value's derivative there) nor
+    held at xf where the primal's span is 0 (``flat``: its derivative is not)."""
+    x = dr.fma(span, t / h, xf) if replayed else dr.select(flat, xf, dr.fma(span, t / h, xf))
     width = xc - xa
     finite = dr.isfinite(width) & (width > 0)
-    w = dr.select(finite, dr.clip((x - xa) / dr.select(finite, width, 1.0), 0.0, 1.0),
-                  dr.select(dr.isinf(xa), 1.0, 0.0))
+    w = (x - xa) / dr.select(finite, width, 1.0)
+    w = dr.select(finite, w if replayed else dr.clip(w, 0.0, 1.0), dr.select(dr.isinf(xa), 1.0, 0.0))
     v = [dr.lerp(a, c, w) for a, c in zip(va, vc)]
     return v[:profile.colours], v[profile.colours:]
 
@@ -251,19 +256,6 @@ class AttachedKnots:
         return x, colour + [v[3] * scale]
 
 
-def _replayed_values(profile, xa, va, xc, vc, xf, span, h, t):
-    """:func:`_values_on_piece` as a replay forms it, attached: the piece's linear function at
-    the data xf + span t / h, neither clamped to the piece (the detached walk put t inside it, up
-    to rounding; a clamp at an end that a panel shares with a knot would drop the value's
-    derivative there) nor held at xf where the primal's span is 0 (its derivative is not)."""
-    width = xc - xa
-    finite = dr.isfinite(width) & (width > 0)
-    x = dr.fma(span, t / h, xf)
-    w = dr.select(finite, (x - xa) / dr.select(finite, width, 1.0), dr.select(dr.isinf(xa), 1.0, 0.0))
-    v = [dr.lerp(a, c, w) for a, c in zip(va, vc)]
-    return v[:profile.colours], v[profile.colours:]
-
-
 @dr.syntax
 def segment_replay(profile, attached, xf, xb, h, replay, active=True):
     """The adjoint side of :func:`segment_integral` (as :func:`dvr_mi.splitting.replay_piece` is
@@ -284,8 +276,8 @@ def segment_replay(profile, attached, xf, xb, h, replay, active=True):
         knots, xf_a, xb_a = attached()
         xa, va = knots.knot(p)
         xc, vc = knots.knot(p + 1)
-        c0, s0 = _replayed_values(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, h, t)
-        c1, s1 = _replayed_values(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, h, end)
+        c0, s0 = _values_on_piece(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, flat, h, t, replayed=True)
+        c1, s1 = _values_on_piece(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, flat, h, end, replayed=True)
         d_tau, d_C = panel(end - t, s0, s1, c0, c1)
         T_in = [dr.exp(-x) for x in tau]
         k = [ch if len(tau) > 1 else 0 for ch in range(len(C))]
