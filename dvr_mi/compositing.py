@@ -155,6 +155,15 @@ class Replay:
         """An emission in the variant's channels seen from the step's front, as the eye sees it."""
         return [T * c for T, c in zip(self.T, C)]
 
+    def part(self, seen, emitted, tau):
+        """The differentiable contribution of one part of the step, as :func:`over_adjoint`'s Lo
+        of a step: ``seen``, its emission at the eye (attached), less the radiance behind it
+        (the rest, less ``emitted``: the step's emission up to and with the part, at the eye,
+        detached: peeled before the contribution is formed) times its optical depth ``tau``
+        (attached; one value, or one per channel)."""
+        tau = tau if isinstance(tau, list) else [tau] * len(seen)
+        return [seen[c] - (self.rest[c] - emitted[c]) * tau[c] for c in range(len(seen))]
+
 
 def to_channels(C):
     """An r, g, b list in the variant's channels: itself, or its luminance (monochromatic)."""

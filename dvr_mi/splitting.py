@@ -562,8 +562,7 @@ def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay
     C_d = [dr.detach(c) for c in C]
     emitted = replay.from_eye([dr.fma(T_in, C_d[c], acc.C[c]) for c in range(3)])
     seen = replay.from_eye([T_in * c for c in C])
-    Lo = [seen[c] - (replay.rest[c] - emitted[c]) * tau for c in range(len(seen))]
-    tangent = contribute(replay, Lo, active, tangent)
+    tangent = contribute(replay, replay.part(seen, emitted, tau), active, tangent)
     return acc.then(dr.detach(tau), C_d, met, tangent, dr.detach(T_end))
 
 
