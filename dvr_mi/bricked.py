@@ -90,7 +90,7 @@ class BrickedRenderer:
         self.names = [f"brick {b.index} (voxels {list(b.lo)}..{list(b.hi)})" for b in self.bricks] + ["the background"]
         self.prefix = f"dvr-{uuid.uuid4().hex}-"
         self.integrator_params = {}
-        self.camera, self.angle, self.tf, self._tf_versions = None, None, None, 0
+        self.camera, self.angle, self.move, self.tf, self._tf_versions = None, None, None, None, 0
         self._stack = contextlib.ExitStack()
         self.client = client if client is not None else self._stack.enter_context(dask_client(workers, scheduler))
         self.threads = _threads(self.client)
@@ -106,14 +106,15 @@ class BrickedRenderer:
             raise
 
     # -- what a frame uses ---------------------------------------------------------------------
-    def set_camera(self, to_world=None, angle=None):
+    def set_camera(self, to_world=None, angle=None, move=None):
         """The camera of the next frames: ``to_world`` (a 4x4 matrix or mi.ScalarTransform4f;
-        None: the scene's), then turned by ``angle`` radians about the scene's up axis through
-        the volume's centre (a turntable; None: not turned)."""
+        None: the scene's), moved by ``move`` (a :class:`dvr_mi.camera.CameraMove`; None: not
+        moved), then turned by ``angle`` radians about the scene's up axis through the volume's
+        centre (a turntable; None: not turned)."""
         if to_world is not None:
             m = np.array(getattr(to_world, "matrix", to_world), np.float64).reshape(4, 4)
             to_world = tuple(tuple(float(v) for v in row) for row in m)
-        self.camera, self.angle = to_world, angle
+        self.camera, self.angle, self.move = to_world, angle, move
 
     def set_transfer_function(self, tf):
         """The transfer function of the next frames: a TransferFunction, a .json file or inline
@@ -143,14 +144,15 @@ class BrickedRenderer:
         return ET.tostring(node, encoding="unicode")
 
     # -- frames --------------------------------------------------------------------------------
-    def render(self, spp=None, seed=None):
+    def render(self, spp=None, seed=None, progress=None):
         """One frame (H, W, 3) float32: a composite per sample pass (box filter: a pass's pixel is
-        one ray, as in a single render's passes), averaged."""
-        passes = self.pieces(spp, seed)
+        one ray, as in a single render's passes), averaged; ``progress(done, total, "bricks")``
+        is called as the bricks' tasks finish."""
+        passes = self.pieces(spp, seed, progress)
         images = [composite_pieces(p[:-1], p[-1], self._grid_index(), self.counts) for p in passes]
         return np.mean(images, axis=0).astype(np.float32)
 
-    def pieces(self, spp=None, seed=None):
+    def pieces(self, spp=None, seed=None, progress=None):
         """The bricks' :class:`dvr_mi.resident.Piece` s of a frame, per sample pass (the
         background's last): what :meth:`render` composites (the rectangles: the pixels each
         brick traced)."""
@@ -158,8 +160,8 @@ class BrickedRenderer:
         seed = self.seed if seed is None else seed
         bricks, background = self.integrator_text(False), self.integrator_text(True)
         frames = [[Frame(background if i == len(self.texts) - 1 else bricks, seed * spp + p, self.camera, self.angle,
-                         self.tf, self.data_range) for i in range(len(self.texts))] for p in range(spp)]
-        return self._run(frames, "pass")
+                         self.tf, self.data_range, self.move) for i in range(len(self.texts))] for p in range(spp)]
+        return self._run(frames, "pass", progress)
 
     def _grid_index(self):
         a, b, _ = self.counts
@@ -185,7 +187,7 @@ class BrickedRenderer:
                 self.homes[k] = min(live, key=lambda w: (load[w], live.index(w)))
                 load[self.homes[k]] += 1
 
-    def _run(self, frames, what):
+    def _run(self, frames, what, progress=None):
         """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home:
         [[Piece of each brick] per pass]. A task whose home dies is sent to the brick's new home
         (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at most
@@ -199,10 +201,11 @@ class BrickedRenderer:
         lost = Counter()
         while True:
             try:
-                wait(list(futures.values()), timeout=1.0)
+                wait(list(futures.values()), timeout=0.25 if progress else 1.0)
                 break
             except TimeoutError:
-                pass
+                if progress is not None:
+                    progress(sum(f.done() for f in futures.values()), len(futures), "bricks")
             live = set(self.client.scheduler_info()["workers"])
             gone = {k for k, w in self.homes.items() if w not in live}
             if not gone:

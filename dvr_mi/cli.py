@@ -11,6 +11,14 @@ import traceback
 import warnings
 
 from .errors import error_line
+from .camera import VIEWS
+from .interrupts import INTERRUPTED, Interrupts
+from .progress import Progress
+
+
+def progress_for(what, args):
+    """The progress line of a command: on a terminal's stderr unless ``--quiet``."""
+    return Progress(what, enabled=False if getattr(args, "quiet", False) else None)
 
 
 def fail(exc, args, scene=None):
@@ -31,15 +39,17 @@ def _defines(pairs):
 
 
 @contextlib.contextmanager
-def replaced_atomically(path):
+def replaced_atomically(path, interrupts=None):
     """A temporary file beside ``path`` to write, renamed to ``path`` when the block succeeds
-    and removed when it fails: no partial output file, ever."""
+    and removed when it fails (or, with ``interrupts``, when the process ends on Ctrl-C): no
+    partial output file, ever."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=os.path.splitext(path)[1], dir=folder)
     os.close(fd)
     try:
-        yield tmp
+        with interrupts.temporary(tmp) if interrupts is not None else contextlib.nullcontext():
+            yield tmp
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it private: give it a normal file's mode
@@ -56,9 +66,10 @@ def srgb8(bmp):
                        mi.Struct.Type.UInt8, srgb_gamma=True)
 
 
-def write_image(img, path):
+def write_image(img, path, interrupts=None):
     """Write a rendered tensor: linear EXR (``.exr``) or sRGB 8-bit PNG (``.png``). The file is
-    written under a temporary name and renamed, so a failure leaves no partial file."""
+    written under a temporary name and renamed, so a failure (or Ctrl-C: ``interrupts``, a
+    :class:`dvr_mi.interrupts.Interrupts`) leaves no partial file."""
     import mitsuba as mi
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".exr", ".png"):
@@ -66,7 +77,7 @@ def write_image(img, path):
     bmp = mi.Bitmap(img)
     if ext == ".png":
         bmp = srgb8(bmp)
-    with replaced_atomically(path) as tmp:
+    with replaced_atomically(path, interrupts) as tmp:
         bmp.write(tmp)
 
 
@@ -77,9 +88,10 @@ def cmd_render(args):
 
     if not is_scene(args.scene):
         return cmd_render_volume(args)
-    if args.preset or args.save_scene or args.placement or args.series:
-        raise SystemExit("dvr-mi: --preset, --placement, --series and --save-scene apply to a volume file, not "
-                         f"to a scene ('{args.scene}' sets its own)")
+    if args.preset or args.save_scene or args.placement or args.series or args.frame is not None or \
+            args.component is not None:
+        raise SystemExit("dvr-mi: --preset, --placement, --series, --frame, --component and --save-scene apply to a "
+                         f"volume file, not to a scene ('{args.scene}' sets its own)")
     if not os.path.isfile(args.scene):
         raise SystemExit(f"dvr-mi: scene file '{args.scene}' not found")
     try:
@@ -87,27 +99,54 @@ def cmd_render(args):
     except Exception as e:
         raise SystemExit(f"dvr-mi: cannot use variant '{args.variant}': {e}")
     defines = _defines(args.define)
+    move = camera_move(args)
     if args.bricks or args.orbit or args.sweep:
-        return cmd_render_distributed(args, defines)
+        return cmd_render_distributed(args, defines, move)
     t0 = time.perf_counter()
     try:
         scene = mi.load_file(args.scene, **defines)
+        move.apply(scene)
     except Exception as e:
         fail(e, args, args.scene)
     t1 = time.perf_counter()
     try:
-        img = mi.render(scene, spp=args.spp or 0, seed=args.seed)
-        dr.eval(img)
+        with progress_for("render", args) as progress:
+            img = render_scene(scene, args.spp or 0, args.seed, progress)
     except Exception as e:
         fail(e, args, args.scene)
     dr.sync_thread()
     t2 = time.perf_counter()
     for out in args.output:
-        write_image(img, out)
+        write_image(img, out, args.interrupts)
         print(f"wrote {out}")
     print(f"load {t1 - t0:.2f} s, render {t2 - t1:.2f} s ({args.variant}, "
           f"{img.shape[1]}x{img.shape[0]})")
     return 0
+
+
+def render_scene(scene, spp, seed, progress):
+    """The scene's frame (evaluated): a ``dvr`` integrator's in parts, reporting each to
+    ``progress`` (:meth:`dvr_mi.integrator.DVRIntegrator.render_parts`, the image
+    ``mi.render`` gives); another integrator's in one launch."""
+    import drjit as dr
+    import mitsuba as mi
+    integrator = scene.integrator()
+    if hasattr(integrator, "render_parts"):
+        img = integrator.render_parts(scene, seed=seed, spp=spp, progress=progress)
+    else:
+        img = mi.render(scene, spp=spp, seed=seed)
+    dr.eval(img)
+    return img
+
+
+def camera_move(args):
+    """The :class:`dvr_mi.camera.CameraMove` of ``--view``, ``--azimuth``, ``--elevation`` and
+    ``--zoom`` (checked here, before anything loads)."""
+    from .camera import CameraMove
+    try:
+        return CameraMove(args.view, args.azimuth, args.elevation, args.zoom)
+    except ValueError as e:
+        raise SystemExit(f"dvr-mi: --{e}") from None
 
 
 def is_scene(path):
@@ -119,7 +158,7 @@ def cmd_render_volume(args):
     """``dvr-mi render VOLUME``: the volume in a scene of its own (:mod:`dvr_mi.volume_scene`),
     with the transfer function of ``--preset`` (default ``auto``)."""
     from .transfer_function import TransferFunctionError
-    from .volume_io import VolumeFileError, load_volume, preloaded
+    from .volume_io import Pick, VolumeFileError, load_volume, preloaded
     from .volume_scene import write_scene
     from . import presets
     for out in args.output:
@@ -132,22 +171,27 @@ def cmd_render_volume(args):
     if args.save_scene and not is_scene(args.save_scene):
         raise SystemExit(f"dvr-mi: --save-scene '{args.save_scene}': a scene file ends in .xml")
     try:
-        vol = load_volume(args.scene, args.series)
+        pick = Pick.of(args.frame, args.component)
+        vol = load_volume(args.scene, args.series, pick)
     except VolumeFileError as e:
         raise SystemExit(f"dvr-mi: {e}")
+    misfit = presets.misfit(args.preset or "auto", vol)
+    if misfit:
+        print(f"dvr-mi: warning: {args.scene}: {misfit}", file=sys.stderr)
     with tempfile.TemporaryDirectory() as folder:
         xml = args.save_scene or os.path.join(folder, "scene.xml")
         os.makedirs(os.path.dirname(os.path.abspath(xml)), exist_ok=True)
         try:
-            write_scene(args.scene, vol, args.preset or "auto", xml, args.placement or "file", series=args.series)
+            write_scene(args.scene, vol, args.preset or "auto", xml, args.placement or "file", series=args.series,
+                        pick=pick)
         except (TransferFunctionError, ValueError) as e:
             raise SystemExit(f"dvr-mi: volume file '{args.scene}': {e}")
         if args.save_scene:
             print(f"wrote {xml}")
         volume, saved, series, args.scene = args.scene, args.save_scene, args.series, xml
-        args.preset = args.placement = args.save_scene = args.series = None
+        args.preset = args.placement = args.save_scene = args.series = args.frame = args.component = None
         try:
-            with preloaded(vol, volume, series):       # the scene's tfmedium takes it, not the file again
+            with preloaded(vol, volume, series, pick):       # the scene's tfmedium takes it, not the file again
                 del vol
                 return cmd_render(args)
         except SystemExit as e:                 # name the volume, not a scene file the user never saw
@@ -157,11 +201,11 @@ def cmd_render_volume(args):
 def cmd_info(args):
     """``dvr-mi info VOLUME``: what the file holds and where it lies."""
     from .volume_info import describe
-    from .volume_io import VolumeFileError, load_volume
+    from .volume_io import Pick, VolumeFileError, load_volume
     if not 1 <= args.bins <= 1000:
         raise SystemExit(f"dvr-mi: --bins must lie in [1, 1000], got {args.bins}")
     try:
-        print(describe(load_volume(args.volume, args.series), bins=args.bins))
+        print(describe(load_volume(args.volume, args.series, Pick.of(args.frame, args.component)), bins=args.bins))
     except VolumeFileError as e:
         raise SystemExit(f"dvr-mi: {e}")
     return 0
@@ -173,18 +217,30 @@ def numbered(path, i):
     return f"{stem}_{i:04d}{ext}"
 
 
-def write_animation(frames, path, seconds=4.0):
+def named(path, key, value):
+    """``frame.png``, a sweep's ``shading=phong`` -> ``frame_shading-phong.png`` (characters a
+    file name should not hold become ``_``).
+
+    >>> named("out/f.png", "tf", "tf/a b.json")
+    'out/f_tf-tf_a_b.json.png'
+    """
+    import re
+    stem, ext = os.path.splitext(path)
+    return f"{stem}_{re.sub(r'[^A-Za-z0-9.+-]', '_', key)}-{re.sub(r'[^A-Za-z0-9.+-]', '_', value)}{ext}"
+
+
+def write_animation(frames, path, seconds=4.0, interrupts=None):
     """An animated GIF of sRGB frames (``path`` .gif), written under a temporary name."""
     import mitsuba as mi
     import numpy as np
     from PIL import Image
     images = [Image.fromarray(np.array(srgb8(mi.Bitmap(np.ascontiguousarray(img[..., :3]))))) for img in frames]
-    with replaced_atomically(path) as tmp:
+    with replaced_atomically(path, interrupts) as tmp:
         images[0].save(tmp, save_all=True, append_images=images[1:], loop=0,
                        duration=max(20, int(1000 * seconds / len(images))))
 
 
-def cmd_render_distributed(args, defines):
+def cmd_render_distributed(args, defines, move):
     """--bricks (sort-last, the bricks resident on the workers), --orbit / --sweep (frames), on Dask."""
     from .distributed import DistributedRenderError, render_frames
     if args.orbit and args.sweep:
@@ -195,12 +251,14 @@ def cmd_render_distributed(args, defines):
     t0 = time.perf_counter()
     options = dict(workers=args.workers, scheduler=args.scheduler, spp=args.spp or 0, seed=args.seed,
                    variant=args.variant, defines=defines)
+    frames = frame_list(args)
+    what = "orbit" if args.orbit else "sweep" if args.sweep else "bricks"
     try:
-        frames = frame_list(args)
-        if args.bricks:
-            images = bricked_frames(args, frames, options)
-        else:
-            images = render_frames(args.scene, frames, **options)
+        with progress_for(what, args) as progress:
+            if args.bricks:
+                images = bricked_frames(args, frames, options, move, progress)
+            else:
+                images = render_frames(args.scene, frames, move=move, progress=progress, **options)
     except DistributedRenderError as e:            # one line already; the worker's error is its cause
         if args.verbose:
             traceback.print_exception(e)
@@ -211,17 +269,18 @@ def cmd_render_distributed(args, defines):
     img = images[0]
     if args.bricks and not (args.orbit or args.sweep):
         for out in args.output:
-            write_image(img, out)
+            write_image(img, out, args.interrupts)
             print(f"wrote {out}")
         print(f"{args.bricks} bricks, {time.perf_counter() - t0:.2f} s ({img.shape[1]}x{img.shape[0]})")
         return 0
     for out in args.output:
-        for i, img in enumerate(images):
-            write_image(img, numbered(out, i))
-        print(f"wrote {numbered(out, 0)} .. {numbered(out, len(images) - 1)}")
+        names = [named(out, *next(iter(d.items()))) if d else numbered(out, i) for i, (d, _) in enumerate(frames)]
+        for img, name in zip(images, names):
+            write_image(img, name, args.interrupts)
+        print(f"wrote {names[0]} .. {names[-1]}" if len(names) > 1 else f"wrote {names[0]}")
     if args.orbit:
         gif = os.path.splitext(args.output[0])[0] + ".gif"
-        write_animation(images, gif)
+        write_animation(images, gif, interrupts=args.interrupts)
         print(f"wrote {gif}")
     print(f"{len(images)} frames, {time.perf_counter() - t0:.2f} s")
     return 0
@@ -230,7 +289,7 @@ def cmd_render_distributed(args, defines):
 def frame_list(args):
     """The frames of --orbit / --sweep: [(XML defaults to set, orbit angle or None)]; one frame
     (the scene as it is) without either."""
-    from .distributed import orbit_angles
+    from .camera import orbit_angles
     if args.orbit:
         return [({}, a) for a in orbit_angles(args.orbit)]
     if not args.sweep:
@@ -238,19 +297,22 @@ def frame_list(args):
     if "=" not in args.sweep:
         raise SystemExit(f"dvr-mi: --sweep expects KEY=V1,V2,..., got '{args.sweep}'")
     key, values = args.sweep.split("=", 1)
-    return [({key.strip(): v.strip()}, None) for v in values.split(",") if v.strip()]
+    values = [v.strip() for v in values.split(",") if v.strip()]
+    if not key.strip() or not values:
+        raise SystemExit(f"dvr-mi: --sweep expects KEY=V1,V2,..., got '{args.sweep}'")
+    if len(set(values)) < len(values):
+        raise SystemExit(f"dvr-mi: --sweep '{args.sweep}': a value appears twice (each names its frame's file)")
+    return [({key.strip(): v}, None) for v in values]
 
 
-def bricked_frames(args, frames, options):
+def bricked_frames(args, frames, options, move, progress):
     """The frames, each rendered in --bricks bricks on one cluster: an orbit loads each brick once
     (the camera turns on the workers), a sweep loads them once per value (a default may change
     anything, the volume file included)."""
-    from .bricked import BrickedRenderer, render_bricked, splittable
+    from .bricked import BrickedRenderer, splittable
     from .distributed import dask_client, render_frames
-    if len(frames) == 1 and not frames[0][0] and frames[0][1] is None:
-        return [render_bricked(args.scene, args.bricks, **options)]
     if not splittable(args.scene, options["defines"]):
-        return render_frames(args.scene, frames, **options)
+        return render_frames(args.scene, frames, move=move, progress=progress, **options)
     workers, scheduler, defines = options.pop("workers"), options.pop("scheduler"), options.pop("defines")
     images = []
     with dask_client(workers, scheduler) as client:
@@ -258,9 +320,19 @@ def bricked_frames(args, frames, options):
         for extra in sweeps:
             with BrickedRenderer(args.scene, args.bricks, client, defines={**defines, **extra}, **options) as r:
                 for d, angle in (frames if not args.sweep else [(extra, None)]):
-                    r.set_camera(angle=angle)
-                    images.append(r.render())
+                    r.set_camera(angle=angle, move=move)
+                    images.append(r.render(progress=lambda done, total, unit, k=len(images):
+                                           progress(k * total + done, len(frames) * total, unit)))
     return images
+
+
+def add_volume_choice(parser):
+    """``--frame`` and ``--component``: which 3-D volume of a 4-D or multi-component file."""
+    parser.add_argument("--frame", type=int, default=None, metavar="T",
+                        help="a 4-D file (a time series): the frame to read, from 0")
+    parser.add_argument("--component", default=None, metavar="C",
+                        help="a file of several values per voxel (vectors, colours): the component to read, from 0, "
+                             "or 'magnitude' (their Euclidean norm)")
 
 
 def cmd_validate(args):
@@ -270,8 +342,42 @@ def cmd_validate(args):
 
 
 def main(argv=None):
+    """The command line (``argv``: its words, default sys.argv); returns the exit status."""
+    args = parser().parse_args(argv)
+    with Interrupts() as args.interrupts:
+        try:
+            return args.func(args)
+        except KeyboardInterrupt:
+            args.interrupts.say()
+            return INTERRUPTED
+
+
+def parser():
+    """The argument parser of ``dvr-mi`` and its commands."""
     ap = argparse.ArgumentParser(prog="dvr-mi", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
+    add_render(sub)
+    i = sub.add_parser("info", help="print a volume file's shape, spacing, placement, units, value range "
+                                    "and histogram")
+    i.add_argument("volume")
+    i.add_argument("--bins", type=int, default=24, help="histogram bins (default 24)")
+    i.add_argument("--series", default=None, metavar="UID", help="a DICOM folder's series to describe")
+    add_volume_choice(i)
+    i.set_defaults(func=cmd_info)
+    v = sub.add_parser("validate", help="run the physics validator and write its report")
+    g = v.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true", help="small studies, < 3 minutes (default)")
+    g.add_argument("--full", action="store_true", help="the studies behind the README's numbers")
+    v.add_argument("--out", default="build/validation", help="report folder (default: build/validation)")
+    v.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run each study as a task on the Dask cluster at ADDRESS (its renders on the workers)")
+    v.add_argument("-q", "--quiet", action="store_true", help="no progress line (there is none off a terminal)")
+    v.set_defaults(func=cmd_validate)
+    return ap
+
+
+def add_render(sub):
+    """The ``render`` command's arguments."""
     r = sub.add_parser("render", help="render a Mitsuba scene XML with the dvr-mi plugins, or a volume file "
                                       "in a scene made for it")
     r.add_argument("scene", metavar="SCENE_OR_VOLUME",
@@ -286,6 +392,18 @@ def main(argv=None):
                    help="fill an XML <default name=KEY>")
     r.add_argument("-v", "--verbose", action="store_true",
                    help="on an error, print the full traceback, not only its one-line summary")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress line (there is none off a terminal)")
+    c = r.add_argument_group("camera", "moves of the scene's camera about the volume's centre and the scene's up "
+                                       "axis, in this order (every mode; --orbit starts from the view they give)")
+    c.add_argument("--view", default=None, choices=VIEWS,
+                   help="an axis view at the camera's distance: front is the side the scene's camera looks from "
+                        "(a volume file's anterior, RAS +y), right = front x up (the patient's right, +x), top "
+                        "the up axis (superior, +z)")
+    c.add_argument("--elevation", type=float, default=0.0, metavar="DEG", help="turn the camera up by DEG degrees")
+    c.add_argument("--azimuth", type=float, default=0.0, metavar="DEG",
+                   help="turn the camera about the up axis by DEG degrees (counter-clockwise seen from above)")
+    c.add_argument("--zoom", type=float, default=1.0, metavar="F",
+                   help="move the camera F times closer to the volume's centre (F < 1: farther)")
     r.add_argument("--bricks", type=int, default=0, metavar="N",
                    help="render the scene's tfmedium volume file in N bricks on Dask (sort-last, each brick "
                         "loaded once on its worker; with --orbit or --sweep)")
@@ -304,25 +422,10 @@ def main(argv=None):
                    help="a volume's place: where the file puts it (default) or centred on the origin")
     r.add_argument("--series", default=None, metavar="UID",
                    help="a DICOM folder of several series: the SeriesInstanceUID of the one to render")
+    add_volume_choice(r)
     r.add_argument("--save-scene", default=None, metavar="FILE.xml",
                    help="keep the scene made for a volume (and its transfer function) to edit or render again")
     r.set_defaults(func=cmd_render)
-    i = sub.add_parser("info", help="print a volume file's shape, spacing, placement, units, value range "
-                                    "and histogram")
-    i.add_argument("volume")
-    i.add_argument("--bins", type=int, default=24, help="histogram bins (default 24)")
-    i.add_argument("--series", default=None, metavar="UID", help="a DICOM folder's series to describe")
-    i.set_defaults(func=cmd_info)
-    v = sub.add_parser("validate", help="run the physics validator and write its report")
-    g = v.add_mutually_exclusive_group()
-    g.add_argument("--quick", action="store_true", help="small studies, < 3 minutes (default)")
-    g.add_argument("--full", action="store_true", help="the studies behind the README's numbers")
-    v.add_argument("--out", default="build/validation", help="report folder (default: build/validation)")
-    v.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run each study as a task on the Dask cluster at ADDRESS (its renders on the workers)")
-    v.set_defaults(func=cmd_validate)
-    args = ap.parse_args(argv)
-    return args.func(args)
 
 
 if __name__ == "__main__":

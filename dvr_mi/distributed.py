@@ -16,13 +16,14 @@ from __future__ import annotations
 import contextlib
 import copy
 import logging
-import math
 import os
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from .camera import CameraMove
 from .errors import error_line, innermost
+
 
 class DistributedRenderError(RuntimeError):
     """A brick or frame failed (the message names it and the reason)."""
@@ -219,64 +220,15 @@ def _empty_brick(scene):
     return float(np.max(bound)) == 0.0
 
 
-def render_frame(xml_text, variant, seed, search_path, spp=0, angle=None, threads=0):
-    """A whole frame (H, W, C) of the scene text; ``angle``: the camera orbited by that many
-    radians (:func:`orbit_camera`)."""
+def render_frame(xml_text, variant, seed, search_path, spp=0, angle=None, threads=0, move=None):
+    """A whole frame (H, W, C) of the scene text; ``move``: a :class:`dvr_mi.camera.CameraMove`
+    of its camera, ``angle``: then a turntable turn by that many radians."""
     mi = _mitsuba(variant, threads)
     scene = load_scene_text(xml_text, search_path)
-    if angle is not None:
-        orbit_camera(scene, angle)
+    (move or CameraMove()).apply(scene, angle or 0.0)
     img = np.array(mi.render(scene, seed=seed, spp=spp), np.float32)
     _release(scene)
     return img
-
-
-def orbit_axis(up):
-    """The world axis closest to a camera's up vector, with its sign (a turntable's axis: the
-    camera's own up is tilted whenever it looks up or down).
-
-    >>> orbit_axis([0.1, -0.3, 0.95])
-    [0.0, 0.0, 1.0]
-    >>> orbit_axis([0.2, -0.9, 0.3])
-    [0.0, -1.0, 0.0]
-    """
-    up = np.asarray(up, np.float64)
-    i = int(np.argmax(np.abs(up)))
-    axis = [0.0, 0.0, 0.0]
-    axis[i] = 1.0 if up[i] >= 0 else -1.0
-    return axis
-
-
-def volume_centre(scene):
-    """The centre of the bounding box of the scene's shapes that hold a medium (the volume), or
-    of the whole scene where none does."""
-    import mitsuba as mi
-    box = mi.ScalarBoundingBox3f()
-    for shape in scene.shapes():
-        if shape.interior_medium() is not None:
-            box.expand(shape.bbox())
-    if not box.valid():
-        box = scene.bbox()
-    return [0.5 * (float(box.min[i]) + float(box.max[i])) for i in range(3)]
-
-
-def orbit_camera(scene, angle):
-    """Turn the scene's camera by ``angle`` radians about the scene's up axis (the world axis
-    closest to the camera's up, :func:`orbit_axis`) through the volume's centre
-    (:func:`volume_centre`): a turntable, with no roll between frames."""
-    import mitsuba as mi
-    sensor = scene.sensors()[0]
-    params = mi.traverse(sensor)
-    key = next((k for k in params.keys() if k.endswith("to_world")), None)
-    if key is None:
-        raise DistributedRenderError("orbit: the scene's sensor has no to_world to turn")
-    current = params[key]
-    m = np.array(current.matrix, np.float64).reshape(4, 4)
-    c = volume_centre(scene)
-    turn = (mi.ScalarTransform4f().translate(c) @ mi.ScalarTransform4f().rotate(orbit_axis(m[:3, 1]), math.degrees(angle))
-            @ mi.ScalarTransform4f().translate([-v for v in c]))
-    params[key] = type(current)((turn @ mi.ScalarTransform4f(m.tolist())).matrix)
-    params.update()
 
 
 # -- the coordinator -------------------------------------------------------------------------------
@@ -296,8 +248,11 @@ def dask_client(workers=None, scheduler=None, memory_limit="auto"):
     memory = {"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
               "distributed.worker.memory.pause": False}
     # a failed task is reported by the coordinator, in one line: no worker log on the terminal
-    with dask.config.set(memory), LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                      memory_limit=memory_limit, silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    # dashboard_address ":0": a free port (the scheduler serves HTTP even without a dashboard, and
+    # on a busy default port it says so)
+    with dask.config.set(memory), LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                               memory_limit=memory_limit, silence_logs=logging.CRITICAL) as cluster, \
+            Client(cluster) as client:
         yield client
 
 
@@ -362,22 +317,22 @@ def composite(pieces, background):
     return (L + T[..., None] * np.asarray(background, np.float64)[..., :3]).astype(np.float32)
 
 
-def orbit_angles(frames):
-    """Turntable angles: ``frames`` steps of 2 pi / frames, the first the scene's own camera."""
-    return [2.0 * math.pi * i / frames for i in range(frames)]
-
-
 def render_frames(scene_path, frames, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
-                  defines=None, client=None):
-    """Frames as Dask tasks: ``frames`` a list of (XML defaults to set, orbit angle or None);
-    returns the images in order."""
+                  defines=None, client=None, move=None, progress=None):
+    """Frames as Dask tasks: ``frames`` a list of (XML defaults to set, orbit angle or None),
+    each camera moved by ``move`` (a :class:`dvr_mi.camera.CameraMove`) before its turn;
+    returns the images in order (``progress(done, total, "frames")`` as they finish)."""
     _mitsuba(variant, 0)
     plan = ScenePlan(scene_path, defines)
     texts = [plan.text(extra=d) for d, _ in frames]
     with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
         threads = _threads(c)
-        futures = [c.submit(render_frame, t, variant, seed, plan.search_path, spp, angle, threads, pure=False)
+        futures = [c.submit(render_frame, t, variant, seed, plan.search_path, spp, angle, threads, move, pure=False)
                    for t, (_, angle) in zip(texts, frames)]
+        if progress is not None:
+            from distributed import as_completed
+            for done, _ in enumerate(as_completed(futures), 1):
+                progress(done, len(futures), "frames")
         names = [f"frame {i}" + (f" ({', '.join(f'{k}={v}' for k, v in d.items())})" if d else "")
                  for i, (d, _) in enumerate(frames)]
         return _gather(c, futures, names, lambda i: plan.diagnose(frames[i][0]))

@@ -13,7 +13,8 @@ format, in RAS world axes (:mod:`dvr_mi.volume_io`):
   else cell data (whose samples sit half a cell further in).
 
 A 2-D image is a volume one slice thick (its thickness the smaller in-plane spacing). A file
-with several components per voxel is refused. Memory: a float32 NRRD's array is the volume
+with several components per voxel, or a 4-D MetaImage (a time series), gives the component or
+frame its :class:`dvr_mi.volume_io.Pick` chooses. Memory: a float32 NRRD's array is the volume
 itself; MetaImage and ``.vti`` hold the library's array and the float32 volume together while
 converting, then only the volume.
 """
@@ -128,11 +129,8 @@ def metaimage_fields(path: str) -> dict:
 
 def _check_metaimage(path):
     """Refuse, by name, what ITK would report in many lines: a missing data file, a data file
-    that is too short, several components per voxel."""
+    that is too short."""
     fields = metaimage_fields(path)
-    if int(fields.get("ElementNumberOfChannels", "1")) != 1:
-        raise VolumeFileError(f"volume file '{path}': {fields['ElementNumberOfChannels']} components per voxel; "
-                              "a volume needs one")
     name = fields["ElementDataFile"]
     if name.upper() in ("LOCAL", "LIST") or re.search(r"%\d*d", name):
         return
@@ -141,15 +139,17 @@ def _check_metaimage(path):
         raise VolumeFileError(f"volume file '{path}': the data file '{name}' named by ElementDataFile is missing")
     compressed = fields.get("CompressedData", "False").lower() == "true"
     size = METAIO_TYPES.get(fields.get("ElementType", ""), 0)
-    need = int(np.prod([int(v) for v in fields["DimSize"].split()])) * size
+    need = int(np.prod([int(v) for v in fields["DimSize"].split()])) * size * \
+        int(fields.get("ElementNumberOfChannels", "1"))
     if not compressed and size and int(fields.get("HeaderSize", "0")) == 0 and os.path.getsize(data) < need:
         raise VolumeFileError(f"volume file '{path}': truncated: its data file '{name}' holds "
                               f"{os.path.getsize(data)} bytes, DimSize {fields['DimSize']} of "
                               f"{fields['ElementType']} needs {need}")
 
 
-def load_metaimage(path: str):
-    """A MetaImage (``.mha``, or a ``.mhd`` header and its data file) through SimpleITK."""
+def load_metaimage(path: str, pick):
+    """A MetaImage (``.mha``, or a ``.mhd`` header and its data file) through SimpleITK; the
+    frame or component ``pick`` chooses."""
     import SimpleITK as sitk
     _check_metaimage(path)
     reader = sitk.ImageFileReader()
@@ -161,27 +161,33 @@ def load_metaimage(path: str):
         lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
         detail = next((ln for ln in lines if "rror" in ln and "itk::ERROR" not in ln), lines[-1] if lines else "")
         raise VolumeFileError(f"volume file '{path}': SimpleITK could not read it: {detail}") from None
-    return _from_sitk(image, path)
+    return _from_sitk(image, path, pick)
 
 
-def _from_sitk(image, path):
+load_metaimage.picks = True
+
+
+def _from_sitk(image, path, pick):
     import SimpleITK as sitk
-    if image.GetNumberOfComponentsPerPixel() != 1:
-        raise VolumeFileError(f"volume file '{path}': {image.GetNumberOfComponentsPerPixel()} components per "
-                              "voxel; a volume needs one")
     n = image.GetDimension()
-    if n not in (2, 3):
-        raise VolumeFileError(f"volume file '{path}': a {n}-D image; a volume is 3-D (or 2-D)")
-    array = np.array(sitk.GetArrayViewFromImage(image), np.float32)         # (Z, Y, X), x fastest
+    if n not in (2, 3, 4):
+        raise VolumeFileError(f"volume file '{path}': a {n}-D image; a volume is 3-D (or 2-D, or 4-D with frames)")
+    array = sitk.GetArrayViewFromImage(image)             # ([T], Z, Y, X, [C]), x fastest
+    many = image.GetNumberOfComponentsPerPixel() > 1
+    array = np.asarray(pick.take(array, path, frames=0 if n == 4 else None, components=array.ndim - 1 if many else None),
+                       np.float32)
     direction = np.asarray(image.GetDirection(), np.float64).reshape(n, n)  # columns: index axes
-    array, spacing, origin, direction = _as_3d(array, image.GetSpacing(), image.GetOrigin(), direction)
+    spacing, origin = image.GetSpacing(), image.GetOrigin()
+    if n == 4:                                          # the time axis is the 4th index axis
+        n, direction, spacing, origin = 3, direction[:3, :3], spacing[:3], origin[:3]
+    array, spacing, origin, direction = _as_3d(np.array(array, np.float32), spacing, origin, direction)
     return in_frame(array, spacing, origin, direction, path, axes=LPS)
 
 
 # -- VTK image data ---------------------------------------------------------------------------
-def load_vti(path: str):
-    """VTK XML image data (``.vti``): its point scalars (else its cell scalars), placed by its
-    origin, spacing and direction."""
+def load_vti(path: str, pick):
+    """VTK XML image data (``.vti``): its point scalars (else its cell scalars; the component
+    ``pick`` chooses of a vector array), placed by its origin, spacing and direction."""
     try:
         from vtkmodules.util.misc import calldata_type
         from vtkmodules.util.numpy_support import vtk_to_numpy
@@ -207,18 +213,21 @@ def load_vti(path: str):
         detail = _vtk_error(errors) if errors else "no point or cell data array"
         raise VolumeFileError(f"volume file '{path}': VTK could not read it: {detail}")
     values, shape, shift = found
-    if values.GetNumberOfComponents() != 1:
-        raise VolumeFileError(f"volume file '{path}': array '{values.GetName()}' has "
-                              f"{values.GetNumberOfComponents()} components per voxel; a volume needs one")
     if values.GetNumberOfTuples() != int(np.prod(shape)):
         raise VolumeFileError(f"volume file '{path}': truncated: array '{values.GetName()}' holds "
                               f"{values.GetNumberOfTuples()} values, the extent {shape} needs {int(np.prod(shape))}")
-    array = vtk_to_numpy(values).astype(np.float32).reshape(shape[::-1])   # VTK: x fastest
+    c = values.GetNumberOfComponents()
+    array = vtk_to_numpy(values).reshape(tuple(shape[::-1]) + (c,))       # VTK: x fastest
+    array = np.asarray(pick.take(array, path, components=3 if c > 1 else None)
+                       if c > 1 else pick.take(array[..., 0], path), np.float32)
     matrix = image.GetDirectionMatrix()
     direction = np.array([[matrix.GetElement(i, j) for j in range(3)] for i in range(3)])
     spacing = np.asarray(image.GetSpacing(), np.float64)
     origin = np.asarray(image.GetOrigin(), np.float64) + direction @ (shift * spacing)
     return in_frame(array, spacing, origin, direction, path)
+
+
+load_vti.picks = True
 
 
 def _vtk_scalars(image):

@@ -28,6 +28,10 @@ from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
 
 COMPOSITING = ("front_to_back", "back_to_front")
 
+#: Samples (lanes) of one part of :meth:`DVRIntegrator.render_parts`: a CT frame's part is well
+#: under a second on two cores.
+PART_LANES = 1 << 18
+
 
 def true_origin(sensor, ray):
     """Where a ``radiancemeter``'s rays really start: Mitsuba moves their origin 8.9e-5 world
@@ -219,6 +223,53 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         if size[0] < 1 or size[1] < 1:
             raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
         return super().render(scene, sensor, seed, spp, develop, evaluate)
+
+    def render_parts(self, scene, sensor=0, seed=0, spp=0, lanes=PART_LANES, progress=None):
+        """The frame :meth:`render` gives, traced in parts of at most ``lanes`` samples (whole
+        pixels; a part is a run of neighbouring lanes, so a tile of pixels), one kernel launch
+        each, with ``progress(done, total, "tiles")`` called after each: a long frame reports
+        how far it is and can be stopped between parts.
+
+        Every part seeds the sampler for the whole frame and traces only its own lanes (the
+        others are inactive from the start), so each sample draws the numbers it draws in a
+        single render and the image is :meth:`render`'s (``tests/test_integrator.py``); the
+        parts reuse one kernel (their bounds are opaque). Worked numbers: 1024 x 1024 pixels at
+        4 spp in parts of 2^18 lanes are 16 parts."""
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        self.use_sensor(scene, sensor)
+        film = sensor.film()
+        size = film.crop_size()
+        if size[0] < 1 or size[1] < 1:
+            raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
+        with dr.suspend_grad(), self.prepared(self._prepared or self.prepare_context(scene, sensor)):
+            sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
+            traced = film.crop_size() + (2 * film.rfilter().border_size() if film.sample_border() else 0)
+            n = int(traced[0]) * int(traced[1]) * spp
+            step = max(spp, int(lanes) // spp * spp)
+            bounds = [(a, min(n, a + step)) for a in range(0, n, step)]
+            block = film.create_block()
+            block.set_coalesce(block.coalesce() and spp >= 4)
+            for i, (a, b) in enumerate(bounds):
+                if i:
+                    sampler.seed(seed, n)
+                lane = dr.arange(mi.UInt32, n)
+                mine = (lane >= dr.opaque(mi.UInt32, a)) & (lane < dr.opaque(mi.UInt32, b))
+                ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+                L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
+                                                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
+                                                active=mine)
+                # the other parts' lanes add exact zeros to the pixels (x + 0 = x)
+                zero = mi.Float(0.0)
+                mi.ad.integrators.common.ADIntegrator._splat_to_block(
+                    block, film, pos, value=dr.select(mine, L * weight, 0.0), weight=dr.select(mine, 1.0, zero),
+                    alpha=dr.select(mine & valid, 1.0, zero), aovs=[dr.select(mine, v, zero) for v in aovs],
+                    wavelengths=ray.wavelengths)
+                del ray, weight, pos, L, valid, aovs
+                dr.eval()
+                if progress is not None:
+                    progress(i + 1, len(bounds), "tiles")
+            film.put_block(block)
+            return film.develop()
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         self.use_sensor(scene, sensor)

@@ -30,8 +30,8 @@ LOADS = Counter()
 class Frame:
     """What one sample pass of a frame asks of every brick: the ``integrator`` (its XML element,
     the brick parameters set), the ``seed``, the camera (``camera``: a row-major 4x4 to_world,
-    None: the scene's own; then ``angle``: a turntable turn in radians, see
-    :func:`dvr_mi.distributed.orbit_camera`), the transfer function (``transfer_function``:
+    None: the scene's own; then ``move``: a :class:`dvr_mi.camera.CameraMove` of it, None: none;
+    then ``angle``: a turntable turn in radians, :func:`dvr_mi.camera.orbit_camera`), the transfer function (``transfer_function``:
     (version, TransferFunction), None: the scene's own) and the whole volume's ``data_range``
     (lo, hi), which pre-integration tables span."""
     integrator: str
@@ -40,6 +40,7 @@ class Frame:
     angle: float = None
     transfer_function: tuple = None
     data_range: tuple = None
+    move: object = None
 
 
 @dataclass
@@ -91,14 +92,14 @@ class BrickState:
     def use(self, frame: Frame):
         """Set the frame's camera and transfer function (only what changed is rebuilt)."""
         import mitsuba as mi
-        from .distributed import _empty_brick, orbit_camera
+        from .camera import CameraMove
+        from .distributed import _empty_brick
         if self.camera_key is not None:
             current = self.params[self.camera_key]
             self.params[self.camera_key] = type(current)(self.base_camera) if frame.camera is None else \
                 type(current)(mi.ScalarTransform4f([list(r) for r in frame.camera]).matrix)
             self.params.update()
-            if frame.angle:
-                orbit_camera(self.scene, frame.angle)
+            (frame.move or CameraMove()).apply(self.scene, frame.angle or 0.0)
         version, tf = frame.transfer_function or (None, self.base_tf)
         if version != self.tf_version:
             self.medium.set_transfer_function(tf)

@@ -90,9 +90,33 @@ def max_sigma_over_ranges(compiled, lo, hi, scale=1.0):
     pad = (x1 - x0) / max(compiled.entries - 1, 1)
     lo, hi = lo.astype(np.float64) - pad, hi.astype(np.float64) + pad
     best = np.maximum(tf.extinction(lo), tf.extinction(hi))
-    for x, s in zip(tf.sigma_x, tf.sigma):
-        best = np.where((x >= lo) & (x <= hi), np.maximum(best, s), best)
-    return best * scale
+    return np.maximum(best, range_max(tf.sigma_x, tf.sigma, lo, hi)) * scale
+
+
+def range_max(x, values, lo, hi):
+    """Per interval [lo, hi] (arrays), the largest of ``values`` at the sorted points ``x`` that
+    lie in it (-inf where none does): a sparse table of maxima over runs of 2^j points answers
+    each interval with two lookups, so the cost is the intervals' count, not times the points'
+    (a ParaView preset has 4097 of them).
+
+    >>> range_max(np.array([0.0, 1, 2, 3]), np.array([5.0, 1, 7, 2]), np.array([0.5, 2.5, 9]), np.array([2.0, 3, 9]))
+    array([  7.,   2., -inf])
+    """
+    x, values = np.asarray(x, np.float64), np.asarray(values, np.float64)
+    a = np.searchsorted(x, lo, side="left")
+    b = np.searchsorted(x, hi, side="right")         # the points in [lo, hi] are x[a:b]
+    table = [values]
+    while (1 << len(table)) <= len(values):            # level j: the maxima of x[i:i + 2^j]
+        prev, half = table[-1], 1 << (len(table) - 1)
+        table.append(np.maximum(prev[:-half], prev[half:]))
+    n = np.maximum(b - a, 1)
+    j = np.minimum(np.floor(np.log2(n)).astype(np.int64), len(table) - 1)
+    out = np.full(np.shape(a), -np.inf)
+    for level in np.unique(j):
+        sel = (j == level) & (b > a)
+        t = table[level]
+        out[sel] = np.maximum(t[a[sel]], t[b[sel] - (1 << int(level))])
+    return out
 
 
 #: Largest Chebyshev distance stored (cells); farther cells keep this value, which is safe.

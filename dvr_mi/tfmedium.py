@@ -18,7 +18,7 @@ from .grids import box_to_unit64, texels, trilinear, voxel_size, world_to_unit, 
 from .params import PropReader
 from .transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
-from .volume_io import PLACEMENTS, VolumeData, VolumeFileError, load_volume, placement
+from .volume_io import PLACEMENTS, Pick, VolumeData, VolumeFileError, load_volume, placement
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
 #: rather than through the table. ``dvr_mi.validation.bench.lookups`` (2-core Xeon, 2026-12-16, two
@@ -107,6 +107,15 @@ class TFMedium(mi.Medium):
        - |string|
        - A DICOM folder holding several series: the ``SeriesInstanceUID`` of the one to read
          (an error lists them). (Default: the folder's only series)
+     * - frame
+       - |int|
+       - A 4-D ``filename`` (a time series: NIfTI, MetaImage): the frame to read, from 0 (an
+         error names the range). (Default: the file's only frame)
+     * - component
+       - |string|
+       - A ``filename`` with several values per voxel (NIfTI vectors, MetaImage, ``.vti``): the
+         component to read, ``"0"``, ``"1"``, ..., or ``"magnitude"`` (their Euclidean norm).
+         (Default: the file's only component)
      * - placement
        - |string|
        - Where a ``filename`` volume lies: ``file`` (where its spacing, origin and direction
@@ -157,6 +166,8 @@ class TFMedium(mi.Medium):
         to_world = _transform(r, "to_world")
         mode = r.enum("placement", "file", PLACEMENTS + ("centered",))
         series = r.string("series", None)
+        frame = r.int("frame", None, minimum=0)
+        component = r.string("component", None)
         brick = r.string("brick", None)
         spec = r.string("transfer_function", None)
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
@@ -172,21 +183,11 @@ class TFMedium(mi.Medium):
         unit_to_world, self._owned, global_box, self._voxel, placement64 = None, None, None, None, None
         if brick is not None and filename is None:
             raise r.error("brick", "applies to 'filename' volumes only (the brick is read from the file)")
+        if filename is None and (frame is not None or component is not None):
+            raise r.error("frame" if frame is not None else "component", "applies to 'filename' volumes only")
         if filename is not None:
-            path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
-            try:
-                if brick is None:
-                    vol = load_volume(path, series)
-                    placed = _placed(to_world, vol, mode)
-                    data, unit_to_world, placement64 = gridvolume_from(vol, placed)
-                    self._voxel = _placed_voxel(vol.voxel_size, placed)
-                else:
-                    data, unit_to_world, placement64, global_box, self._owned, self._voxel = brick_volume(
-                        path, brick, to_world, mode, series)
-            except VolumeFileError as e:
-                raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
-            except ValueError as e:
-                raise r.error("brick", str(e).split("parameter 'brick' ", 1)[-1]) from None
+            data, unit_to_world, placement64, global_box, self._owned, self._voxel = _file_volume(
+                r, filename, to_world, mode, series, frame, component, brick)
         elif to_world is not None or mode != "file":
             raise r.error("to_world" if to_world is not None else "placement",
                           "applies to 'filename' volumes only; give a nested volume its own to_world")
@@ -500,7 +501,29 @@ def axis_aligned(lin):
     return bool(np.all(nonzero.sum(axis=0) == 1) and np.all(nonzero.sum(axis=1) == 1))
 
 
-def brick_volume(path, spec, to_world, mode="file", series=None):
+def _file_volume(r, filename, to_world, mode, series, frame, component, brick):
+    """(gridvolume, its unit-to-world transform, world-to-unit float64 array, the whole volume's
+    world box or None, the owned world box or None, the voxel size) of tfmedium's ``filename``
+    (its ``brick`` only, where given); errors name the parameter (``r``: the PropReader)."""
+    path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
+    try:
+        pick = Pick.of(frame, component)
+    except VolumeFileError as e:
+        raise r.error("component", str(e).removeprefix("component ")) from None
+    try:
+        if brick is None:
+            vol = load_volume(path, series, pick)
+            placed = _placed(to_world, vol, mode)
+            data, unit_to_world, placement64 = gridvolume_from(vol, placed)
+            return data, unit_to_world, placement64, None, None, _placed_voxel(vol.voxel_size, placed)
+        return brick_volume(path, brick, to_world, mode, series, pick)
+    except VolumeFileError as e:
+        raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
+    except ValueError as e:
+        raise r.error("brick", str(e).split("parameter 'brick' ", 1)[-1]) from None
+
+
+def brick_volume(path, spec, to_world, mode="file", series=None, pick=None):
     """(gridvolume of the brick's voxels and ghost, its unit-to-world transform and world-to-unit
     float64 array, the whole
     volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
@@ -508,7 +531,7 @@ def brick_volume(path, spec, to_world, mode="file", series=None):
     placement must take boxes to boxes (:func:`axis_aligned`: bricks are boxes in world space)."""
     from .bricks import parse_spec, read_region, world_box
     from .volume_io import boxed, region_reader
-    header, read = region_reader(path, series)
+    header, read = region_reader(path, series, pick)
     to_world = _placed(to_world, header, mode)
     if to_world is not None and not axis_aligned(np.array(to_world.matrix, np.float64)[:3, :3]):
         raise ValueError("parameter 'brick' needs an axis-aligned placement (to_world of scales, flips, "

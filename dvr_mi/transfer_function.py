@@ -414,8 +414,14 @@ def _colour(rgb, doc, source):
 
 
 def _srgb_to_linear(rgb):
-    import colour
-    return np.clip(colour.models.eotf_sRGB(np.clip(rgb, 0.0, 1.0)), 0.0, 1.0)
+    """sRGB's decoding (IEC 61966-2-1, as ``colour.models.eotf_sRGB``; written out here, since
+    importing colour-science costs seconds in every process that loads a preset).
+
+    >>> _srgb_to_linear(np.array([0.0, 0.04045, 0.5, 1.0])).round(6).tolist()
+    [0.0, 0.003131, 0.214041, 1.0]
+    """
+    v = np.clip(np.asarray(rgb, np.float64), 0.0, 1.0)
+    return np.clip(np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4), 0.0, 1.0)
 
 
 def _from_paraview(doc, unit, source):

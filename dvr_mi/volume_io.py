@@ -26,6 +26,7 @@ import plistlib
 import re
 import struct
 import tarfile
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -174,16 +175,86 @@ def is_zarr(path: str) -> bool:
     return re.search(r"\.zarr(/|$)", path.lower().rstrip("/") + "/") is not None
 
 
+@dataclass(frozen=True)
+class Pick:
+    """Which 3-D volume of a file to read: ``frame`` (of a 4-D file, a time series; from 0) and
+    ``component`` (of a file with several values per voxel: an index from 0, or ``"magnitude"``,
+    their Euclidean norm). None: the file must hold one. ``dvr-mi --frame/--component`` and
+    ``tfmedium``'s ``frame``/``component``."""
+    frame: int | None = None
+    component: int | str | None = None
+
+    @staticmethod
+    def of(frame=None, component=None):
+        """A checked :class:`Pick` (``component`` a string of the command line: ``"2"``, ``"magnitude"``)."""
+        if frame is not None and int(frame) < 0:
+            raise VolumeFileError(f"frame must be >= 0, got {frame}")
+        if isinstance(component, str) and component.strip().lower() != "magnitude":
+            try:
+                component = int(component)
+            except ValueError:
+                raise VolumeFileError(f"component must be an index (0, 1, ...) or 'magnitude', got '{component}'") \
+                    from None
+        elif isinstance(component, str):
+            component = "magnitude"
+        if isinstance(component, int) and component < 0:
+            raise VolumeFileError(f"component must be >= 0 or 'magnitude', got {component}")
+        return Pick(None if frame is None else int(frame), component)
+
+    @property
+    def chosen(self) -> bool:
+        return self.frame is not None or self.component is not None
+
+    def take(self, array, path, frames=None, components=None):
+        """``array`` with its frame axis (index ``frames``) and component axis (``components``)
+        taken as chosen: a frame's values, a component's or the magnitude. An axis of length 1
+        needs no choice; a longer one does, and a choice the file has no axis for, or out of its
+        range, is refused naming the range.
+
+        >>> Pick(frame=1).take(np.arange(8.0).reshape(2, 1, 2, 2), "t.nii", frames=0).tolist()
+        [[[4.0, 5.0], [6.0, 7.0]]]
+        >>> Pick(component="magnitude").take(np.array([[[[3.0, 4.0]]]]), "v.mha", components=3).tolist()
+        [[[5.0]]]
+        """
+        if components is not None:
+            array = self._take(array, path, components, "component", self.component,
+                               f"{array.shape[components]} components per voxel",
+                               " or 'magnitude' (their norm)")
+        elif self.component is not None:
+            raise VolumeFileError(f"volume file '{path}': component {self.component!r}: the file holds one value "
+                                  "per voxel")
+        if frames is not None:
+            array = self._take(array, path, frames, "frame", self.frame, f"{array.shape[frames]} frames (a 4-D image)", "")
+        elif self.frame is not None:
+            raise VolumeFileError(f"volume file '{path}': frame {self.frame}: the file holds one frame (a 3-D image)")
+        return array
+
+    @staticmethod
+    def _take(array, path, axis, name, value, holds, more):
+        n = array.shape[axis]
+        if value is None:
+            if n == 1:
+                return np.take(array, 0, axis=axis)
+            raise VolumeFileError(f"volume file '{path}': {holds}; choose one with {name} 0..{n - 1}{more} "
+                                  f"(dvr-mi --{name}, tfmedium '{name}')")
+        if value == "magnitude":
+            return np.sqrt(np.sum(np.square(np.asarray(array, np.float64)), axis=axis)).astype(np.float32)
+        if value >= n:
+            raise VolumeFileError(f"volume file '{path}': {name} {value} is out of range: it holds {holds}, "
+                                  f"{name} 0..{n - 1}")
+        return np.take(array, value, axis=axis)
+
+
 #: A volume already read, handed to the next :func:`load_volume` of its path (:func:`preloaded`).
 _PRELOADED = {}
 
 
 @contextlib.contextmanager
-def preloaded(vol: VolumeData, path, series=None):
-    """Within the block, the first :func:`load_volume` of ``path`` (and ``series``) returns
-    ``vol`` instead of reading the file again (``dvr-mi render VOLUME`` reads a volume to build
-    its scene, then ``tfmedium`` loads the scene)."""
-    key = (os.path.abspath(path), series)
+def preloaded(vol: VolumeData, path, series=None, pick=None):
+    """Within the block, the first :func:`load_volume` of ``path`` (and ``series``, ``pick``)
+    returns ``vol`` instead of reading the file again (``dvr-mi render VOLUME`` reads a volume to
+    build its scene, then ``tfmedium`` loads the scene)."""
+    key = (os.path.abspath(path), series, pick or Pick())
     _PRELOADED[key] = vol
     try:
         yield
@@ -191,17 +262,18 @@ def preloaded(vol: VolumeData, path, series=None):
         _PRELOADED.pop(key, None)
 
 
-def load_volume(path, series=None) -> VolumeData:
+def load_volume(path, series=None, pick=None) -> VolumeData:
     """Load a scalar volume (a path, or a list of DICOM slice files; ``series``: the DICOM
-    ``SeriesInstanceUID`` to read from a folder of several); raises :class:`VolumeFileError`
+    ``SeriesInstanceUID`` to read from a folder of several; ``pick``: a :class:`Pick`, the frame
+    or component of a 4-D or multi-component file); raises :class:`VolumeFileError`
     with a clear message on bad input."""
     from .dicom_series import load_dicom
     if isinstance(path, str) and _PRELOADED:
-        vol = _PRELOADED.pop((os.path.abspath(path), series), None)
+        vol = _PRELOADED.pop((os.path.abspath(path), series, pick or Pick()), None)
         if vol is not None:
             return vol
     if not isinstance(path, str):
-        return _checked(path, lambda p: load_dicom(p, series))
+        return _checked(path, lambda p: load_dicom(p, series), pick)
     if path.startswith("marschner-lobb:"):
         try:
             n = int(path.split(":", 1)[1])
@@ -220,8 +292,8 @@ def load_volume(path, series=None) -> VolumeData:
     if series is not None:
         if loader is not load_dicom:
             raise VolumeFileError(f"volume file '{path}': a series applies to DICOM folders only")
-        return _checked(path, lambda p: load_dicom(p, series))
-    return _checked(path, loader)
+        return _checked(path, lambda p: load_dicom(p, series), pick)
+    return _checked(path, loader, pick)
 
 
 def _loader(path):
@@ -236,8 +308,15 @@ def _loader(path):
     return found or (load_dicom if is_dicom(path) else None)
 
 
-def _checked(path, loader):
-    vol = _checked_call(path, lambda: loader(path))
+def _checked(path, loader, pick=None):
+    """``loader(path)`` checked; a loader of files with frames or components (:data:`PICKING`)
+    is given ``pick``, another refuses a chosen one (its files hold one volume)."""
+    pick = pick or Pick()
+    if getattr(loader, "picks", False):
+        vol = _checked_call(path, lambda: loader(path, pick))
+    else:
+        vol = _checked_call(path, lambda: loader(path))
+        pick.take(vol.array, path)                  # a chosen frame or component is refused by name
     if vol.array.size == 0:
         raise VolumeFileError(f"volume file '{path}' holds no voxels")
     return vol
@@ -253,10 +332,18 @@ def _load_npy(path):
     return centred(_npy_map(path), source=path)
 
 
-def _load_nifti(path):
+def _load_nifti(path, pick):
+    """A NIfTI image: (X, Y, Z), then time (its 4th axis) and the components of a vector
+    (its 5th) where it has them, chosen by ``pick``."""
     img = _nifti(path)
-    a = np.transpose(np.asarray(img.dataobj, dtype=np.float32).reshape(img.shape[:3]), (2, 1, 0))
+    n = len(img.shape)
+    a = pick.take(np.asarray(img.dataobj, dtype=np.float32), path, frames=3 if n >= 4 else None,
+                  components=4 if n >= 5 else None)
+    a = np.transpose(a, (2, 1, 0))
     return VolumeData(**vars(_nifti_header(img, path)), array=np.ascontiguousarray(a))   # NIfTI is (X, Y, Z)
+
+
+_load_nifti.picks = True
 
 
 def _nifti_header(img, path):
@@ -327,13 +414,16 @@ def _header(path):
     raise VolumeFileError(f"volume file '{path}': no header of its own to read")
 
 
-def region_reader(path: str, series=None):
+def region_reader(path: str, series=None, pick=None):
     """(header, read) of a volume file, ``read(lo, hi)`` its voxels [lo, hi) (x, y, z) as a
     (Z, Y, X) float32 array, each reading only what it needs where the format allows:
     :func:`volume_header` and :func:`load_region` (``.npy``, ``.vol``, NIfTI, Zarr), the slices'
     headers and then only the region's slices (a DICOM series of single-frame slices,
     :class:`dvr_mi.dicom_series.SliceSeries`); other files are read once, whole."""
     from .dicom_series import dicom_slices, load_dicom
+    if pick is not None and pick.chosen:        # a frame or component of a file: read whole
+        vol = load_volume(path, series, pick)
+        return vol.header, lambda lo, hi: np.ascontiguousarray(vol.array[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]])
     if series is None and reads_regions(path):
         return volume_header(path), lambda lo, hi: load_region(path, lo, hi)
     if isinstance(path, str) and os.path.exists(path.rstrip("/")) and _loader(path) is load_dicom:
@@ -377,8 +467,11 @@ def load_region(path: str, lo, hi) -> np.ndarray:
                 return _read_rows(path, a.offset, a.shape, a.dtype, lo, hi)
             return np.ascontiguousarray(a[z0:z1, y0:y1, x0:x1], np.float32)
         if (lower.endswith(".nii") or lower.endswith(".nii.gz")) and os.path.isfile(path):
-            a = np.asarray(_nifti(path).dataobj[x0:x1, y0:y1, z0:z1], np.float32)
-            return np.ascontiguousarray(np.transpose(a.reshape(a.shape[:3]), (2, 1, 0)))
+            img = _nifti(path)
+            n = len(img.shape)
+            a = Pick().take(np.asarray(img.dataobj[x0:x1, y0:y1, z0:z1], np.float32), path,
+                            frames=3 if n >= 4 else None, components=4 if n >= 5 else None)
+            return np.ascontiguousarray(np.transpose(a, (2, 1, 0)))
         if lower.endswith(".vol") and os.path.isfile(path):
             nx, ny, nz, _ = _vol_header(path)
             return _read_rows(path, 48, (nz, ny, nx), np.dtype("<f4"), lo, hi)
@@ -434,9 +527,12 @@ def _nifti(path):
         import nibabel
     except ImportError:
         raise VolumeFileError(f"volume file '{path}': reading NIfTI needs nibabel (pip install nibabel)") from None
-    img = nibabel.load(path)
-    if len(img.shape) not in (3, 4) or (len(img.shape) == 4 and img.shape[3] != 1):
-        raise VolumeFileError(f"volume file '{path}': expected a 3-D image, got shape {list(img.shape)}")
+    with warnings.catch_warnings():             # nibabel's notes on odd headers: the error says what matters
+        warnings.simplefilter("ignore")
+        img = nibabel.load(path)
+    if len(img.shape) not in (3, 4, 5):
+        raise VolumeFileError(f"volume file '{path}': a {len(img.shape)}-D image of shape {list(img.shape)}; a "
+                              "volume is 3-D (with frames: 4-D, with vector components: 5-D)")
     return img
 
 

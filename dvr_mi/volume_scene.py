@@ -80,10 +80,14 @@ def _vec(v):
     return ", ".join(f"{float(x):.9g}" for x in v)
 
 
-def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=512, spp=4, series=None):
+def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=512, spp=4, series=None, pick=None):
     """The scene XML text (see the module docstring); ``transfer_function`` is a JSON path,
-    ``series`` a DICOM series UID."""
+    ``series`` a DICOM series UID, ``pick`` a :class:`dvr_mi.volume_io.Pick` (a frame or component)."""
     chosen = "" if series is None else f"\n        <string name=\"series\" value={quoteattr(series)}/>"
+    if pick is not None and pick.frame is not None:
+        chosen += f"\n        <integer name=\"frame\" value=\"{pick.frame}\"/>"
+    if pick is not None and pick.component is not None:
+        chosen += f"\n        <string name=\"component\" value=\"{pick.component}\"/>"
     view = view_of(vol)
     eye, target = framing(vol.world_corners(mode), view=view)
     cube = " ".join(f"{float(x):.9g}" for x in cube_matrix(vol, mode).reshape(-1))

@@ -1,6 +1,8 @@
-"""The README is a guide whose examples run: every code block is executed as written, from the
-checkout's root (Python blocks in a fresh interpreter, shell blocks in bash with the virtualenv's
-commands first on PATH), the XML block inside a scene; a block is left out only where a
+"""The README is a guide whose examples run: every code block is executed as written (Python
+blocks in a fresh interpreter, from the checkout's root and from another folder; the shell
+blocks one after another in one bash, as a user types them into a new terminal whose PATH holds
+none of the project's commands, from the root and, with the checkout's files named by their
+full paths, from another folder), the XML block inside a scene; a block is left out only where a
 ``<!-- readme-test: skip (reason) -->`` line says why. The parameter tables are the plugins'
 docstrings, the guide stays under 300 lines and speaks of the project only."""
 import os
@@ -23,17 +25,17 @@ def blocks(lang, page=README):
     return [pytest.param(body, why, id=f"{lang}-{i}") for i, (body, why) in enumerate(found)]
 
 
-def run(args, **kw):
-    env = dict(os.environ, PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
-    r = subprocess.run(args, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600, **kw)
+def run(args, cwd=ROOT, env=None, **kw):
+    r = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=600, **kw)
     assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
     return r
 
 
 @pytest.mark.parametrize("body, why", blocks("python"))
-def test_python_blocks_run(body, why):
+def test_python_blocks_run_from_any_folder(body, why, tmp_path):
     assert why is None, "every Python block runs"
     run([sys.executable, "-c", body])
+    run([sys.executable, "-c", body], cwd=tmp_path)
 
 
 @pytest.mark.parametrize("body, why", blocks("python", os.path.join(ROOT, "docs", "distributed.md"))
@@ -46,11 +48,50 @@ def test_the_guides_python_runs(body, why, tmp_path):
     run([sys.executable, str(script)])
 
 
-@pytest.mark.parametrize("body, why", blocks("sh"))
-def test_shell_blocks_run(body, why):
-    if why is not None:
-        pytest.skip(why)
-    run(["bash", "-e", "-o", "pipefail", "-c", body])
+def new_terminal():
+    """The environment of a user's new shell: this one's PATH without any folder that holds a
+    command of the project (``dvr-mi``), no virtualenv active."""
+    folders = [p for p in os.environ.get("PATH", "").split(os.pathsep)
+               if p and not os.path.exists(os.path.join(p, "dvr-mi"))]
+    env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "PYTHONPATH", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join(folders)
+    return env
+
+
+def shell_script(anywhere=False):
+    """The README's shell blocks (not skipped) as one script; ``anywhere``: the checkout's files
+    (its scenes, its virtualenv, its Makefile) named by their full paths, to run from elsewhere."""
+    body = "\n".join(b for b, why in (p.values for p in blocks("sh")) if why is None)
+    if anywhere:
+        body = re.sub(r"(?<![\w/.])scenes/", ROOT + "/scenes/", body)
+        body = body.replace("source .venv/", f"source {ROOT}/.venv/").replace("make demo", f"make -C {ROOT} demo")
+    return body
+
+
+@pytest.fixture(scope="module")
+def checkout_venv():
+    if not os.path.isfile(os.path.join(ROOT, ".venv", "bin", "activate")):
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail("no .venv in the checkout under CI (make test creates it)")
+        pytest.skip("the checkout has no .venv (make demo creates it): the README's commands need it")
+
+
+def test_the_new_terminal_has_none_of_our_commands():
+    r = subprocess.run(["bash", "-c", "command -v dvr-mi || echo none"], env=new_terminal(), capture_output=True,
+                       text=True)
+    assert r.stdout.strip() == "none", r.stdout
+
+
+@pytest.mark.parametrize("where", ["root", "another folder"])
+def test_shell_blocks_run_as_written_in_a_new_terminal(checkout_venv, where, tmp_path):
+    """As a user follows the README after ``make demo``: every shell block, in order, in one
+    bash with nothing of ours on PATH; from the checkout, and from another folder."""
+    script = shell_script(anywhere=where != "root")
+    cwd = ROOT if where == "root" else tmp_path
+    run(["bash", "-e", "-o", "pipefail", "-c", script], cwd=cwd, env=new_terminal())
+    singles = [out for line in script.splitlines() if "--orbit" not in line and "--sweep" not in line
+               for out in re.findall(r"-o (\S+\.(?:png|exr))", line)]
+    assert singles and all(os.path.getsize(os.path.join(cwd, out)) > 0 for out in singles), singles
 
 
 def test_the_xml_block_renders_in_a_scene(tmp_path):

@@ -14,27 +14,21 @@ STUDIES = (analytic, convergence, normals, volpath, single_scatter, placement, s
            quadrature)
 
 
-class Progress:
-    """A one-line text progress bar on stderr."""
+class Ticks:
+    """The studies' progress callback (``progress(what)``, once per check) drawn as the command
+    line's progress line (:class:`dvr_mi.progress.Progress`: on a terminal, unless quiet)."""
 
-    def __init__(self, total, stream=sys.stderr, width=30):
-        self.total, self.done, self.stream, self.width = max(total, 1), 0, stream, width
-        self.t0 = time.perf_counter()
+    def __init__(self, total, stream=sys.stderr, enabled=None):
+        from dvr_mi.progress import Progress
+        self.total, self.done = max(total, 1), 0
+        self.line = Progress("validate", enabled=enabled, stream=stream, delay=0.0)
 
     def __call__(self, what):
         self.done += 1
-        frac = min(self.done / self.total, 1.0)
-        bar = "#" * int(frac * self.width)
-        line = f"[{bar:<{self.width}}] {self.done}/{self.total} {time.perf_counter() - self.t0:5.0f} s  {what[:56]}"
-        if self.stream.isatty():
-            self.stream.write("\r" + line.ljust(110))
-        elif self.done == self.total or int(10 * frac) != int(10 * (self.done - 1) / self.total):
-            self.stream.write(line + "\n")     # logs: one line per tenth
-        self.stream.flush()
+        self.line(min(self.done, self.total), self.total, what[:48])
 
     def close(self):
-        if self.stream.isatty():
-            self.stream.write("\n")
+        self.line.close()
 
 
 def run_study(name, mode, out_dir):
@@ -69,7 +63,7 @@ def on_cluster(studies, mode, out_dir, scheduler, progress):
         return [f.result() for f in futures], machine
 
 
-def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stderr, scheduler=None):
+def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stderr, scheduler=None, quiet=False):
     """Run the studies (here, or each as a task on the Dask cluster at ``scheduler``); returns
     (results, report path, seconds)."""
     import os
@@ -77,7 +71,7 @@ def run(mode=QUICK, out_dir="build/validation", studies=STUDIES, stream=sys.stde
     os.makedirs(out_dir, exist_ok=True)
     if mi.variant() not in ("llvm_ad_rgb", "cuda_ad_rgb"):
         mi.set_variant("llvm_ad_rgb")
-    progress = Progress(sum(s.count(mode) for s in studies), stream)
+    progress = Ticks(sum(s.count(mode) for s in studies), stream, enabled=False if quiet else None)
     results, t0, machine = [], time.perf_counter(), machine_info()
     if scheduler:
         results, machine = on_cluster(studies, mode, out_dir, scheduler, progress)
@@ -124,7 +118,8 @@ def summary(results):
 def main(args):
     mode = FULL if args.full else QUICK
     try:
-        results, path, seconds = run(mode, args.out, scheduler=getattr(args, "scheduler", None))
+        results, path, seconds = run(mode, args.out, scheduler=getattr(args, "scheduler", None),
+                                     quiet=getattr(args, "quiet", False))
     except Interrupted as e:
         print(summary(e.results))
         print(f"INTERRUPTED after {len(e.results)} of {len(STUDIES)} studies; report of those: {e.path}")

@@ -121,6 +121,37 @@ def transfer_function_for(name: str, volume) -> TransferFunction:
     return from_dict(doc, source=f"preset '{name}'")
 
 
+#: Hounsfield units put air near -1000: CT data in HU has values well below this.
+HU_AIR_BELOW = -500.0
+
+
+def misfit(name: str, volume) -> str | None:
+    """Why the preset ``name`` does not fit ``volume``'s units, or None where it may: a CT
+    preset (Hounsfield units) on a volume whose units are stated and are not HU, or are not
+    stated and whose values never reach air (the 0.5th percentile above :data:`HU_AIR_BELOW`).
+
+    >>> from types import SimpleNamespace as V
+    >>> misfit("ct-bone", V(units="", array=np.linspace(0, 255, 1000), source="t1.nii")) is not None
+    True
+    >>> misfit("ct-bone", V(units="", array=np.linspace(-1024, 2000, 1000), source="ct.nrrd")) is None
+    True
+    """
+    if not known(name).startswith("ct-") or volume.units == "HU":
+        return None
+    values = sample(volume.array)
+    if values.size == 0:
+        return None
+    lo, hi = np.percentile(values, [0.5, 99.5])
+    if volume.units:
+        why = f"its values are in {volume.units}"
+    elif lo <= HU_AIR_BELOW:
+        return None
+    else:
+        why = f"it states no units and its values ({lo:g} to {hi:g}) never reach air (about -1000 HU)"
+    return (f"preset '{known(name)}' is in Hounsfield units (CT) but {why}: the image may be nearly empty; "
+            "--preset auto fits any volume")
+
+
 def from_data(name: str) -> bool:
     """Whether the preset ``name`` is computed from a volume (``auto``, or rescaled to its
     foreground), not used as its file says."""

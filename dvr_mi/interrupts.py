@@ -1,0 +1,140 @@
+"""Ctrl-C for the command line: stop within a second, say so in one line, leave nothing behind.
+
+Python turns Ctrl-C into ``KeyboardInterrupt`` only when the main thread next runs Python code;
+a render kernel, a compilation or a wait in C++ can hold it for many seconds. :class:`Interrupts`
+watches for the signal from a second thread (``signal.set_wakeup_fd``: the interpreter writes a
+byte the moment the signal arrives, whatever the main thread is doing) and gives the main thread
+``grace`` seconds to unwind (its ``finally`` blocks remove temporary files and close the Dask
+cluster it started). A main thread still busy after that is not waited for: the watcher removes
+the temporary files registered with :meth:`Interrupts.temporary`, kills the processes this one
+started (a local cluster's workers) and ends the process. Either way the user sees one line,
+``dvr-mi: interrupted``, and the exit status is 130 (128 + SIGINT), as a shell reports it.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import signal
+import sys
+import threading
+
+#: Exit status of an interrupted command.
+INTERRUPTED = 130
+
+#: What the command prints when interrupted.
+LINE = "dvr-mi: interrupted"
+
+
+class Interrupts:
+    """Watch for Ctrl-C while the block runs (module docstring); ``grace``: seconds the main
+    thread has to unwind before the process ends without it."""
+
+    def __init__(self, grace=0.6, stream=None):
+        self.grace, self.stream = grace, stream
+        self.files = set()
+        self._lock = threading.Lock()
+        self._said = False
+        self._done = threading.Event()
+
+    def __enter__(self):
+        if threading.current_thread() is not threading.main_thread():
+            return self                        # signals reach the main thread only
+        self._read, write = os.pipe()
+        os.set_blocking(write, False)
+        self._write = write
+        self._previous = signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+        self._watcher = threading.Thread(target=self._watch, name="dvr-mi interrupts", daemon=True)
+        self._watcher.start()
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        self._done.set()
+        if hasattr(self, "_read"):
+            signal.set_wakeup_fd(self._previous)
+            os.write(self._write, b"\0")       # wake the watcher to end
+            self._watcher.join(1.0)
+            os.close(self._read)
+            os.close(self._write)
+        return False
+
+    @contextlib.contextmanager
+    def temporary(self, path):
+        """Within the block, ``path`` is removed should the process end on Ctrl-C."""
+        self.files.add(path)
+        try:
+            yield path
+        finally:
+            self.files.discard(path)
+
+    def say(self):
+        """Print the one line (once, whoever calls first)."""
+        with self._lock:
+            if self._said:
+                return
+            self._said = True
+        stream = self.stream or sys.stderr
+        with contextlib.suppress(Exception):
+            stream.write("\r\033[K" if stream.isatty() else "")
+            stream.write(LINE + "\n")
+            stream.flush()
+
+    def _watch(self):
+        while not self._done.is_set():
+            ready, _, _ = select.select([self._read], [], [])
+            data = os.read(self._read, 64) if ready else b""
+            if self._done.is_set():
+                return
+            if bytes([signal.SIGINT]) in data and not self._done.wait(self.grace):
+                self._end()
+
+    def _end(self):
+        """The main thread did not unwind in time: clean up here and end the process."""
+        self.say()
+        for path in list(self.files):
+            with contextlib.suppress(OSError):
+                os.remove(path)
+        kill_children()
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+        os._exit(INTERRUPTED)
+
+
+def kill_children():
+    """Kill every process this one started (and theirs): a local Dask cluster's nannies and
+    workers. Python's multiprocessing resource tracker is left to end by itself when this
+    process does (killed first, it is reported as having died and is started again)."""
+    try:
+        import psutil
+    except ImportError:                         # distributed depends on psutil; without it, nothing started
+        return
+    with contextlib.suppress(Exception):
+        children = [c for c in psutil.Process().children(recursive=True)
+                    if "resource_tracker" not in " ".join(_cmdline(c))]
+        for child in children:
+            with contextlib.suppress(Exception):
+                child.kill()
+        psutil.wait_procs(children, timeout=1.0)
+
+
+def _cmdline(process):
+    try:
+        return process.cmdline()
+    except Exception:                           # noqa: BLE001 (gone, or not ours to read)
+        return []
+
+
+@contextlib.contextmanager
+def ignored_by_children():
+    """Processes started within the block ignore Ctrl-C (a terminal sends it to every process of
+    the command; a local cluster's workers then wait to be closed or killed by the command
+    instead of printing their own tracebacks). Python keeps an ignored SIGINT ignored in a child
+    interpreter."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
