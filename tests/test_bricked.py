@@ -14,7 +14,8 @@ import pytest
 import mitsuba as mi
 
 from dvr_mi.bricked import BrickedRenderer
-from dvr_mi.distributed import DistributedRenderError, dask_client, orbit_angles, orbit_camera
+from dvr_mi.camera import orbit_angles, orbit_camera
+from dvr_mi.distributed import DistributedRenderError, dask_client
 from dvr_mi.resident import loads, render_resident
 
 from conftest import dask_cli_cluster
@@ -173,9 +174,9 @@ def test_cli_bricked_sweep_frames_equal_single_renders(tmp_path, client):
                           "--sweep", "density=1,2.5", "--scheduler", client.scheduler.address],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
-    from dvr_mi.cli import numbered
-    for i, density in enumerate(("1", "2.5")):
-        written = np.asarray(mi.Bitmap(numbered(str(out), i)), np.float64)
+    from dvr_mi.cli import named
+    for density in ("1", "2.5"):                                  # sweep_density-2.5.exr
+        written = np.asarray(mi.Bitmap(named(str(out), "density", density)), np.float64)
         assert_same(written, reference(path, defines={"density": density}))
 
 

@@ -10,8 +10,8 @@ import pytest
 import mitsuba as mi
 
 from dvr_mi.bricked import render_bricked
-from dvr_mi.distributed import (DistributedRenderError, composite, dask_client, orbit_angles, orbit_camera,
-                                render_frames)
+from dvr_mi.camera import orbit_angles, orbit_camera
+from dvr_mi.distributed import DistributedRenderError, composite, dask_client, render_frames
 from dvr_mi.resident import render_resident
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.distributed import dask_client, orbit_angles, orbit_camera
+from dvr_mi.camera import orbit_angles, orbit_camera
+from dvr_mi.distributed import dask_client
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 SCENES = sorted(f for f in os.listdir(os.path.join(ROOT, "scenes")) if f.endswith(".xml"))
@@ -111,8 +112,8 @@ def test_orbit_and_sweep(scene, where, tmp_path, scheduler):
     rest = {k: v for k, v in d.items() if k != "res"}
     dvr_mi([os.path.join(scenes, scene), "-o", str(sweep), "--sweep", "res=16,20", "--scheduler", scheduler,
             *flags(rest)], cwd)
-    for i, res in enumerate(("16", "20")):
-        assert np.array_equal(image(tmp_path / f"sweep_{i:04d}.exr"), single(scene, **rest, res=res))
+    for res in ("16", "20"):                                     # each frame named by its value
+        assert np.array_equal(image(tmp_path / f"sweep_res-{res}.exr"), single(scene, **rest, res=res))
 
 
 @pytest.mark.parametrize("define, modes", [
