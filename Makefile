@@ -2,6 +2,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 SETUP  := .ci/setup-env
 OUT    ?= build
+JOBS   ?= 2
 
 .PHONY: setup demo test bench validate clean
 
@@ -14,7 +15,7 @@ demo: setup
 	@echo "demo image: $(OUT)/demo.png"
 
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(JOBS) --dist loadfile tests
 
 validate: setup
 	$(VENV)/bin/dvr-mi validate --quick --out docs/results/quick

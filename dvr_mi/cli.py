@@ -12,7 +12,7 @@ import warnings
 
 from .errors import error_line
 from .camera import VIEWS
-from .interrupts import INTERRUPTED, Interrupts
+from .interrupts import INTERRUPTED, Interrupts, caused_by_interrupt
 from .progress import Progress
 
 
@@ -22,7 +22,10 @@ def progress_for(what, args):
 
 
 def fail(exc, args, scene=None):
-    """Exit with the error's one line (and, with --verbose, the full traceback and text)."""
+    """Exit with the error's one line (and, with --verbose, the full traceback and text); Ctrl-C
+    wrapped in another error is Ctrl-C."""
+    if caused_by_interrupt(exc):
+        raise KeyboardInterrupt from None
     if getattr(args, "verbose", False):
         traceback.print_exception(exc)
     raise SystemExit(f"dvr-mi: {error_line(exc, scene)}")
@@ -94,10 +97,7 @@ def cmd_render(args):
                          f"volume file, not to a scene ('{args.scene}' sets its own)")
     if not os.path.isfile(args.scene):
         raise SystemExit(f"dvr-mi: scene file '{args.scene}' not found")
-    try:
-        mi.set_variant(args.variant)
-    except Exception as e:
-        raise SystemExit(f"dvr-mi: cannot use variant '{args.variant}': {e}")
+    use_variant(args.variant)
     defines = _defines(args.define)
     move = camera_move(args)
     if args.bricks or args.orbit or args.sweep:
@@ -122,6 +122,20 @@ def cmd_render(args):
     print(f"load {t1 - t0:.2f} s, render {t2 - t1:.2f} s ({args.variant}, "
           f"{img.shape[1]}x{img.shape[0]})")
     return 0
+
+
+def use_variant(variant):
+    """``mi.set_variant(variant)``, or exit with one line saying why not (a CUDA variant on a
+    machine where Dr.Jit finds no CUDA driver or device, a variant Mitsuba was not built with)."""
+    import drjit as dr
+    import mitsuba as mi
+    if variant.startswith("cuda") and variant in mi.variants() and not dr.has_backend(dr.JitBackend.CUDA):
+        raise SystemExit(f"dvr-mi: --variant {variant}: Dr.Jit finds no CUDA driver or GPU on this machine; "
+                         "use an LLVM variant (llvm_ad_rgb, llvm_ad_mono, llvm_ad_spectral), which runs on the CPU")
+    try:
+        mi.set_variant(variant)
+    except Exception as e:                          # noqa: BLE001 (its message is the reason)
+        raise SystemExit(f"dvr-mi: cannot use variant '{variant}': {str(e).splitlines()[0]}") from None
 
 
 def render_scene(scene, spp, seed, progress):
@@ -175,6 +189,11 @@ def cmd_render_volume(args):
         vol = load_volume(args.scene, args.series, pick)
     except VolumeFileError as e:
         raise SystemExit(f"dvr-mi: {e}")
+    thin = [n for n in vol.resolution if n == 1]
+    if len(thin) == 1:
+        size = "x".join(str(n) for n in vol.resolution if n != 1)
+        print(f"dvr-mi: note: {args.scene} is one slice (a 2-D image of {size} pixels): rendered as a slab one "
+              "voxel thick, seen from the side its normal points to", file=sys.stderr)
     misfit = presets.misfit(args.preset or "auto", vol)
     if misfit:
         print(f"dvr-mi: warning: {args.scene}: {misfit}", file=sys.stderr)

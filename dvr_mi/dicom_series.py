@@ -78,7 +78,14 @@ def _series(source, series):
     """(name, [(file, header)]) of the one series to read, checked decodable."""
     name = source if isinstance(source, str) else f"{len(source)} DICOM files"
     files = _files(source, name)
-    headers = _headers(files, skip_others=isinstance(source, str) and os.path.isdir(source), name=name)
+    imageless = []
+    headers = _headers(files, skip_others=isinstance(source, str) and os.path.isdir(source), name=name,
+                       imageless=imageless)
+    if not headers and imageless:
+        kinds = ", ".join(sorted(set(imageless)))
+        raise VolumeFileError(f"volume file '{name}': its {len(imageless)} DICOM file(s) hold no image "
+                              f"(modality {kinds}: reports, presentation states or the like); a volume needs "
+                              "image slices")
     if not headers:
         raise VolumeFileError(f"volume file '{name}': no DICOM files in it")
     found, chosen = {}, series
@@ -123,8 +130,9 @@ def _read(path, **kw):
     return pydicom.dcmread(path, **kw)
 
 
-def _headers(files, skip_others, name):
-    """[(file, dataset without pixel data)] of the DICOM files among ``files``."""
+def _headers(files, skip_others, name, imageless=None):
+    """[(file, dataset without pixel data)] of the DICOM files among ``files`` that hold an
+    image; the modality of each skipped DICOM file without one is appended to ``imageless``."""
     from pydicom.errors import InvalidDicomError
     out = []
     for f in files:
@@ -137,6 +145,8 @@ def _headers(files, skip_others, name):
                                   f"{str(e).splitlines()[0] if str(e) else 'truncated'})") from None
         if "PixelData" not in ds and "FloatPixelData" not in ds and not hasattr(ds, "Rows"):
             if skip_others:
+                if imageless is not None:
+                    imageless.append(str(getattr(ds, "Modality", "none")))
                 continue
             raise VolumeFileError(f"volume file '{f}': a DICOM file without an image "
                                   f"({getattr(ds, 'Modality', 'no modality')})")

@@ -28,9 +28,36 @@ from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
 
 COMPOSITING = ("front_to_back", "back_to_front")
 
-#: Samples (lanes) of one part of :meth:`DVRIntegrator.render_parts`: a CT frame's part is well
-#: under a second on two cores.
-PART_LANES = 1 << 18
+#: Samples (lanes) a part of :meth:`DVRIntegrator.render_parts` holds at least, and the most
+#: parts of a frame: each part traces the march again (about 10 ms) and sets up the whole
+#: frame's rays, so only frames of 4 parts' worth or more are split, in parts that stay large.
+PART_LANES = 1 << 19
+MAX_PARTS = 8
+
+
+def part_count(lanes):
+    """Parts of a frame of ``lanes`` samples: one below 4 x :data:`PART_LANES` (a 512^2 frame at
+    4 spp: 1 M samples), else up to :data:`MAX_PARTS` of at least :data:`PART_LANES`.
+
+    >>> part_count(512 * 512 * 4), part_count(1024 * 1024 * 2), part_count(4096 * 4096 * 16)
+    (1, 4, 8)
+    """
+    lanes = int(lanes)
+    return 1 if lanes < 4 * PART_LANES else min(MAX_PARTS, lanes // PART_LANES)
+
+
+class MaskedBlock:
+    """An image block whose ``put`` takes only the active lanes (what Mitsuba's
+    ``ADIntegrator._splat_to_block`` calls, for one part of a frame)."""
+
+    def __init__(self, block, active):
+        self.block, self.active = block, active
+
+    def put(self, pos, values):
+        self.block.put(pos, values, self.active)
+
+    def channel_count(self):
+        return self.block.channel_count()
 
 
 def true_origin(sensor, ray):
@@ -224,17 +251,19 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
-    def render_parts(self, scene, sensor=0, seed=0, spp=0, lanes=PART_LANES, progress=None):
-        """The frame :meth:`render` gives, traced in parts of at most ``lanes`` samples (whole
-        pixels; a part is a run of neighbouring lanes, so a tile of pixels), one kernel launch
-        each, with ``progress(done, total, "tiles")`` called after each: a long frame reports
-        how far it is and can be stopped between parts.
+    def render_parts(self, scene, sensor=0, seed=0, spp=0, parts=None, progress=None):
+        """The frame :meth:`render` gives, traced in ``parts`` (default :func:`part_count`) of
+        whole pixels (a part is a run of neighbouring lanes, so a band of pixel tiles), one
+        kernel launch each, with ``progress(done, total, "tiles")`` called as each ends: a long
+        frame reports how far it is.
 
         Every part seeds the sampler for the whole frame and traces only its own lanes (the
-        others are inactive from the start), so each sample draws the numbers it draws in a
-        single render and the image is :meth:`render`'s (``tests/test_integrator.py``); the
-        parts reuse one kernel (their bounds are opaque). Worked numbers: 1024 x 1024 pixels at
-        4 spp in parts of 2^18 lanes are 16 parts."""
+        others are inactive from the start and put nothing into the image block), so each sample
+        draws the numbers it draws in a single render and the image is :meth:`render`'s, bit for
+        bit (``tests/test_integrator.py``); the parts reuse one kernel (their bounds are opaque).
+        Their cost: each part sets up the whole frame's rays (seeds, camera rays) to trace its
+        own, 10 to 25 % more time in 8 parts than in one on a Phong CT frame. Worked numbers: 1024 x 1024 pixels at
+        4 spp are 8 parts of 2^19 lanes."""
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.use_sensor(scene, sensor)
         film = sensor.film()
@@ -245,7 +274,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
             traced = film.crop_size() + (2 * film.rfilter().border_size() if film.sample_border() else 0)
             n = int(traced[0]) * int(traced[1]) * spp
-            step = max(spp, int(lanes) // spp * spp)
+            count = part_count(n) if parts is None else max(1, int(parts))
+            step = max(spp, -(-n // count // spp) * spp)        # whole pixels
             bounds = [(a, min(n, a + step)) for a in range(0, n, step)]
             block = film.create_block()
             block.set_coalesce(block.coalesce() and spp >= 4)
@@ -258,14 +288,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                 L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
                                                 depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
                                                 active=mine)
-                # the other parts' lanes add exact zeros to the pixels (x + 0 = x)
-                zero = mi.Float(0.0)
                 mi.ad.integrators.common.ADIntegrator._splat_to_block(
-                    block, film, pos, value=dr.select(mine, L * weight, 0.0), weight=dr.select(mine, 1.0, zero),
-                    alpha=dr.select(mine & valid, 1.0, zero), aovs=[dr.select(mine, v, zero) for v in aovs],
-                    wavelengths=ray.wavelengths)
+                    MaskedBlock(block, mine), film, pos, value=L * weight, weight=1.0,
+                    alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs, wavelengths=ray.wavelengths)
                 del ray, weight, pos, L, valid, aovs
                 dr.eval()
+                dr.sync_thread()                 # launches are asynchronous: the part is done here
                 if progress is not None:
                     progress(i + 1, len(bounds), "tiles")
             film.put_block(block)

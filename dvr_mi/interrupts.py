@@ -100,6 +100,18 @@ class Interrupts:
         os._exit(INTERRUPTED)
 
 
+def caused_by_interrupt(exc) -> bool:
+    """Whether ``exc`` is Ctrl-C in disguise: a KeyboardInterrupt raised in Python code that C++
+    called (a plugin's method while Dr.Jit traces) reaches the caller wrapped in a RuntimeError."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, KeyboardInterrupt) or "KeyboardInterrupt" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def kill_children():
     """Kill every process this one started (and theirs): a local Dask cluster's nannies and
     workers. Python's multiprocessing resource tracker is left to end by itself when this

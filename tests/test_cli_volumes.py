@@ -198,3 +198,89 @@ def test_a_series_chosen_from_a_mixed_folder_renders_whole_and_in_bricks(tmp_pat
     np.testing.assert_array_equal(one, alone)
     assert np.abs(bricks - exact).max() < 2e-5     # no early stop in bricks; float32 sums in another order (1.2e-5)
 
+
+
+def test_cli_frame_component_and_their_errors(tmp_path):
+    """``--frame`` picks a 4-D file's volume (its scene keeps the choice); without it, or out of
+    range, or on a scene, one line names what to give."""
+    from test_volume_io import frames_nifti
+    p = str(tmp_path / "t.nii.gz")
+    frames_nifti(p)
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "dvr_mi.cli", *args], capture_output=True, text=True,
+                              timeout=300, cwd=tmp_path)
+    r = cli("render", p, "-o", "t.png", "-D", "res=16", "-D", "spp=1")
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "choose one with frame 0..2 (dvr-mi --frame" in r.stderr
+    r = cli("render", p, "-o", "t.png", "-D", "res=16", "-D", "spp=1", "--frame", "2", "--save-scene", "t.xml")
+    assert r.returncode == 0, r.stderr
+    assert '<integer name="frame" value="2"/>' in (tmp_path / "t.xml").read_text()
+    r = cli("render", p, "-o", "t.png", "--frame", "5")
+    assert r.returncode == 1 and "frame 5 is out of range: it holds 3 frames" in r.stderr
+    r = cli("info", p, "--frame", "1")
+    assert r.returncode == 0 and "100" in r.stdout, r.stdout
+    r = cli("render", os.path.join(os.path.dirname(__file__), "..", "scenes", "demo.xml"), "-o", "t.png",
+            "--component", "0")
+    assert r.returncode != 0 and "--component and --save-scene apply to a volume file" in r.stderr
+    assert sorted(os.listdir(tmp_path)) == ["t.nii.gz", "t.png", "t.tf.json", "t.xml"]
+
+
+@pytest.mark.needs_data(MRI_HEAD)
+@pytest.mark.needs_data(CT_HEAD)
+def test_a_ct_preset_on_data_not_in_hounsfield_units_warns_once(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", MRI_HEAD, "-o", str(tmp_path / "m.png"),
+                        "--preset", "ct-bone", "-D", "res=16", "-D", "spp=1"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    warned = [ln for ln in r.stderr.splitlines() if "warning" in ln]
+    assert len(warned) == 1 and "Hounsfield" in warned[0] and "--preset auto" in warned[0], r.stderr
+    r = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", CT_HEAD, "-o", str(tmp_path / "c.png"),
+                        "--preset", "ct-bone", "-D", "res=16", "-D", "spp=1"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+
+
+def test_the_smaller_messages_a_newcomer_meets(tmp_path):
+    """A folder of DICOM files without images says so (not "no DICOM files"); one slice renders
+    with a note that it is a slab; a CUDA variant on a machine without CUDA is one plain line."""
+    import drjit as dr
+    folder = tmp_path / "plans"
+    folder.mkdir()
+    for f in ("rtplan.dcm", "reportsi.dcm"):                 # a treatment plan, a structured report
+        shutil.copy(package_file(*PYDICOM_FILES, f), folder / f)
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", *args, "-D", "res=16", "-D", "spp=1"],
+                              capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    r = cli(str(folder), "-o", "x.png")
+    assert r.returncode == 1 and r.stderr.count("\n") == 1, r.stderr
+    assert "its 2 DICOM file(s) hold no image (modality RTPLAN, SR" in r.stderr, r.stderr
+    shutil.copy(package_file(*PYDICOM_FILES, "CT_small.dcm"), tmp_path / "slice.dcm")
+    r = cli("slice.dcm", "-o", "slice.png")
+    assert r.returncode == 0 and "note: slice.dcm is one slice (a 2-D image of 128x128 pixels)" in r.stderr, r.stderr
+    if not dr.has_backend(dr.JitBackend.CUDA):
+        r = cli(os.path.join(os.path.dirname(__file__), "..", "scenes", "demo.xml"), "-o", "c.png",
+                "--variant", "cuda_ad_rgb")
+        assert r.returncode == 1 and r.stderr.strip() == (
+            "dvr-mi: --variant cuda_ad_rgb: Dr.Jit finds no CUDA driver or GPU on this machine; use an LLVM variant "
+            "(llvm_ad_rgb, llvm_ad_mono, llvm_ad_spectral), which runs on the CPU"), r.stderr
+    assert sorted(os.listdir(tmp_path)) == ["plans", "slice.dcm", "slice.png"]
+
+
+def test_a_nifti_reader_warning_does_not_precede_the_error(tmp_path):
+    """nibabel warns about odd headers (here an extension whose size is not a multiple of 16
+    bytes) before our error (the file holds 2 frames): the user sees our one line only."""
+    import struct
+    import nibabel
+    img = nibabel.Nifti1Image(np.zeros((3, 4, 5, 2), np.float32), np.eye(4))
+    img.header.extensions.append(nibabel.nifti1.Nifti1Extension("comment", b"a comment of twenty bytes"))
+    nibabel.save(img, str(tmp_path / "odd.nii"))
+    raw = bytearray((tmp_path / "odd.nii").read_bytes())
+    esize = struct.unpack("<i", raw[352:356])[0]                 # the first extension's size field
+    raw[352:356] = struct.pack("<i", esize - 8)
+    (tmp_path / "odd.nii").write_bytes(bytes(raw))
+    with pytest.warns(UserWarning, match="Extension size is not a multiple of 16"):
+        nibabel.load(str(tmp_path / "odd.nii"))
+    r = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "info", "odd.nii"], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path)
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "2 frames" in r.stderr, r.stderr

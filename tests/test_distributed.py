@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
+from conftest import float32_rtol
+
 from dvr_mi.bricked import render_bricked
 from dvr_mi.camera import orbit_angles, orbit_camera
 from dvr_mi.distributed import DistributedRenderError, composite, dask_client, render_frames
@@ -50,9 +52,17 @@ def single(path, **defines):
     return np.array(mi.render(mi.load_file(path, **defines)), np.float64)[..., :3]
 
 
-def assert_same(img, ref, rtol=1e-5):
+#: Samples along the longest ray through the test scene's 21^3 grid (a cube of side 21, the
+#: default step half a voxel): its diagonal, 21 sqrt(3), in steps of 0.5.
+SAMPLES = int(np.ceil(21 * np.sqrt(3) / 0.5))
+
+
+def assert_same(img, ref, samples=SAMPLES):
+    """A bricked (or moved, or resident) frame against the single render: the same samples
+    composited in another grouping, within :func:`conftest.float32_rtol` of them (relative to
+    the pixel, 1e-4 at least: dark pixels' terms are as small as their sum)."""
     err = np.abs(np.asarray(img, np.float64)[..., :3] - ref) / np.maximum(np.abs(ref), 1e-4)
-    assert err.max() <= rtol, err.max()
+    assert err.max() <= float32_rtol(samples), (err.max(), float32_rtol(samples))
 
 
 @pytest.fixture(scope="module")

@@ -402,3 +402,23 @@ def test_rays_that_miss_every_medium_take_no_samples():
     assert 0.1 < no_samples.mean() < 0.9                       # some rays miss the cube, some hit it
     corner = img[0, 0, 3], img[0, -1, 3], img[-1, 0, 3], img[-1, -1, 3]
     assert corner == (0.0, 0.0, 0.0, 0.0)                      # the image corners see past the cube
+
+
+@pytest.mark.parametrize("shading, quadrature, compositing", [("emission", "riemann", "front_to_back"),
+                                                             ("phong", "split", "front_to_back"),
+                                                             ("emission", "preintegrated", "back_to_front")])
+def test_a_frame_in_parts_is_the_frame(shading, quadrature, compositing):
+    """render_parts (the command line's progress) traces the frame a part at a time: each sample
+    draws what it draws in one render, and the image is mi.render's bit for bit, however many
+    parts (a part boundary in the middle of nowhere, parts of one pixel's samples)."""
+    from dvr_mi.integrator import part_count
+    scene = mi.load_file(scene_path("demo.xml"), res="20", spp="3", n="24")
+    integrator = mi.load_dict({"type": "dvr", "shading": shading, "quadrature": quadrature,
+                               "compositing": compositing})
+    ref = np.array(mi.render(scene, integrator=integrator, seed=5))
+    seen = []
+    for parts in (1, 7, 400):
+        img = integrator.render_parts(scene, seed=5, parts=parts, progress=lambda d, t, u: seen.append((d, t, u)))
+        assert np.array_equal(np.array(img), ref), parts
+    assert seen[-1] == (400, 400, "tiles") and (7, 7, "tiles") in seen and len(seen) == 408
+    assert part_count(20 * 20 * 3) == 1 and part_count(2048 * 2048 * 4) == 8

@@ -107,6 +107,12 @@ def test_the_xml_block_renders_in_a_scene(tmp_path):
     assert np.isfinite(img).all() and img.max() > 0.05         # the head is there
 
 
+def test_no_two_examples_write_the_same_file():
+    """Each command of the guide writes pictures of its own: running them in order leaves every one."""
+    outs = re.findall(r"(?:-o|--save-scene) (\S+)", shell_script())
+    assert outs and len(outs) == len(set(outs)), outs
+
+
 def test_only_setup_blocks_are_skipped():
     skipped = [why for _, why in (p.values for p in blocks("sh")) if why is not None]
     assert len(skipped) == 2, skipped                          # system install; the test suite itself

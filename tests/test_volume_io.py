@@ -252,3 +252,85 @@ def test_a_preloaded_volume_is_handed_to_the_next_load_of_its_path_once(tmp_path
         assert again is not vol and np.array_equal(again.array, vol.array)
     with preloaded(vol, p, series="1.2.3"):                           # another series: the file
         assert load_volume(p) is not vol
+
+
+# -- a frame or a component of a 4-D or multi-component file ------------------------------------
+def frames_nifti(path, frames=3):
+    """A 4-D NIfTI (X, Y, Z, T) of 1 mm voxels whose frame t holds the 3-D ramp plus 100 t."""
+    import nibabel
+    data = np.stack([np.transpose(ramp((4, 5, 6)), (2, 1, 0)) + 100.0 * t for t in range(frames)], axis=-1)
+    nibabel.save(nibabel.Nifti1Image(data.astype(np.float32), np.eye(4)), path)
+    return data
+
+
+def test_a_frame_of_a_4d_nifti(tmp_path):
+    from dvr_mi.volume_io import Pick
+    p = str(tmp_path / "t.nii.gz")
+    data = frames_nifti(p)
+    with pytest.raises(VolumeFileError, match=r"3 frames \(a 4-D image\); choose one with frame 0\.\.2 "
+                                              r"\(dvr-mi --frame, tfmedium 'frame'\)"):
+        load_volume(p)
+    v = load_volume(p, pick=Pick(frame=2))
+    np.testing.assert_array_equal(v.array, np.transpose(data[..., 2], (2, 1, 0)))
+    assert v.resolution == (6, 5, 4)
+    with pytest.raises(VolumeFileError, match=r"frame 3 is out of range: it holds 3 frames \(a 4-D image\), frame 0\.\.2"):
+        load_volume(p, pick=Pick(frame=3))
+    with pytest.raises(VolumeFileError, match="component 0: the file holds one value per voxel"):
+        load_volume(p, pick=Pick(frame=0, component=0))
+    np.save(str(tmp_path / "v.npy"), ramp())
+    with pytest.raises(VolumeFileError, match=r"frame 1: the file holds one frame \(a 3-D image\)"):
+        load_volume(str(tmp_path / "v.npy"), pick=Pick(frame=1))
+    with pytest.raises(VolumeFileError, match="component must be an index"):
+        Pick.of(component="x")
+
+
+def test_a_component_of_a_vector_metaimage_and_vti(tmp_path):
+    """ITK's vector image (3 components per voxel) and a VTK array of 3 components: one of them,
+    or their magnitude."""
+    import SimpleITK as sitk
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
+    from dvr_mi.volume_io import Pick
+    vec = np.stack([ramp(), 2 * ramp(), np.full((3, 4, 5), 7.0, np.float32)], axis=-1)    # (Z, Y, X, 3)
+    sitk.WriteImage(sitk.GetImageFromArray(vec, isVector=True), str(tmp_path / "v.mha"))
+    image = vtkImageData()
+    image.SetDimensions(5, 4, 3)
+    image.GetPointData().SetScalars(numpy_to_vtk(vec.reshape(-1, 3), deep=True))
+    writer = vtkXMLImageDataWriter()
+    writer.SetFileName(str(tmp_path / "v.vti"))
+    writer.SetInputData(image)
+    assert writer.Write() == 1
+    for name in ("v.mha", "v.vti"):
+        p = str(tmp_path / name)
+        with pytest.raises(VolumeFileError, match=r"3 components per voxel; choose one with component 0\.\.2 "
+                                                  r"or 'magnitude'"):
+            load_volume(p)
+        np.testing.assert_array_equal(load_volume(p, pick=Pick(component=1)).array, 2 * ramp())
+        np.testing.assert_allclose(load_volume(p, pick=Pick.of(component="magnitude")).array,
+                                   np.sqrt(5 * ramp() ** 2 + 49), rtol=1e-6)
+        with pytest.raises(VolumeFileError, match="component 3 is out of range"):
+            load_volume(p, pick=Pick(component=3))
+
+
+def test_tfmedium_reads_the_frame_it_is_given(tmp_path):
+    """``frame`` in a scene: the same image as the 3-D file of that frame; a bad one is named."""
+    import nibabel
+    p = str(tmp_path / "t.nii.gz")
+    data = frames_nifti(p)
+    nibabel.save(nibabel.Nifti1Image(data[..., 1].astype(np.float32), np.eye(4)), str(tmp_path / "one.nii.gz"))
+
+    def render(filename, extra=""):
+        scene = mi.load_string(f'''<scene version="3.0.0"><integrator type="dvr"/>
+            <sensor type="perspective"><transform name="to_world"><lookat origin="0, 0, 20" target="0, 0, 0" up="0, 1, 0"/>
+            </transform><film type="hdrfilm"><integer name="width" value="12"/><integer name="height" value="12"/>
+            </film></sensor><shape type="cube"><transform name="to_world"><scale value="3"/></transform>
+            <bsdf type="null"/><medium type="tfmedium" name="interior"><string name="filename" value="{filename}"/>
+            {extra}<string name="placement" value="centred"/>
+            <string name="transfer_function" value="0 1 1 1 0; 300 1 0.5 0.2 0.5"/></medium></shape></scene>''')
+        return np.array(mi.render(scene, seed=1))
+    assert np.array_equal(render(p, '<integer name="frame" value="1"/>'), render(str(tmp_path / "one.nii.gz")))
+    with pytest.raises(Exception, match="parameter 'filename'.*3 frames"):
+        render(p)
+    with pytest.raises(Exception, match="tfmedium: parameter 'frame' must be an integer >= 0, got -1"):
+        render(p, '<integer name="frame" value="-1"/>')
