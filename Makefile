@@ -15,7 +15,7 @@ demo: setup
 	@echo "demo image: $(OUT)/demo.png"
 
 test: setup
-	$(PY) -m pytest -q -n $(JOBS) --dist loadfile tests
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup tests
 
 validate: setup
 	$(VENV)/bin/dvr-mi validate --quick --out docs/results/quick

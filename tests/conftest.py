@@ -234,3 +234,19 @@ def write_ct_series(folder, every=2, slices=range(0, 108, 3), tilt=np.radians(20
         pydicom.dcmwrite(os.path.join(folder, names[k]), ds, enforce_file_format=True)
     direction = np.stack([np.round(row, 6), np.round(col, 6), normal], axis=1)
     return hu, (dx, dx, dz), origin, direction
+
+
+#: Modules whose tests are long and independent (each validator study, each README run): spread
+#: over pytest-xdist's workers one test at a time, and started first. Every other module runs
+#: whole on one worker, so that its module fixtures (a Dask cluster, written files) are made once.
+SPREAD = ("test_validation_studies", "test_readme")
+
+
+def pytest_collection_modifyitems(config, items):
+    """``make test`` runs ``pytest -n 2 --dist loadgroup``: each module a group (:data:`SPREAD`
+    aside), the spread tests first (they set the suite's length on two cores)."""
+    for item in items:
+        name = item.module.__name__
+        if name not in SPREAD:
+            item.add_marker(pytest.mark.xdist_group(name))
+    items.sort(key=lambda item: item.module.__name__ not in SPREAD)
