@@ -31,6 +31,7 @@ bench:
 	$(PY) -m dvr_mi.validation.bench.gradients --quadrature split --json $(OUT)/gradients_split.json
 	$(PY) -m dvr_mi.validation.bench.interactive --json $(OUT)/interactive.json
 	$(PY) -m dvr_mi.validation.bench.bricks --json $(OUT)/bricks.json
+	$(PY) -m dvr_mi.validation.bench.cli --json $(OUT)/cli.json
 	$(PY) -m dvr_mi.validation.bench.compare_vtk --out $(OUT)
 
 clean:

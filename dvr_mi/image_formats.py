@@ -13,8 +13,8 @@ format, in RAS world axes (:mod:`dvr_mi.volume_io`):
   else cell data (whose samples sit half a cell further in).
 
 A 2-D image is a volume one slice thick (its thickness the smaller in-plane spacing). A file
-with several components per voxel, or a 4-D MetaImage (a time series), gives the component or
-frame its :class:`dvr_mi.volume_io.Pick` chooses. Memory: a float32 NRRD's array is the volume
+with several components per voxel, or with a time axis (a 4-D MetaImage, a NRRD axis of kind
+``time``), gives the component or frame its :class:`dvr_mi.volume_io.Pick` chooses. Memory: a float32 NRRD's array is the volume
 itself; MetaImage and ``.vti`` hold the library's array and the float32 volume together while
 converting, then only the volume.
 """
@@ -47,8 +47,15 @@ def _as_3d(array, spacing, origin, direction):
 
 
 # -- NRRD -------------------------------------------------------------------------------------
-def load_nrrd(path: str):
-    """A NRRD file (``.nrrd``, or a detached ``.nhdr`` header and its data file)."""
+#: NRRD axis kinds that are axes of space (the others: time, or the components of a voxel).
+NRRD_SPACE_KINDS = ("domain", "space")
+
+
+def load_nrrd(path: str, pick):
+    """A NRRD file (``.nrrd``, or a detached ``.nhdr`` header and its data file): its axes of
+    space (kinds ``domain``/``space``, or all where it states no kinds), an axis of kind
+    ``time`` (the frame ``pick`` chooses) and an axis of another kind (``vector``, ``RGB-color``,
+    ``list``, ...: the component ``pick`` chooses)."""
     import nrrd
     header = _nrrd_header(path)
     try:
@@ -62,19 +69,29 @@ def load_nrrd(path: str):
                               f"sizes {list(header['sizes'])} of {header.get('type')} need more than it holds "
                               f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'ends early'})") from None
     dim = int(header["dimension"])
-    if dim not in (2, 3) or data.ndim != dim:
+    kinds = [str(k).lower() for k in header.get("kinds", [])] or ["domain"] * dim
+    spatial = [i for i, k in enumerate(kinds) if k in NRRD_SPACE_KINDS]
+    times = [i for i, k in enumerate(kinds) if k == "time"]
+    others = [i for i, k in enumerate(kinds) if k not in NRRD_SPACE_KINDS and k != "time"]
+    if len(spatial) not in (2, 3) or len(times) > 1 or len(others) > 1 or data.ndim != dim:
         raise VolumeFileError(f"volume file '{path}': a {dim}-D NRRD of sizes {list(header['sizes'])} (kinds "
-                              f"{header.get('kinds', '?')}); a volume is one 3-D (or 2-D) scalar image")
-    n = dim
+                              f"{header.get('kinds', '?')}); a volume is one 3-D (or 2-D) image, with at most "
+                              "one time axis and one axis of components")
+    # C order: the file's axis i (the fastest first) is the array's axis dim - 1 - i
+    data = pick.take(data, path, frames=dim - 1 - times[0] if times else None,
+                     components=dim - 1 - others[0] if others else None)
+    n = len(spatial)
     directions = header.get("space directions")
     if directions is not None:
         lin = np.asarray(directions, np.float64)
+        lin = lin[spatial] if lin.ndim == 2 and len(lin) == dim else lin
         if lin.shape != (n, n) or not np.all(np.isfinite(lin)):
             raise VolumeFileError(f"volume file '{path}': 'space directions' {lin.tolist()} is not one "
                                   f"{n}-vector per axis")
         spacing, direction = np.linalg.norm(lin, axis=1), (lin / np.linalg.norm(lin, axis=1)[:, None]).T
     else:
-        spacing = np.nan_to_num(np.asarray(header.get("spacings", [1.0] * n), np.float64), nan=1.0)
+        spacings = np.asarray(header.get("spacings", [1.0] * dim), np.float64)
+        spacing = np.nan_to_num(spacings[spatial] if len(spacings) == dim else spacings, nan=1.0)
         direction = np.eye(n)
     origin = np.asarray(header.get("space origin", [0.0] * n), np.float64)
     space = str(header.get("space", "")).lower()
@@ -84,6 +101,9 @@ def load_nrrd(path: str):
     array, spacing, origin, direction = _as_3d(data, tuple(spacing), tuple(origin), direction)
     return in_frame(array.astype(np.float32, copy=False), spacing, origin, direction, path,
                     axes=NRRD_SPACES.get(space, (1, 1, 1)))
+
+
+load_nrrd.picks = True
 
 
 def _nrrd_header(path):

@@ -220,6 +220,8 @@ class Pick:
             array = self._take(array, path, components, "component", self.component,
                                f"{array.shape[components]} components per voxel",
                                " or 'magnitude' (their norm)")
+            if frames is not None and frames > components:
+                frames -= 1                         # the axes after the one taken move down
         elif self.component is not None:
             raise VolumeFileError(f"volume file '{path}': component {self.component!r}: the file holds one value "
                                   "per voxel")

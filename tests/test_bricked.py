@@ -53,8 +53,8 @@ def test_resident_frames_equal_single_renders_without_reloading(tmp_path, client
         assert_same(r.render(), reference(path, angle=1.0))
         r.set_transfer_function(OTHER_TF)
         assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF))
-        r.set_integrator(step_size=0.37)
-        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, step_size=0.37))
+        r.set_integrator(step_size=0.37)                      # 21 sqrt(3) / 0.37: 99 samples a ray at most
+        assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, step_size=0.37), samples=99)
         r.set_integrator(step_size=None, quadrature="split", tolerance=1e-3)
         assert_same(r.render(), reference(path, angle=1.0, tf=OTHER_TF, quadrature="split", tolerance=1e-3))
         r.set_integrator(quadrature="preintegrated", tolerance=None)

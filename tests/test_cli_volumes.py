@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from conftest import (CT_HEAD, ITK_DATA, MRI_HEAD, NIBABEL_DICOM, PYDICOM_FILES, package_file,
+from conftest import (CT_HEAD, ITK_DATA, MRI_HEAD, NIBABEL_DICOM, PYDICOM_FILES, float32_rtol, package_file,
                       write_ct_series)
 from dvr_mi.cli import main
 
@@ -196,7 +196,9 @@ def test_a_series_chosen_from_a_mixed_folder_renders_whole_and_in_bricks(tmp_pat
     one, bricks, alone, exact = (np.array(mi.Bitmap(str(tmp_path / f"{n}.exr")))
                                  for n in ("one", "bricks", "alone", "exact"))
     np.testing.assert_array_equal(one, alone)
-    assert np.abs(bricks - exact).max() < 2e-5     # no early stop in bricks; float32 sums in another order (1.2e-5)
+    # no early stop in bricks; the same samples in another grouping (measured 1.2e-5): float32's
+    # bound of the longest chord, 383 mm of 245 x 245 x 162 mm in half-voxel steps of 0.957 mm
+    assert np.abs(bricks - exact).max() <= float32_rtol(400)
 
 
 

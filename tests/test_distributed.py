@@ -57,12 +57,14 @@ def single(path, **defines):
 SAMPLES = int(np.ceil(21 * np.sqrt(3) / 0.5))
 
 
-def assert_same(img, ref, samples=SAMPLES):
+def assert_same(img, ref, rtol=None, samples=SAMPLES):
     """A bricked (or moved, or resident) frame against the single render: the same samples
     composited in another grouping, within :func:`conftest.float32_rtol` of them (relative to
-    the pixel, 1e-4 at least: dark pixels' terms are as small as their sum)."""
+    the pixel, 1e-4 at least: dark pixels' terms are as small as their sum); ``rtol``: another
+    bound, where more than float32's rounding differs (a quadrature's estimate)."""
+    bound = float32_rtol(samples) if rtol is None else rtol
     err = np.abs(np.asarray(img, np.float64)[..., :3] - ref) / np.maximum(np.abs(ref), 1e-4)
-    assert err.max() <= float32_rtol(samples), (err.max(), float32_rtol(samples))
+    assert err.max() <= bound, (err.max(), bound)
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
+from conftest import float32_rtol
 from dvr_mi.marschner_lobb import marschner_lobb_grid
 from dvr_mi.media import SceneMedia
 from dvr_mi.validation.scenes import sensor
@@ -37,13 +38,19 @@ def render(scene):
     return np.array(mi.render(scene), np.float64)
 
 
+#: Samples along the longest ray of placement_scene: the diagonal of the [-1, 1]^3 cube in its
+#: steps of 0.01 (the float32 bound of two renders of the same samples, conftest.float32_rtol).
+SAMPLES = int(np.ceil(2 * np.sqrt(3) / 0.01))
+
+
 @pytest.mark.parametrize("placement", PLACEMENTS)
 def test_heterogeneous_and_tfmedium_agree_in_every_placement(placement):
     """tfmedium clips to its box itself; heterogeneous through Mitsuba's intersect_aabb. Before
     that clip, a grid partly outside its cube gave 0.48 against 0.71 (mean transmittance)."""
     het = render(placement_scene(placement, "heterogeneous"))
     tf = render(placement_scene(placement, "tfmedium"))
-    assert np.abs(het - tf).max() <= 1e-5 * np.abs(tf).max()
+    # the same samples, classified by two codes (Mitsuba's grid lookup, tfmedium's texture)
+    assert np.abs(het - tf).max() <= float32_rtol(SAMPLES) * np.abs(tf).max()
 
 
 def test_grid_partly_outside_its_shape_is_empty_outside_the_grid():
@@ -74,7 +81,8 @@ def test_skipping_follows_the_grid_wherever_it_sits(placement, kind):
     without skipping, and fewer samples."""
     imgs = [render(placement_scene(placement, kind, sparse, tf=SPARSE_TF, empty_space_skipping=s, steps_aov=True))
             for s in (False, True)]
-    np.testing.assert_allclose(imgs[1][..., :3], imgs[0][..., :3], rtol=0, atol=1e-6)
+    # skipped samples add exact zeros: the same sums
+    np.testing.assert_allclose(imgs[1][..., :3], imgs[0][..., :3], rtol=0, atol=float32_rtol(SAMPLES))
     assert imgs[1][..., -1].sum() < 0.9 * imgs[0][..., -1].sum()
 
 
@@ -82,7 +90,7 @@ def test_skipping_follows_the_grid_wherever_it_sits(placement, kind):
 def test_back_to_front_clips_like_front_to_back(kind):
     scene = placement_scene("grid partly outside the shape", kind)
     b2f = render(placement_scene("grid partly outside the shape", kind, compositing="back_to_front"))
-    np.testing.assert_allclose(b2f, render(scene), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(b2f, render(scene), rtol=float32_rtol(SAMPLES), atol=1e-7)   # the other order
 
 
 def linear_field_scene(kind, to_world, n=12, g=(0.3, -0.2, 0.5), c=2.0):

@@ -4,6 +4,7 @@ import pytest
 import mitsuba as mi
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from conftest import float32_rtol
 from dvr_mi.rays import render_rays
 
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
@@ -53,8 +54,12 @@ def test_front_to_back_equals_back_to_front_and_skipping_is_exact(case):
     btf = render_rays(scene(data, tf, step, compositing="back_to_front"), o, d)
     noskip = render_rays(scene(data, tf, step, empty_space_skipping=False), o, d)
     assert np.all(np.isfinite(ftb))
-    assert np.abs(ftb - btf).max() <= 1e-5
-    assert np.abs(ftb - noskip).max() <= 1e-6
+    # the same samples composited in the other order (the radiances are at most 1 here: a
+    # colour <= 1 emitted, a background of 1): the float32 bound of the ray's samples, the
+    # longest chord of the [-1, 1]^3 box in steps
+    samples = int(np.ceil(2 * np.sqrt(3) / step)) + 1
+    assert np.abs(ftb - btf).max() <= float32_rtol(samples)
+    assert np.abs(ftb - noskip).max() <= float32_rtol(samples)      # skipped samples add exact zeros
 
 
 @SETTINGS

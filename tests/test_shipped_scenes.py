@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
+from conftest import float32_rtol
 from dvr_mi.camera import orbit_angles, orbit_camera
 from dvr_mi.distributed import dask_client
 
@@ -48,6 +49,18 @@ def flags(defines):
 
 def image(path):
     return np.array(mi.Bitmap(str(path)), np.float64)[..., :3]
+
+
+def ray_samples(scene, **defines):
+    """Samples along the longest ray through the scene's media at the integrator's default step:
+    the diagonal of the media's box over that step (what :func:`conftest.float32_rtol` counts)."""
+    from dvr_mi.media import SceneMedia
+    loaded = mi.load_file(os.path.join(ROOT, "scenes", scene), **defines)
+    box = mi.ScalarBoundingBox3f()
+    for shape in loaded.shapes():
+        if shape.interior_medium() is not None:
+            box.expand(shape.bbox())
+    return int(np.ceil(np.linalg.norm(np.array(box.max) - np.array(box.min)) / SceneMedia(loaded).default_step()))
 
 
 def single(scene, termination=None, **defines):
@@ -90,7 +103,8 @@ def test_bricks_equal_single(scene, where, tmp_path, scheduler):
     bricked, ref = image(out), single(scene, **small(scene))
     exact = single(scene, termination=1.0, **small(scene))
     scale = max(1.0, float(ref.max()))
-    assert np.abs(bricked - exact).max() <= 1e-5 * scale          # the composite is exact
+    # the composite is exact: the same samples in another grouping, float32's bound of them
+    assert np.abs(bricked - exact).max() <= float32_rtol(ray_samples(scene, **small(scene))) * scale
     for corner in ((0, 0), (0, -1), (-1, 0), (-1, -1)):           # the background, where it is seen
         assert np.abs(bricked[corner] - ref[corner]).max() <= 1e-4, (corner, bricked[corner], ref[corner])
     # early termination at opacity 0.999 leaves out at most 1e-3 of what lies behind

@@ -5,7 +5,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from conftest import CT_HEAD, scene_path
+from conftest import CT_HEAD, float32_rtol, scene_path
 from dvr_mi.reference_integrator import GridField
 from dvr_mi.skipping import cell_ranges, chebyshev_distance, clear_cells, max_sigma_over_ranges, signed_distance
 from dvr_mi.transfer_function import compile_transfer_function, extinction_support
@@ -40,6 +40,13 @@ def test_max_sigma_is_conservative():
     assert np.sum(bound == 0) > 100          # most random ranges are empty for a narrow TF
 
 
+#: Samples along the longest ray through ml_scene's [-1, 1]^3 box at its default half-voxel step
+#: (n = 64): 2 sqrt(3) / (1 / 64). Skipping leaves out samples that add exact zeros, so the two
+#: images are the same sums (equal bit for bit where measured); the float32 bound of the samples
+#: allows another CPU's rounding of the jumps.
+ML_SAMPLES = int(np.ceil(2 * np.sqrt(3) * 64))
+
+
 def ml_scene(integrator, n=64, tf=NARROW_TF, lights=None):
     d = {"type": "scene", "integrator": integrator, "sensor": sensor("perspective_oblique", 48, 2),
          "env": {"type": "constant", "radiance": 0.2},
@@ -60,7 +67,7 @@ def test_skipping_gives_the_same_image_with_fewer_samples(shading, lights):
         integ = {"type": "dvr", "shading": shading, "empty_space_skipping": skip, "steps_aov": True}
         imgs.append(np.array(mi.render(ml_scene(integ, lights=lights), seed=5), dtype=np.float64))
     off, on = imgs
-    assert np.abs(off[..., :3] - on[..., :3]).max() <= 1e-5
+    assert np.abs(off[..., :3] - on[..., :3]).max() <= float32_rtol(ML_SAMPLES)
     assert off[..., :3].max() > 0.05
     assert on[..., 3].sum() < 0.5 * off[..., 3].sum()       # samples actually evaluated
 
@@ -78,7 +85,8 @@ def test_skipping_heterogeneous_medium_with_empty_regions():
                               "cube": {"type": "cube", "bsdf": {"type": "null"},
                                        "interior": {"type": "heterogeneous", "albedo": 0.5, "sigma_t": grid_volume(dens)}}})
         imgs.append(np.array(mi.render(scene, seed=2), dtype=np.float64))
-    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= 1e-5
+    # the same sums (skipped samples add zeros) over at most 2 sqrt(3) 32 samples a ray, radiances <= 1
+    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= float32_rtol(2 * np.sqrt(3) * 32)
     assert imgs[1][..., 3].sum() < 0.6 * imgs[0][..., 3].sum()
 
 
@@ -98,7 +106,8 @@ def test_ct_head_identical_with_skipping():
         scene = mi.load_file(scene_path("ct_head.xml"), res="48", spp="1")
         integ = mi.load_dict({"type": "dvr", "empty_space_skipping": skip, "jitter": False, "steps_aov": True})
         imgs.append(np.array(mi.render(scene, integrator=integ), dtype=np.float64))
-    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= 1e-5
+    # the same sums over the head's longest chord, 2 sqrt(256^2 + 256^2 + 169^2) ~ 800 half-voxel steps
+    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= float32_rtol(800)
     assert imgs[1][..., 3].sum() < 0.5 * imgs[0][..., 3].sum()
 
 
@@ -168,7 +177,8 @@ def test_skipping_rotated_heterogeneous_grid_smaller_than_its_shape():
                               "cube": {"type": "cube", "bsdf": {"type": "null"},
                                        "interior": {"type": "heterogeneous", "albedo": 0.5, "sigma_t": grid}}})
         imgs.append(np.array(mi.render(scene, seed=2), dtype=np.float64))
-    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= 1e-5
+    # the same sums over the cube's diagonal, 2 sqrt(3) 32 samples at most (the box of a 32^3 grid)
+    assert np.abs(imgs[0][..., :3] - imgs[1][..., :3]).max() <= float32_rtol(2 * np.sqrt(3) * 32)
     assert imgs[0][..., :3].min() < 0.9                 # the clamped slabs do absorb
 
 

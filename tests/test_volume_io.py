@@ -334,3 +334,23 @@ def test_tfmedium_reads_the_frame_it_is_given(tmp_path):
         render(p)
     with pytest.raises(Exception, match="tfmedium: parameter 'frame' must be an integer >= 0, got -1"):
         render(p, '<integer name="frame" value="-1"/>')
+
+
+def test_a_frame_and_a_component_of_a_nrrd(tmp_path):
+    """NRRD's axis kinds say which axes are space: a ``vector`` axis gives components, a ``time``
+    axis frames, both in one file; the space directions of the other axes place the volume."""
+    import nrrd
+    from dvr_mi.volume_io import Pick
+    a = ramp()                                                    # (Z, Y, X) = (3, 4, 5)
+    data = np.stack([np.stack([a + 100 * t, 2 * a + 100 * t]) for t in range(3)])    # (T, C, Z, Y, X)
+    header = {"kinds": ["domain", "domain", "domain", "vector", "time"], "space": "right-anterior-superior",
+              "space directions": [[2.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0], [np.nan] * 3, [np.nan] * 3], "space origin": [1.0, 2.0, 3.0]}
+    nrrd.write(str(tmp_path / "tv.nrrd"), data, header, index_order="C")
+    p = str(tmp_path / "tv.nrrd")
+    with pytest.raises(VolumeFileError, match="2 components per voxel; choose one with component 0..1"):
+        load_volume(p, pick=Pick(frame=1))
+    with pytest.raises(VolumeFileError, match="3 frames"):
+        load_volume(p, pick=Pick(component=0))
+    v = load_volume(p, pick=Pick(frame=2, component=1))
+    np.testing.assert_array_equal(v.array, 2 * a + 200)
+    assert v.voxel_size == pytest.approx((2.0, 2.0, 3.0)) and v.origin == pytest.approx((1.0, 2.0, 3.0))
