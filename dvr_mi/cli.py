@@ -139,13 +139,13 @@ def use_variant(variant):
 
 
 def render_scene(scene, spp, seed, progress):
-    """The scene's frame (evaluated): a ``dvr`` integrator's in parts, reporting each to
-    ``progress`` (:meth:`dvr_mi.integrator.DVRIntegrator.render_parts`, the image
-    ``mi.render`` gives); another integrator's in one launch."""
+    """The scene's frame (evaluated): a ``dvr`` integrator's in parts where a progress line is
+    shown, reporting each to ``progress`` (:meth:`dvr_mi.integrator.DVRIntegrator.render_parts`:
+    the image ``mi.render`` gives, bit for bit); else in one launch."""
     import drjit as dr
     import mitsuba as mi
     integrator = scene.integrator()
-    if hasattr(integrator, "render_parts"):
+    if hasattr(integrator, "render_parts") and getattr(progress, "enabled", True):
         img = integrator.render_parts(scene, seed=seed, spp=spp, progress=progress)
     else:
         img = mi.render(scene, spp=spp, seed=seed)

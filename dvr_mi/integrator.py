@@ -12,6 +12,7 @@ for each variant.
 from __future__ import annotations
 
 import contextlib
+import time
 
 import drjit as dr
 import mitsuba as mi
@@ -33,6 +34,9 @@ COMPOSITING = ("front_to_back", "back_to_front")
 #: frame's rays, so only frames of 4 parts' worth or more are split, in parts that stay large.
 PART_LANES = 1 << 19
 MAX_PARTS = 8
+
+#: Seconds under which the rest of a frame in parts is traced in one launch.
+REST_SECONDS = 1.0
 
 
 def part_count(lanes):
@@ -252,18 +256,21 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
     def render_parts(self, scene, sensor=0, seed=0, spp=0, parts=None, progress=None):
-        """The frame :meth:`render` gives, traced in ``parts`` (default :func:`part_count`) of
-        whole pixels (a part is a run of neighbouring lanes, so a band of pixel tiles), one
-        kernel launch each, with ``progress(done, total, "tiles")`` called as each ends: a long
-        frame reports how far it is.
+        """The frame :meth:`render` gives, traced in parts of whole pixels (a part is a run of
+        neighbouring lanes, so a band of pixel tiles), one kernel launch each, with
+        ``progress(done, total, "tiles")`` called as each ends: a long frame reports how far it
+        is. ``parts``: that many; None: :func:`part_count` of the frame, where the rest is
+        traced in one launch as soon as the parts so far say it takes under
+        :data:`REST_SECONDS` (a short frame pays for one part more, a long one reports all).
 
         Every part seeds the sampler for the whole frame and traces only its own lanes (the
         others are inactive from the start and put nothing into the image block), so each sample
         draws the numbers it draws in a single render and the image is :meth:`render`'s, bit for
         bit (``tests/test_integrator.py``); the parts reuse one kernel (their bounds are opaque).
-        Their cost: each part sets up the whole frame's rays (seeds, camera rays) to trace its
-        own, 10 to 25 % more time in 8 parts than in one on a Phong CT frame. Worked numbers: 1024 x 1024 pixels at
-        4 spp are 8 parts of 2^19 lanes."""
+        A part costs its tracing (about 10 ms) and the whole frame's ray set-up (seeds, camera
+        rays): 8 parts of a 1024^2 CT frame at 4 spp took 1.25 to 1.32 times one launch
+        (``validation/bench/cli.py``). Worked numbers: 1024 x 1024 pixels at 4 spp are 8 parts
+        of 2^19 lanes."""
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.use_sensor(scene, sensor)
         film = sensor.film()
@@ -279,25 +286,33 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             bounds = [(a, min(n, a + step)) for a in range(0, n, step)]
             block = film.create_block()
             block.set_coalesce(block.coalesce() and spp >= 4)
-            for i, (a, b) in enumerate(bounds):
-                if i:
+            done, start = 0, time.perf_counter()
+            while done < len(bounds):
+                last = done
+                if parts is None and done and (time.perf_counter() - start) / done * (len(bounds) - done) < REST_SECONDS:
+                    last = len(bounds) - 1                       # the rest in one launch
+                if done:
                     sampler.seed(seed, n)
-                lane = dr.arange(mi.UInt32, n)
-                mine = (lane >= dr.opaque(mi.UInt32, a)) & (lane < dr.opaque(mi.UInt32, b))
-                ray, weight, pos = self.sample_rays(scene, sensor, sampler)
-                L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
-                                                depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None,
-                                                active=mine)
-                mi.ad.integrators.common.ADIntegrator._splat_to_block(
-                    MaskedBlock(block, mine), film, pos, value=L * weight, weight=1.0,
-                    alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs, wavelengths=ray.wavelengths)
-                del ray, weight, pos, L, valid, aovs
-                dr.eval()
-                dr.sync_thread()                 # launches are asynchronous: the part is done here
+                self._trace_part(scene, sensor, sampler, block, n, bounds[done][0], bounds[last][1])
+                done = last + 1
                 if progress is not None:
-                    progress(i + 1, len(bounds), "tiles")
+                    progress(done, len(bounds), "tiles")
             film.put_block(block)
             return film.develop()
+
+    def _trace_part(self, scene, sensor, sampler, block, n, a, b):
+        """Trace the lanes [a, b) of a frame of ``n`` into ``block`` (and wait for them)."""
+        lane = dr.arange(mi.UInt32, n)
+        mine = (lane >= dr.opaque(mi.UInt32, a)) & (lane < dr.opaque(mi.UInt32, b))
+        ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+        L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
+                                        depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mine)
+        mi.ad.integrators.common.ADIntegrator._splat_to_block(
+            MaskedBlock(block, mine), sensor.film(), pos, value=L * weight, weight=1.0,
+            alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs, wavelengths=ray.wavelengths)
+        del ray, weight, pos, L, valid, aovs
+        dr.eval()
+        dr.sync_thread()                         # launches are asynchronous: the part is done here
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         self.use_sensor(scene, sensor)

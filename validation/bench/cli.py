@@ -5,9 +5,9 @@ command to its exit.
    Cranium.inv3 --preset ct-skin --orbit 4`` against ``dvr-mi render scenes/ct_head.xml --orbit 4``
    (96^2, Phong, a local cluster of the core count), the two commands in turn, ``--runs`` times;
    the medians and their ratio.
-2. **A frame in parts against one launch**: the CT head at 1024^2, 4 spp (4 M samples: the
-   command line's 8 parts, each reporting to the progress line) against the same frame in one
-   part, in one process, interleaved; the images are equal bit for bit.
+2. **A frame in parts against one launch**: the CT head at 1024^2, 4 spp (4 M samples), in 8
+   parts, in the command line's parts (8, the rest in one launch once it would take under a
+   second) and in one launch, in one process, interleaved; the images are equal bit for bit.
 
 A benchmark, not a test: prints a table and writes JSON with --json.
 
@@ -56,24 +56,21 @@ def orbits(runs, folder):
 def parts(runs):
     import drjit as dr
     import mitsuba as mi
-    from dvr_mi.integrator import part_count
     out = {}
+    plans = {"one launch": 1, "8 parts": 8, "command line": None}
     for shading in ("emission", "phong"):
         scene = mi.load_file(os.path.join(SCENES, "ct_head.xml"), res="1024", spp="4", shading=shading)
         integrator = scene.integrator()
-        n = part_count(1024 * 1024 * 4)
-        times = {1: [], n: []}
-        images = {}
-        for k in times:
-            images[k] = np.array(integrator.render_parts(scene, parts=k))          # compiles
+        times = {name: [] for name in plans}
+        images = {name: np.array(integrator.render_parts(scene, parts=k)) for name, k in plans.items()}  # compiles
         for _ in range(runs):
-            for k in times:
+            for name, k in plans.items():
                 dr.sync_thread()
                 t = time.perf_counter()
-                images[k] = np.array(integrator.render_parts(scene, parts=k))
-                times[k].append(time.perf_counter() - t)
-        out[shading] = {"parts": n, "one_s": statistics.median(times[1]), "parts_s": statistics.median(times[n]),
-                        "equal": bool(np.array_equal(images[1], images[n]))}
+                images[name] = np.array(integrator.render_parts(scene, parts=k))
+                times[name].append(time.perf_counter() - t)
+        out[shading] = {name: statistics.median(t) for name, t in times.items()}
+        out[shading]["equal"] = all(np.array_equal(images["one launch"], img) for img in images.values())
     return out
 
 
@@ -97,11 +94,12 @@ def main(argv=None):
     ratio = file_row["median_s"] / scene_row["median_s"]
     print(f"{'ratio volume file / shipped scene':48s} {ratio:9.2f}")
     p = parts(args.runs)
-    print("\nCT head 1024^2, 4 spp: the frame in parts (the progress line's) against one launch")
-    print(f"{'shading':10s} {'parts':>5s} {'one s':>7s} {'parts s':>8s} {'ratio':>6s} equal")
+    print("\nCT head 1024^2, 4 spp: the frame in parts (the progress line's) against one launch, s (ratio)")
+    print(f"{'shading':10s} {'one launch':>11s} {'8 parts':>14s} {'command line':>14s} equal")
     for shading, row in p.items():
-        print(f"{shading:10s} {row['parts']:5d} {row['one_s']:7.3f} {row['parts_s']:8.3f} "
-              f"{row['parts_s'] / row['one_s']:6.2f} {row['equal']}")
+        one = row["one launch"]
+        print(f"{shading:10s} {one:11.3f} {row['8 parts']:7.3f} ({row['8 parts'] / one:4.2f}) "
+              f"{row['command line']:7.3f} ({row['command line'] / one:4.2f}) {row['equal']}")
     if args.json:
         write_json(args.json, {"machine": machine, "orbit": o, "orbit_ratio": ratio, "parts": p})
 
