@@ -28,21 +28,30 @@ def unit_cube_to_world():
     return mi.ScalarTransform4f().translate([-1, -1, -1]).scale(2)
 
 
-def sensor(kind, res, spp=1, sampler="independent", fov=35):
+def sensor(kind, res, spp=1, sampler="independent", fov=35, copies=1):
+    """A camera dict of ``kind`` (``orthographic``, ``perspective``, ``perspective_oblique``),
+    ``res``^2 pixels; ``copies`` > 1: a ``batch`` sensor of that many copies of it side by side
+    on one film (``res`` x ``copies`` wide), so that one render gives ``copies`` independent
+    images of the scene (their samples are other lanes of one wavefront: independent streams),
+    at the cost of one trace (:func:`dvr_mi.validation.volpath_comparison.renders`)."""
     film = {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
             "pixel_format": "rgb"}
     smp = {"type": sampler, "sample_count": spp}
     if kind == "orthographic":
-        return {"type": "orthographic", "film": film, "sampler": smp,
-                "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0])
-                @ mi.ScalarTransform4f().scale([1.5, 1.5, 1])}
-    if kind == "perspective":
-        return {"type": "perspective", "fov": fov, "film": film, "sampler": smp,
-                "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0])}
-    if kind == "perspective_oblique":
-        return {"type": "perspective", "fov": fov, "film": film, "sampler": smp,
-                "to_world": mi.ScalarTransform4f().look_at([3.2, 2.4, 3.2], [0, 0, 0], [0, 0, 1])}
-    raise ValueError(f"unknown sensor kind '{kind}'")
+        cam = {"type": "orthographic", "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0])
+               @ mi.ScalarTransform4f().scale([1.5, 1.5, 1])}
+    elif kind == "perspective":
+        cam = {"type": "perspective", "fov": fov,
+               "to_world": mi.ScalarTransform4f().look_at([0, 0, 4], [0, 0, 0], [0, 1, 0])}
+    elif kind == "perspective_oblique":
+        cam = {"type": "perspective", "fov": fov,
+               "to_world": mi.ScalarTransform4f().look_at([3.2, 2.4, 3.2], [0, 0, 0], [0, 0, 1])}
+    else:
+        raise ValueError(f"unknown sensor kind '{kind}'")
+    if copies == 1:
+        return {**cam, "film": film, "sampler": smp}
+    return {"type": "batch", "film": {**film, "width": res * copies}, "sampler": smp,
+            **{f"copy_{k}": dict(cam) for k in range(copies)}}
 
 
 def radiancemeter(origin, direction, medium=None):
@@ -98,10 +107,11 @@ class AbsorptionScene:
         return {"type": "tfmedium", "data": grid_volume(self.grid()), "transfer_function": BLACK_TF,
                 "scale": self.scale}
 
-    def scene(self, integrator, res, spp=1):
-        """The scene; only ``integrator`` differs between dvr and volpath."""
+    def scene(self, integrator, res, spp=1, copies=1):
+        """The scene; only ``integrator`` differs between dvr and volpath (``copies``: of the
+        camera, :func:`sensor`)."""
         return mi.load_dict({"type": "scene", "integrator": integrator,
-                             "sensor": sensor("perspective_oblique", res, spp),
+                             "sensor": sensor("perspective_oblique", res, spp, copies=copies),
                              "env": {"type": "constant", "radiance": {"type": "rgb", "value": BACKGROUND}},
                              "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": self.medium()}})
 
@@ -146,9 +156,9 @@ class ScatterScene:
             return {"type": "heterogeneous", "albedo": 0.8, "scale": 2.0, "sigma_t": grid}
         return {"type": "tfmedium", "data": grid, "transfer_function": COLOURED_TF}
 
-    def scene(self, integrator, res, spp=1):
+    def scene(self, integrator, res, spp=1, copies=1):
         return mi.load_dict({"type": "scene", "integrator": integrator,
-                             "sensor": sensor("perspective_oblique", res, spp),
+                             "sensor": sensor("perspective_oblique", res, spp, copies=copies),
                              "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": self.medium()},
                              **LIGHTS[self.light]})
 

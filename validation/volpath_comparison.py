@@ -1,5 +1,5 @@
 """The statistical comparison of dvr with Mitsuba's volpath (or any Monte Carlo integrator) on
-one scene: K independent renders of each, Welch's t per pixel (luminance), Bonferroni-corrected
+one scene: K independent renders of each (one render of K copies of the camera), Welch's t per pixel (luminance), Bonferroni-corrected
 like Mitsuba's own ``RenderingRegressionTest``, the mean and spread of t, and the bias with its
 95 % interval. Pixels where an absorption-only volpath estimate is too skewed for the normal
 approximation (fewer than MIN_EXPECTED expected successes or failures of its binomial samples)
@@ -26,6 +26,14 @@ def luminance(img):
 
 
 def renders(scene, K, seed0):
+    """K independent renders of ``scene`` as luminance (K, H, W): one render of a camera of K
+    copies side by side (:func:`dvr_mi.validation.scenes.sensor`: each copy's samples other
+    lanes of the wavefront), else K renders with the seeds seed0, seed0 + 1, ..."""
+    if scene.sensors()[0].class_name() == "BatchSensor":
+        img = luminance(np.array(mi.render(scene, seed=seed0), dtype=np.float64))
+        if img.shape[1] % K:
+            raise ValueError(f"a batch camera of {img.shape[1]} columns is not {K} copies")
+        return np.stack(np.split(img, K, axis=1))
     return np.stack([luminance(np.array(mi.render(scene, seed=seed0 + i), dtype=np.float64))
                      for i in range(K)])
 

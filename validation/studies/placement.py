@@ -127,10 +127,11 @@ class PlacementCase:
             edges += [np.linalg.norm(lin[:, i]) / b.n for i in range(3)]
         return float(min(edges))
 
-    def scene(self, integrator, res, spp=1):
-        """The scene; only ``integrator`` differs between dvr and volpath."""
+    def scene(self, integrator, res, spp=1, copies=1):
+        """The scene; only ``integrator`` differs between dvr and volpath (``copies``: of the
+        camera, :func:`dvr_mi.validation.scenes.sensor`)."""
         d = {"type": "scene", "integrator": integrator,
-             "sensor": sensor("perspective_oblique", res, spp, fov=FOV)}
+             "sensor": sensor("perspective_oblique", res, spp, fov=FOV, copies=copies)}
         if self.physics == "absorption":
             d["env"] = {"type": "constant", "radiance": BACKGROUND}
         else:
@@ -171,8 +172,9 @@ def run(mode, progress=None, out_dir=None, only=None):
     bg = float(luminance(np.array([BACKGROUND] * 3)))
     # scenes made one case at a time: every live medium is an instance in each medium call's
     # dispatch, so 72 scenes alive at once made each render five times slower
-    comparisons = ((c.name, c.scene(c.volpath(), img_res, spp if c.physics == "absorption" else VOLPATH_SPP_FACTOR * spp),
-                    c.scene(c.dvr(), img_res, spp),
+    comparisons = ((c.name, c.scene(c.volpath(), img_res, spp if c.physics == "absorption" else VOLPATH_SPP_FACTOR * spp,
+                                    copies=K),
+                    c.scene(c.dvr(), img_res, spp, copies=K // 4),
                     (lambda dv: binomial_ok(dv.mean(0), bg, K * spp)) if c.physics == "absorption" else None)
                    for c in cases(mode, only))
     run_comparisons(res, "placement", comparisons, img_res, K, spp, progress)

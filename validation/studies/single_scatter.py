@@ -26,8 +26,8 @@ def run(mode, progress=None, out_dir=None):
     # makes Welch's t anti-conservative: measured, 2 of 8 volpath seeds failed the quick test
     # against the same dvr renders. At 4x the samples per render their means are close to
     # normal (0 of 8 failed, std of t 0.97-1.08).
-    cases = ((sc.name, sc.scene({"type": "volpath", "max_depth": 2}, img_res, VOLPATH_SPP_FACTOR * spp),
-              sc.scene(sc.dvr(), img_res, spp), None) for sc in scenes(mode))
+    cases = ((sc.name, sc.scene({"type": "volpath", "max_depth": 2}, img_res, VOLPATH_SPP_FACTOR * spp, copies=K),
+              sc.scene(sc.dvr(), img_res, spp, copies=K // 4), None) for sc in scenes(mode))
     run_comparisons(res, "single_scatter", cases, img_res, K, spp, progress)
     res.data["volpath_spp"] = VOLPATH_SPP_FACTOR * spp
     return res
