@@ -131,3 +131,17 @@ def test_ctrl_c_stops_an_orbit_and_its_local_cluster(tmp_path):
     alive = [p for p in family if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
     assert not alive, [psutil.Process(p).cmdline() for p in alive]
     assert not [f for f in leftovers(tmp_path) if f.startswith("tmp")], leftovers(tmp_path)
+
+
+def test_an_orbit_and_bricks_count_frames_and_bricks_on_a_terminal(tmp_path):
+    """Work on a cluster reports what it waits for: an orbit its frames, a bricked frame its
+    bricks' tasks; the line is cleared before the command's own lines."""
+    text, status, _, _ = on_terminal(DVR_MI + [scene_path("demo.xml"), "-o", str(tmp_path / "turn.png"), "--orbit", "3",
+                                               "--workers", "1", "-D", "res=32", "-D", "spp=1"], tmp_path)
+    assert status == 0, text
+    assert "dvr-mi: orbit [" in text and "3/3 frames" in text, text
+    assert "wrote" in text.split("\r\033[K")[-1]
+    text, status, _, _ = on_terminal(DVR_MI + [scene_path("demo.xml"), "-o", str(tmp_path / "b.png"), "--bricks", "4",
+                                               "--workers", "1", "-D", "res=32", "-D", "spp=2"], tmp_path)
+    assert status == 0, text
+    assert "dvr-mi: bricks [" in text and " bricks " in text.split("dvr-mi: bricks [")[-1], text
