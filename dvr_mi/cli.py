@@ -178,8 +178,9 @@ def cmd_render_volume(args):
     for out in args.output:
         if os.path.splitext(out)[1].lower() not in (".exr", ".png"):
             raise SystemExit(f"dvr-mi: output '{out}': unsupported extension; use .exr or .png")
+    camera_move(args)                                       # its errors before a long load
     try:
-        presets.known(args.preset or "auto")                # before a long load
+        presets.known(args.preset or "auto")
     except TransferFunctionError as e:
         raise SystemExit(f"dvr-mi: {e}")
     if args.save_scene and not is_scene(args.save_scene):

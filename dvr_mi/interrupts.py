@@ -134,19 +134,3 @@ def _cmdline(process):
         return process.cmdline()
     except Exception:                           # noqa: BLE001 (gone, or not ours to read)
         return []
-
-
-@contextlib.contextmanager
-def ignored_by_children():
-    """Processes started within the block ignore Ctrl-C (a terminal sends it to every process of
-    the command; a local cluster's workers then wait to be closed or killed by the command
-    instead of printing their own tracebacks). Python keeps an ignored SIGINT ignored in a child
-    interpreter."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)

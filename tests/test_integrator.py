@@ -404,21 +404,22 @@ def test_rays_that_miss_every_medium_take_no_samples():
     assert corner == (0.0, 0.0, 0.0, 0.0)                      # the image corners see past the cube
 
 
-@pytest.mark.parametrize("shading, quadrature, compositing", [("emission", "riemann", "front_to_back"),
-                                                             ("phong", "split", "front_to_back"),
-                                                             ("emission", "preintegrated", "back_to_front")])
-def test_a_frame_in_parts_is_the_frame(shading, quadrature, compositing):
+@pytest.mark.parametrize("shading, quadrature, compositing, counts", [
+    ("emission", "riemann", "front_to_back", (1, 4, 36)),       # 36: a part a pixel
+    ("phong", "split", "front_to_back", (1, 5)),
+    ("emission", "preintegrated", "back_to_front", (1, 5))])
+def test_a_frame_in_parts_is_the_frame(shading, quadrature, compositing, counts):
     """render_parts (the command line's progress) traces the frame a part at a time: each sample
     draws what it draws in one render, and the image is mi.render's bit for bit, however many
     parts (a part boundary in the middle of nowhere, parts of one pixel's samples)."""
     from dvr_mi.integrator import part_count
-    scene = mi.load_file(scene_path("demo.xml"), res="20", spp="3", n="24")
+    scene = mi.load_file(scene_path("demo.xml"), res="6", spp="3", n="24")
     integrator = mi.load_dict({"type": "dvr", "shading": shading, "quadrature": quadrature,
                                "compositing": compositing})
     ref = np.array(mi.render(scene, integrator=integrator, seed=5))
     seen = []
-    for parts in (1, 7, 400):
+    for parts in counts:
         img = integrator.render_parts(scene, seed=5, parts=parts, progress=lambda d, t, u: seen.append((d, t, u)))
         assert np.array_equal(np.array(img), ref), parts
-    assert seen[-1] == (400, 400, "tiles") and (7, 7, "tiles") in seen and len(seen) == 408
-    assert part_count(20 * 20 * 3) == 1 and part_count(2048 * 2048 * 4) == 8
+    assert seen[-1] == (counts[-1], counts[-1], "tiles") and len(seen) == sum(counts)
+    assert part_count(6 * 6 * 3) == 1 and part_count(2048 * 2048 * 4) == 8

@@ -86,7 +86,7 @@ def main(argv=None):
     print(f"# {machine['cpu']}, {machine['cpus']} cores, {machine['date']}")
     with tempfile.TemporaryDirectory() as folder:
         o = orbits(args.runs, folder)
-    (file_name, file_row), (scene_name, scene_row) = o.items()
+    file_row, scene_row = o.values()
     print("\norbit of 4 frames, 96^2, Phong (a command, start to exit)")
     print(f"{'what':48s} {'median s':>9s}  runs")
     for name, row in o.items():
