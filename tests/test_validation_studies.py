@@ -50,11 +50,26 @@ def test_study_verdicts_pass(study):
         assert r.data["cases"] == study_stress.count("quick")
 
 
-def test_time_error_study_runs_and_dvr_wins():
-    r = study_time_error.run("quick")
-    assert r.passed, failed(r)
-    for name in ("tfmedium, scale 4", "heterogeneous, scale 4", "heterogeneous, directional light"):
-        assert r.data[name]["speedup_at_target"] > 10
+def test_time_error_sweep_measures_errors_that_fall():
+    """The run-time study's sweep on one absorption scene, without its timings (a speed claim is
+    the validator's and the benchmarks', never a test's): dvr's error against the float64
+    reference falls at first order as the step halves, volpath's as 1 / sqrt(spp), and each
+    point carries a time to read the speed-up from."""
+    from dvr_mi.validation.scenes import pixel_centre_rays
+    sc = study_time_error._Absorption("tfmedium", 4.0, 32)
+    scene = sc.scene(dict(sc.dvr), 12)
+    o, d = pixel_centre_rays(scene.sensors()[0])
+    configs = [c for c in study_time_error.configs(sc, "quick")
+               if c[0] == "dvr, jitter off" and c[1] in ("2 voxel", "1 voxel", "0.5 voxel")
+               or c[0] == "volpath" and c[1] in ("4 spp", "64 spp")]
+    pts = {(label, param): (t, err) for label, param, t, err in
+           study_time_error.sweep(sc, scene, o, d, configs, 1, None)}
+    dvr = [pts[("dvr, jitter off", f"{f} voxel")][1] for f in ("2", "1", "0.5")]
+    print("dvr errors", dvr, "volpath 4 / 64 spp", pts[("volpath", "4 spp")][1] / pts[("volpath", "64 spp")][1])
+    assert 1.4 < dvr[0] / dvr[1] < 3.0 and 1.4 < dvr[1] / dvr[2] < 3.0, dvr      # first order
+    vp = pts[("volpath", "4 spp")][1] / pts[("volpath", "64 spp")][1]
+    assert 2.5 < vp < 6.5, vp                                                    # sqrt(16) = 4
+    assert all(t > 0 for t, _ in pts.values())
 
 
 def broken_over(C, C_comp, T, tau, comp, tau_k, c):
