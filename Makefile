@@ -2,7 +2,8 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 SETUP  := .ci/setup-env
 OUT    ?= build
-JOBS   ?= 2
+# pytest-xdist workers: three keep two cores busy while one traces Python or waits on a process
+JOBS   ?= 3
 
 .PHONY: setup demo test bench validate clean
 

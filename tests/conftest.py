@@ -243,7 +243,7 @@ SPREAD = ("test_validation_studies", "test_readme")
 
 
 def pytest_collection_modifyitems(config, items):
-    """``make test`` runs ``pytest -n 2 --dist loadgroup``: each module a group (:data:`SPREAD`
+    """``make test`` runs ``pytest -n 3 --dist loadgroup``: each module a group (:data:`SPREAD`
     aside), the spread tests first (they set the suite's length on two cores)."""
     for item in items:
         name = item.module.__name__
