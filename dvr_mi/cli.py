@@ -367,9 +367,10 @@ def main(argv=None):
     with Interrupts() as args.interrupts:
         try:
             return args.func(args)
-        except KeyboardInterrupt:
-            args.interrupts.say()
-            return INTERRUPTED
+        except (KeyboardInterrupt, Exception) as e:   # Ctrl-C, or what it made a library raise
+            if not (caused_by_interrupt(e) or args.interrupts.received):
+                raise
+            args.interrupts.end()                       # exits: no wait for the interpreter's own exit
 
 
 def parser():

@@ -23,6 +23,7 @@ import numpy as np
 
 from .camera import CameraMove
 from .errors import error_line, innermost
+from .interrupts import forkserver_without_ctrl_c
 
 
 class DistributedRenderError(RuntimeError):
@@ -250,10 +251,15 @@ def dask_client(workers=None, scheduler=None, memory_limit="auto"):
     # a failed task is reported by the coordinator, in one line: no worker log on the terminal
     # dashboard_address ":0": a free port (the scheduler serves HTTP even without a dashboard, and
     # on a busy default port it says so)
-    with dask.config.set(memory), LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                               memory_limit=memory_limit, silence_logs=logging.CRITICAL) as cluster, \
-            Client(cluster) as client:
-        yield client
+    # the workers forked from a server that ignores Ctrl-C: the command handles it (it closes the
+    # cluster, or kills it), no worker prints a traceback of its own
+    forking = {"distributed.worker.multiprocessing-method": "forkserver"}
+    with dask.config.set({**memory, **forking}):
+        forkserver_without_ctrl_c()
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                          memory_limit=memory_limit, silence_logs=logging.CRITICAL) as cluster, \
+                Client(cluster) as client:
+            yield client
 
 
 def _threads(client):

@@ -7,7 +7,8 @@ byte the moment the signal arrives, whatever the main thread is doing) and gives
 ``grace`` seconds to unwind (its ``finally`` blocks remove temporary files and close the Dask
 cluster it started). A main thread still busy after that is not waited for: the watcher removes
 the temporary files registered with :meth:`Interrupts.temporary`, kills the processes this one
-started (a local cluster's workers) and ends the process. Either way the user sees one line,
+started (a local cluster's workers) and ends the process; a main thread that did unwind ends it
+the same way, without waiting for the interpreter's own exit. Either way the user sees one line,
 ``dvr-mi: interrupted``, and the exit status is 130 (128 + SIGINT), as a shell reports it.
 """
 from __future__ import annotations
@@ -36,6 +37,7 @@ class Interrupts:
         self._lock = threading.Lock()
         self._said = False
         self._done = threading.Event()
+        self.received = False                   # Ctrl-C came (any error after it is its doing)
 
     def __enter__(self):
         if threading.current_thread() is not threading.main_thread():
@@ -85,11 +87,16 @@ class Interrupts:
             data = os.read(self._read, 64) if ready else b""
             if self._done.is_set():
                 return
-            if bytes([signal.SIGINT]) in data and not self._done.wait(self.grace):
-                self._end()
+            if bytes([signal.SIGINT]) in data:
+                self.received = True
+                if not self._done.wait(self.grace):
+                    self.end()
 
-    def _end(self):
-        """The main thread did not unwind in time: clean up here and end the process."""
+    def end(self):
+        """End the process on Ctrl-C, now: the line, the temporary files removed, the processes
+        this one started killed, and no wait for the interpreter's own exit (a Dask cluster's
+        shutdown after Ctrl-C waits 10 s for its threads). The watcher calls it where the main
+        thread did not unwind in time; the main thread where it did."""
         self.say()
         for path in list(self.files):
             with contextlib.suppress(OSError):
@@ -134,3 +141,24 @@ def _cmdline(process):
         return process.cmdline()
     except Exception:                           # noqa: BLE001 (gone, or not ours to read)
         return []
+
+
+def forkserver_without_ctrl_c():
+    """Start Python's multiprocessing fork server (where a local Dask cluster with the
+    ``forkserver`` method forks its workers) with Ctrl-C ignored, so that every worker forked from
+    it ignores Ctrl-C from its first instruction: the terminal sends Ctrl-C to every process of
+    the command, and the workers, instead of printing their own tracebacks, are closed or killed
+    by the command. The fork server keeps SIGINT ignored in the processes it forks (Python does
+    not install its Ctrl-C handler where the signal is ignored at start). SIGINT is ignored here
+    only while the server starts (a fraction of a second); from the main thread only."""
+    import multiprocessing.forkserver as forkserver
+    from distributed.utils import get_mp_context
+    get_mp_context()                           # Dask's list of modules the server imports first
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -97,6 +97,12 @@ def test_a_long_render_shows_its_tiles_on_a_terminal_and_nothing_when_quiet_or_p
     assert piped.returncode == 0 and "tiles" not in piped.stderr + piped.stdout, piped.stderr
 
 
+def visible_lines(text):
+    """The lines a terminal shows at the end (each redrawn line its last state, ^C's echo aside)."""
+    shown = text.replace("^C", "").replace("\r\033[K", "\n").replace("\033[K", "")
+    return [ln.strip() for ln in shown.replace("\r", "\n").splitlines() if ln.strip()]
+
+
 def leftovers(folder):
     return sorted(os.listdir(folder))
 
@@ -108,8 +114,7 @@ def test_ctrl_c_stops_a_render_within_a_second(tmp_path):
                                                   "-D", "res=256", "-D", "spp=1024"], tmp_path, interrupt_after=4.0)
     assert status == INTERRUPTED, text
     assert took < STOP_WITHIN, took
-    lines = [ln for ln in text.replace("\r\033[K", "\n").replace("^C", "").splitlines() if ln.strip()]
-    assert lines[-1].strip() == LINE and "Traceback" not in text and "KeyboardInterrupt" not in text, text
+    assert visible_lines(text)[-1] == LINE and "Traceback" not in text and "KeyboardInterrupt" not in text, text
     assert leftovers(tmp_path) == [], leftovers(tmp_path)
 
 
@@ -121,7 +126,7 @@ def test_ctrl_c_stops_an_orbit_and_its_local_cluster(tmp_path):
                   "-D", "res=128", "-D", "spp=256"], tmp_path, interrupt_after=8.0)
     assert status == INTERRUPTED, text
     assert took < STOP_WITHIN, took
-    assert text.replace("^C", "").strip().splitlines()[-1].strip().endswith(LINE), text
+    assert visible_lines(text)[-1] == LINE, text
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
     assert len(family) >= 3, family                  # the command and its cluster's processes were running
     deadline = time.monotonic() + 5.0
@@ -142,6 +147,6 @@ def test_an_orbit_and_bricks_count_frames_and_bricks_on_a_terminal(tmp_path):
     assert "dvr-mi: orbit [" in text and "3/3 frames" in text, text
     assert "wrote" in text.split("\r\033[K")[-1]
     text, status, _, _ = on_terminal(DVR_MI + [scene_path("demo.xml"), "-o", str(tmp_path / "b.png"), "--bricks", "4",
-                                               "--workers", "1", "-D", "res=32", "-D", "spp=2"], tmp_path)
+                                               "--workers", "1", "-D", "res=64", "-D", "spp=32"], tmp_path)
     assert status == 0, text
     assert "dvr-mi: bricks [" in text and " bricks " in text.split("dvr-mi: bricks [")[-1], text
