@@ -23,17 +23,7 @@ validate: setup
 
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench $(SETUP)
-	$(PY) -m dvr_mi.validation.bench.throughput --json $(OUT)/bench.json
-	$(PY) -m dvr_mi.validation.bench.rules --json $(OUT)/rules.json
-	$(PY) -m dvr_mi.validation.bench.lookups --json $(OUT)/lookups.json
-	$(PY) -m dvr_mi.validation.bench.scaling --json $(OUT)/scaling.json
-	$(PY) -m dvr_mi.validation.bench.gradients --json $(OUT)/gradients.json
-	$(PY) -m dvr_mi.validation.bench.gradients --quadrature preintegrated --json $(OUT)/gradients_preintegrated.json
-	$(PY) -m dvr_mi.validation.bench.gradients --quadrature split --json $(OUT)/gradients_split.json
-	$(PY) -m dvr_mi.validation.bench.interactive --json $(OUT)/interactive.json
-	$(PY) -m dvr_mi.validation.bench.bricks --json $(OUT)/bricks.json
-	$(PY) -m dvr_mi.validation.bench.cli --json $(OUT)/cli.json
-	$(PY) -m dvr_mi.validation.bench.compare_vtk --out $(OUT)
+	$(PY) -m dvr_mi.validation.bench --out $(OUT)
 
 clean:
 	rm -rf $(OUT) .pytest_cache

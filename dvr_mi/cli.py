@@ -12,7 +12,7 @@ import warnings
 
 from .errors import error_line
 from .camera import VIEWS
-from .interrupts import INTERRUPTED, Interrupts, caused_by_interrupt
+from .interrupts import Interrupts, caused_by_interrupt, interruptible
 from .progress import Progress
 
 
@@ -364,13 +364,8 @@ def cmd_validate(args):
 def main(argv=None):
     """The command line (``argv``: its words, default sys.argv); returns the exit status."""
     args = parser().parse_args(argv)
-    with Interrupts() as args.interrupts:
-        try:
-            return args.func(args)
-        except (KeyboardInterrupt, Exception) as e:   # Ctrl-C, or what it made a library raise
-            if not (caused_by_interrupt(e) or args.interrupts.received):
-                raise
-            args.interrupts.end()                       # exits: no wait for the interpreter's own exit
+    args.interrupts = Interrupts()
+    return interruptible(args.func, args, interrupts=args.interrupts)
 
 
 def parser():

@@ -82,6 +82,8 @@ class Interrupts:
             stream.flush()
 
     def _watch(self):
+        with contextlib.suppress(ImportError):
+            import psutil  # noqa: F401  (now, not after Ctrl-C: kill_children must be quick)
         while not self._done.is_set():
             ready, _, _ = select.select([self._read], [], [])
             data = os.read(self._read, 64) if ready else b""
@@ -105,6 +107,20 @@ class Interrupts:
         with contextlib.suppress(Exception):
             sys.stdout.flush()
         os._exit(INTERRUPTED)
+
+
+def interruptible(fn, *args, interrupts=None):
+    """``fn(*args)`` as a command runs: within ``interrupts`` (a new :class:`Interrupts` by
+    default), Ctrl-C, or any error it made a library raise, ends the process with the one line
+    and status 130; other errors pass."""
+    interrupts = interrupts or Interrupts()
+    with interrupts:
+        try:
+            return fn(*args)
+        except (KeyboardInterrupt, Exception) as e:   # Ctrl-C, or what it made a library raise
+            if not (caused_by_interrupt(e) or interrupts.received):
+                raise
+            interrupts.end()                           # exits: no wait for the interpreter's own exit
 
 
 def caused_by_interrupt(exc) -> bool:

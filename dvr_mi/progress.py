@@ -42,19 +42,34 @@ class Progress:
         self.what, self.stream, self.delay = what, stream or sys.stderr, delay
         self.enabled = self.stream.isatty() if enabled is None else bool(enabled)
         self.start = time.perf_counter()
-        self._last, self._shown = 0.0, False
+        self._last, self._shown, self._state = 0.0, False, None
 
     def __call__(self, done, total, unit=""):
+        self._state = (done, total, unit)
         if not self.enabled:
             return
         now = time.perf_counter()
         if (not self._shown and now - self.start < self.delay) or (done < total and now - self._last < REDRAW):
             return
+        self._draw(now)
+
+    def _draw(self, now):
+        done, total, unit = self._state
         self._last = now
         line = f"dvr-mi: {self.what} [{bar(done, total)}] {done}/{total} {unit} {now - self.start:.1f} s"
         self.stream.write("\r\033[K" + line)
         self.stream.flush()
         self._shown = True
+
+    def above(self, stream, text):
+        """Write ``text`` (whole lines) to ``stream`` above the progress line: the line is
+        cleared first and drawn again after, so that the two do not mix on one terminal."""
+        shown = self._shown
+        self.close()
+        stream.write(text)
+        stream.flush()
+        if shown:
+            self._draw(time.perf_counter())
 
     def close(self):
         if self._shown:

@@ -150,3 +150,52 @@ def test_an_orbit_and_bricks_count_frames_and_bricks_on_a_terminal(tmp_path):
                                                "--workers", "1", "-D", "res=64", "-D", "spp=32"], tmp_path)
     assert status == 0, text
     assert "dvr-mi: bricks [" in text and " bricks " in text.split("dvr-mi: bricks [")[-1], text
+
+
+BENCH = """
+import sys, time
+from dvr_mi.interrupts import interruptible
+from dvr_mi.progress import Progress
+from dvr_mi.validation.bench.__main__ import run
+
+def main():
+    benchmarks = [
+        ("table", [sys.executable, "-c", "import time; print('table one'); time.sleep(1.5); print('its row')"]),
+        ("broken", [sys.executable, "-c", "import sys; print('no data', file=sys.stderr); sys.exit(3)"]),
+        ("long", [sys.executable, "-c", "import sys, time; time.sleep(float(sys.argv[1]))", sys.argv[1]]),
+    ]
+    with Progress("bench", delay=0.0) as progress:
+        failed = run(benchmarks, progress)
+    print("failed:", *failed)
+sys.exit(interruptible(main))
+"""
+
+
+def test_make_bench_counts_its_benchmarks_and_stops_on_ctrl_c(tmp_path):
+    """``make bench``'s driver (``python -m dvr_mi.validation.bench``) on a terminal: each
+    benchmark's lines pass through above the progress line (never on one line with it), a
+    failure is reported and the rest run; Ctrl-C in a silent benchmark ends it all within a
+    second, the benchmark's process killed."""
+    script = tmp_path / "bench.py"
+    script.write_text(BENCH)
+    text, status, _, _ = on_terminal([sys.executable, str(script), "0.1"], tmp_path)
+    lines = visible_lines(text)
+    assert status == 0, text
+    assert {"table one", "its row", "no data", "dvr-mi bench: broken failed (exit status 3)", "failed: broken"} <= set(lines), lines
+    assert "dvr-mi: bench [" in text and "0/3 benchmarks (table)" in text, text
+    assert not [ln for ln in lines if "dvr-mi: bench [" in ln and ("table one" in ln or "its row" in ln)], lines
+    text, status, took, family = on_terminal([sys.executable, str(script), "60"], tmp_path, interrupt_after=5.0)
+    assert status == INTERRUPTED and took < STOP_WITHIN, (status, took, text)
+    assert visible_lines(text)[-1] == LINE and "Traceback" not in text, text
+    assert len(family) >= 2, family
+    time.sleep(0.5)
+    assert not [p for p in family if psutil.pid_exists(p) and psutil.Process(p).status() != "zombie"]
+
+
+def test_the_bench_driver_names_what_it_runs():
+    from dvr_mi.validation.bench.__main__ import BENCHMARKS, commands
+    names = [name for name, _ in commands("out")]
+    assert names == [b[0] for b in BENCHMARKS] and "compare_vtk" in names and "cli" in names
+    assert all(any(a.startswith("out/") or a == "out" for a in argv) for _, argv in commands("out"))
+    with pytest.raises(SystemExit, match="unknown benchmark nope; choose from throughput, rules"):
+        commands("out", ["rules", "nope"])

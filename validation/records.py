@@ -50,8 +50,15 @@ class StudyResult:
 
 
 def write_json(path, data):
-    """Write a benchmark's or study's numbers to ``path`` (its folder created) and say so."""
+    """Write a benchmark's or study's numbers to ``path`` (its folder created) and say so: whole
+    or not at all (written beside it, then renamed), so that Ctrl-C leaves no partial file."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(data, f, indent=1)
+    partial = f"{path}.partial"
+    try:
+        with open(partial, "w") as f:
+            json.dump(data, f, indent=1)
+        os.replace(partial, path)
+    finally:
+        if os.path.exists(partial):
+            os.remove(partial)
     print(f"wrote {path}")
