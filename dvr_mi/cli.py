@@ -380,6 +380,7 @@ def parser():
     i.add_argument("--series", default=None, metavar="UID", help="a DICOM folder's series to describe")
     add_volume_choice(i)
     i.set_defaults(func=cmd_info)
+    add_view(sub)
     v = sub.add_parser("validate", help="run the physics validator and write its report")
     g = v.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true", help="small studies, < 3 minutes (default)")
@@ -390,6 +391,61 @@ def parser():
     v.add_argument("-q", "--quiet", action="store_true", help="no progress line (there is none off a terminal)")
     v.set_defaults(func=cmd_validate)
     return ap
+
+
+def add_view(sub):
+    """The ``view`` command's arguments."""
+    w = sub.add_parser("view", help="the browser viewer: orbit, edit the transfer function, converge to a "
+                                    "certified frame")
+    w.add_argument("scene", metavar="SCENE_OR_VOLUME", help="a scene .xml (with a tfmedium), or a volume file "
+                                                             "(every format render reads)")
+    w.add_argument("--preset", default=None, metavar="NAME",
+                   help="a volume's transfer function to start from: auto (the default), ct-bone, ct-soft-tissue, "
+                        "ct-lung, ct-skin, mr-default")
+    w.add_argument("-D", "--define", action="append", metavar="KEY=VALUE", help="fill an XML <default name=KEY>")
+    w.add_argument("--port", type=int, default=0, help="the port to serve on (default: a free one)")
+    w.add_argument("--host", default="127.0.0.1",
+                   help="the address to serve on (default 127.0.0.1: this machine only; the viewer has no "
+                        "authentication)")
+    w.add_argument("--no-browser", action="store_true", help="print the URL only; do not open a browser")
+    w.add_argument("--fps", type=float, default=20.0, help="the frame rate to hold while dragging (default 20)")
+    w.add_argument("--variant", default="llvm_ad_rgb")
+    add_volume_choice(w)
+    w.set_defaults(func=cmd_view)
+
+
+def cmd_view(args):
+    """``dvr-mi view``: load (errors are the one line, before any server starts), then serve."""
+    import dvr_mi  # noqa: F401
+    from .transfer_function import TransferFunctionError
+    from .volume_io import VolumeFileError
+    from .viewer.scene_file import SceneFileError
+    from .viewer.session import ViewerError
+    if not (0 <= args.port <= 65535):
+        raise SystemExit(f"dvr-mi: --port {args.port}: a port is from 0 (any free one) to 65535")
+    if not (1.0 <= args.fps <= 120.0):
+        raise SystemExit(f"dvr-mi: --fps {args.fps}: from 1 to 120 frames per second")
+    if args.preset is not None:
+        from . import presets
+        try:
+            presets.known(args.preset)
+        except TransferFunctionError as e:
+            raise SystemExit(f"dvr-mi: {e}")
+    if not is_scene(args.scene) and not os.path.exists(args.scene) and ":" not in args.scene:
+        raise SystemExit(f"dvr-mi: volume '{args.scene}' not found")
+    use_variant(args.variant)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"dvr-mi: warning: serving on {args.host}: anyone who can reach this address can use the viewer "
+              "(it has no authentication) and write files where it runs", file=sys.stderr)
+    from .viewer.page import prepare, serve_session
+    try:
+        session = prepare(args.scene, preset=args.preset, defines=_defines(args.define), frame=args.frame,
+                          component=args.component)
+    except (VolumeFileError, SceneFileError, ViewerError, TransferFunctionError) as e:
+        raise SystemExit(f"dvr-mi: {e}")
+    except Exception as e:                          # noqa: BLE001 (Mitsuba's load errors: their one line)
+        fail(e, args, args.scene if is_scene(args.scene) else None)
+    return serve_session(session, port=args.port, host=args.host, open_browser=not args.no_browser, fps=args.fps)
 
 
 def add_render(sub):

@@ -424,6 +424,34 @@ def _srgb_to_linear(rgb):
     return np.clip(np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4), 0.0, 1.0)
 
 
+def linear_to_srgb(rgb):
+    """sRGB's encoding, the inverse of :func:`_srgb_to_linear`.
+
+    >>> linear_to_srgb(np.array([0.0, 0.003131, 0.214041, 1.0])).round(4).tolist()
+    [0.0, 0.0405, 0.5, 1.0]
+    """
+    v = np.clip(np.asarray(rgb, np.float64), 0.0, 1.0)
+    return np.where(v <= 0.0031308, 12.92 * v, 1.055 * v ** (1 / 2.4) - 0.055)
+
+
+def to_paraview(tf: TransferFunction, name: str = "dvr-mi", unit: float = 1.0) -> list:
+    """A transfer function as a ParaView preset (a one-element list, as ParaView exports):
+    ``RGBPoints`` in sRGB, opacity ``Points`` per ``unit`` distance at the extinction's points
+    (a = 1 - exp(-sigma unit), midpoint 0.5, sharpness 0). :func:`from_dict` reads it back with
+    the colour exact and the extinction exact at the points (VTK interpolates opacity between
+    them, ParaView's meaning of the file).
+
+    >>> doc = to_paraview(parse_inline("0 0 0 0 0; 1 1 1 1 2"))
+    >>> [round(v, 6) for v in doc[0]["RGBPoints"]], [round(v, 4) for v in doc[0]["Points"]]
+    ([0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.5, 0.0, 1.0, 0.8647, 0.5, 0.0])
+    """
+    srgb = linear_to_srgb(tf.color_rgb)
+    alpha = -np.expm1(-np.asarray(tf.sigma, np.float64) * unit)
+    return [{"Name": name, "Creator": "dvr-mi", "ColorSpace": "RGB",
+             "RGBPoints": [float(v) for x, c in zip(tf.color_x, srgb) for v in (x, *c)],
+             "Points": [float(v) for x, a in zip(tf.sigma_x, alpha) for v in (x, a, 0.5, 0.0)]}]
+
+
 def _from_paraview(doc, unit, source):
     rgb_pts = _array(doc["RGBPoints"], 4, "RGBPoints", source)
     space = doc.get("ColorSpace", "RGB")

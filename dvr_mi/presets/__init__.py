@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 
-from ..transfer_function import TransferFunction, TransferFunctionError, from_dict
+from ..transfer_function import TransferFunction, TransferFunctionError, from_dict, to_paraview
 
 FOLDER = os.path.dirname(os.path.abspath(__file__))
 
@@ -114,11 +114,20 @@ def transfer_function_for(name: str, volume) -> TransferFunction:
     foreground, or an absolute one as it is."""
     if known(name) == "auto":
         return auto_transfer_function(volume)
+    return from_dict(document_for(name, volume), source=f"preset '{name}'")
+
+
+def document_for(name: str, volume) -> list:
+    """The preset ``name`` for ``volume`` as a ParaView preset document (what the viewer's
+    editor holds): a file preset (rescaled where relative), or ``auto`` written as one
+    (:func:`dvr_mi.transfer_function.to_paraview`)."""
+    if known(name) == "auto":
+        return to_paraview(auto_transfer_function(volume), "auto")
     doc = _document(name)
     if _relative(doc):
         t, h = foreground(volume.array)
         doc = [dict(doc[0], RGBPoints=_rescaled(doc[0]["RGBPoints"], t, h), Points=_rescaled(doc[0]["Points"], t, h))]
-    return from_dict(doc, source=f"preset '{name}'")
+    return doc
 
 
 #: Hounsfield units put air near -1000: CT data in HU has values well below this.

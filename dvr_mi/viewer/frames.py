@@ -1,0 +1,180 @@
+""":class:`FrameLoop`: the viewer's render thread, progressive to a certified frame.
+
+Input (a camera move, a transfer-function edit, a setting) only bumps a version number; the
+thread renders the newest state when it is free, so frames never queue behind the mouse. While
+the user drags, each frame renders at the largest size of :data:`SCALES` (times the still size)
+whose measured time fits the frame budget (1 / target rate, as VTK's interactive update rate
+does); when input stops, the still frames follow, each only if nothing new came: the full size
+at 1 sample per pixel, then the still samples, then, where the rule is ``split``, the frame of
+the chosen tolerance ("certified" with shading emission, where ``split``'s bound holds,
+"estimated" with phong). Interactive frames of a ``split`` view use ``riemann``; its cost is
+measured per size, and a size that has not yet rendered is not chosen while dragging, except
+the smallest.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Interactive sizes, as fractions of the still frame's edge (largest first).
+SCALES = (1.0, 0.75, 0.5, 0.375, 0.25, 0.125)
+
+#: Seconds after the last input before the still frames start (a drag's events come closer).
+SETTLE = 0.12
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A rendered frame: the image (uint8 sRGB, rows x cols x 3), what it is (``stage``:
+    interactive, full, samples, certified or estimated), its size, rule, samples, the
+    tolerance where the rule is split, the input version it shows, and its render time."""
+    image: np.ndarray
+    stage: str
+    size: int
+    quadrature: str
+    shading: str
+    spp: int
+    tolerance: float | None
+    version: int
+    seconds: float
+
+    def status(self) -> str:
+        """The page's status line.
+
+        >>> img = np.zeros((2, 2, 3), np.uint8)
+        >>> Frame(img, "certified", 512, "split", "emission", 4, 1e-3, 3, 0.4).status()
+        '512x512, split, 4 spp: certified, every pixel within 1e-03 of the exact integral (0.40 s)'
+        """
+        what = f"{self.size}x{self.size}, {self.quadrature}, {self.spp} spp"
+        if self.stage == "certified":
+            return f"{what}: certified, every pixel within {self.tolerance:.0e} of the exact integral ({self.seconds:.2f} s)"
+        if self.stage == "estimated":
+            return (f"{what}: estimated within {self.tolerance:.0e} (shading {self.shading}: the bound holds for "
+                    f"emission only) ({self.seconds:.2f} s)")
+        label = {"interactive": "interactive", "full": "full size", "samples": "still"}[self.stage]
+        return f"{what}: {label} ({self.seconds * 1e3:.0f} ms)"
+
+
+_SRGB = None
+
+
+def srgb8(img):
+    """Linear RGB (float, any shape ... x 3) as 8-bit sRGB, through a 4096-entry table.
+
+    >>> srgb8(np.array([[0.0, 0.5, 1.0]])).tolist()
+    [[0, 188, 255]]
+    """
+    global _SRGB
+    if _SRGB is None:
+        from ..transfer_function import linear_to_srgb
+        _SRGB = np.round(255 * linear_to_srgb(np.linspace(0, 1, 4096))).astype(np.uint8)
+    idx = np.clip(np.nan_to_num(img, nan=0.0) * 4095 + 0.5, 0, 4095).astype(np.int32)
+    return np.ascontiguousarray(_SRGB[idx])
+
+
+class FrameLoop:
+    """Render ``session``'s frames on a thread of its own; each frame goes to ``on_frame(frame)``
+    (from that thread); an error to ``on_error(message)``, and the loop goes on. ``fps``: the
+    target rate while dragging."""
+
+    def __init__(self, session, on_frame, on_error=None, fps=20.0):
+        self.session, self.on_frame, self.on_error = session, on_frame, on_error or (lambda m: None)
+        self.fps = float(fps)
+        self.version = 0
+        self.last_input = 0.0
+        self.dragging = False
+        self.cost = {}                       # (size, rule, shading) -> measured seconds (the last)
+        self._cv = threading.Condition()
+        self._stop = False
+        self._shown = (-1, None)             # (version, stage) of the last frame sent
+        self._thread = threading.Thread(target=self._run, name="dvr-mi viewer frames", daemon=True)
+        self.still = None                    # the last still frame (what Save image writes)
+        self.still_image = None              # its float image
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def stop(self):
+        with self._cv:
+            self._stop = True
+            self._cv.notify_all()
+        self._thread.join(5.0)
+
+    def changed(self, dragging=None, settled=False):
+        """New input: render the newest state next (``dragging``: a button is held;
+        ``settled``: the input ends an interaction, as a button's release, so that the still
+        frames start at once)."""
+        with self._cv:
+            self.version += 1
+            self.last_input = 0.0 if settled else time.monotonic()
+            if dragging is not None:
+                self.dragging = dragging
+            self._cv.notify_all()
+
+    # -- the thread ---------------------------------------------------------------------------------
+    def _plan(self):
+        """The next frame to render (stage, size, spp, rule) for the current version, or None."""
+        s = self.session.settings
+        version, stage = self._shown
+        if version == self.version and stage == "failed":
+            return None                      # the error is shown; wait for new input
+        if self.dragging and version == self.version:
+            return None                      # a button held still: the drag goes on
+        interacting = self.dragging or time.monotonic() - self.last_input < SETTLE
+        if version != self.version and interacting:
+            return "interactive", self._interactive_size(s), 1, "riemann" if s.quadrature == "split" else s.quadrature
+        stages = [("full", 1, s.quadrature if s.quadrature != "split" else "riemann")]
+        stages.append(("samples", s.spp, s.quadrature if s.quadrature != "split" else "riemann"))
+        if s.quadrature == "split":
+            stages.append(("certified" if s.shading == "emission" else "estimated", s.spp, "split"))
+        names = [n for n, _, _ in stages]
+        nxt = 0 if version != self.version or stage not in names else names.index(stage) + 1
+        if nxt >= len(stages):
+            return None
+        name, spp, rule = stages[nxt]
+        return name, s.size, spp, rule
+
+    def _interactive_size(self, s):
+        budget = 1.0 / self.fps
+        sizes = [max(16, int(round(s.size * f / 8)) * 8) for f in SCALES]
+        rule = "riemann" if s.quadrature == "split" else s.quadrature
+        for size in sizes:
+            t = self.cost.get((size, rule, s.shading))
+            if t is not None and t <= budget:
+                return size
+        return sizes[-1]
+
+    def _run(self):
+        while True:
+            with self._cv:
+                while not self._stop:
+                    plan = self._plan()
+                    if plan is not None:
+                        break
+                    remaining = SETTLE - (time.monotonic() - self.last_input)
+                    self._cv.wait(remaining + 0.005 if remaining > 0 else None)
+                if self._stop:
+                    return
+                version = self.version
+            stage, size, spp, rule = plan
+            s = self.session.settings
+            try:
+                t = time.perf_counter()
+                img = self.session.render(size, spp, 0, quadrature=rule)
+                seconds = time.perf_counter() - t
+            except Exception as e:                         # noqa: BLE001 (shown in the page; the loop goes on)
+                self._shown = (version, "failed")
+                self.on_error(str(e).splitlines()[-1] if str(e) else type(e).__name__)
+                continue
+            if spp == 1:
+                self.cost[(size, rule, s.shading)] = seconds
+            frame = Frame(srgb8(img), stage, size, rule, s.shading, spp,
+                          s.tolerance if rule == "split" else None, version, seconds)
+            self._shown = (version, stage)
+            if stage != "interactive":
+                self.still, self.still_image = frame, img
+            self.on_frame(frame)

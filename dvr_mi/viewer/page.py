@@ -1,0 +1,313 @@
+"""The viewer's page, on trame (Kitware's Python web framework, ParaView's web stack): the image
+streamed by trame-rca's remote-controlled area, the transfer-function editor (``editor.js``, a
+canvas: trame has no editor that holds ParaView's opacity points over a histogram), the render
+controls (vuetify), the status line, and :func:`serve`.
+
+Mouse on the image: left drag orbits about the volume's centre (no roll), right or shift drag
+pans, the wheel zooms; the reset button returns to the scene's own camera.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import sys
+
+import numpy as np
+
+from .frames import FrameLoop
+from .session import Settings, ViewerError, ViewSession
+
+#: Degrees of orbit per pixel of drag.
+DEGREES_PER_PIXEL = 0.4
+
+#: Zoom per wheel notch.
+WHEEL_ZOOM = 1.1
+
+#: The stages that end a still sequence (nothing follows them until new input).
+FINAL = ("samples", "certified", "estimated")
+
+EDITOR_JS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "editor.js")
+
+
+class ImageArea:
+    """What trame-rca's area streams (its ``RemoteControlledAreaProtocol``): the newest frame,
+    and the mouse events that steer the session's camera."""
+
+    def __init__(self, session: ViewSession, frames: FrameLoop):
+        self.session, self.frames = session, frames
+        self.image = np.zeros((session.settings.size, session.settings.size, 3), np.uint8)
+        self._last = None
+
+    @property
+    def img_cols_rows(self):
+        img = self.image
+        return img, img.shape[1], img.shape[0]
+
+    def process_resize_event(self, width, height):
+        pass                                       # the image keeps its size; the page scales it
+
+    def process_interaction_event(self, event):
+        kind = event.get("type", "")
+        pos = event.get("position") or {"x": event.get("x", 0), "y": event.get("y", 0)}
+        x, y = float(pos.get("x", 0)), float(pos.get("y", 0))
+        s = self.session
+        if kind.endswith("ButtonPress"):
+            pan = kind.startswith("Right") or kind.startswith("Middle") or bool(event.get("shiftKey"))
+            self._last = (x, y, pan)
+            self.frames.changed(dragging=True)
+        elif kind == "MouseMove" and self._last is not None:
+            x0, y0, pan = self._last
+            dx, dy = x - x0, y - y0                # vtk.js: y grows upwards
+            self._last = (x, y, pan)
+            if pan:                                # (the render thread reads s.orbit once per frame)
+                h = max(1.0, float(event.get("h") or event.get("height") or 512))
+                s.orbit = s.orbit.panned(dx / h, dy / h, s.fov)
+            else:
+                s.orbit = s.orbit.rotated(-DEGREES_PER_PIXEL * dx, -DEGREES_PER_PIXEL * dy)
+            self.frames.changed(dragging=True)
+        elif kind.endswith("ButtonRelease"):
+            self._last = None
+            self.frames.changed(dragging=False, settled=True)
+        elif kind in ("MouseWheel", "StartMouseWheel"):
+            spin = float(event.get("spinY", 0) or 0)
+            s.orbit = s.orbit.zoomed(WHEEL_ZOOM ** (-spin))
+            self.frames.changed()
+
+
+def build(server, session: ViewSession, fps=20.0):
+    """The page of ``session`` on the trame ``server``; returns its :class:`FrameLoop`."""
+    from trame.ui.vuetify3 import SinglePageWithDrawerLayout
+    from trame.widgets import client, html, rca, vuetify3 as v
+
+    state, ctrl = server.state, server.controller
+    s = session.settings
+    edges, counts = session.histogram()
+    state.update({
+        "tf_doc": session.tf_document, "tf_histogram": [edges, counts], "tf_range": list(session.data_range),
+        "tf_units": session.units, "presets": session.presets, "preset": None,
+        "shading": s.shading, "quadrature": s.quadrature, "tolerance": s.tolerance, "step": s.step,
+        "size": s.size, "spp": s.spp, "background": round(s.background, 6), "light": ", ".join(f"{c:.3g}" for c in s.light),
+        "status": "loading...", "message": "", "frame_id": 0, "frame_version": 0, "frame_stage": "",
+        "frame_final": False,
+        "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
+        "tf_file": None,
+    })
+    handler = {}                                   # the area's view handler and trame's event loop, once it runs
+
+    def shown(frame):                              # the render thread: hand over to trame's loop
+        handler["loop"].call_soon_threadsafe(_show, frame)
+
+    def _show(frame):
+        area.image = frame.image
+        with state:
+            state.status = frame.status()
+            state.frame_id += 1
+            state.frame_version = frame.version
+            state.frame_stage = frame.stage
+            state.frame_final = frame.stage in FINAL and frame.version == frames.version
+        handler["view"].update()
+
+    def failed(message):
+        handler["loop"].call_soon_threadsafe(_message, f"render: {message}")
+
+    def _message(text):
+        with state:
+            state.message = text
+
+    frames = FrameLoop(session, shown, failed, fps=fps)
+    area = ImageArea(session, frames)
+
+    @ctrl.trigger("tf_edit")
+    def tf_edit(doc, dragging=False):
+        try:
+            session.set_transfer_function(doc)
+        except ViewerError as e:
+            state.message = f"transfer function not used: {e}"
+            state.tf_doc = session.tf_document                  # the editor shows what is in use
+            return
+        state.message = ""
+        if not dragging:
+            state.tf_doc = session.tf_document
+        frames.changed(dragging=bool(dragging), settled=not dragging)
+
+    @state.change("preset")
+    def on_preset(preset, **_):
+        if not preset:
+            return
+        try:
+            doc = session.preset(preset)
+            session.set_transfer_function(doc)
+        except ViewerError as e:
+            state.message = str(e)
+            return
+        state.message = ""
+        state.tf_doc = session.tf_document
+        frames.changed(settled=True)
+
+    @state.change("tf_file")
+    def on_tf_file(tf_file, **_):
+        if not tf_file:
+            return
+        f = tf_file[0] if isinstance(tf_file, list) else tf_file
+        name = f.get("name", "file") if isinstance(f, dict) else "file"
+        try:
+            content = f.get("content") if isinstance(f, dict) else None
+            text = content.decode("utf-8") if isinstance(content, (bytes, bytearray)) else str(content)
+            session.set_transfer_function(json.loads(text))
+        except (ValueError, UnicodeDecodeError, AttributeError) as e:
+            state.message = f"transfer function file '{name}' not used: {e}"
+            return
+        state.message = ""
+        state.tf_doc = session.tf_document
+        frames.changed(settled=True)
+
+    @state.change("shading", "quadrature", "tolerance", "step", "size", "spp", "background", "light")
+    def on_settings(shading, quadrature, tolerance, step, size, spp, background, light, **_):
+        try:
+            light_v = tuple(float(c) for c in str(light).replace(",", " ").split())
+            new = Settings(shading=shading, quadrature=quadrature, tolerance=float(tolerance), step=float(step or 0),
+                           size=int(size), spp=int(spp), background=float(background), light=light_v)
+            session.set_settings(new)
+        except (ViewerError, ValueError, TypeError) as e:
+            state.message = f"settings not used: {e}"
+            return
+        state.message = ""
+        frames.changed(settled=True)
+
+    @ctrl.trigger("reset_camera")
+    def reset_camera():
+        session.orbit = session.home
+        frames.changed(settled=True)
+
+    @ctrl.trigger("save_scene")
+    def save_scene(path):
+        try:
+            xml, tf = session.save_scene(path)
+        except (ViewerError, OSError) as e:
+            state.message = f"save scene: {e}"
+            return
+        state.message = f"wrote {xml} and {tf}"
+
+    @ctrl.trigger("save_image")
+    def save_image(path):
+        try:
+            out = save_still(session, frames, path)
+        except (ViewerError, OSError) as e:
+            state.message = f"save image: {e}"
+            return
+        state.message = f"wrote {out}"
+
+    with SinglePageWithDrawerLayout(server, full_height=True) as layout:
+        layout.title.set_text("dvr-mi view")
+        with layout.toolbar:
+            v.VSpacer()
+            html.Div("{{ status }}", id="status", classes="text-caption mr-4")
+            v.VBtn("Reset view", id="reset", click="trame.trigger('reset_camera')", variant="tonal", classes="mr-2")
+        with layout.drawer as drawer:
+            drawer.width = 380
+            with html.Div(classes="pa-2"):
+                html.Canvas(id="tf-editor", width=360, height=200, tabindex="0",
+                            style="width: 360px; height: 200px; outline: none; cursor: crosshair")
+                html.Div("drag a point; double-click adds one; click then Delete removes it; click a colour "
+                         "point to choose its colour", classes="text-caption mb-2")
+                v.VSelect(label="Preset", v_model=("preset",), items=("presets",), density="compact", id="preset")
+                v.VFileInput(label="ParaView preset (.json)", v_model=("tf_file",), accept=".json",
+                             density="compact", id="tf-file")
+                v.VSelect(label="Shading", v_model=("shading",), items=("['emission', 'phong']",),
+                          density="compact", id="shading")
+                v.VSelect(label="Quadrature", v_model=("quadrature",),
+                          items=("['riemann', 'preintegrated', 'split']",), density="compact", id="quadrature")
+                v.VTextField(label="split tolerance", v_model=("tolerance",), v_show="quadrature === 'split'",
+                             density="compact", id="tolerance")
+                v.VTextField(label="Step (0: the integrator's default)", v_model=("step",), density="compact",
+                             id="step")
+                v.VTextField(label="Light direction (x, y, z)", v_model=("light",), density="compact", id="light")
+                v.VTextField(label="Background (linear grey)", v_model=("background",), density="compact",
+                             id="background")
+                v.VSelect(label="Image size", v_model=("size",), items=("[256, 384, 512, 768, 1024]",),
+                          density="compact", id="size")
+                v.VSelect(label="Samples per pixel (still)", v_model=("spp",), items=("[1, 2, 4, 8, 16, 32]",),
+                          density="compact", id="spp")
+                v.VTextField(label="Scene file", v_model=("save_scene_path",), density="compact", id="scene-path")
+                v.VBtn("Save scene", id="save-scene", click="trame.trigger('save_scene', [save_scene_path])",
+                       variant="tonal", classes="mb-2")
+                v.VTextField(label="Image file (.png, .exr)", v_model=("save_image_path",), density="compact",
+                             id="image-path")
+                v.VBtn("Save image", id="save-image", click="trame.trigger('save_image', [save_image_path])",
+                       variant="tonal")
+        with layout.content:
+            with html.Div(style="position: relative; width: 100%; height: 100%; display: flex; "
+                                "flex-direction: column; align-items: center"):
+                html.Div("{{ message }}", id="message", v_show="message",
+                         classes="text-body-2 pa-2 bg-red-darken-3", style="width: 100%")
+                with html.Div(id="view", style="width: min(100%, calc(100vh - 90px)); aspect-ratio: 1"):
+                    area_w = rca.RemoteControlledArea(name="view", display="image", event_throttle_ms=10,
+                                                      image_style=("{ width: '100%', imageRendering: 'auto' }",))
+        client.Script(open(EDITOR_JS, encoding="utf-8").read())
+
+    @ctrl.add("on_server_ready")
+    def _start(**_):
+        handler["loop"] = asyncio.get_running_loop()
+        handler["view"] = area_w.create_view_handler(area, encoder="jpeg", target_fps=60, interactive_quality=80,
+                                                     still_quality=95)
+        frames.start()
+        frames.changed(settled=True)
+
+    return frames
+
+
+def save_still(session, frames, path):
+    """Write the still frame on screen (its float image: EXR as rendered, PNG as 8-bit sRGB)."""
+    import mitsuba as mi
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".png", ".exr"):
+        raise ViewerError(f"'{path}': an image file ends in .png or .exr")
+    if frames.still_image is None:
+        raise ViewerError("no still frame yet: wait for the frame to settle")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ViewerError(f"folder '{folder}' does not exist")
+    bmp = mi.Bitmap(np.ascontiguousarray(frames.still_image, np.float32))
+    if ext == ".png":
+        bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    partial = f"{path}.partial{ext}"
+    bmp.write(partial)
+    os.replace(partial, path)
+    return path
+
+
+def prepare(source, preset=None, defines=None, frame=None, component=None):
+    """The :class:`ViewSession` of ``source``: load errors raise here, before any server starts."""
+    return ViewSession(source, preset=preset, defines=defines, frame=frame, component=component)
+
+
+def serve_session(session, port=0, host="127.0.0.1", open_browser=True, fps=20.0, ready=None):
+    """Serve ``session``'s page on ``host:port`` (0: a free port) until the process is
+    interrupted; ``ready(url)`` is called once it listens (default: print the URL)."""
+    from trame.app import get_server
+    server = get_server(f"dvr-mi-view-{id(session)}", client_type="vue3")
+
+    @server.controller.add("on_server_ready")
+    def _ready(**_):
+        url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{server.port}/"
+        (ready or (lambda u: print(f"dvr-mi view: {u} (Ctrl-C ends it)", flush=True)))(url)
+        if open_browser:
+            import webbrowser
+            webbrowser.open(url)
+
+    frames = build(server, session, fps)
+    argv, sys.argv = sys.argv, sys.argv[:1]         # trame reads its own options (--port, ...) from argv
+    try:
+        server.start(port=port, host=host, open_browser=False, show_connection_info=False,
+                     disable_logging=True, timeout=0)
+    finally:
+        sys.argv = argv
+        frames.stop()
+        session.close()
+    return 0
+
+
+def serve(source, preset=None, defines=None, frame=None, component=None, **options):
+    """:func:`prepare` then :func:`serve_session` (``options``: its own)."""
+    return serve_session(prepare(source, preset, defines, frame, component), **options)

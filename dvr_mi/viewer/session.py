@@ -1,0 +1,378 @@
+""":class:`ViewSession`: the object that prepares the viewer's frames (no web code).
+
+It holds the scene (loaded once), the camera (:class:`Orbit`: a turntable about the volume's
+centre and the scene's up axis, no roll), the transfer function (a ParaView preset document,
+what the editor edits and Save scene writes), the render settings (:class:`Settings`), and
+one :class:`dvr_mi.frozen.FrozenRenderer` per (settings, image size, samples): a camera move or a
+transfer-function edit replays recorded kernels, and only a new setting or size records.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import threading
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..camera import look_at, rotation, up_axis, volume_centre
+from ..transfer_function import TransferFunctionError, from_dict, to_paraview
+from .scene_file import SceneFile, SceneFileError
+
+SHADINGS = ("emission", "phong")
+RULES = ("riemann", "preintegrated", "split")
+
+#: Histogram bins of the editor.
+BINS = 128
+
+#: Most control points the editor may send (ParaView's presets hold a few dozen).
+MAX_POINTS = 512
+
+
+class ViewerError(ValueError):
+    """Input the viewer refuses: its message is shown in the page."""
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The render controls: ``shading`` (emission, phong), ``quadrature`` (riemann,
+    preintegrated, split), ``tolerance`` (split's per-ray bound, relative), ``step`` (world
+    units; 0: the integrator's default), ``size`` (the still frame's edge in pixels),
+    ``spp`` (the still frame's samples per pixel), ``background`` (linear grey of the
+    environment), ``light`` (the direction the light travels, world axes)."""
+    shading: str = "emission"
+    quadrature: str = "riemann"
+    tolerance: float = 1e-3
+    step: float = 0.0
+    size: int = 512
+    spp: int = 4
+    background: float = 0.02
+    light: tuple = (-0.5, -1.0, -0.6)
+
+    def checked(self):
+        """These settings, or a :class:`ViewerError` naming the first that is wrong."""
+        if self.shading not in SHADINGS:
+            raise ViewerError(f"shading must be one of {', '.join(SHADINGS)}, got '{self.shading}'")
+        if self.quadrature not in RULES:
+            raise ViewerError(f"quadrature must be one of {', '.join(RULES)}, got '{self.quadrature}'")
+        _finite("tolerance", self.tolerance, 1e-6, 0.5)
+        _finite("step", self.step, 0.0, 1e9)
+        _finite("background", self.background, 0.0, 1e3)
+        if not (isinstance(self.size, int) and 16 <= self.size <= 4096):
+            raise ViewerError(f"image size must be a whole number of pixels from 16 to 4096, got {self.size}")
+        if not (isinstance(self.spp, int) and 1 <= self.spp <= 1024):
+            raise ViewerError(f"samples per pixel must be from 1 to 1024, got {self.spp}")
+        light = np.asarray(self.light, np.float64)
+        if light.shape != (3,) or not np.all(np.isfinite(light)) or np.linalg.norm(light) == 0:
+            raise ViewerError(f"light direction must be three finite numbers, not all 0, got {list(self.light)}")
+        return self
+
+    def integrator(self, base=None) -> dict:
+        """The ``dvr`` integrator's properties for these settings (over ``base``, the scene's)."""
+        props = dict(base or {})
+        props.update(shading=self.shading, quadrature=self.quadrature)
+        if self.quadrature == "split":
+            props["tolerance"] = float(self.tolerance)
+        else:
+            props.pop("tolerance", None)
+        if self.step > 0:
+            props["step_size"] = float(self.step)
+        else:
+            props.pop("step_size", None)
+        return props
+
+
+def _finite(name, v, lo, hi):
+    if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+        raise ViewerError(f"{name} must be a number from {lo:g} to {hi:g}, got {v}")
+
+
+@dataclass(frozen=True)
+class Orbit:
+    """The camera: at ``distance`` from ``centre`` (+ ``pan``), ``azimuth`` degrees about
+    ``up`` and ``elevation`` degrees over the plane perpendicular to it (clamped short of
+    the poles: no roll), measured from the ``front`` direction. Worked numbers:
+    ``Orbit(centre=(0, 0, 0), up=(0, 0, 1), front=(0, 1, 0), distance=10).eye()`` is
+    (0, 10, 0); with ``azimuth=90`` it is (-10, 0, 0)."""
+    centre: tuple
+    up: tuple
+    front: tuple
+    distance: float
+    azimuth: float = 0.0
+    elevation: float = 0.0
+    pan: tuple = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def of(cls, m, centre):
+        """The orbit of the camera-to-world matrix ``m`` (4x4) about ``centre``."""
+        m = np.asarray(m, np.float64)
+        up = np.array(up_axis(m[:3, 1]))
+        back = m[:3, 3] - np.asarray(centre, np.float64)
+        dist = float(np.linalg.norm(back)) or 1.0
+        side = back - (back @ up) * up
+        if np.linalg.norm(side) < 1e-9 * dist:
+            side = -m[:3, 1] + (m[:3, 1] @ up) * up
+        front = side / np.linalg.norm(side)
+        elevation = math.degrees(math.asin(max(-1.0, min(1.0, float(back @ up) / dist))))
+        return cls(tuple(map(float, centre)), tuple(map(float, up)), tuple(map(float, front)), dist, 0.0, elevation)
+
+    def eye(self):
+        u, f = np.asarray(self.up), np.asarray(self.front)
+        d = rotation(u, self.azimuth) @ f
+        d = math.cos(math.radians(self.elevation)) * d + math.sin(math.radians(self.elevation)) * u
+        return np.asarray(self.centre) + np.asarray(self.pan) + self.distance * d
+
+    def matrix(self):
+        """4x4 float64 camera-to-world (Mitsuba's ``lookat`` of :meth:`eye`)."""
+        return look_at(self.eye(), np.asarray(self.centre) + np.asarray(self.pan), self.up)
+
+    def rotated(self, azimuth, elevation):
+        return replace(self, azimuth=(self.azimuth + azimuth) % 360.0,
+                       elevation=max(-89.0, min(89.0, self.elevation + elevation)))
+
+    def panned(self, right, up, fov):
+        """Slid by ``right`` and ``up`` fractions of the view's height (``fov`` degrees)."""
+        m = self.matrix()
+        height = 2.0 * self.distance * math.tan(math.radians(fov) / 2)
+        shift = height * (-right * m[:3, 0] + up * m[:3, 1])        # column 0 is the camera's left
+        return replace(self, pan=tuple(np.asarray(self.pan) + shift))
+
+    def zoomed(self, factor):
+        """Nearer by ``factor`` (> 1: closer), within 1/100 and 100 times the start."""
+        return replace(self, distance=self.distance / max(min(factor, 10.0), 0.1))
+
+
+class ViewSession:
+    """The viewer's frames of ``source`` (a volume file or a scene ``.xml``; ``preset`` for a
+    volume file, default ``auto``; ``defines``: ``-D`` values of a scene). Load errors raise
+    before anything is served: :class:`dvr_mi.volume_io.VolumeFileError`,
+    :class:`SceneFileError`, :class:`dvr_mi.transfer_function.TransferFunctionError`, or
+    Mitsuba's own. The page's thread only sets values (the camera, the settings, a checked
+    transfer function); the thread that renders applies them and renders under one lock."""
+
+    def __init__(self, source, preset=None, defines=None, frame=None, component=None):
+        import mitsuba as mi
+        from .. import presets
+        from ..volume_io import Pick, load_volume, preloaded
+        from ..volume_scene import write_scene
+        self.lock = threading.RLock()
+        self.source = source
+        self._folder = tempfile.TemporaryDirectory(prefix="dvr-mi-view-")
+        self.volume = None
+        if source.lower().endswith(".xml"):
+            if preset:
+                raise ViewerError("--preset applies to a volume file, not to a scene (it sets its own)")
+            if not os.path.isfile(source):
+                raise SceneFileError(f"scene file '{source}' not found")
+            self.file = SceneFile(source, defines)
+            self.scene = mi.load_file(source, **(defines or {}))
+        else:
+            pick = Pick.of(frame, component)
+            self.volume = load_volume(source, None, pick)
+            xml = os.path.join(self._folder.name, "scene.xml")
+            write_scene(source, self.volume, preset or "auto", xml, pick=pick)
+            self.file = SceneFile(xml, defines)
+            with preloaded(self.volume, source, None, pick):
+                self.scene = mi.load_file(xml, **(defines or {}))
+        self.medium = next((s.interior_medium() for s in self.scene.shapes()
+                            if s.interior_medium() is not None and hasattr(s.interior_medium(), "set_transfer_function")),
+                           None)
+        if self.medium is None:
+            raise SceneFileError(f"{source}: the viewer needs a scene with a tfmedium (its transfer function "
+                                 "is what it edits)")
+        if self.scene.integrator().class_name() != "DVRIntegrator" and not hasattr(self.scene.integrator(),
+                                                                                   "prepare_context"):
+            raise SceneFileError(f"{source}: the viewer renders with the 'dvr' integrator; the scene's is "
+                                 f"'{self.scene.integrator().class_name()}'")
+        self.units = getattr(self.volume, "units", "") or ""
+        self.base_integrator = {k: v for k, v in self.file.properties(self.file.element("integrator", "dvr")).items()
+                                if k not in ("shading", "quadrature", "tolerance", "step_size")}
+        sensor = self.scene.sensors()[0]
+        sp = mi.traverse(sensor)
+        self.fov = float(sp["x_fov"][0]) if "x_fov" in sp else 30.0
+        m = np.array(sp["to_world"].matrix, np.float64).reshape(4, 4)
+        self.home = Orbit.of(m, volume_centre(self.scene))
+        self.orbit = self.home
+        self.settings = self._settings_of_scene()
+        self.data_range = self.medium.data_range()
+        self.presets = presets.names() if self.volume is not None else [n for n in presets.names() if n != "auto"]
+        if self.volume is not None:
+            self.tf_document = presets.document_for(preset or "auto", self.volume)
+        else:
+            self.tf_document = to_paraview(self.medium.tf, "scene")
+        self._pending_tf, self._lights = None, (self.settings.background, self.settings.light)
+        self.set_transfer_function(self.tf_document)
+        self._sensors, self._renderers, self._integrators = {}, {}, {}
+
+    # -- the scene's own settings ----------------------------------------------------------------
+    def _settings_of_scene(self):
+        import mitsuba as mi
+        props = self.file.properties(self.file.element("integrator", "dvr"))
+        params = mi.traverse(self.scene)
+        env = next((k for k in params.keys() if k.endswith("radiance.value")), None)
+        background = float(np.mean(np.array(params[env]))) if env else 0.02
+        film = self.scene.sensors()[0].film()
+        spp = self.scene.sensors()[0].sampler().sample_count()
+        return Settings(shading=props.get("shading", "emission"), quadrature=props.get("quadrature", "riemann"),
+                        tolerance=float(props.get("tolerance", 1e-3)), step=float(props.get("step_size", 0.0)),
+                        size=int(film.size()[0]), spp=int(spp), background=background,
+                        light=tuple(self._light_direction() or (-0.5, -1.0, -0.6)))
+
+    def _light_direction(self):
+        import mitsuba as mi
+        for e in self.scene.emitters():
+            if e.class_name() == "DirectionalEmitter":
+                m = np.array(mi.traverse(e)["to_world"].matrix, np.float64).reshape(4, 4)
+                return tuple(float(v) for v in m[:3, 2])
+        return None
+
+    # -- what the page changes --------------------------------------------------------------------
+    def set_transfer_function(self, document):
+        """Use the ParaView preset ``document`` (a dict or a one-element list) from the next
+        frame on: checked here (points in range, at most :data:`MAX_POINTS`), given to the
+        medium by the thread that renders (so that the page's thread never waits for a frame:
+        the newest edit wins). Raises :class:`ViewerError` with the reason; the transfer function
+        in use stays."""
+        doc = document[0] if isinstance(document, list) and len(document) == 1 else document
+        if not isinstance(doc, dict):
+            raise ViewerError("transfer function: expected a ParaView preset (an object with RGBPoints and Points)")
+        for key, width in (("RGBPoints", 4), ("Points", 4)):
+            values = doc.get(key)
+            if not isinstance(values, list) or not values or len(values) % width:
+                raise ViewerError(f"transfer function: '{key}' must be a flat list of rows of {width} numbers")
+            if len(values) // width > MAX_POINTS:
+                raise ViewerError(f"transfer function: {len(values) // width} points in '{key}'; at most {MAX_POINTS}")
+            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+                raise ViewerError(f"transfer function: '{key}' holds a value that is not a finite number")
+        lo, hi = self.data_range
+        span = max(hi - lo, 1e-30)
+        xs = doc["RGBPoints"][::4] + doc["Points"][::4]
+        if min(xs) > hi + 10 * span or max(xs) < lo - 10 * span:
+            raise ViewerError(f"transfer function: its points ({min(xs):g} to {max(xs):g}) lie far outside the "
+                              f"data's range ({lo:g} to {hi:g}{' ' + self.units if self.units else ''})")
+        try:
+            tf = from_dict([doc], source="from the page")
+        except TransferFunctionError as e:
+            raise ViewerError(str(e)) from None
+        self._pending_tf = tf
+        self.tf_document = [doc]
+
+    def preset(self, name):
+        """The ParaView document of preset ``name`` for this volume (not yet in use)."""
+        from types import SimpleNamespace
+        from .. import presets
+        if name not in self.presets:
+            raise ViewerError(f"unknown preset '{name}'; choose from {', '.join(self.presets)}")
+        # a scene's medium: its data is the volume (for the foreground of a relative preset)
+        volume = self.volume or SimpleNamespace(array=np.array(self.medium.data_tensor(), np.float32))
+        return presets.document_for(name, volume)
+
+    def set_settings(self, settings: Settings):
+        """Use ``settings`` (checked: :class:`ViewerError`) from the next frame on."""
+        self.settings = settings.checked()
+
+    def _apply(self):
+        """What the page changed since the last frame, given to the scene (the thread that
+        renders, under the lock): the newest transfer function, the background and light."""
+        tf, self._pending_tf = self._pending_tf, None
+        if tf is not None:
+            self.medium.set_transfer_function(tf)
+        lights = (self.settings.background, self.settings.light)
+        if lights != self._lights:
+            self._set_lights(self.settings)
+            self._lights = lights
+
+    def _set_lights(self, settings):
+        import mitsuba as mi
+        params = mi.traverse(self.scene)
+        for k in params.keys():
+            if k.endswith("radiance.value") and k.split(".")[0] in {e.id() for e in self.scene.emitters()
+                                                                       if e.class_name() == "ConstantBackgroundEmitter"}:
+                params[k] = type(params[k])(settings.background)
+        for e in self.scene.emitters():
+            if e.class_name() == "DirectionalEmitter":
+                key = f"{e.id()}.to_world"
+                if key in params:
+                    d = np.asarray(settings.light, np.float64)
+                    d = d / np.linalg.norm(d)
+                    other = [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0]
+                    params[key] = mi.Transform4f(mi.ScalarTransform4f().look_at([0, 0, 0], d.tolist(), other))
+        params.update()
+
+    # -- histogram --------------------------------------------------------------------------------
+    def histogram(self, bins=BINS):
+        """(bin edges, log10(1 + count)) of the data, on a sample of at most 2M voxels."""
+        from ..presets import sample
+        data = np.array(self.medium.data_tensor(), np.float32).reshape(-1)
+        values = sample(data)
+        counts, edges = np.histogram(values, bins=bins, range=self.data_range if self.data_range[1] > self.data_range[0]
+                                     else None)
+        return edges.tolist(), np.log10(1.0 + counts).tolist()
+
+    # -- frames -----------------------------------------------------------------------------------
+    def _renderer(self, size, spp, settings):
+        import mitsuba as mi
+        from ..frozen import FrozenRenderer
+        key = (settings.shading, settings.quadrature, settings.tolerance, settings.step)
+        if key not in self._integrators:
+            try:
+                self._integrators[key] = mi.load_dict({"type": "dvr", **settings.integrator(self.base_integrator)})
+            except Exception as e:                   # noqa: BLE001 (the plugin's message says which parameter)
+                raise ViewerError(str(e).splitlines()[-1]) from None
+        if size not in self._sensors:
+            self._sensors[size] = mi.load_dict({
+                "type": "perspective", "fov": self.fov, "to_world": mi.ScalarTransform4f(self.orbit.matrix().tolist()),
+                "film": {"type": "hdrfilm", "width": size, "height": size, "pixel_format": "rgb",
+                         "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": spp}})
+        rkey = (key, size, spp)
+        if rkey not in self._renderers:
+            self._renderers[rkey] = FrozenRenderer(self.scene, self._sensors[size], spp, self._integrators[key])
+        return self._renderers[rkey], self._sensors[size]
+
+    def render(self, size=None, spp=1, seed=0, quadrature=None):
+        """The frame (float32 numpy (size, size, 3), linear RGB) at the current camera, transfer
+        function and settings (``quadrature``: another rule for this frame only)."""
+        import mitsuba as mi
+        with self.lock:
+            self._apply()
+            settings = self.settings if quadrature is None else replace(self.settings, quadrature=quadrature)
+            renderer, sensor = self._renderer(int(size or settings.size), int(spp), settings)
+            params = mi.traverse(sensor)
+            params["to_world"] = mi.Transform4f(mi.ScalarTransform4f(self.orbit.matrix().tolist()))
+            params.update()
+            img = renderer.render(seed)
+            return np.array(img, np.float32)[..., :3]
+
+    @property
+    def recordings(self):
+        """Frozen recordings made so far (each renderer's), for the kernel-reuse checks."""
+        return sum(r.n_recordings for r in self._renderers.values())
+
+    # -- saving -----------------------------------------------------------------------------------
+    def save_scene(self, path, spp=None, seed=0):
+        """Write the scene (``path``, .xml) and its transfer function as a ParaView preset beside
+        it (``<name>.tf.json``): ``dvr-mi render path`` renders the still frame of the current
+        view (its size, rule, ``spp`` and seed 0). Returns (xml path, tf path)."""
+        if not path.lower().endswith(".xml"):
+            raise ViewerError(f"save scene: '{path}' is not an .xml file")
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise ViewerError(f"save scene: folder '{folder}' does not exist")
+        with self.lock:
+            self._apply()
+            s = self.settings
+            tf_path = os.path.splitext(os.path.abspath(path))[0] + ".tf.json"
+            with open(tf_path + ".partial", "w", encoding="utf-8") as f:
+                json.dump(self.tf_document, f, indent=1)
+            os.replace(tf_path + ".partial", tf_path)
+            self.file.write(path, to_world=self.orbit.matrix().tolist(), fov=self.fov, size=s.size,
+                            spp=int(spp or s.spp), integrator=s.integrator(self.base_integrator),
+                            transfer_function=tf_path, background=[s.background] * 3, light=s.light)
+        return path, tf_path
+
+    def close(self):
+        self._renderers.clear()
+        self._folder.cleanup()

@@ -1,0 +1,172 @@
+"""The browser viewer as a user meets it: ``dvr-mi view`` started as a command, its page in a real
+browser (Debian's Chromium through Playwright), the mouse on the image and on the editor, the
+controls, Save scene then ``dvr-mi render``, bad input, two pages, Ctrl-C."""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from conftest import CT_HEAD
+
+pytestmark = [pytest.mark.needs_data(CT_HEAD)]
+
+CHROMIUM = "/usr/bin/chromium"
+DVR_MI = [sys.executable, "-m", "dvr_mi.cli"]
+
+#: A small still frame (the tests' pixels, not the viewer's default): 160^2, 2 spp.
+SMALL = ["-D", "res=160", "-D", "spp=2"]
+
+
+def start_viewer(args, cwd):
+    """``dvr-mi view ARGS --no-browser`` as a process: (process, its URL)."""
+    proc = subprocess.Popen(DVR_MI + ["view", *args, "--no-browser"], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            raise AssertionError(f"the viewer ended: {proc.wait()} {proc.stderr.read()}")
+        m = re.search(r"(http://\S+/)", line)
+        if m:
+            return proc, m.group(1)
+    proc.kill()
+    raise AssertionError("no URL within 120 s")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not os.path.exists(CHROMIUM):
+        pytest.fail(f"{CHROMIUM} absent: apt-get install chromium (make test's set-up installs it)")
+    from playwright.sync_api import sync_playwright
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def viewer(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("viewer")
+    proc, url = start_viewer([CT_HEAD, "--preset", "ct-bone", *SMALL], folder)
+    yield proc, url, folder
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+
+
+def open_page(browser, url):
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.errors = errors
+    page.goto(url)
+    settle(page)
+    return page
+
+
+def state(page, key):
+    return page.evaluate(f"window.trame && window.trame.state ? window.trame.state.get({json.dumps(key)}) : null")
+
+
+def settle(page, timeout=90.0, stage=None, after=0):
+    """Wait for the still sequence to end (the last stage of the newest input shown, a frame
+    after frame ``after``); returns the frame's number."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if state(page, "frame_final") and (stage is None or state(page, "frame_stage") == stage) and \
+                (state(page, "frame_id") or 0) > after:
+            return state(page, "frame_id")
+        time.sleep(0.05)
+    raise AssertionError(f"no still frame within {timeout} s: {state(page, 'status')} {state(page, 'message')}")
+
+
+def image(page):
+    """The image on screen, as the page shows it (RGB array)."""
+    from PIL import Image
+    import io
+    return np.asarray(Image.open(io.BytesIO(page.locator("#view img").screenshot())).convert("RGB"), np.float32)
+
+
+def drag(page, selector, dx, dy, steps=20, button="left", start=(0.5, 0.5)):
+    box = page.locator(selector).bounding_box()
+    x, y = box["x"] + start[0] * box["width"], box["y"] + start[1] * box["height"]
+    page.mouse.move(x, y)
+    page.mouse.down(button=button)
+    for i in range(1, steps + 1):
+        page.mouse.move(x + dx * i / steps, y + dy * i / steps)
+        time.sleep(0.01)
+    page.mouse.up(button=button)
+
+
+def read_exr(path):
+    import mitsuba as mi
+    return np.array(mi.Bitmap(str(path)), np.float32)[..., :3]
+
+
+def test_the_page_shows_the_volume_and_a_drag_orbits(browser, viewer):
+    _, url, _ = viewer
+    page = open_page(browser, url)
+    before = image(page)
+    assert before.std() > 5, "the page shows a flat image"
+    assert "160x160, riemann, 2 spp: still" in state(page, "status")
+    first = state(page, "frame_id")
+    drag(page, "#view", 120, 0)
+    last = settle(page, after=first)
+    assert last > first + 1                              # frames during the drag, then the still ones
+    after = image(page)
+    assert np.abs(after - before).mean() > 3, "the drag did not turn the view"
+    page.click("#reset")
+    settle(page, after=last)
+    time.sleep(0.3)
+    assert np.abs(image(page) - before).mean() < 1.5     # the view of the start (JPEG aside)
+    assert not page.errors, page.errors
+    page.close()
+
+
+def test_an_opacity_drag_then_save_scene_renders_the_same_frame(browser, viewer, tmp_path):
+    """Drag an opacity point of the editor: the image changes; Save image (EXR) and Save scene,
+    then ``dvr-mi render`` of the saved scene: the same frame to 1e-6 (same size, rule, spp,
+    seed and kernels)."""
+    _, url, folder = viewer
+    page = open_page(browser, url)
+    doc = state(page, "tf_doc")
+    before = image(page)
+    # the fourth opacity point (800 HU, 0.45) dragged down: less bone
+    rng = state(page, "tf_range")
+    box = page.locator("#tf-editor").bounding_box()
+    pts = doc[0]["Points"]
+    lo, hi = min(rng[0], doc[0]["RGBPoints"][0], pts[0]), max(rng[1], doc[0]["RGBPoints"][-4], pts[-4])
+    px = 8 + (pts[12] - lo) / (hi - lo) * (360 - 16)
+    bottom, top = 200 - 18 - 16, 8
+    py = bottom - pts[13] * (bottom - top)
+    first = state(page, "frame_id")
+    drag(page, "#tf-editor", 0, 40, start=(px / 360, py / 200))
+    settle(page, after=first)
+    edited = state(page, "tf_doc")
+    assert edited[0]["Points"][13] < pts[13] - 0.1, (edited[0]["Points"], pts)
+    assert np.abs(image(page) - before).mean() > 1.0
+    scene, exr = tmp_path / "saved.xml", tmp_path / "still.exr"
+    page.fill("#scene-path", str(scene))
+    page.click("#save-scene")
+    page.fill("#image-path", str(exr))
+    page.click("#save-image")
+    deadline = time.monotonic() + 20
+    while not (exr.exists() and scene.exists()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert "wrote" in state(page, "message")
+    saved_tf = json.loads((tmp_path / "saved.tf.json").read_text())
+    assert saved_tf[0]["Points"] == edited[0]["Points"]
+    out = tmp_path / "render.exr"
+    r = subprocess.run(DVR_MI + ["render", str(scene), "-o", str(out)], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    a, b = read_exr(exr), read_exr(out)
+    assert a.shape == b.shape == (160, 160, 3)
+    assert np.max(np.abs(a - b)) <= 1e-6 * max(1.0, float(np.abs(b).max())), np.max(np.abs(a - b))
+    page.close()
