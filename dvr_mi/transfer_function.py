@@ -10,7 +10,10 @@ Sources, all through :func:`load_transfer_function`:
 * inline text: ``"x r g b a; x r g b a; ..."`` (``a`` = extinction per world unit);
 * our JSON format (``{"format": "dvr-mi/transfer-function", ...}``, see README);
 * ParaView colour-map presets (``RGBPoints`` in sRGB, opacity ``Points`` per unit distance,
-  converted with sigma = -ln(1 - a) / unit).
+  converted with sigma = -ln(1 - a) / unit). VTK interpolates opacity between the points, so
+  the conversion samples it densely; a preset with ``"dvr-mi:between-points": "extinction"``
+  (what the viewer writes) is read with the extinction linear between its points instead: the
+  same at every point, a few control points (which ``split`` needs), and ParaView ignores the key.
 
 This module is numpy-only (float64): :meth:`TransferFunction.evaluate` is the exact reference, and
 :func:`compile_transfer_function` turns a transfer function, once, into the form the renderer reads
@@ -37,6 +40,9 @@ MAX_OPACITY = 1.0 - 1e-6
 
 #: Samples of a ParaView opacity function converted to extinction (between them, linear).
 PARAVIEW_OPACITY_SAMPLES = 4097
+
+#: The key (and value) of a ParaView preset whose extinction is linear between its opacity points.
+BETWEEN_POINTS, EXTINCTION = "dvr-mi:between-points", "extinction"
 
 
 @dataclass(frozen=True)
@@ -437,9 +443,9 @@ def linear_to_srgb(rgb):
 def to_paraview(tf: TransferFunction, name: str = "dvr-mi", unit: float = 1.0) -> list:
     """A transfer function as a ParaView preset (a one-element list, as ParaView exports):
     ``RGBPoints`` in sRGB, opacity ``Points`` per ``unit`` distance at the extinction's points
-    (a = 1 - exp(-sigma unit), midpoint 0.5, sharpness 0). :func:`from_dict` reads it back with
-    the colour exact and the extinction exact at the points (VTK interpolates opacity between
-    them, ParaView's meaning of the file).
+    (a = 1 - exp(-sigma unit), midpoint 0.5, sharpness 0), marked as linear in extinction
+    between them (:data:`BETWEEN_POINTS`): :func:`from_dict` reads back ``tf`` (to float64
+    round-off); ParaView, which interpolates opacity, shows the same points.
 
     >>> doc = to_paraview(parse_inline("0 0 0 0 0; 1 1 1 1 2"))
     >>> [round(v, 6) for v in doc[0]["RGBPoints"]], [round(v, 4) for v in doc[0]["Points"]]
@@ -447,7 +453,7 @@ def to_paraview(tf: TransferFunction, name: str = "dvr-mi", unit: float = 1.0) -
     """
     srgb = linear_to_srgb(tf.color_rgb)
     alpha = -np.expm1(-np.asarray(tf.sigma, np.float64) * unit)
-    return [{"Name": name, "Creator": "dvr-mi", "ColorSpace": "RGB",
+    return [{"Name": name, "Creator": "dvr-mi", "ColorSpace": "RGB", BETWEEN_POINTS: EXTINCTION,
              "RGBPoints": [float(v) for x, c in zip(tf.color_x, srgb) for v in (x, *c)],
              "Points": [float(v) for x, a in zip(tf.sigma_x, alpha) for v in (x, a, 0.5, 0.0)]}]
 
@@ -482,9 +488,12 @@ def _from_paraview(doc, unit, source):
             raise TransferFunctionError(
                 f"transfer function {source}: opacity values in 'Points' must lie in [0, 1]")
         ox, oa = _midpoint_resample(op)
+        if doc.get(BETWEEN_POINTS, EXTINCTION) != EXTINCTION:
+            raise TransferFunctionError(
+                f"transfer function {source}: '{BETWEEN_POINTS}' may only be '{EXTINCTION}'")
         # VTK interpolates opacity, not extinction: convert on a dense grid so that the
         # piecewise-linear extinction follows -ln(1 - a(x)) between the control points.
-        if len(ox) > 1:
+        if len(ox) > 1 and BETWEEN_POINTS not in doc:
             ox = np.unique(np.concatenate([ox, np.linspace(ox[0], ox[-1], PARAVIEW_OPACITY_SAMPLES)]))
             oa = np.interp(ox, *_midpoint_resample(op))
     else:

@@ -170,3 +170,130 @@ def test_an_opacity_drag_then_save_scene_renders_the_same_frame(browser, viewer,
     assert a.shape == b.shape == (160, 160, 3)
     assert np.max(np.abs(a - b)) <= 1e-6 * max(1.0, float(np.abs(b).max())), np.max(np.abs(a - b))
     page.close()
+
+
+def choose(page, selector, option):
+    """Pick ``option`` of a vuetify select."""
+    page.locator(selector).locator("xpath=ancestor::div[contains(@class, 'v-field')][1]").click()
+    page.locator(".v-overlay-container .v-list-item", has_text=re.compile(rf"^\s*{re.escape(option)}\s*$")).first.click()
+
+
+def test_split_converges_to_a_certified_frame_then_phong_is_estimated(browser, viewer):
+    _, url, _ = viewer
+    page = open_page(browser, url)
+    first = state(page, "frame_id")
+    choose(page, "#quadrature", "split")
+    settle(page, stage="certified", after=first)
+    assert re.search(r"160x160, split, 2 spp: certified, every pixel within 1e-03", state(page, "status"))
+    first = state(page, "frame_id")
+    choose(page, "#shading", "phong")
+    settle(page, stage="estimated", after=first)
+    assert "estimated" in state(page, "status") and "certified" not in state(page, "status")
+    first = state(page, "frame_id")
+    choose(page, "#shading", "emission")
+    choose(page, "#quadrature", "riemann")
+    settle(page, stage="samples", after=first)
+    page.close()
+
+
+BAD = {
+    "non-monotone": (lambda d: d[0]["Points"].__setitem__(12, 100.0), "sorted by x"),
+    "too many points": (lambda d: d[0].__setitem__("Points", [v for i in range(10000) for v in (i, 0.1, 0.5, 0)]),
+                        "at most 512"),
+    "far outside the data": (lambda d: d[0].__setitem__("Points", [1e9, 0, 0.5, 0, 2e9, 1, 0.5, 0]),
+                             "far outside the data's range"),
+    "not numbers": (lambda d: d[0]["Points"].__setitem__(5, "x"), "not a finite number"),
+    "opacity above 1": (lambda d: d[0]["Points"].__setitem__(13, 3.0), "[0, 1]"),
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_malformed_transfer_functions_give_a_message_and_the_page_goes_on(browser, viewer, case):
+    _, url, _ = viewer
+    page = open_page(browser, url)
+    spoil, says = BAD[case]
+    doc = state(page, "tf_doc")
+    spoil(doc)
+    page.evaluate("(d) => window.trame.trigger('tf_edit', [d, false])", doc)
+    deadline = time.monotonic() + 10
+    while says not in (state(page, "message") or "") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert says in state(page, "message"), state(page, "message")
+    assert page.locator("#message").is_visible()
+    first = state(page, "frame_id")
+    drag(page, "#view", 40, 0)                           # the page still works
+    settle(page, after=first)
+    assert not page.errors, page.errors
+    page.close()
+
+
+def test_a_nan_point_an_unknown_preset_and_a_bad_preset_file(browser, viewer, tmp_path):
+    _, url, _ = viewer
+    page = open_page(browser, url)
+    doc = state(page, "tf_doc")
+    page.evaluate("(d) => { d[0].Points[5] = NaN; return window.trame.trigger('tf_edit', [d, false]); }", doc)
+    wait_for_message(page, "not a finite number")
+    page.evaluate("window.trame.state.set('preset', 'ct-nope')")
+    wait_for_message(page, "unknown preset 'ct-nope'")
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"Name": "x", "RGBPoints": [0, 1, 1], "Points": [0, 0, 0.5, 0]}]')
+    page.set_input_files("#tf-file", str(bad))
+    wait_for_message(page, "'RGBPoints'")
+    bad.write_text("{not json")
+    page.set_input_files("#tf-file", str(bad))
+    wait_for_message(page, "not used")
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps([{"Name": "mine", "ColorSpace": "RGB", "RGBPoints": [-1000, 0, 0, 0, 2000, 1, 0.5, 0.2],
+                                 "Points": [-1000, 0, 0.5, 0, 300, 0, 0.5, 0, 2000, 0.5, 0.5, 0]}]))
+    first = state(page, "frame_id")
+    page.set_input_files("#tf-file", str(good))
+    settle(page, after=first)
+    assert state(page, "tf_doc")[0]["Name"] == "mine" and not state(page, "message")
+    first = state(page, "frame_id")
+    choose(page, "#preset", "ct-bone")
+    settle(page, after=first)
+    assert state(page, "tf_doc")[0]["Name"] == "CT-Bone"
+    page.close()
+
+
+def wait_for_message(page, text, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while text not in (state(page, "message") or "") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert text in (state(page, "message") or ""), state(page, "message")
+
+
+def test_two_pages_at_once_and_one_closed_while_it_renders(browser, viewer):
+    _, url, _ = viewer
+    a, b = open_page(browser, url), open_page(browser, url)
+    first = state(b, "frame_id")
+    drag(a, "#view", 80, 20)
+    settle(b, after=first)                               # the other page sees the frames too
+    drag(a, "#view", 80, 0, steps=5)
+    a.close()                                            # while its frames render
+    first = state(b, "frame_id")
+    drag(b, "#view", -60, 0)
+    settle(b, after=first)
+    assert not b.errors, b.errors
+    b.close()
+
+
+def test_load_errors_are_one_line_before_any_server(tmp_path):
+    for args, says in ((["missing.nii.gz"], "not found"), ([CT_HEAD, "--preset", "ct-nope"], "ct-nope"),
+                       (["scene.xml"], "not found"), ([CT_HEAD, "--port", "70000"], "--port 70000")):
+        r = subprocess.run(DVR_MI + ["view", *args, "--no-browser"], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 1 and says in r.stderr and "http" not in r.stdout, (args, r.stdout, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_ctrl_c_ends_the_viewer(tmp_path):
+    proc, url = start_viewer([CT_HEAD, *SMALL], tmp_path)
+    import urllib.request
+    assert urllib.request.urlopen(url, timeout=30).status == 200
+    proc.send_signal(signal.SIGINT)
+    t = time.monotonic()
+    code = proc.wait(20)
+    assert time.monotonic() - t < 5 and code in (0, 130), code
+    err = proc.stderr.read()
+    assert "Traceback" not in err, err

@@ -2,7 +2,8 @@
 
 It holds the scene (loaded once), the camera (:class:`Orbit`: a turntable about the volume's
 centre and the scene's up axis, no roll), the transfer function (a ParaView preset document,
-what the editor edits and Save scene writes), the render settings (:class:`Settings`), and
+what the editor edits and Save scene writes, read with the extinction linear between its
+points: :data:`dvr_mi.transfer_function.BETWEEN_POINTS`), the render settings (:class:`Settings`), and
 one :class:`dvr_mi.frozen.FrozenRenderer` per (settings, image size, samples): a camera move or a
 transfer-function edit replays recorded kernels, and only a new setting or size records.
 """
@@ -18,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..camera import look_at, rotation, up_axis, volume_centre
-from ..transfer_function import TransferFunctionError, from_dict, to_paraview
+from ..transfer_function import BETWEEN_POINTS, EXTINCTION, TransferFunctionError, from_dict, to_paraview
 from .scene_file import SceneFile, SceneFileError
 
 SHADINGS = ("emission", "phong")
@@ -249,9 +250,11 @@ class ViewSession:
         lo, hi = self.data_range
         span = max(hi - lo, 1e-30)
         xs = doc["RGBPoints"][::4] + doc["Points"][::4]
-        if min(xs) > hi + 10 * span or max(xs) < lo - 10 * span:
+        if min(xs) < lo - 10 * span or max(xs) > hi + 10 * span:
             raise ViewerError(f"transfer function: its points ({min(xs):g} to {max(xs):g}) lie far outside the "
                               f"data's range ({lo:g} to {hi:g}{' ' + self.units if self.units else ''})")
+        # the editor's points are the transfer function's: extinction linear between them
+        doc = {**doc, BETWEEN_POINTS: EXTINCTION}
         try:
             tf = from_dict([doc], source="from the page")
         except TransferFunctionError as e:
