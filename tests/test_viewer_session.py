@@ -1,0 +1,185 @@
+"""The viewer's frames without a browser: the camera's turntable, the settings' checks, the
+transfer function the page sends, kernel reuse across camera moves and edits, Save scene of a
+shipped scene from another folder, and the frame loop's choice of sizes and stages."""
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+from conftest import CT_HEAD, scene_path
+from dvr_mi.transfer_function import BETWEEN_POINTS, from_dict, to_paraview, parse_inline
+from dvr_mi.viewer.frames import FrameLoop, srgb8
+from dvr_mi.viewer.session import Orbit, Settings, ViewerError, ViewSession
+
+
+def test_orbit_turns_about_up_without_roll():
+    o = Orbit(centre=(0, 0, 0), up=(0, 0, 1), front=(0, 1, 0), distance=10)
+    assert np.allclose(o.eye(), [0, 10, 0])
+    assert np.allclose(o.rotated(90, 0).eye(), [-10, 0, 0])
+    up = o.rotated(0, 45)
+    assert np.allclose(up.eye(), [0, 10 / math.sqrt(2), 10 / math.sqrt(2)])
+    assert o.rotated(0, 500).elevation == 89.0                    # never over the pole
+    m = o.rotated(33, 20).matrix()
+    assert abs(m[:3, 0] @ [0, 0, 1]) < 1e-12                      # the camera's left stays horizontal: no roll
+    assert np.allclose(o.zoomed(2).eye(), [0, 5, 0])
+    panned = o.panned(0.5, 0.0, fov=90)                          # half the view's height (20) to the right
+    assert np.allclose(panned.eye() - o.eye(), panned.pan) and np.allclose(np.abs(panned.pan), [10, 0, 0])
+    back = Orbit.of(o.rotated(40, 10).matrix(), (0, 0, 0))
+    assert np.allclose(back.eye(), o.rotated(40, 10).eye())
+
+
+@pytest.mark.parametrize("bad, says", [
+    (dict(shading="toon"), "shading must be one of emission, phong"),
+    (dict(quadrature="simpson"), "quadrature must be one of riemann, preintegrated, split"),
+    (dict(tolerance=0.0), "tolerance must be a number from 1e-06 to 0.5"),
+    (dict(size=5), "image size must be a whole number of pixels from 16 to 4096"),
+    (dict(spp=0), "samples per pixel must be from 1 to 1024"),
+    (dict(background=float("nan")), "background must be a number"),
+    (dict(light=(0, 0, 0)), "light direction must be three finite numbers, not all 0"),
+])
+def test_settings_name_what_is_wrong(bad, says):
+    with pytest.raises(ViewerError, match=re.escape(says)):
+        Settings(**bad).checked()
+
+
+import re  # noqa: E402
+
+
+def test_the_editors_points_are_the_transfer_functions():
+    """A ParaView document marked extinction-linear reads back as the transfer function it was
+    written from (few control points: split takes it), where VTK's opacity-linear reading
+    samples the opacity densely."""
+    tf = parse_inline("0 0 0 0 0; 0.3 0.2 0.1 0 0.5; 1 1 0.9 0.8 4")
+    doc = to_paraview(tf)
+    back = from_dict(doc)
+    assert len(back.sigma_x) == 3 and np.allclose(back.sigma, tf.sigma, rtol=1e-12)
+    assert np.allclose(back.color_rgb, tf.color_rgb, atol=1e-12)
+    vtk_way = from_dict([{k: v for k, v in doc[0].items() if k != BETWEEN_POINTS}])
+    assert len(vtk_way.sigma_x) > 1000 and np.allclose(vtk_way.extinction(tf.sigma_x), tf.sigma, rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def session():
+    s = ViewSession(scene_path("ct_head.xml"), defines={"res": "48", "spp": "2"})
+    yield s
+    s.close()
+
+
+def edited(doc, factor):
+    d = [dict(doc[0], Points=list(doc[0]["Points"]))]
+    d[0]["Points"][1::4] = [min(1.0, a * factor) for a in d[0]["Points"][1::4]]
+    return d
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_camera_moves_and_edits_replay_without_compiling(session):
+    """After a warm-up (a move and an edit: Dr.Jit's second recording makes the changed inputs
+    opaque), orbiting and editing the transfer function's values record nothing and compile no
+    kernel: every kernel launched comes from the cache. (The kernel history is on from the
+    warm-up: Dr.Jit's flags are part of what a recording is for.)"""
+    doc = session.tf_document
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for i in range(2):
+            session.orbit = session.orbit.rotated(15, 5)
+            session.set_transfer_function(edited(doc, 1.0 + 0.1 * i))
+            session.render(48, 1, 0)
+        recordings = session.recordings
+        dr.kernel_history_clear()
+        images = []
+        for i in range(3):
+            session.orbit = session.orbit.rotated(20, -3)
+            session.set_transfer_function(edited(doc, 0.7 + 0.2 * i))
+            images.append(session.render(48, 1, 0))
+        jit = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert session.recordings == recordings
+    assert jit and all(k.get("cache_hit") or k.get("cache_disk") for k in jit), \
+        [k for k in jit if not (k.get("cache_hit") or k.get("cache_disk"))][:3]
+    assert np.abs(images[0] - images[1]).mean() > 1e-4            # the frames follow the input
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_a_frame_equals_mi_render_of_the_same_scene(session):
+    """A viewer frame of the shipped scene's own camera, transfer function and settings is the
+    frame ``mi.render`` gives (float32 round-off: the same kernels, bit for bit here)."""
+    session.orbit = session.home
+    session.set_transfer_function(session.tf_document)
+    session.set_settings(Settings(**{**session.settings.__dict__, "size": 48, "spp": 2}))
+    ours = session.render(48, 2, 0)
+    scene = mi.load_file(scene_path("ct_head.xml"), res="48", spp="2")
+    medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
+    medium.set_transfer_function(from_dict([{**session.tf_document[0], BETWEEN_POINTS: "extinction"}]))
+    ref = np.array(mi.render(scene, spp=2, seed=0), np.float32)[..., :3]
+    assert np.max(np.abs(ours - ref)) <= 1e-6 * max(1.0, float(ref.max()))
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_save_scene_of_a_shipped_scene_renders_from_another_folder(session, tmp_path):
+    """The shipped scene names its transfer function and volume relative to its folder; the
+    saved scene, in another folder, renders the viewer's still frame with ``dvr-mi render``."""
+    session.orbit = session.home.rotated(30, 10).zoomed(1.3)
+    session.set_settings(Settings(**{**session.settings.__dict__, "size": 48, "spp": 2, "quadrature": "split",
+                                     "shading": "phong", "background": 0.1}))
+    session.set_transfer_function(edited(session.tf_document, 0.8))
+    still = session.render(48, 2, 0)
+    xml, tf = session.save_scene(str(tmp_path / "mine.xml"))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = elsewhere / "mine.exr"
+    r = subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", xml, "-o", str(out)], cwd=elsewhere,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    got = np.array(mi.Bitmap(str(out)), np.float32)[..., :3]
+    assert np.max(np.abs(got - still)) <= 1e-6 * max(1.0, float(still.max()))
+    with pytest.raises(ViewerError, match="not an .xml file"):
+        session.save_scene(str(tmp_path / "mine.png"))
+    with pytest.raises(ViewerError, match="does not exist"):
+        session.save_scene(str(tmp_path / "no" / "such.xml"))
+
+
+def test_srgb8_is_the_srgb_curve():
+    from dvr_mi.transfer_function import linear_to_srgb
+    x = np.linspace(0, 1, 1001)
+    assert np.max(np.abs(srgb8(x).astype(int) - np.round(255 * linear_to_srgb(x)))) <= 1
+    assert srgb8(np.array([np.nan, -1.0, 7.0])).tolist() == [0, 0, 255]
+
+
+class FakeSession:
+    def __init__(self, quadrature="split", shading="emission"):
+        self.settings = Settings(quadrature=quadrature, shading=shading, size=512, spp=4)
+
+
+def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
+    loop = FrameLoop(FakeSession(), lambda f: None)
+    loop.changed(dragging=True)
+    assert loop._plan() == ("interactive", 64, 1, "riemann")          # nothing measured: the smallest
+    loop.cost[(256, "riemann", "emission")] = 0.03
+    loop.cost[(384, "riemann", "emission")] = 0.07
+    assert loop._plan()[:2] == ("interactive", 256)                    # the largest within 1 / 20 s
+    loop._shown = (loop.version, "interactive")
+    assert loop._plan() is None                                        # a button held still
+    loop.changed(dragging=False, settled=True)
+    stages = []
+    while (plan := loop._plan()) is not None:
+        stages.append(plan)
+        loop._shown = (loop.version, plan[0])
+    assert stages == [("full", 512, 1, "riemann"), ("samples", 512, 4, "riemann"), ("certified", 512, 4, "split")]
+    loop = FrameLoop(FakeSession("riemann", "phong"), lambda f: None)
+    loop.changed(settled=True)
+    stages = []
+    while (plan := loop._plan()) is not None:
+        stages.append(plan[0])
+        loop._shown = (loop.version, plan[0])
+    assert stages == ["full", "samples"]
+    loop = FrameLoop(FakeSession("split", "phong"), lambda f: None)
+    loop.changed(settled=True)
+    loop._shown = (loop.version, "samples")
+    assert loop._plan()[0] == "estimated"
+    loop._shown = (loop.version, "failed")
+    assert loop._plan() is None                                        # an error waits for new input
