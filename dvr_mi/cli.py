@@ -420,7 +420,7 @@ def cmd_view(args):
     from .transfer_function import TransferFunctionError
     from .volume_io import VolumeFileError
     from .viewer.scene_file import SceneFileError
-    from .viewer.session import ViewerError
+    from .viewer.view import ViewerError
     if not (0 <= args.port <= 65535):
         raise SystemExit(f"dvr-mi: --port {args.port}: a port is from 0 (any free one) to 65535")
     if not (1.0 <= args.fps <= 120.0):
@@ -437,15 +437,16 @@ def cmd_view(args):
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"dvr-mi: warning: serving on {args.host}: anyone who can reach this address can use the viewer "
               "(it has no authentication) and write files where it runs", file=sys.stderr)
-    from .viewer.page import prepare, serve_session
+    from .viewer.page import prepare, serve_view
     try:
-        session = prepare(args.scene, preset=args.preset, defines=_defines(args.define), frame=args.frame,
+        view = prepare(args.scene, preset=args.preset, defines=_defines(args.define), frame=args.frame,
                           component=args.component)
     except (VolumeFileError, SceneFileError, ViewerError, TransferFunctionError) as e:
         raise SystemExit(f"dvr-mi: {e}")
     except Exception as e:                          # noqa: BLE001 (Mitsuba's load errors: their one line)
         fail(e, args, args.scene if is_scene(args.scene) else None)
-    return serve_session(session, port=args.port, host=args.host, open_browser=not args.no_browser, fps=args.fps)
+    return serve_view(view, port=args.port, host=args.host, open_browser=not args.no_browser, fps=args.fps,
+                      interrupts=args.interrupts)
 
 
 def add_render(sub):

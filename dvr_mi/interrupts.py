@@ -60,6 +60,14 @@ class Interrupts:
             os.close(self._write)
         return False
 
+    def rearm(self):
+        """Take the signal back from an event loop that took it (``asyncio``'s signal handlers
+        replace the wakeup descriptor): from the main thread, once the loop runs. Ctrl-C then
+        ends the process as everywhere else, whatever the loop is doing."""
+        if hasattr(self, "_write") and threading.current_thread() is threading.main_thread():
+            signal.set_wakeup_fd(self._write, warn_on_full_buffer=False)
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
     @contextlib.contextmanager
     def temporary(self, path):
         """Within the block, ``path`` is removed should the process end on Ctrl-C."""

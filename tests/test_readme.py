@@ -115,7 +115,9 @@ def test_no_two_examples_write_the_same_file():
 
 def test_only_setup_blocks_are_skipped():
     skipped = [why for _, why in (p.values for p in blocks("sh")) if why is not None]
-    assert len(skipped) == 2, skipped                          # system install; the test suite itself
+    # system install; the test suite itself; the viewer, which serves until Ctrl-C (tests/test_viewer.py
+    # runs it as a command, in a real browser)
+    assert len(skipped) == 3 and any("tests/test_viewer.py" in why for why in skipped), skipped
 
 
 def test_parameter_tables_are_the_docstrings():

@@ -219,7 +219,7 @@ def test_malformed_transfer_functions_give_a_message_and_the_page_goes_on(browse
     while says not in (state(page, "message") or "") and time.monotonic() < deadline:
         time.sleep(0.05)
     assert says in state(page, "message"), state(page, "message")
-    assert page.locator("#message").is_visible()
+    page.wait_for_selector("#message", state="visible", timeout=10000)   # the page shows it
     first = state(page, "frame_id")
     drag(page, "#view", 40, 0)                           # the page still works
     settle(page, after=first)
@@ -297,3 +297,42 @@ def test_ctrl_c_ends_the_viewer(tmp_path):
     assert time.monotonic() - t < 5 and code in (0, 130), code
     err = proc.stderr.read()
     assert "Traceback" not in err, err
+
+
+def test_the_viewer_from_python_and_its_jupyter_view(browser):
+    """``dvr_mi.viewer.Viewer``: served from a thread of the calling process (as in a Jupyter
+    cell, where the object shows the page in an iframe), the same page; ``stop`` ends it."""
+    import urllib.request
+    from dvr_mi.viewer import Viewer
+    v = Viewer(CT_HEAD, preset="ct-skin", defines={"res": "96", "spp": "1"})
+    try:
+        assert v.url.startswith("http://127.0.0.1:") and f'src="{v.url}"' in v._repr_html_()
+        page = open_page(browser, v.url)
+        assert "96x96" in state(page, "status") and image(page).std() > 5
+        page.close()
+    finally:
+        v.stop()
+    with pytest.raises(OSError):
+        urllib.request.urlopen(v.url, timeout=5)
+
+
+def test_a_screenshot_of_the_page(browser, tmp_path):
+    """The README's picture of the viewer (this test takes it: set DVR_MI_SCREENSHOT to a path to
+    keep it): the CT head at 512^2 with Phong shading."""
+    proc, url = start_viewer([CT_HEAD, "--preset", "ct-bone", "-D", "shading=phong"], tmp_path)
+    try:
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(url)
+        settle(page)
+        first = state(page, "frame_id")
+        drag(page, "#view", -60, 25)
+        settle(page, after=first)
+        path = os.environ.get("DVR_MI_SCREENSHOT") or str(tmp_path / "viewer.png")
+        page.screenshot(path=path)
+        from PIL import Image
+        shot = np.asarray(Image.open(path).convert("RGB"), np.float32)
+        assert shot.shape == (800, 1280, 3) and shot.std() > 20
+        page.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)

@@ -1,7 +1,7 @@
 """The browser viewer (``dvr-mi view``): a volume or scene on a page, steered by the mouse, with a
 transfer-function editor, and frames that converge to a certified one when the mouse stops.
 
-* :mod:`.session`: :class:`~.session.ViewSession`, the object that prepares a frame: the scene,
+* :mod:`.view`: :class:`~.view.View`, the object that prepares a frame: the scene,
   its camera, transfer function and render settings, the frozen renderers of each frame size,
   and Save scene / Save image. No web code.
 * :mod:`.frames`: :class:`~.frames.FrameLoop`, the render thread: newest input wins, the
@@ -13,6 +13,12 @@ transfer-function editor, and frames that converge to a certified one when the m
 It imports the renderer's modules; nothing of the renderer imports it.
 """
 from __future__ import annotations
+
+
+def Viewer(source, **options):                  # noqa: N802 (the class, imported when first used)
+    """:class:`dvr_mi.viewer.page.Viewer`: the viewer served from a thread (Python, Jupyter)."""
+    from .page import Viewer as _Viewer
+    return _Viewer(source, **options)
 
 
 def view(source, **options):

@@ -3,16 +3,18 @@
 Input (a camera move, a transfer-function edit, a setting) only bumps a version number; the
 thread renders the newest state when it is free, so frames never queue behind the mouse. While
 the user drags, each frame renders at the largest size of :data:`SCALES` (times the still size)
-whose measured time fits the frame budget (1 / target rate, as VTK's interactive update rate
-does); when input stops, the still frames follow, each only if nothing new came: the full size
-at 1 sample per pixel, then the still samples, then, where the rule is ``split``, the frame of
-the chosen tolerance ("certified" with shading emission, where ``split``'s bound holds,
-"estimated" with phong). Interactive frames of a ``split`` view use ``riemann``; its cost is
+whose measured time fits the render budget (half the period of the target rate, as VTK's
+interactive update rate chooses a cost per frame; the other half is the wait for the frame in
+progress, the encoding and the transfer); when input stops, the still frames follow, each only
+if nothing new came: the full size at 1 sample per pixel, then the still samples, with the
+rule itself where it is ``split``: the frame of the chosen tolerance ("certified" with shading
+emission, where ``split``'s bound holds, "estimated" with phong). Interactive frames of a ``split`` view use ``riemann``; its cost is
 measured per size, and a size that has not yet rendered is not chosen while dragging, except
 the smallest.
 """
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from dataclasses import dataclass
@@ -40,6 +42,7 @@ class Frame:
     tolerance: float | None
     version: int
     seconds: float
+    input_time: float = 0.0         # time.time() of the newest input the frame shows
 
     def status(self) -> str:
         """The page's status line.
@@ -76,15 +79,16 @@ def srgb8(img):
 
 
 class FrameLoop:
-    """Render ``session``'s frames on a thread of its own; each frame goes to ``on_frame(frame)``
+    """Render ``view``'s frames on a thread of its own; each frame goes to ``on_frame(frame)``
     (from that thread); an error to ``on_error(message)``, and the loop goes on. ``fps``: the
     target rate while dragging."""
 
-    def __init__(self, session, on_frame, on_error=None, fps=20.0):
-        self.session, self.on_frame, self.on_error = session, on_frame, on_error or (lambda m: None)
+    def __init__(self, view, on_frame, on_error=None, fps=20.0):
+        self.view, self.on_frame, self.on_error = view, on_frame, on_error or (lambda m: None)
         self.fps = float(fps)
         self.version = 0
         self.last_input = 0.0
+        self.input_time = 0.0                # time.time() of the newest input (what a frame shows)
         self.dragging = False
         self.cost = {}                       # (size, rule, shading) -> measured seconds (the last)
         self._cv = threading.Condition()
@@ -95,6 +99,12 @@ class FrameLoop:
         self.still_image = None              # its float image
 
     def start(self):
+        """Start the thread. Python's automatic garbage collection is off while it runs, and the
+        thread collects between frames instead: a collection on another thread that frees Dr.Jit
+        arrays while this one is inside a frozen frame (which calls back into Python holding
+        Dr.Jit's lock) deadlocks the two."""
+        self._gc_was_enabled = gc.isenabled()
+        gc.disable()
         self._thread.start()
         return self
 
@@ -103,6 +113,8 @@ class FrameLoop:
             self._stop = True
             self._cv.notify_all()
         self._thread.join(5.0)
+        if getattr(self, "_gc_was_enabled", False):
+            gc.enable()
 
     def changed(self, dragging=None, settled=False):
         """New input: render the newest state next (``dragging``: a button is held;
@@ -110,6 +122,7 @@ class FrameLoop:
         frames start at once)."""
         with self._cv:
             self.version += 1
+            self.input_time = time.time()
             self.last_input = 0.0 if settled else time.monotonic()
             if dragging is not None:
                 self.dragging = dragging
@@ -118,7 +131,7 @@ class FrameLoop:
     # -- the thread ---------------------------------------------------------------------------------
     def _plan(self):
         """The next frame to render (stage, size, spp, rule) for the current version, or None."""
-        s = self.session.settings
+        s = self.view.settings
         version, stage = self._shown
         if version == self.version and stage == "failed":
             return None                      # the error is shown; wait for new input
@@ -128,9 +141,10 @@ class FrameLoop:
         if version != self.version and interacting:
             return "interactive", self._interactive_size(s), 1, "riemann" if s.quadrature == "split" else s.quadrature
         stages = [("full", 1, s.quadrature if s.quadrature != "split" else "riemann")]
-        stages.append(("samples", s.spp, s.quadrature if s.quadrature != "split" else "riemann"))
         if s.quadrature == "split":
             stages.append(("certified" if s.shading == "emission" else "estimated", s.spp, "split"))
+        else:
+            stages.append(("samples", s.spp, s.quadrature))
         names = [n for n, _, _ in stages]
         nxt = 0 if version != self.version or stage not in names else names.index(stage) + 1
         if nxt >= len(stages):
@@ -139,11 +153,20 @@ class FrameLoop:
         return name, s.size, spp, rule
 
     def _interactive_size(self, s):
-        budget = 1.0 / self.fps
+        """The largest of the interactive sizes whose time fits the budget: measured, or where a
+        size has not rendered yet, predicted from the nearest smaller one that has, as if the
+        time grew with the pixels (it grows less: a fixed part does not), so that the loop
+        tries a larger size only when it should fit."""
+        budget = 0.5 / self.fps
         sizes = [max(16, int(round(s.size * f / 8)) * 8) for f in SCALES]
         rule = "riemann" if s.quadrature == "split" else s.quadrature
+        measured = {size: t for (size, r, shading), t in self.cost.items() if r == rule and shading == s.shading}
         for size in sizes:
-            t = self.cost.get((size, rule, s.shading))
+            t = measured.get(size)
+            smaller = [m for m in measured if m < size]
+            if t is None and smaller:
+                ref = max(smaller)
+                t = measured[ref] * (size / ref) ** 2
             if t is not None and t <= budget:
                 return size
         return sizes[-1]
@@ -156,15 +179,17 @@ class FrameLoop:
                     if plan is not None:
                         break
                     remaining = SETTLE - (time.monotonic() - self.last_input)
+                    if remaining <= 0:
+                        gc.collect()                   # idle: a full collection, here (see start)
                     self._cv.wait(remaining + 0.005 if remaining > 0 else None)
                 if self._stop:
                     return
-                version = self.version
+                version, input_time = self.version, self.input_time
             stage, size, spp, rule = plan
-            s = self.session.settings
+            s = self.view.settings
             try:
                 t = time.perf_counter()
-                img = self.session.render(size, spp, 0, quadrature=rule)
+                img = self.view.render(size, spp, 0, quadrature=rule)
                 seconds = time.perf_counter() - t
             except Exception as e:                         # noqa: BLE001 (shown in the page; the loop goes on)
                 self._shown = (version, "failed")
@@ -173,7 +198,8 @@ class FrameLoop:
             if spp == 1:
                 self.cost[(size, rule, s.shading)] = seconds
             frame = Frame(srgb8(img), stage, size, rule, s.shading, spp,
-                          s.tolerance if rule == "split" else None, version, seconds)
+                          s.tolerance if rule == "split" else None, version, seconds, input_time)
+            gc.collect(0)                              # the young objects of this frame (see start)
             self._shown = (version, stage)
             if stage != "interactive":
                 self.still, self.still_image = frame, img

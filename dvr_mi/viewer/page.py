@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from .frames import FrameLoop
-from .session import Settings, ViewerError, ViewSession
+from .view import Settings, ViewerError, View
 
 #: Degrees of orbit per pixel of drag.
 DEGREES_PER_PIXEL = 0.4
@@ -32,11 +32,11 @@ EDITOR_JS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "editor.js"
 
 class ImageArea:
     """What trame-rca's area streams (its ``RemoteControlledAreaProtocol``): the newest frame,
-    and the mouse events that steer the session's camera."""
+    and the mouse events that steer the view's camera."""
 
-    def __init__(self, session: ViewSession, frames: FrameLoop):
-        self.session, self.frames = session, frames
-        self.image = np.zeros((session.settings.size, session.settings.size, 3), np.uint8)
+    def __init__(self, view: View, frames: FrameLoop):
+        self.view, self.frames = view, frames
+        self.image = np.zeros((view.settings.size, view.settings.size, 3), np.uint8)
         self._last = None
 
     @property
@@ -51,7 +51,7 @@ class ImageArea:
         kind = event.get("type", "")
         pos = event.get("position") or {"x": event.get("x", 0), "y": event.get("y", 0)}
         x, y = float(pos.get("x", 0)), float(pos.get("y", 0))
-        s = self.session
+        s = self.view
         if kind.endswith("ButtonPress"):
             pan = kind.startswith("Right") or kind.startswith("Middle") or bool(event.get("shiftKey"))
             self._last = (x, y, pan)
@@ -75,21 +75,22 @@ class ImageArea:
             self.frames.changed()
 
 
-def build(server, session: ViewSession, fps=20.0):
-    """The page of ``session`` on the trame ``server``; returns its :class:`FrameLoop`."""
+def build(server, view: View, fps=20.0):
+    """The page of ``view`` on the trame ``server``; returns its :class:`FrameLoop` (whose
+    ``close_page`` coroutine ends the image stream)."""
     from trame.ui.vuetify3 import SinglePageWithDrawerLayout
     from trame.widgets import client, html, rca, vuetify3 as v
 
     state, ctrl = server.state, server.controller
-    s = session.settings
-    edges, counts = session.histogram()
+    s = view.settings
+    edges, counts = view.histogram()
     state.update({
-        "tf_doc": session.tf_document, "tf_histogram": [edges, counts], "tf_range": list(session.data_range),
-        "tf_units": session.units, "presets": session.presets, "preset": None,
+        "tf_doc": view.tf_document, "tf_histogram": [edges, counts], "tf_range": list(view.data_range),
+        "tf_units": view.units, "presets": view.presets, "preset": None,
         "shading": s.shading, "quadrature": s.quadrature, "tolerance": s.tolerance, "step": s.step,
         "size": s.size, "spp": s.spp, "background": round(s.background, 6), "light": ", ".join(f"{c:.3g}" for c in s.light),
         "status": "loading...", "message": "", "frame_id": 0, "frame_version": 0, "frame_stage": "",
-        "frame_final": False,
+        "frame_final": False, "frame_input_time": 0.0,
         "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
         "tf_file": None,
     })
@@ -105,6 +106,7 @@ def build(server, session: ViewSession, fps=20.0):
             state.frame_id += 1
             state.frame_version = frame.version
             state.frame_stage = frame.stage
+            state.frame_input_time = frame.input_time
             state.frame_final = frame.stage in FINAL and frame.version == frames.version
         handler["view"].update()
 
@@ -115,20 +117,20 @@ def build(server, session: ViewSession, fps=20.0):
         with state:
             state.message = text
 
-    frames = FrameLoop(session, shown, failed, fps=fps)
-    area = ImageArea(session, frames)
+    frames = FrameLoop(view, shown, failed, fps=fps)
+    area = ImageArea(view, frames)
 
     @ctrl.trigger("tf_edit")
     def tf_edit(doc, dragging=False):
         try:
-            session.set_transfer_function(doc)
+            view.set_transfer_function(doc)
         except ViewerError as e:
             state.message = f"transfer function not used: {e}"
-            state.tf_doc = session.tf_document                  # the editor shows what is in use
+            state.tf_doc = view.tf_document                  # the editor shows what is in use
             return
         state.message = ""
         if not dragging:
-            state.tf_doc = session.tf_document
+            state.tf_doc = view.tf_document
         frames.changed(dragging=bool(dragging), settled=not dragging)
 
     @state.change("preset")
@@ -136,13 +138,13 @@ def build(server, session: ViewSession, fps=20.0):
         if not preset:
             return
         try:
-            doc = session.preset(preset)
-            session.set_transfer_function(doc)
+            doc = view.preset(preset)
+            view.set_transfer_function(doc)
         except ViewerError as e:
             state.message = str(e)
             return
         state.message = ""
-        state.tf_doc = session.tf_document
+        state.tf_doc = view.tf_document
         frames.changed(settled=True)
 
     @state.change("tf_file")
@@ -154,12 +156,12 @@ def build(server, session: ViewSession, fps=20.0):
         try:
             content = f.get("content") if isinstance(f, dict) else None
             text = content.decode("utf-8") if isinstance(content, (bytes, bytearray)) else str(content)
-            session.set_transfer_function(json.loads(text))
+            view.set_transfer_function(json.loads(text))
         except (ValueError, UnicodeDecodeError, AttributeError) as e:
             state.message = f"transfer function file '{name}' not used: {e}"
             return
         state.message = ""
-        state.tf_doc = session.tf_document
+        state.tf_doc = view.tf_document
         frames.changed(settled=True)
 
     @state.change("shading", "quadrature", "tolerance", "step", "size", "spp", "background", "light")
@@ -168,7 +170,7 @@ def build(server, session: ViewSession, fps=20.0):
             light_v = tuple(float(c) for c in str(light).replace(",", " ").split())
             new = Settings(shading=shading, quadrature=quadrature, tolerance=float(tolerance), step=float(step or 0),
                            size=int(size), spp=int(spp), background=float(background), light=light_v)
-            session.set_settings(new)
+            view.set_settings(new)
         except (ViewerError, ValueError, TypeError) as e:
             state.message = f"settings not used: {e}"
             return
@@ -177,13 +179,13 @@ def build(server, session: ViewSession, fps=20.0):
 
     @ctrl.trigger("reset_camera")
     def reset_camera():
-        session.orbit = session.home
+        view.orbit = view.home
         frames.changed(settled=True)
 
     @ctrl.trigger("save_scene")
     def save_scene(path):
         try:
-            xml, tf = session.save_scene(path)
+            xml, tf = view.save_scene(path)
         except (ViewerError, OSError) as e:
             state.message = f"save scene: {e}"
             return
@@ -192,7 +194,7 @@ def build(server, session: ViewSession, fps=20.0):
     @ctrl.trigger("save_image")
     def save_image(path):
         try:
-            out = save_still(session, frames, path)
+            out = save_still(view, frames, path)
         except (ViewerError, OSError) as e:
             state.message = f"save image: {e}"
             return
@@ -254,10 +256,14 @@ def build(server, session: ViewSession, fps=20.0):
         frames.start()
         frames.changed(settled=True)
 
+    async def close_page():
+        if "view" in handler:
+            await handler["view"].close()
+    frames.close_page = close_page
     return frames
 
 
-def save_still(session, frames, path):
+def save_still(view, frames, path):
     """Write the still frame on screen (its float image: EXR as rendered, PNG as 8-bit sRGB)."""
     import mitsuba as mi
     ext = os.path.splitext(path)[1].lower()
@@ -278,25 +284,29 @@ def save_still(session, frames, path):
 
 
 def prepare(source, preset=None, defines=None, frame=None, component=None):
-    """The :class:`ViewSession` of ``source``: load errors raise here, before any server starts."""
-    return ViewSession(source, preset=preset, defines=defines, frame=frame, component=component)
+    """The :class:`View` of ``source``: load errors raise here, before any server starts."""
+    return View(source, preset=preset, defines=defines, frame=frame, component=component)
 
 
-def serve_session(session, port=0, host="127.0.0.1", open_browser=True, fps=20.0, ready=None):
-    """Serve ``session``'s page on ``host:port`` (0: a free port) until the process is
-    interrupted; ``ready(url)`` is called once it listens (default: print the URL)."""
+def serve_view(view, port=0, host="127.0.0.1", open_browser=True, fps=20.0, ready=None, interrupts=None):
+    """Serve ``view``'s page on ``host:port`` (0: a free port) until the process is
+    interrupted; ``ready(url)`` is called once it listens (default: print the URL);
+    ``interrupts``: the command's :class:`dvr_mi.interrupts.Interrupts`, which takes Ctrl-C back
+    from the server's event loop."""
     from trame.app import get_server
-    server = get_server(f"dvr-mi-view-{id(session)}", client_type="vue3")
+    server = get_server(f"dvr-mi-view-{id(view)}", client_type="vue3")
 
     @server.controller.add("on_server_ready")
     def _ready(**_):
         url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{server.port}/"
+        if interrupts is not None:
+            interrupts.rearm()
         (ready or (lambda u: print(f"dvr-mi view: {u} (Ctrl-C ends it)", flush=True)))(url)
         if open_browser:
             import webbrowser
             webbrowser.open(url)
 
-    frames = build(server, session, fps)
+    frames = build(server, view, fps)
     argv, sys.argv = sys.argv, sys.argv[:1]         # trame reads its own options (--port, ...) from argv
     try:
         server.start(port=port, host=host, open_browser=False, show_connection_info=False,
@@ -304,10 +314,65 @@ def serve_session(session, port=0, host="127.0.0.1", open_browser=True, fps=20.0
     finally:
         sys.argv = argv
         frames.stop()
-        session.close()
+        view.close()
     return 0
 
 
+class Viewer:
+    """The viewer of ``source`` served from a thread of this process, for Python and Jupyter:
+    ``Viewer("head.nii.gz", preset="ct-bone")`` loads (errors raise here), serves on
+    127.0.0.1 (a free port, or ``port``) and returns once the page is up; ``viewer.url``;
+    in a Jupyter cell the object shows the page (an iframe); :meth:`stop` ends it.
+    ``view`` is its :class:`View` (the camera, transfer function and settings, which
+    Python may change too: call ``viewer.frames.changed()`` after)."""
+
+    def __init__(self, source, preset=None, defines=None, port=0, host="127.0.0.1", fps=20.0, frame=None,
+                 component=None, height=720):
+        import threading
+        self.view = prepare(source, preset, defines, frame, component)
+        self.height, self.url = height, None
+        up, failed = threading.Event(), []
+
+        def run():
+            asyncio.set_event_loop(asyncio.new_event_loop())
+            from trame.app import get_server
+            self.server = get_server(f"dvr-mi-view-{id(self)}", client_type="vue3")
+
+            @self.server.controller.add("on_server_ready")
+            def _ready(**_):
+                self.url = f"http://{host}:{self.server.port}/"
+                self._server_loop = asyncio.get_running_loop()
+                up.set()
+            try:
+                self.frames = build(self.server, self.view, fps)
+                self.server.start(port=port, host=host, open_browser=False, show_connection_info=False,
+                                  disable_logging=True, timeout=0, thread=True)
+            except Exception as e:                  # noqa: BLE001 (handed to the caller)
+                failed.append(e)
+                up.set()
+        self._thread = threading.Thread(target=run, name="dvr-mi viewer server", daemon=True)
+        self._thread.start()
+        up.wait(120)
+        if failed:
+            raise failed[0]
+        if self.url is None:
+            raise RuntimeError("the viewer's server did not start within 120 s")
+
+    def _repr_html_(self):
+        return f'<iframe src="{self.url}" width="100%" height="{self.height}" style="border: 0"></iframe>'
+
+    def stop(self):
+        """End the server and the render thread."""
+        self.frames.stop()
+        try:
+            asyncio.run_coroutine_threadsafe(self.frames.close_page(), self._server_loop).result(10)
+            asyncio.run_coroutine_threadsafe(self.server.stop(), self._server_loop).result(10)
+        except Exception:                           # noqa: BLE001 (already ending)
+            pass
+        self._thread.join(10)
+        self.view.close()
+
+
 def serve(source, preset=None, defines=None, frame=None, component=None, **options):
-    """:func:`prepare` then :func:`serve_session` (``options``: its own)."""
-    return serve_session(prepare(source, preset, defines, frame, component), **options)
+    """:func:`prepare` then :func:`serve_view` (``options``: its own)."""
+    return serve_view(prepare(source, preset, defines, frame, component), **options)

@@ -13,7 +13,7 @@ import mitsuba as mi
 from conftest import CT_HEAD, scene_path
 from dvr_mi.transfer_function import BETWEEN_POINTS, from_dict, to_paraview, parse_inline
 from dvr_mi.viewer.frames import FrameLoop, srgb8
-from dvr_mi.viewer.session import Orbit, Settings, ViewerError, ViewSession
+from dvr_mi.viewer.view import Orbit, Settings, ViewerError, View
 
 
 def test_orbit_turns_about_up_without_roll():
@@ -63,8 +63,8 @@ def test_the_editors_points_are_the_transfer_functions():
 
 
 @pytest.fixture(scope="module")
-def session():
-    s = ViewSession(scene_path("ct_head.xml"), defines={"res": "48", "spp": "2"})
+def view():
+    s = View(scene_path("ct_head.xml"), defines={"res": "48", "spp": "2"})
     yield s
     s.close()
 
@@ -76,59 +76,59 @@ def edited(doc, factor):
 
 
 @pytest.mark.needs_data(CT_HEAD)
-def test_camera_moves_and_edits_replay_without_compiling(session):
+def test_camera_moves_and_edits_replay_without_compiling(view):
     """After a warm-up (a move and an edit: Dr.Jit's second recording makes the changed inputs
     opaque), orbiting and editing the transfer function's values record nothing and compile no
     kernel: every kernel launched comes from the cache. (The kernel history is on from the
     warm-up: Dr.Jit's flags are part of what a recording is for.)"""
-    doc = session.tf_document
+    doc = view.tf_document
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         for i in range(2):
-            session.orbit = session.orbit.rotated(15, 5)
-            session.set_transfer_function(edited(doc, 1.0 + 0.1 * i))
-            session.render(48, 1, 0)
-        recordings = session.recordings
+            view.orbit = view.orbit.rotated(15, 5)
+            view.set_transfer_function(edited(doc, 1.0 + 0.1 * i))
+            view.render(48, 1, 0)
+        recordings = view.recordings
         dr.kernel_history_clear()
         images = []
         for i in range(3):
-            session.orbit = session.orbit.rotated(20, -3)
-            session.set_transfer_function(edited(doc, 0.7 + 0.2 * i))
-            images.append(session.render(48, 1, 0))
+            view.orbit = view.orbit.rotated(20, -3)
+            view.set_transfer_function(edited(doc, 0.7 + 0.2 * i))
+            images.append(view.render(48, 1, 0))
         jit = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
-    assert session.recordings == recordings
+    assert view.recordings == recordings
     assert jit and all(k.get("cache_hit") or k.get("cache_disk") for k in jit), \
         [k for k in jit if not (k.get("cache_hit") or k.get("cache_disk"))][:3]
     assert np.abs(images[0] - images[1]).mean() > 1e-4            # the frames follow the input
 
 
 @pytest.mark.needs_data(CT_HEAD)
-def test_a_frame_equals_mi_render_of_the_same_scene(session):
+def test_a_frame_equals_mi_render_of_the_same_scene(view):
     """A viewer frame of the shipped scene's own camera, transfer function and settings is the
     frame ``mi.render`` gives (float32 round-off: the same kernels, bit for bit here)."""
-    session.orbit = session.home
-    session.set_transfer_function(session.tf_document)
-    session.set_settings(Settings(**{**session.settings.__dict__, "size": 48, "spp": 2}))
-    ours = session.render(48, 2, 0)
+    view.orbit = view.home
+    view.set_transfer_function(view.tf_document)
+    view.set_settings(Settings(**{**view.settings.__dict__, "size": 48, "spp": 2}))
+    ours = view.render(48, 2, 0)
     scene = mi.load_file(scene_path("ct_head.xml"), res="48", spp="2")
     medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
-    medium.set_transfer_function(from_dict([{**session.tf_document[0], BETWEEN_POINTS: "extinction"}]))
+    medium.set_transfer_function(from_dict([{**view.tf_document[0], BETWEEN_POINTS: "extinction"}]))
     ref = np.array(mi.render(scene, spp=2, seed=0), np.float32)[..., :3]
     assert np.max(np.abs(ours - ref)) <= 1e-6 * max(1.0, float(ref.max()))
 
 
 @pytest.mark.needs_data(CT_HEAD)
-def test_save_scene_of_a_shipped_scene_renders_from_another_folder(session, tmp_path):
+def test_save_scene_of_a_shipped_scene_renders_from_another_folder(view, tmp_path):
     """The shipped scene names its transfer function and volume relative to its folder; the
     saved scene, in another folder, renders the viewer's still frame with ``dvr-mi render``."""
-    session.orbit = session.home.rotated(30, 10).zoomed(1.3)
-    session.set_settings(Settings(**{**session.settings.__dict__, "size": 48, "spp": 2, "quadrature": "split",
+    view.orbit = view.home.rotated(30, 10).zoomed(1.3)
+    view.set_settings(Settings(**{**view.settings.__dict__, "size": 48, "spp": 2, "quadrature": "split",
                                      "shading": "phong", "background": 0.1}))
-    session.set_transfer_function(edited(session.tf_document, 0.8))
-    still = session.render(48, 2, 0)
-    xml, tf = session.save_scene(str(tmp_path / "mine.xml"))
+    view.set_transfer_function(edited(view.tf_document, 0.8))
+    still = view.render(48, 2, 0)
+    xml, tf = view.save_scene(str(tmp_path / "mine.xml"))
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     out = elsewhere / "mine.exr"
@@ -138,9 +138,9 @@ def test_save_scene_of_a_shipped_scene_renders_from_another_folder(session, tmp_
     got = np.array(mi.Bitmap(str(out)), np.float32)[..., :3]
     assert np.max(np.abs(got - still)) <= 1e-6 * max(1.0, float(still.max()))
     with pytest.raises(ViewerError, match="not an .xml file"):
-        session.save_scene(str(tmp_path / "mine.png"))
+        view.save_scene(str(tmp_path / "mine.png"))
     with pytest.raises(ViewerError, match="does not exist"):
-        session.save_scene(str(tmp_path / "no" / "such.xml"))
+        view.save_scene(str(tmp_path / "no" / "such.xml"))
 
 
 def test_srgb8_is_the_srgb_curve():
@@ -150,18 +150,23 @@ def test_srgb8_is_the_srgb_curve():
     assert srgb8(np.array([np.nan, -1.0, 7.0])).tolist() == [0, 0, 255]
 
 
-class FakeSession:
+class FakeView:
     def __init__(self, quadrature="split", shading="emission"):
         self.settings = Settings(quadrature=quadrature, shading=shading, size=512, spp=4)
 
 
 def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
-    loop = FrameLoop(FakeSession(), lambda f: None)
+    loop = FrameLoop(FakeView(), lambda f: None)
     loop.changed(dragging=True)
     assert loop._plan() == ("interactive", 64, 1, "riemann")          # nothing measured: the smallest
-    loop.cost[(256, "riemann", "emission")] = 0.03
-    loop.cost[(384, "riemann", "emission")] = 0.07
-    assert loop._plan()[:2] == ("interactive", 256)                    # the largest within 1 / 20 s
+    loop.cost[(256, "riemann", "emission")] = 0.02
+    loop.cost[(384, "riemann", "emission")] = 0.03
+    assert loop._plan()[:2] == ("interactive", 256)                    # the largest within 1 / 40 s
+    loop.cost[(64, "riemann", "emission")] = 0.001
+    loop.cost.pop((256, "riemann", "emission"))
+    assert loop._plan()[:2] == ("interactive", 256)                    # predicted from 64^2: 16 ms
+    loop.cost[(256, "riemann", "emission")] = 0.03                     # measured: over the budget
+    assert loop._plan()[:2] == ("interactive", 192)                    # predicted 9 ms
     loop._shown = (loop.version, "interactive")
     assert loop._plan() is None                                        # a button held still
     loop.changed(dragging=False, settled=True)
@@ -169,17 +174,17 @@ def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
     while (plan := loop._plan()) is not None:
         stages.append(plan)
         loop._shown = (loop.version, plan[0])
-    assert stages == [("full", 512, 1, "riemann"), ("samples", 512, 4, "riemann"), ("certified", 512, 4, "split")]
-    loop = FrameLoop(FakeSession("riemann", "phong"), lambda f: None)
+    assert stages == [("full", 512, 1, "riemann"), ("certified", 512, 4, "split")]
+    loop = FrameLoop(FakeView("riemann", "phong"), lambda f: None)
     loop.changed(settled=True)
     stages = []
     while (plan := loop._plan()) is not None:
         stages.append(plan[0])
         loop._shown = (loop.version, plan[0])
     assert stages == ["full", "samples"]
-    loop = FrameLoop(FakeSession("split", "phong"), lambda f: None)
+    loop = FrameLoop(FakeView("split", "phong"), lambda f: None)
     loop.changed(settled=True)
-    loop._shown = (loop.version, "samples")
+    loop._shown = (loop.version, "full")
     assert loop._plan()[0] == "estimated"
     loop._shown = (loop.version, "failed")
     assert loop._plan() is None                                        # an error waits for new input

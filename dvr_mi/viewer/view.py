@@ -1,4 +1,4 @@
-""":class:`ViewSession`: the object that prepares the viewer's frames (no web code).
+""":class:`View`: the object that prepares the viewer's frames (no web code).
 
 It holds the scene (loaded once), the camera (:class:`Orbit`: a turntable about the volume's
 centre and the scene's up axis, no roll), the transfer function (a ParaView preset document,
@@ -145,7 +145,7 @@ class Orbit:
         return replace(self, distance=self.distance / max(min(factor, 10.0), 0.1))
 
 
-class ViewSession:
+class View:
     """The viewer's frames of ``source`` (a volume file or a scene ``.xml``; ``preset`` for a
     volume file, default ``auto``; ``defines``: ``-D`` values of a scene). Load errors raise
     before anything is served: :class:`dvr_mi.volume_io.VolumeFileError`,
