@@ -125,6 +125,9 @@ def test_the_page_shows_the_volume_and_a_drag_orbits(browser, viewer):
     settle(page, after=last)
     time.sleep(0.3)
     assert np.abs(image(page) - before).mean() < 1.5     # the view of the start (JPEG aside)
+    first = state(page, "frame_id")
+    drag(page, "#view", 200, 60, steps=150)              # a long drag: seconds of events, frames all along
+    settle(page, after=first, timeout=30)
     assert not page.errors, page.errors
     page.close()
 
@@ -207,19 +210,19 @@ BAD = {
 }
 
 
-@pytest.mark.parametrize("case", BAD)
-def test_malformed_transfer_functions_give_a_message_and_the_page_goes_on(browser, viewer, case):
+def test_malformed_transfer_functions_give_a_message_and_the_page_goes_on(browser, viewer):
+    """Each of :data:`BAD` sent as the editor sends an edit: its message in the page, the
+    transfer function in use kept, and the page still orbits."""
     _, url, _ = viewer
     page = open_page(browser, url)
-    spoil, says = BAD[case]
-    doc = state(page, "tf_doc")
-    spoil(doc)
-    page.evaluate("(d) => window.trame.trigger('tf_edit', [d, false])", doc)
-    deadline = time.monotonic() + 10
-    while says not in (state(page, "message") or "") and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert says in state(page, "message"), state(page, "message")
-    page.wait_for_selector("#message", state="visible", timeout=10000)   # the page shows it
+    kept = state(page, "tf_doc")
+    for case, (spoil, says) in BAD.items():
+        doc = json.loads(json.dumps(kept))
+        spoil(doc)
+        page.evaluate("(d) => window.trame.trigger('tf_edit', [d, false])", doc)
+        wait_for_message(page, says)
+        page.wait_for_selector("#message", state="visible", timeout=10000)   # the page shows it
+        assert state(page, "tf_doc")[0]["Points"] == kept[0]["Points"], case
     first = state(page, "frame_id")
     drag(page, "#view", 40, 0)                           # the page still works
     settle(page, after=first)
@@ -291,12 +294,12 @@ def test_ctrl_c_ends_the_viewer(tmp_path):
     proc, url = start_viewer([CT_HEAD, *SMALL], tmp_path)
     import urllib.request
     assert urllib.request.urlopen(url, timeout=30).status == 200
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGINT)                       # as the terminal's ^C
     t = time.monotonic()
     code = proc.wait(20)
-    assert time.monotonic() - t < 5 and code in (0, 130), code
+    assert time.monotonic() - t < 2 and code == 130, code
     err = proc.stderr.read()
-    assert "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "dvr-mi: interrupted" and "Traceback" not in err, err
 
 
 def test_the_viewer_from_python_and_its_jupyter_view(browser):

@@ -155,10 +155,18 @@ class FakeView:
         self.settings = Settings(quadrature=quadrature, shading=shading, size=512, spp=4)
 
 
+def stills(loop):
+    out = []
+    while (plan := loop._plan()) is not None:
+        out.append(plan)
+        loop._shown = (loop.version, plan[4])
+    return out
+
+
 def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
     loop = FrameLoop(FakeView(), lambda f: None)
     loop.changed(dragging=True)
-    assert loop._plan() == ("interactive", 64, 1, "riemann")          # nothing measured: the smallest
+    assert loop._plan()[:4] == ("interactive", 64, 1, "riemann")      # nothing measured: the smallest
     loop.cost[(256, "riemann", "emission")] = 0.02
     loop.cost[(384, "riemann", "emission")] = 0.03
     assert loop._plan()[:2] == ("interactive", 256)                    # the largest within 1 / 40 s
@@ -170,21 +178,14 @@ def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
     loop._shown = (loop.version, "interactive")
     assert loop._plan() is None                                        # a button held still
     loop.changed(dragging=False, settled=True)
-    stages = []
-    while (plan := loop._plan()) is not None:
-        stages.append(plan)
-        loop._shown = (loop.version, plan[0])
-    assert stages == [("full", 512, 1, "riemann"), ("certified", 512, 4, "split")]
+    assert stills(loop) == [("full", 512, 1, "riemann", 0, False), ("certified", 512, 1, "split", 1, False),
+                            ("certified", 512, 4, "split", 2, True)]
     loop = FrameLoop(FakeView("riemann", "phong"), lambda f: None)
     loop.changed(settled=True)
-    stages = []
-    while (plan := loop._plan()) is not None:
-        stages.append(plan[0])
-        loop._shown = (loop.version, plan[0])
-    assert stages == ["full", "samples"]
+    assert [p[0] for p in stills(loop)] == ["full", "samples"]
     loop = FrameLoop(FakeView("split", "phong"), lambda f: None)
     loop.changed(settled=True)
-    loop._shown = (loop.version, "full")
+    loop._shown = (loop.version, 0)
     assert loop._plan()[0] == "estimated"
     loop._shown = (loop.version, "failed")
     assert loop._plan() is None                                        # an error waits for new input

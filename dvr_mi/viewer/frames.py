@@ -43,6 +43,7 @@ class Frame:
     version: int
     seconds: float
     input_time: float = 0.0         # time.time() of the newest input the frame shows
+    final: bool = False             # the last still frame of its input
 
     def status(self) -> str:
         """The page's status line.
@@ -93,7 +94,7 @@ class FrameLoop:
         self.cost = {}                       # (size, rule, shading) -> measured seconds (the last)
         self._cv = threading.Condition()
         self._stop = False
-        self._shown = (-1, None)             # (version, stage) of the last frame sent
+        self._shown = (-1, None)             # (version, still step or "interactive") of the last frame
         self._thread = threading.Thread(target=self._run, name="dvr-mi viewer frames", daemon=True)
         self.still = None                    # the last still frame (what Save image writes)
         self.still_image = None              # its float image
@@ -129,28 +130,38 @@ class FrameLoop:
             self._cv.notify_all()
 
     # -- the thread ---------------------------------------------------------------------------------
+    def stages(self, s):
+        """The still frames of settings ``s``, in order: (stage, spp, rule).
+
+        ``split``'s certified frame comes first at 1 sample per pixel (the bound is per ray:
+        certified as soon as each pixel's one ray is), then at the still samples."""
+        stages = [("full", 1, s.quadrature if s.quadrature != "split" else "riemann")]
+        if s.quadrature == "split":
+            name = "certified" if s.shading == "emission" else "estimated"
+            stages += [(name, spp, "split") for spp in sorted({1, s.spp})]
+        else:
+            stages.append(("samples", s.spp, s.quadrature))
+        return stages
+
     def _plan(self):
-        """The next frame to render (stage, size, spp, rule) for the current version, or None."""
+        """The next frame for the current version: (stage, size, spp, rule, step, final), or
+        None (``step``: the index of a still stage; ``final``: the last of them)."""
         s = self.view.settings
-        version, stage = self._shown
-        if version == self.version and stage == "failed":
+        version, step = self._shown
+        if version == self.version and step == "failed":
             return None                      # the error is shown; wait for new input
         if self.dragging and version == self.version:
             return None                      # a button held still: the drag goes on
         interacting = self.dragging or time.monotonic() - self.last_input < SETTLE
         if version != self.version and interacting:
-            return "interactive", self._interactive_size(s), 1, "riemann" if s.quadrature == "split" else s.quadrature
-        stages = [("full", 1, s.quadrature if s.quadrature != "split" else "riemann")]
-        if s.quadrature == "split":
-            stages.append(("certified" if s.shading == "emission" else "estimated", s.spp, "split"))
-        else:
-            stages.append(("samples", s.spp, s.quadrature))
-        names = [n for n, _, _ in stages]
-        nxt = 0 if version != self.version or stage not in names else names.index(stage) + 1
+            rule = "riemann" if s.quadrature == "split" else s.quadrature
+            return "interactive", self._interactive_size(s), 1, rule, "interactive", False
+        stages = self.stages(s)
+        nxt = step + 1 if version == self.version and isinstance(step, int) else 0
         if nxt >= len(stages):
             return None
         name, spp, rule = stages[nxt]
-        return name, s.size, spp, rule
+        return name, s.size, spp, rule, nxt, nxt == len(stages) - 1
 
     def _interactive_size(self, s):
         """The largest of the interactive sizes whose time fits the budget: measured, or where a
@@ -185,7 +196,7 @@ class FrameLoop:
                 if self._stop:
                     return
                 version, input_time = self.version, self.input_time
-            stage, size, spp, rule = plan
+            stage, size, spp, rule, step, final = plan
             s = self.view.settings
             try:
                 t = time.perf_counter()
@@ -198,9 +209,9 @@ class FrameLoop:
             if spp == 1:
                 self.cost[(size, rule, s.shading)] = seconds
             frame = Frame(srgb8(img), stage, size, rule, s.shading, spp,
-                          s.tolerance if rule == "split" else None, version, seconds, input_time)
+                          s.tolerance if rule == "split" else None, version, seconds, input_time, final)
             gc.collect(0)                              # the young objects of this frame (see start)
-            self._shown = (version, stage)
+            self._shown = (version, step)
             if stage != "interactive":
                 self.still, self.still_image = frame, img
             self.on_frame(frame)

@@ -24,9 +24,6 @@ DEGREES_PER_PIXEL = 0.4
 #: Zoom per wheel notch.
 WHEEL_ZOOM = 1.1
 
-#: The stages that end a still sequence (nothing follows them until new input).
-FINAL = ("samples", "certified", "estimated")
-
 EDITOR_JS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "editor.js")
 
 
@@ -107,7 +104,7 @@ def build(server, view: View, fps=20.0):
             state.frame_version = frame.version
             state.frame_stage = frame.stage
             state.frame_input_time = frame.input_time
-            state.frame_final = frame.stage in FINAL and frame.version == frames.version
+            state.frame_final = frame.final and frame.version == frames.version
         handler["view"].update()
 
     def failed(message):
@@ -185,7 +182,7 @@ def build(server, view: View, fps=20.0):
     @ctrl.trigger("save_scene")
     def save_scene(path):
         try:
-            xml, tf = view.save_scene(path)
+            xml, tf = view.save_scene(path, spp=frames.still.spp if frames.still else None)
         except (ViewerError, OSError) as e:
             state.message = f"save scene: {e}"
             return
