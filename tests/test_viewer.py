@@ -172,6 +172,16 @@ def test_an_opacity_drag_then_save_scene_renders_the_same_frame(browser, viewer,
     a, b = read_exr(exr), read_exr(out)
     assert a.shape == b.shape == (160, 160, 3)
     assert np.max(np.abs(a - b)) <= 1e-6 * max(1.0, float(np.abs(b).max())), np.max(np.abs(a - b))
+    png = tmp_path / "still.png"                          # the same frame as 8-bit sRGB
+    page.fill("#image-path", str(png))
+    page.click("#save-image")
+    wait_for_message(page, f"wrote {png}")
+    from PIL import Image
+    from dvr_mi.viewer.frames import srgb8
+    assert np.max(np.abs(np.asarray(Image.open(png).convert("RGB"), int) - srgb8(a).astype(int))) <= 1
+    page.fill("#image-path", str(tmp_path / "still.tiff"))
+    page.click("#save-image")
+    wait_for_message(page, "an image file ends in .png or .exr")
     page.close()
 
 

@@ -84,8 +84,9 @@ class FrameLoop:
     (from that thread); an error to ``on_error(message)``, and the loop goes on. ``fps``: the
     target rate while dragging."""
 
-    def __init__(self, view, on_frame, on_error=None, fps=20.0):
+    def __init__(self, view, on_frame, on_error=None, fps=20.0, on_start=None):
         self.view, self.on_frame, self.on_error = view, on_frame, on_error or (lambda m: None)
+        self.on_start = on_start or (lambda text: None)     # a still frame begins: what it is
         self.fps = float(fps)
         self.version = 0
         self.last_input = 0.0
@@ -198,6 +199,8 @@ class FrameLoop:
                 version, input_time = self.version, self.input_time
             stage, size, spp, rule, step, final = plan
             s = self.view.settings
+            if stage != "interactive":
+                self.on_start(f"rendering {size}x{size}, {rule}, {spp} spp ({stage})")
             try:
                 t = time.perf_counter()
                 img = self.view.render(size, spp, 0, quadrature=rule)

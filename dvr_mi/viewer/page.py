@@ -72,195 +72,210 @@ class ImageArea:
             self.frames.changed()
 
 
-def build(server, view: View, fps=20.0):
-    """The page of ``view`` on the trame ``server``; returns its :class:`FrameLoop` (whose
-    ``close_page`` coroutine ends the image stream)."""
-    from trame.ui.vuetify3 import SinglePageWithDrawerLayout
-    from trame.widgets import client, html, rca, vuetify3 as v
+class Page:
+    """The page of ``view`` on the trame ``server``: its state, its handlers (each edit checked,
+    then handed to the frame loop), its layout; ``frames`` is its :class:`FrameLoop`, started
+    when the server is up. The render thread hands frames over to trame's event loop."""
 
-    state, ctrl = server.state, server.controller
-    s = view.settings
-    edges, counts = view.histogram()
-    state.update({
-        "tf_doc": view.tf_document, "tf_histogram": [edges, counts], "tf_range": list(view.data_range),
-        "tf_units": view.units, "presets": view.presets, "preset": None,
-        "shading": s.shading, "quadrature": s.quadrature, "tolerance": s.tolerance, "step": s.step,
-        "size": s.size, "spp": s.spp, "background": round(s.background, 6), "light": ", ".join(f"{c:.3g}" for c in s.light),
-        "status": "loading...", "message": "", "frame_id": 0, "frame_version": 0, "frame_stage": "",
-        "frame_final": False, "frame_input_time": 0.0,
-        "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
-        "tf_file": None,
-    })
-    handler = {}                                   # the area's view handler and trame's event loop, once it runs
+    def __init__(self, server, view: View, fps=20.0):
+        self.server, self.state, self.view = server, server.state, view
+        self.frames = FrameLoop(view, self._from_thread(self._show), self._from_thread(self._failed), fps=fps,
+                                on_start=self._from_thread(self._busy))
+        self.area = ImageArea(view, self.frames)
+        self.loop = self.handler = None
+        self._initial_state()
+        self._handlers()
+        self._layout()
+        server.controller.add("on_server_ready")(self._start)
 
-    def shown(frame):                              # the render thread: hand over to trame's loop
-        handler["loop"].call_soon_threadsafe(_show, frame)
+    def _initial_state(self):
+        s, view = self.view.settings, self.view
+        edges, counts = view.histogram()
+        self.state.update({
+            "tf_doc": view.tf_document, "tf_histogram": [edges, counts], "tf_range": list(view.data_range),
+            "tf_units": view.units, "presets": view.presets, "preset": None, "tf_file": None,
+            "shading": s.shading, "quadrature": s.quadrature, "tolerance": s.tolerance, "step": s.step,
+            "size": s.size, "spp": s.spp, "background": round(s.background, 6),
+            "light": ", ".join(f"{c:.3g}" for c in s.light),
+            "status": "loading...", "message": "", "busy": "", "frame_id": 0, "frame_version": 0, "frame_stage": "",
+            "frame_final": False, "frame_input_time": 0.0,
+            "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
+        })
 
-    def _show(frame):
-        area.image = frame.image
+    # -- from the render thread -------------------------------------------------------------------
+    def _from_thread(self, fn):
+        return lambda *a: self.loop.call_soon_threadsafe(fn, *a)
+
+    def _show(self, frame):
+        self.area.image = frame.image
+        state = self.state
         with state:
+            state.busy = ""
             state.status = frame.status()
             state.frame_id += 1
-            state.frame_version = frame.version
-            state.frame_stage = frame.stage
+            state.frame_version, state.frame_stage = frame.version, frame.stage
             state.frame_input_time = frame.input_time
-            state.frame_final = frame.final and frame.version == frames.version
-        handler["view"].update()
+            state.frame_final = frame.final and frame.version == self.frames.version
+        self.handler.update()
 
-    def failed(message):
-        handler["loop"].call_soon_threadsafe(_message, f"render: {message}")
-
-    def _message(text):
+    def _busy(self, text):
+        state = self.state
         with state:
-            state.message = text
+            state.busy = text
 
-    frames = FrameLoop(view, shown, failed, fps=fps)
-    area = ImageArea(view, frames)
+    def _failed(self, message):
+        state = self.state
+        with state:
+            state.message = f"render: {message}"
 
-    @ctrl.trigger("tf_edit")
-    def tf_edit(doc, dragging=False):
+    # -- from the page -------------------------------------------------------------------------------
+    def _handlers(self):
+        ctrl, state = self.server.controller, self.state
+        ctrl.trigger("tf_edit")(self.tf_edit)
+        ctrl.trigger("reset_camera")(self.reset_camera)
+        ctrl.trigger("save_scene")(self.save_scene)
+        ctrl.trigger("save_image")(self.save_image)
+        state.change("preset")(self.on_preset)
+        state.change("tf_file")(self.on_tf_file)
+        state.change("shading", "quadrature", "tolerance", "step", "size", "spp", "background", "light")(
+            self.on_settings)
+
+    def _use(self, doc, what, dragging=False):
+        """Use the transfer function ``doc`` (``what`` names it in a message); True if used."""
         try:
-            view.set_transfer_function(doc)
+            self.view.set_transfer_function(doc)
         except ViewerError as e:
-            state.message = f"transfer function not used: {e}"
-            state.tf_doc = view.tf_document                  # the editor shows what is in use
-            return
-        state.message = ""
+            self.state.message = f"{what} not used: {e}"
+            self.state.tf_doc = self.view.tf_document          # the editor shows what is in use
+            return False
+        self.state.message = ""
         if not dragging:
-            state.tf_doc = view.tf_document
-        frames.changed(dragging=bool(dragging), settled=not dragging)
+            self.state.tf_doc = self.view.tf_document
+        self.frames.changed(dragging=bool(dragging), settled=not dragging)
+        return True
 
-    @state.change("preset")
-    def on_preset(preset, **_):
-        if not preset:
-            return
-        try:
-            doc = view.preset(preset)
-            view.set_transfer_function(doc)
-        except ViewerError as e:
-            state.message = str(e)
-            return
-        state.message = ""
-        state.tf_doc = view.tf_document
-        frames.changed(settled=True)
+    def tf_edit(self, doc, dragging=False):
+        self._use(doc, "transfer function", dragging)
 
-    @state.change("tf_file")
-    def on_tf_file(tf_file, **_):
+    def on_preset(self, preset, **_):
+        if preset:
+            try:
+                self._use(self.view.preset(preset), f"preset '{preset}'")
+            except ViewerError as e:
+                self.state.message = str(e)
+
+    def on_tf_file(self, tf_file, **_):
         if not tf_file:
             return
         f = tf_file[0] if isinstance(tf_file, list) else tf_file
         name = f.get("name", "file") if isinstance(f, dict) else "file"
         try:
             content = f.get("content") if isinstance(f, dict) else None
-            text = content.decode("utf-8") if isinstance(content, (bytes, bytearray)) else str(content)
-            view.set_transfer_function(json.loads(text))
+            doc = json.loads(content.decode("utf-8") if isinstance(content, (bytes, bytearray)) else str(content))
         except (ValueError, UnicodeDecodeError, AttributeError) as e:
-            state.message = f"transfer function file '{name}' not used: {e}"
+            self.state.message = f"transfer function file '{name}' not used: {e}"
             return
-        state.message = ""
-        state.tf_doc = view.tf_document
-        frames.changed(settled=True)
+        self._use(doc, f"transfer function file '{name}'")
 
-    @state.change("shading", "quadrature", "tolerance", "step", "size", "spp", "background", "light")
-    def on_settings(shading, quadrature, tolerance, step, size, spp, background, light, **_):
+    def on_settings(self, shading, quadrature, tolerance, step, size, spp, background, light, **_):
         try:
             light_v = tuple(float(c) for c in str(light).replace(",", " ").split())
-            new = Settings(shading=shading, quadrature=quadrature, tolerance=float(tolerance), step=float(step or 0),
-                           size=int(size), spp=int(spp), background=float(background), light=light_v)
-            view.set_settings(new)
+            self.view.set_settings(Settings(shading=shading, quadrature=quadrature, tolerance=float(tolerance),
+                                            step=float(step or 0), size=int(size), spp=int(spp),
+                                            background=float(background), light=light_v))
         except (ViewerError, ValueError, TypeError) as e:
-            state.message = f"settings not used: {e}"
+            self.state.message = f"settings not used: {e}"
             return
-        state.message = ""
-        frames.changed(settled=True)
+        self.state.message = ""
+        self.frames.changed(settled=True)
 
-    @ctrl.trigger("reset_camera")
-    def reset_camera():
-        view.orbit = view.home
-        frames.changed(settled=True)
+    def reset_camera(self):
+        self.view.orbit = self.view.home
+        self.frames.changed(settled=True)
 
-    @ctrl.trigger("save_scene")
-    def save_scene(path):
+    def save_scene(self, path):
         try:
-            xml, tf = view.save_scene(path, spp=frames.still.spp if frames.still else None)
+            xml, tf = self.view.save_scene(path, spp=self.frames.still.spp if self.frames.still else None)
         except (ViewerError, OSError) as e:
-            state.message = f"save scene: {e}"
+            self.state.message = f"save scene: {e}"
             return
-        state.message = f"wrote {xml} and {tf}"
+        self.state.message = f"wrote {xml} and {tf}"
 
-    @ctrl.trigger("save_image")
-    def save_image(path):
+    def save_image(self, path):
         try:
-            out = save_still(view, frames, path)
+            self.state.message = f"wrote {save_still(self.frames, path)}"
         except (ViewerError, OSError) as e:
-            state.message = f"save image: {e}"
-            return
-        state.message = f"wrote {out}"
+            self.state.message = f"save image: {e}"
 
-    with SinglePageWithDrawerLayout(server, full_height=True) as layout:
-        layout.title.set_text("dvr-mi view")
-        with layout.toolbar:
-            v.VSpacer()
-            html.Div("{{ status }}", id="status", classes="text-caption mr-4")
-            v.VBtn("Reset view", id="reset", click="trame.trigger('reset_camera')", variant="tonal", classes="mr-2")
-        with layout.drawer as drawer:
-            drawer.width = 380
-            with html.Div(classes="pa-2"):
-                html.Canvas(id="tf-editor", width=360, height=200, tabindex="0",
-                            style="width: 360px; height: 200px; outline: none; cursor: crosshair")
-                html.Div("drag a point; double-click adds one; click then Delete removes it; click a colour "
-                         "point to choose its colour", classes="text-caption mb-2")
-                v.VSelect(label="Preset", v_model=("preset",), items=("presets",), density="compact", id="preset")
-                v.VFileInput(label="ParaView preset (.json)", v_model=("tf_file",), accept=".json",
-                             density="compact", id="tf-file")
-                v.VSelect(label="Shading", v_model=("shading",), items=("['emission', 'phong']",),
-                          density="compact", id="shading")
-                v.VSelect(label="Quadrature", v_model=("quadrature",),
-                          items=("['riemann', 'preintegrated', 'split']",), density="compact", id="quadrature")
-                v.VTextField(label="split tolerance", v_model=("tolerance",), v_show="quadrature === 'split'",
-                             density="compact", id="tolerance")
-                v.VTextField(label="Step (0: the integrator's default)", v_model=("step",), density="compact",
-                             id="step")
-                v.VTextField(label="Light direction (x, y, z)", v_model=("light",), density="compact", id="light")
-                v.VTextField(label="Background (linear grey)", v_model=("background",), density="compact",
-                             id="background")
-                v.VSelect(label="Image size", v_model=("size",), items=("[256, 384, 512, 768, 1024]",),
-                          density="compact", id="size")
-                v.VSelect(label="Samples per pixel (still)", v_model=("spp",), items=("[1, 2, 4, 8, 16, 32]",),
-                          density="compact", id="spp")
-                v.VTextField(label="Scene file", v_model=("save_scene_path",), density="compact", id="scene-path")
-                v.VBtn("Save scene", id="save-scene", click="trame.trigger('save_scene', [save_scene_path])",
-                       variant="tonal", classes="mb-2")
-                v.VTextField(label="Image file (.png, .exr)", v_model=("save_image_path",), density="compact",
-                             id="image-path")
-                v.VBtn("Save image", id="save-image", click="trame.trigger('save_image', [save_image_path])",
-                       variant="tonal")
-        with layout.content:
-            with html.Div(style="position: relative; width: 100%; height: 100%; display: flex; "
-                                "flex-direction: column; align-items: center"):
-                html.Div("{{ message }}", id="message", v_show="message",
-                         classes="text-body-2 pa-2 bg-red-darken-3", style="width: 100%")
-                with html.Div(id="view", style="width: min(100%, calc(100vh - 90px)); aspect-ratio: 1"):
-                    area_w = rca.RemoteControlledArea(name="view", display="image", event_throttle_ms=10,
-                                                      image_style=("{ width: '100%', imageRendering: 'auto' }",))
-        client.Script(open(EDITOR_JS, encoding="utf-8").read())
+    # -- the layout ------------------------------------------------------------------------------------
+    def _layout(self):
+        from trame.ui.vuetify3 import SinglePageWithDrawerLayout
+        from trame.widgets import client, html, rca, vuetify3 as v
+        with SinglePageWithDrawerLayout(self.server, full_height=True) as layout:
+            layout.title.set_text("dvr-mi view")
+            with layout.toolbar:
+                v.VSpacer()
+                html.Div("{{ busy }}", id="busy", v_show="busy", classes="text-caption mr-4 text-medium-emphasis")
+                html.Div("{{ status }}", id="status", classes="text-caption mr-4")
+                v.VBtn("Reset view", id="reset", click="trame.trigger('reset_camera')", variant="tonal", classes="mr-2")
+            with layout.drawer as drawer:
+                drawer.width = 380
+                with html.Div(classes="pa-2"):
+                    _controls(html, v)
+            with layout.content:
+                with html.Div(style="position: relative; width: 100%; height: 100%; display: flex; "
+                                    "flex-direction: column; align-items: center"):
+                    html.Div("{{ message }}", id="message", v_show="message",
+                             classes="text-body-2 pa-2 bg-red-darken-3", style="width: 100%")
+                    with html.Div(id="view", style="width: min(100%, calc(100vh - 90px)); aspect-ratio: 1"):
+                        self.image_area = rca.RemoteControlledArea(
+                            name="view", display="image", event_throttle_ms=10,
+                            image_style=("{ width: '100%', imageRendering: 'auto' }",))
+            client.Script(open(EDITOR_JS, encoding="utf-8").read())
 
-    @ctrl.add("on_server_ready")
-    def _start(**_):
-        handler["loop"] = asyncio.get_running_loop()
-        handler["view"] = area_w.create_view_handler(area, encoder="jpeg", target_fps=60, interactive_quality=80,
-                                                     still_quality=95)
-        frames.start()
-        frames.changed(settled=True)
+    def _start(self, **_):
+        self.loop = asyncio.get_running_loop()
+        self.handler = self.image_area.create_view_handler(self.area, encoder="jpeg", target_fps=60,
+                                                           interactive_quality=80, still_quality=95)
+        self.frames.start()
+        self.frames.changed(settled=True)
 
-    async def close_page():
-        if "view" in handler:
-            await handler["view"].close()
-    frames.close_page = close_page
-    return frames
+    async def close(self):
+        """End the image stream (before the server stops)."""
+        if self.handler is not None:
+            await self.handler.close()
 
 
-def save_still(view, frames, path):
+def _controls(html, v):
+    """The drawer: the editor's canvas, the preset menu and file, the render controls, saving."""
+    html.Canvas(id="tf-editor", width=360, height=200, tabindex="0",
+                style="width: 360px; height: 200px; outline: none; cursor: crosshair")
+    html.Div("drag a point; double-click adds one; click then Delete removes it; click a colour "
+             "point to choose its colour", classes="text-caption mb-2")
+    v.VSelect(label="Preset", v_model=("preset",), items=("presets",), density="compact", id="preset")
+    v.VFileInput(label="ParaView preset (.json)", v_model=("tf_file",), accept=".json", density="compact",
+                 id="tf-file")
+    v.VSelect(label="Shading", v_model=("shading",), items=("['emission', 'phong']",), density="compact",
+              id="shading")
+    v.VSelect(label="Quadrature", v_model=("quadrature",), items=("['riemann', 'preintegrated', 'split']",),
+              density="compact", id="quadrature")
+    v.VTextField(label="split tolerance", v_model=("tolerance",), v_show="quadrature === 'split'",
+                 density="compact", id="tolerance")
+    v.VTextField(label="Step (0: the integrator's default)", v_model=("step",), density="compact", id="step")
+    v.VTextField(label="Light direction (x, y, z)", v_model=("light",), density="compact", id="light")
+    v.VTextField(label="Background (linear grey)", v_model=("background",), density="compact", id="background")
+    v.VSelect(label="Image size", v_model=("size",), items=("[256, 384, 512, 768, 1024]",), density="compact",
+              id="size")
+    v.VSelect(label="Samples per pixel (still)", v_model=("spp",), items=("[1, 2, 4, 8, 16, 32]",),
+              density="compact", id="spp")
+    v.VTextField(label="Scene file", v_model=("save_scene_path",), density="compact", id="scene-path")
+    v.VBtn("Save scene", id="save-scene", click="trame.trigger('save_scene', [save_scene_path])", variant="tonal",
+           classes="mb-2")
+    v.VTextField(label="Image file (.png, .exr)", v_model=("save_image_path",), density="compact", id="image-path")
+    v.VBtn("Save image", id="save-image", click="trame.trigger('save_image', [save_image_path])", variant="tonal")
+
+
+def save_still(frames, path):
     """Write the still frame on screen (its float image: EXR as rendered, PNG as 8-bit sRGB)."""
     import mitsuba as mi
     ext = os.path.splitext(path)[1].lower()
@@ -303,14 +318,14 @@ def serve_view(view, port=0, host="127.0.0.1", open_browser=True, fps=20.0, read
             import webbrowser
             webbrowser.open(url)
 
-    frames = build(server, view, fps)
+    page = Page(server, view, fps)
     argv, sys.argv = sys.argv, sys.argv[:1]         # trame reads its own options (--port, ...) from argv
     try:
         server.start(port=port, host=host, open_browser=False, show_connection_info=False,
                      disable_logging=True, timeout=0)
     finally:
         sys.argv = argv
-        frames.stop()
+        page.frames.stop()
         view.close()
     return 0
 
@@ -341,7 +356,8 @@ class Viewer:
                 self._server_loop = asyncio.get_running_loop()
                 up.set()
             try:
-                self.frames = build(self.server, self.view, fps)
+                self.page = Page(self.server, self.view, fps)
+                self.frames = self.page.frames
                 self.server.start(port=port, host=host, open_browser=False, show_connection_info=False,
                                   disable_logging=True, timeout=0, thread=True)
             except Exception as e:                  # noqa: BLE001 (handed to the caller)
@@ -362,7 +378,7 @@ class Viewer:
         """End the server and the render thread."""
         self.frames.stop()
         try:
-            asyncio.run_coroutine_threadsafe(self.frames.close_page(), self._server_loop).result(10)
+            asyncio.run_coroutine_threadsafe(self.page.close(), self._server_loop).result(10)
             asyncio.run_coroutine_threadsafe(self.server.stop(), self._server_loop).result(10)
         except Exception:                           # noqa: BLE001 (already ending)
             pass

@@ -34,6 +34,7 @@ BENCHMARKS = (
     ("interactive", "interactive", ["--json", "{out}/interactive.json"]),
     ("bricks", "bricks", ["--json", "{out}/bricks.json"]),
     ("cli", "cli", ["--json", "{out}/cli.json"]),
+    ("viewer", "viewer", ["--json", "{out}/viewer.json"]),
     ("compare_vtk", "compare_vtk", ["--out", "{out}"]),
 )
 
