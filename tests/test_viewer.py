@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import CT_HEAD
+from dvr_mi.validation.bench.viewer import stop     # Ctrl-C, and a kill (and an error) past 30 s
 
 pytestmark = [pytest.mark.needs_data(CT_HEAD)]
 
@@ -55,9 +56,7 @@ def viewer(tmp_path_factory):
     folder = tmp_path_factory.mktemp("viewer")
     proc, url = start_viewer([CT_HEAD, "--preset", "ct-bone", *SMALL], folder)
     yield proc, url, folder
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(30)
+    stop(proc)
 
 
 def open_page(browser, url):
@@ -347,5 +346,4 @@ def test_a_screenshot_of_the_page(browser, tmp_path):
         assert shot.shape == (800, 1280, 3) and shot.std() > 20
         page.close()
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(30)
+        stop(proc)

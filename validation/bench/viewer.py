@@ -68,6 +68,19 @@ def start_viewer(args, cwd, log):
             return proc, m.group(1)
 
 
+def stop(proc):
+    """Ctrl-C the viewer; kill it if it has not ended within 30 s (no process left behind)."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise RuntimeError("the viewer did not end within 30 s of Ctrl-C (killed)") from None
+
+
 def state(page, key):
     return page.evaluate(f"window.trame && window.trame.state ? window.trame.state.get('{key}') : null")
 
@@ -187,8 +200,7 @@ def main(argv=None):
             out["release_to_certified_ms"], out["certified_status"] = release_to(page, t_release, "certified")
             browser.close()
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(30)
+        stop(proc)
         log.seek(0)
         errors = log.read()
         if errors.strip():
