@@ -205,7 +205,7 @@ class View:
             self.tf_document = to_paraview(self.medium.tf, "scene")
         self._pending_tf, self._lights = None, (self.settings.background, self.settings.light)
         self.set_transfer_function(self.tf_document)
-        self._sensors, self._renderers, self._integrators = {}, {}, {}
+        self._sensors, self._renderers, self._integrators, self._sensor_params = {}, {}, {}, {}
 
     # -- the scene's own settings ----------------------------------------------------------------
     def _settings_of_scene(self):
@@ -343,7 +343,9 @@ class View:
             self._apply()
             settings = self.settings if quadrature is None else replace(self.settings, quadrature=quadrature)
             renderer, sensor = self._renderer(int(size or settings.size), int(spp), settings)
-            params = mi.traverse(sensor)
+            params = self._sensor_params.get(id(sensor))
+            if params is None:
+                params = self._sensor_params[id(sensor)] = mi.traverse(sensor)
             params["to_world"] = mi.Transform4f(mi.ScalarTransform4f(self.orbit.matrix().tolist()))
             params.update()
             img = renderer.render(seed)
