@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import CT_HEAD
+from dvr_mi.validation.bench import viewer as bench_viewer
 from dvr_mi.validation.bench.viewer import stop     # Ctrl-C, and a kill (and an error) past 30 s
 
 pytestmark = [pytest.mark.needs_data(CT_HEAD)]
@@ -25,19 +26,12 @@ SMALL = ["-D", "res=160", "-D", "spp=2"]
 
 
 def start_viewer(args, cwd):
-    """``dvr-mi view ARGS --no-browser`` as a process: (process, its URL)."""
-    proc = subprocess.Popen(DVR_MI + ["view", *args, "--no-browser"], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            raise AssertionError(f"the viewer ended: {proc.wait()} {proc.stderr.read()}")
-        m = re.search(r"(http://\S+/)", line)
-        if m:
-            return proc, m.group(1)
-    proc.kill()
-    raise AssertionError("no URL within 120 s")
+    """``dvr-mi view ARGS --no-browser`` as a process (its stderr in ``cwd/viewer.log``, read
+    back by ``proc.log``): (process, its URL)."""
+    log = open(os.path.join(cwd, "viewer.log"), "w+")
+    proc, url = bench_viewer.start_viewer(args, cwd, log)
+    proc.log = log
+    return proc, url
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +135,6 @@ def test_an_opacity_drag_then_save_scene_renders_the_same_frame(browser, viewer,
     before = image(page)
     # the fourth opacity point (800 HU, 0.45) dragged down: less bone
     rng = state(page, "tf_range")
-    box = page.locator("#tf-editor").bounding_box()
     pts = doc[0]["Points"]
     lo, hi = min(rng[0], doc[0]["RGBPoints"][0], pts[0]), max(rng[1], doc[0]["RGBPoints"][-4], pts[-4])
     px = 8 + (pts[12] - lo) / (hi - lo) * (360 - 16)
@@ -307,7 +300,8 @@ def test_ctrl_c_ends_the_viewer(tmp_path):
     t = time.monotonic()
     code = proc.wait(20)
     assert time.monotonic() - t < 2 and code == 130, code
-    err = proc.stderr.read()
+    proc.log.seek(0)
+    err = proc.log.read()
     assert err.strip().splitlines()[-1] == "dvr-mi: interrupted" and "Traceback" not in err, err
 
 

@@ -19,7 +19,6 @@ Prints a table (the CPU and date named) and writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import signal
