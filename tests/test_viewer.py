@@ -322,10 +322,13 @@ def test_the_viewer_from_python_and_its_jupyter_view(browser):
         urllib.request.urlopen(v.url, timeout=5)
 
 
-def test_a_screenshot_of_the_page(browser, tmp_path):
-    """The README's picture of the viewer (this test takes it: set DVR_MI_SCREENSHOT to a path to
-    keep it): the CT head at 512^2 with Phong shading."""
-    proc, url = start_viewer([CT_HEAD, "--preset", "ct-bone", "-D", "shading=phong"], tmp_path)
+def test_a_screenshot_of_the_page(browser, viewer, tmp_path):
+    """The README's picture of the viewer, which this test takes: with DVR_MI_SCREENSHOT set to a
+    path, of the CT head at the viewer's own 512^2 with Phong shading, kept there; else of the
+    module's small viewer (the same page, fewer pixels to render)."""
+    keep = os.environ.get("DVR_MI_SCREENSHOT")
+    proc, url = start_viewer([CT_HEAD, "--preset", "ct-bone", "-D", "shading=phong"], tmp_path) if keep \
+        else (None, viewer[1])
     try:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(url)
@@ -333,11 +336,12 @@ def test_a_screenshot_of_the_page(browser, tmp_path):
         first = state(page, "frame_id")
         drag(page, "#view", -60, 25)
         settle(page, after=first)
-        path = os.environ.get("DVR_MI_SCREENSHOT") or str(tmp_path / "viewer.png")
+        path = keep or str(tmp_path / "viewer.png")
         page.screenshot(path=path)
         from PIL import Image
         shot = np.asarray(Image.open(path).convert("RGB"), np.float32)
         assert shot.shape == (800, 1280, 3) and shot.std() > 20
         page.close()
     finally:
-        stop(proc)
+        if proc is not None:
+            stop(proc)
