@@ -189,3 +189,36 @@ def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
     assert loop._plan()[0] == "estimated"
     loop._shown = (loop.version, "failed")
     assert loop._plan() is None                                        # an error waits for new input
+
+
+class InstantView(FakeView):
+    """Renders at once (zeros), counting its frames."""
+    def __init__(self):
+        super().__init__("split", "emission")
+        self.settings = Settings(quadrature="split", size=32, spp=2)
+        self.rendered = []
+
+    def render(self, size, spp, seed, quadrature=None):
+        self.rendered.append((size, spp, quadrature))
+        return np.zeros((size, size, 3), np.float32)
+
+
+def test_the_frame_loop_says_what_it_renders_and_ends_at_the_certified_frame():
+    import threading
+    view, starts, frames, done = InstantView(), [], [], threading.Event()
+
+    def shown(frame):
+        frames.append(frame)
+        if frame.final:
+            done.set()
+    loop = FrameLoop(view, shown, on_start=starts.append).start()
+    try:
+        loop.changed(settled=True)
+        assert done.wait(10)
+    finally:
+        loop.stop()
+    assert [f.stage for f in frames] == ["full", "certified", "certified"] and frames[-1].spp == 2
+    assert starts[0] == "rendering 32x32, riemann, 1 spp (full)" and starts[-1].startswith(
+        "rendering 32x32, split, 2 spp (certified), about")                  # 1 spp measured before
+    assert view.rendered == [(32, 1, "riemann"), (32, 1, "split"), (32, 2, "split")]
+    assert "certified, every pixel within 1e-03" in frames[-1].status()

@@ -95,7 +95,7 @@ class FrameLoop:
         self.cost = {}                       # (size, rule, shading) -> measured seconds (the last)
         self._cv = threading.Condition()
         self._stop = False
-        self._shown = (-1, None)             # (version, still step or "interactive") of the last frame
+        self._shown = (0, "idle")            # (version, still step, "interactive", "failed" or "idle")
         self._thread = threading.Thread(target=self._run, name="dvr-mi viewer frames", daemon=True)
         self.still = None                    # the last still frame (what Save image writes)
         self.still_image = None              # its float image
@@ -149,8 +149,8 @@ class FrameLoop:
         None (``step``: the index of a still stage; ``final``: the last of them)."""
         s = self.view.settings
         version, step = self._shown
-        if version == self.version and step == "failed":
-            return None                      # the error is shown; wait for new input
+        if version == self.version and step in ("failed", "idle"):
+            return None                      # an error shown, or nothing asked yet: wait for input
         if self.dragging and version == self.version:
             return None                      # a button held still: the drag goes on
         interacting = self.dragging or time.monotonic() - self.last_input < SETTLE
@@ -183,6 +183,19 @@ class FrameLoop:
                 return size
         return sizes[-1]
 
+    def starting(self, stage, size, spp, rule, shading):
+        """What the page says while a still frame renders, with its expected time where a frame
+        of that size and rule has rendered before (at 1 spp: times ``spp``).
+
+        >>> loop = FrameLoop(None, print)
+        >>> loop.cost[(512, "split", "emission")] = 0.3
+        >>> loop.starting("certified", 512, 4, "split", "emission")
+        'rendering 512x512, split, 4 spp (certified), about 1.2 s'
+        """
+        text = f"rendering {size}x{size}, {rule}, {spp} spp ({stage})"
+        t = self.cost.get((size, rule, shading))
+        return text if t is None else f"{text}, about {t * spp:.1f} s"
+
     def _run(self):
         while True:
             with self._cv:
@@ -200,7 +213,7 @@ class FrameLoop:
             stage, size, spp, rule, step, final = plan
             s = self.view.settings
             if stage != "interactive":
-                self.on_start(f"rendering {size}x{size}, {rule}, {spp} spp ({stage})")
+                self.on_start(self.starting(stage, size, spp, rule, s.shading))
             try:
                 t = time.perf_counter()
                 img = self.view.render(size, spp, 0, quadrature=rule)

@@ -216,6 +216,7 @@ class Page:
             with layout.toolbar:
                 v.VSpacer()
                 html.Div("{{ busy }}", id="busy", v_show="busy", classes="text-caption mr-4 text-medium-emphasis")
+                v.VProgressCircular(indeterminate=True, v_show="busy", size=18, width=2, classes="mr-4")
                 html.Div("{{ status }}", id="status", classes="text-caption mr-4")
                 v.VBtn("Reset view", id="reset", click="trame.trigger('reset_camera')", variant="tonal", classes="mr-2")
             with layout.drawer as drawer:
