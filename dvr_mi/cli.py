@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import sys
 import tempfile
@@ -10,7 +9,9 @@ import time
 import traceback
 import warnings
 
+from . import outputs
 from .errors import error_line
+from .outputs import IMAGE_EXTENSIONS, replaced_atomically, srgb8
 from .camera import VIEWS
 from .interrupts import Interrupts, caused_by_interrupt, interruptible
 from .progress import Progress
@@ -41,47 +42,12 @@ def _defines(pairs):
     return out
 
 
-@contextlib.contextmanager
-def replaced_atomically(path, interrupts=None):
-    """A temporary file beside ``path`` to write, renamed to ``path`` when the block succeeds
-    and removed when it fails (or, with ``interrupts``, when the process ends on Ctrl-C): no
-    partial output file, ever."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=os.path.splitext(path)[1], dir=folder)
-    os.close(fd)
-    try:
-        with interrupts.temporary(tmp) if interrupts is not None else contextlib.nullcontext():
-            yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes it private: give it a normal file's mode
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def srgb8(bmp):
-    """A bitmap as 8-bit sRGB (RGB, or Y for one channel): what PNG and GIF frames hold."""
-    import mitsuba as mi
-    return bmp.convert(mi.Bitmap.PixelFormat.RGB if bmp.channel_count() >= 3 else mi.Bitmap.PixelFormat.Y,
-                       mi.Struct.Type.UInt8, srgb_gamma=True)
-
-
 def write_image(img, path, interrupts=None):
-    """Write a rendered tensor: linear EXR (``.exr``) or sRGB 8-bit PNG (``.png``). The file is
-    written under a temporary name and renamed, so a failure (or Ctrl-C: ``interrupts``, a
-    :class:`dvr_mi.interrupts.Interrupts`) leaves no partial file."""
-    import mitsuba as mi
+    """:func:`dvr_mi.outputs.write_image`, or exit with the CLI's line for another extension."""
     ext = os.path.splitext(path)[1].lower()
-    if ext not in (".exr", ".png"):
+    if ext not in IMAGE_EXTENSIONS:
         raise SystemExit(f"dvr-mi: output '{path}': unsupported extension '{ext}'; use .exr or .png")
-    bmp = mi.Bitmap(img)
-    if ext == ".png":
-        bmp = srgb8(bmp)
-    with replaced_atomically(path, interrupts) as tmp:
-        bmp.write(tmp)
+    outputs.write_image(img, path, interrupts)
 
 
 def cmd_render(args):
@@ -431,8 +397,6 @@ def cmd_view(args):
             presets.known(args.preset)
         except TransferFunctionError as e:
             raise SystemExit(f"dvr-mi: {e}")
-    if not is_scene(args.scene) and not os.path.exists(args.scene) and ":" not in args.scene:
-        raise SystemExit(f"dvr-mi: volume '{args.scene}' not found")
     use_variant(args.variant)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"dvr-mi: warning: serving on {args.host}: anyone who can reach this address can use the viewer "

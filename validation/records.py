@@ -2,9 +2,9 @@
 result (checks, tables, figures and every number), and the JSON files of the benchmarks."""
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass, field
+
+from dvr_mi import outputs
 
 QUICK, FULL = "quick", "full"
 
@@ -52,13 +52,5 @@ class StudyResult:
 def write_json(path, data):
     """Write a benchmark's or study's numbers to ``path`` (its folder created) and say so: whole
     or not at all (written beside it, then renamed), so that Ctrl-C leaves no partial file."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    partial = f"{path}.partial"
-    try:
-        with open(partial, "w") as f:
-            json.dump(data, f, indent=1)
-        os.replace(partial, path)
-    finally:
-        if os.path.exists(partial):
-            os.remove(partial)
+    outputs.write_json(path, data)
     print(f"wrote {path}")

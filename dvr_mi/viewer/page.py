@@ -16,7 +16,8 @@ import sys
 import numpy as np
 
 from .frames import FrameLoop
-from .view import Settings, ViewerError, View
+from ..outputs import write_image
+from .view import Settings, ViewerError, View, check_folder
 
 #: Degrees of orbit per pixel of drag.
 DEGREES_PER_PIXEL = 0.4
@@ -278,21 +279,13 @@ def _controls(html, v):
 
 def save_still(frames, path):
     """Write the still frame on screen (its float image: EXR as rendered, PNG as 8-bit sRGB)."""
-    import mitsuba as mi
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in (".png", ".exr"):
-        raise ViewerError(f"'{path}': an image file ends in .png or .exr")
     if frames.still_image is None:
         raise ViewerError("no still frame yet: wait for the frame to settle")
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise ViewerError(f"folder '{folder}' does not exist")
-    bmp = mi.Bitmap(np.ascontiguousarray(frames.still_image, np.float32))
-    if ext == ".png":
-        bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
-    partial = f"{path}.partial{ext}"
-    bmp.write(partial)
-    os.replace(partial, path)
+    check_folder(path)
+    try:
+        write_image(np.ascontiguousarray(frames.still_image, np.float32), path)
+    except ValueError as e:                          # the extension
+        raise ViewerError(str(e)) from None
     return path
 
 
@@ -347,7 +340,8 @@ class Viewer:
         up, failed = threading.Event(), []
 
         def run():
-            asyncio.set_event_loop(asyncio.new_event_loop())
+            loop = asyncio.new_event_loop()
+            asyncio.set_event_loop(loop)
             from trame.app import get_server
             self.server = get_server(f"dvr-mi-view-{id(self)}", client_type="vue3")
 
@@ -364,6 +358,8 @@ class Viewer:
             except Exception as e:                  # noqa: BLE001 (handed to the caller)
                 failed.append(e)
                 up.set()
+            finally:
+                loop.close()
         self._thread = threading.Thread(target=run, name="dvr-mi viewer server", daemon=True)
         self._thread.start()
         up.wait(120)

@@ -13,6 +13,8 @@ from __future__ import annotations
 import os
 import xml.etree.ElementTree as ET
 
+from ..outputs import write_text
+
 #: XML tags of Mitsuba's property values.
 VALUE_TAGS = ("float", "integer", "boolean", "string")
 
@@ -115,10 +117,7 @@ class SceneFile:
                 ET.SubElement(sun, "vector", name="direction", value=", ".join(f"{float(c):.9g}" for c in light))
         ET.indent(root)
         text = ET.tostring(root, encoding="unicode")
-        partial = f"{path}.partial"
-        with open(partial, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-        os.replace(partial, path)
+        write_text(path, text + "\n")
         return path
 
     def _absolute_paths(self, root):

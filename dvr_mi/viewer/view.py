@@ -9,7 +9,6 @@ transfer-function edit replays recorded kernels, and only a new setting or size 
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import tempfile
@@ -20,6 +19,7 @@ import numpy as np
 
 from ..camera import look_at, rotation, up_axis, volume_centre
 from ..transfer_function import BETWEEN_POINTS, EXTINCTION, TransferFunctionError, from_dict, to_paraview
+from ..outputs import write_json
 from .scene_file import SceneFile, SceneFileError
 
 SHADINGS = ("emission", "phong")
@@ -83,6 +83,13 @@ class Settings:
         else:
             props.pop("step_size", None)
         return props
+
+
+def check_folder(path):
+    """A file the page asks to write goes to a folder that exists (the viewer makes none)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ViewerError(f"folder '{folder}' does not exist")
 
 
 def _finite(name, v, lo, hi):
@@ -362,17 +369,13 @@ class View:
         it (``<name>.tf.json``): ``dvr-mi render path`` renders the still frame of the current
         view (its size, rule, ``spp`` and seed 0). Returns (xml path, tf path)."""
         if not path.lower().endswith(".xml"):
-            raise ViewerError(f"save scene: '{path}' is not an .xml file")
-        folder = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(folder):
-            raise ViewerError(f"save scene: folder '{folder}' does not exist")
+            raise ViewerError(f"'{path}' is not an .xml file")
+        check_folder(path)
         with self.lock:
             self._apply()
             s = self.settings
             tf_path = os.path.splitext(os.path.abspath(path))[0] + ".tf.json"
-            with open(tf_path + ".partial", "w", encoding="utf-8") as f:
-                json.dump(self.tf_document, f, indent=1)
-            os.replace(tf_path + ".partial", tf_path)
+            write_json(tf_path, self.tf_document)
             self.file.write(path, to_world=self.orbit.matrix().tolist(), fov=self.fov, size=s.size,
                             spp=int(spp or s.spp), integrator=s.integrator(self.base_integrator),
                             transfer_function=tf_path, background=[s.background] * 3, light=s.light)
