@@ -50,6 +50,14 @@ def part_count(lanes):
     return 1 if lanes < 4 * PART_LANES else min(MAX_PARTS, lanes // PART_LANES)
 
 
+def check_film(film):
+    """``film``, or a ValueError where it has no pixels (a render would fail in the block)."""
+    size = film.crop_size()
+    if size[0] < 1 or size[1] < 1:
+        raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
+    return film
+
+
 class MaskedBlock:
     """An image block whose ``put`` takes only the active lanes (what Mitsuba's
     ``ADIntegrator._splat_to_block`` calls, for one part of a frame)."""
@@ -250,9 +258,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.use_sensor(scene, sensor)
-        size = self._sensor.film().crop_size()
-        if size[0] < 1 or size[1] < 1:
-            raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
+        check_film(self._sensor.film())
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
     def render_parts(self, scene, sensor=0, seed=0, spp=0, parts=None, progress=None):
@@ -273,10 +279,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         of 2^19 lanes."""
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.use_sensor(scene, sensor)
-        film = sensor.film()
-        size = film.crop_size()
-        if size[0] < 1 or size[1] < 1:
-            raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
+        film = check_film(sensor.film())
         with dr.suspend_grad(), self.prepared(self._prepared or self.prepare_context(scene, sensor)):
             sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
             traced = film.crop_size() + (2 * film.rfilter().border_size() if film.sample_border() else 0)

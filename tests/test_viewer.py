@@ -14,7 +14,7 @@ import pytest
 
 from conftest import CT_HEAD
 from dvr_mi.validation.bench import viewer as bench_viewer
-from dvr_mi.validation.bench.viewer import stop     # Ctrl-C, and a kill (and an error) past 30 s
+from dvr_mi.validation.bench.viewer import settle, state, stop   # stop: Ctrl-C, a kill (and an error) past 30 s
 
 pytestmark = [pytest.mark.needs_data(CT_HEAD)]
 
@@ -61,22 +61,6 @@ def open_page(browser, url):
     page.goto(url)
     settle(page)
     return page
-
-
-def state(page, key):
-    return page.evaluate(f"window.trame && window.trame.state ? window.trame.state.get({json.dumps(key)}) : null")
-
-
-def settle(page, timeout=90.0, stage=None, after=0):
-    """Wait for the still sequence to end (the last stage of the newest input shown, a frame
-    after frame ``after``); returns the frame's number."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if state(page, "frame_final") and (stage is None or state(page, "frame_stage") == stage) and \
-                (state(page, "frame_id") or 0) > after:
-            return state(page, "frame_id")
-        time.sleep(0.05)
-    raise AssertionError(f"no still frame within {timeout} s: {state(page, 'status')} {state(page, 'message')}")
 
 
 def image(page):

@@ -15,10 +15,13 @@ It imports the renderer's modules; nothing of the renderer imports it.
 from __future__ import annotations
 
 
-def Viewer(source, **options):                  # noqa: N802 (the class, imported when first used)
-    """:class:`dvr_mi.viewer.page.Viewer`: the viewer served from a thread (Python, Jupyter)."""
-    from .page import Viewer as _Viewer
-    return _Viewer(source, **options)
+def __getattr__(name):
+    """``dvr_mi.viewer.Viewer`` (:class:`dvr_mi.viewer.page.Viewer`, the viewer served from a
+    thread: Python, Jupyter), imported with trame when first used."""
+    if name == "Viewer":
+        from .page import Viewer
+        return Viewer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def view(source, **options):

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..transfer_function import linear_to_srgb
+
 #: Interactive sizes, as fractions of the still frame's edge (largest first).
 SCALES = (1.0, 0.75, 0.5, 0.375, 0.25, 0.125)
 
@@ -62,7 +64,8 @@ class Frame:
         return f"{what}: {label} ({self.seconds * 1e3:.0f} ms)"
 
 
-_SRGB = None
+#: 8-bit sRGB of 4096 linear values from 0 to 1 (:func:`srgb8`'s table).
+SRGB_TABLE = np.round(255 * linear_to_srgb(np.linspace(0, 1, 4096))).astype(np.uint8)
 
 
 def srgb8(img):
@@ -71,12 +74,8 @@ def srgb8(img):
     >>> srgb8(np.array([[0.0, 0.5, 1.0]])).tolist()
     [[0, 188, 255]]
     """
-    global _SRGB
-    if _SRGB is None:
-        from ..transfer_function import linear_to_srgb
-        _SRGB = np.round(255 * linear_to_srgb(np.linspace(0, 1, 4096))).astype(np.uint8)
     idx = np.clip(np.nan_to_num(img, nan=0.0) * 4095 + 0.5, 0, 4095).astype(np.int32)
-    return np.ascontiguousarray(_SRGB[idx])
+    return np.ascontiguousarray(SRGB_TABLE[idx])
 
 
 class FrameLoop:

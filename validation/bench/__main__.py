@@ -56,8 +56,8 @@ def commands(out, only=None):
 def run(benchmarks, progress, stdout=None, stderr=None):
     """Run ``benchmarks`` ((name, command line) pairs) in turn, their output relayed line by
     line above ``progress`` (a :class:`dvr_mi.progress.Progress`); returns the names of those
-    that failed. Each runs in a session of its own, so that the terminal's Ctrl-C reaches only
-    this process, which ends the benchmark (:mod:`dvr_mi.interrupts`)."""
+    that failed. Each runs in a process group of its own (``start_new_session``), so that the
+    terminal's Ctrl-C reaches only this process, which ends the benchmark (:mod:`dvr_mi.interrupts`)."""
     stdout, stderr = stdout or sys.stdout, stderr or sys.stderr
     failed = []
     for i, (name, argv) in enumerate(benchmarks):

@@ -19,6 +19,7 @@ Prints a table (the CPU and date named) and writes JSON.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import signal
@@ -81,16 +82,20 @@ def stop(proc):
 
 
 def state(page, key):
-    return page.evaluate(f"window.trame && window.trame.state ? window.trame.state.get('{key}') : null")
+    """The page's trame state ``key`` (None before the client is up)."""
+    return page.evaluate(f"window.trame && window.trame.state ? window.trame.state.get({json.dumps(key)}) : null")
 
 
-def settle(page, timeout=120.0, stage=None):
+def settle(page, timeout=90.0, stage=None, after=0):
+    """Wait for the still frames to end (the last stage of the newest input shown, of ``stage``
+    where given, a frame after frame number ``after``); returns the frame's number."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if state(page, "frame_final") and (stage is None or state(page, "frame_stage") == stage):
-            return
+        if state(page, "frame_final") and (stage is None or state(page, "frame_stage") == stage) and \
+                (state(page, "frame_id") or 0) > after:
+            return state(page, "frame_id")
         time.sleep(0.05)
-    raise RuntimeError("no still frame")
+    raise RuntimeError(f"no still frame within {timeout} s: {state(page, 'status')} {state(page, 'message')}")
 
 
 def drag(page, x, y, seconds, path):
