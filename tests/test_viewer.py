@@ -14,7 +14,7 @@ import pytest
 
 from conftest import CT_HEAD
 from dvr_mi.validation.bench import viewer as bench_viewer
-from dvr_mi.validation.bench.viewer import settle, state, stop   # stop: Ctrl-C, a kill (and an error) past 30 s
+from dvr_mi.validation.bench.viewer import acted, settle, state, stop   # stop: Ctrl-C, a kill (and an error) past 30 s
 
 pytestmark = [pytest.mark.needs_data(CT_HEAD)]
 
@@ -170,18 +170,12 @@ def choose(page, selector, option):
 def test_split_converges_to_a_certified_frame_then_phong_is_estimated(browser, viewer):
     _, url, _ = viewer
     page = open_page(browser, url)
-    first = state(page, "frame_id")
-    choose(page, "#quadrature", "split")
-    settle(page, stage="certified", after=first)
+    settle(page, stage="certified", version=acted(page, lambda: choose(page, "#quadrature", "split")))
     assert re.search(r"160x160, split, 2 spp: certified, every pixel within 1e-03", state(page, "status"))
-    first = state(page, "frame_id")
-    choose(page, "#shading", "phong")
-    settle(page, stage="estimated", after=first)
+    settle(page, stage="estimated", version=acted(page, lambda: choose(page, "#shading", "phong")))
     assert "estimated" in state(page, "status") and "certified" not in state(page, "status")
-    first = state(page, "frame_id")
-    choose(page, "#shading", "emission")
-    choose(page, "#quadrature", "riemann")
-    settle(page, stage="samples", after=first)
+    acted(page, lambda: choose(page, "#shading", "emission"))
+    settle(page, stage="samples", version=acted(page, lambda: choose(page, "#quadrature", "riemann")))
     page.close()
 
 
@@ -234,13 +228,9 @@ def test_a_nan_point_an_unknown_preset_and_a_bad_preset_file(browser, viewer, tm
     good = tmp_path / "good.json"
     good.write_text(json.dumps([{"Name": "mine", "ColorSpace": "RGB", "RGBPoints": [-1000, 0, 0, 0, 2000, 1, 0.5, 0.2],
                                  "Points": [-1000, 0, 0.5, 0, 300, 0, 0.5, 0, 2000, 0.5, 0.5, 0]}]))
-    first = state(page, "frame_id")
-    page.set_input_files("#tf-file", str(good))
-    settle(page, after=first)
+    settle(page, version=acted(page, lambda: page.set_input_files("#tf-file", str(good))))
     assert state(page, "tf_doc")[0]["Name"] == "mine" and not state(page, "message")
-    first = state(page, "frame_id")
-    choose(page, "#preset", "ct-bone")
-    settle(page, after=first)
+    settle(page, version=acted(page, lambda: choose(page, "#preset", "ct-bone")))
     assert state(page, "tf_doc")[0]["Name"] == "CT-Bone"
     page.close()
 

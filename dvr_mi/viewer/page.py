@@ -99,7 +99,7 @@ class Page:
             "size": s.size, "spp": s.spp, "background": round(s.background, 6),
             "light": ", ".join(f"{c:.3g}" for c in s.light),
             "status": "loading...", "message": "", "busy": "", "frame_id": 0, "frame_version": 0, "frame_stage": "",
-            "frame_final": False, "frame_input_time": 0.0,
+            "frame_final": False, "frame_input_time": 0.0, "input_version": 0,
             "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
         })
 
@@ -152,7 +152,7 @@ class Page:
         self.state.message = ""
         if not dragging:
             self.state.tf_doc = self.view.tf_document
-        self.frames.changed(dragging=bool(dragging), settled=not dragging)
+        self._changed(dragging=bool(dragging), settled=not dragging)
         return True
 
     def tf_edit(self, doc, dragging=False):
@@ -188,11 +188,18 @@ class Page:
             self.state.message = f"settings not used: {e}"
             return
         self.state.message = ""
-        self.frames.changed(settled=True)
+        self._changed(settled=True)
 
     def reset_camera(self):
         self.view.orbit = self.view.home
-        self.frames.changed(settled=True)
+        self._changed(settled=True)
+
+    def _changed(self, **how):
+        """An edit from the page's controls: the frame loop renders it, and ``input_version``
+        (the loop's version that includes it) tells the page which frames show it (a frame
+        whose ``frame_version`` is at least that)."""
+        self.frames.changed(**how)
+        self.state.input_version = self.frames.version
 
     def save_scene(self, path):
         try:

@@ -86,16 +86,30 @@ def state(page, key):
     return page.evaluate(f"window.trame && window.trame.state ? window.trame.state.get({json.dumps(key)}) : null")
 
 
-def settle(page, timeout=90.0, stage=None, after=0):
+def settle(page, timeout=90.0, stage=None, after=0, version=0):
     """Wait for the still frames to end (the last stage of the newest input shown, of ``stage``
-    where given, a frame after frame number ``after``); returns the frame's number."""
+    where given, a frame after frame number ``after``, showing input ``version`` or later: see
+    :func:`acted`); returns the frame's number."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if state(page, "frame_final") and (stage is None or state(page, "frame_stage") == stage) and \
-                (state(page, "frame_id") or 0) > after:
+                (state(page, "frame_id") or 0) > after and (state(page, "frame_version") or 0) >= version:
             return state(page, "frame_id")
         time.sleep(0.05)
     raise RuntimeError(f"no still frame within {timeout} s: {state(page, 'status')} {state(page, 'message')}")
+
+
+def acted(page, action, timeout=30.0):
+    """Do ``action()`` (a control of the page) and return the input version the server gave it
+    (``input_version``), for :func:`settle` to wait for the frames that show it."""
+    before = state(page, "input_version") or 0
+    action()
+    deadline = time.monotonic() + timeout
+    while (state(page, "input_version") or 0) <= before:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the server took no input within {timeout} s: {state(page, 'message')}")
+        time.sleep(0.02)
+    return state(page, "input_version")
 
 
 def drag(page, x, y, seconds, path):
