@@ -30,7 +30,7 @@ from . import geometry
 from .geometry import ray_box
 from .grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from .preintegration import AttachedKnots, LinearEnds, segment_integral, segment_replay
-from .skipping import MacrocellGrid, cell_ranges, max_sigma_over_ranges
+from .skipping import MacrocellGrid, cell_ranges, emptiness, empty_over_ranges
 from .split_volume import SplitVolume
 
 #: Index of "no medium" (vacuum between media).
@@ -287,15 +287,17 @@ class _TFAdapter:
     def macrocells(self, block):
         m = self.medium
         tensor = m.data_tensor()
-        key = (id(m), tensor.array.index, id(m.compiled), m.scale_value, block)
+        # by what decides the empty cells: an edit that keeps them keeps the grid
+        key = (id(m), tensor.array.index, emptiness(m.compiled, m.scale_value), block)
 
         def build():
             # the data ranges depend on the data only: a new transfer function reuses them
+            # (in a store of their own: a run of edits must not push them out)
             lo, hi = _cached_macrocells((id(m), tensor.array.index, block), (m, tensor), lambda: cell_ranges(
-                np.array(tensor.array).reshape(tensor.shape[:3]), block))
-            return MacrocellGrid(max_sigma_over_ranges(m.compiled, lo, hi, m.scale_value),
+                np.array(tensor.array).reshape(tensor.shape[:3]), block), name="_dvr_cell_ranges")
+            return MacrocellGrid(empty_over_ranges(m.compiled, lo, hi, m.scale_value),
                                  m.world_to_unit(), tensor.shape[2::-1], block)
-        return _cached_macrocells(key, (m, tensor, m.compiled), build)
+        return _cached_macrocells(key, (m, tensor), build)
 
 
 _WARNED: set = set()
@@ -430,7 +432,7 @@ class _MitsubaAdapter:
 
         def build():
             _, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
-            return MacrocellGrid(np.maximum(hi, 0.0) * scale, self.world_to_unit, self.resolution, block)
+            return MacrocellGrid(np.maximum(hi, 0.0) * scale <= 0.0, self.world_to_unit, self.resolution, block)
         return _cached_macrocells(key, (self.medium, tensor), build)
 
     def gradients(self):
@@ -462,13 +464,13 @@ def spectrum_of(values):
 _MACROCELLS: dict = {}
 
 
-def _cached_macrocells(key, keep_alive, build):
+def _cached_macrocells(key, keep_alive, build, name="_dvr_macrocells"):
     """Macrocell grids (and data ranges, and the split rule's per-cell transparency bits) by
     (owner, data variable, ...), the owner ``keep_alive[0]``. The entry holds what the key names
     by id or index (owner, transfer function, and a reference to the data tensor), so that no id
     or variable index can be recycled while cached. An owner that takes attributes (a ``tfmedium``) keeps its own latest
     eight (:func:`owner_store`); the others share the latest eight."""
-    store, shared = owner_store(keep_alive[0], "_dvr_macrocells", _MACROCELLS)
+    store, shared = owner_store(keep_alive[0], name, _MACROCELLS)
     entry = store.get(key)
     if entry is None:
         if len(store) >= 8:

@@ -93,6 +93,40 @@ def max_sigma_over_ranges(compiled, lo, hi, scale=1.0):
     return np.maximum(best, range_max(tf.sigma_x, tf.sigma, lo, hi)) * scale
 
 
+def emptiness(compiled, scale=1.0):
+    """What :func:`empty_over_ranges` reads of a compiled transfer function times ``scale``:
+    (the pad, one table entry; the extinction's zero runs), hashable. Two transfer functions
+    with the same leave the same cells empty (an edit of a point's non-zero opacity keeps the
+    macrocell grid).
+
+    Worked numbers: knots 0, 1, 2, 3 with extinctions 0, 0, 2, 0 in a 4-entry table give
+    (1.0, ((-inf, 1.0), (3.0, inf)))."""
+    from .transfer_function import zero_runs
+    x0, x1 = compiled.x_range
+    pad = (x1 - x0) / max(compiled.entries - 1, 1)
+    runs = zero_runs(compiled.tf.sigma_x, compiled.tf.sigma) if scale > 0.0 else [(-np.inf, np.inf)]
+    return float(pad), tuple(runs)
+
+
+def empty_over_ranges(compiled, lo, hi, scale=1.0):
+    """Per data interval [lo, hi] (arrays), whether a transfer function (a
+    :class:`dvr_mi.transfer_function.CompiledTransferFunction`) times ``scale`` has no extinction
+    anywhere on it, widened by one lookup-table entry each way: where
+    :func:`max_sigma_over_ranges` is 0, found as the interval lying inside one of the extinction's
+    zero runs (two searches per interval, whatever the knots' count).
+
+    Worked numbers: knots 0, 1, 2, 3 with extinctions 0, 0, 2, 0 have the zero runs (-inf, 1)
+    and (3, inf); with a 4-entry table (pad 1) the interval [-5, 0] is empty, [0, 0.5] is not."""
+    pad, runs = emptiness(compiled, scale)
+    lo, hi = lo.astype(np.float64) - pad, hi.astype(np.float64) + pad
+    if not runs:
+        return np.zeros(np.shape(lo), bool)
+    starts, ends = np.array(runs, np.float64).T
+    k = np.searchsorted(starts, lo, side="right") - 1       # the last run starting at or before lo
+    run = np.maximum(k, 0)
+    return (k >= 0) & (hi <= ends[run])
+
+
 def range_max(x, values, lo, hi):
     """Per interval [lo, hi] (arrays), the largest of ``values`` at the sorted points ``x`` that
     lie in it (-inf where none does): a sparse table of maxima over runs of 2^j points answers
@@ -160,19 +194,19 @@ def signed_distance(empty, cap=MAX_DISTANCE):
 
 
 class MacrocellGrid:
-    """Per-cell extinction bounds, kept as the signed distances of :func:`signed_distance`
-    (empty: the bound is 0) in a flat array over the grid's unit cube. ``resolution``: the
-    voxel grid's (X, Y, Z); ``block``: voxels per cell edge (the last cell of an axis may be
-    partial)."""
+    """Which cells are empty (``empty``, bools (Mz, My, Mx): no extinction anywhere in the
+    cell), kept as the signed distances of :func:`signed_distance` in a flat array over the
+    grid's unit cube. ``resolution``: the voxel grid's (X, Y, Z); ``block``: voxels per cell
+    edge (the last cell of an axis may be partial)."""
 
-    def __init__(self, bound, world_to_unit, resolution, block):
+    def __init__(self, empty, world_to_unit, resolution, block):
         # opaque: another volume or transfer function must not recompile the kernel
-        shape = np.asarray(bound).shape                                        # (Mz, My, Mx)
+        shape = np.asarray(empty).shape                                        # (Mz, My, Mx)
         c = KernelConstants([r / block for r in resolution])
         self.per_unit = [c[i] for i in range(3)]                               # cells per unit
         m = KernelConstants(shape[::-1], mi.UInt32)
         self.cells = [m[i] for i in range(3)]                                  # (Mx, My, Mz)
-        self.values = owned_floats(signed_distance(np.asarray(bound) <= 0.0))
+        self.values = owned_floats(signed_distance(np.asarray(empty, bool)))
         self.world_to_unit = opaque_transform(world_to_unit)
 
     def unit_ray(self, ray):

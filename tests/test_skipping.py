@@ -40,6 +40,26 @@ def test_max_sigma_is_conservative():
     assert np.sum(bound == 0) > 100          # most random ranges are empty for a narrow TF
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_empty_over_ranges_is_where_the_bound_is_zero(seed):
+    """The zero-run test of empty cells agrees with the bound it replaces, interval by interval,
+    on transfer functions with zero stretches inside, at the ends, and none at all."""
+    from dvr_mi.skipping import empty_over_ranges
+    rng = np.random.default_rng(seed)
+    xs = np.sort(rng.uniform(0, 1, 12))
+    sigma = np.where(rng.random(12) < 0.5, 0.0, rng.uniform(0.1, 3, 12))
+    if seed == 3:
+        sigma[:] = rng.uniform(0.1, 3, 12)                    # no zero anywhere
+    rows = "; ".join(f"{x} 1 1 1 {s}" for x, s in zip(xs, sigma))
+    compiled = compile_transfer_function(parse_inline(rows), 4096)
+    lo = rng.uniform(-0.2, 1.2, 4000)
+    hi = lo + rng.exponential(0.05, 4000)
+    empty = empty_over_ranges(compiled, lo, hi)
+    assert np.array_equal(empty, max_sigma_over_ranges(compiled, lo, hi) <= 0.0)
+    assert empty.any() == (seed != 3) and not empty.all()
+    assert empty_over_ranges(compiled, lo, hi, scale=0.0).all()
+
+
 #: Samples along the longest ray through ml_scene's [-1, 1]^3 box at its default half-voxel step
 #: (n = 64): 2 sqrt(3) / (1 / 64). Skipping leaves out samples that add exact zeros, so the two
 #: images are the same sums (equal bit for bit where measured); the float32 bound of the samples
@@ -188,7 +208,7 @@ def test_jumps_never_leave_the_grid():
     from dvr_mi.skipping import MacrocellGrid
     bound = np.zeros((8, 8, 8))
     bound[0, 0, 0] = 1.0               # one full corner cell: the far cells' blocks reach past the grid
-    grid = MacrocellGrid(bound, mi.ScalarTransform4f(), (32, 32, 32), 4)    # unit cube = world
+    grid = MacrocellGrid(bound <= 0.0, mi.ScalarTransform4f(), (32, 32, 32), 4)    # unit cube = world
     rng = np.random.default_rng(5)
     o = rng.uniform(0.7, 0.95, (500, 3))
     d = rng.normal(size=(500, 3))

@@ -118,14 +118,10 @@ def test_an_opacity_drag_then_save_scene_renders_the_same_frame(browser, viewer,
     doc = state(page, "tf_doc")
     before = image(page)
     # the fourth opacity point (800 HU, 0.45) dragged down: less bone
-    rng = state(page, "tf_range")
     pts = doc[0]["Points"]
-    lo, hi = min(rng[0], doc[0]["RGBPoints"][0], pts[0]), max(rng[1], doc[0]["RGBPoints"][-4], pts[-4])
-    px = 8 + (pts[12] - lo) / (hi - lo) * (360 - 16)
-    bottom, top = 200 - 18 - 16, 8
-    py = bottom - pts[13] * (bottom - top)
+    at, box = page.evaluate("window.dvrEditor.pointAt('opacity', 3)"), page.locator("#tf-editor").bounding_box()
     first = state(page, "frame_id")
-    drag(page, "#tf-editor", 0, 40, start=(px / 360, py / 200))
+    drag(page, "#tf-editor", 0, 40, start=((at["x"] - box["x"]) / box["width"], (at["y"] - box["y"]) / box["height"]))
     settle(page, after=first)
     edited = state(page, "tf_doc")
     assert edited[0]["Points"][13] < pts[13] - 0.1, (edited[0]["Points"], pts)

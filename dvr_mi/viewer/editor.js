@@ -150,7 +150,14 @@
     input.click();
   }
 
-  window.dvrEditor = { canvas: () => canvas, doc: () => doc, selected: () => selected };   // for tests
+  function pointAt(kind, row) {                 // the page coordinates of a point (for tests)
+    const v = view(), r = canvas.getBoundingClientRect(), i = 4 * row;
+    const px = kind === "opacity" ? X(v, opacity()[i]) : X(v, colours()[i]);
+    const py = kind === "opacity" ? Y(v, opacity()[i + 1]) : v.h - PAD - BAR / 2;
+    return { x: r.left + px * r.width / canvas.width, y: r.top + py * r.height / canvas.height };
+  }
+
+  window.dvrEditor = { canvas: () => canvas, doc: () => doc, selected: () => selected, pointAt };   // for tests
 
   function start() {
     const t = window.trame, el = document.getElementById("tf-editor");

@@ -25,6 +25,9 @@ DEGREES_PER_PIXEL = 0.4
 #: Zoom per wheel notch.
 WHEEL_ZOOM = 1.1
 
+#: JPEG quality of the frames sent while the user drags, and of the still frames.
+INTERACTIVE_QUALITY, STILL_QUALITY = 80, 95
+
 EDITOR_JS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "editor.js")
 
 
@@ -117,6 +120,10 @@ class Page:
             state.frame_version, state.frame_stage = frame.version, frame.stage
             state.frame_input_time = frame.input_time
             state.frame_final = frame.final and frame.version == self.frames.version
+        # one encoding per frame, at the quality of its stage: trame-rca's own second, finer
+        # encoding waits for its period's end, which a frame that comes sooner would wait for too
+        quality = INTERACTIVE_QUALITY if frame.stage == "interactive" else STILL_QUALITY
+        self.handler.update_quality(quality, quality)
         self.handler.update()
 
     def _busy(self, text):
@@ -149,7 +156,8 @@ class Page:
             self.state.message = f"{what} not used: {e}"
             self.state.tf_doc = self.view.tf_document          # the editor shows what is in use
             return False
-        self.state.message = ""
+        if self.state.message:
+            self.state.message = ""
         if not dragging:
             self.state.tf_doc = self.view.tf_document
         self._changed(dragging=bool(dragging), settled=not dragging)
@@ -197,9 +205,11 @@ class Page:
     def _changed(self, **how):
         """An edit from the page's controls: the frame loop renders it, and ``input_version``
         (the loop's version that includes it) tells the page which frames show it (a frame
-        whose ``frame_version`` is at least that)."""
+        whose ``frame_version`` is at least that). Not during a drag: the page redraws its
+        layout on each state change, and one per edit (30 a second) held the frames back."""
         self.frames.changed(**how)
-        self.state.input_version = self.frames.version
+        if not how.get("dragging"):
+            self.state.input_version = self.frames.version
 
     def save_scene(self, path):
         try:
@@ -245,7 +255,8 @@ class Page:
     def _start(self, **_):
         self.loop = asyncio.get_running_loop()
         self.handler = self.image_area.create_view_handler(self.area, encoder="jpeg", target_fps=60,
-                                                           interactive_quality=80, still_quality=95)
+                                                           interactive_quality=INTERACTIVE_QUALITY,
+                                                           still_quality=STILL_QUALITY)
         self.frames.start()
         self.frames.changed(settled=True)
 

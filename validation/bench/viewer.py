@@ -135,7 +135,7 @@ def measure_drag(page, x, y, seconds, path):
     frames = [st for st in b["stages"] if t0 <= st[0] <= t1]            # new frames (not re-encodings)
     inputs = np.array(sorted(b["inputs"]))
     latencies = []
-    for t_state, _, stage, received, _ in b["stages"]:
+    for t_state, _, stage, received, *_ in b["stages"]:
         if not (t0 <= t_state <= t1) or stage != "interactive":
             continue
         drawn = next((t for t in b["loads"] if t >= t_state - 1.0), None)      # the image after its state
@@ -158,7 +158,7 @@ def release_to(page, t_release, stage, timeout=30.0):
             if drawn is not None:
                 return drawn - t_release, hit[4]
         time.sleep(0.05)
-    raise RuntimeError(f"no {stage} frame within {timeout} s")
+    raise RuntimeError(f"no {stage} frame within {timeout} s; the last states: {b['stages'][-4:]}")
 
 
 def main(argv=None):
@@ -194,12 +194,8 @@ def main(argv=None):
             out["orbit"], t_release = measure_drag(page, cx, cy, args.seconds, circle)
             out["orbit"]["release_to_full_ms"], _ = release_to(page, t_release, "full")
             settle(page)
-            doc = page.evaluate("window.trame.state.get('tf_doc')")
-            rng = page.evaluate("window.trame.state.get('tf_range')")
-            pts = doc[0]["Points"]
-            lo, hi = min(rng[0], doc[0]["RGBPoints"][0], pts[0]), max(rng[1], doc[0]["RGBPoints"][-4], pts[-4])
-            ed = page.locator("#tf-editor").bounding_box()
-            px, py = ed["x"] + 8 + (pts[12] - lo) / (hi - lo) * (ed["width"] - 16), ed["y"] + 166 - pts[13] * 158
+            at = page.evaluate("window.dvrEditor.pointAt('opacity', 3)")      # the 800 HU point
+            px, py = at["x"], at["y"]
 
             def updown(t):
                 return 0.0, 40 * np.sin(2 * np.pi * t / 2.0)
