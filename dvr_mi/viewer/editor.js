@@ -7,7 +7,7 @@
 // It reads the state `tf_doc`, `tf_histogram`, `tf_range`, `tf_units` and sends each edit with
 // trame.trigger("tf_edit", [doc, dragging]).
 (function () {
-  const PAD = 8, BAR = 18, R = 5;
+  const PAD = 8, BAR = 18, R = 5, THROTTLE_MS = 10;   // (as the image area's mouse events)
   let canvas = null, doc = null, hist = null, range = [0, 1], units = "";
   let selected = null, drag = null, lastSent = 0, pending = null;
 
@@ -80,12 +80,14 @@
     return { kind: "none", px, py };
   }
 
-  function send(dragging) {
+  function send(dragging) {                      // a drag's edits at most every THROTTLE_MS, the last one too
     const now = performance.now();
-    pending = dragging;
-    if (!dragging || now - lastSent > 30) {       // a drag's edits at most every 30 ms; the last always
-      lastSent = now; pending = null;
+    clearTimeout(pending);
+    if (!dragging || now - lastSent >= THROTTLE_MS) {
+      lastSent = now;
       window.trame.trigger("tf_edit", [doc, dragging]);
+    } else {
+      pending = setTimeout(() => send(true), THROTTLE_MS - (now - lastSent));
     }
   }
 

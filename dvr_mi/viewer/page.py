@@ -254,9 +254,15 @@ class Page:
 
     def _start(self, **_):
         self.loop = asyncio.get_running_loop()
-        self.handler = self.image_area.create_view_handler(self.area, encoder="jpeg", target_fps=60,
-                                                           interactive_quality=INTERACTIVE_QUALITY,
-                                                           still_quality=STILL_QUALITY)
+        from trame_rca.schedulers import RcaImageRenderScheduler
+        from trame_rca.view_adapter import RcaViewAdapter
+        # (as the area's create_view_handler, but a mouse event does not send the frame on screen
+        # again: a new frame is sent when it is drawn, by _show)
+        scheduler = RcaImageRenderScheduler(self.area, target_fps=60, interactive_quality=INTERACTIVE_QUALITY,
+                                            still_quality=STILL_QUALITY, rca_encoder="jpeg")
+        self.handler = RcaViewAdapter(self.area, self.image_area.name, scheduler=scheduler,
+                                      do_schedule_render_on_interaction=False)
+        self.image_area.add_view_handler(self.handler)
         self.frames.start()
         self.frames.changed(settled=True)
 
