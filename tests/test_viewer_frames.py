@@ -120,6 +120,18 @@ def test_a_frame_equals_mi_render_of_the_same_scene(view):
 
 
 @pytest.mark.needs_data(CT_HEAD)
+def test_a_frame_in_parts_is_the_frozen_frame(view):
+    """A long still frame renders in parts (to show its progress and give way to new input):
+    the same image as the frozen frame, bit for bit, with a report after each part."""
+    view.orbit = view.home.rotated(30, 10)
+    whole = view.render(48, 2, 0, quadrature="split")
+    reports = []
+    parts = view.render(48, 2, 0, quadrature="split", parts=3, progress=lambda *a: reports.append(a))
+    assert np.array_equal(whole, parts)
+    assert reports == [(1, 3, "tiles"), (2, 3, "tiles"), (3, 3, "tiles")]
+
+
+@pytest.mark.needs_data(CT_HEAD)
 def test_save_scene_of_a_shipped_scene_renders_from_another_folder(view, tmp_path):
     """The shipped scene names its transfer function and volume relative to its folder; the
     saved scene, in another folder, renders the viewer's still frame with ``dvr-mi render``."""
@@ -198,7 +210,7 @@ class InstantView(FakeView):
         self.settings = Settings(quadrature="split", size=32, spp=2)
         self.rendered = []
 
-    def render(self, size, spp, seed, quadrature=None):
+    def render(self, size, spp, seed, quadrature=None, parts=None, progress=None):
         self.rendered.append((size, spp, quadrature))
         return np.zeros((size, size, 3), np.float32)
 
@@ -211,7 +223,7 @@ def test_the_frame_loop_says_what_it_renders_and_ends_at_the_certified_frame():
         frames.append(frame)
         if frame.final:
             done.set()
-    loop = FrameLoop(view, shown, on_start=starts.append).start()
+    loop = FrameLoop(view, shown, on_start=lambda text, fraction=None: starts.append(text)).start()
     try:
         loop.changed(settled=True)
         assert done.wait(10)
@@ -222,3 +234,44 @@ def test_the_frame_loop_says_what_it_renders_and_ends_at_the_certified_frame():
         "rendering 32x32, split, 2 spp (certified), about")                  # 1 spp measured before
     assert view.rendered == [(32, 1, "riemann"), (32, 1, "split"), (32, 2, "split")]
     assert "certified, every pixel within 1e-03" in frames[-1].status()
+
+
+class SlowView(InstantView):
+    """``split`` takes 0.6 s per sample per pixel in one launch; in parts, 0.05 s a part."""
+    def render(self, size, spp, seed, quadrature=None, parts=None, progress=None):
+        import time
+        self.rendered.append((size, spp, quadrature, parts))
+        if quadrature == "split" and parts is None:
+            time.sleep(0.6 * spp)
+        for done in range(1, (parts or 0) + 1):
+            time.sleep(0.05)
+            progress(done, parts, "tiles")
+        return np.zeros((size, size, 3), np.float32)
+
+
+def test_a_long_still_frame_shows_its_parts_and_gives_way_to_new_input():
+    """A still frame expected to take long renders in parts: the page hears each part done, and
+    an input during it ends the frame at the next part (no frame of the old input is shown)."""
+    import threading
+    import time
+    view, starts, frames = SlowView(), [], []
+    moved = threading.Event()
+
+    def started(text, fraction=None):
+        starts.append((text, fraction))
+        if fraction and not moved.is_set():           # the first frame in parts is under way
+            moved.set()
+            loop.changed(settled=True)                 # new input while the frame renders
+    loop = FrameLoop(view, frames.append, on_start=started).start()
+    try:
+        loop.changed(settled=True)
+        deadline = time.monotonic() + 20
+        while not (len(frames) >= 4 and frames[-1].final) and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        loop.stop()
+    assert (2, "split", 5) in [r[1:] for r in view.rendered]      # 1 spp took 0.6 s: 1.2 s in 5 parts
+    first, later = frames[0].version, frames[-1].version
+    assert later > first and [f.stage for f in frames if f.version == later][-1] == "certified"
+    assert not [f for f in frames if f.version == first and f.spp == 2]     # given up for the new input
+    assert any(t.endswith(", about 1.2 s: 1 of 5 parts") and abs(f - 0.2) < 1e-12 for t, f in starts if f)

@@ -29,6 +29,15 @@ SCALES = (1.0, 0.75, 0.5, 0.375, 0.25, 0.125)
 #: Seconds after the last input before the still frames start (a drag's events come closer).
 SETTLE = 0.12
 
+#: A still frame expected to take longer than this (seconds) renders in parts of about
+#: :data:`PART_SECONDS` each (at most :data:`MAX_PARTS`): the page shows how many are done, and
+#: new input ends the frame at the next part instead of waiting for its end.
+LONG_FRAME, PART_SECONDS, MAX_PARTS = 1.0, 0.25, 32
+
+
+class Superseded(Exception):
+    """A still frame in parts given up for newer input."""
+
 
 @dataclass(frozen=True)
 class Frame:
@@ -85,7 +94,8 @@ class FrameLoop:
 
     def __init__(self, view, on_frame, on_error=None, fps=20.0, on_start=None):
         self.view, self.on_frame, self.on_error = view, on_frame, on_error or (lambda m: None)
-        self.on_start = on_start or (lambda text: None)     # a still frame begins: what it is
+        # a still frame begins or goes on: what it is, and the fraction done (None: not known)
+        self.on_start = on_start or (lambda text, fraction=None: None)
         self.fps = float(fps)
         self.version = 0
         self.last_input = 0.0
@@ -195,6 +205,29 @@ class FrameLoop:
         t = self.cost.get((size, rule, shading))
         return text if t is None else f"{text}, about {t * spp:.1f} s"
 
+    def parts(self, size, spp, rule, shading):
+        """The parts of a still frame (None: one launch): where a frame of that size and rule has
+        rendered before and this one, at ``spp``, is expected to take over :data:`LONG_FRAME`.
+
+        >>> loop = FrameLoop(None, print)
+        >>> loop.cost[(2048, "split", "emission")] = 0.5
+        >>> loop.parts(2048, 4, "split", "emission"), loop.parts(2048, 1, "split", "emission")
+        (8, None)
+        """
+        t = self.cost.get((size, rule, shading))
+        if t is None or t * spp <= LONG_FRAME:
+            return None
+        return min(MAX_PARTS, max(2, int(np.ceil(t * spp / PART_SECONDS))))
+
+    def _progress(self, version, text):
+        """The callback of a frame in parts: the page shows ``text`` and the parts done; newer
+        input (or the loop's end) gives the frame up (:class:`Superseded`)."""
+        def progress(done, total, _unit):
+            if self.version != version or self._stop:
+                raise Superseded
+            self.on_start(f"{text}: {done} of {total} parts", done / total)
+        return progress
+
     def _run(self):
         while True:
             with self._cv:
@@ -211,12 +244,18 @@ class FrameLoop:
                 version, input_time = self.version, self.input_time
             stage, size, spp, rule, step, final = plan
             s = self.view.settings
+            parts = progress = None
             if stage != "interactive":
-                self.on_start(self.starting(stage, size, spp, rule, s.shading))
+                text = self.starting(stage, size, spp, rule, s.shading)
+                parts = self.parts(size, spp, rule, s.shading)
+                progress = self._progress(version, text) if parts else None
+                self.on_start(text, 0.0 if parts else None)
             try:
                 t = time.perf_counter()
-                img = self.view.render(size, spp, 0, quadrature=rule)
+                img = self.view.render(size, spp, 0, quadrature=rule, parts=parts, progress=progress)
                 seconds = time.perf_counter() - t
+            except Superseded:
+                continue                                   # the newer input's frames come next
             except Exception as e:                         # noqa: BLE001 (shown in the page; the loop goes on)
                 self._shown = (version, "failed")
                 self.on_error(str(e).splitlines()[-1] if str(e) else type(e).__name__)

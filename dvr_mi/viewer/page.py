@@ -101,7 +101,7 @@ class Page:
             "shading": s.shading, "quadrature": s.quadrature, "tolerance": s.tolerance, "step": s.step,
             "size": s.size, "spp": s.spp, "background": round(s.background, 6),
             "light": ", ".join(f"{c:.3g}" for c in s.light),
-            "status": "loading...", "message": "", "busy": "", "frame_id": 0, "frame_version": 0, "frame_stage": "",
+            "status": "loading...", "message": "", "busy": "", "busy_percent": -1, "frame_id": 0, "frame_version": 0, "frame_stage": "",
             "frame_final": False, "frame_input_time": 0.0, "input_version": 0,
             "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
         })
@@ -126,10 +126,11 @@ class Page:
         self.handler.update_quality(quality, quality)
         self.handler.update()
 
-    def _busy(self, text):
+    def _busy(self, text, fraction=None):
         state = self.state
         with state:
             state.busy = text
+            state.busy_percent = -1 if fraction is None else round(100 * fraction)
 
     def _failed(self, message):
         state = self.state
@@ -234,7 +235,8 @@ class Page:
             with layout.toolbar:
                 v.VSpacer()
                 html.Div("{{ busy }}", id="busy", v_show="busy", classes="text-caption mr-4 text-medium-emphasis")
-                v.VProgressCircular(indeterminate=True, v_show="busy", size=18, width=2, classes="mr-4")
+                v.VProgressCircular(indeterminate=("busy_percent < 0",), model_value=("busy_percent",), v_show="busy",
+                                    id="busy-progress", size=18, width=2, classes="mr-4")
                 html.Div("{{ status }}", id="status", classes="text-caption mr-4")
                 v.VBtn("Reset view", id="reset", click="trame.trigger('reset_camera')", variant="tonal", classes="mr-2")
             with layout.drawer as drawer:

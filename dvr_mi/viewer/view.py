@@ -342,9 +342,11 @@ class View:
             self._renderers[rkey] = FrozenRenderer(self.scene, self._sensors[size], spp, self._integrators[key])
         return self._renderers[rkey], self._sensors[size]
 
-    def render(self, size=None, spp=1, seed=0, quadrature=None):
+    def render(self, size=None, spp=1, seed=0, quadrature=None, parts=None, progress=None):
         """The frame (float32 numpy (size, size, 3), linear RGB) at the current camera, transfer
-        function and settings (``quadrature``: another rule for this frame only)."""
+        function and settings (``quadrature``: another rule for this frame only). ``parts``: in
+        that many launches (:meth:`dvr_mi.integrator.DVRIntegrator.render_parts`, the same image
+        bit for bit), with ``progress(done, total, "tiles")`` after each; None: the frozen frame."""
         import mitsuba as mi
         with self.lock:
             self._apply()
@@ -355,7 +357,11 @@ class View:
                 params = self._sensor_params[id(sensor)] = mi.traverse(sensor)
             params["to_world"] = mi.Transform4f(mi.ScalarTransform4f(self.orbit.matrix().tolist()))
             params.update()
-            img = renderer.render(seed)
+            if parts:
+                img = renderer.integrator.render_parts(self.scene, sensor, seed=seed, spp=spp, parts=parts,
+                                                       progress=progress)
+            else:
+                img = renderer.render(seed)
             return np.array(img, np.float32)[..., :3]
 
     @property
