@@ -125,6 +125,12 @@ def least(tau):
     return tau if isinstance(tau, mi.Float) else dr.min(tau)
 
 
+def largest(x):
+    """The largest channel of a transmittance or radiance (a Float already is one: no lane
+    reduction): what bounds an error weighted by it in every channel."""
+    return x if isinstance(x, mi.Float) else dr.max(x)
+
+
 def compensated(s, comp):
     """The value of a Kahan-compensated sum (s, comp): s - comp."""
     return s - comp

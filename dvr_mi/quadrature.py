@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from .compositing import Replay, alpha_from_optical_depth
+from .compositing import Replay, alpha_from_optical_depth, largest
 from .constants import SHADOW_DEPTH
 from .splitting import NodeShading
 
@@ -322,7 +322,8 @@ class AdaptiveRule(PreintegratedRule):
     def refine(self, media, seg: Segment, step: Step, front, back, seen: Seen, active):
         """(tau, C) of the step from accepted sub-steps (see the class docstring), from its
         front to its back sample."""
-        idx, ray, h, T_seen = seg.idx, seg.ray, step.h, seen.T
+        # (a medium of per-channel extinction has a transmittance per channel: the largest weighs)
+        idx, ray, h, T_seen = seg.idx, seg.ray, step.h, largest(seen.T)
         # the radiance still to come from behind a sub-step, as seen at the eye (weights its
         # optical-depth error), and the error the whole ray may have
         behind = dr.maximum(seen.level - dr.max(seen.L), 0.0)

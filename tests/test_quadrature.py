@@ -6,7 +6,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from conftest import stepped_split
+from conftest import scene_path, stepped_split
 
 from dvr_mi import preintegration as P
 from dvr_mi.quadrature import PreintegratedRule, RiemannRule, Segment
@@ -319,3 +319,22 @@ def test_split_refuses_what_it_cannot_split():
         with pytest.raises(Exception) as e:
             mi.render(scene, sensor=sensor, integrator=dvr(quadrature="split"))
         assert re.search(message, error_text(e.value)), error_text(e.value)
+
+
+@pytest.mark.parametrize("scene_file", ["constant_cube.xml", "constant_sphere.xml"])
+def test_every_rule_renders_mitsubas_homogeneous_rgb_media(scene_file):
+    """Mitsuba's own homogeneous medium has an extinction per channel, so a march's transmittance
+    is a colour: every rule traces it (the adaptive rule weighs its error by the largest channel)
+    and, the medium being constant, gives the Riemann sum's image (each exact here); ``split``,
+    which needs a grid to split at, says so."""
+    from dvr_mi.quadrature import RULES
+    scene = mi.load_file(scene_path(scene_file), res="16")
+
+    def render(rule):
+        return np.array(mi.render(scene, integrator=mi.load_dict({"type": "dvr", "quadrature": rule}), seed=0))
+    with pytest.raises(RuntimeError) as e:
+        render("split")
+    assert "quadrature 'split' needs tfmedium or heterogeneous media" in str(e.value.__cause__ or e.value)
+    images = {rule: render(rule) for rule in RULES if rule != "split"}
+    for rule, img in images.items():
+        assert np.isfinite(img).all() and np.abs(img - images["riemann"]).max() <= 1e-4, rule
