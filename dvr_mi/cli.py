@@ -9,12 +9,12 @@ import time
 import traceback
 import warnings
 
-from . import outputs
-from .errors import error_line
-from .outputs import IMAGE_EXTENSIONS, replaced_atomically, srgb8
-from .camera import VIEWS
-from .interrupts import Interrupts, caused_by_interrupt, interruptible
-from .progress import Progress
+from .core import outputs
+from .core.errors import error_line
+from .core.outputs import IMAGE_EXTENSIONS, replaced_atomically, srgb8
+from .render.camera import VIEWS
+from .core.interrupts import Interrupts, caused_by_interrupt, interruptible
+from .core.progress import Progress
 
 
 def progress_for(what, args):
@@ -43,7 +43,7 @@ def _defines(pairs):
 
 
 def write_image(img, path, interrupts=None):
-    """:func:`dvr_mi.outputs.write_image`, or exit with the CLI's line for another extension."""
+    """:func:`dvr_mi.core.outputs.write_image`, or exit with the CLI's line for another extension."""
     ext = os.path.splitext(path)[1].lower()
     if ext not in IMAGE_EXTENSIONS:
         raise SystemExit(f"dvr-mi: output '{path}': unsupported extension '{ext}'; use .exr or .png")
@@ -106,7 +106,7 @@ def use_variant(variant):
 
 def render_scene(scene, spp, seed, progress):
     """The scene's frame (evaluated): a ``dvr`` integrator's in parts where a progress line is
-    shown, reporting each to ``progress`` (:meth:`dvr_mi.integrator.DVRIntegrator.render_parts`:
+    shown, reporting each to ``progress`` (:meth:`dvr_mi.render.integrator.DVRIntegrator.render_parts`:
     the image ``mi.render`` gives, bit for bit); else in one launch."""
     import drjit as dr
     import mitsuba as mi
@@ -120,9 +120,9 @@ def render_scene(scene, spp, seed, progress):
 
 
 def camera_move(args):
-    """The :class:`dvr_mi.camera.CameraMove` of ``--view``, ``--azimuth``, ``--elevation`` and
+    """The :class:`dvr_mi.render.camera.CameraMove` of ``--view``, ``--azimuth``, ``--elevation`` and
     ``--zoom`` (checked here, before anything loads)."""
-    from .camera import CameraMove
+    from .render.camera import CameraMove
     try:
         return CameraMove(args.view, args.azimuth, args.elevation, args.zoom)
     except ValueError as e:
@@ -135,12 +135,12 @@ def is_scene(path):
 
 
 def cmd_render_volume(args):
-    """``dvr-mi render VOLUME``: the volume in a scene of its own (:mod:`dvr_mi.volume_scene`),
+    """``dvr-mi render VOLUME``: the volume in a scene of its own (:mod:`dvr_mi.volumes.scene`),
     with the transfer function of ``--preset`` (default ``auto``)."""
-    from .transfer_function import TransferFunctionError
-    from .volume_io import Pick, VolumeFileError, load_volume, preloaded
-    from .volume_scene import write_scene
-    from . import presets
+    from .classification.transfer_function import TransferFunctionError
+    from .volumes.files import Pick, VolumeFileError, load_volume, preloaded
+    from .volumes.scene import write_scene
+    from .classification import presets
     for out in args.output:
         if os.path.splitext(out)[1].lower() not in (".exr", ".png"):
             raise SystemExit(f"dvr-mi: output '{out}': unsupported extension; use .exr or .png")
@@ -186,8 +186,8 @@ def cmd_render_volume(args):
 
 def cmd_info(args):
     """``dvr-mi info VOLUME``: what the file holds and where it lies."""
-    from .volume_info import describe
-    from .volume_io import Pick, VolumeFileError, load_volume
+    from .volumes.info import describe
+    from .volumes.files import Pick, VolumeFileError, load_volume
     if not 1 <= args.bins <= 1000:
         raise SystemExit(f"dvr-mi: --bins must lie in [1, 1000], got {args.bins}")
     try:
@@ -228,7 +228,7 @@ def write_animation(frames, path, seconds=4.0, interrupts=None):
 
 def cmd_render_distributed(args, defines, move):
     """--bricks (sort-last, the bricks resident on the workers), --orbit / --sweep (frames), on Dask."""
-    from .distributed import DistributedRenderError, render_frames
+    from .distributed.cluster import DistributedRenderError, render_frames
     if args.orbit and args.sweep:
         raise SystemExit("dvr-mi: use --orbit or --sweep, not both")
     if (args.bricks or 0) < 0 or (args.orbit or 0) < 0 or (args.workers or 0) < 0:
@@ -275,7 +275,7 @@ def cmd_render_distributed(args, defines, move):
 def frame_list(args):
     """The frames of --orbit / --sweep: [(XML defaults to set, orbit angle or None)]; one frame
     (the scene as it is) without either."""
-    from .camera import orbit_angles
+    from .render.camera import orbit_angles
     if args.orbit:
         return [({}, a) for a in orbit_angles(args.orbit)]
     if not args.sweep:
@@ -295,8 +295,8 @@ def bricked_frames(args, frames, options, move, progress):
     """The frames, each rendered in --bricks bricks on one cluster: an orbit loads each brick once
     (the camera turns on the workers), a sweep loads them once per value (a default may change
     anything, the volume file included)."""
-    from .bricked import BrickedRenderer, splittable
-    from .distributed import dask_client, render_frames
+    from .distributed.bricked import BrickedRenderer, splittable
+    from .distributed.cluster import dask_client, render_frames
     if not splittable(args.scene, options["defines"]):
         return render_frames(args.scene, frames, move=move, progress=progress, **options)
     workers, scheduler, defines = options.pop("workers"), options.pop("scheduler"), options.pop("defines")
@@ -383,8 +383,8 @@ def add_view(sub):
 def cmd_view(args):
     """``dvr-mi view``: load (errors are the one line, before any server starts), then serve."""
     import dvr_mi  # noqa: F401
-    from .transfer_function import TransferFunctionError
-    from .volume_io import VolumeFileError
+    from .classification.transfer_function import TransferFunctionError
+    from .volumes.files import VolumeFileError
     from .viewer.scene_file import SceneFileError
     from .viewer.view import ViewerError
     if not (0 <= args.port <= 65535):
@@ -392,7 +392,7 @@ def cmd_view(args):
     if not (1.0 <= args.fps <= 120.0):
         raise SystemExit(f"dvr-mi: --fps {args.fps}: from 1 to 120 frames per second")
     if args.preset is not None:
-        from . import presets
+        from .classification import presets
         try:
             presets.known(args.preset)
         except TransferFunctionError as e:

@@ -204,7 +204,7 @@ def write_ct_series(folder, every=2, slices=range(0, 108, 3), tilt=np.radians(20
     import pydicom
     from pydicom.dataset import FileDataset, FileMetaDataset
     from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
-    from dvr_mi.volume_io import load_volume
+    from dvr_mi.volumes.files import load_volume
     head = load_volume(CT_HEAD)
     hu = head.array[list(slices), ::every, ::every]
     dx = head.voxel_size[0] * every

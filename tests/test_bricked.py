@@ -1,4 +1,4 @@
-"""dvr_mi.bricked on a Dask LocalCluster of 2 worker processes and on a cluster started as users
+"""dvr_mi.distributed.bricked on a Dask LocalCluster of 2 worker processes and on a cluster started as users
 start one (``dask scheduler``, two ``dask worker`` processes on 127.0.0.1): resident bricks give
 frames equal to single renders after camera, transfer-function and integrator changes without
 loading a brick twice, each brick returns only the pixels it met, a worker killed during an orbit
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.bricked import BrickedRenderer
-from dvr_mi.camera import orbit_angles, orbit_camera
-from dvr_mi.distributed import DistributedRenderError, dask_client
-from dvr_mi.resident import loads, render_resident
+from dvr_mi.distributed.bricked import BrickedRenderer
+from dvr_mi.render.camera import orbit_angles, orbit_camera
+from dvr_mi.distributed.cluster import DistributedRenderError, dask_client
+from dvr_mi.distributed.resident import loads, render_resident
 
 from conftest import dask_cli_cluster
 from test_distributed import assert_same, write_scene
@@ -131,7 +131,7 @@ def test_bricks_of_a_zarr_volume_equal_the_single_render(tmp_path, client):
     """The scene's volume as a chunked, compressed Zarr array: each brick reads its region's
     chunks; the composite is the single render of the same file."""
     import zarr
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
     path = write_scene(tmp_path)
     data = marschner_lobb_grid(21).astype(np.float32)
     a = zarr.create_array(str(tmp_path / "ml.zarr"), shape=data.shape, chunks=(8, 8, 8), dtype="float32")

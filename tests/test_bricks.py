@@ -1,4 +1,4 @@
-"""dvr_mi.bricks and the brick reads of dvr_mi.volume_io: layouts that partition the grid,
+"""dvr_mi.media.bricks and the brick reads of dvr_mi.volumes.files: layouts that partition the grid,
 ghost regions, and region reads equal to slices of the whole volume."""
 import struct
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.bricks import GHOST, layout, parse_spec, read_region, split_counts, world_box
-from dvr_mi.volume_io import load_region, load_volume, volume_header
+from dvr_mi.media.bricks import GHOST, layout, parse_spec, read_region, split_counts, world_box
+from dvr_mi.volumes.files import load_region, load_volume, volume_header
 
 
 @pytest.mark.parametrize("n, res", [(1, (5, 6, 7)), (3, (21, 21, 21)), (5, (10, 4, 4)), (7, (21, 9, 5)),

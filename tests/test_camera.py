@@ -1,4 +1,4 @@
-"""dvr_mi.camera: the command line's views and moves about the volume's centre and the scene's up
+"""dvr_mi.render.camera: the command line's views and moves about the volume's centre and the scene's up
 axis, checked against their geometry, and ``dvr-mi render`` with them in every mode against the
 single render of the scene with the same move."""
 import math
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.camera import CameraMove, look_at, orbit_angles, up_axis, view_frame
+from dvr_mi.render.camera import CameraMove, look_at, orbit_angles, up_axis, view_frame
 
 from conftest import CT_HEAD, scene_path
 

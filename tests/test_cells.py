@@ -1,9 +1,9 @@
-"""dvr_mi.cells against float64 numpy: the cubic is the trilinear interpolant along the ray, the
+"""dvr_mi.space.cells against float64 numpy: the cubic is the trilinear interpolant along the ray, the
 turning points split it into monotone pieces, crossings hit their value, depths are the integral."""
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
+from dvr_mi.space.cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
 
 RNG = np.random.default_rng(7)
 N = 2000

@@ -28,7 +28,7 @@ def real_files():
 def written_files(tmp_path_factory):
     """A CT DICOM series (pydicom), a 3-D NRRD (pynrrd) and a .vti (VTK) written from the real heads."""
     import nrrd
-    from dvr_mi.volume_io import load_volume
+    from dvr_mi.volumes.files import load_volume
     from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonDataModel import vtkImageData
     from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
@@ -117,7 +117,7 @@ def test_saved_scene_renders_again_and_places_the_file(tmp_path, written_files):
     np.testing.assert_array_equal(a, b)
     scene = mi.load_file(str(xml), res=8, spp=1)
     medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
-    from dvr_mi.volume_io import load_volume
+    from dvr_mi.volumes.files import load_volume
     corners = load_volume(series).world_corners()
     bbox = medium.bbox()
     np.testing.assert_allclose([bbox.min, bbox.max], [corners.min(0), corners.max(0)], atol=1e-3)

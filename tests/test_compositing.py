@@ -4,7 +4,7 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.compositing import alpha_from_optical_depth, compensated, kahan_add, over, under
+from dvr_mi.rules.compositing import alpha_from_optical_depth, compensated, kahan_add, over, under
 
 
 def test_alpha_is_accurate_for_all_optical_depths():

@@ -1,4 +1,4 @@
-"""DICOM volumes (dvr_mi.dicom_series): scanner files from pydicom's and nibabel's wheels, and a CT
+"""DICOM volumes (dvr_mi.volumes.dicom): scanner files from pydicom's and nibabel's wheels, and a CT
 series that the test writes from the real CT head through pydicom (no package ships a real
 multi-slice CT series), checked against SimpleITK's reader (ITK and GDCM: an independent one)."""
 import os
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import CT_HEAD, NIBABEL_DICOM, PYDICOM_FILES, package_file, write_ct_series
-from dvr_mi.dicom_series import load_dicom
-from dvr_mi.volume_io import VolumeFileError, load_volume
+from dvr_mi.volumes.dicom import load_dicom
+from dvr_mi.volumes.files import VolumeFileError, load_volume
 
 RAS = np.diag([-1.0, -1.0, 1.0])        # LPS <-> RAS
 
@@ -161,8 +161,8 @@ def test_bad_dicom_files_one_line_each():
 def test_a_region_of_a_series_decodes_only_its_slices(ct_series, monkeypatch):
     """What a brick reads of a series: the geometry from the headers, then only the slices of its
     region (a brick's worker never holds the whole series)."""
-    import dvr_mi.dicom_series as dicom
-    from dvr_mi.volume_io import region_reader, volume_header
+    import dvr_mi.volumes.dicom as dicom
+    from dvr_mi.volumes.files import region_reader, volume_header
     folder, (hu, _, _, _) = ct_series
     decoded = []
     pixels = dicom._pixels

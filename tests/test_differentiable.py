@@ -13,8 +13,8 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.compositing import over, over_adjoint
-from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.rules.compositing import over, over_adjoint
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
 from dvr_mi.validation.scenes import sensor
 
 TF = "0 0.2 0.4 0.9 0.2; 0.5 0.9 0.5 0.1 3; 1 0.3 0.3 0.3 1"
@@ -231,8 +231,8 @@ def test_zero_extinction_control_point_has_its_gradient_with_skipping(quadrature
 def test_the_wrong_replay_order_is_caught(monkeypatch):
     """Forming a step's contribution from L before peeling the step's own emission (the known
     ordering mistake) fails the finite-difference check."""
-    import dvr_mi.marches
-    from dvr_mi.compositing import alpha_from_optical_depth, compensated, kahan_add
+    import dvr_mi.render.marches
+    from dvr_mi.rules.compositing import alpha_from_optical_depth, compensated, kahan_add
 
     def wrong_order(L, L_comp, T, tau, tau_comp, tau_k, c):
         Le = T * alpha_from_optical_depth(tau_k) * c
@@ -241,7 +241,7 @@ def test_the_wrong_replay_order_is_caught(monkeypatch):
         tau_next, tau_comp_next = kahan_add(tau, tau_comp, tau_k0)
         L_next, L_comp_next = kahan_add(L, L_comp, type(L)(-dr.detach(Le)))
         return L_next, L_comp_next, tau_next, tau_comp_next, dr.exp(-tau_next), Lo
-    monkeypatch.setattr(dvr_mi.marches, "over_adjoint", wrong_order)
+    monkeypatch.setattr(dvr_mi.render.marches, "over_adjoint", wrong_order)
     scene = make_scene("tfmedium")
     key = "cube.interior_medium.data.data"
     rev, fwd, fd, magnitude = directional(scene, key, random_direction(np.array(mi.traverse(scene)[key]).shape), 1e-3)

@@ -1,4 +1,4 @@
-"""dvr_mi.distributed on a real Dask LocalCluster of 2 worker processes: bricked renders equal
+"""dvr_mi.distributed.cluster on a real Dask LocalCluster of 2 worker processes: bricked renders equal
 single renders, orbit and sweep frames equal single renders, a killed worker loses no frame, a
 failing brick fails the render by name and leaves no output file."""
 import subprocess
@@ -11,11 +11,11 @@ import mitsuba as mi
 
 from conftest import float32_rtol
 
-from dvr_mi.bricked import render_bricked
-from dvr_mi.camera import orbit_angles, orbit_camera
-from dvr_mi.distributed import DistributedRenderError, composite, dask_client, render_frames
-from dvr_mi.resident import render_resident
-from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.distributed.bricked import render_bricked
+from dvr_mi.render.camera import orbit_angles, orbit_camera
+from dvr_mi.distributed.cluster import DistributedRenderError, composite, dask_client, render_frames
+from dvr_mi.distributed.resident import render_resident
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers below run in the workers
 

@@ -1,4 +1,4 @@
-"""Frozen frames (dvr_mi/frozen.py): replayed kernels give the traced image bit for bit, and a new
+"""Frozen frames (dvr_mi/render/frozen.py): replayed kernels give the traced image bit for bit, and a new
 camera, transfer function, step, seed or data of the same shape reuses the recording."""
 import math
 
@@ -9,8 +9,8 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import first_medium, perspective
-from dvr_mi.constants import owned_tensor
-from dvr_mi.frozen import FrozenRenderer, frame_inputs
+from dvr_mi.core.constants import owned_tensor
+from dvr_mi.render.frozen import FrozenRenderer, frame_inputs
 
 TF = "0 0 0 0 0; {lo} 0.9 0.7 0.4 0; 0.7 1 0.9 0.8 6; 1 1 1 1 8"
 
@@ -42,7 +42,7 @@ def no_other_scenes():
     """Earlier tests' media, grids and shapes out of the caches that keep them alive: Dr.Jit
     traverses every live Mitsuba object as an input of a frozen function, and one freed
     mid-test (evicted from a cache) would make a frame record anew."""
-    from dvr_mi.media import clear_caches
+    from dvr_mi.media.adapters import clear_caches
     clear_caches()
 
 

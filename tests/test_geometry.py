@@ -1,4 +1,4 @@
-"""dvr_mi/geometry.py: which meshes are axis-aligned boxes, which scenes are one box of medium, and
+"""dvr_mi/space/geometry.py: which meshes are axis-aligned boxes, which scenes are one box of medium, and
 the box walk of the integrator against its general walk through surfaces."""
 
 import numpy as np
@@ -7,9 +7,9 @@ import pytest
 import mitsuba as mi
 
 from conftest import perspective
-import dvr_mi.context as context_module
-import dvr_mi.walks as walks
-from dvr_mi.geometry import box_of_mesh, single_box
+import dvr_mi.render.context as context_module
+import dvr_mi.render.walks as walks
+from dvr_mi.space.geometry import box_of_mesh, single_box
 
 
 def mesh_arrays(shape):

@@ -5,7 +5,7 @@ import mitsuba as mi
 
 import drjit as dr
 
-from dvr_mi.grids import box_transform, grid_volume_of, printed_to_local, texels, trilinear, voxel_size, world_to_unit
+from dvr_mi.space.grids import box_transform, grid_volume_of, printed_to_local, texels, trilinear, voxel_size, world_to_unit
 
 T = mi.ScalarTransform4f
 
@@ -93,7 +93,7 @@ def test_trilinear_is_the_gridvolumes_own_interpolation(name):
 def test_next_plane_and_cell_at_worked_numbers():
     """The float64 cell walk of the split rule: planes through voxel centres, the cell holding a
     stretch, clamped at the border as gridvolume clamps."""
-    from dvr_mi.grids import cell_at, next_plane
+    from dvr_mi.space.grids import cell_at, next_plane
     F = mi.Float64
     g0, gd = [F(-0.5), F(0.0), F(0.0)], [F(4.0), F(0.0), F(0.0)]
     assert float(next_plane(g0, gd, F(0.0))[0]) == 0.125
@@ -121,7 +121,7 @@ def test_next_plane_and_cell_at_worked_numbers():
 
 
 def test_world_to_unit64_is_the_float32_box_in_float64():
-    from dvr_mi.grids import world_to_unit64
+    from dvr_mi.space.grids import world_to_unit64
     vol = mi.load_dict({"type": "gridvolume", "data": mi.TensorXf(np.zeros((2, 2, 2, 1), np.float32)),
                         "to_world": mi.ScalarTransform4f().translate([0.1, -1, 2]).scale([0.3, 2, 1])})
     m = world_to_unit64(vol)
@@ -132,7 +132,7 @@ def test_world_to_unit64_is_the_float32_box_in_float64():
 
 
 def test_corner_range():
-    from dvr_mi.grids import corner_range
+    from dvr_mi.space.grids import corner_range
     c = [[[mi.Float64(4 * i + 2 * j + k) for k in (0, 1)] for j in (0, 1)] for i in (0, 1)]
     lo, hi = corner_range(c)
     assert (float(lo[0]), float(hi[0])) == (0.0, 7.0)

@@ -1,4 +1,4 @@
-"""NRRD, MetaImage and VTK image data (dvr_mi.image_formats): ITK's own example files (Debian
+"""NRRD, MetaImage and VTK image data (dvr_mi.volumes.formats): ITK's own example files (Debian
 insighttoolkit5-examples), and 3-D files that the tests write from the real MRI and CT head through
 each format's reference writer (pynrrd, VTK; no package ships a real 3-D NRRD or .vti), read back
 and checked against an independent reader (SimpleITK) or the writer's own numbers."""
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import CT_HEAD, ITK_DATA, MRI_HEAD
-from dvr_mi.volume_io import VolumeFileError, load_volume
+from dvr_mi.volumes.files import VolumeFileError, load_volume
 
 LPS = np.diag([-1.0, -1.0, 1.0])
 

@@ -8,7 +8,7 @@ import mitsuba as mi
 
 from conftest import (constant_grid, perspective, error_text, emission_absorption, inside_mask, ortho_cube_scene,
                       scene_path)
-from dvr_mi.rays import render_rays
+from dvr_mi.validation.rays import render_rays
 from dvr_mi.validation.scenes import radiancemeter
 
 SIGMAS = [1e-3, 0.1, 1.0, 10.0, 50.0]
@@ -254,7 +254,7 @@ def test_other_variants_match_closed_form(variant):
 
 
 def test_default_step_sizes():
-    from dvr_mi.media import SceneMedia
+    from dvr_mi.media.adapters import SceneMedia
     grid = constant_grid(0.5, n=64)
     scene = ortho_cube_scene({"type": "heterogeneous", "sigma_t": grid}, res=6)
     assert SceneMedia(scene).default_step() == pytest.approx(0.5 * 2 / 64)
@@ -412,7 +412,7 @@ def test_a_frame_in_parts_is_the_frame(shading, quadrature, compositing, counts)
     """render_parts (the command line's progress) traces the frame a part at a time: each sample
     draws what it draws in one render, and the image is mi.render's bit for bit, however many
     parts (a part boundary in the middle of nowhere, parts of one pixel's samples)."""
-    from dvr_mi.integrator import part_count
+    from dvr_mi.render.integrator import part_count
     scene = mi.load_file(scene_path("demo.xml"), res="6", spp="3", n="24")
     integrator = mi.load_dict({"type": "dvr", "shading": shading, "quadrature": quadrature,
                                "compositing": compositing})

@@ -15,8 +15,8 @@ import psutil
 import pytest
 
 from conftest import CT_HEAD, scene_path
-from dvr_mi.interrupts import INTERRUPTED, LINE
-from dvr_mi.progress import Progress, bar
+from dvr_mi.core.interrupts import INTERRUPTED, LINE
+from dvr_mi.core.progress import Progress, bar
 
 DVR_MI = [sys.executable, "-m", "dvr_mi.cli", "render"]
 
@@ -154,8 +154,8 @@ def test_an_orbit_and_bricks_count_frames_and_bricks_on_a_terminal(tmp_path):
 
 BENCH = """
 import sys, time
-from dvr_mi.interrupts import interruptible
-from dvr_mi.progress import Progress
+from dvr_mi.core.interrupts import interruptible
+from dvr_mi.core.progress import Progress
 from dvr_mi.validation.bench.__main__ import run
 
 def main():

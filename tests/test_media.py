@@ -6,8 +6,8 @@ import pytest
 import mitsuba as mi
 
 from conftest import float32_rtol
-from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.media import SceneMedia
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+from dvr_mi.media.adapters import SceneMedia
 from dvr_mi.validation.scenes import sensor
 from dvr_mi.validation.studies.placement import T, bodies_dict, box, placements
 
@@ -57,7 +57,7 @@ def test_grid_partly_outside_its_shape_is_empty_outside_the_grid():
     """A grid on [-0.5, 1.5]^3 in the cube [-1, 1]^3: a ray along -z at (x, y) = (-0.75, -0.75)
     crosses the cube but not the grid, so it sees the background alone; one at (0.25, 0.25)
     crosses both, and the medium's emission (0.8) outweighs the background it hides."""
-    from dvr_mi.rays import render_rays
+    from dvr_mi.validation.rays import render_rays
     scene = placement_scene("grid partly outside the shape", "heterogeneous")
     L = render_rays(scene, [[-0.75, -0.75, 4.0], [0.25, 0.25, 4.0]], [[0, 0, -1.0]] * 2)
     assert L[0] == pytest.approx([0.3] * 3, rel=1e-6)            # background, unattenuated

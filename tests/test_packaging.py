@@ -18,7 +18,7 @@ def test_the_wheel_installs_only_dvr_mi(tmp_path):
     top = {n.split("/", 1)[0] for n in names}
     assert {t for t in top if not t.endswith(".dist-info")} == {"dvr_mi"}
     assert "dvr_mi/validation/runner.py" in names and "dvr_mi/validation/studies/placement.py" in names
-    assert "dvr_mi/presets/ct-bone.json" in names and "dvr_mi/presets/mr-default.json" in names   # the presets ship
+    assert "dvr_mi/classification/presets/ct-bone.json" in names and "dvr_mi/classification/presets/mr-default.json" in names   # the presets ship
     assert "dvr_mi/scenes/ct_head.xml" in names and "dvr_mi/scenes/tf/ct_bone_skin.json" in names  # and the scenes
 
 

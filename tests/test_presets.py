@@ -1,13 +1,13 @@
-"""Transfer-function presets (dvr_mi.presets): the ParaView files, the histogram statistics and ``auto``."""
+"""Transfer-function presets (dvr_mi.classification.presets): the ParaView files, the histogram statistics and ``auto``."""
 import json
 
 import numpy as np
 import pytest
 
 from conftest import CT_HEAD, MRI_HEAD
-from dvr_mi import presets
-from dvr_mi.transfer_function import TransferFunctionError
-from dvr_mi.volume_io import centred, load_volume
+from dvr_mi.classification import presets
+from dvr_mi.classification.transfer_function import TransferFunctionError
+from dvr_mi.volumes.files import centred, load_volume
 
 
 def test_names_and_files_are_paraview_presets():

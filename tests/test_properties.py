@@ -5,7 +5,7 @@ import mitsuba as mi
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from conftest import float32_rtol
-from dvr_mi.rays import render_rays
+from dvr_mi.validation.rays import render_rays
 
 SETTINGS = settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
 

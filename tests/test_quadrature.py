@@ -1,4 +1,4 @@
-"""dvr_mi.quadrature through the integrator: the preintegrated, adaptive and split rules."""
+"""dvr_mi.rules.quadrature through the integrator: the preintegrated, adaptive and split rules."""
 import re
 
 import numpy as np
@@ -8,11 +8,11 @@ import mitsuba as mi
 
 from conftest import scene_path, stepped_split
 
-from dvr_mi import preintegration as P
-from dvr_mi.quadrature import PreintegratedRule, RiemannRule, Segment
-from dvr_mi.rays import render_rays
-from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
-from dvr_mi.transfer_function import control_points, parse_inline
+from dvr_mi.rules import preintegration as P
+from dvr_mi.rules.quadrature import PreintegratedRule, RiemannRule, Segment
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.reference_integrator import GridField, TFOptics, reference_radiance
+from dvr_mi.classification.transfer_function import control_points, parse_inline
 
 BG = 0.25
 #: zero extinction near both ends of the data range [0, 1] (the grid's clamped borders add nothing)
@@ -244,8 +244,8 @@ def test_split_meets_its_tolerance_on_marschner_lobb():
     and channel within the tolerance (1x, relative to max(L, 1e-3)) of the float64 reference
     integrator along the same float32 rays, at tolerances 1e-2 to 1e-6, at the default step of
     one voxel (riemann there is off by more than 10 %)."""
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
-    from dvr_mi.rays import as_traced
+    from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.validation.rays import as_traced
     n = 16
     grid = marschner_lobb_grid(n).astype(np.float32)
     scene = mi.load_dict({
@@ -283,8 +283,8 @@ def test_split_integrates_a_heterogeneous_medium_exactly():
     """Mitsuba's heterogeneous medium (sigma_t = scale x grid, constant albedo): no control
     points, only the cells split the ray; every ray and channel within 1e-6 of the float64
     reference along the same rays (the albedo as a colour, the extinction scale x data)."""
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
-    from dvr_mi.rays import as_traced
+    from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.validation.rays import as_traced
     grid = marschner_lobb_grid(16).astype(np.float32)
     albedo, scale = [0.9, 0.5, 0.2], 3.0
     scene = mi.load_dict({
@@ -327,7 +327,7 @@ def test_every_rule_renders_mitsubas_homogeneous_rgb_media(scene_file):
     is a colour: every rule traces it (the adaptive rule weighs its error by the largest channel)
     and, the medium being constant, gives the Riemann sum's image (each exact here); ``split``,
     which needs a grid to split at, says so."""
-    from dvr_mi.quadrature import RULES
+    from dvr_mi.rules.quadrature import RULES
     scene = mi.load_file(scene_path(scene_file), res="16")
 
     def render(rule):

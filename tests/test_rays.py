@@ -5,7 +5,7 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import perspective
-from dvr_mi.rays import tiled_pixels
+from dvr_mi.render.pixels import tiled_pixels
 
 
 @pytest.mark.parametrize("size", [(3, 5), (16, 16), (7, 1), (1, 9), (33, 17)])
@@ -46,7 +46,7 @@ def test_dvr_crop_window_matches_the_full_image():
 
 
 def test_as_traced_is_what_trace_rays_traces_and_idempotent():
-    from dvr_mi.rays import as_traced
+    from dvr_mi.validation.rays import as_traced
     rng = np.random.default_rng(2)
     o, d = rng.normal(size=(1000, 3)), rng.normal(size=(1000, 3))
     o1, d1 = as_traced(o, d)

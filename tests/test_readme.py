@@ -121,10 +121,10 @@ def test_only_setup_blocks_are_skipped():
 
 
 def test_parameter_tables_are_the_docstrings():
-    from dvr_mi.plugin_docs import plugin_tables, refreshed
+    from dvr_mi.render.plugin_docs import plugin_tables, refreshed
     text = open(README).read()
     assert "<!-- parameters: dvr -->" in text and "<!-- parameters: tfmedium -->" in text
-    assert refreshed(text, plugin_tables()) == text, "run: python -m dvr_mi.plugin_docs README.md"
+    assert refreshed(text, plugin_tables()) == text, "run: python -m dvr_mi.render.plugin_docs README.md"
 
 
 def test_the_guide_is_short_and_speaks_of_the_project_only():

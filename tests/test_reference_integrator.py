@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.rays import render_rays
-from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, TFOptics, reference_radiance
-from dvr_mi.references import slabs_radiance
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.reference_integrator import AnalyticField, DirectOptics, GridField, TFOptics, reference_radiance
+from dvr_mi.validation.references import slabs_radiance
+from dvr_mi.classification.transfer_function import parse_inline
 from conftest import CT_HEAD
 from dvr_mi.validation.scenes import grid_volume
 from dvr_mi.validation.studies.convergence import reference_self_check
@@ -100,7 +100,7 @@ def test_dvr_approaches_the_reference_on_a_random_field():
 
 @pytest.mark.needs_data(CT_HEAD)
 def test_dvr_approaches_the_reference_on_the_ct_head():
-    from dvr_mi.volume_io import load_volume
+    from dvr_mi.volumes.files import load_volume
     v = load_volume(CT_HEAD)
     sub = v.array[::4, ::4, ::4]                       # a quarter-resolution CT keeps the test fast
     lo, hi = v.bbox_min, v.bbox_max

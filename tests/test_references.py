@@ -4,7 +4,7 @@ import pytest
 import mitsuba as mi
 
 from conftest import perspective
-from dvr_mi.references import (box_chord, emission_absorption, footprint_average, linear_density_depth,
+from dvr_mi.validation.references import (box_chord, emission_absorption, footprint_average, linear_density_depth,
                                pixel_rays, slabs_radiance, sphere_chord)
 
 

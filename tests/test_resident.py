@@ -1,10 +1,10 @@
-"""dvr_mi.resident: a brick's pixel rectangle and the visibility order of bricks, against worked
+"""dvr_mi.distributed.resident: a brick's pixel rectangle and the visibility order of bricks, against worked
 numbers and against the per-pixel sort by entry distance."""
 import itertools
 
 import numpy as np
 
-from dvr_mi.resident import crop, visibility_order
+from dvr_mi.distributed.resident import crop, visibility_order
 
 
 def test_crop_keeps_the_pixels_a_brick_met():

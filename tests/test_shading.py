@@ -6,10 +6,10 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import constant_grid, perspective, emission_absorption, inside_mask, ortho_cube_scene, stepped_split
-from dvr_mi.media import SceneMedia
-from dvr_mi.rays import render_rays
-from dvr_mi.reference_integrator import GridField
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.media.adapters import SceneMedia
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.reference_integrator import GridField
+from dvr_mi.classification.transfer_function import parse_inline
 from dvr_mi.validation.scenes import grid_volume
 from dvr_mi.validation.studies.normals import angular_errors
 
@@ -239,7 +239,7 @@ def test_phong_in_other_variants(variant):
 
 
 def test_precomputed_gradients_are_built_once_and_rebuilt_on_new_data():
-    from dvr_mi import media
+    from dvr_mi.media import adapters as media
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "shading": "phong"},
                           "sun": {"type": "directional", "direction": [0, 0, -1]},
                           "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 8, "height": 8}},
@@ -265,7 +265,8 @@ def test_precomputed_gradients_are_built_once_and_rebuilt_on_new_data():
 def test_resident_media_keep_their_own_caches():
     """Nine tfmedia rendered in turn (the bricks of one worker) each keep their macrocells: the
     second round builds none (the shared cache held the latest eight entries in all)."""
-    from dvr_mi import media, skipping
+    from dvr_mi.media import adapters as media
+    from dvr_mi.space import skipping
     scenes = [mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},
                             "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 4, "height": 4}},
                             "cube": {"type": "cube", "bsdf": {"type": "null"},

@@ -19,8 +19,8 @@ import pytest
 import mitsuba as mi
 
 from conftest import float32_rtol
-from dvr_mi.camera import orbit_angles, orbit_camera
-from dvr_mi.distributed import dask_client
+from dvr_mi.render.camera import orbit_angles, orbit_camera
+from dvr_mi.distributed.cluster import dask_client
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 SCENES = sorted(f for f in os.listdir(os.path.join(ROOT, "scenes")) if f.endswith(".xml"))
@@ -54,7 +54,7 @@ def image(path):
 def ray_samples(scene, **defines):
     """Samples along the longest ray through the scene's media at the integrator's default step:
     the diagonal of the media's box over that step (what :func:`conftest.float32_rtol` counts)."""
-    from dvr_mi.media import SceneMedia
+    from dvr_mi.media.adapters import SceneMedia
     loaded = mi.load_file(os.path.join(ROOT, "scenes", scene), **defines)
     box = mi.ScalarBoundingBox3f()
     for shape in loaded.shapes():

@@ -6,10 +6,10 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import CT_HEAD, float32_rtol, scene_path
-from dvr_mi.reference_integrator import GridField
-from dvr_mi.skipping import cell_ranges, chebyshev_distance, clear_cells, max_sigma_over_ranges, signed_distance
-from dvr_mi.transfer_function import compile_transfer_function, extinction_support
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.validation.reference_integrator import GridField
+from dvr_mi.space.skipping import cell_ranges, chebyshev_distance, clear_cells, max_sigma_over_ranges, signed_distance
+from dvr_mi.classification.transfer_function import compile_transfer_function, extinction_support
+from dvr_mi.classification.transfer_function import parse_inline
 from dvr_mi.validation.scenes import grid_volume, sensor
 
 NARROW_TF = "0 0 0 0 0; 0.47 0 0 0 0; 0.5 1 0.8 0.3 30; 0.53 0 0 0 0; 1 0 0 0 0"
@@ -44,7 +44,7 @@ def test_max_sigma_is_conservative():
 def test_empty_over_ranges_is_where_the_bound_is_zero(seed):
     """The zero-run test of empty cells agrees with the bound it replaces, interval by interval,
     on transfer functions with zero stretches inside, at the ends, and none at all."""
-    from dvr_mi.skipping import empty_over_ranges
+    from dvr_mi.space.skipping import empty_over_ranges
     rng = np.random.default_rng(seed)
     xs = np.sort(rng.uniform(0, 1, 12))
     sigma = np.where(rng.random(12) < 0.5, 0.0, rng.uniform(0.1, 3, 12))
@@ -205,7 +205,7 @@ def test_skipping_rotated_heterogeneous_grid_smaller_than_its_shape():
 def test_jumps_never_leave_the_grid():
     """An empty block's exit is clipped to the grid's faces (beyond them a heterogeneous medium
     clamps, so it need not be empty): t_exit <= the ray's exit from the grid's box."""
-    from dvr_mi.skipping import MacrocellGrid
+    from dvr_mi.space.skipping import MacrocellGrid
     bound = np.zeros((8, 8, 8))
     bound[0, 0, 0] = 1.0               # one full corner cell: the far cells' blocks reach past the grid
     grid = MacrocellGrid(bound <= 0.0, mi.ScalarTransform4f(), (32, 32, 32), 4)    # unit cube = world

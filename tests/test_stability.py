@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import mitsuba as mi
 
-from dvr_mi.references import emission_absorption
-from dvr_mi.rays import render_rays
+from dvr_mi.validation.references import emission_absorption
+from dvr_mi.validation.rays import render_rays
 
 
 def cube_scene(sigma, albedo=0.8, bg=0.5, scale=1.0, step=None, medium=None, **integ):

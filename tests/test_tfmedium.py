@@ -1,4 +1,4 @@
-"""tfmedium (dvr_mi/tfmedium.py): classification is the transfer function, the lookup table is
+"""tfmedium (dvr_mi/media/tfmedium.py): classification is the transfer function, the lookup table is
 exact where it can be, a new transfer function changes the medium in place, bad voxels are
 sanitised, and any volume loads as given (its parameter errors: test_params.py)."""
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 import mitsuba as mi
 
 from conftest import error_text, perspective
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.classification.transfer_function import parse_inline
 
 TF = "0 0.1 0.2 0.9 0; 0.3 0.8 0.4 0.1 2.5; 0.55 1 1 0.5 9; 1 0 0.3 0.3 1"
 
@@ -98,9 +98,9 @@ def _nifti_scene(path, affine, eye, target, up, quadrature, tmp_name):
     """A scene of a NIfTI file written with ``affine`` (the Marschner-Lobb signal, 20^3), its cube
     fitted to the placed box, seen from ``eye``."""
     import nibabel
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
-    from dvr_mi.volume_io import load_volume
-    from dvr_mi.volume_scene import cube_matrix
+    from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.volumes.files import load_volume
+    from dvr_mi.volumes.scene import cube_matrix
     file = str(path / tmp_name)
     nibabel.save(nibabel.Nifti1Image(np.transpose(marschner_lobb_grid(20), (2, 1, 0)), affine), file)
     return mi.load_dict({

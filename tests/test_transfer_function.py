@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from dvr_mi.transfer_function import (MAX_OPACITY, TransferFunctionError, from_dict,
+from dvr_mi.classification.transfer_function import (MAX_OPACITY, TransferFunctionError, from_dict,
                                       load_transfer_function, parse_inline)
 
 
@@ -109,7 +109,7 @@ def test_compiled_form_worked_numbers():
     """compile_transfer_function's docstring: control points on halves give 5 entries in 8
     texels; the extinction reaches within one entry of both ends, so no support bound; texel
     centres put data value s at 0.5 s + 0.0625."""
-    from dvr_mi.transfer_function import compile_transfer_function
+    from dvr_mi.classification.transfer_function import compile_transfer_function
     c = compile_transfer_function(parse_inline("0 0 0 0 0; 0.5 1 1 1 1; 1 0 0 0 0"), 4)
     assert (c.entries, c.texels, c.x_range, c.max_sigma) == (5, 8, (0.0, 1.0), 1.0)
     assert c.support == (-np.inf, np.inf)
@@ -121,7 +121,7 @@ def test_compiled_form_worked_numbers():
 
 def test_knot_support_is_where_the_extinction_may_be_non_zero():
     import math
-    from dvr_mi.transfer_function import knot_support
+    from dvr_mi.classification.transfer_function import knot_support
     assert knot_support([0, 1, 2, 3], [0, 0, 2, 0]) == (1.0, 3.0)
     assert knot_support([0, 1, 2], [1, 0, 0]) == (-math.inf, 1.0)
     assert knot_support([0, 1], [0, 0]) == (math.inf, -math.inf)
@@ -129,7 +129,7 @@ def test_knot_support_is_where_the_extinction_may_be_non_zero():
 
 def test_zero_runs_are_where_the_extinction_is_exactly_zero():
     import math
-    from dvr_mi.transfer_function import zero_runs
+    from dvr_mi.classification.transfer_function import zero_runs
     assert zero_runs([0, 1, 2, 3], [0, 0, 2, 0]) == [(-math.inf, 1.0), (3.0, math.inf)]
     assert zero_runs([0, 1, 2], [1, 0, 1]) == [(1.0, 1.0)]
     assert zero_runs([0, 1, 2, 3, 4], [1, 0, 0, 0, 1]) == [(1.0, 3.0)]

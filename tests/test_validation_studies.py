@@ -6,8 +6,8 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-import dvr_mi.marches
-import dvr_mi.walks
+import dvr_mi.render.marches
+import dvr_mi.render.walks
 from conftest import CT_HEAD
 from dvr_mi.validation.studies import analytic as study_analytic, convergence as study_convergence, \
     gradients as study_gradients, inverse as study_inverse, normals as study_normals, placement as study_placement, \
@@ -79,14 +79,14 @@ def broken_over(C, C_comp, T, tau, comp, tau_k, c):
 
 
 def test_unclamped_alpha_is_caught(monkeypatch):
-    monkeypatch.setattr(dvr_mi.marches, "over", broken_over)
+    monkeypatch.setattr(dvr_mi.render.marches, "over", broken_over)
     r = study_analytic.run("quick")
     assert not r.passed
     assert any("sigma 50" in name for name in failed(r))
 
 
 def test_missing_background_is_caught(monkeypatch):
-    monkeypatch.setattr(dvr_mi.walks, "emitted_background", lambda *args, **kwargs: mi.Spectrum(0.0))
+    monkeypatch.setattr(dvr_mi.render.walks, "emitted_background", lambda *args, **kwargs: mi.Spectrum(0.0))
     r = study_analytic.run("quick")
     assert not r.passed and len(failed(r)) >= 10
 
@@ -94,7 +94,7 @@ def test_missing_background_is_caught(monkeypatch):
 def test_marching_the_whole_shape_is_caught(monkeypatch):
     """The mistake the placement study exists for: a heterogeneous grid read (clamped) over its
     whole bounding shape instead of its own box."""
-    from dvr_mi.media import _MitsubaAdapter
+    from dvr_mi.media.adapters import _MitsubaAdapter
     monkeypatch.setattr(_MitsubaAdapter, "clip", lambda self, ray, a, b: (a, b))
     monkeypatch.setattr(study_placement, "PHYSICS", ("absorption",))     # where the mistake shows
     r = study_placement.run("quick", only=["grid partly outside the shape"])
@@ -104,13 +104,13 @@ def test_marching_the_whole_shape_is_caught(monkeypatch):
 
 def emission_only_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c):
     """An adjoint that forgets the attenuation of what lies behind a step (dL/dtau_k = -L')."""
-    from dvr_mi.compositing import over_adjoint
+    from dvr_mi.rules.compositing import over_adjoint
     *state, Lo = over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c)
     return (*state, T * (1.0 - dr.exp(-tau_k)) * c)
 
 
 def test_a_broken_adjoint_is_caught_by_prbvolpath(monkeypatch):
-    monkeypatch.setattr(dvr_mi.marches, "over_adjoint", emission_only_adjoint)
+    monkeypatch.setattr(dvr_mi.render.marches, "over_adjoint", emission_only_adjoint)
     r = study_gradients.run("quick")
     assert not r.passed
 
@@ -160,7 +160,7 @@ def test_quadrature_study_on_a_small_scene(monkeypatch):
     """The quadrature study's machinery on a 16^3 Marschner-Lobb grid seen by 8x8 rays: every
     rule at every step, the fronts, the times to reach each target and the table costs; its
     verdicts (reference converged, finite images) pass."""
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
     from dvr_mi.validation.scenes import sensor
     small = study_quadrature.QuadratureScene("ml16", marschner_lobb_grid(16).astype(np.float32), (-1,) * 3, (1,) * 3,
                                              sensor("perspective_oblique", 8), sigma=40.0, top=1.0)

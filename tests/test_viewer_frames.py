@@ -11,7 +11,7 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import CT_HEAD, scene_path
-from dvr_mi.transfer_function import BETWEEN_POINTS, from_dict, to_paraview, parse_inline
+from dvr_mi.classification.transfer_function import BETWEEN_POINTS, from_dict, to_paraview, parse_inline
 from dvr_mi.viewer.frames import FrameLoop, srgb8
 from dvr_mi.viewer.view import Orbit, Settings, ViewerError, View
 
@@ -156,7 +156,7 @@ def test_save_scene_of_a_shipped_scene_renders_from_another_folder(view, tmp_pat
 
 
 def test_srgb8_is_the_srgb_curve():
-    from dvr_mi.transfer_function import linear_to_srgb
+    from dvr_mi.classification.transfer_function import linear_to_srgb
     x = np.linspace(0, 1, 1001)
     assert np.max(np.abs(srgb8(x).astype(int) - np.round(255 * linear_to_srgb(x)))) <= 1
     assert srgb8(np.array([np.nan, -1.0, 7.0])).tolist() == [0, 0, 255]

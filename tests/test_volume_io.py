@@ -9,8 +9,8 @@ import pytest
 import mitsuba as mi
 
 from conftest import CT_HEAD, MRI_HEAD
-from dvr_mi.marschner_lobb import marschner_lobb, marschner_lobb_gradient, marschner_lobb_grid
-from dvr_mi.volume_io import VolumeFileError, load_volume
+from dvr_mi.volumes.marschner_lobb import marschner_lobb, marschner_lobb_gradient, marschner_lobb_grid
+from dvr_mi.volumes.files import VolumeFileError, load_volume
 
 
 def ramp(shape=(3, 4, 5)):
@@ -159,7 +159,7 @@ def write_ome_zarr(path, data, spacing_zyx=(1.5, 0.5, 0.5), zarr_format=2):
 @pytest.mark.parametrize("zarr_format", [2, 3])
 def test_zarr_array_equals_the_npy_volume(tmp_path, zarr_format):
     import zarr
-    from dvr_mi.volume_io import load_region, volume_header
+    from dvr_mi.volumes.files import load_region, volume_header
     data = marschner_lobb_grid(20)
     np.save(tmp_path / "v.npy", data)
     a = zarr.create_array(str(tmp_path / "v.zarr"), shape=data.shape, chunks=(7, 6, 5), dtype="float32",
@@ -173,7 +173,7 @@ def test_zarr_array_equals_the_npy_volume(tmp_path, zarr_format):
 
 
 def test_ome_zarr_levels_keep_the_physical_extent(tmp_path):
-    from dvr_mi.volume_io import volume_header
+    from dvr_mi.volumes.files import volume_header
     data = marschner_lobb_grid(16)
     levels = write_ome_zarr(tmp_path / "img.zarr", data)
     full = load_volume(str(tmp_path / "img.zarr"))                      # the group: level 0
@@ -187,7 +187,7 @@ def test_ome_zarr_levels_keep_the_physical_extent(tmp_path):
 def test_a_brick_reads_only_the_chunks_it_touches(tmp_path, monkeypatch):
     import zarr
     from zarr.storage import LocalStore
-    from dvr_mi.volume_io import load_region
+    from dvr_mi.volumes.files import load_region
     data = marschner_lobb_grid(32)
     a = zarr.create_array(str(tmp_path / "v.zarr"), shape=data.shape, chunks=(8, 8, 8), dtype="float32")
     a[:] = data
@@ -242,7 +242,7 @@ def test_tfmedium_renders_a_zarr_volume_as_the_npy_one(tmp_path):
 
 
 def test_a_preloaded_volume_is_handed_to_the_next_load_of_its_path_once(tmp_path):
-    from dvr_mi.volume_io import preloaded
+    from dvr_mi.volumes.files import preloaded
     p = str(tmp_path / "v.npy")
     np.save(p, np.arange(24, dtype=np.float32).reshape(2, 3, 4))
     vol = load_volume(p)
@@ -264,7 +264,7 @@ def frames_nifti(path, frames=3):
 
 
 def test_a_frame_of_a_4d_nifti(tmp_path):
-    from dvr_mi.volume_io import Pick
+    from dvr_mi.volumes.files import Pick
     p = str(tmp_path / "t.nii.gz")
     data = frames_nifti(p)
     with pytest.raises(VolumeFileError, match=r"3 frames \(a 4-D image\); choose one with frame 0\.\.2 "
@@ -291,7 +291,7 @@ def test_a_component_of_a_vector_metaimage_and_vti(tmp_path):
     from vtkmodules.util.numpy_support import numpy_to_vtk
     from vtkmodules.vtkCommonDataModel import vtkImageData
     from vtkmodules.vtkIOXML import vtkXMLImageDataWriter
-    from dvr_mi.volume_io import Pick
+    from dvr_mi.volumes.files import Pick
     vec = np.stack([ramp(), 2 * ramp(), np.full((3, 4, 5), 7.0, np.float32)], axis=-1)    # (Z, Y, X, 3)
     sitk.WriteImage(sitk.GetImageFromArray(vec, isVector=True), str(tmp_path / "v.mha"))
     image = vtkImageData()
@@ -340,7 +340,7 @@ def test_a_frame_and_a_component_of_a_nrrd(tmp_path):
     """NRRD's axis kinds say which axes are space: a ``vector`` axis gives components, a ``time``
     axis frames, both in one file; the space directions of the other axes place the volume."""
     import nrrd
-    from dvr_mi.volume_io import Pick
+    from dvr_mi.volumes.files import Pick
     a = ramp()                                                    # (Z, Y, X) = (3, 4, 5)
     data = np.stack([np.stack([a + 100 * t, 2 * a + 100 * t]) for t in range(3)])    # (T, C, Z, Y, X)
     header = {"kinds": ["domain", "domain", "domain", "vector", "time"], "space": "right-anterior-superior",

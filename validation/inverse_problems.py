@@ -24,7 +24,7 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
 
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 #: The CT head's transfer function to recover (Hounsfield units; soft tissue, then bone).
@@ -115,7 +115,7 @@ def density(quick=False, progress=None):
 
 def transfer_function(quick=False, progress=None):
     """The CT head's transfer-function reconstruction; returns its record."""
-    from dvr_mi.transfer_function import control_points, parse_inline
+    from dvr_mi.classification.transfer_function import control_points, parse_inline
     V, res, iterations = (4, 48, 30) if quick else (8, 96, 150)
     x, truth = control_points(parse_inline(CT_TF))
     integ = {"type": "dvr", "step_size": 1.0}

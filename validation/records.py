@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from dvr_mi import outputs
+from dvr_mi.core import outputs
 
 QUICK, FULL = "quick", "full"
 

@@ -16,10 +16,10 @@ STUDIES = (analytic, convergence, normals, volpath, single_scatter, placement, s
 
 class Ticks:
     """The studies' progress callback (``progress(what)``, once per check) drawn as the command
-    line's progress line (:class:`dvr_mi.progress.Progress`: on a terminal, unless quiet)."""
+    line's progress line (:class:`dvr_mi.core.progress.Progress`: on a terminal, unless quiet)."""
 
     def __init__(self, total, stream=sys.stderr, enabled=None):
-        from dvr_mi.progress import Progress
+        from dvr_mi.core.progress import Progress
         self.total, self.done = max(total, 1), 0
         self.line = Progress("validate", enabled=enabled, stream=stream, delay=0.0)
 

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.reference_integrator import DirectOptics, GridField, TFOptics, reference_radiance
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+from dvr_mi.validation.reference_integrator import DirectOptics, GridField, TFOptics, reference_radiance
+from dvr_mi.classification.transfer_function import parse_inline
 
 #: The checkout's scenes/ folder (the benchmarks read its scenes and transfer functions).
 SCENES_DIR = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "scenes"))
@@ -73,7 +73,7 @@ def grid_volume(array):
 
 def pixel_centre_rays(sensor_obj):
     """One ray per pixel centre of a Mitsuba sensor: (o, d) of shape (H * W, 3)."""
-    from dvr_mi.references import pixel_rays
+    from dvr_mi.validation.references import pixel_rays
     o, d = pixel_rays(sensor_obj, 1)
     return o.reshape(-1, 3), d.reshape(-1, 3)
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..transfer_function import linear_to_srgb
+from ..classification.transfer_function import linear_to_srgb
 
 #: Interactive sizes, as fractions of the still frame's edge (largest first).
 SCALES = (1.0, 0.75, 0.5, 0.375, 0.25, 0.125)

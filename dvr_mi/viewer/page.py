@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 from .frames import FrameLoop
-from ..outputs import write_image
+from ..core.outputs import write_image
 from .view import Settings, ViewerError, View, check_folder
 
 #: Degrees of orbit per pixel of drag.
@@ -323,7 +323,7 @@ def prepare(source, preset=None, defines=None, frame=None, component=None):
 def serve_view(view, port=0, host="127.0.0.1", open_browser=True, fps=20.0, ready=None, interrupts=None):
     """Serve ``view``'s page on ``host:port`` (0: a free port) until the process is
     interrupted; ``ready(url)`` is called once it listens (default: print the URL);
-    ``interrupts``: the command's :class:`dvr_mi.interrupts.Interrupts`, which takes Ctrl-C back
+    ``interrupts``: the command's :class:`dvr_mi.core.interrupts.Interrupts`, which takes Ctrl-C back
     from the server's event loop."""
     from trame.app import get_server
     server = get_server(f"dvr-mi-view-{id(view)}", client_type="vue3")

@@ -2,7 +2,7 @@
 writes.
 
 The viewer loads every source as an XML file (a volume file through the scene ``dvr-mi render
-VOLUME`` makes, :mod:`dvr_mi.volume_scene`). :class:`SceneFile` reads that document's defaults
+VOLUME`` makes, :mod:`dvr_mi.volumes.scene`). :class:`SceneFile` reads that document's defaults
 (with the ``-D`` values), the ``dvr`` integrator's properties, and writes it back with the
 viewer's camera, image size, samples, integrator settings, background, light and transfer
 function, the paths made absolute, so that ``dvr-mi render`` of the written file renders the
@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import xml.etree.ElementTree as ET
 
-from ..outputs import write_text
+from ..core.outputs import write_text
 
 #: XML tags of Mitsuba's property values.
 VALUE_TAGS = ("float", "integer", "boolean", "string")

@@ -3,8 +3,8 @@
 It holds the scene (loaded once), the camera (:class:`Orbit`: a turntable about the volume's
 centre and the scene's up axis, no roll), the transfer function (a ParaView preset document,
 what the editor edits and Save scene writes, read with the extinction linear between its
-points: :data:`dvr_mi.transfer_function.BETWEEN_POINTS`), the render settings (:class:`Settings`), and
-one :class:`dvr_mi.frozen.FrozenRenderer` per (settings, image size, samples): a camera move or a
+points: :data:`dvr_mi.classification.transfer_function.BETWEEN_POINTS`), the render settings (:class:`Settings`), and
+one :class:`dvr_mi.render.frozen.FrozenRenderer` per (settings, image size, samples): a camera move or a
 transfer-function edit replays recorded kernels, and only a new setting or size records.
 """
 from __future__ import annotations
@@ -17,9 +17,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..camera import look_at, rotation, up_axis, volume_centre
-from ..transfer_function import BETWEEN_POINTS, EXTINCTION, TransferFunctionError, from_dict, to_paraview
-from ..outputs import write_json
+from ..render.camera import look_at, rotation, up_axis, volume_centre
+from ..classification.transfer_function import BETWEEN_POINTS, EXTINCTION, TransferFunctionError, from_dict, to_paraview
+from ..core.outputs import write_json
 from .scene_file import SceneFile, SceneFileError
 
 SHADINGS = ("emission", "phong")
@@ -155,16 +155,16 @@ class Orbit:
 class View:
     """The viewer's frames of ``source`` (a volume file or a scene ``.xml``; ``preset`` for a
     volume file, default ``auto``; ``defines``: ``-D`` values of a scene). Load errors raise
-    before anything is served: :class:`dvr_mi.volume_io.VolumeFileError`,
-    :class:`SceneFileError`, :class:`dvr_mi.transfer_function.TransferFunctionError`, or
+    before anything is served: :class:`dvr_mi.volumes.files.VolumeFileError`,
+    :class:`SceneFileError`, :class:`dvr_mi.classification.transfer_function.TransferFunctionError`, or
     Mitsuba's own. The page's thread only sets values (the camera, the settings, a checked
     transfer function); the thread that renders applies them and renders under one lock."""
 
     def __init__(self, source, preset=None, defines=None, frame=None, component=None):
         import mitsuba as mi
-        from .. import presets
-        from ..volume_io import Pick, load_volume, preloaded
-        from ..volume_scene import write_scene
+        from ..classification import presets
+        from ..volumes.files import Pick, load_volume, preloaded
+        from ..volumes.scene import write_scene
         self.lock = threading.RLock()
         self.source = source
         self._folder = tempfile.TemporaryDirectory(prefix="dvr-mi-view-")
@@ -272,7 +272,7 @@ class View:
     def preset(self, name):
         """The ParaView document of preset ``name`` for this volume (not yet in use)."""
         from types import SimpleNamespace
-        from .. import presets
+        from ..classification import presets
         if name not in self.presets:
             raise ViewerError(f"unknown preset '{name}'; choose from {', '.join(self.presets)}")
         # a scene's medium: its data is the volume (for the foreground of a relative preset)
@@ -314,7 +314,7 @@ class View:
     # -- histogram --------------------------------------------------------------------------------
     def histogram(self, bins=BINS):
         """(bin edges, log10(1 + count)) of the data, on a sample of at most 2M voxels."""
-        from ..presets import sample
+        from ..classification.presets import sample
         data = np.array(self.medium.data_tensor(), np.float32).reshape(-1)
         values = sample(data)
         counts, edges = np.histogram(values, bins=bins, range=self.data_range if self.data_range[1] > self.data_range[0]
@@ -324,7 +324,7 @@ class View:
     # -- frames -----------------------------------------------------------------------------------
     def _renderer(self, size, spp, settings):
         import mitsuba as mi
-        from ..frozen import FrozenRenderer
+        from ..render.frozen import FrozenRenderer
         key = (settings.shading, settings.quadrature, settings.tolerance, settings.step)
         if key not in self._integrators:
             try:
@@ -345,7 +345,7 @@ class View:
     def render(self, size=None, spp=1, seed=0, quadrature=None, parts=None, progress=None):
         """The frame (float32 numpy (size, size, 3), linear RGB) at the current camera, transfer
         function and settings (``quadrature``: another rule for this frame only). ``parts``: in
-        that many launches (:meth:`dvr_mi.integrator.DVRIntegrator.render_parts`, the same image
+        that many launches (:meth:`dvr_mi.render.integrator.DVRIntegrator.render_parts`, the same image
         bit for bit), with ``progress(done, total, "tiles")`` after each; None: the frozen frame."""
         import mitsuba as mi
         with self.lock:

@@ -17,8 +17,8 @@ import subprocess
 import sys
 import time
 
-from dvr_mi.interrupts import interruptible
-from dvr_mi.progress import Progress
+from dvr_mi.core.interrupts import interruptible
+from dvr_mi.core.progress import Progress
 
 #: The benchmarks of ``make bench``: (name, module under this package, its arguments; ``{out}``
 #: is the output folder).
@@ -55,9 +55,9 @@ def commands(out, only=None):
 
 def run(benchmarks, progress, stdout=None, stderr=None):
     """Run ``benchmarks`` ((name, command line) pairs) in turn, their output relayed line by
-    line above ``progress`` (a :class:`dvr_mi.progress.Progress`); returns the names of those
+    line above ``progress`` (a :class:`dvr_mi.core.progress.Progress`); returns the names of those
     that failed. Each runs in a process group of its own (``start_new_session``), so that the
-    terminal's Ctrl-C reaches only this process, which ends the benchmark (:mod:`dvr_mi.interrupts`)."""
+    terminal's Ctrl-C reaches only this process, which ends the benchmark (:mod:`dvr_mi.core.interrupts`)."""
     stdout, stderr = stdout or sys.stdout, stderr or sys.stderr
     failed = []
     for i, (name, argv) in enumerate(benchmarks):

@@ -1,5 +1,5 @@
 """Sort-last rendering on Dask with resident bricks: a 512^3 float32 volume (512 MiB, a .npy file)
-rendered at 512^2 in bricks on a LocalCluster of 1 and of 2 workers (:class:`dvr_mi.bricked.
+rendered at 512^2 in bricks on a LocalCluster of 1 and of 2 workers (:class:`dvr_mi.distributed.bricked.
 BrickedRenderer`), against the single-process render of the same scene (a fresh process, its
 second frame). Prints, per cluster: the time to load the bricks, the first frame (compiling in
 every worker), the warm frame (median, the camera turned before each), the compositing share of
@@ -52,7 +52,7 @@ def child(argv):
     import drjit as dr
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
-    import dvr_mi.plugins  # noqa: F401  (registers dvr and tfmedium)
+    import dvr_mi.render.plugins  # noqa: F401  (registers dvr and tfmedium)
     scene = mi.load_file(argv[0])
     img = mi.render(scene); dr.eval(img); dr.sync_thread()
     t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
@@ -131,8 +131,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
-    from dvr_mi.distributed import dask_client
-    import dvr_mi.bricked as B
+    from dvr_mi.distributed.cluster import dask_client
+    import dvr_mi.distributed.bricked as B
 
     folder = tempfile.mkdtemp(prefix="dvr-bricks-")
     volume = os.path.join(folder, "volume.zarr" if args.zarr else "volume.npy")

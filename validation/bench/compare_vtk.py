@@ -2,7 +2,7 @@
 function, camera, light, image size and sample distance; emission-only and Phong-shaded.
 
 Prints a table (time per frame, after a first frame, median of repeats, both in this process;
-dvr traced with ``mi.render`` and frozen with :class:`dvr_mi.frozen.FrozenRenderer`, whose image
+dvr traced with ``mi.render`` and frozen with :class:`dvr_mi.render.frozen.FrozenRenderer`, whose image
 must equal the traced one; mean CIEDE2000 between the two renderers' images) and writes the
 images. A benchmark, not a test.
 
@@ -21,7 +21,7 @@ import numpy as np
 import dvr_mi  # noqa: F401
 import mitsuba as mi
 
-from dvr_mi.frozen import FrozenRenderer
+from dvr_mi.render.frozen import FrozenRenderer
 from ..peers import vtk_peer
 from ..metrics import mean_ciede2000
 from ..timing import machine_info, timed
@@ -61,8 +61,8 @@ def main(argv=None):
         print("VTK absent: pip install -e '.[bench]'")
         return 0
     mi.set_variant("llvm_ad_rgb")
-    from dvr_mi.transfer_function import load_transfer_function
-    from dvr_mi.volume_io import load_volume
+    from dvr_mi.classification.transfer_function import load_transfer_function
+    from dvr_mi.volumes.files import load_volume
     vol = load_volume(CT)
     tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "ct_bone_skin.json"))
     step = 0.5 * min(vol.voxel_size)
@@ -84,7 +84,7 @@ def main(argv=None):
         rows.append({"shading": shading, "dvr_s": t_dvr, "dvr_frozen_s": t_frozen, "vtk_s": t_vtk,
                      "vtk_over_dvr": t_vtk / t_dvr, "vtk_over_frozen": t_vtk / t_frozen, "mean_ciede2000": de})
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
-    from dvr_mi.volume_io import load_volume
+    from dvr_mi.volumes.files import load_volume
     ml = load_volume("marschner-lobb:256")   # the generated signal filling [-1, 1]^3
     ml_tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "marschner_lobb.json"))
     ml_step = 0.5 * 2.0 / 256

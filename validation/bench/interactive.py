@@ -7,7 +7,7 @@ or editing the transfer function sees them.
   each frame (the macrocells are rebuilt for each, as a user's edit needs).
 
 Each interaction twice: traced (``mi.render`` each frame) and frozen
-(:class:`dvr_mi.frozen.FrozenRenderer`: the frame's kernels recorded with ``dr.freeze`` and
+(:class:`dvr_mi.render.frozen.FrozenRenderer`: the frame's kernels recorded with ``dr.freeze`` and
 replayed), interleaved frame by frame; the frozen frames' largest difference to the traced ones
 (0: bit for bit). Frames per second from the median frame time (after the first frames compile and
 record), the JIT kernels launched per frame, and their share of the frame. 1 spp, default ``dvr``
@@ -29,7 +29,7 @@ import dvr_mi  # noqa: F401  (LLVM check, plugins)
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.frozen import FrozenRenderer
+from dvr_mi.render.frozen import FrozenRenderer
 from ..records import write_json
 
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"

@@ -10,7 +10,7 @@ steps) that does only the lookups named, timed in turn over --repeats rounds in 
 * fetch + table: the 4-channel RGBA table as ``mi.Texture1f`` (what ``tfmedium`` uses), as two
   packet gathers of 4 floats, as two 64-bit gathers (sigma and a packed colour), nearest entry
   only (one gather of 4 floats: not exact between entries), no table at all (a piecewise-linear
-  function of 4, 8 or 16 knots in arithmetic, :mod:`dvr_mi.knots`), and the ``mi.Texture1f`` table with the fetch
+  function of 4, 8 or 16 knots in arithmetic, :mod:`dvr_mi.classification.knots`), and the ``mi.Texture1f`` table with the fetch
   software-pipelined (the next sample's fetch issued before this sample's table);
 * fewer fetches than samples: the 8 corner values of the cell the previous sample fell in kept
   in the loop state and gathered again only where the ray entered another cell, or, entering a
@@ -32,7 +32,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .probes import probe_rays, volume_texture
-from dvr_mi.knots import KnotFunction
+from dvr_mi.classification.knots import KnotFunction
 from ..records import write_json
 from ..timing import machine_info, timed
 
@@ -182,7 +182,7 @@ def lookups(size):
         return out
 
     # no table: a piecewise-linear RGBA function of K knots in arithmetic (what tfmedium does
-    # for few control points, dvr_mi.knots)
+    # for few control points, dvr_mi.classification.knots)
     def knot_function(K):
         xs = np.linspace(0.0, 1.0, K)
         f = KnotFunction(xs, mi.Float(rng.random(4 * K).astype(np.float32)), 4)

@@ -39,7 +39,7 @@ def probe_rays(size, res, step):
     """The benchmark camera's pixel-centre rays through the Marschner-Lobb cube [-1, 1]^3:
     (origins, directions, entry distances, step counts, opaque step) as Dr.Jit arrays, and the
     total number of samples."""
-    from dvr_mi.references import box_interval, pixel_rays
+    from dvr_mi.validation.references import box_interval, pixel_rays
     sensor = mi.load_dict(scene_dict(f"marschner-lobb:{size}", DEMO_TF, res, {"type": "dvr"})["sensor"])
     o, d = pixel_rays(sensor, 1)
     o, d = o.reshape(-1, 3), d.reshape(-1, 3)
@@ -54,6 +54,6 @@ def probe_rays(size, res, step):
 
 def volume_texture(size):
     """The Marschner-Lobb grid as a trilinear ``mi.Texture3f`` over the unit cube."""
-    from dvr_mi.marschner_lobb import marschner_lobb_grid
+    from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
     return mi.Texture3f(mi.TensorXf(marschner_lobb_grid(size)[..., None]), use_accel=False,
                         filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)

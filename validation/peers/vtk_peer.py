@@ -32,7 +32,7 @@ def available():
 
 def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, background,
            shading=None, light_direction=None, light_intensity=1.0, repeats=3, unit=None):
-    """Render with VTK. ``volume``: dvr_mi.volume_io.VolumeData; ``tf``: TransferFunction;
+    """Render with VTK. ``volume``: dvr_mi.volumes.files.VolumeData; ``tf``: TransferFunction;
     ``shading``: None or dict(ambient, diffuse, specular, power). Returns (linear RGB image
     (H, W, 3) float, median seconds per frame after a first untimed frame)."""
     import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL backend)

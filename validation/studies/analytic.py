@@ -1,7 +1,7 @@
 """Study: dvr against closed forms (constant media, slabs, linear density, sphere from inside).
 
 Every case renders with jitter off, float32, and compares per pixel (or per ray) with a float64
-closed form from :mod:`dvr_mi.references`. Where pixels straddle an edge, the reference is the
+closed form from :mod:`dvr_mi.validation.references`. Where pixels straddle an edge, the reference is the
 closed form averaged over the pixel footprint (16x16 sub-rays from Mitsuba's own camera), and the
 render uses 256 stratified samples per pixel; the tolerance of such a pixel adds 5 standard errors
 of its footprint variation. Elsewhere the tolerance is 1e-4 relative.
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.rays import render_rays
-from dvr_mi.references import (box_chord, emission_absorption, footprint_average,
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.references import (box_chord, emission_absorption, footprint_average,
                                slabs_radiance, sphere_chord)
 
 from ..metrics import relative_errors

@@ -2,7 +2,7 @@
 
 The scene is the Marschner-Lobb signal on a grid through an emission-absorption transfer
 function, rendered along the pixel-centre rays of an oblique camera. The reference is the
-independent float64 integrator (:mod:`dvr_mi.reference_integrator`), first checked against the
+independent float64 integrator (:mod:`dvr_mi.validation.reference_integrator`), first checked against the
 closed forms. Errors: relative RMSE of the linear radiance, and the mean CIEDE2000 difference of
 the sRGB images. With jitter, each step size is rendered with two seeds: their difference gives
 the noise, and the bias is sqrt(RMSE^2 - noise^2); the order is fitted where the bias dominates.
@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.rays import render_rays
-from dvr_mi.reference_integrator import AnalyticField, DirectOptics, GridField, TFOptics, reference_radiance
-from dvr_mi.references import box_chord, emission_absorption, linear_density_depth
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.reference_integrator import AnalyticField, DirectOptics, GridField, TFOptics, reference_radiance
+from dvr_mi.validation.references import box_chord, emission_absorption, linear_density_depth
+from dvr_mi.classification.transfer_function import parse_inline
 
 from ..metrics import fit_order, mean_ciede2000, relative_rmse
 from ..plots import finish_axes, save_figure, subplots

@@ -18,7 +18,7 @@ import drjit as dr
 import mitsuba as mi
 from scipy import stats
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
 
 from ..plots import finish_axes, save_figure, subplots
 from ..records import FULL, StudyResult

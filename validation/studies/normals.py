@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.gradients import GRADIENT_MODES
-from dvr_mi.marschner_lobb import marschner_lobb_gradient
-from dvr_mi.media import SceneMedia
+from dvr_mi.media.normals import GRADIENT_MODES
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_gradient
+from dvr_mi.media.adapters import SceneMedia
 
 from ..metrics import fit_order
 from ..plots import finish_axes, save_figure, subplots

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
 
 from ..records import FULL, StudyResult
 from ..scenes import BLACK_TF, COLOURED_TF, VOLPATH_SPP_FACTOR, sensor

@@ -31,10 +31,10 @@ import os
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.marschner_lobb import marschner_lobb_grid
-from dvr_mi.rays import as_traced, render_rays, trace_rays
-from dvr_mi.reference_integrator import GridField, TFOptics, reference_radiance
-from dvr_mi.transfer_function import parse_inline
+from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
+from dvr_mi.validation.rays import as_traced, render_rays, trace_rays
+from dvr_mi.validation.reference_integrator import GridField, TFOptics, reference_radiance
+from dvr_mi.classification.transfer_function import parse_inline
 
 from ..metrics import fit_order, relative_rmse
 from ..plots import finish_axes, save_figure, subplots
@@ -106,7 +106,7 @@ def scenes(mode):
                          sensor("perspective_oblique", res), sigma=40.0, top=1.0)
     out = [ml]
     if os.path.exists(MRI):
-        from dvr_mi.volume_io import load_volume
+        from dvr_mi.volumes.files import load_volume
         v = load_volume(MRI)
         cam = {"type": "perspective", "fov": 30,
                "to_world": mi.ScalarTransform4f().look_at([0, -420, 40], [0, 0, 0], [0, 0, 1]),
@@ -115,7 +115,7 @@ def scenes(mode):
         out.append(QuadratureScene("mri-head", v.array.astype(np.float32), v.bbox_min, v.bbox_max, cam,
                                    sigma=0.5, top=255.0))
     if mode == FULL and os.path.exists(CT):
-        from dvr_mi.volume_io import load_volume
+        from dvr_mi.volumes.files import load_volume
         v = load_volume(CT)
         cam = {"type": "perspective", "fov": 30,
                "to_world": mi.ScalarTransform4f().look_at([250, 560, 250], [0, 0, 0], [0, 0, 1]),

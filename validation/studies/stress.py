@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.rays import render_rays
-from dvr_mi.references import box_chord, emission_absorption
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.references import box_chord, emission_absorption
 
 from ..records import FULL, StudyResult
 

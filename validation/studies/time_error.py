@@ -1,7 +1,7 @@
 """Study: run time against error for dvr (step sizes, jitter off/on) and volpath (spp).
 
 On the absorption-only scenes, and on a single-scattering scene (volpath with max_depth = 2),
-both integrators run on the same pixel-centre rays of the camera (:func:`dvr_mi.rays.trace_rays`),
+both integrators run on the same pixel-centre rays of the camera (:func:`dvr_mi.validation.rays.trace_rays`),
 timed in this process after compilation (median of repeats), and are compared with a reference:
 the float64 reference integrator for absorption, dvr converged for single scattering. The speed-up at equal error is the ratio of the
 times each needs to reach a target relative RMSE (1e-3), read off the log-log curves by linear
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import mitsuba as mi
 
-from dvr_mi.rays import trace_rays
+from dvr_mi.validation.rays import trace_rays
 
 from ..metrics import relative_rmse
 from ..plots import finish_axes, save_figure, subplots

@@ -1,0 +1,304 @@
+"""A scene rendered sort-last on Dask, its bricks resident on the workers: :class:`BrickedRenderer`.
+
+    with BrickedRenderer("scenes/ct_head.xml", bricks=8, defines={"res": "256"}) as r:
+        first = r.render()
+        r.set_camera(angle=0.5)                      # a turntable turn: no brick is reloaded
+        r.set_transfer_function("scenes/tf/ct_bone_skin.json")
+        r.set_integrator(quadrature="split", tolerance=1e-3)
+        second = r.render(spp=4)
+
+Each brick (and the background, a brick that owns nothing) has a home worker, where it is loaded
+once (:mod:`dvr_mi.distributed.resident`) and where each frame's task for it runs; a frame sends only what
+changed (the camera, the transfer function, the integrator's parameters) and gets back each
+brick's pixel rectangle. A home that is gone (a worker that died) is given to the live worker
+with the fewest bricks before the next frame; a task that was running there is run again
+elsewhere by Dask, which loads the brick for it. The pieces are composited 'over' in visibility
+order (:func:`composite_pieces`): equal to a single render to float32 round-off.
+"""
+from __future__ import annotations
+
+import contextlib
+import uuid
+from collections import Counter
+import warnings
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from ..media.bricks import layout, split_counts
+from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, ScenePlan, _gather, _mitsuba, _threads,
+                          composite, dask_client)
+from ..core.errors import error_line
+from .resident import Frame, render_resident, release, visibility_order
+from ..volumes.files import volume_header
+
+#: The brick that owns no voxel: its render is the background alone.
+NO_VOXELS = "0 0 0 0 0 0"
+
+
+class BrickingWarning(UserWarning):
+    """A bricked render that could not be split (it ran as one task)."""
+
+#: The dvr parameters every brick renders with (its own part of each ray, front to back: the
+#: pieces' compositing gives the same image for either order the scene asks for).
+BRICK_PARAMS = {"brick_aovs": ("boolean", "true"), "termination": ("float", "1"),
+                "compositing": ("string", "front_to_back")}
+
+
+def xml_param(name, value):
+    """(tag, text) of an integrator parameter from a Python value.
+
+    >>> xml_param("tolerance", 1e-3), xml_param("jitter", False), xml_param("max_steps", 9)
+    (('float', '0.001'), ('boolean', 'false'), ('integer', '9'))
+    """
+    if isinstance(value, bool):
+        return "boolean", "true" if value else "false"
+    if isinstance(value, int):
+        return "integer", str(value)
+    if isinstance(value, float):
+        return "float", repr(value)
+    if isinstance(value, str):
+        return "string", value
+    raise DistributedRenderError(f"integrator parameter '{name}': {value!r} is not a bool, int, float or str")
+
+
+class BrickedRenderer:
+    """The bricks of a scene's ``tfmedium`` volume file resident on a Dask cluster (module
+    docstring). ``scene``: a scene XML file (``defines``: its ``<default>`` values);
+    ``client``: a Dask client, else ``scheduler``: a scheduler's address, else a LocalCluster of
+    ``workers`` processes started here and closed by :meth:`close`. ``spp``/``seed``: the
+    defaults of :meth:`render`; ``task``: what runs a brick's frame on a worker
+    (:func:`dvr_mi.distributed.resident.render_resident`; tests wrap it)."""
+
+    def __init__(self, scene, bricks, client=None, scheduler=None, workers=None, defines=None,
+                 variant="llvm_ad_rgb", spp=0, seed=0, task=render_resident):
+        _mitsuba(variant, 0)
+        self.variant, self.spp, self.seed, self.task = variant, spp, seed, task
+        self.plan = plan = ScenePlan(scene, defines)
+        plan.integrator()
+        plan.volume_medium()
+        plan.check_film()
+        try:
+            resolution = volume_header(plan.volume_file(), plan.medium_value("series")).resolution
+        except Exception as e:                      # noqa: BLE001: reported as a single render reports it
+            local = plan.diagnose()
+            raise DistributedRenderError(error_line(local if local is not None else e)) from e
+        self.bricks = layout(int(bricks), resolution)
+        self.counts = split_counts(int(bricks), resolution)
+        self.texts = [plan.text(BRICK_PARAMS, {"brick": ("string", b.spec)}, samples=1) for b in self.bricks] + \
+            [plan.text(BRICK_PARAMS, {"brick": ("string", NO_VOXELS)}, samples=1)]
+        self.names = [f"brick {b.index} (voxels {list(b.lo)}..{list(b.hi)})" for b in self.bricks] + ["the background"]
+        self.prefix = f"dvr-{uuid.uuid4().hex}-"
+        self.integrator_params = {}
+        self.camera, self.angle, self.move, self.tf, self._tf_versions = None, None, None, None, 0
+        self._stack = contextlib.ExitStack()
+        self.client = client if client is not None else self._stack.enter_context(dask_client(workers, scheduler))
+        self.threads = _threads(self.client)
+        self.homes = {}
+        try:
+            self._rehome()
+            # load every brick now, where it lives (the first frame then only compiles); the
+            # whole volume's data range, which pre-integration tables span
+            ranges = [r for r in self._run(None, "loading")[0] if r is not None]
+            self.data_range = (min(r[0] for r in ranges), max(r[1] for r in ranges)) if ranges else None
+        except BaseException:
+            self.close()
+            raise
+
+    # -- what a frame uses ---------------------------------------------------------------------
+    def set_camera(self, to_world=None, angle=None, move=None):
+        """The camera of the next frames: ``to_world`` (a 4x4 matrix or mi.ScalarTransform4f;
+        None: the scene's), moved by ``move`` (a :class:`dvr_mi.render.camera.CameraMove`; None: not
+        moved), then turned by ``angle`` radians about the scene's up axis through the volume's
+        centre (a turntable; None: not turned)."""
+        if to_world is not None:
+            m = np.array(getattr(to_world, "matrix", to_world), np.float64).reshape(4, 4)
+            to_world = tuple(tuple(float(v) for v in row) for row in m)
+        self.camera, self.angle, self.move = to_world, angle, move
+
+    def set_transfer_function(self, tf):
+        """The transfer function of the next frames: a TransferFunction, a .json file or inline
+        text (checked here); None: the scene's own."""
+        if tf is not None and not hasattr(tf, "max_sigma"):
+            from ..classification.transfer_function import load_transfer_function
+            tf = load_transfer_function(tf, resolve=self.plan.resolve)
+        # a new version each time (a worker rebuilds only when the version it holds differs)
+        self._tf_versions += 1
+        self.tf = None if tf is None else (self._tf_versions, tf)
+
+    def set_integrator(self, **params):
+        """The dvr parameters of the next frames, over the scene's (``step_size=0.5``,
+        ``quadrature="split"``, ``tolerance=1e-3``; a value None drops an earlier setting)."""
+        for name, value in params.items():
+            if value is None:
+                self.integrator_params.pop(name, None)
+            else:
+                self.integrator_params[name] = xml_param(name, value)
+
+    def integrator_text(self, background):
+        """The dvr integrator's XML element for a brick (``background``: the background's)."""
+        root = ET.fromstring(self.plan.text({**self.integrator_params, **BRICK_PARAMS,
+                                             "background": ("boolean", "true" if background else "false")}))
+        node = next(root.iter("integrator"))
+        node.set("version", root.get("version", "3.0.0"))
+        return ET.tostring(node, encoding="unicode")
+
+    # -- frames --------------------------------------------------------------------------------
+    def render(self, spp=None, seed=None, progress=None):
+        """One frame (H, W, 3) float32: a composite per sample pass (box filter: a pass's pixel is
+        one ray, as in a single render's passes), averaged; ``progress(done, total, "bricks")``
+        is called as the bricks' tasks finish."""
+        passes = self.pieces(spp, seed, progress)
+        images = [composite_pieces(p[:-1], p[-1], self._grid_index(), self.counts) for p in passes]
+        return np.mean(images, axis=0).astype(np.float32)
+
+    def pieces(self, spp=None, seed=None, progress=None):
+        """The bricks' :class:`dvr_mi.distributed.resident.Piece` s of a frame, per sample pass (the
+        background's last): what :meth:`render` composites (the rectangles: the pixels each
+        brick traced)."""
+        spp = spp or self.spp or self.plan.sample_count()
+        seed = self.seed if seed is None else seed
+        bricks, background = self.integrator_text(False), self.integrator_text(True)
+        frames = [[Frame(background if i == len(self.texts) - 1 else bricks, seed * spp + p, self.camera, self.angle,
+                         self.tf, self.data_range, self.move) for i in range(len(self.texts))] for p in range(spp)]
+        return self._run(frames, "pass", progress)
+
+    def _grid_index(self):
+        a, b, _ = self.counts
+        return [(i % a, (i // a) % b, i // (a * b)) for i in range(len(self.bricks))]
+
+    def _rehome(self):
+        """Give each brick without a live home the live worker with the fewest bricks."""
+        live = sorted(self.client.scheduler_info()["workers"])
+        if not live:                                # between a worker's death and its restart
+            with contextlib.suppress(TimeoutError):
+                self.client.wait_for_workers(1, timeout=60)
+            live = sorted(self.client.scheduler_info()["workers"])
+        if not live:
+            raise DistributedRenderError("the Dask cluster has no workers (none came within 60 s)")
+        load = {w: 0 for w in live}
+        for k, w in list(self.homes.items()):
+            if w in load:
+                load[w] += 1
+            else:
+                del self.homes[k]
+        for k in range(len(self.texts)):
+            if k not in self.homes:
+                self.homes[k] = min(live, key=lambda w: (load[w], live.index(w)))
+                load[self.homes[k]] += 1
+
+    def _run(self, frames, what, progress=None):
+        """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home:
+        [[Piece of each brick] per pass]. A task whose home dies is sent to the brick's new home
+        (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at most
+        :data:`dvr_mi.distributed.cluster.MAX_LOST_WORKERS` times a brick."""
+        from distributed import wait
+        self._rehome()
+        n = len(self.texts)
+        passes = frames if frames is not None else [[None] * n]
+        jobs = [(p, k) for p in range(len(passes)) for k in range(n)]
+        futures = {(p, k): self._submit(k, passes[p][k]) for p, k in jobs}
+        lost = Counter()
+        while True:
+            try:
+                wait(list(futures.values()), timeout=0.25 if progress else 1.0)
+                break
+            except TimeoutError:
+                if progress is not None:
+                    progress(sum(f.done() for f in futures.values()), len(futures), "bricks")
+            live = set(self.client.scheduler_info()["workers"])
+            gone = {k for k, w in self.homes.items() if w not in live}
+            if not gone:
+                continue
+            self._rehome()
+            for (p, k), fut in futures.items():
+                if k in gone and fut.status == "pending":
+                    lost[k] += 1
+                    if lost[k] > MAX_LOST_WORKERS:
+                        for f in futures.values():
+                            f.cancel()
+                        raise DistributedRenderError(f"{self.names[k]}, {what} {p}: its worker died {lost[k]} times "
+                                                     f"({MEMORY_HINT})")
+                    fut.cancel()
+                    futures[(p, k)] = self._submit(k, passes[p][k])
+        names = [f"{self.names[k]}, {what} {p}" for p, k in jobs]
+        flat = _gather(self.client, [futures[j] for j in jobs], names, lambda i: self.plan.diagnose())
+        return [flat[p * n:(p + 1) * n] for p in range(len(passes))]
+
+    def _submit(self, k, frame):
+        """Brick k's task for ``frame`` at its home (another worker where it is gone)."""
+        return self.client.submit(self.task, self.prefix + str(k), self.texts[k], self.variant, self.plan.search_path,
+                                  self.threads, frame, workers=[self.homes[k]], allow_other_workers=True, pure=False)
+
+    def close(self):
+        """Drop the bricks from the workers (and close a cluster started here)."""
+        if self.client is not None:
+            with contextlib.suppress(Exception):
+                self.client.run(release, self.prefix)
+            self._stack.close()
+            self.client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def composite_pieces(pieces, background, grid_index, counts):
+    """Sort-last 'over' of the bricks' :class:`dvr_mi.distributed.resident.Piece` s of one pass, then the
+    background piece's radiance (the whole frame): (H, W, 3). In one visibility order for every
+    ray where the camera is a point (:func:`dvr_mi.distributed.resident.visibility_order`), each brick's
+    rectangle alone; else per pixel by entry distance
+    (:func:`dvr_mi.distributed.cluster.composite`).
+
+    Worked numbers: as :func:`dvr_mi.distributed.cluster.composite`, two bricks along a ray with
+    L = 0.5, T = 0.5 (nearer) and L = 0.2, T = 0.8, background 1: 1.0."""
+    bg = np.asarray(background.pixels, np.float64)
+    H, W = bg.shape[:2]
+    order = visibility_order(grid_index, [p.side for p in pieces], counts)
+    if order is None:
+        full = []
+        for p in pieces:
+            img = np.zeros((H, W, 5), np.float32)
+            img[..., 3], img[..., 4] = 1.0, np.inf
+            if p.pixels is not None:
+                r, c = p.offset
+                img[r:r + p.pixels.shape[0], c:c + p.pixels.shape[1]] = p.pixels
+            full.append(img)
+        return composite(full, bg) if full else bg[..., :3].astype(np.float32)
+    L = np.zeros((H, W, 3), np.float64)
+    T = np.ones((H, W), np.float64)
+    for b in order:
+        p = pieces[b]
+        if p.pixels is None:
+            continue
+        (r, c), (h, w) = p.offset, p.pixels.shape[:2]
+        Tw = T[r:r + h, c:c + w]
+        L[r:r + h, c:c + w] += Tw[..., None] * p.pixels[..., :3]
+        Tw *= p.pixels[..., 3]
+    return (L + T[..., None] * bg[..., :3]).astype(np.float32)
+
+
+def splittable(scene_path, defines=None):
+    """Whether the scene has a ``tfmedium`` volume file to split into bricks; where it has none
+    (a medium defined in the scene) a :class:`BrickingWarning` says that it renders whole."""
+    if ScenePlan(scene_path, defines).has_volume_file():
+        return True
+    warnings.warn(f"{scene_path}: no tfmedium volume file to split into bricks (a medium defined "
+                  "in the scene); rendered whole, as one task", BrickingWarning, stacklevel=3)
+    return False
+
+
+def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
+                   defines=None, client=None, task=render_resident):
+    """One frame of a scene rendered brick-parallel (:class:`BrickedRenderer`, its bricks
+    dropped after): the (H, W, 3) image. A scene without a ``tfmedium`` volume file is rendered
+    whole, as one task (with a :class:`BrickingWarning`)."""
+    _mitsuba(variant, 0)
+    if not splittable(scene_path, defines):
+        from .cluster import render_frames
+        return render_frames(scene_path, [({}, None)], workers, scheduler, spp, seed, variant, defines,
+                             client)[0][..., :3]
+    with BrickedRenderer(scene_path, bricks, client, scheduler, workers, defines, variant, spp, seed, task) as r:
+        return r.render()

@@ -1,0 +1,202 @@
+"""Bricks resident on Dask workers: each worker process keeps the scenes of the bricks it renders
+(loaded once: the brick's voxels and ghost voxels, its tables, macrocells and gradients, and the
+kernels compiled for it) and renders frames of them as tasks ask, with the camera, the transfer
+function or the integrator changed in place.
+
+A task names its brick by key and carries what loading it takes (the brick's scene text), so a
+worker that does not hold the brick (its home worker died and Dask ran the task elsewhere) loads
+it there and keeps it: the frame is the same.
+
+A brick returns only the smallest pixel rectangle holding the pixels its rays met
+(:class:`Piece`): its render masks off, before any tracing, the rays that miss its owned box
+(``dvr`` with ``brick_aovs``), and the film stays the whole frame's, so the sampler's numbers
+(pixel jitter, step jitter) are those of a single render.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+#: The bricks this worker process holds: key -> :class:`BrickState`.
+RESIDENT = {}
+
+#: How often this worker process loaded each brick (key -> count).
+LOADS = Counter()
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What one sample pass of a frame asks of every brick: the ``integrator`` (its XML element,
+    the brick parameters set), the ``seed``, the camera (``camera``: a row-major 4x4 to_world,
+    None: the scene's own; then ``move``: a :class:`dvr_mi.render.camera.CameraMove` of it, None: none;
+    then ``angle``: a turntable turn in radians, :func:`dvr_mi.render.camera.orbit_camera`), the transfer function (``transfer_function``:
+    (version, TransferFunction), None: the scene's own) and the whole volume's ``data_range``
+    (lo, hi), which pre-integration tables span."""
+    integrator: str
+    seed: int
+    camera: tuple = None
+    angle: float = None
+    transfer_function: tuple = None
+    data_range: tuple = None
+    move: object = None
+
+
+@dataclass
+class Piece:
+    """One brick's part of one pass: ``pixels`` (h, w, 5: L r, g, b, T, t_entry) of the frame's
+    rectangle at ``offset`` (row, column), None where its rays met nothing; ``side``: per axis,
+    where the camera lies against the brick's owned box (-1 below, 0 within, +1 above), None for
+    a camera whose rays do not all leave one point (:func:`visibility_order` then does not apply)."""
+    offset: tuple
+    pixels: object
+    side: tuple
+
+
+class BrickState:
+    """A brick's scene on a worker, and what it last rendered with."""
+
+    def __init__(self, xml_text, search_path):
+        import mitsuba as mi
+        from .cluster import load_scene_text
+        self.scene = load_scene_text(xml_text, search_path)
+        self.sensor = self.scene.sensors()[0]
+        self.params = mi.traverse(self.sensor)
+        self.camera_key = next((k for k in self.params.keys() if k.endswith("to_world")), None)
+        # a copy (with its inverse as loaded: rebuilt from the matrix, the inverse differs in its
+        # last bits, and so would the rays): the parameter is the sensor's own transform, which
+        # an update overwrites
+        self.base_camera = None if self.camera_key is None else \
+            type(self.params[self.camera_key])(self.params[self.camera_key])
+        self.medium = next((s.interior_medium() for s in self.scene.shapes() if s.interior_medium() is not None),
+                           None)
+        self.base_tf = getattr(self.medium, "tf", None)
+        self.tf_version = None
+        self.empty = None
+        self.integrators = {}
+
+    def data_range(self):
+        """(lo, hi) of the brick's data (None without a volume medium)."""
+        return self.medium.data_range() if hasattr(self.medium, "data_range") else None
+
+    def integrator(self, text):
+        """The integrator of an XML element (loaded once per distinct element, the last 4 kept)."""
+        import mitsuba as mi
+        if text not in self.integrators:
+            if len(self.integrators) >= 4:
+                self.integrators.pop(next(iter(self.integrators)))
+            self.integrators[text] = mi.load_string(text)
+        return self.integrators[text]
+
+    def use(self, frame: Frame):
+        """Set the frame's camera and transfer function (only what changed is rebuilt)."""
+        import mitsuba as mi
+        from ..render.camera import CameraMove
+        from .cluster import _empty_brick
+        if self.camera_key is not None:
+            current = self.params[self.camera_key]
+            self.params[self.camera_key] = type(current)(self.base_camera) if frame.camera is None else \
+                type(current)(mi.ScalarTransform4f([list(r) for r in frame.camera]).matrix)
+            self.params.update()
+            (frame.move or CameraMove()).apply(self.scene, frame.angle or 0.0)
+        version, tf = frame.transfer_function or (None, self.base_tf)
+        if version != self.tf_version:
+            self.medium.set_transfer_function(tf)
+            self.tf_version, self.empty = version, None
+        if self.empty is None:
+            self.empty = _empty_brick(self.scene)
+        if self.medium is not None and hasattr(self.medium, "set_table_range"):
+            self.medium.set_table_range(frame.data_range)
+
+    def render(self, frame: Frame) -> Piece:
+        import mitsuba as mi
+        self.use(frame)
+        integrator = self.integrator(frame.integrator)
+        side = self.side()
+        if self.empty and not integrator.background:
+            return Piece((0, 0), None, side)
+        img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)[..., [0, 1, 2, -2, -1]]
+        if integrator.background:
+            return Piece((0, 0), img, side)
+        return crop(img, side)
+
+    def side(self):
+        """Where the camera lies against the owned box, per axis of the volume's grid (its unit
+        cube: a placement that flips or permutes axes keeps the bricks' order) (:class:`Piece`);
+        None for a camera other than a pinhole perspective one."""
+        box = self.medium.owned_box() if self.medium is not None else None
+        if box is None or self.sensor.class_name() != "PerspectiveCamera":
+            return None
+        import mitsuba as mi
+        to_unit = self.medium.world_to_unit()
+        eye = np.array(self.sensor.world_transform() @ mi.ScalarPoint3f(0.0, 0.0, 0.0)).ravel()
+        p = to_unit @ mi.ScalarPoint3f(eye.tolist())
+        corners = np.array([list(to_unit @ mi.ScalarPoint3f([box.max[i] if c >> i & 1 else box.min[i]
+                                                              for i in range(3)])) for c in range(8)])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        return tuple(-1 if p[i] < lo[i] else (1 if p[i] > hi[i] else 0) for i in range(3))
+
+
+def crop(img, side):
+    """The :class:`Piece` of a brick's whole-frame render: the smallest rectangle holding every
+    pixel its rays met (a ray that met the brick has T < 1 or a finite entry distance).
+
+    Worked numbers: a 4 x 4 frame met at pixels (1, 2) and (2, 1) gives offset (1, 1), 2 x 2."""
+    met = (img[..., 3] < 1.0) | np.isfinite(img[..., 4]) | np.any(img[..., :3] != 0.0, axis=-1)
+    rows, cols = np.flatnonzero(met.any(axis=1)), np.flatnonzero(met.any(axis=0))
+    if rows.size == 0:
+        return Piece((0, 0), None, side)
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    return Piece((int(r0), int(c0)), np.ascontiguousarray(img[r0:r1, c0:c1]), side)
+
+
+def render_resident(key, xml_text, variant, search_path, threads, frame):
+    """A worker's task: the :class:`Piece` of brick ``key`` for ``frame``, the brick loaded from
+    ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
+    return its data's range, :meth:`BrickState.data_range`)."""
+    from .cluster import _mitsuba
+    _mitsuba(variant, threads)
+    state = RESIDENT.get(key)
+    if state is None:
+        state = RESIDENT[key] = BrickState(xml_text, search_path)
+        LOADS[key] += 1
+    return state.data_range() if frame is None else state.render(frame)
+
+
+def loads(prefix):
+    """{key: loads} of this worker's bricks whose keys start with ``prefix``."""
+    return {k: n for k, n in LOADS.items() if k.startswith(prefix)}
+
+
+def release(prefix):
+    """Drop the bricks whose keys start with ``prefix`` (a worker's task at a renderer's close)
+    and free their memory; the number dropped."""
+    keys = [k for k in RESIDENT if k.startswith(prefix)]
+    for k in keys:
+        del RESIDENT[k]
+    if keys:
+        import gc
+        import drjit as dr
+        gc.collect()
+        dr.flush_malloc_cache()
+    return len(keys)
+
+
+def visibility_order(grid_index, sides, counts):
+    """The bricks (indices into ``grid_index``, each brick's (i, j, k) in a grid of ``counts``
+    bricks per axis) in an order front to back for every ray from a point camera, from their
+    ``sides`` (:class:`Piece`): along each axis a ray leaves the camera's slab of bricks and never
+    comes back, so the sum over the axes of a brick's distance in slabs from the camera's slab
+    grows strictly along every ray. None where a side is unknown.
+
+    Worked numbers: 3 bricks along x, the camera above the first (sides +1, 0, -1 along x):
+    the camera's slab is 1, distances 1, 0, 1: the order 1, 0, 2."""
+    if any(s is None for s in sides):
+        return None
+    camera = []
+    for axis in range(3):
+        above = {idx[axis] for idx, s in zip(grid_index, sides) if s[axis] > 0}
+        camera.append(len(above))
+    dist = [sum(abs(idx[a] - camera[a]) for a in range(3)) for idx in grid_index]
+    return sorted(range(len(grid_index)), key=lambda b: dist[b])

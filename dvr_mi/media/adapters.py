@@ -1,0 +1,698 @@
+"""What the ``dvr`` integrator needs from the media of a scene, gathered once per render.
+
+:class:`SceneMedia` lists the distinct media bounded by the scene's shapes (and the sensor's),
+maps a ``mi.MediumPtr`` from a ray hit to an index, and, through one adapter per medium,
+evaluates at a sample the extinction sigma_t and the colour c of the medium with that index, and
+the world-space gradient of its scalar field (for shading normals):
+
+* ``tfmedium`` (any medium with ``eval_optics``): its own transfer-function lookup, inlined in
+  the kernel, clipped to the volume's bounding box; gradient of its data field;
+* any other Mitsuba medium (``homogeneous``, ``heterogeneous``): sigma_t from
+  ``get_scattering_coefficients`` and c = its albedo sigma_s / sigma_t, clipped to the medium's
+  ``intersect_aabb`` as Mitsuba's own integrators clip it (a grid placed inside, across or
+  beyond its bounding shape); gradient of sigma_t (zero for homogeneous media).
+
+With one medium in the scene no per-sample dispatch is emitted.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+from typing import Protocol
+
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+from ..core.constants import KernelConstants
+from .normals import GradientTexture, on_the_fly
+from ..space import geometry
+from ..space.geometry import ray_box
+from ..space.grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
+from ..rules.preintegration import AttachedKnots, LinearEnds, segment_integral, segment_replay
+from ..space.skipping import MacrocellGrid, cell_ranges, emptiness, empty_over_ranges
+from ..rules.split_volume import SplitVolume
+
+#: Index of "no medium" (vacuum between media).
+NO_MEDIUM = 0xFFFFFFFF
+
+
+def has_own_optics(medium) -> bool:
+    return hasattr(medium, "eval_optics")
+
+
+# -- adapters ---------------------------------------------------------------------------------
+
+class MediumAdapter(Protocol):
+    """What the integrator needs from one medium of the scene; :class:`SceneMedia` holds one
+    adapter per medium (``_TFAdapter`` for ``tfmedium``, ``_MitsubaAdapter`` for Mitsuba's own
+    media) and dispatches each lane to its medium's. Points and rays are in world space."""
+
+    adjoint: object              # the dr.ADMode of an adjoint pass, None in a primal one
+
+    def optics(self, p, wavelengths, active):
+        """(sigma_t, colour) at points p."""
+
+    def clip(self, ray, a, b):
+        """[a, b] of the ray clipped to where the medium is not empty (its grid's box)."""
+
+    def field(self, p, wavelengths, active):
+        """The scalar the extinction is a function of (the data; sigma_t for Mitsuba's media)."""
+
+    def owned(self, ray):
+        """(hit, t0, t1): the stretch of the ray whose samples this medium owns (a brick's box)."""
+
+    def owned_box(self):
+        """The world box of the samples a brick owns; None for a whole medium."""
+
+    def default_step(self) -> float:
+        """The step the integrator takes by default in this medium (world units)."""
+
+    def macrocells(self, block):
+        """The skipping grid of ``block``^3 voxels (:class:`dvr_mi.space.skipping.MacrocellGrid`)."""
+
+    def skipping_keeps_gradients(self) -> bool:
+        """Whether skipped (empty) samples have no derivative in an adjoint pass."""
+
+    def gradients(self):
+        """The field's gradient (normals for shading)."""
+
+    def prepare_preintegration(self, dx):
+        """Build what the pre-integrated rules read at step dx."""
+
+    def segment(self, front, back, h, full, wavelengths, active):
+        """The pre-integrated step of length h between data samples front and back."""
+
+    def segment_depth(self, front, back, h, active):
+        """That step's optical depth alone (shadow rays)."""
+
+    def segment_exact(self, front, back, h, active):
+        """The step integrated exactly, without the table (clipped steps)."""
+
+    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+        """The step's adjoint: its exact integral's panels replayed, the samples at the world
+        points p_front, p_back taken again attached (:func:`dvr_mi.rules.preintegration.segment_replay`)."""
+
+    def next_kink(self, ray, t):
+        """The next distance past t where the trilinear field along the ray has a kink."""
+
+    def hides_features(self, s0, s_mid, s1, active):
+        """Lanes where the data may bend between three samples far enough to hide a control point."""
+
+    def prepare_split(self):
+        """Build what the ``split`` rule reads (before tracing)."""
+
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        """(tau, C, tangent) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry,
+        hi its exit), split at cells and control points, each piece within its share of
+        ``allow`` (None: tau alone, C 0), passing over empty macrocells; ``replay``: an adjoint
+        pass; ``depth_left``: the optical depth at which the stretch stops (None: never);
+        ``shading``: the shading at the quadrature nodes (None: emission)."""
+
+#: Each cache's entries per owner that takes weak references (a ``tfmedium``), gone with it.
+_OWNED = {}
+
+
+def owner_store(owner, name, shared):
+    """(the dict a cache ``name`` keeps ``owner``'s entries in, whether it is ``shared``): the
+    owner's own, held by a weak reference to the owner (a ``tfmedium``: its entries go with it,
+    and the bricks resident in one process each keep theirs; not an attribute, which a frozen
+    frame would traverse as an input), else the ``shared`` dict, whose entries must hold the
+    owner so that its id is not recycled while cached."""
+    try:
+        per_owner = _OWNED.setdefault(name, weakref.WeakKeyDictionary())
+        return per_owner.setdefault(owner, {}), False
+    except TypeError:                                   # no weak references (Mitsuba's C++ media)
+        return shared, True
+
+
+class _GridGradients:
+    """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
+
+    The flat threshold and the precomputed texture are cached per grid: the cache holds the
+    data tensor itself, so its Dr.Jit variable cannot be recycled while cached, and new data
+    (a new variable, e.g. after ``params.update()``) misses the cache and is rebuilt."""
+
+    _cache: dict = {}
+    MAX_CACHED = 4
+
+    def __init__(self, owner, data_tensor, world_to_unit, voxel, field):
+        self.world_to_unit, self.voxel, self.field = world_to_unit, voxel, field
+        self.data, self.attached = data_tensor, None
+        key = (id(owner), data_tensor.array.index)
+        store, shared = owner_store(owner, "_dvr_gradients", _GridGradients._cache)
+        entry = store.get(key)
+        if entry is None:
+            span = float((dr.max(data_tensor.array, axis=None) - dr.min(data_tensor.array, axis=None))[0]) \
+                if dr.width(data_tensor.array) else 0.0
+            # a new Python array holding the same Dr.Jit variable (traverse() gives a view of the
+            # volume's member, which an update would overwrite in place)
+            entry = {"owner": owner if shared else None, "tensor": type(data_tensor)(data_tensor), "texture": None,
+                     # below this |gradient| a sample counts as flat: 1e-6 of the steepest possible
+                     "floor": 1e-6 * span / max(min(voxel), 1e-300)}
+            if len(store) >= self.MAX_CACHED:
+                store.pop(next(iter(store)))
+            store[key] = entry
+        self.entry = entry
+        self.floor = entry["floor"]
+
+    def attach(self, mode):
+        """For an adjoint pass (``mode``) over grad-enabled data: precomputed gradients built from
+        the data with its derivatives (this render only, not cached), so that the normals carry
+        them. In Forward mode their tangents are propagated now: the march's symbolic loop
+        isolates its AD graph from edges made before it."""
+        with dr.resume_grad():                   # adjoint passes run with gradients suspended
+            if dr.grad_enabled(self.data.array):
+                self.attached = GradientTexture(self.data, self.world_to_unit)
+                if mode == dr.ADMode.Forward:
+                    dr.forward_to(self.attached.values, flags=dr.ADFlag.ClearEdges)
+
+    def precomputed(self):
+        if self.attached is not None:
+            return self.attached
+        if self.entry["texture"] is None:
+            self.entry["texture"] = GradientTexture(self.entry["tensor"], self.world_to_unit)
+        return self.entry["texture"]
+
+    def gradient(self, p, mode, active):
+        if mode == "precomputed":
+            return self.precomputed().eval(p, active)
+        return on_the_fly(self.field, p, self.voxel, active)
+
+
+class _TFAdapter:
+    def __init__(self, medium, shape):
+        self.medium = medium
+        self._grads = None
+        self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
+        self.adjoint = None            # the dr.ADMode of an adjoint pass (set by SceneMedia)
+
+    def skipping_keeps_gradients(self):
+        """Empty cells (extinction 0 over an open range of data values) have zero derivatives
+        with respect to the data, the scale and the colours, but not with respect to the
+        extinction values of the transfer function's control points."""
+        with dr.resume_grad():
+            return not dr.grad_enabled(self.medium.tf_values.array)
+
+    @dr.syntax
+    def optics(self, p, wavelengths, active):
+        """The medium's ``eval_optics``; with empty-space skipping, the lookup table is read
+        only where the data value can have a non-zero extinction (a branch, per packet; not in
+        adjoint passes, which use masks, and whose reverse-mode table lookups accumulate per
+        thread)."""
+        if dr.hint(self.grid is None or self.adjoint is not None, mode="scalar"):
+            return self.medium.eval_optics(p, wavelengths, active, expand=self.adjoint == dr.ADMode.Backward)
+        m = self.medium
+        active = mi.Bool(active) & m.contains(p)
+        s = m.eval_data(p, active)
+        sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
+        if active & m.may_extinguish(s):
+            sigma, colour = m.classify(s, wavelengths, active)
+        return sigma, colour
+
+    def clip(self, ray, a, b):
+        hit, t0, t1 = self.medium.intersect_aabb(ray)
+        return dr.maximum(a, t0), dr.select(hit, dr.minimum(b, t1), a)
+
+    # -- pre-integrated segments: the data value at both ends of a step
+    def field(self, p, wavelengths, active):
+        return self.medium.eval_data(p, active), mi.Spectrum(0.0), mi.Spectrum(0.0)
+
+    def prepare_preintegration(self, dx):
+        self.segments = self.medium.segments(dx)
+
+    def segment(self, front, back, h, full, wavelengths, active):
+        sigma, colour = self.segments.optics(front[0], back[0], h, full, active)
+        return mi.Spectrum(sigma), spectrum_of(colour)
+
+    def segment_depth(self, front, back, h, active):
+        return mi.Spectrum(h * self.segments.mean_sigma(front[0], back[0], active))
+
+    def segment_exact(self, front, back, h, active):
+        tau, C, _ = self.segments.exact(front[0], back[0], h, active)
+        return mi.Spectrum(tau), spectrum_of(C)
+
+    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+        m, profile = self.medium, self.segments.profile
+        knots = AttachedKnots(profile, m.tf_values.array, m.scale_param)
+        expand = self.adjoint == dr.ADMode.Backward
+
+        def attached():
+            return knots, m.eval_data(p_front, active, expand), m.eval_data(p_back, active, expand)
+        return segment_replay(profile, attached, front[0], back[0], h, replay, active)
+
+    # -- analytic ray splitting (dvr_mi.rules.split_volume)
+    def prepare_split(self):
+        m = self.medium
+        tensor = m.data_tensor()
+        self.split_volume = SplitVolume.of_tfmedium(
+            m, lambda key, build: _cached_macrocells((id(m), tensor.array.index) + key, (m, tensor), build))
+
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
+
+    def next_kink(self, ray, t):
+        m = self.medium
+        return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
+
+    def owned_box(self):
+        return self.medium.owned_box()
+
+    def owned(self, ray):
+        box = self.owned_box()
+        if box is None:
+            return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
+        return ray_box(ray.o, ray.d, box.min, box.max)
+
+    def hides_features(self, s0, s_mid, s1, active):
+        """Lanes where the data between three samples of a sub-step, bent as far again as the
+        midpoint bends from the chord, could cross a transfer-function control point that the
+        samples' range does not hold."""
+        lo = dr.minimum(dr.minimum(s0[0], s1[0]), s_mid[0])
+        hi = dr.maximum(dr.maximum(s0[0], s1[0]), s_mid[0])
+        # less the float32 rounding of the samples, which no finer sub-step removes
+        delta = 2.0 * dr.abs(s_mid[0] - 0.5 * (s0[0] + s1[0])) - 1e-6 * dr.maximum(dr.abs(lo), dr.abs(hi))
+        return active & (delta > 0.0) & self.segments.profile.hides_knots(lo, hi, delta)
+
+    def default_step(self):
+        return 0.5 * self.medium.min_voxel_size()
+
+    def gradients(self):
+        if self._grads is None:
+            m = self.medium
+            self._grads = _GridGradients(m, m.data_tensor(), m.world_to_unit(), m.voxel_size(),
+                                         lambda p, active: m.eval_data(p, active))
+        return self._grads
+
+    def macrocells(self, block):
+        m = self.medium
+        tensor = m.data_tensor()
+        # by what decides the empty cells: an edit that keeps them keeps the grid
+        key = (id(m), tensor.array.index, emptiness(m.compiled, m.scale_value), block)
+
+        def build():
+            # the data ranges depend on the data only: a new transfer function reuses them
+            # (in a store of their own: a run of edits must not push them out)
+            lo, hi = _cached_macrocells((id(m), tensor.array.index, block), (m, tensor), lambda: cell_ranges(
+                np.array(tensor.array).reshape(tensor.shape[:3]), block), name="_dvr_cell_ranges")
+            return MacrocellGrid(empty_over_ranges(m.compiled, lo, hi, m.scale_value),
+                                 m.world_to_unit(), tensor.shape[2::-1], block)
+        return _cached_macrocells(key, (m, tensor), build)
+
+
+_WARNED: set = set()
+
+
+def _warn_bad_extinction(medium, tensor):
+    """Count NaN, infinite and negative voxels of a heterogeneous medium's sigma_t grid and warn
+    once per grid: dvr treats them as 0 (empty)."""
+    if tensor is None or (id(medium), tensor.array.index) in _WARNED:
+        return
+    _WARNED.add((id(medium), tensor.array.index))
+    a = np.array(tensor.array, np.float32)
+    bad = int(np.sum(~np.isfinite(a) | (a < 0)))
+    if bad:
+        import warnings
+        msg = (f"dvr: {bad} of {a.size} voxels of a heterogeneous medium's sigma_t are NaN, "
+               "infinite or negative; dvr treats them as 0 (empty)")
+        warnings.warn(msg, RuntimeWarning, stacklevel=4)
+        mi.Log(mi.LogLevel.Warn, msg)
+
+
+class _MitsubaAdapter:
+    """Mitsuba's own media. A ``heterogeneous`` medium is what Mitsuba makes of it: empty outside
+    its grid's bounding box (every walk clips to ``intersect_aabb``, as ``Medium::sample_interaction``
+    does), the clamped grid inside it; macrocells, gradients and the default step read the grid
+    where it really sits (:mod:`dvr_mi.space.grids`), not the bounding shape."""
+
+    def __init__(self, medium, shape):
+        self.medium, self.shape = medium, shape
+        self._grads = None
+        self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
+        self.volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)
+        if self.tensor is not None:
+            self.world_to_unit = world_to_unit(self.volume)
+            self.resolution = self.tensor.shape[2::-1]                    # (X, Y, Z)
+            self.voxel = voxel_size(self.world_to_unit, self.resolution)
+        _warn_bad_extinction(medium, self.tensor)
+
+    def skipping_keeps_gradients(self):
+        """sigma_t = scale x grid: an empty cell's samples have a derivative with respect to the
+        grid (not to the albedo)."""
+        with dr.resume_grad():
+            return self.tensor is None or not dr.grad_enabled(self.tensor.array)
+
+    def optics(self, p, wavelengths, active):
+        mei = dr.zeros(mi.MediumInteraction3f, dr.width(p))
+        mei.p = p
+        if wavelengths is not None:
+            mei.wavelengths = wavelengths
+        sigma_s, _, sigma_t = self.medium.get_scattering_coefficients(mei, active)
+        ok = dr.isfinite(sigma_t) & (sigma_t > 0)        # NaN, inf or negative: empty
+        colour = mi.Spectrum(dr.select(ok, sigma_s / sigma_t, 0.0))
+        return mi.Spectrum(dr.select(ok, sigma_t, 0.0)), colour
+
+    def clip(self, ray, a, b):
+        hit, t0, t1 = self.medium.intersect_aabb(ray)      # homogeneous: [0, inf)
+        return dr.maximum(a, t0), dr.select(hit, dr.minimum(b, t1), a)
+
+    # -- pre-integrated segments: sigma_t and the albedo are the data, linear along a step
+    def field(self, p, wavelengths, active):
+        sigma, colour = self.optics(p, wavelengths, active)
+        return mi.Float(0.0), sigma, colour
+
+    def prepare_preintegration(self, dx):
+        if mi.is_spectral:
+            raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
+                             "monochromatic variant; use quadrature 'riemann' in spectral variants")
+
+    def prepare_split(self):
+        if self.tensor is None:
+            raise ValueError(f"dvr: quadrature 'split' needs tfmedium or heterogeneous media (a grid to "
+                             f"split at), got a '{self.medium.class_name()}' medium; use 'preintegrated' "
+                             "or 'adaptive'")
+        medium, tensor = self.medium, self.tensor
+        self.split_volume = SplitVolume.of_heterogeneous(
+            medium, self.volume, tensor,
+            lambda key, build: _cached_macrocells((id(medium), tensor.array.index) + key, (medium, tensor), build))
+
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
+
+    def segment_exact(self, front, back, h, active):
+        tau, C, _ = segment_integral(linear_ends(front, back), mi.Float(0.0), mi.Float(1.0), h, active)
+        return mi.Spectrum(spectrum_of(tau)), spectrum_of(C)
+
+    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+        def attached():
+            return (linear_ends(self.field(p_front, wavelengths, active), self.field(p_back, wavelengths, active)),
+                    mi.Float(0.0), mi.Float(1.0))
+        return segment_replay(linear_ends(front, back), attached, mi.Float(0.0), mi.Float(1.0), h, replay, active)
+
+    @staticmethod
+    def hides_features(s0, s_mid, s1, active):
+        return mi.Bool(False)      # sigma_t and the albedo are the data: no features between
+
+    def next_kink(self, ray, t):
+        if self.tensor is None:
+            return mi.Float(dr.inf)
+        return next_cell_plane(self.world_to_unit, self.resolution, ray, t)
+
+    @staticmethod
+    def owned(ray):
+        return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
+
+    @staticmethod
+    def owned_box():
+        return None
+
+    def segment(self, front, back, h, full, wavelengths, active):
+        tau, C = self.segment_exact(front, back, h, active)
+        alpha = 1.0 - dr.exp(-tau)
+        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
+        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour
+
+    def segment_depth(self, front, back, h, active):
+        return 0.5 * h * (front[1] + back[1])
+
+    def default_step(self):
+        if self.tensor is None:
+            bbox = self.shape.bbox() if self.shape is not None else None
+            return None if bbox is None else float(dr.norm(bbox.extents())) / 512.0
+        return 0.5 * min(self.voxel)
+
+    def macrocells(self, block):
+        if self.tensor is None:
+            return None                          # homogeneous: nothing to skip
+        tensor = self.tensor
+        params = mi.traverse(self.medium)
+        scale = float(params["scale"]) if "scale" in params.keys() else 1.0
+        key = (id(self.medium), tensor.array.index, scale, block,
+               tuple(np.array(self.world_to_unit.matrix, np.float64).ravel()))
+
+        def build():
+            _, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
+            return MacrocellGrid(np.maximum(hi, 0.0) * scale <= 0.0, self.world_to_unit, self.resolution, block)
+        return _cached_macrocells(key, (self.medium, tensor), build)
+
+    def gradients(self):
+        if self._grads is None and self.tensor is not None:
+            def field(p, active):
+                return self.optics(p, None, active)[0][0]
+            self._grads = _GridGradients(self.medium, self.tensor, self.world_to_unit, self.voxel, field)
+        return self._grads          # None for homogeneous media: shading falls back
+
+
+def linear_ends(front, back):
+    """The :class:`dvr_mi.rules.preintegration.LinearEnds` profile of a step of a Mitsuba medium
+    between its two samples (:meth:`_MitsubaAdapter.field`: (0, sigma_t, albedo))."""
+    return LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
+
+
+def channels(spectrum):
+    """The channels of a ``mi.Spectrum`` as a list of Floats."""
+    return [spectrum[i] for i in range(dr.size_v(mi.Spectrum))] if dr.size_v(mi.Spectrum) > 1 else [mi.Float(spectrum[0])]
+
+
+def spectrum_of(values):
+    """A ``mi.Spectrum`` from a list of channels (one: grey)."""
+    if len(values) == 1:
+        return mi.Spectrum(values[0])
+    return mi.Spectrum(mi.Color3f(*values)) if dr.size_v(mi.Spectrum) == 3 else mi.Spectrum(values[0])
+
+
+_MACROCELLS: dict = {}
+
+
+def _cached_macrocells(key, keep_alive, build, name="_dvr_macrocells"):
+    """Macrocell grids (and data ranges, and the split rule's per-cell transparency bits) by
+    (owner, data variable, ...), the owner ``keep_alive[0]``. The entry holds what the key names
+    by id or index (owner, transfer function, and a reference to the data tensor), so that no id
+    or variable index can be recycled while cached. An owner that takes attributes (a ``tfmedium``) keeps its own latest
+    eight (:func:`owner_store`); the others share the latest eight."""
+    store, shared = owner_store(keep_alive[0], name, _MACROCELLS)
+    entry = store.get(key)
+    if entry is None:
+        if len(store) >= 8:
+            store.pop(next(iter(store)))
+        held = keep_alive if shared else keep_alive[1:]
+        alive = tuple(type(x)(x) if isinstance(x, mi.TensorXf) else x for x in held)
+        entry = store[key] = (alive, build())
+    return entry[1]
+
+
+# -- the scene's media ------------------------------------------------------------------------
+class SceneMedia:
+    def __init__(self, scene, sensor=None, adjoint=None):
+        """``adjoint``: the dr.ADMode of an adjoint pass (None for a primal render)."""
+        self.adjoint = adjoint
+        self.media, shapes = [], []
+        for shape in scene.shapes():
+            for med in (shape.interior_medium(), shape.exterior_medium()):
+                if med is not None and not any(med is m for m in self.media):
+                    self.media.append(med)
+                    shapes.append(shape)
+        self.sensor_medium = sensor.get_medium() if sensor is not None else None
+        if self.sensor_medium is not None and not any(self.sensor_medium is m for m in self.media):
+            self.media.append(self.sensor_medium)
+            shapes.append(None)
+        self.adapters: list[MediumAdapter] = [(_TFAdapter if has_own_optics(m) else _MitsubaAdapter)(m, s)
+                                              for m, s in zip(self.media, shapes)]
+        for adapter in self.adapters:
+            adapter.adjoint = adjoint
+        # pointers read from memory: a new scene of the same structure reuses the compiled kernel
+        ids = KernelConstants([dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0] for m in self.media] or [0],
+                              mi.UInt32)
+        self.ptrs = [dr.reinterpret_array(mi.MediumPtr, ids[k]) for k in range(len(self.media))]
+
+    def __len__(self):
+        return len(self.media)
+
+    @property
+    def bricked(self) -> bool:
+        """Some medium is a brick of a larger volume (it owns only part of its samples)."""
+        return any(a.owned_box() is not None for a in self.adapters)
+
+    def owned(self, idx, ray):
+        """(hit, t0, t1): the stretch of each lane's ray whose samples its medium owns (a brick's
+        box; the whole ray otherwise)."""
+        return self._per_medium(idx, True, lambda ad, m: ad.owned(ray),
+                                (mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)))
+
+    # -- index mapping -------------------------------------------------------------------------
+    def index_of(self, ptr):
+        """Index of each lane's medium pointer (NO_MEDIUM for null or unknown media)."""
+        idx = mi.UInt32(NO_MEDIUM)
+        for k, p in enumerate(self.ptrs):
+            idx = dr.select(ptr == p, k, idx)
+        return idx
+
+    def grey_extinction(self) -> bool:
+        """Every medium's extinction is the same in all channels (``tfmedium``; Mitsuba's own
+        media report spectral extinction), so one Float carries the optical depth."""
+        return all(not m.has_spectral_extinction() for m in self.media)
+
+    def sensor_index(self):
+        if self.sensor_medium is None:
+            return mi.UInt32(NO_MEDIUM)
+        return mi.UInt32(next(k for k, m in enumerate(self.media) if m is self.sensor_medium))
+
+    # -- per segment / per sample ---------------------------------------------------------------
+    def _per_medium(self, idx, active, fn, zero):
+        """The tuple fn(adapter, mask) for the lanes of each medium, merged (no dispatch with
+        one medium)."""
+        if len(self.adapters) == 1:
+            return fn(self.adapters[0], active)
+        out = zero
+        for k, adapter in enumerate(self.adapters):
+            sel = active & (idx == k)
+            out = tuple(dr.select(sel, v, o) for v, o in zip(fn(adapter, sel), out))
+        return out
+
+    def clip(self, idx, ray, a, b):
+        """Clip the segment [a, b] of each lane to where its medium can be non-zero."""
+        for k, adapter in enumerate(self.adapters):
+            a2, b2 = adapter.clip(ray, a, b)
+            sel = idx == k
+            a, b = dr.select(sel, a2, a), dr.select(sel, b2, b)
+        return a, b
+
+    def eval(self, idx, p, wavelengths, active):
+        """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
+        return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    # -- pre-integrated steps ------------------------------------------------------------------
+    @staticmethod
+    def no_field():
+        """A step end with no sample: (data value, sigma_t, colour)."""
+        return mi.Float(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)
+
+    def field(self, idx, p, wavelengths, active):
+        """What a pre-integrated step needs at one of its ends: (the data value of a
+        ``tfmedium``, sigma_t and colour of a Mitsuba medium)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.field(p, wavelengths, m), self.no_field())
+
+    def prepare_preintegration(self, dx):
+        """Build each medium's pre-integration tables for the step dx (before tracing)."""
+        for adapter in self.adapters:
+            adapter.prepare_preintegration(dx)
+
+    def prepare_split(self):
+        """Build what the ``split`` rule reads of each medium (before tracing)."""
+        for adapter in self.adapters:
+            adapter.prepare_split()
+
+    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        """(tau, C, tangent) of each lane's stretch [lo, hi] of the ray in its medium, split with
+        each piece's error bounded (:meth:`_TFAdapter.split`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left, shading),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment(self, idx, front, back, h, full, wavelengths, active):
+        """(sigma, colour) of a step of length h between the samples ``front`` and ``back``
+        (:meth:`field`), integrated for data linear between them; ``full``: h is the step dx."""
+        return self._per_medium(idx, active, lambda ad, m: ad.segment(front, back, h, full, wavelengths, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment_exact(self, idx, front, back, h, active):
+        """(tau, C): optical depth and emission (seen from the front) of a step of any length h
+        with data linear between its ends, exactly (:func:`dvr_mi.rules.preintegration.segment_integral`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.segment_exact(front, back, h, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment_replay(self, idx, p_front, p_back, front, back, h, wavelengths, replay, active):
+        """An adjoint pass's step of length h between the world points p_front, p_back (its
+        samples ``front``, ``back``): the exact integral's panels replayed, each propagating its
+        contribution; returns the step's forward-mode image tangent (else 0)."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.segment_replay(p_front, p_back, front, back, h,
+                                                                              wavelengths, replay, m),),
+                                (mi.Spectrum(0.0),))[0]
+
+    def hides_features(self, idx, s0, s_mid, s1, active):
+        """Lanes whose three samples of a sub-step may miss a feature between them (see the
+        adapters); never for Mitsuba's media."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.hides_features(s0, s_mid, s1, m),),
+                                (mi.Bool(False),))[0]
+
+    def next_kink(self, idx, ray, t, active):
+        """Where, after ray parameter t, each lane's medium field next has a kink along the ray
+        (a plane through voxel centres of its grid; inf for homogeneous media)."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.next_kink(ray, t),), (mi.Float(dr.inf),))[0]
+
+    def segment_depth(self, idx, front, back, h, active):
+        """The exact optical depth of a step of length h with data linear between its ends."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.segment_depth(front, back, h, m),),
+                                (mi.Spectrum(0.0),))[0]
+
+    def prepare_skipping(self, block):
+        """Build each medium's macrocell grid (before tracing); True if any medium has one. In
+        an adjoint pass only where skipping leaves out no sample with a derivative
+        (:meth:`skipping_keeps_gradients` of every medium), else none."""
+        if self.adjoint is not None and not all(a.skipping_keeps_gradients() for a in self.adapters):
+            return False
+        for adapter in self.adapters:
+            adapter.grid = adapter.macrocells(block)
+        return any(a.grid is not None for a in self.adapters)
+
+    def unit_rays(self, idx, ray):
+        """Each lane's ray in the unit cube of its medium's macrocell grid (before a march)."""
+        def fn(adapter, m):
+            if adapter.grid is None:
+                return mi.Point3f(0.0), mi.Vector3f(0.0)
+            return adapter.grid.unit_ray(ray)
+        return self._per_medium(idx, True, fn, (mi.Point3f(0.0), mi.Vector3f(0.0)))
+
+    def empty_exit(self, idx, unit_ray, t, active):
+        """(empty, t_exit) of the macrocell at ray parameter t in each lane's medium (see
+        :mod:`dvr_mi.space.skipping`; ``unit_ray`` from :meth:`unit_rays`); never empty for media
+        without macrocells."""
+        def fn(adapter, m):
+            if adapter.grid is None:
+                return mi.Bool(False), mi.Float(dr.inf)
+            return adapter.grid.empty_exit(unit_ray, t, m)
+        return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
+
+    def prepare_gradients(self, mode):
+        """Build what gradients need (flat thresholds, precomputed textures) now, before any
+        kernel is traced: data created while a symbolic loop is recorded would not outlive it.
+        In an adjoint pass precomputed gradients of grad-enabled data are built attached to it."""
+        for adapter in self.adapters:
+            g = adapter.gradients()
+            if g is not None and mode == "precomputed":
+                if self.adjoint is not None:
+                    g.attach(self.adjoint)
+                g.precomputed()
+
+    def gradient(self, idx, p, mode, active):
+        """(world-space gradient of the medium's scalar field, |gradient| below which it counts
+        as zero) at world points p; zero gradient for media without a field. Call
+        :meth:`prepare_gradients` first."""
+        def fn(adapter, m):
+            g = adapter.gradients()
+            if g is None:
+                return mi.Vector3f(0.0), mi.Float(1.0)
+            return g.gradient(p, mode, m), mi.Float(g.floor)
+        return self._per_medium(idx, active, fn, (mi.Vector3f(0.0), mi.Float(1.0)))
+
+    # -- scene-level facts for the step size ---------------------------------------------------
+    def default_step(self) -> float:
+        """Half the smallest voxel edge over all media; bbox diagonal / 512 for homogeneous ones."""
+        steps = [a.default_step() for a in self.adapters]
+        steps = [s for s in steps if s is not None and math.isfinite(s) and s > 0]
+        return min(steps) if steps else math.inf
+
+
+def clear_caches():
+    """Drop what the render caches keep alive between renders: the macrocell grids, the
+    precomputed gradients and the one-box scene tests (each holds Mitsuba objects or Dr.Jit
+    arrays of the scenes rendered last), then collect garbage. Rendering rebuilds what it needs;
+    call it before recording frozen frames of a new scene (:mod:`dvr_mi.render.frozen`: Dr.Jit
+    traverses every live Mitsuba object as an input, and one freed mid-sequence makes a frame
+    record anew) or to release a large volume's memory."""
+    import gc
+    _MACROCELLS.clear()
+    _GridGradients._cache.clear()
+    _OWNED.clear()
+    geometry._BOXES.clear()
+    gc.collect()

@@ -1,0 +1,437 @@
+"""The ``dvr`` integrator: classical direct volume rendering by ray casting.
+
+The plugin class holds the parameters and Mitsuba's entry points; a render follows the seed's
+algorithm in modules of its own: prepare once (:mod:`dvr_mi.render.context`), set up each ray
+(:meth:`DVRIntegrator.sample_rays`), walk its boundaries (:mod:`dvr_mi.render.walks`), march each
+segment with a quadrature rule (:mod:`dvr_mi.render.marches`, :mod:`dvr_mi.rules.quadrature`) and composite
+(:mod:`dvr_mi.rules.compositing`).
+
+Defined against the current Mitsuba variant when imported; :mod:`dvr_mi.render.plugins` re-imports it
+for each variant.
+"""
+from __future__ import annotations
+
+import contextlib
+import time
+
+import drjit as dr
+import mitsuba as mi
+
+from . import walks
+from ..media.bricks import brick_aovs, meets_owned
+from .context import RayInputs, RenderContext, prepare_context
+from ..core.params import PropReader
+from ..rules.quadrature import RULES
+from .pixels import tiled_pixels
+from ..media.normals import GRADIENT_MODES
+from ..space.skipping import DEFAULT_BLOCK
+from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
+
+COMPOSITING = ("front_to_back", "back_to_front")
+
+#: Samples (lanes) a part of :meth:`DVRIntegrator.render_parts` holds at least, and the most
+#: parts of a frame: each part traces the march again (about 10 ms) and sets up the whole
+#: frame's rays, so only frames of 4 parts' worth or more are split, in parts that stay large.
+PART_LANES = 1 << 19
+MAX_PARTS = 8
+
+#: Seconds under which the rest of a frame in parts is traced in one launch.
+REST_SECONDS = 1.0
+
+
+def part_count(lanes):
+    """Parts of a frame of ``lanes`` samples: one below 4 x :data:`PART_LANES` (a 512^2 frame at
+    4 spp: 1 M samples), else up to :data:`MAX_PARTS` of at least :data:`PART_LANES`.
+
+    >>> part_count(512 * 512 * 4), part_count(1024 * 1024 * 2), part_count(4096 * 4096 * 16)
+    (1, 4, 8)
+    """
+    lanes = int(lanes)
+    return 1 if lanes < 4 * PART_LANES else min(MAX_PARTS, lanes // PART_LANES)
+
+
+def check_film(film):
+    """``film``, or a ValueError where it has no pixels (a render would fail in the block)."""
+    size = film.crop_size()
+    if size[0] < 1 or size[1] < 1:
+        raise ValueError(f"dvr: the film is {size[0]}x{size[1]} pixels; width and height must be >= 1")
+    return film
+
+
+class MaskedBlock:
+    """An image block whose ``put`` takes only the active lanes (what Mitsuba's
+    ``ADIntegrator._splat_to_block`` calls, for one part of a frame)."""
+
+    def __init__(self, block, active):
+        self.block, self.active = block, active
+
+    def put(self, pos, values):
+        self.block.put(pos, values, self.active)
+
+    def channel_count(self):
+        return self.block.channel_count()
+
+
+def true_origin(sensor, ray):
+    """Where a ``radiancemeter``'s rays really start: Mitsuba moves their origin 8.9e-5 world
+    units (``math::RayEpsilon``, absolute) along the ray, which skips a scene of size 1e-6
+    entirely; dvr builds its own primary rays and starts them at the sensor's position, so a
+    radiancemeter measures at any world scale. (Perspective and orthographic cameras start at
+    their ``near_clip`` plane, a parameter the user sets: kept.)"""
+    origin = mi.Point3f(sensor.world_transform().translation())
+    dr.eval(origin)                        # read from memory: another position, the same kernel
+    return dr.gather(mi.Point3f, origin, dr.zeros(mi.UInt32, dr.width(ray.d)))
+
+
+class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
+    r"""
+    .. _integrator-dvr:
+
+    Direct volume rendering (:monosp:`dvr`)
+    ---------------------------------------
+
+    .. pluginparameters::
+
+     * - step_size
+       - |float|
+       - Ray-marching step in world units (``adaptive``: the largest sub-step; ``split`` walks
+         each segment whole with shading ``emission`` or ``phong``, where the step does not
+         apply). (Default: half the smallest voxel edge of the scene's
+         media, a quarter for ``adaptive``, a whole one for ``split``; for homogeneous media the
+         bounding-shape diagonal / 512)
+     * - compositing
+       - |string|
+       - ``front_to_back`` ('over', with early ray termination) or ``back_to_front`` ('under',
+         from the background towards the eye). Both give the same image. (Default:
+         ``front_to_back``)
+     * - shading
+       - |string|
+       - Sample shading: ``emission`` (the classified colour is emitted; classical DVR),
+         ``phong`` (the seed's ambient + diffuse + specular model with the scene's directional,
+         point and spot lights and gradient normals) or ``single_scatter`` (physically based
+         single scattering: albedo x phase x light x shadow transmittance; not differentiable).
+         (Default: ``emission``)
+     * - gradient
+       - |string|
+       - Normals for ``phong``: ``precomputed`` (central differences at the voxel centres,
+         trilinearly interpolated) or ``on_the_fly`` (central differences of the interpolated
+         field at the sample). (Default: ``precomputed``)
+     * - ambient
+       - |float| or |rgb|
+       - Ambient light I_a of ``phong``. (Default: the constant environment's radiance, else 1)
+     * - ambient_weight, diffuse, specular
+       - |float|
+       - Phong term weights k_a, k_d, k_s. (Default: 0.1, 0.7, 0.2, as VTK)
+     * - shininess
+       - |float|
+       - Phong exponent n. (Default: 10)
+     * - two_sided
+       - |bool|
+       - Light both sides of a gradient surface, abs(N . L). (Default: |true|, as VTK)
+     * - gradient_opacity
+       - |string|
+       - ``"g f; g f; ..."``: multiply sigma_t by a piecewise-linear function of abs(grad f) (VTK's
+         gradient opacity), any shading mode. (Default: off)
+     * - termination
+       - |float|
+       - Accumulated opacity in (0, 1] at which a front-to-back ray stops; 1 disables early ray
+         termination. The bias is at most (1 - termination) times the radiance behind.
+         (Default: 0.999)
+     * - jitter
+       - |bool|
+       - Random offset of the samples within their steps, per ray (turns wood-grain artefacts into
+         noise that averages out over samples per pixel); ``false`` gives the deterministic Riemann
+         sum. (Default: |true|)
+     * - background
+       - |bool|
+       - Add the background term I0: the radiance of the environment emitter (or of an emitting
+         surface) where the ray ends, attenuated by the volume. (Default: |true|)
+     * - max_steps
+       - |int|
+       - Largest number of steps of one ray segment; a step size that would need more along the
+         scene's diagonal is an error, not a hang. (Default: 16777216)
+     * - max_segments
+       - |int|
+       - Largest number of medium boundaries one ray crosses. (Default: 256)
+     * - empty_space_skipping
+       - |bool|
+       - Skip samples in macrocells where the medium's extinction is 0 for the current transfer
+         function (front-to-back and shadow rays; the image is unchanged). (Default: |true|)
+     * - macrocell_size
+       - |int|
+       - Voxels per macrocell edge for empty-space skipping. (Default: 4)
+     * - quadrature
+       - |string|
+       - How each step is integrated (:mod:`dvr_mi.rules.quadrature`): ``riemann`` (the seed's Riemann
+         sum, one sample per step), ``preintegrated`` (the exact emission-absorption integral of
+         each step for data linear between its two samples: a 2-D table over the front and back
+         values for full steps, exact integration for clipped ones; ``tfmedium`` and Mitsuba's
+         media, RGB and monochromatic variants), ``adaptive`` (pre-integrated steps halved
+         until an embedded error estimate meets ``tolerance``) or ``split`` (each trilinear
+         cell split where the data crosses a control point, in float64: exact optical depth,
+         emission by parts with Gauss-Legendre on panels an error bound counts, Phong's lighting
+         and gradient opacity at those nodes; ``tfmedium`` and ``heterogeneous`` with a constant albedo, RGB and
+         monochromatic variants). All but ``adaptive`` in adjoint passes (``preintegrated`` and
+         ``split`` with shading ``emission`` and no gradient opacity). (Default: ``riemann``)
+     * - tolerance
+       - |float|
+       - The relative error (of max(L, 1e-3), per channel) a ray may have: for ``adaptive`` an
+         estimate, for ``split`` a bound on its quadrature (float32's output rounding, 3e-7,
+         aside; with shading ``phong`` or gradient opacity an estimate). (Default: 1e-3)
+     * - brick_aovs
+       - |bool|
+       - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the
+         scene's ``tfmedium`` brick): what sort-last compositing needs
+         (:mod:`dvr_mi.bricked` sets it; a brick's rays that miss its owned box are then not
+         traced, unless ``background`` is on). (Default: |false|)
+     * - steps_aov
+       - |bool|
+       - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
+         sample count of the benchmarks). (Default: |false|)
+
+    For each camera ray, the media along the ray (shapes with a ``null`` BSDF and an interior
+    medium, and the sensor's medium) are found, the ray is clipped to each and marched with a
+    fixed step: at each sample the medium gives an extinction sigma_t and a colour c
+    (``tfmedium``: from its transfer function; ``homogeneous``/``heterogeneous``: c = albedo),
+    alpha = 1 - exp(-sigma_t dx), and the samples are composited. A shape with any other BSDF is
+    opaque: the ray ends there and its emission (if any) is the background.
+
+    Differentiable (reverse and forward mode, Mitsuba's RB pattern): the adjoint pass replays the
+    front-to-back march from the primal radiance in constant memory
+    (:func:`dvr_mi.rules.compositing.over_adjoint`; ``preintegrated`` and ``split`` replay the parts of
+    each step, shading ``emission``); ``adaptive`` and ``single_scatter`` are not differentiable.
+
+    .. tabs::
+
+        .. code-tab:: xml
+
+            <integrator type="dvr">
+                <float name="step_size" value="0.004"/>
+                <boolean name="jitter" value="false"/>
+            </integrator>
+    """
+
+    def __init__(self, props):
+        super().__init__(props)
+        r = PropReader(props, "dvr", ignore=("max_depth", "rr_depth", "hide_emitters"))
+        self.step_size = r.float("step_size", None, minimum=0.0, exclusive_minimum=True)
+        self.compositing = r.enum("compositing", "front_to_back", COMPOSITING)
+        self.shading = r.enum("shading", "emission", tuple(SHADING_MODES))
+        grad_opacity = r.string("gradient_opacity", None)
+        self.shading_params = ShadingParams(
+            mode=self.shading,
+            gradient=r.enum("gradient", "precomputed", GRADIENT_MODES),
+            ambient=r.colour("ambient", None),
+            k_ambient=r.float("ambient_weight", 0.1, minimum=0.0),
+            k_diffuse=r.float("diffuse", 0.7, minimum=0.0),
+            k_specular=r.float("specular", 0.2, minimum=0.0),
+            shininess=r.float("shininess", 10.0, minimum=0.0),
+            two_sided=r.bool("two_sided", True),
+            gradient_opacity=None if grad_opacity is None else parse_gradient_opacity(grad_opacity))
+        self.termination = r.float("termination", 0.999, minimum=0.0, exclusive_minimum=True, maximum=1.0)
+        self.jitter = r.bool("jitter", True)
+        self.background = r.bool("background", True)
+        self.max_steps = r.int("max_steps", 1 << 24, minimum=1, maximum=1 << 31)
+        self.max_segments = r.int("max_segments", 256, minimum=1)
+        self.steps_aov = r.bool("steps_aov", False)
+        self.brick_aovs = r.bool("brick_aovs", False)
+        self.skipping = r.bool("empty_space_skipping", True)
+        self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
+        self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
+        self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
+        r.finish()
+        if self.brick_aovs and self.compositing != "front_to_back":
+            raise r.error("brick_aovs", "needs compositing 'front_to_back' (the transmittance T is the "
+                                        "front-to-back march's), got compositing 'back_to_front'")
+        self.rule = RULES[self.quadrature](self.tolerance)
+        self.rule.configure(self.shading, grad_opacity is not None)
+        self._sensor = None
+        self._prepared = None
+
+    def aov_names(self):
+        return (["steps"] if self.steps_aov else []) + (["T", "t_entry"] if self.brick_aovs else [])
+
+    # -- per render ----------------------------------------------------------------------------
+    def use_sensor(self, scene, sensor):
+        """Remember the sensor of this render (its medium, a radiancemeter's true origin)."""
+        self._sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self.use_sensor(scene, sensor)
+        check_film(self._sensor.film())
+        return super().render(scene, sensor, seed, spp, develop, evaluate)
+
+    def render_parts(self, scene, sensor=0, seed=0, spp=0, parts=None, progress=None):
+        """The frame :meth:`render` gives, traced in parts of whole pixels (a part is a run of
+        neighbouring lanes, so a band of pixel tiles), one kernel launch each, with
+        ``progress(done, total, "tiles")`` called as each ends: a long frame reports how far it
+        is. ``parts``: that many; None: :func:`part_count` of the frame, where the rest is
+        traced in one launch as soon as the parts so far say it takes under
+        :data:`REST_SECONDS` (a short frame pays for one part more, a long one reports all).
+
+        Every part seeds the sampler for the whole frame and traces only its own lanes (the
+        others are inactive from the start and put nothing into the image block), so each sample
+        draws the numbers it draws in a single render and the image is :meth:`render`'s, bit for
+        bit (``tests/test_integrator.py``); the parts reuse one kernel (their bounds are opaque).
+        A part costs its tracing (about 10 ms) and the whole frame's ray set-up (seeds, camera
+        rays): 8 parts of a 1024^2 CT frame at 4 spp took 1.25 to 1.32 times one launch
+        (``validation/bench/cli.py``). Worked numbers: 1024 x 1024 pixels at 4 spp are 8 parts
+        of 2^19 lanes."""
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        self.use_sensor(scene, sensor)
+        film = check_film(sensor.film())
+        with dr.suspend_grad(), self.prepared(self._prepared or self.prepare_context(scene, sensor)):
+            sampler, spp = self.prepare(sensor=sensor, seed=seed, spp=spp, aovs=self.aov_names())
+            traced = film.crop_size() + (2 * film.rfilter().border_size() if film.sample_border() else 0)
+            n = int(traced[0]) * int(traced[1]) * spp
+            count = part_count(n) if parts is None else max(1, int(parts))
+            step = max(spp, -(-n // count // spp) * spp)        # whole pixels
+            bounds = [(a, min(n, a + step)) for a in range(0, n, step)]
+            block = film.create_block()
+            block.set_coalesce(block.coalesce() and spp >= 4)
+            done, start = 0, time.perf_counter()
+            while done < len(bounds):
+                last = done
+                if parts is None and done and (time.perf_counter() - start) / done * (len(bounds) - done) < REST_SECONDS:
+                    last = len(bounds) - 1                       # the rest in one launch
+                if done:
+                    sampler.seed(seed, n)
+                self._trace_part(scene, sensor, sampler, block, n, bounds[done][0], bounds[last][1])
+                done = last + 1
+                if progress is not None:
+                    progress(done, len(bounds), "tiles")
+            film.put_block(block)
+            return film.develop()
+
+    def _trace_part(self, scene, sensor, sampler, block, n, a, b):
+        """Trace the lanes [a, b) of a frame of ``n`` into ``block`` (and wait for them)."""
+        lane = dr.arange(mi.UInt32, n)
+        mine = (lane >= dr.opaque(mi.UInt32, a)) & (lane < dr.opaque(mi.UInt32, b))
+        ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+        L, valid, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray,
+                                        depth=mi.UInt32(0), δL=None, δaovs=None, state_in=None, active=mine)
+        mi.ad.integrators.common.ADIntegrator._splat_to_block(
+            MaskedBlock(block, mine), sensor.film(), pos, value=L * weight, weight=1.0,
+            alpha=dr.select(valid, mi.Float(1), mi.Float(0)), aovs=aovs, wavelengths=ray.wavelengths)
+        del ray, weight, pos, L, valid, aovs
+        dr.eval()
+        dr.sync_thread()                         # launches are asynchronous: the part is done here
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        self.use_sensor(scene, sensor)
+        return super().render_forward(scene, params, sensor, seed, spp)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        self.use_sensor(scene, sensor)
+        return super().render_backward(scene, params, grad_in, sensor, seed, spp)
+
+    def prepare_context(self, scene, sensor=None, adjoint=None) -> RenderContext:
+        """What a render needs (:func:`dvr_mi.render.context.prepare_context`); ``adjoint``: the
+        dr.ADMode of an adjoint pass."""
+        return prepare_context(self, scene, sensor, adjoint)
+
+    @contextlib.contextmanager
+    def prepared(self, ctx):
+        """Primal renders within this block use ``ctx`` (from :meth:`prepare_context`) instead of
+        preparing their own: a frozen frame (:mod:`dvr_mi.render.frozen`) prepares on the host first."""
+        self._prepared = ctx
+        try:
+            yield ctx
+        finally:
+            self._prepared = None
+
+    def sample_rays(self, scene, sensor, sampler):
+        """Mitsuba's primary rays (as ``RBIntegrator.sample_rays``: a pixel's samples are
+        neighbouring lanes), with the pixels in tiles (:func:`dvr_mi.render.pixels.tiled_pixels`) rather
+        than rows, so that the rays of a SIMD packet traverse the volume together."""
+        film = sensor.film()
+        size = film.crop_size()
+        border = film.rfilter().border_size()
+        if film.sample_border():
+            size += 2 * border
+        spp = sampler.sample_count()
+        idx = dr.arange(mi.UInt32, dr.prod(size) * spp) // dr.opaque(mi.UInt32, spp)
+        pos = mi.Vector2i(tiled_pixels(idx, int(size[0]), int(size[1])))
+        if film.sample_border():
+            pos -= border
+        pos += mi.Vector2i(film.crop_offset())
+        pos_f = mi.Vector2f(pos) + sampler.next_2d()
+        scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
+        offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+        aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Vector2f(0.0)
+        time = sensor.shutter_open()
+        if sensor.shutter_open_time() > 0:
+            time += sampler.next_1d() * sensor.shutter_open_time()
+        wavelength = sampler.next_1d() if mi.is_spectral else 0.0
+        ray, weight = sensor.sample_ray_differential(time, wavelength, dr.fma(pos_f, scale, offset), aperture)
+        if sensor.class_name() == "RadianceMeter":
+            ray.o = true_origin(sensor, ray)
+        # box filter: splat at the pixel itself (as Mitsuba does)
+        return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
+
+    def check_differentiable(self):
+        """An adjoint pass needs a rule and a shading mode with an adjoint."""
+        if not self.rule.differentiable:
+            raise NotImplementedError(
+                f"dvr: quadrature '{self.quadrature}' is not differentiable (its sub-steps, chosen "
+                "from an error estimate, have no adjoint pass); use quadrature 'riemann', "
+                "'preintegrated' or 'split' for gradients")
+        replays = {"split": "each piece's emission by parts, not the shading at its quadrature nodes",
+                   "preintegrated": "each step's exact integral, not the shading at its midpoint"}
+        if self.quadrature in replays and (self.shading != "emission" or self.shading_params.gradient_opacity):
+            raise NotImplementedError(
+                f"dvr: quadrature '{self.quadrature}' is differentiable with shading 'emission' and no gradient "
+                f"opacity only, got '{self.shading}'{' with gradient opacity' if self.shading_params.gradient_opacity else ''} "
+                f"(its adjoint replays {replays[self.quadrature]}); use quadrature 'riemann' for shaded gradients")
+        if self.shading == "single_scatter":
+            raise NotImplementedError(
+                "dvr: shading 'single_scatter' is not differentiable (its shadow rays have no "
+                "adjoint pass); use shading 'emission' or 'phong' for gradients")
+
+    def sample(self, mode, scene, sampler, ray, δL, state_in, active, **kwargs):
+        """Primal: the pixel radiance (front to back: the walk marches 'over' and adds T I0;
+        back to front: a first walk finds where each ray ends and its background, a second
+        composites 'under' from there). Forward / Backward (Mitsuba's RB pattern: a primal pass,
+        then this one with the primal radiance as ``state_in``): the front-to-back march
+        replayed, whichever compositing order rendered the primal (both give the same image, so
+        the same gradient)."""
+        primal = mode == dr.ADMode.Primal
+        if not primal:
+            self.check_differentiable()
+        if primal and self._prepared is not None:
+            ctx = self._prepared
+        else:
+            ctx = self.prepare_context(scene, self._sensor, adjoint=None if primal else mode)
+        ray = mi.Ray3f(dr.detach(ray))
+        active = mi.Bool(active)
+        inputs = RayInputs(sampler, sampler.next_1d(active) if self.jitter else mi.Float(0.0))
+        if ctx.bricked and not self.background:
+            active &= meets_owned(ctx.media, ray)      # after the draws: the same jitter as a whole render
+        if not primal:
+            inputs.primal = mi.Spectrum(state_in)
+            end = walks.front_to_back(scene, ctx, ray, inputs, active, True, mode, L=mi.Spectrum(state_in),
+                                      δL=mi.Spectrum(δL if δL is not None else 0.0))
+            return end.acc.δL, active, [], mi.Spectrum(state_in)
+        if ctx.rule.pilot is not None:
+            inputs.pilot = walks.pilot_radiance(scene, ctx, ray, inputs, active)
+        aovs = []
+        if self.compositing == "front_to_back":
+            end = walks.front_to_back(scene, ctx, ray, inputs, active, march=True)
+            L, steps = end.acc.L + dr.exp(-end.acc.tau) * end.I0, end.acc.steps
+            if dr.hint(self.brick_aovs, mode="scalar"):
+                aovs = brick_aovs(ctx.media, ctx.bricked, ray, end.acc.tau)
+        else:
+            end = walks.front_to_back(scene, ctx, ray, inputs, active, march=False)
+            # Two kernels, so that each calls Shape::compute_surface_interaction from one place
+            # (two call sites in one kernel can make Dr.Jit 1.5.0 abort, see walks.next_boundary).
+            dr.eval(end.I0, end.t_end, end.medium, inputs.u)
+            composited = walks.back_to_front(scene, ctx, ray, inputs, end, active)
+            L, steps = composited.L, composited.steps
+        return L, active, ([mi.Float(steps)] if self.steps_aov else []) + aovs, L
+
+    def to_string(self):
+        return (f"DVRIntegrator[step_size={self.step_size}, compositing={self.compositing}, "
+                f"shading={self.shading}, termination={self.termination}, jitter={self.jitter}]")
+
+
+mi.register_integrator("dvr", lambda props, cls=DVRIntegrator: cls(props))

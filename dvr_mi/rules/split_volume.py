@@ -1,0 +1,256 @@
+"""A volume as the ``split`` rule walks it: its grid in float64 (voxel coordinates, corners, box),
+its extinction and colour as a piecewise-linear function of the data (:class:`KnotTable`), and
+the walk itself, cell by cell (:meth:`SplitVolume.split`).
+
+Two kinds of volume give one: a ``tfmedium`` (its transfer function's control points) and
+Mitsuba's ``heterogeneous`` medium with a constant albedo (sigma_t = scale x grid: one linear
+segment over the grid's range, so only the cells split the ray and the transmittance is exact).
+"""
+from __future__ import annotations
+
+import numpy as np
+import drjit as dr
+import mitsuba as mi
+
+from ..core.constants import KernelConstants, owned_floats, owned_words
+from ..space.geometry import ray_box
+from ..space.grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
+from ..space.skipping import clear_cells
+from .compositing import to_channels
+from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real
+from ..classification.transfer_function import zero_runs
+
+
+def refuse_spectral():
+    if mi.is_spectral:
+        raise ValueError("dvr: quadrature 'split' needs an RGB or monochromatic variant (the spectral "
+                         "colour model is not linear); use quadrature 'riemann' in spectral variants")
+
+
+#: Cells the primal walk tests per iteration before it integrates the pieces found: a lane that
+#: found its cell waits for the others' search, and a lane that found none goes on searching in
+#: the next iteration (measured on the CT head frame at 512^2: 1 cell 0.267 s, 2 cells 0.221 s,
+#: 3 cells 0.215 s, 6 cells 0.219 s).
+SEARCH_CELLS = 3
+
+
+class SplitVolume:
+    """What the ``split`` rule reads of one medium, built before tracing: ``values`` (the flat
+    (Z, Y, X) data array, the medium's differentiable parameter), its resolution ``res``
+    (X, Y, Z), its float64 world-to-unit matrix, its world ``box`` (empty outside it), the
+    ``table`` of its extinction and colour in the data, and ``sigma`` (the extinction at the
+    table's knots, host floats: a cell whose data stays where it is 0 is skipped, by one bit per
+    cell, :func:`dvr_mi.space.skipping.clear_cells`; ``cached(key, build)``: where those bits are
+    kept between renders, None: built for this one)."""
+
+    def __init__(self, values, res, world_to_unit64, box, table, sigma, cached=None):
+        self.values, self.res, self.table = values, tuple(int(r) for r in res), table
+        self.frame = KernelConstants(grid_frame(world_to_unit64, self.res), mi.Float64)
+        self.box = KernelConstants([*box.min, *box.max], mi.Float64)
+        runs = zero_runs(table.host_xs, sigma)
+
+        def build():
+            return owned_words(clear_cells(np.array(dr.detach(values)).reshape(self.res[::-1]), runs))
+        # the cells' transparency depends on the data and the runs only
+        self.clear_bits = build() if cached is None else cached(("clear cells", tuple(runs)), build)
+        c = KernelConstants([r + 1 for r in self.res], mi.UInt32)
+        self.cells = [c[i] for i in range(3)]
+
+    @staticmethod
+    def of_tfmedium(m, cached=None) -> "SplitVolume":
+        refuse_spectral()
+        if len(m.tf_x) > MAX_SPLIT_KNOTS:
+            raise ValueError(f"dvr: quadrature 'split' takes transfer functions of up to {MAX_SPLIT_KNOTS} "
+                             f"control points, this tfmedium's has {len(m.tf_x)}; use 'preintegrated' or "
+                             "'adaptive'")
+        return SplitVolume(m.data_tensor().array, m.volume.resolution(), m.world_to_unit64(), m.bbox(),
+                           KnotTable(m.tf_x, m.tf_values.array, m.scale_param), m.compiled.values[:, 3], cached)
+
+    @staticmethod
+    def of_heterogeneous(medium, volume, tensor, cached=None) -> "SplitVolume":
+        """sigma_t = scale x grid, the albedo constant: one segment over the grid's value range
+        (the data never leave it), colour the albedo."""
+        refuse_spectral()
+        params = mi.traverse(medium)
+        name = medium.class_name()
+        if tensor is None or tensor.shape[3] != 1 or "albedo.value.value" not in params.keys():
+            raise ValueError(f"dvr: quadrature 'split' takes a '{name}' medium with a one-channel sigma_t grid "
+                             "and a constant albedo (sigma_t linear in the grid: the cells split the ray); "
+                             "use 'preintegrated' or 'adaptive'")
+        albedo = np.broadcast_to(np.array(params["albedo.value.value"], np.float64).ravel(), (3,))
+        data = np.array(dr.detach(tensor.array), np.float64)
+        lo, hi = (float(data.min()), float(data.max())) if data.size else (0.0, 1.0)
+        hi = hi if hi > lo else lo + 1.0
+        values = np.array([[*albedo, lo], [*albedo, hi]])
+        table = KnotTable([lo, hi], owned_floats(values), owned_floats([float(params["scale"])]))
+        return SplitVolume(tensor.array, tensor.shape[2::-1], world_to_unit64(volume), volume.bbox(), table,
+                           values[:, 3], cached)
+
+    def cell_clear(self, base):
+        """Whether the cells above the voxel coordinates ``base`` (:func:`dvr_mi.space.grids.cell_base`)
+        have no extinction: one bit of :func:`dvr_mi.space.skipping.clear_cells`."""
+        c = [mi.UInt32(dr.clip(base[i] + 1, 0, mi.Int32(self.cells[i] - 1))) for i in range(3)]
+        i = dr.fma(dr.fma(c[2], self.cells[1], c[1]), self.cells[0], c[0])
+        word = dr.gather(mi.UInt32, self.clear_bits, i >> 5)
+        return ((word >> (i & 31)) & 1) != 0
+
+    def box_ends(self, ray, lo, hi, ends):
+        """[lo, hi] in float64, an end that is the volume box's face (``ends``: lo is the
+        segment's entry, hi its exit) moved onto the face as float64 puts it: the float32 entry
+        and exit are off by up to a rounding unit of t (6e-5 at t = 500), which, where the data
+        at the face is seen, is an error of the same relative size."""
+        o = [real(ray.o[i]) for i in range(3)]
+        d = [real(ray.d[i]) for i in range(3)]
+        b = self.box
+        _, t0, t1 = ray_box(o, d, [b[0], b[1], b[2]], [b[3], b[4], b[5]])
+        lo, hi = real(lo), real(hi)
+        near = 4e-7 * dr.maximum(dr.abs(t0), dr.abs(t1))
+        lo = dr.select(ends[0] & (dr.abs(lo - t0) <= near), t0, lo)
+        hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
+        return lo, hi
+
+    def split(self, ray, lo, hi, ends, allow, active, replay=None, grid=None, depth_left=None, shading=None):
+        """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
+        :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
+        data along the ray is the cubic of the cell's 8 corners), each split at its turning
+        points and control points (:class:`dvr_mi.rules.splitting.PieceWalk`), composited front to
+        back: the primal by :meth:`seen_cells`, an adjoint pass by :meth:`every_cell`.
+        ``allow``: per channel the error the stretch may make per unit of transmittance share
+        (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical depth
+        alone. ``replay``: an adjoint pass (:class:`dvr_mi.rules.compositing.Replay`), whose pieces
+        propagate their own contributions; tangent: the forward-mode image tangent of the
+        stretch (else 0).
+        ``grid``: the medium's macrocells (:class:`dvr_mi.space.skipping.MacrocellGrid`; None: no
+        skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
+        depth reaches it (early ray termination; None: never); ``shading``: the shading at the
+        quadrature nodes (:class:`dvr_mi.rules.splitting.NodeShading` of the ray; None: emission
+        alone)."""
+        inv_allow = None if allow is None else [1.0 / real(v) for v in allow]
+        t, t_end = self.box_ends(ray, lo, hi, ends)
+        walk = CellWalk(self, ray, t, t_end, grid, shading)
+        stop = real(dr.inf) if depth_left is None else real(depth_left)
+        active = mi.Bool(active) & (t_end > t)
+        if replay is None:
+            acc = self.seen_cells(walk, t, inv_allow, active, stop)
+        else:
+            acc = self.every_cell(walk, t, inv_allow, active, stop, replay)
+        # detached: a loop whose body propagated derivatives returns AD-enabled outputs
+        # (Dr.Jit 1.5.0), which the march's own step contribution must not reach into
+        C = to_channels(dr.detach(acc.C))
+        return mi.Spectrum(mi.Float(dr.detach(acc.tau))), mi.Spectrum(*[mi.Float(c) for c in C]), \
+            dr.detach(acc.tangent)
+
+    @dr.syntax
+    def seen_cells(self, walk, t, inv_allow, active, stop) -> StepSum:
+        """The primal walk from t, one piece per iteration: a lane whose cell is done takes the
+        next cell that has extinction (:meth:`to_seen`, the transparent ones before it passed
+        over), and every lane that holds a cell integrates its next piece
+        (:class:`dvr_mi.rules.splitting.PieceWalk`), so that a lane does not wait for the pieces of
+        the other lanes' cells (cells hold 1 to 10 pieces). The pieces, their order and their
+        sums are those of :func:`dvr_mi.rules.splitting.integrate_cell`; the ray stops after the cell
+        where its depth reaches ``stop``, as the adjoint's walk does."""
+        table = self.table
+        acc = StepSum.start()
+        t_check = real(-dr.inf)
+        held = mi.Bool(False)                         # the lane holds a cell with pieces left
+        z = real(0.0)
+        a, l, end, t_cell, reach = (z, z, z, z), z, z, z, (z, z)
+        pieces = PieceWalk(z, z, z, z, z, z, mi.Bool(False), mi.UInt32(0))
+        while dr.hint(active, label="dvr: split pieces along the ray"):
+            need = active & ~held
+            if need:
+                t, t_check, found = self.to_seen(walk, t, t_check, need)
+                cell, end = walk.cell(t)
+                corners = cell.corners()
+                a, l, t_cell, reach = cell.cubic(corners), cell.l, real(t), corner_range(corners)
+                pieces = PieceWalk.start(table, a, reach)
+                held |= found
+            done = mi.Bool(False)
+            if held:                                  # a lane without a cell adds nothing
+                light = None if walk.shading is None else walk.shading.on(t_cell, l)
+                ub, span, passes, x = pieces.piece(table, a, reach)
+                acc = integrate_piece(table, a, pieces.u, ub, l, inv_allow, acc, held, None, None, span, light)
+                pieces = pieces.past(a, ub, passes, x)
+                done = pieces.done(table)
+            t = dr.select(done, end, t)
+            held &= ~done
+            active &= ~(done & (acc.tau >= stop)) & (held | (t < walk.t_end))
+        return acc
+
+    @dr.syntax
+    def to_seen(self, walk, t, t_check, active):
+        """(t, t_check, found): t moved on, cell by cell, to the first cell stretch whose corner
+        range has extinction (the trilinear field stays within its corners' range, so a cell
+        whose range has none adds nothing; ``found``), to the walk's end, or by
+        :data:`SEARCH_CELLS` cells (not found: the search goes on in the next iteration); one
+        bit per cell holds the test (:meth:`cell_clear`). With macrocells, the block around t is
+        looked up once t passes ``t_check`` (the last block's exit): an empty block is jumped
+        over to just before its exit, where the cell test takes over."""
+        searching = mi.Bool(active) & (t < walk.t_end)
+        tries = mi.UInt32(0)
+        found = mi.Bool(False)
+        while dr.hint(searching, label="dvr: split cells (to the next one seen)"):
+            if dr.hint(walk.grid is not None, mode="scalar"):
+                look = searching & (t >= t_check)
+                if look:
+                    empty, t_exit = walk.grid.empty_exit(walk.unit_ray, mi.Float(t), look)
+                    exit64 = real(t_exit)
+                    t = dr.select(empty, dr.minimum(dr.maximum(t, exit64 - walk.margin(exit64)), walk.t_end), t)
+                    t_check = exit64
+            end = walk.end(t)
+            clear = self.cell_clear(cell_base(walk.g0, walk.gd, t, end)) | (t >= walk.t_end)
+            found = searching & ~clear
+            t = dr.select(searching & clear, end, t)
+            tries += 1
+            searching &= clear & (t < walk.t_end) & (tries < SEARCH_CELLS)
+        return t, t_check, found
+
+    @dr.syntax
+    def every_cell(self, walk, t, inv_allow, active, stop, replay) -> StepSum:
+        """The adjoint walk from t: every cell (a derivative can be non-zero where the extinction
+        is 0), each replayed (:func:`dvr_mi.rules.splitting.replay_piece`); it stops where the primal
+        stopped (transparent cells add exactly 0 to the optical depth)."""
+        acc = StepSum.start()
+        while dr.hint(active, label="dvr: split cells (adjoint)"):
+            cell, end = walk.cell(t)
+            with dr.suspend_grad():
+                corners = cell.corners()
+            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, inv_allow, acc, active, replay, cell,
+                                 corner_range(corners))
+            t = end
+            active &= (t < walk.t_end) & (acc.tau < stop)
+        return acc
+
+
+class CellWalk:
+    """A ray's walk over a :class:`SplitVolume`'s cells (read only inside the loops): the ray in
+    voxel coordinates, g(t) = g0 + t gd, with 1 / gd (float64), the walk's end ``t_end``, the
+    least stretch it takes (1e-9 of the walk: every iteration moves on), the macrocells
+    (``grid``, None: no skipping) with the ray in their unit cube, and the ``shading`` at the
+    quadrature nodes (:class:`dvr_mi.rules.splitting.NodeShading`; None: emission alone)."""
+
+    def __init__(self, volume, ray, t, t_end, grid, shading=None):
+        self.volume, self.ray, self.t_end, self.grid, self.shading = volume, ray, t_end, grid, shading
+        self.g0, self.gd = grid_ray(volume.frame, ray)
+        self.inv = inverse_direction(self.gd)
+        self.floor = 1e-9 * (t_end - t)
+        self.unit_ray = None if grid is None else grid.unit_ray(ray)
+        # 1e-3 voxel in t
+        self.voxel_t = 1e-3 / dr.maximum(dr.maximum(dr.abs(self.gd[0]), dr.abs(self.gd[1])), dr.abs(self.gd[2]))
+
+    def margin(self, t_exit):
+        """How far short of an empty block's exit a jump stops: 1e-3 voxel, and the float32
+        rounding of the exit's t."""
+        return self.voxel_t + 1e-6 * dr.abs(t_exit)
+
+    def end(self, t):
+        """The end of the cell stretch from t: the next plane through voxel centres (or the
+        walk's end)."""
+        return dr.clip(next_plane(self.g0, self.gd, t, self.inv), t + self.floor, self.t_end)
+
+    def cell(self, t):
+        """(the :class:`dvr_mi.rules.splitting.Cell` of the stretch from t to :meth:`end`, that
+        stretch's end)."""
+        end = self.end(t)
+        index, p = cell_at(self.volume.res, self.g0, self.gd, t, end)
+        return Cell(self.volume.values, index, p, [self.gd[i] * (end - t) for i in range(3)], end - t), end
