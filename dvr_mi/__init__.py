@@ -12,10 +12,10 @@ import mitsuba as mi  # noqa: E402
 
 _llvm.check_loaded()
 
-from .render.plugins import SUPPORTED_VARIANTS, _on_variant_change, register  # noqa: E402
+from .render.plugins import SUPPORTED_VARIANTS, on_variant_change, register  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["register", "SUPPORTED_VARIANTS", "__version__"]
 
-mi.detail.add_variant_callback(_on_variant_change)
+mi.detail.add_variant_callback(on_variant_change)
 register()

@@ -254,7 +254,7 @@ def test_other_variants_match_closed_form(variant):
 
 
 def test_default_step_sizes():
-    from dvr_mi.media.adapters import SceneMedia
+    from dvr_mi.media.scene_media import SceneMedia
     grid = constant_grid(0.5, n=64)
     scene = ortho_cube_scene({"type": "heterogeneous", "sigma_t": grid}, res=6)
     assert SceneMedia(scene).default_step() == pytest.approx(0.5 * 2 / 64)

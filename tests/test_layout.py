@@ -51,24 +51,69 @@ def test_classes_and_functions_fit_on_a_screen_or_few():
     assert not too_long, "\n".join(too_long)
 
 
-def module_imports(path, package):
-    """The modules of ``package`` that ``path`` imports at module level (not inside functions)."""
-    out = set()
-    for node in ast.parse(path.read_text()).body:
-        if isinstance(node, ast.ImportFrom):
-            if node.level == 1:
-                names = [node.module] if node.module else [a.name for a in node.names]
-                out.update(n.split(".")[0] for n in names)
-            elif node.module and node.module.startswith(package + "."):
-                out.add(node.module.split(".")[1])
-        elif isinstance(node, ast.Import):
-            out.update(a.name.split(".")[1] for a in node.names if a.name.startswith(package + "."))
+#: Largest module in dvr_mi/, in lines of code.
+MAX_MODULE_LINES = 400
+
+
+def test_no_module_is_over_400_lines_of_code():
+    too_long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        text = path.read_text()
+        tree = ast.parse(text)
+        n = code_lines(ast.Module(body=tree.body, type_ignores=[], lineno=1, end_lineno=len(text.splitlines())),
+                       text.splitlines())
+        doc = ast.get_docstring(tree, clean=False)
+        n -= len(doc.splitlines()) if doc else 0
+        if n > MAX_MODULE_LINES:
+            too_long.append(f"{path.relative_to(ROOT)}: {n} lines of code")
+    assert not too_long, "\n".join(too_long)
+
+
+def package_modules():
+    """Every module of dvr_mi (dotted name -> path)."""
+    out = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = list(path.relative_to(ROOT).with_suffix("").parts)
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
     return out
 
 
-def test_no_import_circles_in_the_package():
-    modules = {p.stem: p for p in PACKAGE.glob("*.py")}
-    graph = {m: module_imports(p, "dvr_mi") & set(modules) for m, p in modules.items()}
+def imports_of(name, path, modules):
+    """(module imported, name imported or None, line) for every import of dvr_mi in ``path`` (the
+    module ``name``), at module level and inside functions; ``from P import M`` of a module M
+    counts as importing M."""
+    is_package = path.name == "__init__.py"
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = name.split(".") if is_package else name.split(".")[:-1]
+                base = base[:len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if target.split(".")[0] == "dvr_mi":
+                for alias in node.names:
+                    full = f"{target}.{alias.name}"
+                    yield (full, None, node.lineno) if full in modules else (target, alias.name, node.lineno)
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] == "dvr_mi":
+                    yield alias.name, None, node.lineno
+
+
+def test_imports_of_a_module_and_its_worked_example():
+    text = "from .b import x\ndef f():\n    from ..c import d\n    import dvr_mi.e\n"
+    path = ROOT / "build" / "layout-example" / "a.py"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    got = list(imports_of("dvr_mi.p.a", path, {"dvr_mi.c.d"}))
+    assert got == [("dvr_mi.p.b", "x", 1), ("dvr_mi.c.d", None, 3), ("dvr_mi.e", None, 4)]
+
+
+def test_no_import_circles_at_any_level():
+    """No module imports itself around a circle, counting imports inside functions."""
+    modules = package_modules()
+    graph = {m: {t for t, _, _ in imports_of(m, p, modules) if t in modules and t != m} for m, p in modules.items()}
     state, circles = {}, []
 
     def visit(m, trail):
@@ -83,6 +128,53 @@ def test_no_import_circles_in_the_package():
         if m not in state:
             visit(m, [m])
     assert not circles, circles
+
+
+def allowed_imports():
+    """The table of docs/model.md: package -> the packages it may import."""
+    text = (ROOT / "docs" / "model.md").read_text()
+    table = text.split("<!-- packages: the allowed imports, read by tests/test_layout.py -->")[1]
+    table = table.split("<!-- end packages -->")[0]
+    allowed = {}
+    for row in table.strip().splitlines()[2:]:
+        cells = [c.strip() for c in row.strip().strip("|").split("|")]
+        allowed[cells[0].strip("`")] = {w.strip() for w in cells[2].split(",") if w.strip()}
+    return allowed
+
+
+def package_of(module):
+    """The part of the system a module belongs to: its subpackage of dvr_mi, ``cli`` for the
+    command line, ``validation`` for the validator, None for the package's own top level."""
+    parts = module.split(".")
+    if len(parts) < 2:
+        return None
+    return parts[1] if (PACKAGE / parts[1]).is_dir() or parts[1] == "cli" else None
+
+
+def test_packages_import_only_what_docs_model_allows():
+    allowed = allowed_imports()
+    subpackages = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert set(allowed) == (subpackages | {"cli"}) - {"scenes", "presets"}, sorted(allowed)
+    modules = package_modules()
+    wrong = []
+    for name, path in sorted(modules.items()):
+        mine = package_of(name)
+        for target, _, line in imports_of(name, path, modules):
+            theirs = package_of(target)
+            if mine in allowed and theirs not in (None, mine) and theirs not in allowed[mine]:
+                wrong.append(f"{path.relative_to(ROOT)}:{line}: {mine} imports {target}")
+            if target.startswith("dvr_mi.validation") and mine != "cli":
+                wrong.append(f"{path.relative_to(ROOT)}:{line}: only the command line imports the validator")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_module_imports_another_modules_private_names():
+    modules = package_modules()
+    private = [f"{path.relative_to(ROOT)}:{line}: {target}.{imported}"
+               for name, path in sorted(modules.items())
+               for target, imported, line in imports_of(name, path, modules)
+               if imported and imported.startswith("_") and not imported.startswith("__") and target != name]
+    assert not private, "\n".join(private)
 
 
 def test_no_study_imports_another():

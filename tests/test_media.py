@@ -7,7 +7,7 @@ import mitsuba as mi
 
 from conftest import float32_rtol
 from dvr_mi.volumes.marschner_lobb import marschner_lobb_grid
-from dvr_mi.media.adapters import SceneMedia
+from dvr_mi.media.scene_media import SceneMedia
 from dvr_mi.validation.scenes import sensor
 from dvr_mi.validation.studies.placement import T, bodies_dict, box, placements
 

@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from conftest import constant_grid, perspective, emission_absorption, inside_mask, ortho_cube_scene, stepped_split
-from dvr_mi.media.adapters import SceneMedia
+from dvr_mi.media.scene_media import SceneMedia
 from dvr_mi.validation.rays import render_rays
 from dvr_mi.validation.reference_integrator import GridField
 from dvr_mi.classification.transfer_function import parse_inline

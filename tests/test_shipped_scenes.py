@@ -54,7 +54,7 @@ def image(path):
 def ray_samples(scene, **defines):
     """Samples along the longest ray through the scene's media at the integrator's default step:
     the diagonal of the media's box over that step (what :func:`conftest.float32_rtol` counts)."""
-    from dvr_mi.media.adapters import SceneMedia
+    from dvr_mi.media.scene_media import SceneMedia
     loaded = mi.load_file(os.path.join(ROOT, "scenes", scene), **defines)
     box = mi.ScalarBoundingBox3f()
     for shape in loaded.shapes():

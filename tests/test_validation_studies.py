@@ -94,8 +94,8 @@ def test_missing_background_is_caught(monkeypatch):
 def test_marching_the_whole_shape_is_caught(monkeypatch):
     """The mistake the placement study exists for: a heterogeneous grid read (clamped) over its
     whole bounding shape instead of its own box."""
-    from dvr_mi.media.adapters import _MitsubaAdapter
-    monkeypatch.setattr(_MitsubaAdapter, "clip", lambda self, ray, a, b: (a, b))
+    from dvr_mi.media.adapters import MitsubaAdapter
+    monkeypatch.setattr(MitsubaAdapter, "clip", lambda self, ray, a, b: (a, b))
     monkeypatch.setattr(study_placement, "PHYSICS", ("absorption",))     # where the mistake shows
     r = study_placement.run("quick", only=["grid partly outside the shape"])
     assert not r.passed

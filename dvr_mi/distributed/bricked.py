@@ -26,7 +26,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..media.bricks import layout, split_counts
-from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, ScenePlan, _gather, _mitsuba, _threads,
+from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, ScenePlan, gather_named, worker_mitsuba, threads_per_task,
                           composite, dask_client)
 from ..core.errors import error_line
 from .resident import Frame, render_resident, release, visibility_order
@@ -72,7 +72,7 @@ class BrickedRenderer:
 
     def __init__(self, scene, bricks, client=None, scheduler=None, workers=None, defines=None,
                  variant="llvm_ad_rgb", spp=0, seed=0, task=render_resident):
-        _mitsuba(variant, 0)
+        worker_mitsuba(variant, 0)
         self.variant, self.spp, self.seed, self.task = variant, spp, seed, task
         self.plan = plan = ScenePlan(scene, defines)
         plan.integrator()
@@ -93,7 +93,7 @@ class BrickedRenderer:
         self.camera, self.angle, self.move, self.tf, self._tf_versions = None, None, None, None, 0
         self._stack = contextlib.ExitStack()
         self.client = client if client is not None else self._stack.enter_context(dask_client(workers, scheduler))
-        self.threads = _threads(self.client)
+        self.threads = threads_per_task(self.client)
         self.homes = {}
         try:
             self._rehome()
@@ -222,7 +222,7 @@ class BrickedRenderer:
                     fut.cancel()
                     futures[(p, k)] = self._submit(k, passes[p][k])
         names = [f"{self.names[k]}, {what} {p}" for p, k in jobs]
-        flat = _gather(self.client, [futures[j] for j in jobs], names, lambda i: self.plan.diagnose())
+        flat = gather_named(self.client, [futures[j] for j in jobs], names, lambda i: self.plan.diagnose())
         return [flat[p * n:(p + 1) * n] for p in range(len(passes))]
 
     def _submit(self, k, frame):
@@ -295,7 +295,7 @@ def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed
     """One frame of a scene rendered brick-parallel (:class:`BrickedRenderer`, its bricks
     dropped after): the (H, W, 3) image. A scene without a ``tfmedium`` volume file is rendered
     whole, as one task (with a :class:`BrickingWarning`)."""
-    _mitsuba(variant, 0)
+    worker_mitsuba(variant, 0)
     if not splittable(scene_path, defines):
         from .cluster import render_frames
         return render_frames(scene_path, [({}, None)], workers, scheduler, spp, seed, variant, defines,

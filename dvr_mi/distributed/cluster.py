@@ -175,7 +175,9 @@ def _set_params(node, params):
 
 
 # -- tasks (run in the workers) --------------------------------------------------------------------
-def _mitsuba(variant, threads):
+def worker_mitsuba(variant, threads):
+    """Mitsuba in a task's process: ``variant`` set, the plugins registered, and Dr.Jit's threads
+    set to ``threads`` (0: left as they are); returns the ``mitsuba`` module."""
     import drjit as dr
     import mitsuba as mi
     if mi.variant() != variant:
@@ -210,7 +212,7 @@ def _release(scene):
     dr.flush_malloc_cache()
 
 
-def _empty_brick(scene):
+def is_empty_brick(scene):
     """The scene's brick holds no data value with a non-zero extinction."""
     from ..space.skipping import max_sigma_over_ranges
     medium = next((s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None), None)
@@ -224,7 +226,7 @@ def _empty_brick(scene):
 def render_frame(xml_text, variant, seed, search_path, spp=0, angle=None, threads=0, move=None):
     """A whole frame (H, W, C) of the scene text; ``move``: a :class:`dvr_mi.render.camera.CameraMove`
     of its camera, ``angle``: then a turntable turn by that many radians."""
-    mi = _mitsuba(variant, threads)
+    mi = worker_mitsuba(variant, threads)
     scene = load_scene_text(xml_text, search_path)
     (move or CameraMove()).apply(scene, angle or 0.0)
     img = np.array(mi.render(scene, seed=seed, spp=spp), np.float32)
@@ -262,7 +264,7 @@ def dask_client(workers=None, scheduler=None, memory_limit="auto"):
             yield client
 
 
-def _threads(client):
+def threads_per_task(client):
     """Dr.Jit threads per task: the cores of a machine shared by the workers on it (a local
     cluster: all workers are on this machine)."""
     info = client.scheduler_info()["workers"]
@@ -281,7 +283,7 @@ MEMORY_HINT = ("a worker over its memory_limit is restarted, and its task with i
                "or use more bricks and more workers")
 
 
-def _gather(client, futures, names, diagnose=None):
+def gather_named(client, futures, names, diagnose=None):
     """The results of ``futures``. A failure raises :class:`DistributedRenderError` with one
     line: the scene's own load error where loading it here fails the same way (``diagnose(i)``:
     that error or None), else the brick or frame, and the reason. The worker's exception is the
@@ -328,11 +330,11 @@ def render_frames(scene_path, frames, workers=None, scheduler=None, spp=0, seed=
     """Frames as Dask tasks: ``frames`` a list of (XML defaults to set, orbit angle or None),
     each camera moved by ``move`` (a :class:`dvr_mi.render.camera.CameraMove`) before its turn;
     returns the images in order (``progress(done, total, "frames")`` as they finish)."""
-    _mitsuba(variant, 0)
+    worker_mitsuba(variant, 0)
     plan = ScenePlan(scene_path, defines)
     texts = [plan.text(extra=d) for d, _ in frames]
     with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
-        threads = _threads(c)
+        threads = threads_per_task(c)
         futures = [c.submit(render_frame, t, variant, seed, plan.search_path, spp, angle, threads, move, pure=False)
                    for t, (_, angle) in zip(texts, frames)]
         if progress is not None:
@@ -341,4 +343,4 @@ def render_frames(scene_path, frames, workers=None, scheduler=None, spp=0, seed=
                 progress(done, len(futures), "frames")
         names = [f"frame {i}" + (f" ({', '.join(f'{k}={v}' for k, v in d.items())})" if d else "")
                  for i, (d, _) in enumerate(frames)]
-        return _gather(c, futures, names, lambda i: plan.diagnose(frames[i][0]))
+        return gather_named(c, futures, names, lambda i: plan.diagnose(frames[i][0]))

@@ -93,7 +93,7 @@ class BrickState:
         """Set the frame's camera and transfer function (only what changed is rebuilt)."""
         import mitsuba as mi
         from ..render.camera import CameraMove
-        from .cluster import _empty_brick
+        from .cluster import is_empty_brick
         if self.camera_key is not None:
             current = self.params[self.camera_key]
             self.params[self.camera_key] = type(current)(self.base_camera) if frame.camera is None else \
@@ -105,7 +105,7 @@ class BrickState:
             self.medium.set_transfer_function(tf)
             self.tf_version, self.empty = version, None
         if self.empty is None:
-            self.empty = _empty_brick(self.scene)
+            self.empty = is_empty_brick(self.scene)
         if self.medium is not None and hasattr(self.medium, "set_table_range"):
             self.medium.set_table_range(frame.data_range)
 
@@ -155,8 +155,8 @@ def render_resident(key, xml_text, variant, search_path, threads, frame):
     """A worker's task: the :class:`Piece` of brick ``key`` for ``frame``, the brick loaded from
     ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
     return its data's range, :meth:`BrickState.data_range`)."""
-    from .cluster import _mitsuba
-    _mitsuba(variant, threads)
+    from .cluster import worker_mitsuba
+    worker_mitsuba(variant, threads)
     state = RESIDENT.get(key)
     if state is None:
         state = RESIDENT[key] = BrickState(xml_text, search_path)

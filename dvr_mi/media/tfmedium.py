@@ -18,7 +18,8 @@ from ..space.grids import box_to_unit64, texels, trilinear, voxel_size, world_to
 from ..core.params import PropReader
 from ..classification.transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
-from ..volumes.files import PLACEMENTS, Pick, VolumeData, VolumeFileError, load_volume, placement
+from ..volumes.files import Pick, load_volume
+from ..volumes.volume import PLACEMENTS, VolumeData, VolumeFileError, placement
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
 #: rather than through the table. ``dvr_mi.validation.bench.lookups`` (2-core Xeon, 2026-12-16, two
@@ -530,7 +531,8 @@ def brick_volume(path, spec, to_world, mode="file", series=None, pick=None):
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.media.bricks`). The
     placement must take boxes to boxes (:func:`axis_aligned`: bricks are boxes in world space)."""
     from .bricks import parse_spec, read_region, world_box
-    from ..volumes.files import boxed, region_reader
+    from ..volumes.files import region_reader
+    from ..volumes.volume import boxed
     header, read = region_reader(path, series, pick)
     to_world = _placed(to_world, header, mode)
     if to_world is not None and not axis_aligned(np.array(to_world.matrix, np.float64)[:3, :3]):

@@ -16,7 +16,7 @@ import mitsuba as mi
 from . import walks
 from ..core.constants import KernelConstants
 from ..space.geometry import single_box
-from ..media.adapters import SceneMedia
+from ..media.scene_media import SceneMedia
 from .shading import SHADING_MODES
 
 
@@ -27,7 +27,7 @@ class RenderContext:
     field back after each loop), so its arrays are constants of the kernels, and setting a field
     after construction is an error. Fields:
 
-    * ``media``: the scene's media (:class:`dvr_mi.media.adapters.SceneMedia`), ``rule``: the
+    * ``media``: the scene's media (:class:`dvr_mi.media.scene_media.SceneMedia`), ``rule``: the
       quadrature rule (:mod:`dvr_mi.rules.quadrature`), ``shade``: the shading mode
       (:mod:`dvr_mi.render.shading`);
     * ``dx``: the step in world units and ``tau_stop``: the optical depth at which a ray counts
@@ -119,7 +119,7 @@ def check_bricked(integrator, media, step):
 def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderContext:
     """The :class:`RenderContext` of a render of ``scene`` by the ``dvr`` ``integrator``;
     ``adjoint``: the dr.ADMode of an adjoint pass, which skips empty space only where no skipped
-    sample has a derivative (:meth:`dvr_mi.media.adapters.SceneMedia.prepare_skipping`)."""
+    sample has a derivative (:meth:`dvr_mi.media.scene_media.SceneMedia.prepare_skipping`)."""
     media = SceneMedia(scene, sensor, adjoint)
     bbox = scene.bbox()
     diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0

@@ -44,6 +44,7 @@ def _unsupported(plugin, variant):
     return make
 
 
-def _on_variant_change(old, new):
+def on_variant_change(old, new):
+    """Mitsuba's variant callback: register the plugins for the ``new`` variant."""
     if new is not None:
         register(new)

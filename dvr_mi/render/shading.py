@@ -61,7 +61,7 @@ class Emission:
     """Classical DVR: emitted colour = classified colour.
 
     Every shading mode is built once per render from its parameters, the scene, its media
-    (:class:`dvr_mi.media.adapters.SceneMedia`) and ``transmittance(p, d, dist, idx, active, u)``: the
+    (:class:`dvr_mi.media.scene_media.SceneMedia`) and ``transmittance(p, d, dist, idx, active, u)``: the
     transmittance from p (in medium idx) along d over dist (inf: out of the scene) marched with
     the jitter u, which only shadow rays need. It is called per sample with the ray's
     :class:`dvr_mi.render.context.RayInputs` (its sampler and jitter: a ray's own state, not the

@@ -291,7 +291,7 @@ class AdaptiveRule(PreintegratedRule):
     becomes the new end), an accepted one lets the next one double, up to the step's end.
     Shadow rays use the pre-integrated depth of the whole step.
 
-    The sub-steps re-sample the data (the ``field`` of :class:`dvr_mi.media.adapters.SceneMedia`), so a
+    The sub-steps re-sample the data (the ``field`` of :class:`dvr_mi.media.scene_media.SceneMedia`), so a
     step costs two samples and three exact segment integrals when its first try is accepted."""
 
     name = "adaptive"

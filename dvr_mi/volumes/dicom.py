@@ -31,7 +31,7 @@ import warnings
 
 import numpy as np
 
-from .files import LPS, VolumeData, VolumeFileError, framed, in_frame
+from .volume import LPS, VolumeData, VolumeFileError, framed, in_frame
 
 #: Largest relative deviation of one slice step from the median step that still counts as a
 #: uniform spacing (scanners write positions to about 1e-5 mm; a missing slice is a 100 % step).

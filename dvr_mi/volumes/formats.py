@@ -26,7 +26,7 @@ import zlib
 
 import numpy as np
 
-from .files import LPS, VolumeFileError, in_frame
+from .volume import LPS, VolumeFileError, in_frame
 
 #: NRRD ``space`` values -> the signs that turn their axes into RAS.
 NRRD_SPACES = {

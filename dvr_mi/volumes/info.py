@@ -5,7 +5,7 @@ import numpy as np
 
 from ..classification.presets import foreground, sample
 from ..classification.transfer_function import TransferFunctionError
-from .files import VolumeData
+from .volume import VolumeData
 
 
 def _row(values, digits=6):

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..classification import presets
 from ..classification.transfer_function import to_dict
-from .files import VolumeData, placement
+from .volume import VolumeData, placement
 
 #: Direction from the volume's centre to the camera (front, right, above).
 VIEW = (0.42, 0.82, 0.38)

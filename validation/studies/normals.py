@@ -13,7 +13,7 @@ import mitsuba as mi
 
 from dvr_mi.media.normals import GRADIENT_MODES
 from dvr_mi.volumes.marschner_lobb import marschner_lobb_gradient
-from dvr_mi.media.adapters import SceneMedia
+from dvr_mi.media.scene_media import SceneMedia
 
 from ..metrics import fit_order
 from ..plots import finish_axes, save_figure, subplots

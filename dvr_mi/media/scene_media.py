@@ -1,0 +1,215 @@
+"""The media of a scene as a ``dvr`` render reads them (:class:`SceneMedia`): the distinct media
+bounded by the scene's shapes (and the sensor's), a ``mi.MediumPtr`` from a ray hit mapped to
+an index, and each lane's medium evaluated through its adapter (:mod:`dvr_mi.media.adapters`);
+with one medium in the scene no per-sample dispatch is emitted."""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+from ..core.constants import KernelConstants
+from .adapters import MediumAdapter, NO_MEDIUM, adapter_for
+
+
+# -- the scene's media ------------------------------------------------------------------------
+class SceneMedia:
+    def __init__(self, scene, sensor=None, adjoint=None):
+        """``adjoint``: the dr.ADMode of an adjoint pass (None for a primal render)."""
+        self.adjoint = adjoint
+        self.media, shapes = [], []
+        for shape in scene.shapes():
+            for med in (shape.interior_medium(), shape.exterior_medium()):
+                if med is not None and not any(med is m for m in self.media):
+                    self.media.append(med)
+                    shapes.append(shape)
+        self.sensor_medium = sensor.get_medium() if sensor is not None else None
+        if self.sensor_medium is not None and not any(self.sensor_medium is m for m in self.media):
+            self.media.append(self.sensor_medium)
+            shapes.append(None)
+        self.adapters: list[MediumAdapter] = [adapter_for(m, s)
+                                              for m, s in zip(self.media, shapes)]
+        for adapter in self.adapters:
+            adapter.adjoint = adjoint
+        # pointers read from memory: a new scene of the same structure reuses the compiled kernel
+        ids = KernelConstants([dr.reinterpret_array(mi.UInt32, mi.MediumPtr(m))[0] for m in self.media] or [0],
+                              mi.UInt32)
+        self.ptrs = [dr.reinterpret_array(mi.MediumPtr, ids[k]) for k in range(len(self.media))]
+
+    def __len__(self):
+        return len(self.media)
+
+    @property
+    def bricked(self) -> bool:
+        """Some medium is a brick of a larger volume (it owns only part of its samples)."""
+        return any(a.owned_box() is not None for a in self.adapters)
+
+    def owned(self, idx, ray):
+        """(hit, t0, t1): the stretch of each lane's ray whose samples its medium owns (a brick's
+        box; the whole ray otherwise)."""
+        return self._per_medium(idx, True, lambda ad, m: ad.owned(ray),
+                                (mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)))
+
+    # -- index mapping -------------------------------------------------------------------------
+    def index_of(self, ptr):
+        """Index of each lane's medium pointer (NO_MEDIUM for null or unknown media)."""
+        idx = mi.UInt32(NO_MEDIUM)
+        for k, p in enumerate(self.ptrs):
+            idx = dr.select(ptr == p, k, idx)
+        return idx
+
+    def grey_extinction(self) -> bool:
+        """Every medium's extinction is the same in all channels (``tfmedium``; Mitsuba's own
+        media report spectral extinction), so one Float carries the optical depth."""
+        return all(not m.has_spectral_extinction() for m in self.media)
+
+    def sensor_index(self):
+        if self.sensor_medium is None:
+            return mi.UInt32(NO_MEDIUM)
+        return mi.UInt32(next(k for k, m in enumerate(self.media) if m is self.sensor_medium))
+
+    # -- per segment / per sample ---------------------------------------------------------------
+    def _per_medium(self, idx, active, fn, zero):
+        """The tuple fn(adapter, mask) for the lanes of each medium, merged (no dispatch with
+        one medium)."""
+        if len(self.adapters) == 1:
+            return fn(self.adapters[0], active)
+        out = zero
+        for k, adapter in enumerate(self.adapters):
+            sel = active & (idx == k)
+            out = tuple(dr.select(sel, v, o) for v, o in zip(fn(adapter, sel), out))
+        return out
+
+    def clip(self, idx, ray, a, b):
+        """Clip the segment [a, b] of each lane to where its medium can be non-zero."""
+        for k, adapter in enumerate(self.adapters):
+            a2, b2 = adapter.clip(ray, a, b)
+            sel = idx == k
+            a, b = dr.select(sel, a2, a), dr.select(sel, b2, b)
+        return a, b
+
+    def eval(self, idx, p, wavelengths, active):
+        """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
+        return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    # -- pre-integrated steps ------------------------------------------------------------------
+    @staticmethod
+    def no_field():
+        """A step end with no sample: (data value, sigma_t, colour)."""
+        return mi.Float(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)
+
+    def field(self, idx, p, wavelengths, active):
+        """What a pre-integrated step needs at one of its ends: (the data value of a
+        ``tfmedium``, sigma_t and colour of a Mitsuba medium)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.field(p, wavelengths, m), self.no_field())
+
+    def prepare_preintegration(self, dx):
+        """Build each medium's pre-integration tables for the step dx (before tracing)."""
+        for adapter in self.adapters:
+            adapter.prepare_preintegration(dx)
+
+    def prepare_split(self):
+        """Build what the ``split`` rule reads of each medium (before tracing)."""
+        for adapter in self.adapters:
+            adapter.prepare_split()
+
+    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
+        """(tau, C, tangent) of each lane's stretch [lo, hi] of the ray in its medium, split with
+        each piece's error bounded (:meth:`dvr_mi.media.adapters.TFAdapter.split`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left, shading),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment(self, idx, front, back, h, full, wavelengths, active):
+        """(sigma, colour) of a step of length h between the samples ``front`` and ``back``
+        (:meth:`field`), integrated for data linear between them; ``full``: h is the step dx."""
+        return self._per_medium(idx, active, lambda ad, m: ad.segment(front, back, h, full, wavelengths, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment_exact(self, idx, front, back, h, active):
+        """(tau, C): optical depth and emission (seen from the front) of a step of any length h
+        with data linear between its ends, exactly (:func:`dvr_mi.rules.preintegration.segment_integral`)."""
+        return self._per_medium(idx, active, lambda ad, m: ad.segment_exact(front, back, h, m),
+                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+
+    def segment_replay(self, idx, p_front, p_back, front, back, h, wavelengths, replay, active):
+        """An adjoint pass's step of length h between the world points p_front, p_back (its
+        samples ``front``, ``back``): the exact integral's panels replayed, each propagating its
+        contribution; returns the step's forward-mode image tangent (else 0)."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.segment_replay(p_front, p_back, front, back, h,
+                                                                              wavelengths, replay, m),),
+                                (mi.Spectrum(0.0),))[0]
+
+    def hides_features(self, idx, s0, s_mid, s1, active):
+        """Lanes whose three samples of a sub-step may miss a feature between them (see the
+        adapters); never for Mitsuba's media."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.hides_features(s0, s_mid, s1, m),),
+                                (mi.Bool(False),))[0]
+
+    def next_kink(self, idx, ray, t, active):
+        """Where, after ray parameter t, each lane's medium field next has a kink along the ray
+        (a plane through voxel centres of its grid; inf for homogeneous media)."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.next_kink(ray, t),), (mi.Float(dr.inf),))[0]
+
+    def segment_depth(self, idx, front, back, h, active):
+        """The exact optical depth of a step of length h with data linear between its ends."""
+        return self._per_medium(idx, active, lambda ad, m: (ad.segment_depth(front, back, h, m),),
+                                (mi.Spectrum(0.0),))[0]
+
+    def prepare_skipping(self, block):
+        """Build each medium's macrocell grid (before tracing); True if any medium has one. In
+        an adjoint pass only where skipping leaves out no sample with a derivative
+        (:meth:`skipping_keeps_gradients` of every medium), else none."""
+        if self.adjoint is not None and not all(a.skipping_keeps_gradients() for a in self.adapters):
+            return False
+        for adapter in self.adapters:
+            adapter.grid = adapter.macrocells(block)
+        return any(a.grid is not None for a in self.adapters)
+
+    def unit_rays(self, idx, ray):
+        """Each lane's ray in the unit cube of its medium's macrocell grid (before a march)."""
+        def fn(adapter, m):
+            if adapter.grid is None:
+                return mi.Point3f(0.0), mi.Vector3f(0.0)
+            return adapter.grid.unit_ray(ray)
+        return self._per_medium(idx, True, fn, (mi.Point3f(0.0), mi.Vector3f(0.0)))
+
+    def empty_exit(self, idx, unit_ray, t, active):
+        """(empty, t_exit) of the macrocell at ray parameter t in each lane's medium (see
+        :mod:`dvr_mi.space.skipping`; ``unit_ray`` from :meth:`unit_rays`); never empty for media
+        without macrocells."""
+        def fn(adapter, m):
+            if adapter.grid is None:
+                return mi.Bool(False), mi.Float(dr.inf)
+            return adapter.grid.empty_exit(unit_ray, t, m)
+        return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
+
+    def prepare_gradients(self, mode):
+        """Build what gradients need (flat thresholds, precomputed textures) now, before any
+        kernel is traced: data created while a symbolic loop is recorded would not outlive it.
+        In an adjoint pass precomputed gradients of grad-enabled data are built attached to it."""
+        for adapter in self.adapters:
+            g = adapter.gradients()
+            if g is not None and mode == "precomputed":
+                if self.adjoint is not None:
+                    g.attach(self.adjoint)
+                g.precomputed()
+
+    def gradient(self, idx, p, mode, active):
+        """(world-space gradient of the medium's scalar field, |gradient| below which it counts
+        as zero) at world points p; zero gradient for media without a field. Call
+        :meth:`prepare_gradients` first."""
+        def fn(adapter, m):
+            g = adapter.gradients()
+            if g is None:
+                return mi.Vector3f(0.0), mi.Float(1.0)
+            return g.gradient(p, mode, m), mi.Float(g.floor)
+        return self._per_medium(idx, active, fn, (mi.Vector3f(0.0), mi.Float(1.0)))
+
+    # -- scene-level facts for the step size ---------------------------------------------------
+    def default_step(self) -> float:
+        """Half the smallest voxel edge over all media; bbox diagonal / 512 for homogeneous ones."""
+        steps = [a.default_step() for a in self.adapters]
+        steps = [s for s in steps if s is not None and math.isfinite(s) and s > 0]
+        return min(steps) if steps else math.inf
