@@ -5,7 +5,7 @@ OUT    ?= build
 # pytest-xdist workers: three keep two cores busy while one traces Python or waits on a process
 JOBS   ?= 3
 
-.PHONY: setup demo test bench validate clean
+.PHONY: setup demo test check bench validate clean
 
 setup:
 	@VENV=$(VENV) $(SETUP)
@@ -17,6 +17,14 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup tests
+
+# the inner loop: the suite less its slowest files (the browser, every shipped scene in every
+# mode, the README's commands, the validator's studies, Dask clusters, Ctrl-C), under 2 minutes
+# on 2 cores; it imports every module of dvr_mi (tests/test_layout.py)
+CHECK_SKIPS := test_readme test_shipped_scenes test_validation_studies test_viewer test_bricked \
+               test_interrupts test_cli_volumes test_distributed
+check: setup
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup $(addprefix --ignore=tests/,$(addsuffix .py,$(CHECK_SKIPS))) tests
 
 validate: setup
 	$(VENV)/bin/dvr-mi validate --quick --out docs/results/quick

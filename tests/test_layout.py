@@ -110,6 +110,14 @@ def test_imports_of_a_module_and_its_worked_example():
     assert got == [("dvr_mi.p.b", "x", 1), ("dvr_mi.c.d", None, 3), ("dvr_mi.e", None, 4)]
 
 
+def test_every_module_imports():
+    """Every module of dvr_mi imports on its own (``make check`` runs this file, so it reaches
+    the modules its faster tests do not exercise)."""
+    import importlib
+    for name in sorted(package_modules()):
+        importlib.import_module(name)
+
+
 def test_no_import_circles_at_any_level():
     """No module imports itself around a circle, counting imports inside functions."""
     modules = package_modules()
