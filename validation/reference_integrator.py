@@ -2,7 +2,7 @@
 
 It shares no code with the ``dvr`` plugin's marcher: its own trilinear interpolation (cell-centred
 values, clamped at the edges, as Mitsuba's ``gridvolume``), the exact piecewise-linear transfer
-function (:meth:`TransferFunction.evaluate`, not the plugin's lookup table) and its own quadrature.
+function (:meth:`dvr_mi.classification.transfer_function.TransferFunction.evaluate`, not the plugin's lookup table) and its own quadrature.
 
 Quadrature. Each ray is cut where the trilinear interpolant has kinks (the planes through the voxel
 centres, so that the field is a cubic polynomial in t on every piece) and where the field crosses a

@@ -82,7 +82,7 @@ class ScenePlan:
         return {**self.defaults, **self.defines, **extra}
 
     def resolve(self, name):
-        """A file name as the workers' file resolver finds it (:meth:`search_path` first)."""
+        """A file name as the workers' file resolver finds it (``search_path`` first)."""
         if os.path.isabs(name) or name.startswith("marschner-lobb:"):
             return name
         return next((os.path.join(p, name) for p in self.search_path if os.path.exists(os.path.join(p, name))),

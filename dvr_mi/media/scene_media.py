@@ -160,7 +160,7 @@ class SceneMedia:
     def prepare_skipping(self, block):
         """Build each medium's macrocell grid (before tracing); True if any medium has one. In
         an adjoint pass only where skipping leaves out no sample with a derivative
-        (:meth:`skipping_keeps_gradients` of every medium), else none."""
+        (:meth:`dvr_mi.media.adapters.MediumAdapter.skipping_keeps_gradients` of every medium), else none."""
         if self.adjoint is not None and not all(a.skipping_keeps_gradients() for a in self.adapters):
             return False
         for adapter in self.adapters:

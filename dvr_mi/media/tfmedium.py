@@ -483,7 +483,7 @@ def _placed_voxel(voxel, to_world):
 
 
 def _placed(to_world, header, mode):
-    """``to_world`` after the file's placement of its box (:func:`dvr_mi.volumes.files.placement`)."""
+    """``to_world`` after the file's placement of its box (:func:`dvr_mi.volumes.volume.placement`)."""
     frame = placement(header, mode)
     if frame is None:
         return to_world

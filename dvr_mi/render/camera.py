@@ -94,7 +94,7 @@ def view_frame(m, centre, up, view):
 
     >>> m = look_at([3, 4, 1], [0, 0, 0], [0, 0, 1])
     >>> np.round(view_frame(m, [0, 0, 0], [0, 0, 1], "right")[:3, 3], 9).tolist()   # front: +y
-    [5.09901951, 0.0, 0.0]
+    [5.099019514, 0.0, 0.0]
     """
     if view not in VIEWS:
         raise ValueError(f"view must be one of {', '.join(VIEWS)}, got '{view}'")

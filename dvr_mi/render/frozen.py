@@ -5,7 +5,7 @@ An interactive viewer renders the same scene over and over with a new camera, tr
 step or data of the same shape. :class:`FrozenRenderer` splits a ``dvr`` frame in two:
 
 1. **Preparation**, on the host, each frame: the integrator's render context
-   (:meth:`DVRIntegrator.prepare_context`: the media, the step, macrocells rebuilt where the
+   (:meth:`dvr_mi.render.integrator.DVRIntegrator.prepare_context`: the media, the step, macrocells rebuilt where the
    transfer function changed, shading). Cheap: no per-sample work, and most of it is cached.
 2. **The frame**, frozen: sampler, primary rays, the march, the film. Recorded on the first call
    and replayed after, with the current inputs: the scene (Dr.Jit traverses Mitsuba's objects:

@@ -27,7 +27,7 @@ _BLOCK = re.compile(r"<!-- parameters: (?P<name>\w+) -->\n.*?<!-- end parameters
 
 
 def _plain(text):
-    """RST inline markup as Markdown: ``x`` -> `x`, |float| -> float, :mod:`m` -> `m`."""
+    """RST inline markup as Markdown: ``x`` -> `x`, |float| -> float, ``:mod:`` roles -> their name."""
     for k, v in _SUBSTITUTIONS.items():
         text = text.replace(k, v)
     text = re.sub(r":\w+:`([^`]+)`", r"`\1`", text)

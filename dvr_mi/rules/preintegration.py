@@ -16,14 +16,13 @@ against float64 Simpson sums on the knot-free pieces). Pieces and panels are com
 
 Three users, one integral (:func:`segment_integral`):
 
-* the 2-D table over (s_f, s_b) at the integrator's step (:func:`build_table`, Dr.Jit, float64, one
+* the 2-D table over (s_f, s_b) at the integrator's step (:class:`PreintegrationTable`, Dr.Jit, float64, one
   lane per entry), which the ``preintegrated`` rule reads for every full step;
 * the steps of any other length (a medium segment's clipped first and last steps, the sub-steps
   of the ``adaptive`` rule), integrated exactly at render time, in float32;
 * Mitsuba's own media, whose sigma and albedo are the data (a profile of two knots per lane).
 
-The optical depth of a linear segment needs only the prefix integral of sigma (:func:`prefix_sums`,
-:class:`DepthTable`): exact, and one lookup per end, for shadow rays too.
+The optical depth of a linear segment needs only the prefix integral of sigma (:class:`DepthTable`): exact, and one lookup per end, for shadow rays too.
 """
 from __future__ import annotations
 
@@ -447,7 +446,7 @@ class TransferFunctionSegments:
     """What the ``preintegrated`` and ``adaptive`` rules need of one ``tfmedium`` at one step
     length dx: the 2-D table (over the union of the data's and the transfer function's ranges,
     so that no segment's end is clamped), the exact optical depth, and the exact integral for
-    steps of any other length. Built by :meth:`TFMedium.segments`, which keeps it until the
+    steps of any other length. Built by :meth:`dvr_mi.media.tfmedium.TFMedium.segments`, which keeps it until the
     transfer function, the scale, the data or dx change."""
 
     def __init__(self, medium, dx, data_range):

@@ -30,7 +30,8 @@ _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?inf|nan")
 def box_transform(lo, hi):
     """world -> unit cube of an axis-aligned box.
 
-    >>> box_transform([-1, 0, 2], [1, 4, 3]) @ mi.ScalarPoint3f(0, 1, 2.5)   # [0.5, 0.25, 0.5]
+    >>> box_transform([-1, 0, 2], [1, 4, 3]) @ mi.ScalarPoint3f(0, 1, 2.5)
+    [0.5, 0.25, 0.5]
     """
     ext = [max(h - l, 1e-30) for l, h in zip(lo, hi)]
     return mi.ScalarTransform4f().scale([1.0 / e for e in ext]).translate([-l for l in lo])
@@ -69,7 +70,8 @@ def box_to_unit64(lo, hi, to_world=None):
     """float64 4x4 world -> unit cube of the box [lo, hi] placed by ``to_world`` (a
     ScalarTransform4f, or None): the float64 inverse of the composed unit-to-world matrix.
 
-    >>> box_to_unit64([-1, -1, -1], [1, 1, 1])[:3, 3]      # [0.5, 0.5, 0.5]
+    >>> box_to_unit64([-1, -1, -1], [1, 1, 1])[:3, 3].tolist()
+    [0.5, 0.5, 0.5]
     """
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     box = np.eye(4)
@@ -81,8 +83,8 @@ def world_to_unit64(volume):
     """:func:`world_to_unit` as a float64 4x4 array: an axis-aligned grid's bounding box (its
     float32 corners) mapped onto the unit cube in float64, no rounding of a float32 inverse.
 
-    >>> world_to_unit64(volume)[:3, 3]      # a grid over [-1, 1]^3: [0.5, 0.5, 0.5]
-    """
+    Worked numbers: a grid over [-1, 1]^3 has the translation [0.5, 0.5, 0.5] (as
+    :func:`box_to_unit64` of its box)."""
     lo, hi, m = _placement(volume)
     return box_to_unit64(lo, hi) if m is None else m
 
@@ -91,7 +93,8 @@ def voxel_size(world_to_unit_transform, resolution):
     """World length of a voxel's edge along each of the grid's axes (x, y, z), for a grid of
     ``resolution`` (X, Y, Z) voxels placed by ``world_to_unit_transform``.
 
-    >>> voxel_size(box_transform([0, 0, 0], [2, 1, 1]), (4, 2, 10))    # [0.5, 0.5, 0.1]
+    >>> voxel_size(box_transform([0, 0, 0], [2, 1, 1]), (4, 2, 10))
+    [0.5, 0.5, 0.1]
     """
     lin = np.linalg.inv(np.array(world_to_unit_transform.matrix, np.float64)[:3, :3])
     return [float(np.linalg.norm(lin[:, i])) / resolution[i] for i in range(3)]

@@ -10,7 +10,7 @@ placement of that box in the world (:attr:`VolumeData.frame`: spacing, origin an
 as one 4x4 matrix). Values sit at cell centres, Mitsuba's convention; a file's origin is the
 centre of its first voxel (DICOM, NRRD, ITK, NIfTI and VTK all say so). World space is RAS
 (x to the patient's right, y anterior, z superior, as NIfTI and 3D Slicer): DICOM, NRRD in
-``left-posterior-superior`` and MetaImage (ITK's LPS) are turned into it. :func:`placement`
+``left-posterior-superior`` and MetaImage (ITK's LPS) are turned into it. :func:`dvr_mi.volumes.volume.placement`
 gives the frame a renderer uses: the file's (``"file"``), or the same orientation with the box
 centred on the origin (``"centred"``). Files without a position (``.npy``, ``.inv3``, Zarr) are
 centred either way; a ``.vol`` file's box is its position.
@@ -184,7 +184,7 @@ def _loader(path):
 
 
 def _checked(path, loader, pick=None):
-    """``loader(path)`` checked; a loader of files with frames or components (:data:`PICKING`)
+    """``loader(path)`` checked; a loader of files with frames or components (its ``picks`` attribute)
     is given ``pick``, another refuses a chosen one (its files hold one volume)."""
     pick = pick or Pick()
     if getattr(loader, "picks", False):

@@ -140,4 +140,4 @@ def centred_box(resolution, spacing):
     """(bbox_min, bbox_max) of a grid of (x, y, z) ``resolution`` and ``spacing`` centred on the
     origin (the box :func:`centred` gives)."""
     half = [0.5 * n * s for n, s in zip(resolution, spacing)]
-    return tuple(-h for h in half), tuple(half)
+    return tuple(-float(h) for h in half), tuple(float(h) for h in half)
