@@ -98,9 +98,9 @@ def configure() -> None:
                 f"with LLVM < {MIN_LLVM_MAJOR} (`Cannot select ... fmaximum`). {FIX_HINT}")
         return
     libs = find_libllvm()
-    good = [(m, p) for m, p in libs if m >= MIN_LLVM_MAJOR]
+    good = [path for major, path in libs if major >= MIN_LLVM_MAJOR]
     if good:
-        os.environ["DRJIT_LIBLLVM_PATH"] = good[0][1]
+        os.environ["DRJIT_LIBLLVM_PATH"] = good[0]
     elif libs:
         versions = ", ".join(f"LLVM {m} ({p})" for m, p in libs)
         raise ImportError(

@@ -207,3 +207,14 @@ def test_the_render_context_is_read_only():
     with pytest.raises(AttributeError, match="prepared once and read-only.*'dx'"):
         ctx.dx = 1.0
     assert ctx.with_rule(ctx.rule.pilot or ctx.rule).dx is ctx.dx
+
+
+def test_no_structured_data_is_read_by_nested_position():
+    """A value is read by its name, not as ``row[1][3]`` (a named tuple or a dataclass says
+    what the second field and its fourth channel are)."""
+    import re
+    nested = re.compile(r"\b[A-Za-z_]\w*\[\d+\]\[\d+\]")
+    found = [f"{path.relative_to(ROOT)}:{n}: {line.strip()}" for path in sorted(PACKAGE.rglob("*.py"))
+             for n, line in enumerate(path.read_text().splitlines(), 1)
+             if nested.search(line.split("#")[0])]
+    assert not found, "\n".join(found)

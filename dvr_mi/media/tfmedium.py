@@ -22,9 +22,8 @@ from ..volumes.files import Pick, load_volume
 from ..volumes.volume import PLACEMENTS, VolumeData, VolumeFileError, placement
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
-#: rather than through the table. ``dvr_mi.validation.bench.lookups`` (2-core Xeon, 2026-12-16, two
-#: runs; fetch + classification as a fraction of the fetch-only probe): 4 knots 0.70-0.83,
-#: 8 knots 0.66-0.77, 16 knots 0.53-0.67, the table 0.53-0.60: 12 keeps a margin.
+#: rather than through the table: below 16 knots arithmetic beats the table, and 12 keeps a margin
+#: (``dvr_mi.validation.bench.lookups``; docs/speed.md, lookups per sample).
 MAX_ARITHMETIC_KNOTS = 12
 
 

@@ -273,10 +273,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         others are inactive from the start and put nothing into the image block), so each sample
         draws the numbers it draws in a single render and the image is :meth:`render`'s, bit for
         bit (``tests/test_integrator.py``); the parts reuse one kernel (their bounds are opaque).
-        A part costs its tracing (about 10 ms) and the whole frame's ray set-up (seeds, camera
-        rays): 8 parts of a 1024^2 CT frame at 4 spp took 1.25 to 1.32 times one launch
-        (``validation/bench/cli.py``). Worked numbers: 1024 x 1024 pixels at 4 spp are 8 parts
-        of 2^19 lanes."""
+        A part costs its tracing and the whole frame's ray set-up (seeds, camera rays): docs/speed.md
+        (the command line) has what 8 parts cost. Worked numbers: 1024 x 1024 pixels at 4 spp are
+        8 parts of 2^19 lanes."""
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         self.use_sensor(scene, sensor)
         film = check_film(sensor.film())

@@ -29,8 +29,7 @@ def refuse_spectral():
 
 #: Cells the primal walk tests per iteration before it integrates the pieces found: a lane that
 #: found its cell waits for the others' search, and a lane that found none goes on searching in
-#: the next iteration (measured on the CT head frame at 512^2: 1 cell 0.267 s, 2 cells 0.221 s,
-#: 3 cells 0.215 s, 6 cells 0.219 s).
+#: the next iteration (3: the fastest of 1, 2, 3 and 6 on the CT head frame).
 SEARCH_CELLS = 3
 
 

@@ -4,7 +4,7 @@ bound per piece.
 
 The cell's stretch of the ray is cut where the cubic turns (:func:`dvr_mi.space.cells.turning_points`)
 and where it crosses a control point of the transfer function (:func:`dvr_mi.space.cells.crossing`).
-On each piece the transfer function is one linear segment, so the extinction is a cubic in t and
+On each piece the transfer function is one linear interval, so the extinction is a cubic in t and
 the optical depth is exact (:func:`dvr_mi.space.cells.linear_extinction_depth`). The emission is
 integrated by parts (sigma T = -dT/dt):
 
@@ -30,6 +30,7 @@ is known to 1e-7 of its range in float32, so a crossing moves by 1e-5 of the ban
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import drjit as dr
@@ -91,9 +92,18 @@ def behind(tau, T, C, tau_p, T_p, C_p):
     return tau + tau_p, T * T_p, [dr.fma(T, C_p[i], C[i]) for i in range(3)]
 
 
+class KnotInterval(NamedTuple):
+    """The transfer function between two neighbouring knots, where it is linear in the data:
+    ``x0`` (the first knot's data value), ``values`` there and ``slopes`` per data unit, each
+    four channels (r, g, b, extinction x scale)."""
+    x0: object
+    values: list
+    slopes: list
+
+
 class KnotTable:
     """A transfer function as the splitting reads it, in float64: its knots xs (kernel constants,
-    sorted, the host's float64 values) and inverse segment widths, and the medium's
+    sorted, the host's float64 values) and inverse interval widths, and the medium's
     differentiable parameters, the control points' values (r, g, b, extinction; flat K x 4) and
     the scale, read where a piece needs them (in an adjoint pass, inside the loop body that
     backpropagates: Dr.Jit's derivatives do not cross a loop's boundary)."""
@@ -113,8 +123,8 @@ class KnotTable:
             dr.arange(mi.UInt32, dr.width(self.scale_values))
         return real(dr.gather(mi.Float, self.scale_values, idx, mode=dr.ReduceMode.Expand))
 
-    def segment_index(self, s):
-        """The linear piece holding data value s: the last knot at or below s (of equal knots, the
+    def interval_index(self, s):
+        """The linear interval holding data value s: the last knot at or below s (of equal knots, the
         last), -1 below the first.
 
         Worked numbers: knots 0, 1, 1, 2 and s = 1 give 2; s = -1 gives -1."""
@@ -123,10 +133,10 @@ class KnotTable:
             i += dr.select(s >= x, 1, 0)
         return i
 
-    def segment(self, i):
-        """(x0, values at x0, slopes) of piece i (:meth:`segment_index`; clamped beyond the ends:
-        slope 0), each a list of 4 channels (r, g, b, extinction x scale), gathered from the
-        parameters (reverse-mode scatters accumulate per thread: ``dr.ReduceMode.Expand``)."""
+    def interval(self, i) -> KnotInterval:
+        """The transfer function's linear interval i (:meth:`interval_index`; clamped beyond the
+        ends: slope 0), gathered from the parameters (reverse-mode scatters accumulate per thread:
+        ``dr.ReduceMode.Expand``)."""
         top = self.count - 1
         lo, hi = mi.UInt32(dr.clip(i, 0, top)), mi.UInt32(dr.clip(i + 1, 0, top))
         x0 = dr.gather(mi.Float64, self.knots.array, lo)
@@ -137,7 +147,7 @@ class KnotTable:
         v0 = read[0]
         scale = self.scale(dr.width(i))
         v0[3], m[3] = v0[3] * scale, m[3] * scale
-        return x0, v0, m
+        return KnotInterval(x0, v0, m)
 
     def knot_between(self, lo, hi):
         """Whether a knot lies strictly between lo and hi.
@@ -282,17 +292,17 @@ def panels_for(pb: PieceBound, depth, weight, active, T=None):
 def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay=None, cell=None,
                     reach=None, light=None) -> StepSum:
     """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
-    cubic a) stays within one linear segment of the transfer function. ``inv_allow``: per channel
+    cubic a) stays within one linear interval of the transfer function. ``inv_allow``: per channel
     1 / the error allowed per unit of transmittance share (1 / (tolerance x max(L so far,
     1e-3))), then 1 / the tolerance; or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
     the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
     piece; None: its ends' values (a monotone piece). ``light``: the shading at the quadrature
     nodes (:class:`NodeShading`: the lighting, :func:`shaded_emission`; gradient opacity,
     :func:`modulated_piece`), None: emission by parts."""
-    i = table.segment_index(cubic(a, 0.5 * (ua + ub)))
+    i = table.interval_index(cubic(a, 0.5 * (ua + ub)))
     if replay is not None:
         return replay_piece(table, cell, i, ua, ub, inv_allow, acc, active, replay, reach)
-    x0, v0, m = table.segment(i)
+    x0, v0, m = table.interval(i)
     if light is not None and light.modulated:
         tau, C, met = modulated_piece(a, ua, ub, l, (x0, v0, m), inv_allow, active, light)
         return acc.then(tau, C, met)
@@ -308,19 +318,19 @@ def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay
     return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met, T_p=T_end)
 
 
-def emission_ends(a, ua, ub, segment, T_end):
+def emission_ends(a, ua, ub, interval, T_end):
     """The exact terms c(ua) - c(ub) T(ub) of a piece's emission by parts (r, g, b; T_end: the
     piece's transmittance T(ub))."""
-    x0, v0, m = segment
+    x0, v0, m = interval
     sa, sb = cubic(a, ua), cubic(a, ub)
     return [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
 
 
-def piece_panels(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=None):
+def piece_panels(a, ua, ub, l, interval, tau, T_end, inv_allow, active, reach=None):
     """(panels, met) of a piece's emission integral (:func:`panels_for`, the piece's bound; the
     extinction's largest value at an end of ``reach``, the data's range on the piece, its ends'
     values where None; T_end = exp(-tau))."""
-    x0, v0, m = segment
+    x0, v0, m = interval
     sa, sb = (cubic(a, ua), cubic(a, ub)) if reach is None else reach
     sig_max = dr.maximum(dr.fma(m[3], sa - x0, v0[3]), dr.fma(m[3], sb - x0, v0[3]))
     pb = PieceBound(a, ua, ub - ua, l, m[3], dr.maximum(sig_max, 0.0))
@@ -329,10 +339,10 @@ def piece_panels(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=Non
     return panels_for(pb, tau, weight, active & (ub > ua), T_end)
 
 
-def panel_sum(a, ua, width, start, l, segment):
+def panel_sum(a, ua, width, start, l, interval):
     """4-point Gauss-Legendre of s'(u) T(u) on the panel [start, start + width] of a piece that
     starts at ua (T from ua)."""
-    x0, v0, m = segment
+    x0, v0, m = interval
     _, a1, a2, a3 = a
     g = real(0.0)
     for node, w in zip(GL_NODES, GL_WEIGHTS):
@@ -343,20 +353,20 @@ def panel_sum(a, ua, width, start, l, segment):
 
 
 @dr.syntax
-def piece_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach=None):
+def piece_emission(a, ua, ub, l, interval, tau, T_end, inv_allow, active, reach=None):
     """(C rgb, bound met): the emission of a piece of optical depth tau (T_end = exp(-tau)) seen
     from its front, by parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the
-    integral on the panels of :func:`panels_for` (``segment``: the transfer function's linear
+    integral on the panels of :func:`panels_for` (``interval``: the transfer function's linear
     piece, x0, its values v0 and slopes m, extinction scaled)."""
-    C = emission_ends(a, ua, ub, segment, T_end)
-    panels, met = piece_panels(a, ua, ub, l, segment, tau, T_end, inv_allow, active, reach)
+    C = emission_ends(a, ua, ub, interval, T_end)
+    panels, met = piece_panels(a, ua, ub, l, interval, tau, T_end, inv_allow, active, reach)
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     j = mi.UInt32(0)
     while dr.hint(j < panels, label="dvr: split panels"):
-        g += panel_sum(a, ua, width, dr.fma(real(j), width, ua), l, segment)
+        g += panel_sum(a, ua, width, dr.fma(real(j), width, ua), l, interval)
         j += 1
-    m = segment[2]
+    _, _, m = interval
     return [dr.fma(m[i], g, C[i]) for i in range(3)], met
 
 
@@ -382,11 +392,11 @@ class NodeShading:
                 None if G is None else real(G))
 
 
-def shaded_panel(a, ua, width, start, l, segment, light, active, nodes=GL_NODES, weights=GL_WEIGHTS):
+def shaded_panel(a, ua, width, start, l, interval, light, active, nodes=GL_NODES, weights=GL_WEIGHTS):
     """Gauss-Legendre (``nodes``, ``weights`` on [0, 1]) of the shaded emission
     c(s) F sigma(s) T l on the panel [start, start + width] of a piece that starts at ua (T from
     ua; r, g, b)."""
-    x0, v0, m = segment
+    x0, v0, m = interval
     out = [real(0.0)] * 3
     for node, w in zip(nodes, weights):
         u = dr.fma(node, width, start)
@@ -399,14 +409,14 @@ def shaded_panel(a, ua, width, start, l, segment, light, active, nodes=GL_NODES,
 
 
 @dr.syntax
-def shaded_sum(a, ua, ub, l, segment, light, panels, active, nodes=GL_NODES, weights=GL_WEIGHTS):
+def shaded_sum(a, ua, ub, l, interval, light, panels, active, nodes=GL_NODES, weights=GL_WEIGHTS):
     """Gauss-Legendre sums (:func:`shaded_panel`, r, g, b) of a piece's shaded emission on
     ``panels`` equal panels."""
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = [real(0.0)] * 3
     j = mi.UInt32(0)
     while dr.hint(active & (j < panels), label="dvr: split shaded panels"):
-        p = shaded_panel(a, ua, width, dr.fma(real(j), width, ua), l, segment, light, active, nodes, weights)
+        p = shaded_panel(a, ua, width, dr.fma(real(j), width, ua), l, interval, light, active, nodes, weights)
         g = [g[c] + p[c] for c in range(3)]
         j += 1
     return g
@@ -419,7 +429,7 @@ def sums_gap(g, h, inv_allow):
 
 
 @dr.syntax
-def shaded_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, light: NodeShading):
+def shaded_emission(a, ua, ub, l, interval, tau, T_end, inv_allow, active, light: NodeShading):
     """(C rgb, estimate met): a piece's emission with the shading at the quadrature nodes,
     int c(s) F(u) sigma(s) T(u) l du (F: ``light``), where the lighting is not a polynomial (and
     has kinks: where N . L or R . V changes sign, where the gradient falls below the flat
@@ -432,13 +442,13 @@ def shaded_emission(a, ua, ub, l, segment, tau, T_end, inv_allow, active, light:
     :func:`piece_emission`."""
     room = piece_room(tau, T_end)
     panels = mi.UInt32(1)
-    g = shaded_sum(a, ua, ub, l, segment, light, panels, active)
-    over = active & (sums_gap(g, shaded_sum(a, ua, ub, l, segment, light, panels, active, GL2_NODES, GL2_WEIGHTS),
+    g = shaded_sum(a, ua, ub, l, interval, light, panels, active)
+    over = active & (sums_gap(g, shaded_sum(a, ua, ub, l, interval, light, panels, active, GL2_NODES, GL2_WEIGHTS),
                               inv_allow) > room)
     met = ~over
     while dr.hint(over, label="dvr: split shaded panel count"):
         panels *= 2
-        finer = shaded_sum(a, ua, ub, l, segment, light, panels, over)
+        finer = shaded_sum(a, ua, ub, l, interval, light, panels, over)
         met = sums_gap(finer, g, inv_allow) <= room
         g = finer
         over &= ~met & (panels < MAX_SHADED_PANELS)
@@ -466,14 +476,14 @@ GL_INTEGRATION = _integration_matrix(GL_NODES)
 
 
 @dr.syntax
-def modulated_sums(a, ua, ub, l, segment, light, panels, active):
+def modulated_sums(a, ua, ub, l, interval, light, panels, active):
     """(tau, C rgb) of a piece whose extinction the gradient opacity scales at the nodes,
     sigma(s) G(u), on ``panels`` equal panels: per panel 4-point Gauss-Legendre of sigma G for
     its optical depth and of c(s) F sigma G T for its emission, the depth from the panel's start
     to each node from the degree-3 interpolant of sigma G at the nodes (:data:`GL_INTEGRATION`,
     as the reference integrator does), T from the piece's start; F 1 where the mode does not
     light."""
-    x0, v0, m = segment
+    x0, v0, m = interval
     width = (ub - ua) / real(dr.maximum(panels, 1))
     tau, C, T0 = real(0.0), [real(0.0)] * 3, real(1.0)
     j = mi.UInt32(0)
@@ -503,7 +513,7 @@ def modulated_sums(a, ua, ub, l, segment, light, panels, active):
 
 
 @dr.syntax
-def modulated_piece(a, ua, ub, l, segment, inv_allow, active, light: NodeShading):
+def modulated_piece(a, ua, ub, l, interval, inv_allow, active, light: NodeShading):
     """(tau, C rgb, estimate met) of a piece with gradient opacity at the nodes
     (:func:`modulated_sums`): neither its depth nor its emission is exact now, so both are
     summed on P = 1, 2, 4, ... panels until two successive sums differ by no more than the
@@ -512,12 +522,12 @@ def modulated_piece(a, ua, ub, l, segment, inv_allow, active, light: NodeShading
     changes what lies behind by that relative amount), at most :data:`MAX_SHADED_PANELS`; the
     finer sums are returned. An estimate, not a bound."""
     panels = mi.UInt32(1)
-    tau, C = modulated_sums(a, ua, ub, l, segment, light, panels, active)
+    tau, C = modulated_sums(a, ua, ub, l, interval, light, panels, active)
     over = mi.Bool(active)
     met = mi.Bool(True)
     while dr.hint(over, label="dvr: split modulated panel count"):
         panels *= 2
-        tau_f, C_f = modulated_sums(a, ua, ub, l, segment, light, panels, over)
+        tau_f, C_f = modulated_sums(a, ua, ub, l, interval, light, panels, over)
         room = piece_room(tau_f)
         met = (sums_gap(C_f, C, inv_allow) <= room) & (dr.abs(tau_f - tau) * inv_allow[3] <= room)
         tau, C = tau_f, C_f
@@ -538,27 +548,30 @@ def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay
     l = cell.l
     with dr.suspend_grad():                              # what the primal computed, detached
         a_d = cell.cubic()
-        seg_d = table.segment(i)
-        tau_d = l * linear_extinction_depth(a_d, seg_d[0], seg_d[1][3], seg_d[2][3], ua, ub)
-        panels, met = piece_panels(a_d, ua, ub, l, seg_d, tau_d, dr.exp(-tau_d), inv_allow, active, reach)
+        interval_d = table.interval(i)
+        x0_d, v0_d, m_d = interval_d
+        tau_d = l * linear_extinction_depth(a_d, x0_d, v0_d[3], m_d[3], ua, ub)
+        panels, met = piece_panels(a_d, ua, ub, l, interval_d, tau_d, dr.exp(-tau_d), inv_allow, active, reach)
     T_in = acc.T                                         # in front of the piece, within the step
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     tangent = mi.Spectrum(acc.tangent)
     j = mi.UInt32(0)
     while dr.hint(j < panels, label="dvr: split panels (adjoint)"):
-        segment = table.segment(i)
-        gj = panel_sum(cell.cubic(), ua, width, dr.fma(real(j), width, ua), l, segment)
+        interval = table.interval(i)
+        gj = panel_sum(cell.cubic(), ua, width, dr.fma(real(j), width, ua), l, interval)
         g += dr.detach(gj)
-        tangent = contribute(replay, replay.from_eye([T_in * dr.detach(segment[2][c]) * gj for c in range(3)]),
+        _, _, slopes = interval
+        tangent = contribute(replay, replay.from_eye([T_in * dr.detach(slopes[c]) * gj for c in range(3)]),
                              active, tangent)
         j += 1
     a = cell.cubic()
-    segment = table.segment(i)
-    tau = l * linear_extinction_depth(a, segment[0], segment[1][3], segment[2][3], ua, ub)
+    interval = table.interval(i)
+    x0, v0, m = interval
+    tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
     T_end = dr.exp(-tau)
-    ends = emission_ends(a, ua, ub, segment, T_end)
-    C = [dr.fma(segment[2][c], g, ends[c]) for c in range(3)]
+    ends = emission_ends(a, ua, ub, interval, T_end)
+    C = [dr.fma(m[c], g, ends[c]) for c in range(3)]
     C_d = [dr.detach(c) for c in C]
     emitted = replay.from_eye([dr.fma(T_in, C_d[c], acc.C[c]) for c in range(3)])
     seen = replay.from_eye([T_in * c for c in C])

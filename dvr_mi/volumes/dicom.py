@@ -28,6 +28,7 @@ import gzip
 import io
 import os
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -57,9 +58,9 @@ def load_dicom(source, series=None) -> VolumeData:
     """The volume of a DICOM folder, file, or list of slice files (see the module docstring);
     ``series``: the ``SeriesInstanceUID`` to read where they hold several."""
     name, slices = _series(source, series)
-    first = slices[0][1]
+    first = slices[0].header
     if len(slices) == 1 and (int(getattr(first, "NumberOfFrames", 1) or 1) > 1 or _is_mosaic(first)):
-        return _multiframe(slices[0][0], name)
+        return _multiframe(slices[0].path, name)
     geometry = SliceSeries(slices, name)
     return geometry.volume(geometry.pixels())
 
@@ -68,14 +69,21 @@ def dicom_slices(source, series=None):
     """The :class:`SliceSeries` of a series of single-frame slices (its geometry from the
     headers, no pixel decoded), or None for a multi-frame file (read whole)."""
     name, slices = _series(source, series)
-    first = slices[0][1]
+    first = slices[0].header
     if len(slices) == 1 and (int(getattr(first, "NumberOfFrames", 1) or 1) > 1 or _is_mosaic(first)):
         return None
     return SliceSeries(slices, name)
 
 
+class Slice(NamedTuple):
+    """One DICOM file of a series: its ``path`` and its ``header`` (pydicom's dataset, pixel
+    data not read)."""
+    path: str
+    header: object
+
+
 def _series(source, series):
-    """(name, [(file, header)]) of the one series to read, checked decodable."""
+    """(name, [:class:`Slice`]) of the one series to read, checked decodable."""
     name = source if isinstance(source, str) else f"{len(source)} DICOM files"
     files = _files(source, name)
     imageless = []
@@ -90,7 +98,7 @@ def _series(source, series):
         raise VolumeFileError(f"volume file '{name}': no DICOM files in it")
     found, chosen = {}, series
     for f, ds in headers:
-        found.setdefault(str(getattr(ds, "SeriesInstanceUID", "")), []).append((f, ds))
+        found.setdefault(str(getattr(ds, "SeriesInstanceUID", "")), []).append(Slice(f, ds))
     if chosen is not None:
         if chosen not in found:
             raise VolumeFileError(f"volume file '{name}': no DICOM series {chosen} in it; it holds: {_listed(found)}")
@@ -105,8 +113,8 @@ def _series(source, series):
 
 def _listed(found):
     """The series of a folder: UID, file count, modality and description of each."""
-    return "; ".join(f"{uid or '(none)'}: {len(v)} file(s), {getattr(v[0][1], 'Modality', '?')} "
-                     f"'{getattr(v[0][1], 'SeriesDescription', '')}'" for uid, v in found.items())
+    return "; ".join(f"{uid or '(none)'}: {len(v)} file(s), {getattr(v[0].header, 'Modality', '?')} "
+                     f"'{getattr(v[0].header, 'SeriesDescription', '')}'" for uid, v in found.items())
 
 
 def _files(source, name):
@@ -150,7 +158,7 @@ def _headers(files, skip_others, name, imageless=None):
                 continue
             raise VolumeFileError(f"volume file '{f}': a DICOM file without an image "
                                   f"({getattr(ds, 'Modality', 'no modality')})")
-        out.append((f, ds))
+        out.append(Slice(f, ds))
     return out
 
 
@@ -240,7 +248,7 @@ def _slice_step(slices, positions, normal, name):
     median = float(np.median(steps))
     if median <= 1e-6 or steps.min() <= 1e-3 * median:
         k = int(np.argmin(steps))
-        raise VolumeFileError(f"volume file '{name}': slices '{slices[k][0]}' and '{slices[k + 1][0]}' lie at "
+        raise VolumeFileError(f"volume file '{name}': slices '{slices[k].path}' and '{slices[k + 1].path}' lie at "
                               "the same position (several acquisitions, echoes or time points in one "
                               "series?); give one of them")
     bad = np.abs(steps - median) > SPACING_TOLERANCE * median
@@ -248,8 +256,8 @@ def _slice_step(slices, positions, normal, name):
         k = int(np.argmax(np.abs(steps - median)))
         raise VolumeFileError(
             f"volume file '{name}': slice spacing is not uniform: {steps.min():.4g} to {steps.max():.4g} mm "
-            f"(median {median:.4g} mm; {int(bad.sum())} step(s) off, the largest between '{slices[k][0]}' and "
-            f"'{slices[k + 1][0]}'); a slice may be missing. Resample the series to one spacing first")
+            f"(median {median:.4g} mm; {int(bad.sum())} step(s) off, the largest between '{slices[k].path}' and "
+            f"'{slices[k + 1].path}'); a slice may be missing. Resample the series to one spacing first")
     return (positions[-1] - positions[0]) / (len(slices) - 1)
 
 
