@@ -1,5 +1,5 @@
 """Phong shading: gradient normals against the analytic Marschner-Lobb gradient, the shaded
-integral against a float64 evaluation of the seed's formula at the same samples, flat regions."""
+integral against a float64 evaluation of the Phong formula at the same samples, flat regions."""
 import numpy as np
 import pytest
 import drjit as dr
@@ -47,7 +47,7 @@ def test_gradients_in_world_space_on_non_cubic_voxels():
         np.testing.assert_allclose(g, np.tile([0.3, -0.2, 0.5], (200, 1)), atol=1e-4)
 
 
-# -- the seed's formula in float64 ------------------------------------------------------------
+# -- the Phong formula in float64 ------------------------------------------------------------
 N_GRID, STEP = 24, 0.02
 TF = "0 0 0 0 0; 0.25 0.9 0.6 0.3 1; 0.5 0.8 0.8 0.9 6; 1 0.8 0.8 0.9 6"
 LIGHT_TO = np.array([1.0, 1.0, 1.0]) / np.sqrt(3)      # direction towards the light
@@ -62,7 +62,7 @@ def sphere_field(n=N_GRID):
 
 
 def central_differences_numpy(f, voxel):
-    """The seed's G = (f(x+1) - f(x-1)) / 2 at voxel centres, clamped neighbours, world units."""
+    """The central difference G = (f(x+1) - f(x-1)) / 2 at voxel centres, clamped neighbours, world units."""
     out = []
     for ax in (2, 1, 0):            # x, y, z
         n = f.shape[ax]
@@ -73,7 +73,7 @@ def central_differences_numpy(f, voxel):
 
 
 def phong_reference(o, d, two_sided=True, step=STEP, lit=True, opacity=None):
-    """The seed's formula along the rays in float64 (a left Riemann sum at ``step``): Phong
+    """The Phong formula along the rays in float64 (a left Riemann sum at ``step``): Phong
     (``lit``; else the classified colour) and, with ``opacity`` = (xs, ys), sigma times the
     gradient-opacity function of |grad f|."""
     f = sphere_field()
@@ -124,7 +124,7 @@ def test_phong_matches_the_seed_formula_in_float64(gradient, two_sided):
     d = np.tile([0, 0, -1.0], (48, 1))
     L = render_rays(scene, o, d)
     ref = phong_reference(o, d, two_sided)
-    # on the fly differs from the seed's precomputed method only in the clamped rim
+    # on the fly differs from the precomputed central differences only in the clamped rim
     tol = 1e-4 if gradient == "precomputed" else 2e-3
     assert np.max(np.abs(L - ref) / np.maximum(ref, 1e-3)) < tol
     flat = render_rays(scene, o, d, integrator=mi.load_dict({"type": "dvr", "jitter": False, "termination": 1.0,
@@ -144,7 +144,7 @@ def phong_scene(**kw):
 
 def test_split_shades_phong_at_its_quadrature_nodes():
     """``split`` with Phong applies the lighting at its emission's quadrature nodes: it matches
-    the seed's formula integrated in float64 at a vanishing step (Richardson on steps of 1/32
+    the Phong formula integrated in float64 at a vanishing step (Richardson on steps of 1/32
     and 1/64 of 0.02: the Riemann sum is first order; the correction is 2.3e-5 at most) to
     2e-4 at tolerances 1e-2 and 1e-4 (measured 8.7e-5 at both: the float32 gradients' share,
     which the Riemann test above allows too), where Phong at each one-voxel step's midpoint
@@ -171,7 +171,7 @@ def test_split_shades_phong_at_its_quadrature_nodes():
 @pytest.mark.parametrize("shading", ["emission", "phong"])
 def test_split_applies_gradient_opacity_at_its_quadrature_nodes(shading):
     """With gradient opacity ``split`` sums the optical depth too (sigma G at the quadrature
-    nodes, an estimate), still walking segments whole: against the seed's formula integrated in
+    nodes, an estimate), still walking segments whole: against the Phong formula integrated in
     float64 at a vanishing step (Richardson, as above; its correction 2.8e-5 at most) to 2e-4
     at tolerance 1e-4 (measured 4.9e-6 with emission, 5.5e-6 with Phong)."""
     opacity = ([0.0, 0.8, 1.6], [0.0, 1.0, 0.3])

@@ -31,7 +31,7 @@ def test_analytic_study_passes():
 def test_convergence_study_orders():
     r = study_convergence.run("quick")
     assert r.passed, failed(r)
-    assert 0.8 <= r.data["order_jitter_off"] <= 1.3          # the seed's Riemann sum: first order
+    assert 0.8 <= r.data["order_jitter_off"] <= 1.3          # the classical Riemann sum: first order
     assert 1.7 <= r.data["order_jitter_on"] <= 2.5           # stratified jitter: second order
 
 

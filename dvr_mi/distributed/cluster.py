@@ -310,7 +310,7 @@ def composite(pieces, background):
 
         L = sum_b (prod_{b' in front of b} T_b') L_b + (prod_b T_b) I0,
 
-    the seed's compositing rule applied to pieces of rays instead of samples.
+    the 'over' compositing rule applied to pieces of rays instead of samples.
 
     Worked numbers: two bricks along a ray, the nearer (t_entry 1) with L = 0.5, T = 0.5, the
     farther (t_entry 2) with L = 0.2, T = 0.8, background 1: 0.5 + 0.5 0.2 + 0.5 0.8 1 = 1.0."""

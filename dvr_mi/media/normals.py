@@ -1,4 +1,4 @@
-"""Gradients of a scalar grid for shading normals (the seed's Normal Estimation slide).
+"""Gradients of a scalar grid for shading normals (central differences, the classical DVR normal estimate).
 
 * ``precomputed``: central differences at the voxel centres (the grid's "corners" of the
   trilinear cells), G = (f(x+1) - f(x-1)) / 2 per axis with clamped neighbours at the border

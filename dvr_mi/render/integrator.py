@@ -1,7 +1,7 @@
 """The ``dvr`` integrator: classical direct volume rendering by ray casting.
 
-The plugin class holds the parameters and Mitsuba's entry points; a render follows the seed's
-algorithm in modules of its own: prepare once (:mod:`dvr_mi.render.context`), set up each ray
+The plugin class holds the parameters and Mitsuba's entry points; a render follows the classical
+ray-casting algorithm in modules of its own: prepare once (:mod:`dvr_mi.render.context`), set up each ray
 (:meth:`DVRIntegrator.sample_rays`), walk its boundaries (:mod:`dvr_mi.render.walks`), march each
 segment with a quadrature rule (:mod:`dvr_mi.render.marches`, :mod:`dvr_mi.rules.quadrature`) and composite
 (:mod:`dvr_mi.rules.compositing`).
@@ -107,7 +107,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - shading
        - |string|
        - Sample shading: ``emission`` (the classified colour is emitted; classical DVR),
-         ``phong`` (the seed's ambient + diffuse + specular model with the scene's directional,
+         ``phong`` (the classical ambient + diffuse + specular (Phong) model with the scene's directional,
          point and spot lights and gradient normals) or ``single_scatter`` (physically based
          single scattering: albedo x phase x light x shadow transmittance; not differentiable).
          (Default: ``emission``)
@@ -162,7 +162,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
        - Voxels per macrocell edge for empty-space skipping. (Default: 4)
      * - quadrature
        - |string|
-       - How each step is integrated (:mod:`dvr_mi.rules.quadrature`): ``riemann`` (the seed's Riemann
+       - How each step is integrated (:mod:`dvr_mi.rules.quadrature`): ``riemann`` (the classical Riemann
          sum, one sample per step), ``preintegrated`` (the exact emission-absorption integral of
          each step for data linear between its two samples: a 2-D table over the front and back
          values for full steps, exact integration for clipped ones; ``tfmedium`` and Mitsuba's

@@ -1,7 +1,7 @@
 """The marches of the ``dvr`` integrator: one ray segment in one medium, step by step, with the
 context's quadrature rule (:mod:`dvr_mi.rules.quadrature`).
 
-* :func:`march_front_to_back`: 'over' (the seed's front-to-back compositing, with early ray
+* :func:`march_front_to_back`: 'over' (classical front-to-back compositing, with early ray
   termination); the same body serves the primal pass and the adjoint replay.
 * :func:`march_back_to_front`: 'under', from the far end of the segment to its near end.
 * :func:`optical_depth`: the optical depth alone (shadow rays).
@@ -147,7 +147,7 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
         if evaluate:
             with dr.resume_grad(when=not primal):
                 seen = seen_at(ctx, L, T, tau, inputs, primal, mode, δL)
-                sigma, c, carry = rule.optics(media, seg, step, carry, sample, seen=seen)
+                sigma, c, carry, tangent = rule.optics(media, seg, step, carry, sample, seen=seen)
                 # the primal shades only what is seen; the adjoint also what has a derivative
                 shaded = sample & (dr.max(sigma) > 0.0) if primal else sample
                 evaluate = shaded if primal else True
@@ -160,8 +160,8 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
                         tau_k = dr.select(shaded, tau_k, 0.0)
                         L, L_comp, tau, tau_comp, T, Lo = over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, Le)
                         δL_out = propagate(mode, δL, Lo, shaded, δL_out)
-                        if dr.hint(seen.tangent is not None, mode="scalar"):
-                            δL_out += seen.tangent          # a rule that propagated its own
+                        if dr.hint(tangent is not None, mode="scalar"):
+                            δL_out += tangent               # a rule that propagated its own
             if dr.hint(primal and ctx.count_steps, mode="scalar"):
                 steps += 1
         k = k_next
@@ -184,7 +184,7 @@ def march_back_to_front(ctx, seg, inputs, C, active):
         k -= 1
         step = rule.step(seg, k)
         p = seg.at(step.t)
-        sigma, c, carry = rule.optics(media, seg, step, carry, active, forward=False, seen=seen)
+        sigma, c, carry, _ = rule.optics(media, seg, step, carry, active, forward=False, seen=seen)
         Le, sigma = shading(ctx, seg, p, sigma, c, active, inputs)
         C, comp = under(C, comp, alpha_from_optical_depth(sigma * step.h), Le)
         active &= k > 0

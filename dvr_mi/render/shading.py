@@ -4,7 +4,7 @@ The integrator calls the chosen mode once per sample (``shade(...) -> (emitted, 
 mode is picked and prepared once per render, so a mode that is not used emits no code.
 
 * ``emission``: the classical DVR model, the emitted colour is the classified colour c.
-* ``phong``: the seed's model, C I_a k_a + C I_d k_d (N . L) + C I_s k_s (R . V)^n, with the
+* ``phong``: the classical Phong model, C I_a k_a + C I_d k_d (N . L) + C I_s k_s (R . V)^n, with the
   scene's delta lights (directional, point, spot: their irradiance or intensity / r^2 is
   I_d = I_s at the sample), I_a from the constant environment or the ``ambient`` parameter,
   N = -grad f / |grad f| (pointing from dense to empty, as VTK), V towards the eye, R the
@@ -104,7 +104,7 @@ class Emission:
 
 
 class Phong(Emission):
-    """The seed's Phong model at each sample, with the scene's delta lights."""
+    """The classical Phong model at each sample, with the scene's delta lights."""
 
     needs_gradient = True
     lit = True

@@ -1,4 +1,4 @@
-"""Per-sample compositing of the emission-absorption model (the seed's 'over' and 'under').
+"""Per-sample compositing of the emission-absorption model (the classical 'over' and 'under' operators).
 
 Small functional helpers on Dr.Jit arrays, one formula each, used by the ``dvr`` integrator. With
 tau_i = sigma_i dx the optical depth of step i and alpha_i = 1 - exp(-tau_i) its opacity:
@@ -108,7 +108,7 @@ def propagate(mode, δL, Lo, active, δL_out):
 
 
 def under(C, comp, alpha, c):
-    """One back-to-front step: returns (C', comp') with C' = alpha c + (1 - alpha) C (the seed's
+    """One back-to-front step: returns (C', comp') with C' = alpha c + (1 - alpha) C (classical
     alpha blending), C = the running value, its Kahan compensation ``comp`` carried as in
     :func:`kahan_add` (each step adds alpha (c - C), which falls below C's rounding unit over
     long rays just as the front-to-back terms do).

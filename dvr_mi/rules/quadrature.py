@@ -11,7 +11,7 @@ optical depth sigma_k h_k alone (shadow rays). The marches (:mod:`dvr_mi.render.
 these, with a rule-specific ``carry`` (what one step hands the next), so they do not change
 shape per rule.
 
-* :class:`RiemannRule`: the seed's Riemann sum, one sample per step.
+* :class:`RiemannRule`: the classical Riemann sum, one sample per step.
 * :class:`PreintegratedRule`: steps between consecutive data samples, each integrated exactly
   for data linear between its two samples (:mod:`dvr_mi.rules.preintegration`): one new sample per step,
   a 2-D table lookup for full steps, the exact integral for the clipped first and last steps.
@@ -55,8 +55,7 @@ class Seen:
     transmittance T in front of the step, and ``level``, the ray's radiance from a pilot pass
     (None without one). The adaptive and split rules' error budgets are relative to it. In an
     adjoint pass also ``rest`` (the radiance still to come from the step on, peeled), ``adjoint``
-    ((mode, δL)), and, set by a rule that propagates its own contributions (``split``), the
-    step's forward-mode image ``tangent``. ``depth_left``: the optical depth after which the
+    ((mode, δL)). ``depth_left``: the optical depth after which the
     march stops (early ray termination; None: never), for a rule that can stop inside a step;
     ``shade``: the render's shading mode, for a rule that shades at its own nodes."""
     L: mi.Spectrum
@@ -64,7 +63,6 @@ class Seen:
     level: object = None
     rest: object = None
     adjoint: object = None
-    tangent: object = None
     depth_left: object = None
     shade: object = None
 
@@ -91,10 +89,10 @@ def step_optics(tau, C, h, alpha):
 
 
 class RiemannRule:
-    """The seed's Riemann sum: steps of length dx from a, the last one clipped to b, each sampled
+    """The classical Riemann sum: steps of length dx from a, the last one clipped to b, each sampled
     at its front end plus ``u`` times its length.
 
-    ``u = 0`` is the deterministic left-endpoint sum of the seed (first order in dx). With ``u``
+    ``u = 0`` is the classical deterministic left-endpoint sum (first order in dx). With ``u``
     uniform in [0, 1) per ray (jitter), each sample is uniform within its step, so sum sigma(t_k) h_k
     is an unbiased estimate of the optical depth of the segment.
 
@@ -166,11 +164,13 @@ class RiemannRule:
         return mi.UInt32(NO_SAMPLE)
 
     def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
-        """(sigma_k, c_k, carry) of the step: the medium at its sample. ``forward``: the march
-        runs front to back; ``seen``: the :class:`Seen` state of a front-to-back march (the
-        adaptive rule's tolerance is relative to the radiance)."""
+        """(sigma_k, c_k, carry, tangent) of the step: the medium at its sample. ``forward``: the
+        march runs front to back; ``seen``: the :class:`Seen` state of a front-to-back march (the
+        adaptive rule's tolerance is relative to the radiance). ``tangent``: in an adjoint pass of
+        a rule that propagates the step's own contributions, their forward-mode image (None: the
+        march propagates the step)."""
         sigma, c = media.eval(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)
-        return sigma, c, carry
+        return sigma, c, carry, None
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         """(optical depth of the step, carry): sigma(t_k) h_k."""
@@ -257,14 +257,15 @@ class PreintegratedRule(RiemannRule):
         with dr.suspend_grad(when=replaying):          # a replay returns the primal's values
             front, back, carry = self.samples(media, seg, step.k, carry, active, forward)
             sigma, c = media.segment(seg.idx, front, back, step.h, step.h >= seg.dx, seg.ray.wavelengths, active)
+        tangent = None
         if replaying:
             # the step's panels propagate their own contributions
-            # (:func:`dvr_mi.rules.preintegration.segment_replay`); a forward-mode tangent comes back in
-            # ``seen``
-            replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest, mi.Float)
-            seen.tangent = media.segment_replay(seg.idx, seg.at(step.lo), seg.at(step.hi), front, back, step.h,
-                                                seg.ray.wavelengths, replay, active)
-        return sigma, c, carry
+            # (:func:`dvr_mi.rules.preintegration.segment_replay`), a forward-mode tangent returned
+            mode, δL = seen.adjoint
+            replay = Replay(mode, δL, seen.T, seen.rest, mi.Float)
+            tangent = media.segment_replay(seg.idx, seg.at(step.lo), seg.at(step.hi), front, back, step.h,
+                                           seg.ray.wavelengths, replay, active)
+        return sigma, c, carry, tangent
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         front, back, carry = self.samples(media, seg, step.k, carry, active, True)
@@ -316,7 +317,7 @@ class AdaptiveRule(PreintegratedRule):
         tau, C = self.refine(media, seg, step, front, back, seen, active)
         h = step.h
         sigma, colour = step_optics(tau, C, h, 1.0 - dr.exp(-tau))
-        return sigma, colour, carry
+        return sigma, colour, carry, None
 
     @dr.syntax
     def refine(self, media, seg: Segment, step: Step, front, back, seen: Seen, active):
@@ -454,17 +455,16 @@ class SplitRule(PreintegratedRule):
         replay = None
         if seen is not None and seen.adjoint is not None:
             # the pieces propagate their own contributions (:func:`dvr_mi.rules.splitting.replay_piece`)
-            # and return detached values; a forward-mode tangent comes back in ``seen``
-            replay = Replay(seen.adjoint[0], seen.adjoint[1], seen.T, seen.rest)
+            # and return detached values, a forward-mode tangent returned
+            mode, δL = seen.adjoint
+            replay = Replay(mode, δL, seen.T, seen.rest)
         tau, C, tangent = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step),
                                       self.allowance(seen), active, replay,
                                       None if seen is None else seen.depth_left, self.shading_at_nodes(seg, seen))
-        if replay is not None:
-            seen.tangent = tangent
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
-        return sigma, colour, carry
+        return sigma, colour, carry, tangent if replay is not None else None
 
     def shading_at_nodes(self, seg: Segment, seen):
         """The shading at the quadrature nodes along the segment's ray

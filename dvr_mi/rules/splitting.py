@@ -67,7 +67,7 @@ FIRST_ELLIPSE = 0
 
 #: Most panels of a piece's shaded emission (:func:`shaded_emission`: the lighting has kinks,
 #: where an estimate from successive sums would ask for ever more). Measured on the CT head
-#: with Phong (128^2, against the seed's formula at 1/128 voxel, Richardson): 4, 8, 16 panels
+#: with Phong (128^2, against the Phong formula at 1/128 voxel, Richardson): 4, 8, 16 panels
 #: gave a mean error of 3.5e-4, 1.5e-4, 8.5e-5 and 512^2 frames of 0.77, 0.93, 1.22 s.
 MAX_SHADED_PANELS = 16
 

@@ -70,7 +70,7 @@ def _slab_scene():
 
 def _linear_density_riemann(n=16, k=0.7, step=0.07):
     """A heterogeneous ramp sigma = k (z + 1) (clamped in the half voxels at both ends): dvr with
-    jitter off must equal the closed form of the seed's Riemann sum at its known sample points."""
+    jitter off must equal the closed form of the classical Riemann sum at its known sample points."""
     z = -1 + (np.arange(n) + 0.5) * 2 / n
     ramp = np.broadcast_to((z + 1)[:, None, None], (n, n, n))
     scene = mi.load_dict({"type": "scene", "integrator": _dvr(step_size=step),
