@@ -189,6 +189,9 @@ def test_the_frame_loop_plans_interactive_sizes_then_the_still_stages():
     assert loop._plan()[:2] == ("interactive", 192)                    # predicted 9 ms
     loop._shown = (loop.version, "interactive")
     assert loop._plan() is None                                        # a button held still
+    loop.last_input -= 1.5                                             # ... for 1.5 s (a lost release)
+    assert loop._plan()[:2] == ("full", 512)
+    loop.last_input += 1.5
     loop.changed(dragging=False, settled=True)
     assert stills(loop) == [("full", 512, 1, "riemann", 0, False), ("certified", 512, 1, "split", 1, False),
                             ("certified", 512, 4, "split", 2, True)]

@@ -29,6 +29,10 @@ SCALES = (1.0, 0.75, 0.5, 0.375, 0.25, 0.125)
 #: Seconds after the last input before the still frames start (a drag's events come closer).
 SETTLE = 0.12
 
+#: Seconds a button may be held still before the still frames start anyway (a release the page
+#: never sent, as one outside the window, must not leave the view unfinished).
+HELD_STILL = 1.0
+
 #: A still frame expected to take longer than this (seconds) renders in parts of about
 #: :data:`PART_SECONDS` each (at most :data:`MAX_PARTS`): the page shows how many are done, and
 #: new input ends the frame at the next part instead of waiting for its end.
@@ -160,9 +164,11 @@ class FrameLoop:
         version, step = self._shown
         if version == self.version and step in ("failed", "idle"):
             return None                      # an error shown, or nothing asked yet: wait for input
-        if self.dragging and version == self.version:
+        quiet = time.monotonic() - self.last_input
+        held = self.dragging and quiet < HELD_STILL
+        if held and version == self.version:
             return None                      # a button held still: the drag goes on
-        interacting = self.dragging or time.monotonic() - self.last_input < SETTLE
+        interacting = held or quiet < SETTLE
         if version != self.version and interacting:
             rule = "riemann" if s.quadrature == "split" else s.quadrature
             return "interactive", self._interactive_size(s), 1, rule, "interactive", False
@@ -235,7 +241,7 @@ class FrameLoop:
                     plan = self._plan()
                     if plan is not None:
                         break
-                    remaining = SETTLE - (time.monotonic() - self.last_input)
+                    remaining = (HELD_STILL if self.dragging else SETTLE) - (time.monotonic() - self.last_input)
                     if remaining <= 0:
                         gc.collect()                   # idle: a full collection, here (see start)
                     self._cv.wait(remaining + 0.005 if remaining > 0 else None)
