@@ -14,6 +14,7 @@ the same way, without waiting for the interpreter's own exit. Either way the use
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import select
 import signal
@@ -99,6 +100,9 @@ class Interrupts:
                 return
             if bytes([signal.SIGINT]) in data:
                 self.received = True
+                # what the libraries log while the process unwinds (a Dask cluster's closed
+                # connections, with their tracebacks) would follow the one line
+                logging.disable(logging.CRITICAL)
                 if not self._done.wait(self.grace):
                     self.end()
 
