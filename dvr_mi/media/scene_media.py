@@ -48,7 +48,7 @@ class SceneMedia:
     def owned(self, idx, ray):
         """(hit, t0, t1): the stretch of each lane's ray whose samples its medium owns (a brick's
         box; the whole ray otherwise)."""
-        return self._per_medium(idx, True, lambda ad, m: ad.owned(ray),
+        return self.each_medium(idx, True, lambda ad, m: ad.owned(ray),
                                 (mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)))
 
     # -- index mapping -------------------------------------------------------------------------
@@ -70,9 +70,10 @@ class SceneMedia:
         return mi.UInt32(next(k for k, m in enumerate(self.media) if m is self.sensor_medium))
 
     # -- per segment / per sample ---------------------------------------------------------------
-    def _per_medium(self, idx, active, fn, zero):
-        """The tuple fn(adapter, mask) for the lanes of each medium, merged (no dispatch with
-        one medium)."""
+    def each_medium(self, idx, active, fn, zero):
+        """The tuple fn(adapter, mask) for the lanes of each medium, merged (``zero`` where no
+        medium is; no dispatch with one medium): how a rule reads its own methods of the
+        adapters (:mod:`dvr_mi.rules.quadrature`)."""
         if len(self.adapters) == 1:
             return fn(self.adapters[0], active)
         out = zero
@@ -91,7 +92,7 @@ class SceneMedia:
 
     def eval(self, idx, p, wavelengths, active):
         """(sigma_t, colour) as ``mi.Spectrum`` at world points p of lanes whose medium is idx."""
-        return self._per_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
+        return self.each_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
     # -- pre-integrated steps ------------------------------------------------------------------
@@ -103,59 +104,7 @@ class SceneMedia:
     def field(self, idx, p, wavelengths, active):
         """What a pre-integrated step needs at one of its ends: (the data value of a
         ``tfmedium``, sigma_t and colour of a Mitsuba medium)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.field(p, wavelengths, m), self.no_field())
-
-    def prepare_preintegration(self, dx):
-        """Build each medium's pre-integration tables for the step dx (before tracing)."""
-        for adapter in self.adapters:
-            adapter.prepare_preintegration(dx)
-
-    def prepare_split(self):
-        """Build what the ``split`` rule reads of each medium (before tracing)."""
-        for adapter in self.adapters:
-            adapter.prepare_split()
-
-    def split(self, idx, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
-        """(tau, C, tangent) of each lane's stretch [lo, hi] of the ray in its medium, split with
-        each piece's error bounded (:meth:`dvr_mi.media.adapters.TFAdapter.split`)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left, shading),
-                                (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
-
-    def segment(self, idx, front, back, h, full, wavelengths, active):
-        """(sigma, colour) of a step of length h between the samples ``front`` and ``back``
-        (:meth:`field`), integrated for data linear between them; ``full``: h is the step dx."""
-        return self._per_medium(idx, active, lambda ad, m: ad.segment(front, back, h, full, wavelengths, m),
-                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
-
-    def segment_exact(self, idx, front, back, h, active):
-        """(tau, C): optical depth and emission (seen from the front) of a step of any length h
-        with data linear between its ends, exactly (:func:`dvr_mi.rules.preintegration.segment_integral`)."""
-        return self._per_medium(idx, active, lambda ad, m: ad.segment_exact(front, back, h, m),
-                                (mi.Spectrum(0.0), mi.Spectrum(0.0)))
-
-    def segment_replay(self, idx, p_front, p_back, front, back, h, wavelengths, replay, active):
-        """An adjoint pass's step of length h between the world points p_front, p_back (its
-        samples ``front``, ``back``): the exact integral's panels replayed, each propagating its
-        contribution; returns the step's forward-mode image tangent (else 0)."""
-        return self._per_medium(idx, active, lambda ad, m: (ad.segment_replay(p_front, p_back, front, back, h,
-                                                                              wavelengths, replay, m),),
-                                (mi.Spectrum(0.0),))[0]
-
-    def hides_features(self, idx, s0, s_mid, s1, active):
-        """Lanes whose three samples of a sub-step may miss a feature between them (see the
-        adapters); never for Mitsuba's media."""
-        return self._per_medium(idx, active, lambda ad, m: (ad.hides_features(s0, s_mid, s1, m),),
-                                (mi.Bool(False),))[0]
-
-    def next_kink(self, idx, ray, t, active):
-        """Where, after ray parameter t, each lane's medium field next has a kink along the ray
-        (a plane through voxel centres of its grid; inf for homogeneous media)."""
-        return self._per_medium(idx, active, lambda ad, m: (ad.next_kink(ray, t),), (mi.Float(dr.inf),))[0]
-
-    def segment_depth(self, idx, front, back, h, active):
-        """The exact optical depth of a step of length h with data linear between its ends."""
-        return self._per_medium(idx, active, lambda ad, m: (ad.segment_depth(front, back, h, m),),
-                                (mi.Spectrum(0.0),))[0]
+        return self.each_medium(idx, active, lambda ad, m: ad.field(p, wavelengths, m), self.no_field())
 
     def prepare_skipping(self, block):
         """Build each medium's macrocell grid (before tracing); True if any medium has one. In
@@ -173,7 +122,7 @@ class SceneMedia:
             if adapter.grid is None:
                 return mi.Point3f(0.0), mi.Vector3f(0.0)
             return adapter.grid.unit_ray(ray)
-        return self._per_medium(idx, True, fn, (mi.Point3f(0.0), mi.Vector3f(0.0)))
+        return self.each_medium(idx, True, fn, (mi.Point3f(0.0), mi.Vector3f(0.0)))
 
     def empty_exit(self, idx, unit_ray, t, active):
         """(empty, t_exit) of the macrocell at ray parameter t in each lane's medium (see
@@ -183,7 +132,7 @@ class SceneMedia:
             if adapter.grid is None:
                 return mi.Bool(False), mi.Float(dr.inf)
             return adapter.grid.empty_exit(unit_ray, t, m)
-        return self._per_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
+        return self.each_medium(idx, active, fn, (mi.Bool(False), mi.Float(dr.inf)))
 
     def prepare_gradients(self, mode):
         """Build what gradients need (flat thresholds, precomputed textures) now, before any
@@ -205,7 +154,7 @@ class SceneMedia:
             if g is None:
                 return mi.Vector3f(0.0), mi.Float(1.0)
             return g.gradient(p, mode, m), mi.Float(g.floor)
-        return self._per_medium(idx, active, fn, (mi.Vector3f(0.0), mi.Float(1.0)))
+        return self.each_medium(idx, active, fn, (mi.Vector3f(0.0), mi.Float(1.0)))
 
     # -- scene-level facts for the step size ---------------------------------------------------
     def default_step(self) -> float:

@@ -199,7 +199,8 @@ class PreintegratedRule(RiemannRule):
     differentiable = True
 
     def prepare(self, media, dx):
-        media.prepare_preintegration(dx)
+        for adapter in media.adapters:                 # each medium's tables for the step dx
+            adapter.prepare_preintegration(dx)
 
     def num_steps(self, seg: Segment, max_steps):
         n = dr.select(seg.b > seg.a, dr.ceil(dr.maximum(seg.b - seg.a, 0.0) / seg.dx + seg.u), 0.0)
@@ -256,20 +257,26 @@ class PreintegratedRule(RiemannRule):
         replaying = seen is not None and seen.adjoint is not None
         with dr.suspend_grad(when=replaying):          # a replay returns the primal's values
             front, back, carry = self.samples(media, seg, step.k, carry, active, forward)
-            sigma, c = media.segment(seg.idx, front, back, step.h, step.h >= seg.dx, seg.ray.wavelengths, active)
+            h, full, wavelengths = step.h, step.h >= seg.dx, seg.ray.wavelengths
+            sigma, c = media.each_medium(seg.idx, active, lambda ad, m: ad.segment(front, back, h, full, wavelengths, m),
+                                         (mi.Spectrum(0.0), mi.Spectrum(0.0)))
         tangent = None
         if replaying:
             # the step's panels propagate their own contributions
             # (:func:`dvr_mi.rules.preintegration.segment_replay`), a forward-mode tangent returned
             mode, δL = seen.adjoint
             replay = Replay(mode, δL, seen.T, seen.rest, mi.Float)
-            tangent = media.segment_replay(seg.idx, seg.at(step.lo), seg.at(step.hi), front, back, step.h,
-                                           seg.ray.wavelengths, replay, active)
+            p_front, p_back, h, wavelengths = seg.at(step.lo), seg.at(step.hi), step.h, seg.ray.wavelengths
+            tangent = media.each_medium(seg.idx, active, lambda ad, m: (
+                ad.segment_replay(p_front, p_back, front, back, h, wavelengths, replay, m),), (mi.Spectrum(0.0),))[0]
         return sigma, c, carry, tangent
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         front, back, carry = self.samples(media, seg, step.k, carry, active, True)
-        return media.segment_depth(seg.idx, front, back, step.h, active), carry
+        h = step.h
+        depth = media.each_medium(seg.idx, active, lambda ad, m: (ad.segment_depth(front, back, h, m),),
+                                  (mi.Spectrum(0.0),))[0]
+        return depth, carry
 
 
 class AdaptiveRule(PreintegratedRule):
@@ -338,7 +345,8 @@ class AdaptiveRule(PreintegratedRule):
         active = mi.Bool(active) & (h > 0.0)
         while dr.hint(active, label="dvr: adaptive sub-steps"):
             # a sub-step ends at the next kink of the trilinear field at the latest (a cubic within)
-            kink = media.next_kink(idx, ray, lo + t0, active) - lo
+            t_here = lo + t0
+            kink = media.each_medium(idx, active, lambda ad, m: (ad.next_kink(ray, t_here),), (mi.Float(dr.inf),))[0] - lo
             end = dr.minimum(dr.minimum(t0 + l, h), dr.maximum(kink, t0 + 1e-6 * h))
             whole = end >= h * (1.0 - 1e-6)
             end = dr.select(whole, h, end)
@@ -373,12 +381,16 @@ class AdaptiveRule(PreintegratedRule):
         linear along it), and whether they meet the budget against the whole sub-step: the
         embedded error estimate, weighted by the transmittance T in front and the radiance
         ``behind``, and no feature hidden between the three samples."""
-        tau_c, C_c = media.segment_exact(idx, s0, s1, l, active)
-        tau_a, C_a = media.segment_exact(idx, s0, s_mid, 0.5 * l, active)
-        tau_b, C_b = media.segment_exact(idx, s_mid, s1, 0.5 * l, active)
+        def exact(front, back, h):                     # each lane's medium, exactly
+            return media.each_medium(idx, active, lambda ad, m: ad.segment_exact(front, back, h, m),
+                                     (mi.Spectrum(0.0), mi.Spectrum(0.0)))
+        tau_c, C_c = exact(s0, s1, l)
+        tau_a, C_a = exact(s0, s_mid, 0.5 * l)
+        tau_b, C_b = exact(s_mid, s1, 0.5 * l)
         tau_f, C_f = tau_a + tau_b, C_a + dr.exp(-tau_a) * C_b
         err = T * dr.max(dr.abs(C_c - C_f)) + behind * dr.max(dr.abs(tau_c - tau_f))
-        hidden = media.hides_features(idx, s0, s_mid, s1, active)
+        hidden = media.each_medium(idx, active, lambda ad, m: (ad.hides_features(s0, s_mid, s1, m),),
+                                   (mi.Bool(False),))[0]
         # float32 rounding of the sub-step's own values: no finer step can resolve less
         noise = 1e-6 * (T * dr.max(C_f) + behind * dr.max(tau_f))
         return tau_f, C_f, (err <= dr.maximum(budget * l, noise)) & ~hidden
@@ -413,7 +425,8 @@ class SplitRule(PreintegratedRule):
         self.node_shading = self.whole_segments and (shading == "phong" or gradient_opacity)
 
     def prepare(self, media, dx):
-        media.prepare_split()
+        for adapter in media.adapters:                 # what the rule reads of each medium
+            adapter.prepare_split()
 
     @staticmethod
     def _unjittered(seg: Segment) -> Segment:
@@ -458,9 +471,8 @@ class SplitRule(PreintegratedRule):
             # and return detached values, a forward-mode tangent returned
             mode, δL = seen.adjoint
             replay = Replay(mode, δL, seen.T, seen.rest)
-        tau, C, tangent = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step),
-                                      self.allowance(seen), active, replay,
-                                      None if seen is None else seen.depth_left, self.shading_at_nodes(seg, seen))
+        tau, C, tangent = self.split(media, seg, step, self.allowance(seen), active, replay,
+                                     None if seen is None else seen.depth_left, self.shading_at_nodes(seg, seen))
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
@@ -476,9 +488,16 @@ class SplitRule(PreintegratedRule):
                            shade.lit, shade.modulate, ray)
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
-        tau, _, _ = media.split(seg.idx, seg.ray, step.lo, step.hi, self.ends(seg, step), None, active,
-                                depth_left=SHADOW_DEPTH)
+        tau, _, _ = self.split(media, seg, step, None, active, None, SHADOW_DEPTH, None)
         return tau, carry
+
+    def split(self, media, seg: Segment, step: Step, allow, active, replay, depth_left, shading):
+        """(tau, C, tangent) of each lane's stretch of the step in its medium, split with each
+        piece's error bounded (:meth:`dvr_mi.media.adapters.TFAdapter.split`)."""
+        ray, lo, hi, ends = seg.ray, step.lo, step.hi, self.ends(seg, step)
+        return media.each_medium(seg.idx, active, lambda ad, m: ad.split(ray, lo, hi, ends, allow, m, replay, depth_left,
+                                                                         shading),
+                                 (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
 
 #: Quadrature rules by the ``quadrature`` parameter of the ``dvr`` integrator.
