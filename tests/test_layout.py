@@ -23,11 +23,12 @@ def code_lines(node, lines):
     docs = set()
     for n in ast.walk(node):
         body = getattr(n, "body", None)
-        if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and body:
+        if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and body:
             first = body[0]
             if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
                 docs.update(range(first.lineno, first.end_lineno + 1))
-    return sum(1 for ln in range(node.lineno, node.end_lineno + 1)
+    first, last = getattr(node, "lineno", 1), getattr(node, "end_lineno", len(lines))   # a module: all of it
+    return sum(1 for ln in range(first, last + 1)
                if ln not in docs and lines[ln - 1].strip() and not lines[ln - 1].strip().startswith("#"))
 
 
@@ -42,6 +43,8 @@ def definitions():
 def test_code_lines_counts_code_only():
     text = 'def f():\n    """Doc\n    more."""\n    # a comment\n\n    return 1\n'
     assert code_lines(ast.parse(text).body[0], text.splitlines()) == 2
+    module = '"""A module\n\nits docstring."""\nX = 1\n' + text          # a whole module: its docstring too
+    assert code_lines(ast.parse(module), module.splitlines()) == 3
 
 
 def test_classes_and_functions_fit_on_a_screen_or_few():
@@ -59,11 +62,7 @@ def test_no_module_is_over_400_lines_of_code():
     too_long = []
     for path in sorted(PACKAGE.rglob("*.py")):
         text = path.read_text()
-        tree = ast.parse(text)
-        n = code_lines(ast.Module(body=tree.body, type_ignores=[], lineno=1, end_lineno=len(text.splitlines())),
-                       text.splitlines())
-        doc = ast.get_docstring(tree, clean=False)
-        n -= len(doc.splitlines()) if doc else 0
+        n = code_lines(ast.parse(text), text.splitlines())
         if n > MAX_MODULE_LINES:
             too_long.append(f"{path.relative_to(ROOT)}: {n} lines of code")
     assert not too_long, "\n".join(too_long)

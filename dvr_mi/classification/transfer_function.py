@@ -231,7 +231,9 @@ class CompiledTransferFunction:
     * ``lower``, ``upper``, ``weight``: each texel as the blend (1 - w) v[lower] + w v[upper] of
       two control points (a table that is differentiable in the values);
     * ``support``: (lo, hi), the open data interval outside which the table's extinction is
-      exactly 0 (:func:`extinction_support`); ``max_sigma``: its largest extinction.
+      exactly 0 (:func:`extinction_support`); ``max_sigma``: its largest extinction;
+    * ``zero_runs``: the data intervals where the extinction is exactly 0 (:func:`zero_runs`),
+      which decide the empty macrocells.
     """
     tf: TransferFunction
     x: np.ndarray
@@ -244,6 +246,7 @@ class CompiledTransferFunction:
     weight: np.ndarray
     support: tuple
     max_sigma: float
+    zero_runs: tuple
 
     def texture_coordinate(self) -> tuple[float, float]:
         """(k, offset): data value s sits at texture coordinate s k + offset (entries at
@@ -274,7 +277,8 @@ def compile_transfer_function(tf: TransferFunction, min_entries: int) -> Compile
     # the support from the float64 function at the entries: where it is 0 so is the float32
     # blend of the same two control points (the converse may fail only by underflow: safe)
     return CompiledTransferFunction(tf, x, values, (x0, x1), n, N, i, upper, w,
-                                    extinction_support(tf.extinction(entries), x0, x1), tf.max_sigma)
+                                    extinction_support(tf.extinction(entries), x0, x1), tf.max_sigma,
+                                    tuple(zero_runs(tf.sigma_x, tf.sigma)))
 
 
 def extinction_support(sigma_table, x0, x1):

@@ -101,11 +101,9 @@ def emptiness(compiled, scale=1.0):
 
     Worked numbers: knots 0, 1, 2, 3 with extinctions 0, 0, 2, 0 in a 4-entry table give
     (1.0, ((-inf, 1.0), (3.0, inf)))."""
-    from ..classification.transfer_function import zero_runs
     x0, x1 = compiled.x_range
     pad = (x1 - x0) / max(compiled.entries - 1, 1)
-    runs = zero_runs(compiled.tf.sigma_x, compiled.tf.sigma) if scale > 0.0 else [(-np.inf, np.inf)]
-    return float(pad), tuple(runs)
+    return float(pad), compiled.zero_runs if scale > 0.0 else ((-np.inf, np.inf),)
 
 
 def empty_over_ranges(compiled, lo, hi, scale=1.0):
