@@ -50,7 +50,9 @@ def write_image(img, path, interrupts=None):
     outputs.write_image(img, path, interrupts)
 
 
-def cmd_render(args):
+def cmd_render(args, handed=None):
+    """``dvr-mi render SCENE``; ``handed``: (the volume, its path) that the scene was written for,
+    read already (:func:`cmd_render_volume`)."""
     import dvr_mi  # noqa: F401  (LLVM check, plugin registration)
     import drjit as dr
     import mitsuba as mi
@@ -70,7 +72,11 @@ def cmd_render(args):
         return cmd_render_distributed(args, defines, move)
     t0 = time.perf_counter()
     try:
-        scene = mi.load_file(args.scene, **defines)
+        if handed is None:
+            scene = mi.load_file(args.scene, **defines)
+        else:                                   # its tfmedium takes the volume, not the file again
+            from .media.handoff import load_scene
+            scene = load_scene(args.scene, *handed, defines)
         move.apply(scene)
     except Exception as e:
         fail(e, args, args.scene)
@@ -138,7 +144,7 @@ def cmd_render_volume(args):
     """``dvr-mi render VOLUME``: the volume in a scene of its own (:mod:`dvr_mi.volumes.scene`),
     with the transfer function of ``--preset`` (default ``auto``)."""
     from .classification.transfer_function import TransferFunctionError
-    from .volumes.files import Pick, VolumeFileError, load_volume, preloaded
+    from .volumes.files import Pick, VolumeFileError, load_volume
     from .volumes.scene import write_scene
     from .classification import presets
     for out in args.output:
@@ -177,9 +183,7 @@ def cmd_render_volume(args):
         volume, saved, series, args.scene = args.scene, args.save_scene, args.series, xml
         args.preset = args.placement = args.save_scene = args.series = args.frame = args.component = None
         try:
-            with preloaded(vol, volume, series, pick):       # the scene's tfmedium takes it, not the file again
-                del vol
-                return cmd_render(args)
+            return cmd_render(args, (vol, volume))
         except SystemExit as e:                 # name the volume, not a scene file the user never saw
             raise SystemExit(str(e) if saved else str(e).replace(xml, f"{volume} (in its scene)")) from None
 

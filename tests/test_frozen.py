@@ -37,18 +37,9 @@ def assert_same(frozen, traced):
     assert np.array_equal(a, b), f"frozen frame differs from the traced one by {np.abs(a - b).max():g}"
 
 
-@pytest.fixture
-def no_other_scenes():
-    """Earlier tests' media, grids and shapes out of the caches that keep them alive: Dr.Jit
-    traverses every live Mitsuba object as an input of a frozen function, and one freed
-    mid-test (evicted from a cache) would make a frame record anew."""
-    from dvr_mi.media.adapters import clear_caches
-    clear_caches()
-
-
 @pytest.mark.parametrize("shading, quadrature", [("emission", "riemann"), ("phong", "riemann"),
                                                  ("emission", "split"), ("phong", "split")])
-def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, quadrature, no_other_scenes):
+def test_frozen_frames_equal_traced_frames_and_reuse_the_recording(shading, quadrature):
     """``split`` too: its per-cell transparency bits, rebuilt for a new transfer function or
     new data, are read as the frame's inputs (it walks segments whole: no step to change)."""
     sc = scene(shading, quadrature=quadrature)

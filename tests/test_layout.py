@@ -217,3 +217,52 @@ def test_no_structured_data_is_read_by_nested_position():
              for n, line in enumerate(path.read_text().splitlines(), 1)
              if nested.search(line.split("#")[0])]
     assert not found, "\n".join(found)
+
+
+#: Module-level containers that are not caches of what a render prepares, and why.
+MODULE_STATE = {
+    ("dvr_mi/distributed/resident.py", "RESIDENT"): "a Dask worker process's resident bricks, by brick key",
+    ("dvr_mi/distributed/resident.py", "LOADS"): "how often this worker process loaded each brick",
+    ("dvr_mi/render/plugins.py", "_registered"): "the variants whose plugins Mitsuba's registry holds",
+}
+
+#: Calls of ``id()`` and what they name (never a cache's key).
+ID_CALLS = {
+    ("dvr_mi/core/errors.py", "innermost"): "the exceptions one walk of a chain has visited",
+    ("dvr_mi/core/interrupts.py", "caused_by_interrupt"): "the exceptions one walk of a chain has visited",
+    ("dvr_mi/render/frozen.py", "frame_inputs"): "the objects one walk of a frame's inputs has visited",
+    ("dvr_mi/viewer/page.py", "serve_view"): "a trame server's name, one per view",
+    ("dvr_mi/viewer/page.py", "run"): "a trame server's name, one per page",
+}
+
+
+def test_no_module_keeps_state_of_renders():
+    """What a render prepares belongs to the object that prepares it (the integrator's
+    :class:`dvr_mi.core.stores.FrameStore`): no module-level dict, set, list or counter, and no
+    key made of ``id()`` (an id is reused once its object is freed)."""
+    containers = (ast.Dict, ast.Set, ast.List, ast.DictComp, ast.SetComp, ast.ListComp)
+    makers = {"dict", "set", "list", "Counter", "OrderedDict", "defaultdict", "WeakKeyDictionary",
+              "WeakValueDictionary", "WeakSet"}
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            value = node.value if isinstance(node, (ast.Assign, ast.AnnAssign)) else None
+            targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
+            call = value.func if isinstance(value, ast.Call) else None
+            name = getattr(call, "id", getattr(call, "attr", None))
+            if isinstance(value, containers) and not (getattr(value, "elts", None) or getattr(value, "keys", None)) \
+                    or name in makers:
+                for t in targets:
+                    if (rel, getattr(t, "id", None)) not in MODULE_STATE:
+                        found.append(f"{rel}:{node.lineno}: module-level {getattr(t, 'id', t)}")
+        within = {}                                   # each id() call: the functions around it
+        for func in ast.walk(tree):
+            if isinstance(func, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                for n in ast.walk(func):
+                    if isinstance(n, ast.Call) and getattr(n.func, "id", None) == "id":
+                        within.setdefault((n.lineno, n.col_offset), set()).add(func.name)
+        found += [f"{rel}:{line}: id() in {sorted(names)}" for (line, _), names in sorted(within.items())
+                  if not any((rel, name) in ID_CALLS for name in names)]
+    assert not found, "\n".join(found)

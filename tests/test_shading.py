@@ -239,32 +239,30 @@ def test_phong_in_other_variants(variant):
 
 
 def test_precomputed_gradients_are_built_once_and_rebuilt_on_new_data():
-    from dvr_mi.media import adapters as media
     scene = mi.load_dict({"type": "scene", "integrator": {"type": "dvr", "shading": "phong"},
                           "sun": {"type": "directional", "direction": [0, 0, -1]},
                           "sensor": {"type": "orthographic", "film": {"type": "hdrfilm", "width": 8, "height": 8}},
                           "cube": {"type": "cube", "bsdf": {"type": "null"},
                                    "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()),
                                                 "transfer_function": TF}}})
-    medium = scene.shapes()[0].interior_medium()
-    store, shared = media.owner_store(medium, "_dvr_gradients", media._GridGradients._cache)
-    assert not shared                          # a tfmedium keeps its own entries
+    store = scene.integrator().store           # the integrator's: it prepares the frames
     mi.render(scene)
-    first = [e["texture"] for e in store.values()]
+    first = [e["texture"] for e in store.entries("gradients")]
     mi.render(scene, seed=1)
-    assert [e["texture"] for e in store.values()] == first and first[0] is not None
+    assert [e["texture"] for e in store.entries("gradients")] == first and first[0] is not None
     params = mi.traverse(scene)
     key = next(k for k in params.keys() if k.endswith("data.data"))
     params[key] = mi.TensorXf(np.asarray(sphere_field(), np.float32)[..., None] * 0.5)
     params.update()
     mi.render(scene, seed=2)
-    textures = [e["texture"] for e in store.values()]
+    textures = [e["texture"] for e in store.entries("gradients")]
     assert len(textures) == 2 and textures[-1] is not first[0]
 
 
 def test_resident_media_keep_their_own_caches():
     """Nine tfmedia rendered in turn (the bricks of one worker) each keep their macrocells: the
-    second round builds none (the shared cache held the latest eight entries in all)."""
+    second round builds none (each scene's integrator keeps its own; a store shared by all would
+    hold the latest eight)."""
     from dvr_mi.media import adapters as media
     from dvr_mi.space import skipping
     scenes = [mi.load_dict({"type": "scene", "integrator": {"type": "dvr"},

@@ -241,17 +241,25 @@ def test_tfmedium_renders_a_zarr_volume_as_the_npy_one(tmp_path):
     np.testing.assert_allclose(render("v.zarr"), render("v.npy"), rtol=0, atol=1e-6)
 
 
-def test_a_preloaded_volume_is_handed_to_the_next_load_of_its_path_once(tmp_path):
-    from dvr_mi.volumes.files import preloaded
+def test_a_volume_read_once_is_handed_to_the_tfmedium_of_its_scene(tmp_path):
+    """``dvr-mi render VOLUME`` and the viewer load the scene written for a volume with the
+    volume they read: the image is the one of the scene loaded from the file, bit for bit, and
+    the medium holds the handed voxels (here changed after reading, so a second read would show)."""
+    import dataclasses
+    from dvr_mi.media.handoff import load_scene
+    from dvr_mi.volumes.scene import write_scene
     p = str(tmp_path / "v.npy")
-    np.save(p, np.arange(24, dtype=np.float32).reshape(2, 3, 4))
+    np.save(p, np.arange(4 * 5 * 6, dtype=np.float32).reshape(4, 5, 6))
     vol = load_volume(p)
-    with preloaded(vol, p):
-        assert load_volume(os.path.relpath(p)) is vol                 # the same path, however written
-        again = load_volume(p)                                        # once: then the file
-        assert again is not vol and np.array_equal(again.array, vol.array)
-    with preloaded(vol, p, series="1.2.3"):                           # another series: the file
-        assert load_volume(p) is not vol
+    xml = write_scene(p, vol, "auto", str(tmp_path / "v.xml"), res=16, spp=1)
+
+    def data(scene):
+        return np.array(scene.shapes()[0].interior_medium().data_tensor().array)
+    read, handed = mi.load_file(xml), load_scene(xml, vol, p)
+    assert np.array_equal(np.array(mi.render(read, seed=2)), np.array(mi.render(handed, seed=2)))
+    changed = dataclasses.replace(vol, array=vol.array * 0.5)
+    assert np.array_equal(data(load_scene(xml, changed, p)), 0.5 * data(read))
+    assert np.array_equal(data(load_scene(xml, changed, str(tmp_path / "other.npy"))), data(read))   # not its file
 
 
 # -- a frame or a component of a 4-D or multi-component file ------------------------------------

@@ -12,7 +12,6 @@ world-space gradient of its scalar field (for shading normals):
 """
 from __future__ import annotations
 
-import weakref
 from typing import Protocol
 
 import numpy as np
@@ -20,7 +19,6 @@ import drjit as dr
 import mitsuba as mi
 
 from .normals import GradientTexture, on_the_fly
-from ..space import geometry
 from ..space.geometry import ray_box
 from ..space.grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from ..rules.preintegration import AttachedKnots, LinearEnds, segment_integral, segment_replay
@@ -103,53 +101,28 @@ class MediumAdapter(Protocol):
         pass; ``depth_left``: the optical depth at which the stretch stops (None: never);
         ``shading``: the shading at the quadrature nodes (None: emission)."""
 
-#: Each cache's entries per owner that takes weak references (a ``tfmedium``), gone with it.
-_OWNED = {}
-
-
-def owner_store(owner, name, shared):
-    """(the dict a cache ``name`` keeps ``owner``'s entries in, whether it is ``shared``): the
-    owner's own, held by a weak reference to the owner (a ``tfmedium``: its entries go with it,
-    and the bricks resident in one process each keep theirs; not an attribute, which a frozen
-    frame would traverse as an input), else the ``shared`` dict, whose entries must hold the
-    owner so that its id is not recycled while cached."""
-    try:
-        per_owner = _OWNED.setdefault(name, weakref.WeakKeyDictionary())
-        return per_owner.setdefault(owner, {}), False
-    except TypeError:                                   # no weak references (Mitsuba's C++ media)
-        return shared, True
-
-
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
 
-    The flat threshold and the precomputed texture are cached per grid: the cache holds the
-    data tensor itself, so its Dr.Jit variable cannot be recycled while cached, and new data
-    (a new variable, e.g. after ``params.update()``) misses the cache and is rebuilt."""
+    The flat threshold and the precomputed texture are kept in the render's store
+    (:class:`dvr_mi.core.stores.FrameStore`) by grid and data variable: the entry holds the data
+    tensor itself, so its Dr.Jit variable cannot be recycled while kept, and new data (a new
+    variable, e.g. after ``params.update()``) misses and is built anew."""
 
-    _cache: dict = {}
-    MAX_CACHED = 4
-
-    def __init__(self, owner, data_tensor, world_to_unit, voxel, field):
+    def __init__(self, store, owner, data_tensor, world_to_unit, voxel, field):
         self.world_to_unit, self.voxel, self.field = world_to_unit, voxel, field
         self.data, self.attached = data_tensor, None
-        key = (id(owner), data_tensor.array.index)
-        store, shared = owner_store(owner, "_dvr_gradients", _GridGradients._cache)
-        entry = store.get(key)
-        if entry is None:
+
+        def build():
             span = float((dr.max(data_tensor.array, axis=None) - dr.min(data_tensor.array, axis=None))[0]) \
                 if dr.width(data_tensor.array) else 0.0
             # a new Python array holding the same Dr.Jit variable (traverse() gives a view of the
             # volume's member, which an update would overwrite in place)
-            entry = {"owner": owner if shared else None, "tensor": type(data_tensor)(data_tensor), "texture": None,
-                     # below this |gradient| a sample counts as flat: 1e-6 of the steepest possible
-                     "floor": 1e-6 * span / max(min(voxel), 1e-300)}
-            if len(store) >= self.MAX_CACHED:
-                store.pop(next(iter(store)))
-            store[key] = entry
-        self.entry = entry
-        self.floor = entry["floor"]
-
+            return {"tensor": type(data_tensor)(data_tensor), "texture": None,
+                    # below this |gradient| a sample counts as flat: 1e-6 of the steepest possible
+                    "floor": 1e-6 * span / max(min(voxel), 1e-300)}
+        self.entry = store.get("gradients", (owner, data_tensor.array.index), build)
+        self.floor = self.entry["floor"]
     def attach(self, mode):
         """For an adjoint pass (``mode``) over grad-enabled data: precomputed gradients built from
         the data with its derivatives (this render only, not cached), so that the normals carry
@@ -175,8 +148,8 @@ class _GridGradients:
 
 
 class TFAdapter:
-    def __init__(self, medium, shape):
-        self.medium = medium
+    def __init__(self, medium, shape, store):
+        self.medium, self.store = medium, store
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.adjoint = None            # the dr.ADMode of an adjoint pass (set by SceneMedia)
@@ -213,7 +186,9 @@ class TFAdapter:
         return self.medium.eval_data(p, active), mi.Spectrum(0.0), mi.Spectrum(0.0)
 
     def prepare_preintegration(self, dx):
-        self.segments = self.medium.segments(dx)
+        m = self.medium
+        self.segments = self.store.get("segments", m.segments_key(dx), lambda: m.segments(dx),
+                                       hold=(m.data_tensor(),))
 
     def segment(self, front, back, h, full, wavelengths, active):
         sigma, colour = self.segments.optics(front[0], back[0], h, full, active)
@@ -240,7 +215,7 @@ class TFAdapter:
         m = self.medium
         tensor = m.data_tensor()
         self.split_volume = SplitVolume.of_tfmedium(
-            m, lambda key, build: _cached_macrocells((id(m), tensor.array.index) + key, (m, tensor), build))
+            m, lambda key, build: self.store.get("clear cells", (m, tensor.array.index) + key, build, hold=(tensor,)))
 
     def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
         return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
@@ -274,7 +249,7 @@ class TFAdapter:
     def gradients(self):
         if self._grads is None:
             m = self.medium
-            self._grads = _GridGradients(m, m.data_tensor(), m.world_to_unit(), m.voxel_size(),
+            self._grads = _GridGradients(self.store, m, m.data_tensor(), m.world_to_unit(), m.voxel_size(),
                                          lambda p, active: m.eval_data(p, active))
         return self._grads
 
@@ -282,35 +257,30 @@ class TFAdapter:
         m = self.medium
         tensor = m.data_tensor()
         # by what decides the empty cells: an edit that keeps them keeps the grid
-        key = (id(m), tensor.array.index, emptiness(m.compiled, m.scale_value), block)
+        key = (m, tensor.array.index, emptiness(m.compiled, m.scale_value), block)
 
         def build():
             # the data ranges depend on the data only: a new transfer function reuses them
-            # (in a store of their own: a run of edits must not push them out)
-            lo, hi = _cached_macrocells((id(m), tensor.array.index, block), (m, tensor), lambda: cell_ranges(
-                np.array(tensor.array).reshape(tensor.shape[:3]), block), name="_dvr_cell_ranges")
+            # (a kind of their own: a run of edits must not push them out)
+            lo, hi = self.store.get("cell ranges", (m, tensor.array.index, block), lambda: cell_ranges(
+                np.array(tensor.array).reshape(tensor.shape[:3]), block), hold=(tensor,))
             return MacrocellGrid(empty_over_ranges(m.compiled, lo, hi, m.scale_value),
                                  m.world_to_unit(), tensor.shape[2::-1], block)
-        return _cached_macrocells(key, (m, tensor), build)
+        return self.store.get("macrocells", key, build, hold=(tensor,))
 
 
-_WARNED: set = set()
-
-
-def _warn_bad_extinction(medium, tensor):
+def _warn_bad_extinction(tensor):
     """Count NaN, infinite and negative voxels of a heterogeneous medium's sigma_t grid and warn
-    once per grid: dvr treats them as 0 (empty)."""
-    if tensor is None or (id(medium), tensor.array.index) in _WARNED:
-        return
-    _WARNED.add((id(medium), tensor.array.index))
+    (once per grid and store: :meth:`MitsubaAdapter.__init__`): dvr treats them as 0 (empty)."""
     a = np.array(tensor.array, np.float32)
     bad = int(np.sum(~np.isfinite(a) | (a < 0)))
     if bad:
         import warnings
         msg = (f"dvr: {bad} of {a.size} voxels of a heterogeneous medium's sigma_t are NaN, "
                "infinite or negative; dvr treats them as 0 (empty)")
-        warnings.warn(msg, RuntimeWarning, stacklevel=4)
+        warnings.warn(msg, RuntimeWarning, stacklevel=6)
         mi.Log(mi.LogLevel.Warn, msg)
+    return bad
 
 
 class MitsubaAdapter:
@@ -319,8 +289,8 @@ class MitsubaAdapter:
     does), the clamped grid inside it; macrocells, gradients and the default step read the grid
     where it really sits (:mod:`dvr_mi.space.grids`), not the bounding shape."""
 
-    def __init__(self, medium, shape):
-        self.medium, self.shape = medium, shape
+    def __init__(self, medium, shape, store):
+        self.medium, self.shape, self.store = medium, shape, store
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)
@@ -328,7 +298,9 @@ class MitsubaAdapter:
             self.world_to_unit = world_to_unit(self.volume)
             self.resolution = self.tensor.shape[2::-1]                    # (X, Y, Z)
             self.voxel = voxel_size(self.world_to_unit, self.resolution)
-        _warn_bad_extinction(medium, self.tensor)
+        if self.tensor is not None:
+            store.get("warned", (medium, self.tensor.array.index), lambda: _warn_bad_extinction(self.tensor),
+                      hold=(self.tensor,))
 
     def skipping_keeps_gradients(self):
         """sigma_t = scale x grid: an empty cell's samples have a derivative with respect to the
@@ -368,7 +340,7 @@ class MitsubaAdapter:
         medium, tensor = self.medium, self.tensor
         self.split_volume = SplitVolume.of_heterogeneous(
             medium, self.volume, tensor,
-            lambda key, build: _cached_macrocells((id(medium), tensor.array.index) + key, (medium, tensor), build))
+            lambda key, build: self.store.get("clear cells", (medium, tensor.array.index) + key, build, hold=(tensor,)))
 
     def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
         return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
@@ -421,19 +393,19 @@ class MitsubaAdapter:
         tensor = self.tensor
         params = mi.traverse(self.medium)
         scale = float(params["scale"]) if "scale" in params.keys() else 1.0
-        key = (id(self.medium), tensor.array.index, scale, block,
+        key = (self.medium, tensor.array.index, scale, block,
                tuple(np.array(self.world_to_unit.matrix, np.float64).ravel()))
 
         def build():
             _, hi = cell_ranges(np.array(tensor.array).reshape(tensor.shape[:3]), block)
             return MacrocellGrid(np.maximum(hi, 0.0) * scale <= 0.0, self.world_to_unit, self.resolution, block)
-        return _cached_macrocells(key, (self.medium, tensor), build)
+        return self.store.get("macrocells", key, build, hold=(tensor,))
 
     def gradients(self):
         if self._grads is None and self.tensor is not None:
             def field(p, active):
                 return self.optics(p, None, active)[0][0]
-            self._grads = _GridGradients(self.medium, self.tensor, self.world_to_unit, self.voxel, field)
+            self._grads = _GridGradients(self.store, self.medium, self.tensor, self.world_to_unit, self.voxel, field)
         return self._grads          # None for homogeneous media: shading falls back
 
 
@@ -455,42 +427,8 @@ def spectrum_of(values):
     return mi.Spectrum(mi.Color3f(*values)) if dr.size_v(mi.Spectrum) == 3 else mi.Spectrum(values[0])
 
 
-_MACROCELLS: dict = {}
-
-
-def _cached_macrocells(key, keep_alive, build, name="_dvr_macrocells"):
-    """Macrocell grids (and data ranges, and the split rule's per-cell transparency bits) by
-    (owner, data variable, ...), the owner ``keep_alive[0]``. The entry holds what the key names
-    by id or index (owner, transfer function, and a reference to the data tensor), so that no id
-    or variable index can be recycled while cached. An owner that takes attributes (a ``tfmedium``) keeps its own latest
-    eight (:func:`owner_store`); the others share the latest eight."""
-    store, shared = owner_store(keep_alive[0], name, _MACROCELLS)
-    entry = store.get(key)
-    if entry is None:
-        if len(store) >= 8:
-            store.pop(next(iter(store)))
-        held = keep_alive if shared else keep_alive[1:]
-        alive = tuple(type(x)(x) if isinstance(x, mi.TensorXf) else x for x in held)
-        entry = store[key] = (alive, build())
-    return entry[1]
-
-
-def adapter_for(medium, shape) -> MediumAdapter:
-    """The adapter of ``medium`` (bounded by ``shape``, None for the sensor's medium): a
-    ``tfmedium``'s own optics, else Mitsuba's medium interface."""
-    return (TFAdapter if has_own_optics(medium) else MitsubaAdapter)(medium, shape)
-
-
-def clear_caches():
-    """Drop what the render caches keep alive between renders: the macrocell grids, the
-    precomputed gradients and the one-box scene tests (each holds Mitsuba objects or Dr.Jit
-    arrays of the scenes rendered last), then collect garbage. Rendering rebuilds what it needs;
-    call it before recording frozen frames of a new scene (:mod:`dvr_mi.render.frozen`: Dr.Jit
-    traverses every live Mitsuba object as an input, and one freed mid-sequence makes a frame
-    record anew) or to release a large volume's memory."""
-    import gc
-    _MACROCELLS.clear()
-    _GridGradients._cache.clear()
-    _OWNED.clear()
-    geometry._BOXES.clear()
-    gc.collect()
+def adapter_for(medium, shape, store) -> MediumAdapter:
+    """The adapter of ``medium`` (bounded by ``shape``, None for the sensor's medium; what it
+    builds kept in ``store``, a :class:`dvr_mi.core.stores.FrameStore`): a ``tfmedium``'s own
+    optics, else Mitsuba's medium interface."""
+    return (TFAdapter if has_own_optics(medium) else MitsubaAdapter)(medium, shape, store)

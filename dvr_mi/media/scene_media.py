@@ -10,14 +10,18 @@ import drjit as dr
 import mitsuba as mi
 
 from ..core.constants import KernelConstants
+from ..core.stores import FrameStore
 from .adapters import MediumAdapter, NO_MEDIUM, adapter_for
 
 
 # -- the scene's media ------------------------------------------------------------------------
 class SceneMedia:
-    def __init__(self, scene, sensor=None, adjoint=None):
-        """``adjoint``: the dr.ADMode of an adjoint pass (None for a primal render)."""
+    def __init__(self, scene, sensor=None, adjoint=None, store=None):
+        """``adjoint``: the dr.ADMode of an adjoint pass (None for a primal render); ``store``:
+        where the adapters keep what they build for the next renders (the integrator's
+        :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone)."""
         self.adjoint = adjoint
+        store = FrameStore() if store is None else store
         self.media, shapes = [], []
         for shape in scene.shapes():
             for med in (shape.interior_medium(), shape.exterior_medium()):
@@ -28,7 +32,7 @@ class SceneMedia:
         if self.sensor_medium is not None and not any(self.sensor_medium is m for m in self.media):
             self.media.append(self.sensor_medium)
             shapes.append(None)
-        self.adapters: list[MediumAdapter] = [adapter_for(m, s)
+        self.adapters: list[MediumAdapter] = [adapter_for(m, s, store)
                                               for m, s in zip(self.media, shapes)]
         for adapter in self.adapters:
             adapter.adjoint = adjoint

@@ -6,6 +6,7 @@ for each variant.
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import drjit as dr
@@ -19,6 +20,7 @@ from ..core.params import PropReader
 from ..classification.transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
 from ..volumes.files import Pick, load_volume
+from .handoff import ReadVolume
 from ..volumes.volume import PLACEMENTS, VolumeData, VolumeFileError, placement
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
@@ -125,6 +127,11 @@ class TFMedium(mi.Medium):
      * - to_world
        - |transform|
        - Placement of a ``filename`` volume, applied after ``placement``. (Default: none)
+     * - volume
+       - |object|
+       - The ``filename`` volume already read, handed over by ``dvr-mi render VOLUME`` and
+         ``dvr-mi view VOLUME`` (:func:`dvr_mi.media.handoff.load_scene`) so that the file is not
+         read twice; not written in scene files. (Default: none, the file is read)
      * - transfer_function
        - |string|
        - Path of a JSON file (ours or a ParaView preset), or inline control points
@@ -169,6 +176,7 @@ class TFMedium(mi.Medium):
         frame = r.int("frame", None, minimum=0)
         component = r.string("component", None)
         brick = r.string("brick", None)
+        handed = r.object("volume", ReadVolume, "a volume already read (dvr_mi.media.handoff.load_scene)")
         spec = r.string("transfer_function", None)
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
         self.scale_value = r.float("scale", 1.0, minimum=0.0)
@@ -185,9 +193,11 @@ class TFMedium(mi.Medium):
             raise r.error("brick", "applies to 'filename' volumes only (the brick is read from the file)")
         if filename is None and (frame is not None or component is not None):
             raise r.error("frame" if frame is not None else "component", "applies to 'filename' volumes only")
+        if handed is not None and (filename is None or brick is not None):
+            raise r.error("volume", "is handed to a whole 'filename' volume only (the file it was read from)")
         if filename is not None:
             data, unit_to_world, placement64, global_box, self._owned, self._voxel = _file_volume(
-                r, filename, to_world, mode, series, frame, component, brick)
+                r, FileVolume(filename, to_world, mode, series, frame, component, brick, handed))
         elif to_world is not None or mode != "file":
             raise r.error("to_world" if to_world is not None else "placement",
                           "applies to 'filename' volumes only; give a nested volume its own to_world")
@@ -216,6 +226,7 @@ class TFMedium(mi.Medium):
         self.m_sample_emitters = True
         # differentiable parameters: the scale, and the transfer function's control-point values
         self.scale_param = owned_floats([self.scale_value])
+        self.table_range = None            # the pre-integration table's (set_table_range)
         self._use_transfer_function(tf)
 
     # -- transfer-function table ----------------------------------------------------------------
@@ -268,7 +279,6 @@ class TFMedium(mi.Medium):
         few = len(tfc.x) <= MAX_ARITHMETIC_KNOTS and not mi.is_spectral
         self.knots = KnotFunction(tfc.x, values, 4) if few else None
         self._lut_sigma = None          # read back from the table when needed (lut_sigma)
-        self._segments = None
         # read from memory in the kernel (the texture coordinate's coefficients, the majorant,
         # the support): a new transfer function reuses the compiled kernel
         c = KernelConstants([*tfc.texture_coordinate(), tfc.max_sigma * self.scale_value, *tfc.support])
@@ -286,7 +296,7 @@ class TFMedium(mi.Medium):
         """The data range (lo, hi) the pre-integration table spans (None: this medium's data's
         own range): the bricks of one volume take the whole volume's, so that every brick's
         table is the single render's."""
-        self._table_range = None if span is None else (float(span[0]), float(span[1]))
+        self.table_range = None if span is None else (float(span[0]), float(span[1]))
 
     def data_range(self):
         """(lowest, highest) value of this medium's data (a brick's: its voxels and ghost voxels),
@@ -400,22 +410,20 @@ class TFMedium(mi.Medium):
 
     def segments(self, dx):
         """The pre-integrated segments of this medium at step dx
-        (:class:`dvr_mi.rules.preintegration.TransferFunctionSegments`), rebuilt when the transfer
-        function, the scale, the data or dx change."""
+        (:class:`dvr_mi.rules.preintegration.TransferFunctionSegments`), built anew: the render
+        keeps them while the transfer function, the scale, the data, dx and the table's range
+        (:meth:`segments_key`) stay."""
         if mi.is_spectral:
             raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
                              "monochromatic variant (the spectral colour model is not linear); use "
                              "quadrature 'riemann' in spectral variants")
-        tensor = self.data_tensor()
-        span = getattr(self, "_table_range", None)
-        key = (id(self.compiled), self.scale_value, float(dx), tensor.array.index, span)
-        if self._segments is None or self._segments[0] != key:
-            lo, hi = span or self.data_range()
-            from ..rules.preintegration import TransferFunctionSegments
-            # the entry holds what its key names by id (the compiled function, the data), so
-            # that no id is recycled while cached
-            self._segments = (key, TransferFunctionSegments(self, dx, (lo, hi)), tensor, self.compiled)
-        return self._segments[1]
+        from ..rules.preintegration import TransferFunctionSegments
+        return TransferFunctionSegments(self, dx, self.table_range or self.data_range())
+
+    def segments_key(self, dx):
+        """What :meth:`segments` depend on: this medium, its compiled transfer function, the
+        scale, dx, the data's Dr.Jit variable and the table's range."""
+        return (self, self.compiled, self.scale_value, float(dx), self.data_tensor().array.index, self.table_range)
 
     # -- the mi.Medium interface (volpath, prbvolpath) --------------------------------------
     def get_majorant(self, mei, active=True):
@@ -501,22 +509,38 @@ def axis_aligned(lin):
     return bool(np.all(nonzero.sum(axis=0) == 1) and np.all(nonzero.sum(axis=1) == 1))
 
 
-def _file_volume(r, filename, to_world, mode, series, frame, component, brick):
+@dataclass(frozen=True)
+class FileVolume:
+    """What ``tfmedium`` reads a ``filename`` volume by: the file, its placement (``to_world``,
+    ``mode``), the DICOM ``series``, the ``frame`` or ``component`` picked, the ``brick`` (None:
+    the whole volume) and ``handed``, the volume already read from it (a
+    :class:`dvr_mi.media.handoff.ReadVolume`; None: read the file)."""
+    filename: str
+    to_world: object
+    mode: str
+    series: str = None
+    frame: int = None
+    component: str = None
+    brick: str = None
+    handed: object = None
+
+
+def _file_volume(r, f: FileVolume):
     """(gridvolume, its unit-to-world transform, world-to-unit float64 array, the whole volume's
     world box or None, the owned world box or None, the voxel size) of tfmedium's ``filename``
     (its ``brick`` only, where given); errors name the parameter (``r``: the PropReader)."""
-    path = filename if filename.startswith("marschner-lobb:") else resolve_path(filename)
+    path = f.filename if f.filename.startswith("marschner-lobb:") else resolve_path(f.filename)
     try:
-        pick = Pick.of(frame, component)
+        pick = Pick.of(f.frame, f.component)
     except VolumeFileError as e:
         raise r.error("component", str(e).removeprefix("component ")) from None
     try:
-        if brick is None:
-            vol = load_volume(path, series, pick)
-            placed = _placed(to_world, vol, mode)
+        if f.brick is None:
+            vol = load_volume(path, f.series, pick) if f.handed is None else f.handed.volume
+            placed = _placed(f.to_world, vol, f.mode)
             data, unit_to_world, placement64 = gridvolume_from(vol, placed)
             return data, unit_to_world, placement64, None, None, _placed_voxel(vol.voxel_size, placed)
-        return brick_volume(path, brick, to_world, mode, series, pick)
+        return brick_volume(path, f.brick, f.to_world, f.mode, f.series, pick)
     except VolumeFileError as e:
         raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
     except ValueError as e:

@@ -120,7 +120,7 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     """The :class:`RenderContext` of a render of ``scene`` by the ``dvr`` ``integrator``;
     ``adjoint``: the dr.ADMode of an adjoint pass, which skips empty space only where no skipped
     sample has a derivative (:meth:`dvr_mi.media.scene_media.SceneMedia.prepare_skipping`)."""
-    media = SceneMedia(scene, sensor, adjoint)
+    media = SceneMedia(scene, sensor, adjoint, integrator.store)
     bbox = scene.bbox()
     diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
     step = step_size(integrator, media, diag)
@@ -130,7 +130,7 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     skipping = integrator.skipping and media.prepare_skipping(integrator.macrocell_size)
     integrator.rule.prepare(media, step)
     check_bricked(integrator, media, step)
-    box = single_box(scene, sensor)
+    box = single_box(scene, sensor, integrator.store)
     consts = KernelConstants([step, tau_stop] + ([*box[0], *box[1]] if box else []))
     ctx = None
 

@@ -27,10 +27,12 @@ import drjit as dr
 import mitsuba as mi
 
 from ..classification.transfer_function import CompiledTransferFunction, TransferFunction
+from ..core.stores import FrameStore
 
 
-#: What a frame reads only while preparing on the host (never an input of its kernels).
-HOST_SIDE = (np.ndarray, TransferFunction, CompiledTransferFunction, type, types.FunctionType, types.MethodType,
+#: What a frame reads only while preparing on the host (never an input of its kernels; a
+#: store's entries are inputs where the context holds them, as its macrocell grids).
+HOST_SIDE = (np.ndarray, TransferFunction, CompiledTransferFunction, FrameStore, type, types.FunctionType, types.MethodType,
              types.BuiltinFunctionType, types.ModuleType)
 
 

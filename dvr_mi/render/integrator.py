@@ -20,6 +20,7 @@ import mitsuba as mi
 from . import walks
 from ..media.bricks import brick_aovs, meets_owned
 from .context import RayInputs, RenderContext, prepare_context
+from ..core.stores import FrameStore
 from ..core.params import PropReader
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
@@ -247,6 +248,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.rule.configure(self.shading, grad_opacity is not None)
         self._sensor = None
         self._prepared = None
+        #: What preparing a render builds that the next renders reuse (macrocells, gradients,
+        #: tables: :class:`dvr_mi.core.stores.FrameStore`), for as long as this integrator lives.
+        self.store = FrameStore()
 
     def aov_names(self):
         return (["steps"] if self.steps_aov else []) + (["T", "t_entry"] if self.brick_aovs else [])

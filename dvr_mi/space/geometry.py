@@ -68,14 +68,12 @@ def box_of_mesh(positions, faces, rel=1e-6):
     return tuple(lo.tolist()), tuple(hi.tolist())
 
 
-_BOXES: dict = {}
-
-
-def single_box(scene, sensor=None):
+def single_box(scene, sensor=None, store=None):
     """(lo, hi) where the scene is one axis-aligned box (:func:`box_of_mesh`) with a null BSDF
     holding a medium inside and nothing outside (the sensor outside it or in that medium), no
     emitter on it: then a ray's media are one slab test, no surface query. None otherwise.
-    Cached per mesh and vertex buffer (read from the device once)."""
+    ``store``: a :class:`dvr_mi.core.stores.FrameStore` that keeps the box by mesh and vertex
+    buffer (read from the device once per buffer); None: read now."""
     shapes = scene.shapes()
     if len(shapes) != 1:
         return None
@@ -89,9 +87,8 @@ def single_box(scene, sensor=None):
         return None
     params = mi.traverse(shape)
     positions, faces = params["vertex_positions"], params["faces"]
-    key = (id(shape), getattr(positions, "index", id(positions)), getattr(faces, "index", id(faces)))
-    if key not in _BOXES:
-        if len(_BOXES) >= 8:
-            _BOXES.pop(next(iter(_BOXES)))
-        _BOXES[key] = (shape, box_of_mesh(np.array(positions), np.array(faces)))   # keeps the id alive
-    return _BOXES[key][1]
+    def build():
+        return box_of_mesh(np.array(positions), np.array(faces))
+    if store is None:
+        return build()
+    return store.get("one box", (shape, positions.index, faces.index), build, hold=(positions, faces))

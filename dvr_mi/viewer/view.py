@@ -163,7 +163,7 @@ class View:
     def __init__(self, source, preset=None, defines=None, frame=None, component=None):
         import mitsuba as mi
         from ..classification import presets
-        from ..volumes.files import Pick, load_volume, preloaded
+        from ..volumes.files import Pick, load_volume
         from ..volumes.scene import write_scene
         self.lock = threading.RLock()
         self.source = source
@@ -182,8 +182,8 @@ class View:
             xml = os.path.join(self._folder.name, "scene.xml")
             write_scene(source, self.volume, preset or "auto", xml, pick=pick)
             self.file = SceneFile(xml, defines)
-            with preloaded(self.volume, source, None, pick):
-                self.scene = mi.load_file(xml, **(defines or {}))
+            from ..media.handoff import load_scene
+            self.scene = load_scene(xml, self.volume, source, defines)     # the file is not read again
         self.medium = next((s.interior_medium() for s in self.scene.shapes()
                             if s.interior_medium() is not None and hasattr(s.interior_medium(), "set_transfer_function")),
                            None)
@@ -352,9 +352,9 @@ class View:
             self._apply()
             settings = self.settings if quadrature is None else replace(self.settings, quadrature=quadrature)
             renderer, sensor = self._renderer(int(size or settings.size), int(spp), settings)
-            params = self._sensor_params.get(id(sensor))
+            params = self._sensor_params.get(sensor)        # by the sensor itself, which the key holds
             if params is None:
-                params = self._sensor_params[id(sensor)] = mi.traverse(sensor)
+                params = self._sensor_params[sensor] = mi.traverse(sensor)
             params["to_world"] = mi.Transform4f(mi.ScalarTransform4f(self.orbit.matrix().tolist()))
             params.update()
             if parts:

@@ -20,7 +20,6 @@ Pseudo-paths ``marschner-lobb:N`` generate the Marschner-Lobb signal on an N^3 g
 """
 from __future__ import annotations
 
-import contextlib
 import os
 import plistlib
 import re
@@ -120,33 +119,12 @@ class Pick:
         return np.take(array, value, axis=axis)
 
 
-#: A volume already read, handed to the next :func:`load_volume` of its path (:func:`preloaded`).
-_PRELOADED = {}
-
-
-@contextlib.contextmanager
-def preloaded(vol: VolumeData, path, series=None, pick=None):
-    """Within the block, the first :func:`load_volume` of ``path`` (and ``series``, ``pick``)
-    returns ``vol`` instead of reading the file again (``dvr-mi render VOLUME`` reads a volume to
-    build its scene, then ``tfmedium`` loads the scene)."""
-    key = (os.path.abspath(path), series, pick or Pick())
-    _PRELOADED[key] = vol
-    try:
-        yield
-    finally:
-        _PRELOADED.pop(key, None)
-
-
 def load_volume(path, series=None, pick=None) -> VolumeData:
     """Load a scalar volume (a path, or a list of DICOM slice files; ``series``: the DICOM
     ``SeriesInstanceUID`` to read from a folder of several; ``pick``: a :class:`Pick`, the frame
     or component of a 4-D or multi-component file); raises :class:`VolumeFileError`
     with a clear message on bad input."""
     from .dicom import load_dicom
-    if isinstance(path, str) and _PRELOADED:
-        vol = _PRELOADED.pop((os.path.abspath(path), series, pick or Pick()), None)
-        if vol is not None:
-            return vol
     if not isinstance(path, str):
         return _checked(path, lambda p: load_dicom(p, series), pick)
     if path.startswith("marschner-lobb:"):
