@@ -180,7 +180,7 @@ def cmd_render_volume(args):
             raise SystemExit(f"dvr-mi: volume file '{args.scene}': {e}")
         if args.save_scene:
             print(f"wrote {xml}")
-        volume, saved, series, args.scene = args.scene, args.save_scene, args.series, xml
+        volume, saved, args.scene = args.scene, args.save_scene, xml
         args.preset = args.placement = args.save_scene = args.series = args.frame = args.component = None
         try:
             return cmd_render(args, (vol, volume))

@@ -1,10 +1,10 @@
-"""dvr_mi.rules.preintegration: the exact segment integral, the 2-D table, the exact optical depth."""
+"""dvr_mi.rules.preintegrated.tables: the exact segment integral, the 2-D table, the exact optical depth."""
 import numpy as np
 import pytest
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.rules import preintegration as P
+from dvr_mi.rules.preintegrated import tables as P
 from dvr_mi.classification.transfer_function import control_points, parse_inline
 
 SHARP = "0 0 0 0 0; 100 0.2 0.5 1 0; 101.5 1 0.5 0.2 8; 103 0.3 1 0.1 0; 200 1 1 1 0.5; 255 0.5 0.2 0.1 3"

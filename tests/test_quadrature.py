@@ -8,8 +8,10 @@ import mitsuba as mi
 
 from conftest import scene_path, stepped_split
 
-from dvr_mi.rules import preintegration as P
-from dvr_mi.rules.quadrature import PreintegratedRule, RiemannRule, Segment
+from dvr_mi.rules.preintegrated import tables as P
+from dvr_mi.rules.preintegrated.rule import PreintegratedRule
+from dvr_mi.rules.riemann import RiemannRule
+from dvr_mi.rules.steps import Segment
 from dvr_mi.validation.rays import render_rays
 from dvr_mi.validation.reference_integrator import GridField, TFOptics, reference_radiance
 from dvr_mi.classification.transfer_function import control_points, parse_inline

@@ -1,4 +1,4 @@
-"""dvr_mi.rules.splitting: one cell's emission-absorption integral, split at turning points and control
+"""dvr_mi.rules.split.pieces: one cell's emission-absorption integral, split at turning points and control
 points, against float64 quadrature of the same cubic and transfer function; the error bound of
 the emission's quadrature against the error it bounds."""
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 import drjit as dr
 import mitsuba as mi
 
-from dvr_mi.rules.preintegration import GL_NODES, GL_WEIGHTS
-from dvr_mi.rules.splitting import (KnotTable, PieceBound, StepSum, behind, emission_error_bound, integrate_cell,
+from dvr_mi.rules.preintegrated.tables import GL_NODES, GL_WEIGHTS
+from dvr_mi.rules.split.pieces import (KnotTable, PieceBound, StepSum, behind, emission_error_bound, integrate_cell,
                               panels_for, piece_room)
 from dvr_mi.classification.transfer_function import control_points, parse_inline
 
@@ -124,8 +124,8 @@ def test_the_emission_bound_holds_on_random_pieces_and_panel_counts():
 def test_gl_integration_matrix_integrates_cubics_to_each_node():
     """GL_INTEGRATION[i] applied to a cubic's values at the 4 nodes gives its integral from 0 to
     node i, exactly (to float64 round-off); worked numbers: f = 1 gives the nodes themselves."""
-    from dvr_mi.rules.preintegration import GL_NODES
-    from dvr_mi.rules.splitting import GL_INTEGRATION
+    from dvr_mi.rules.preintegrated.tables import GL_NODES
+    from dvr_mi.rules.split.pieces import GL_INTEGRATION
     x = np.array(GL_NODES)
     assert np.allclose(GL_INTEGRATION @ np.ones(4), x, atol=1e-15)
     rng = np.random.default_rng(2)

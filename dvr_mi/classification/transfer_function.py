@@ -218,7 +218,7 @@ class CompiledTransferFunction:
     """A transfer function in the form the renderer reads, built once per transfer function
     (:func:`compile_transfer_function`, float64, on the host): ``tfmedium`` makes its device
     arrays from it, the macrocells (:mod:`dvr_mi.space.skipping`) and pre-integration
-    (:mod:`dvr_mi.rules.preintegration`) read it.
+    (:mod:`dvr_mi.rules.preintegrated.tables`) read it.
 
     * ``tf``: the transfer function itself (the float64 reference);
     * ``x``, ``values``: its control points on one set of x (colour and extinction points

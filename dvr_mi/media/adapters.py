@@ -21,9 +21,7 @@ import mitsuba as mi
 from .normals import GradientTexture, on_the_fly
 from ..space.geometry import ray_box
 from ..space.grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
-from ..rules.preintegration import AttachedKnots, LinearEnds, segment_integral, segment_replay
 from ..space.skipping import MacrocellGrid, cell_ranges, emptiness, empty_over_ranges
-from ..rules.split_volume import SplitVolume
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -41,6 +39,12 @@ class MediumAdapter(Protocol):
     media) and dispatches each lane to its medium's. Points and rays are in world space."""
 
     adjoint: object              # the dr.ADMode of an adjoint pass, None in a primal one
+    medium: object               # the Mitsuba medium
+    #: The medium's classification, where a transfer function gives its extinction and colour
+    #: (a ``tfmedium``: the medium itself, whose ``compiled``, ``tf_values`` and ``scale_param``
+    #: the rules read); None where they are the medium's own data (Mitsuba's media).
+    transfer_function: object
+    grid: object                 # its macrocells (set by SceneMedia.prepare_skipping), or None
 
     def optics(self, p, wavelengths, active):
         """(sigma_t, colour) at points p."""
@@ -69,37 +73,10 @@ class MediumAdapter(Protocol):
     def gradients(self):
         """The field's gradient (normals for shading)."""
 
-    def prepare_preintegration(self, dx):
-        """Build what the pre-integrated rules read at step dx."""
-
-    def segment(self, front, back, h, full, wavelengths, active):
-        """The pre-integrated step of length h between data samples front and back."""
-
-    def segment_depth(self, front, back, h, active):
-        """That step's optical depth alone (shadow rays)."""
-
-    def segment_exact(self, front, back, h, active):
-        """The step integrated exactly, without the table (clipped steps)."""
-
-    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
-        """The step's adjoint: its exact integral's panels replayed, the samples at the world
-        points p_front, p_back taken again attached (:func:`dvr_mi.rules.preintegration.segment_replay`)."""
-
     def next_kink(self, ray, t):
-        """The next distance past t where the trilinear field along the ray has a kink."""
+        """The next distance past t where the trilinear field along the ray has a kink (the
+        planes through voxel centres; inf for a medium without a grid)."""
 
-    def hides_features(self, s0, s_mid, s1, active):
-        """Lanes where the data may bend between three samples far enough to hide a control point."""
-
-    def prepare_split(self):
-        """Build what the ``split`` rule reads (before tracing)."""
-
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
-        """(tau, C, tangent) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry,
-        hi its exit), split at cells and control points, each piece within its share of
-        ``allow`` (None: tau alone, C 0), passing over empty macrocells; ``replay``: an adjoint
-        pass; ``depth_left``: the optical depth at which the stretch stops (None: never);
-        ``shading``: the shading at the quadrature nodes (None: emission)."""
 
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
@@ -123,6 +100,7 @@ class _GridGradients:
                     "floor": 1e-6 * span / max(min(voxel), 1e-300)}
         self.entry = store.get("gradients", (owner, data_tensor.array.index), build)
         self.floor = self.entry["floor"]
+
     def attach(self, mode):
         """For an adjoint pass (``mode``) over grad-enabled data: precomputed gradients built from
         the data with its derivatives (this render only, not cached), so that the normals carry
@@ -150,6 +128,7 @@ class _GridGradients:
 class TFAdapter:
     def __init__(self, medium, shape, store):
         self.medium, self.store = medium, store
+        self.transfer_function = medium
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.adjoint = None            # the dr.ADMode of an adjoint pass (set by SceneMedia)
@@ -185,41 +164,6 @@ class TFAdapter:
     def field(self, p, wavelengths, active):
         return self.medium.eval_data(p, active), mi.Spectrum(0.0), mi.Spectrum(0.0)
 
-    def prepare_preintegration(self, dx):
-        m = self.medium
-        self.segments = self.store.get("segments", m.segments_key(dx), lambda: m.segments(dx),
-                                       hold=(m.data_tensor(),))
-
-    def segment(self, front, back, h, full, wavelengths, active):
-        sigma, colour = self.segments.optics(front[0], back[0], h, full, active)
-        return mi.Spectrum(sigma), spectrum_of(colour)
-
-    def segment_depth(self, front, back, h, active):
-        return mi.Spectrum(h * self.segments.mean_sigma(front[0], back[0], active))
-
-    def segment_exact(self, front, back, h, active):
-        tau, C, _ = self.segments.exact(front[0], back[0], h, active)
-        return mi.Spectrum(tau), spectrum_of(C)
-
-    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
-        m, profile = self.medium, self.segments.profile
-        knots = AttachedKnots(profile, m.tf_values.array, m.scale_param)
-        expand = self.adjoint == dr.ADMode.Backward
-
-        def attached():
-            return knots, m.eval_data(p_front, active, expand), m.eval_data(p_back, active, expand)
-        return segment_replay(profile, attached, front[0], back[0], h, replay, active)
-
-    # -- analytic ray splitting (dvr_mi.rules.split_volume)
-    def prepare_split(self):
-        m = self.medium
-        tensor = m.data_tensor()
-        self.split_volume = SplitVolume.of_tfmedium(
-            m, lambda key, build: self.store.get("clear cells", (m, tensor.array.index) + key, build, hold=(tensor,)))
-
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
-        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
-
     def next_kink(self, ray, t):
         m = self.medium
         return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
@@ -232,16 +176,6 @@ class TFAdapter:
         if box is None:
             return mi.Bool(True), mi.Float(-dr.inf), mi.Float(dr.inf)
         return ray_box(ray.o, ray.d, box.min, box.max)
-
-    def hides_features(self, s0, s_mid, s1, active):
-        """Lanes where the data between three samples of a sub-step, bent as far again as the
-        midpoint bends from the chord, could cross a transfer-function control point that the
-        samples' range does not hold."""
-        lo = dr.minimum(dr.minimum(s0[0], s1[0]), s_mid[0])
-        hi = dr.maximum(dr.maximum(s0[0], s1[0]), s_mid[0])
-        # less the float32 rounding of the samples, which no finer sub-step removes
-        delta = 2.0 * dr.abs(s_mid[0] - 0.5 * (s0[0] + s1[0])) - 1e-6 * dr.maximum(dr.abs(lo), dr.abs(hi))
-        return active & (delta > 0.0) & self.segments.profile.hides_knots(lo, hi, delta)
 
     def default_step(self):
         return 0.5 * self.medium.min_voxel_size()
@@ -291,6 +225,7 @@ class MitsubaAdapter:
 
     def __init__(self, medium, shape, store):
         self.medium, self.shape, self.store = medium, shape, store
+        self.transfer_function = None
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)
@@ -327,38 +262,6 @@ class MitsubaAdapter:
         sigma, colour = self.optics(p, wavelengths, active)
         return mi.Float(0.0), sigma, colour
 
-    def prepare_preintegration(self, dx):
-        if mi.is_spectral:
-            raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
-                             "monochromatic variant; use quadrature 'riemann' in spectral variants")
-
-    def prepare_split(self):
-        if self.tensor is None:
-            raise ValueError(f"dvr: quadrature 'split' needs tfmedium or heterogeneous media (a grid to "
-                             f"split at), got a '{self.medium.class_name()}' medium; use 'preintegrated' "
-                             "or 'adaptive'")
-        medium, tensor = self.medium, self.tensor
-        self.split_volume = SplitVolume.of_heterogeneous(
-            medium, self.volume, tensor,
-            lambda key, build: self.store.get("clear cells", (medium, tensor.array.index) + key, build, hold=(tensor,)))
-
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
-        return self.split_volume.split(ray, lo, hi, ends, allow, active, replay, self.grid, depth_left, shading)
-
-    def segment_exact(self, front, back, h, active):
-        tau, C, _ = segment_integral(linear_ends(front, back), mi.Float(0.0), mi.Float(1.0), h, active)
-        return mi.Spectrum(spectrum_of(tau)), spectrum_of(C)
-
-    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
-        def attached():
-            return (linear_ends(self.field(p_front, wavelengths, active), self.field(p_back, wavelengths, active)),
-                    mi.Float(0.0), mi.Float(1.0))
-        return segment_replay(linear_ends(front, back), attached, mi.Float(0.0), mi.Float(1.0), h, replay, active)
-
-    @staticmethod
-    def hides_features(s0, s_mid, s1, active):
-        return mi.Bool(False)      # sigma_t and the albedo are the data: no features between
-
     def next_kink(self, ray, t):
         if self.tensor is None:
             return mi.Float(dr.inf)
@@ -371,15 +274,6 @@ class MitsubaAdapter:
     @staticmethod
     def owned_box():
         return None
-
-    def segment(self, front, back, h, full, wavelengths, active):
-        tau, C = self.segment_exact(front, back, h, active)
-        alpha = 1.0 - dr.exp(-tau)
-        colour = dr.select(alpha > 0.0, C / dr.select(alpha > 0.0, alpha, 1.0), 0.0)
-        return dr.select(h > 0.0, tau / dr.select(h > 0.0, h, 1.0), 0.0), colour
-
-    def segment_depth(self, front, back, h, active):
-        return 0.5 * h * (front[1] + back[1])
 
     def default_step(self):
         if self.tensor is None:
@@ -407,24 +301,6 @@ class MitsubaAdapter:
                 return self.optics(p, None, active)[0][0]
             self._grads = _GridGradients(self.store, self.medium, self.tensor, self.world_to_unit, self.voxel, field)
         return self._grads          # None for homogeneous media: shading falls back
-
-
-def linear_ends(front, back):
-    """The :class:`dvr_mi.rules.preintegration.LinearEnds` profile of a step of a Mitsuba medium
-    between its two samples (:meth:`MitsubaAdapter.field`: (0, sigma_t, albedo))."""
-    return LinearEnds((channels(front[2]), channels(front[1])), (channels(back[2]), channels(back[1])))
-
-
-def channels(spectrum):
-    """The channels of a ``mi.Spectrum`` as a list of Floats."""
-    return [spectrum[i] for i in range(dr.size_v(mi.Spectrum))] if dr.size_v(mi.Spectrum) > 1 else [mi.Float(spectrum[0])]
-
-
-def spectrum_of(values):
-    """A ``mi.Spectrum`` from a list of channels (one: grey)."""
-    if len(values) == 1:
-        return mi.Spectrum(values[0])
-    return mi.Spectrum(mi.Color3f(*values)) if dr.size_v(mi.Spectrum) == 3 else mi.Spectrum(values[0])
 
 
 def adapter_for(medium, shape, store) -> MediumAdapter:

@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..rules.compositing import least
-from ..rules.quadrature import Segment
+from ..rules.steps import Segment
 
 #: Voxels read around a brick: 1 for trilinear interpolation, 1 more for central differences at
 #: voxel centres (precomputed gradients), 1 more for central differences of the interpolated field.

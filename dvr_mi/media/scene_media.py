@@ -21,7 +21,10 @@ class SceneMedia:
         where the adapters keep what they build for the next renders (the integrator's
         :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone)."""
         self.adjoint = adjoint
-        store = FrameStore() if store is None else store
+        self.store = FrameStore() if store is None else store
+        #: What the render's quadrature rule prepared of each medium (its ``prepare``), in the
+        #: order of the adapters; read per lane through :meth:`each_prepared`.
+        self.prepared = []
         self.media, shapes = [], []
         for shape in scene.shapes():
             for med in (shape.interior_medium(), shape.exterior_medium()):
@@ -32,7 +35,7 @@ class SceneMedia:
         if self.sensor_medium is not None and not any(self.sensor_medium is m for m in self.media):
             self.media.append(self.sensor_medium)
             shapes.append(None)
-        self.adapters: list[MediumAdapter] = [adapter_for(m, s, store)
+        self.adapters: list[MediumAdapter] = [adapter_for(m, s, self.store)
                                               for m, s in zip(self.media, shapes)]
         for adapter in self.adapters:
             adapter.adjoint = adjoint
@@ -74,17 +77,23 @@ class SceneMedia:
         return mi.UInt32(next(k for k, m in enumerate(self.media) if m is self.sensor_medium))
 
     # -- per segment / per sample ---------------------------------------------------------------
-    def each_medium(self, idx, active, fn, zero):
+    def each_medium(self, idx, active, fn, zero, over=None):
         """The tuple fn(adapter, mask) for the lanes of each medium, merged (``zero`` where no
-        medium is; no dispatch with one medium): how a rule reads its own methods of the
-        adapters (:mod:`dvr_mi.rules.quadrature`)."""
-        if len(self.adapters) == 1:
-            return fn(self.adapters[0], active)
+        medium is; no dispatch with one medium); ``over``: a list, one entry per medium, that fn
+        takes in place of the adapter."""
+        entries = self.adapters if over is None else over
+        if len(entries) == 1:
+            return fn(entries[0], active)
         out = zero
-        for k, adapter in enumerate(self.adapters):
+        for k, entry in enumerate(entries):
             sel = active & (idx == k)
-            out = tuple(dr.select(sel, v, o) for v, o in zip(fn(adapter, sel), out))
+            out = tuple(dr.select(sel, v, o) for v, o in zip(fn(entry, sel), out))
         return out
+
+    def each_prepared(self, idx, active, fn, zero):
+        """The tuple fn(prepared, mask) for the lanes of each medium, ``prepared`` what the
+        render's rule built of it (``prepared``; :mod:`dvr_mi.rules.quadrature`)."""
+        return self.each_medium(idx, active, fn, zero, self.prepared)
 
     def clip(self, idx, ray, a, b):
         """Clip the segment [a, b] of each lane to where its medium can be non-zero."""

@@ -408,23 +408,6 @@ class TFMedium(mi.Medium):
             colour = mi.Spectrum(mi.Color3f(v[0], v[1], v[2]))
         return mi.Spectrum(sigma), colour
 
-    def segments(self, dx):
-        """The pre-integrated segments of this medium at step dx
-        (:class:`dvr_mi.rules.preintegration.TransferFunctionSegments`), built anew: the render
-        keeps them while the transfer function, the scale, the data, dx and the table's range
-        (:meth:`segments_key`) stay."""
-        if mi.is_spectral:
-            raise ValueError("dvr: quadrature 'preintegrated' and 'adaptive' need an RGB or "
-                             "monochromatic variant (the spectral colour model is not linear); use "
-                             "quadrature 'riemann' in spectral variants")
-        from ..rules.preintegration import TransferFunctionSegments
-        return TransferFunctionSegments(self, dx, self.table_range or self.data_range())
-
-    def segments_key(self, dx):
-        """What :meth:`segments` depend on: this medium, its compiled transfer function, the
-        scale, dx, the data's Dr.Jit variable and the table's range."""
-        return (self, self.compiled, self.scale_value, float(dx), self.data_tensor().array.index, self.table_range)
-
     # -- the mi.Medium interface (volpath, prbvolpath) --------------------------------------
     def get_majorant(self, mei, active=True):
         return mi.Spectrum(self._majorant)

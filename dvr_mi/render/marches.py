@@ -7,7 +7,7 @@ context's quadrature rule (:mod:`dvr_mi.rules.quadrature`).
 * :func:`optical_depth`: the optical depth alone (shadow rays).
 
 Each takes the prepared :class:`dvr_mi.render.context.RenderContext` (read only), the ray's
-:class:`dvr_mi.render.context.RayInputs` and a :class:`dvr_mi.rules.quadrature.Segment`, and returns named
+:class:`dvr_mi.render.context.RayInputs` and a :class:`dvr_mi.rules.steps.Segment`, and returns named
 state (:class:`Radiance`), never a tuple.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ import mitsuba as mi
 from ..media.bricks import owned_segment, owned_steps
 from ..rules.compositing import alpha_from_optical_depth, compensated, least, over, over_adjoint, propagate, under
 from ..core.constants import SHADOW_DEPTH
-from ..rules.quadrature import Seen
+from ..rules.steps import Seen
 
 
 
@@ -97,7 +97,7 @@ def step_range(ctx, seg):
 
 
 def seen_at(ctx, L, T, tau, inputs, primal, mode, δL) -> Seen:
-    """What the march has seen at a step (:class:`dvr_mi.rules.quadrature.Seen`): in the primal the
+    """What the march has seen at a step (:class:`dvr_mi.rules.steps.Seen`): in the primal the
     radiance so far; in an adjoint pass, where ``L`` is the radiance still to come, the primal's
     radiance so far (the ray's primal value less L) and that rest; in both the transmittance T,
     the optical depth left before the march stops (``tau``: so far) and the shading."""

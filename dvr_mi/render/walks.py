@@ -24,7 +24,7 @@ from ..space.geometry import ray_box
 from ..core.constants import SHADOW_DEPTH
 from .marches import Radiance, march_back_to_front, march_front_to_back, optical_depth, propagate
 from ..media.adapters import NO_MEDIUM
-from ..rules.quadrature import Segment
+from ..rules.steps import Segment
 
 #: A boundary query after a crossing starts this far past it (relative to the distance and the
 #: size of the coordinates), so the crossed surface is not found again. Distances along the ray

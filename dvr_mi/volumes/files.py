@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .marschner_lobb import marschner_lobb_grid
-from .volume import VolumeData, VolumeFileError, VolumeHeader, boxed, centred, centred_box, framed, in_frame
+from .volume import VolumeData, VolumeFileError, VolumeHeader, boxed, centred, centred_box, framed
 
 
 SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3", ".zarr", ".dcm", ".nrrd", ".nhdr", ".mha", ".mhd",

@@ -131,12 +131,13 @@ def _table_cost(scene, dx):
     rebuild after ``set_transfer_function`` (the same control points, new values), which is what
     an interactive transfer-function edit costs."""
     import time
+    from dvr_mi.rules.preintegrated.rule import segments_of
     medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
-    seg = medium.segments(dx)
+    seg = segments_of(medium, dx)
     tf = medium.tf
     start = time.perf_counter()
     medium.set_transfer_function(type(tf)(tf.color_x, tf.color_rgb[::-1].copy(), tf.sigma_x, tf.sigma * 0.9))
-    rebuilt = medium.segments(dx)
+    rebuilt = segments_of(medium, dx)
     rebuild = time.perf_counter() - start
     return [rebuilt.table.size, seg.table.nbytes / 2 ** 20, seg.table.build_seconds, rebuild]
 

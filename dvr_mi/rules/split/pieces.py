@@ -36,11 +36,11 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from ..space.cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
-from .compositing import Replay, contribute
-from ..core.constants import KernelConstants
-from ..classification.knots import inverse_widths
-from .preintegration import GL_NODES, GL_WEIGHTS
+from ...space.cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
+from ..compositing import Replay, contribute
+from ...core.constants import KernelConstants
+from ...classification.knots import inverse_widths
+from ..preintegrated.tables import GL_NODES, GL_WEIGHTS
 
 #: Most control points a transfer function may have for ``split`` (each piece scans them all).
 MAX_SPLIT_KNOTS = 32

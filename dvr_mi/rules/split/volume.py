@@ -12,13 +12,13 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from ..core.constants import KernelConstants, owned_floats, owned_words
-from ..space.geometry import ray_box
-from ..space.grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
-from ..space.skipping import clear_cells
-from .compositing import to_channels
-from .splitting import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real
-from ..classification.transfer_function import zero_runs
+from ...core.constants import KernelConstants, owned_floats, owned_words
+from ...space.geometry import ray_box
+from ...space.grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
+from ...space.skipping import clear_cells
+from ..compositing import to_channels
+from .pieces import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real
+from ...classification.transfer_function import zero_runs
 
 
 def refuse_spectral():
@@ -112,7 +112,7 @@ class SplitVolume:
         """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
         :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
         data along the ray is the cubic of the cell's 8 corners), each split at its turning
-        points and control points (:class:`dvr_mi.rules.splitting.PieceWalk`), composited front to
+        points and control points (:class:`dvr_mi.rules.split.pieces.PieceWalk`), composited front to
         back: the primal by :meth:`seen_cells`, an adjoint pass by :meth:`every_cell`.
         ``allow``: per channel the error the stretch may make per unit of transmittance share
         (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical depth
@@ -122,7 +122,7 @@ class SplitVolume:
         ``grid``: the medium's macrocells (:class:`dvr_mi.space.skipping.MacrocellGrid`; None: no
         skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
         depth reaches it (early ray termination; None: never); ``shading``: the shading at the
-        quadrature nodes (:class:`dvr_mi.rules.splitting.NodeShading` of the ray; None: emission
+        quadrature nodes (:class:`dvr_mi.rules.split.pieces.NodeShading` of the ray; None: emission
         alone)."""
         inv_allow = None if allow is None else [1.0 / real(v) for v in allow]
         t, t_end = self.box_ends(ray, lo, hi, ends)
@@ -144,9 +144,9 @@ class SplitVolume:
         """The primal walk from t, one piece per iteration: a lane whose cell is done takes the
         next cell that has extinction (:meth:`to_seen`, the transparent ones before it passed
         over), and every lane that holds a cell integrates its next piece
-        (:class:`dvr_mi.rules.splitting.PieceWalk`), so that a lane does not wait for the pieces of
+        (:class:`dvr_mi.rules.split.pieces.PieceWalk`), so that a lane does not wait for the pieces of
         the other lanes' cells (cells hold 1 to 10 pieces). The pieces, their order and their
-        sums are those of :func:`dvr_mi.rules.splitting.integrate_cell`; the ray stops after the cell
+        sums are those of :func:`dvr_mi.rules.split.pieces.integrate_cell`; the ray stops after the cell
         where its depth reaches ``stop``, as the adjoint's walk does."""
         table = self.table
         acc = StepSum.start()
@@ -207,7 +207,7 @@ class SplitVolume:
     @dr.syntax
     def every_cell(self, walk, t, inv_allow, active, stop, replay) -> StepSum:
         """The adjoint walk from t: every cell (a derivative can be non-zero where the extinction
-        is 0), each replayed (:func:`dvr_mi.rules.splitting.replay_piece`); it stops where the primal
+        is 0), each replayed (:func:`dvr_mi.rules.split.pieces.replay_piece`); it stops where the primal
         stopped (transparent cells add exactly 0 to the optical depth)."""
         acc = StepSum.start()
         while dr.hint(active, label="dvr: split cells (adjoint)"):
@@ -226,7 +226,7 @@ class CellWalk:
     voxel coordinates, g(t) = g0 + t gd, with 1 / gd (float64), the walk's end ``t_end``, the
     least stretch it takes (1e-9 of the walk: every iteration moves on), the macrocells
     (``grid``, None: no skipping) with the ray in their unit cube, and the ``shading`` at the
-    quadrature nodes (:class:`dvr_mi.rules.splitting.NodeShading`; None: emission alone)."""
+    quadrature nodes (:class:`dvr_mi.rules.split.pieces.NodeShading`; None: emission alone)."""
 
     def __init__(self, volume, ray, t, t_end, grid, shading=None):
         self.volume, self.ray, self.t_end, self.grid, self.shading = volume, ray, t_end, grid, shading
@@ -248,7 +248,7 @@ class CellWalk:
         return dr.clip(next_plane(self.g0, self.gd, t, self.inv), t + self.floor, self.t_end)
 
     def cell(self, t):
-        """(the :class:`dvr_mi.rules.splitting.Cell` of the stretch from t to :meth:`end`, that
+        """(the :class:`dvr_mi.rules.split.pieces.Cell` of the stretch from t to :meth:`end`, that
         stretch's end)."""
         end = self.end(t)
         index, p = cell_at(self.volume.res, self.g0, self.gd, t, end)

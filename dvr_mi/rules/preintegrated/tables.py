@@ -32,8 +32,8 @@ import numpy as np
 import drjit as dr
 import mitsuba as mi
 
-from .compositing import contribute
-from ..core.constants import LUMINANCE
+from ..compositing import contribute
+from ...core.constants import LUMINANCE
 
 #: 4-point Gauss-Legendre nodes and weights on [0, 1].
 GL_NODES = (0.0694318442029737, 0.3300094782075719, 0.6699905217924281, 0.9305681557970263)
@@ -257,7 +257,7 @@ class AttachedKnots:
 
 @dr.syntax
 def segment_replay(profile, attached, xf, xb, h, replay, active=True):
-    """The adjoint side of :func:`segment_integral` (as :func:`dvr_mi.rules.splitting.replay_piece` is
+    """The adjoint side of :func:`segment_integral` (as :func:`dvr_mi.rules.split.pieces.replay_piece` is
     of a split piece): the segment's panels walked again detached (``profile``, xf, xb: what the
     primal read), each panel's (tau, C) formed again attached to the parameters inside the loop
     body, from ``attached()`` -> (profile, xf, xb) (:class:`AttachedKnots` or a
@@ -370,7 +370,7 @@ class PreintegrationTable:
         self.nbytes = 16 * R * R
         # texture coordinate of data value s: entries at texel centres (i + 0.5) / R
         k = (R - 1) / (R * (self.hi - self.lo))
-        from ..core.constants import KernelConstants
+        from ...core.constants import KernelConstants
         self._coeff = KernelConstants([k, 0.5 / R - self.lo * k])
         self.build_seconds = time.perf_counter() - start
 
@@ -396,7 +396,7 @@ class DepthTable:
     sigma(0.5) = 1."""
 
     def __init__(self, sigma, x0, x1, scale_param):
-        from ..core.constants import KernelConstants, owned_floats
+        from ...core.constants import KernelConstants, owned_floats
         sigma = np.asarray(sigma, np.float64)
         self.n = len(sigma)
         self.dx = (x1 - x0) / (self.n - 1)
@@ -446,8 +446,9 @@ class TransferFunctionSegments:
     """What the ``preintegrated`` and ``adaptive`` rules need of one ``tfmedium`` at one step
     length dx: the 2-D table (over the union of the data's and the transfer function's ranges,
     so that no segment's end is clamped), the exact optical depth, and the exact integral for
-    steps of any other length. Built by :meth:`dvr_mi.media.tfmedium.TFMedium.segments`, which keeps it until the
-    transfer function, the scale, the data or dx change."""
+    steps of any other length. Built by :func:`dvr_mi.rules.preintegrated.rule.segments_of`;
+    the integrator's store keeps it until the transfer function, the scale, the data or dx
+    change (:func:`dvr_mi.rules.preintegrated.rule.steps_of`)."""
 
     def __init__(self, medium, dx, data_range):
         values = np.array(dr.detach(medium.tf_values.array), np.float64).reshape(-1, 4)
