@@ -7,7 +7,7 @@ import drjit as dr
 import mitsuba as mi
 
 from dvr_mi.rules.preintegrated.tables import GL_NODES, GL_WEIGHTS
-from dvr_mi.rules.split.pieces import (KnotTable, PieceBound, StepSum, behind, emission_error_bound, integrate_cell,
+from dvr_mi.rules.split.pieces import (KnotTable, PieceBound, StepSum, Stretch, behind, emission_error_bound, integrate_cell,
                               panels_for, piece_room)
 from dvr_mi.classification.transfer_function import control_points, parse_inline
 
@@ -54,7 +54,7 @@ def test_one_cell_meets_its_allowance(tol):
     A = rng.uniform(-1, 1, (64, 4)) * [0.2, 1.0, 1.5, 1.0] + [0.6, 0, 0, 0]
     l = 0.7
     inv_allow = [F(np.full(len(A), 1.0 / tol))] * 3
-    acc = integrate_cell(table, [F(A[:, i]) for i in range(4)], F(l), inv_allow, StepSum.start(), mi.Bool(True))
+    acc = integrate_cell(Stretch(table, [F(A[:, i]) for i in range(4)], F(l), inv_allow), StepSum.start(), mi.Bool(True))
     assert bool(dr.all(acc.met))
     tau = np.array(acc.tau, np.float64)
     C = np.stack([np.array(c, np.float64) for c in acc.C], 1)

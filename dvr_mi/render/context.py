@@ -27,7 +27,7 @@ class RenderContext:
     field back after each loop), so its arrays are constants of the kernels, and setting a field
     after construction is an error. Fields:
 
-    * ``media``: the scene's media (:class:`dvr_mi.media.scene_media.SceneMedia`), ``rule``: the
+    * ``scene``: the scene rendered; ``media``: its media (:class:`dvr_mi.media.scene_media.SceneMedia`), ``rule``: the
       quadrature rule (:mod:`dvr_mi.rules.quadrature`), ``shade``: the shading mode
       (:mod:`dvr_mi.render.shading`);
     * ``dx``: the step in world units and ``tau_stop``: the optical depth at which a ray counts
@@ -42,7 +42,7 @@ class RenderContext:
       samples (the ``steps`` AOV).
     """
 
-    FIELDS = ("media", "rule", "shade", "dx", "tau_stop", "scene_bbox", "diagonal", "box", "background",
+    FIELDS = ("scene", "media", "rule", "shade", "dx", "tau_stop", "scene_bbox", "diagonal", "box", "background",
               "environment", "area_emitters", "skipping", "grey", "bricked", "max_steps", "max_segments",
               "count_steps")
 
@@ -135,11 +135,11 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     ctx = None
 
     def transmittance(p, d, dist, idx, active, u):   # shadow rays, once ctx exists
-        return walks.transmittance(scene, ctx, p, d, dist, idx, active, u)
+        return walks.transmittance(ctx, p, d, dist, idx, active, u)
 
     shade = SHADING_MODES[integrator.shading](integrator.shading_params, scene, media, transmittance)
     ctx = RenderContext(
-        media=media, rule=integrator.rule, shade=shade, dx=consts[0], tau_stop=consts[1],
+        scene=scene, media=media, rule=integrator.rule, shade=shade, dx=consts[0], tau_stop=consts[1],
         scene_bbox=bbox, diagonal=diag,
         box=None if box is None else (mi.Point3f(*[consts[2 + i] for i in range(3)]),
                                       mi.Point3f(*[consts[5 + i] for i in range(3)])),

@@ -22,6 +22,7 @@ from ..media.bricks import brick_aovs, meets_owned
 from .context import RayInputs, RenderContext, prepare_context
 from ..core.stores import FrameStore
 from ..core.params import PropReader
+from ..rules.compositing import Pass
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
@@ -412,23 +413,23 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             active &= meets_owned(ctx.media, ray)      # after the draws: the same jitter as a whole render
         if not primal:
             inputs.primal = mi.Spectrum(state_in)
-            end = walks.front_to_back(scene, ctx, ray, inputs, active, True, mode, L=mi.Spectrum(state_in),
-                                      δL=mi.Spectrum(δL if δL is not None else 0.0))
+            adjoint = Pass(mode, mi.Spectrum(δL if δL is not None else 0.0))
+            end = walks.front_to_back(ctx, ray, inputs, active, True, adjoint, L=mi.Spectrum(state_in))
             return end.acc.δL, active, [], mi.Spectrum(state_in)
         if ctx.rule.pilot is not None:
-            inputs.pilot = walks.pilot_radiance(scene, ctx, ray, inputs, active)
+            inputs.pilot = walks.pilot_radiance(ctx, ray, inputs, active)
         aovs = []
         if self.compositing == "front_to_back":
-            end = walks.front_to_back(scene, ctx, ray, inputs, active, march=True)
+            end = walks.front_to_back(ctx, ray, inputs, active, march=True)
             L, steps = end.acc.L + dr.exp(-end.acc.tau) * end.I0, end.acc.steps
             if dr.hint(self.brick_aovs, mode="scalar"):
                 aovs = brick_aovs(ctx.media, ctx.bricked, ray, end.acc.tau)
         else:
-            end = walks.front_to_back(scene, ctx, ray, inputs, active, march=False)
+            end = walks.front_to_back(ctx, ray, inputs, active, march=False)
             # Two kernels, so that each calls Shape::compute_surface_interaction from one place
             # (two call sites in one kernel can make Dr.Jit 1.5.0 abort, see walks.next_boundary).
             dr.eval(end.I0, end.t_end, end.medium, inputs.u)
-            composited = walks.back_to_front(scene, ctx, ray, inputs, end, active)
+            composited = walks.back_to_front(ctx, ray, inputs, end, active)
             L, steps = composited.L, composited.steps
         return L, active, ([mi.Float(steps)] if self.steps_aov else []) + aovs, L
 

@@ -18,7 +18,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..media.bricks import owned_segment, owned_steps
-from ..rules.compositing import alpha_from_optical_depth, compensated, least, over, over_adjoint, propagate, under
+from ..rules.compositing import PRIMAL, Pass, alpha_from_optical_depth, compensated, least, over, over_adjoint, propagate, under
 from ..core.constants import SHADOW_DEPTH
 from ..rules.steps import Seen
 
@@ -96,15 +96,16 @@ def step_range(ctx, seg):
     return seg, mi.UInt32(0), n
 
 
-def seen_at(ctx, L, T, tau, inputs, primal, mode, δL) -> Seen:
+def seen_at(ctx, L, T, tau, inputs, pass_: Pass) -> Seen:
     """What the march has seen at a step (:class:`dvr_mi.rules.steps.Seen`): in the primal the
     radiance so far; in an adjoint pass, where ``L`` is the radiance still to come, the primal's
     radiance so far (the ray's primal value less L) and that rest; in both the transmittance T,
     the optical depth left before the march stops (``tau``: so far) and the shading."""
     left = ctx.tau_stop - least(tau)
-    if primal:
+    if pass_.primal:
         return Seen(L, T, inputs.pilot, depth_left=left, shade=ctx.shade)
-    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(mode, δL), depth_left=left, shade=ctx.shade)
+    return Seen(inputs.primal - L, T, inputs.pilot, rest=L, adjoint=(pass_.mode, pass_.δL), depth_left=left,
+                shade=ctx.shade)
 
 
 def shading(ctx, seg, p, sigma, c, active, inputs):
@@ -112,23 +113,23 @@ def shading(ctx, seg, p, sigma, c, active, inputs):
     the rule shaded its own nodes."""
     if ctx.rule.node_shading:
         return c, sigma
-    return ctx.shade(seg.idx, p, -seg.ray.d, seg.ray.wavelengths, sigma, c, active, inputs)
+    return ctx.shade(seg, p, sigma, c, active, inputs)
 
 
 @dr.syntax
-def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.Primal, δL=None) -> Radiance:
+def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, pass_: Pass = PRIMAL) -> Radiance:
     """March the segment front to back: C += T alpha c, tau += sigma h, T = exp(-tau) (both sums
     compensated within the segment, :func:`dvr_mi.rules.compositing.over`).
 
-    One body for both passes, as Mitsuba's ``prbvolpath``: in an adjoint pass (``mode``
-    Forward / Backward, ``acc.L`` the primal radiance, ``δL`` the adjoint radiance) the same
+    One body for both passes, as Mitsuba's ``prbvolpath``: in an adjoint pass (``pass_``: its
+    mode, Forward / Backward, and ``δL``, the adjoint radiance; ``acc.L`` the primal radiance) the same
     samples are evaluated again attached to the parameters (``dr.resume_grad``), transparent
     ones too (a derivative can be non-zero where sigma is 0), ``L`` is peeled by each step's
     emission and the step's contribution (:func:`dvr_mi.rules.compositing.over_adjoint`) is
     backpropagated scaled by ``δL`` (Backward) or its tangent added to ``acc.δL`` (Forward).
     Constant memory per ray: nothing is taped. Early termination stops where the primal stopped
     (the same optical depth): the gradient of what was rendered."""
-    primal = mode == dr.ADMode.Primal
+    primal, (mode, δL) = pass_.primal, pass_
     rule, media = ctx.rule, ctx.media
     L, tau, steps, δL_out = acc.L, acc.tau, acc.steps, acc.δL
     seg, k, n = step_range(ctx, seg)
@@ -146,7 +147,7 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, mode=dr.ADMode.
         evaluate = sample if primal else True
         if evaluate:
             with dr.resume_grad(when=not primal):
-                seen = seen_at(ctx, L, T, tau, inputs, primal, mode, δL)
+                seen = seen_at(ctx, L, T, tau, inputs, pass_)
                 sigma, c, carry, tangent = rule.optics(media, seg, step, carry, sample, seen=seen)
                 # the primal shades only what is seen; the adjoint also what has a derivative
                 shaded = sample & (dr.max(sigma) > 0.0) if primal else sample

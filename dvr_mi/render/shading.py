@@ -96,9 +96,13 @@ class Emission:
         g, _ = self.gradient(idx, p, active)
         return None, self.opacity(g)
 
-    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
+    def __call__(self, seg, p, sigma, colour, active, inputs=None):
+        """(emitted colour, sigma_t) of the sample at the world point p of the segment ``seg``
+        (its medium, its ray's direction and wavelengths; :class:`dvr_mi.rules.steps.Segment`)
+        whose classification is (sigma, colour); ``inputs``: the ray's
+        :class:`dvr_mi.render.context.RayInputs`."""
         if self.modulate:
-            g, _ = self.gradient(idx, p, active)
+            g, _ = self.gradient(seg.idx, p, active)
             sigma = self.modulated(sigma, g)
         return colour, sigma
 
@@ -126,8 +130,8 @@ class Phong(Emission):
             return mi.Spectrum(1.0)
         return mi.Spectrum(self.ambient)
 
-    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
-        F, g = self.lighting(idx, p, wo, wavelengths, active)
+    def __call__(self, seg, p, sigma, colour, active, inputs=None):
+        F, g = self.lighting(seg.idx, p, -seg.ray.d, seg.ray.wavelengths, active)
         return colour * F, self.modulated(sigma, g)
 
     def lighting(self, idx, p, wo, wavelengths, active):
@@ -181,7 +185,8 @@ class SingleScatter(Emission):
             out = dr.select(sel, mi.Float(val[0] if dr.size_v(val) > 0 and not isinstance(val, mi.Float) else val), out)
         return out
 
-    def __call__(self, idx, p, wo, wavelengths, sigma, colour, active, inputs=None):
+    def __call__(self, seg, p, sigma, colour, active, inputs=None):
+        idx, wo, wavelengths = seg.idx, -seg.ray.d, seg.ray.wavelengths
         if self.modulate:
             g, _ = self.gradient(idx, p, active)
             sigma = self.modulated(sigma, g)

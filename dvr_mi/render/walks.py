@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from ..rules.compositing import least
+from ..rules.compositing import PRIMAL, Pass, least
 from ..space.geometry import ray_box
 from ..core.constants import SHADOW_DEPTH
 from .marches import Radiance, march_back_to_front, march_front_to_back, optical_depth, propagate
@@ -105,7 +105,7 @@ def medium_after(media, idx, pi):
 
 
 # -- the background --------------------------------------------------------------------------------
-def emitted_background(scene, ctx, si, query, active, escaped=False):
+def emitted_background(ctx, si, query, active, escaped=False):
     """I0: radiance of what the ray sees where it ends: the environment (called directly, not
     through an emitter pointer, so a new scene reuses the kernel) where it hits nothing more (or
     ``escaped``: it left the scene's bounding box; ``si`` None: every lane did), or an emitting
@@ -120,32 +120,32 @@ def emitted_background(scene, ctx, si, query, active, escaped=False):
         I0 = dr.select(missed, mi.Spectrum(ctx.environment.eval(env_si, missed)), I0)
     if ctx.area_emitters:
         hit = active & ~missed
-        I0 = dr.select(hit, mi.Spectrum(si.emitter(scene).eval(si, hit)), I0)
+        I0 = dr.select(hit, mi.Spectrum(si.emitter(ctx.scene).eval(si, hit)), I0)
     return I0
 
 
-def background_term(scene, ctx, si, query, ends, escaped, acc, mode, δL):
+def background_term(ctx, si, query, ends, escaped, acc, pass_: Pass):
     """(I0 of the lanes ``ends``, the radiance state): in an adjoint pass the term T I0 is
     differentiated in I0 and propagated (:func:`dvr_mi.render.marches.propagate`), I0 detached."""
-    if mode == dr.ADMode.Primal:
-        return emitted_background(scene, ctx, si, query, ends, escaped), acc
+    if pass_.primal:
+        return emitted_background(ctx, si, query, ends, escaped), acc
     with dr.resume_grad():
-        bg = emitted_background(scene, ctx, si, query, ends, escaped)
-        δL_out = propagate(mode, δL, dr.exp(-acc.tau) * bg, ends, acc.δL)
+        bg = emitted_background(ctx, si, query, ends, escaped)
+        δL_out = propagate(pass_.mode, pass_.δL, dr.exp(-acc.tau) * bg, ends, acc.δL)
     return dr.detach(bg), Radiance(acc.L, acc.tau, acc.steps, δL_out)
 
 
 # -- front to back ---------------------------------------------------------------------------------
-def front_to_back(scene, ctx, ray, inputs, active, march, mode=dr.ADMode.Primal, L=None, δL=None) -> WalkEnd:
+def front_to_back(ctx, ray, inputs, active, march, pass_: Pass = PRIMAL, L=None) -> WalkEnd:
     """Walk the ray front to back through its media, marching each one ('over') when ``march``
     (:func:`surface_front_to_back`; in a scene that is one box of medium, its one segment from a
-    slab test, :func:`box_front_to_back`). In an adjoint pass (``mode`` Forward / Backward) ``L``
-    is the primal radiance, peeled by the replay, and ``δL`` the adjoint radiance."""
+    slab test, :func:`box_front_to_back`). In an adjoint pass (``pass_``: its mode, Forward /
+    Backward, and the adjoint radiance δL) ``L`` is the primal radiance, peeled by the replay."""
     walk = surface_front_to_back if ctx.box is None else box_front_to_back
-    return walk(scene, ctx, ray, inputs, active, march, mode, Radiance.start(ctx, L), δL)
+    return walk(ctx, ray, inputs, active, march, pass_, Radiance.start(ctx, L))
 
 
-def box_front_to_back(scene, ctx, ray, inputs, active, march, mode, acc, δL) -> WalkEnd:
+def box_front_to_back(ctx, ray, inputs, active, march, pass_: Pass, acc) -> WalkEnd:
     """:func:`surface_front_to_back` where the scene is one box holding medium 0 and nothing else
     (:func:`dvr_mi.space.geometry.single_box`): the ray's one segment in it from a slab test, no surface
     query; every ray ends escaping the scene (the background, if any, is the environment). The
@@ -157,20 +157,20 @@ def box_front_to_back(scene, ctx, ray, inputs, active, march, mode, acc, δL) ->
         hit, t0, t1 = ray_box(ray.o, ray.d, *ctx.box)
         a, b = ctx.media.clip(idx, ray, dr.maximum(t0, 0.0), dr.minimum(t1, t_far))
         inside = mi.Bool(active) & hit & (t1 > 0.0)
-        acc = march_front_to_back(ctx, Segment(ray, idx, a, b, ctx.dx, inputs.u), inputs, acc, inside, mode, δL)
-    I0, acc = background_term(scene, ctx, None, ray, active, True, acc, mode, δL)
+        acc = march_front_to_back(ctx, Segment(ray, idx, a, b, ctx.dx, inputs.u), inputs, acc, inside, pass_)
+    I0, acc = background_term(ctx, None, ray, active, True, acc, pass_)
     return WalkEnd(acc, I0, mi.Float(t_out), mi.UInt32(NO_MEDIUM))
 
 
 @dr.syntax
-def surface_front_to_back(scene, ctx, ray, inputs, active, march, mode, acc, δL) -> WalkEnd:
+def surface_front_to_back(ctx, ray, inputs, active, march, pass_: Pass, acc) -> WalkEnd:
     """Walk the ray from the eye boundary by boundary: the stretch up to each boundary lies in
     the medium on the incoming side of it (as the boundary's normal says), so a camera inside a
     volume, or on its face, needs no sensor medium; past other surfaces the medium carries on.
     Each stretch is marched when ``march``; the walk ends at an opaque surface, when the ray
     leaves the scene's bounding box, after ``max_segments`` boundaries or where the ray is
     opaque."""
-    media = ctx.media
+    scene, media = ctx.scene, ctx.media
     t_far = ray_end(ctx, ray)
     t_out = t_far * (1.0 + BOUNDARY_OFFSET) + 1e-3 * ctx.diagonal  # clear of every shape
     t = mi.Float(0.0)
@@ -189,12 +189,12 @@ def surface_front_to_back(scene, ctx, ray, inputs, active, march, mode, acc, δL
         if dr.hint(march, mode="scalar"):
             a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
             acc = march_front_to_back(ctx, Segment(ray, idx, a, b, ctx.dx, inputs.u), inputs, acc,
-                                      alive & (idx != NO_MEDIUM), mode, δL)
+                                      alive & (idx != NO_MEDIUM), pass_)
         # a crossing on the far face of the scene's bounding box is the last: nothing lies
         # beyond it, so the ray escapes without a query that would find nothing
         escaped = crossing & (t_hit >= t_far * (1.0 - BOUNDARY_OFFSET))
         ends = alive & (~crossing | escaped)
-        bg, acc = background_term(scene, ctx, si, query, ends, escaped, acc, mode, δL)
+        bg, acc = background_term(ctx, si, query, ends, escaped, acc, pass_)
         I0[ends] = bg
         t_end[ends] = dr.select(pi.is_valid() & ~escaped, dr.minimum(t_hit, t_far), t_out)
         idx[boundary] = media.index_of(si.target_medium(query.d))
@@ -204,10 +204,10 @@ def surface_front_to_back(scene, ctx, ray, inputs, active, march, mode, acc, δL
     return WalkEnd(acc, I0, t_end, idx)
 
 
-def pilot_radiance(scene, ctx, ray, inputs, active):
+def pilot_radiance(ctx, ray, inputs, active):
     """Each ray's radiance (largest channel, background included) by the rule's pilot rule (the
     adaptive rule's error budget is relative to it), in a kernel of its own."""
-    end = front_to_back(scene, ctx.with_rule(ctx.rule.pilot), ray, inputs, active, march=True)
+    end = front_to_back(ctx.with_rule(ctx.rule.pilot), ray, inputs, active, march=True)
     level = dr.max(end.acc.L + dr.exp(-end.acc.tau) * end.I0)
     dr.eval(level)
     return level
@@ -215,11 +215,11 @@ def pilot_radiance(scene, ctx, ray, inputs, active):
 
 # -- back to front ---------------------------------------------------------------------------------
 @dr.syntax
-def back_to_front(scene, ctx, ray, inputs, end: WalkEnd, active) -> BackToFront:
+def back_to_front(ctx, ray, inputs, end: WalkEnd, active) -> BackToFront:
     """Walk the ray back from where it ends (``end``: t_end, in its medium) to the eye,
     compositing 'under' from the background I0. Samples sit where the front-to-back walk puts
     them. Runs in a kernel of its own (see :func:`next_boundary`)."""
-    media = ctx.media
+    scene, media = ctx.scene, ctx.media
     t_end = end.t_end
     idx = mi.UInt32(end.medium)    # a copy: the caller's array must not change
     back = mi.Ray3f(ray)
@@ -254,11 +254,11 @@ def back_to_front(scene, ctx, ray, inputs, end: WalkEnd, active) -> BackToFront:
 
 # -- shadow rays -----------------------------------------------------------------------------------
 @dr.syntax
-def transmittance(scene, ctx, o, d, dist, idx, active, u):
+def transmittance(ctx, o, d, dist, idx, active, u):
     """Transmittance from o (in medium idx) along the unit direction d over a distance dist
     (inf: out of the scene), through the media on the way with the same quadrature and the
     jitter u; 0 where an opaque surface is in between. For shadow rays."""
-    media = ctx.media
+    scene, media = ctx.scene, ctx.media
     ray = mi.Ray3f(o, d)
     t_far = ray_end(ctx, ray)
     idx = mi.UInt32(idx)           # a copy: the caller's medium index must not change

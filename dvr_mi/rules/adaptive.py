@@ -90,7 +90,7 @@ class AdaptiveRule(PreintegratedRule):
             l = end - t0
             s_mid = media.field(idx, ray(lo + t0 + 0.5 * l), ray.wavelengths, active)
             T = T_seen * dr.exp(-dr.min(tau))
-            tau_f, C_f, good = self.embedded(media, idx, s0, s_mid, s1, l, T, behind, budget, active)
+            tau_f, C_f, good = self.embedded(media, idx, (s0, s_mid, s1), l, (T, behind, budget), active)
             accept = good | (l <= h * (0.5 ** self.MAX_DEPTH)) | (tries >= self.MAX_TRIES)
             tries += 1
             if accept:
@@ -108,11 +108,14 @@ class AdaptiveRule(PreintegratedRule):
         return tau, C
 
     @staticmethod
-    def embedded(media, idx, s0, s_mid, s1, l, T, behind, budget, active):
+    def embedded(media, idx, samples, l, weights, active):
         """(tau, C, good) of a sub-step of length l from its two halves (each exact for data
         linear along it), and whether they meet the budget against the whole sub-step: the
         embedded error estimate, weighted by the transmittance T in front and the radiance
-        ``behind``, and no feature hidden between the three samples."""
+        ``behind`` (``weights``: (T, behind, budget)), and no feature hidden between the three
+        ``samples`` (the front, the midpoint and the back)."""
+        (s0, s_mid, s1), (T, behind, budget) = samples, weights
+
         def exact(front, back, h):                     # each lane's medium, exactly
             return media.each_prepared(idx, active, lambda st, m: st.segment_exact(front, back, h, m),
                                        (mi.Spectrum(0.0), mi.Spectrum(0.0)))

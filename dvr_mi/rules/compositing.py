@@ -8,6 +8,8 @@ tau_i = sigma_i dx the optical depth of step i and alpha_i = 1 - exp(-tau_i) its
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import drjit as dr
 import mitsuba as mi
 
@@ -92,6 +94,21 @@ def over_adjoint(L, L_comp, T, tau, tau_comp, tau_k, c):
     L_next, L_comp_next = kahan_add(L, L_comp, type(L)(-dr.detach(Le)))
     Lo = Le - compensated(L_next, L_comp_next) * (tau_k - tau_k0)
     return L_next, L_comp_next, tau_next, tau_comp_next, dr.exp(-tau_next), Lo
+
+
+class Pass(NamedTuple):
+    """The pass a walk and its marches run in: ``mode``, ``dr.ADMode.Primal`` or, in an adjoint
+    pass, ``Forward`` / ``Backward``, and there ``δL``, the adjoint radiance (None in the primal)."""
+    mode: object = dr.ADMode.Primal
+    δL: object = None
+
+    @property
+    def primal(self) -> bool:
+        return self.mode == dr.ADMode.Primal
+
+
+#: The primal pass.
+PRIMAL = Pass()
 
 
 def propagate(mode, δL, Lo, active, δL_out):

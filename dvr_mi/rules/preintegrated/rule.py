@@ -5,6 +5,8 @@ and what it prepares of each medium of the scene (:func:`steps_of`): a ``tfmediu
 albedo are the data (:class:`LinearSteps`)."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import drjit as dr
 import mitsuba as mi
 
@@ -40,6 +42,15 @@ def segments_of(medium, dx) -> TransferFunctionSegments:
     return TransferFunctionSegments(medium, dx, medium.table_range or medium.data_range())
 
 
+class StepEnds(NamedTuple):
+    """Both ends of a step: the world points ``p_front``, ``p_back`` and the samples there
+    (``front``, ``back``: :meth:`dvr_mi.media.adapters.MediumAdapter.field`)."""
+    p_front: object
+    p_back: object
+    front: tuple
+    back: tuple
+
+
 class ClassifiedSteps:
     """The steps of a ``tfmedium``: the data value at both ends of a step (``front[0]``,
     ``back[0]``: :meth:`dvr_mi.media.adapters.MediumAdapter.field`), classified by the
@@ -63,9 +74,10 @@ class ClassifiedSteps:
         tau, C, _ = self.segments.exact(front[0], back[0], h, active)
         return mi.Spectrum(tau), spectrum_of(C)
 
-    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+    def segment_replay(self, ends: "StepEnds", h, wavelengths, replay, active):
         """The step's adjoint: its exact integral's panels replayed, the samples at the world
-        points p_front, p_back taken again attached (:func:`dvr_mi.rules.preintegrated.tables.segment_replay`)."""
+        points of its ``ends`` taken again attached (:func:`dvr_mi.rules.preintegrated.tables.segment_replay`)."""
+        p_front, p_back, front, back = ends
         m, profile = self.adapter.medium, self.segments.profile
         knots = AttachedKnots(profile, m.tf_values.array, m.scale_param)
         expand = self.adapter.adjoint == dr.ADMode.Backward
@@ -96,7 +108,8 @@ class LinearSteps:
         tau, C, _ = segment_integral(linear_ends(front, back), mi.Float(0.0), mi.Float(1.0), h, active)
         return mi.Spectrum(spectrum_of(tau)), spectrum_of(C)
 
-    def segment_replay(self, p_front, p_back, front, back, h, wavelengths, replay, active):
+    def segment_replay(self, ends: "StepEnds", h, wavelengths, replay, active):
+        p_front, p_back, front, back = ends
         field = self.adapter.field
 
         def attached():
@@ -226,9 +239,9 @@ class PreintegratedRule(RiemannRule):
             # (:func:`dvr_mi.rules.preintegrated.tables.segment_replay`), a forward-mode tangent returned
             mode, δL = seen.adjoint
             replay = Replay(mode, δL, seen.T, seen.rest, mi.Float)
-            p_front, p_back, h, wavelengths = seg.at(step.lo), seg.at(step.hi), step.h, seg.ray.wavelengths
+            ends, h, wavelengths = StepEnds(seg.at(step.lo), seg.at(step.hi), front, back), step.h, seg.ray.wavelengths
             tangent = media.each_prepared(seg.idx, active, lambda st, m: (
-                st.segment_replay(p_front, p_back, front, back, h, wavelengths, replay, m),), (mi.Spectrum(0.0),))[0]
+                st.segment_replay(ends, h, wavelengths, replay, m),), (mi.Spectrum(0.0),))[0]
         return sigma, c, carry, tangent
 
     def depth(self, media, seg: Segment, step: Step, carry, active):

@@ -27,6 +27,7 @@ The optical depth of a linear segment needs only the prefix integral of sigma (:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import drjit as dr
@@ -147,14 +148,29 @@ class LinearEnds:
         return mi.Int32(0)
 
 
-def _values_on_piece(profile, xa, va, xc, vc, xf, span, flat, h, t, replayed=False):
+class SegmentLine(NamedTuple):
+    """A segment of length ``h`` as :func:`segment_integral` walks it: the data runs linearly from
+    ``xf`` by ``span`` (``flat``: span is 0) through the piecewise-linear ``profile``, its knots
+    crossed in the order ``ascending`` says (``step``: +1 or -1 from one knot to the next)."""
+    profile: object
+    xf: object
+    span: object
+    flat: object
+    h: object
+    ascending: object
+    step: object
+
+
+def _values_on_piece(line: SegmentLine, knot_a, knot_c, t, replayed=False):
     """(colour channels, sigma channels) at distance t of a segment (data xf + span t / h) on
-    the piece between knots (xa, va) and (xc, vc), clamped to the piece.
+    the piece between knots ``knot_a`` = (xa, va) and ``knot_c`` = (xc, vc), clamped to the piece.
 
     ``replayed``: as a replay forms them, attached (:func:`segment_replay`): the piece's linear
     function neither clamped to the piece (the detached walk put t inside it, up to rounding; a
     clamp at an end that a panel shares with a knot would drop the value's derivative there) nor
     held at xf where the primal's span is 0 (``flat``: its derivative is not)."""
+    profile, xf, span, flat, h = line.profile, line.xf, line.span, line.flat, line.h
+    (xa, va), (xc, vc) = knot_a, knot_c
     x = dr.fma(span, t / h, xf) if replayed else dr.select(flat, xf, dr.fma(span, t / h, xf))
     width = xc - xa
     finite = dr.isfinite(width) & (width > 0)
@@ -171,17 +187,18 @@ def _composite(tau, C, d_tau, d_C):
     return [a + b for a, b in zip(tau, d_tau)], C
 
 
-def _panel_end(profile, xf, span, flat, h, ascending, step, t, p):
+def _panel_end(line: SegmentLine, t, p):
     """Where the next panel of :func:`segment_integral` from t ends, the next knot crossing or
     optical depth PANEL_DEPTH, whichever comes first: (its end, the piece index after it, the
     panel's values (c0, s0, c1, s1): colour and sigma channels at t and at its end)."""
-    xa, va = profile.knot(p)
-    xc, vc = profile.knot(p + 1)
-    far = dr.select(ascending, xc, xa)
+    xf, span, flat, h = line.xf, line.span, line.flat, line.h
+    xa, va = line.profile.knot(p)
+    xc, vc = line.profile.knot(p + 1)
+    far = dr.select(line.ascending, xc, xa)
     t_far = dr.select(flat | dr.isinf(far), h, h * (far - xf) / dr.select(flat, 1.0, span))
     t_next = dr.clip(t_far, t, h)
-    c0, s0 = _values_on_piece(profile, xa, va, xc, vc, xf, span, flat, h, t)
-    c1, s1 = _values_on_piece(profile, xa, va, xc, vc, xf, span, flat, h, t_next)
+    c0, s0 = _values_on_piece(line, (xa, va), (xc, vc), t)
+    c1, s1 = _values_on_piece(line, (xa, va), (xc, vc), t_next)
     l = t_next - t
     # panels of optical depth <= PANEL_DEPTH (the deepest channel decides)
     cut = 0.5 * l * _maximum([a + b for a, b in zip(s0, s1)]) > PANEL_DEPTH
@@ -189,13 +206,13 @@ def _panel_end(profile, xf, span, flat, h, ascending, step, t, p):
     s1 = [dr.select(cut, dr.lerp(a, b, f), b) for a, b in zip(s0, s1)]
     c1 = [dr.select(cut, dr.lerp(a, b, f), b) for a, b in zip(c0, c1)]
     end = dr.select(cut, t + f * l, t_next)
-    return end, dr.select(cut, p, p + step), (c0, s0, c1, s1)
+    return end, dr.select(cut, p, p + line.step), (c0, s0, c1, s1)
 
 
-def _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C):
+def _next_panel(line: SegmentLine, t, p, tau, C):
     """One iteration of :func:`segment_integral`: the next panel (:func:`_panel_end`),
     composited onto (tau, C). Returns (t, p, tau, C) after it."""
-    end, p, (c0, s0, c1, s1) = _panel_end(profile, xf, span, flat, h, ascending, step, t, p)
+    end, p, (c0, s0, c1, s1) = _panel_end(line, t, p)
     d_tau, d_C = panel(end - t, s0, s1, c0, c1)
     tau, C = _composite(tau, C, d_tau, d_C)
     return end, p, tau, C
@@ -203,12 +220,12 @@ def _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C):
 
 def _walk_start(profile, xf, xb, h, active):
     """The state :func:`segment_integral` and :func:`segment_replay` start from: (active,
-    ascending, p, step, span, flat, t, tau, C, iterations, cap)."""
+    the :class:`SegmentLine`, p, t, tau, C, iterations, cap)."""
     Float = type(xf)
     ascending = xb >= xf
     span = xb - xf
-    return (mi.Bool(active) & (h > 0), ascending, profile.start(xf, ascending),
-            dr.select(ascending, mi.Int32(1), mi.Int32(-1)), span, span == 0.0, Float(0.0),
+    line = SegmentLine(profile, xf, span, span == 0.0, h, ascending, dr.select(ascending, mi.Int32(1), mi.Int32(-1)))
+    return (mi.Bool(active) & (h > 0), line, profile.start(xf, ascending), Float(0.0),
             [Float(0.0) for _ in range(profile.sigmas)], [Float(0.0) for _ in range(profile.colours)],
             mi.Int32(0), profile.n + 8 + 2 * int(DEPTH_CUTOFF / PANEL_DEPTH))
 
@@ -224,9 +241,9 @@ def segment_integral(profile, xf, xb, h, active=True):
     Worked numbers: a grey step transfer function (sigma 0 below x = 1, 2 above, colour 1) with
     xf = 0, xb = 2, h = 1: the back half of the segment has sigma 2, so tau = 1 and
     C = e^0 (1 - e^-1) = 0.63212."""
-    active, ascending, p, step, span, flat, t, tau, C, it, cap = _walk_start(profile, xf, xb, h, active)
+    active, line, p, t, tau, C, it, cap = _walk_start(profile, xf, xb, h, active)
     while dr.hint(active, label="dvr: pre-integrated segment"):
-        t, p, tau, C = _next_panel(profile, xf, span, flat, h, ascending, step, t, p, tau, C)
+        t, p, tau, C = _next_panel(line, t, p, tau, C)
         it += 1
         active &= (t < h) & (_minimum(tau) < DEPTH_CUTOFF) & (it < cap)
     return tau, C, 1.0 - dr.exp(-tau[0])
@@ -267,16 +284,17 @@ def segment_replay(profile, attached, xf, xb, h, replay, active=True):
     (:func:`dvr_mi.rules.compositing.contribute`; ``replay``: :class:`dvr_mi.rules.compositing.Replay`),
     T_in the transmittance in front of the panel within the segment, B the radiance behind it.
     Returns the segment's forward-mode image tangent (else 0)."""
-    active, ascending, p, step, span, flat, t, tau, C, it, cap = _walk_start(profile, xf, xb, h, active)
+    active, line, p, t, tau, C, it, cap = _walk_start(profile, xf, xb, h, active)
     tangent = mi.Spectrum(0.0)
     while dr.hint(active, label="dvr: pre-integrated segment (adjoint)"):
         with dr.suspend_grad():
-            end, p_next, _ = _panel_end(profile, xf, span, flat, h, ascending, step, t, p)
+            end, p_next, _ = _panel_end(line, t, p)
         knots, xf_a, xb_a = attached()
         xa, va = knots.knot(p)
         xc, vc = knots.knot(p + 1)
-        c0, s0 = _values_on_piece(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, flat, h, t, replayed=True)
-        c1, s1 = _values_on_piece(knots, xa, va, xc, vc, xf_a, xb_a - xf_a, flat, h, end, replayed=True)
+        attached_line = line._replace(profile=knots, xf=xf_a, span=xb_a - xf_a)
+        c0, s0 = _values_on_piece(attached_line, (xa, va), (xc, vc), t, replayed=True)
+        c1, s1 = _values_on_piece(attached_line, (xa, va), (xc, vc), end, replayed=True)
         d_tau, d_C = panel(end - t, s0, s1, c0, c1)
         T_in = [dr.exp(-x) for x in tau]
         k = [ch if len(tau) > 1 else 0 for ch in range(len(C))]

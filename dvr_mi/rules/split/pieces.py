@@ -289,22 +289,47 @@ def panels_for(pb: PieceBound, depth, weight, active, T=None):
     return panels, ~over
 
 
-def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay=None, cell=None,
-                    reach=None, light=None) -> StepSum:
-    """``acc`` followed by the piece u in [ua, ub] of a stretch of length l, where the data (the
-    cubic a) stays within one linear interval of the transfer function. ``inv_allow``: per channel
-    1 / the error allowed per unit of transmittance share (1 / (tolerance x max(L so far,
-    1e-3))), then 1 / the tolerance; or None for the optical depth alone (shadow rays). ``replay``: an adjoint pass (:func:`replay_piece`,
-    the piece's ``cell`` read again for it). ``reach``: (lowest, highest) data value on the
-    piece; None: its ends' values (a monotone piece). ``light``: the shading at the quadrature
-    nodes (:class:`NodeShading`: the lighting, :func:`shaded_emission`; gradient opacity,
-    :func:`modulated_piece`), None: emission by parts."""
+class Stretch(NamedTuple):
+    """A ray's stretch inside one cell, as its pieces are integrated: the transfer function's
+    ``table`` (:class:`KnotTable`), the data along the stretch, the cubic ``a`` in u = t / l in
+    [0, 1], its length ``l``, and ``inv_allow``: per channel 1 / the error allowed per unit of
+    transmittance share (1 / (tolerance x max(L so far, 1e-3))), then 1 / the tolerance, or None
+    for the optical depth alone (shadow rays). ``light``: the shading at the quadrature nodes
+    (:class:`NodeShading`: the lighting, :func:`shaded_emission`; gradient opacity,
+    :func:`modulated_piece`), None: emission by parts. ``replay``: an adjoint pass
+    (:func:`replay_piece`), with the stretch's ``cell`` (:class:`Cell`) read again for it."""
+    table: object
+    a: tuple
+    l: object
+    inv_allow: object
+    light: object = None
+    replay: object = None
+    cell: object = None
+
+
+class Piece(NamedTuple):
+    """A piece u in [ua, ub] of a stretch of length ``l`` along which the data, the cubic ``a``,
+    stays within one linear ``interval`` of the transfer function ((x0, its values v0, their
+    slopes m), the extinction scaled: :meth:`KnotTable.interval`)."""
+    a: tuple
+    ua: object
+    ub: object
+    l: object
+    interval: tuple
+
+
+def integrate_piece(stretch: Stretch, ua, ub, acc: StepSum, active, reach=None) -> StepSum:
+    """``acc`` followed by the piece u in [ua, ub] of the ``stretch``, where the data stays
+    within one linear interval of the transfer function. ``reach``: (lowest, highest) data value
+    on the piece; None: its ends' values (a monotone piece)."""
+    table, a, l, inv_allow, light = stretch.table, stretch.a, stretch.l, stretch.inv_allow, stretch.light
     i = table.interval_index(cubic(a, 0.5 * (ua + ub)))
-    if replay is not None:
-        return replay_piece(table, cell, i, ua, ub, inv_allow, acc, active, replay, reach)
+    if stretch.replay is not None:
+        return replay_piece(stretch, i, ua, ub, acc, active, reach)
     x0, v0, m = table.interval(i)
+    piece = Piece(a, ua, ub, l, (x0, v0, m))
     if light is not None and light.modulated:
-        tau, C, met = modulated_piece(a, ua, ub, l, (x0, v0, m), inv_allow, active, light)
+        tau, C, met = modulated_piece(piece, inv_allow, active, light)
         return acc.then(tau, C, met)
     tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
     if inv_allow is None:
@@ -312,25 +337,25 @@ def integrate_piece(table, a, ua, ub, l, inv_allow, acc: StepSum, active, replay
     # no extinction, no emission (the by-parts terms would cancel only to round-off)
     T_end = dr.exp(-tau)
     if light is None:
-        C, met = piece_emission(a, ua, ub, l, (x0, v0, m), tau, T_end, inv_allow, active & (tau > 0.0), reach)
+        C, met = piece_emission(piece, tau, T_end, inv_allow, active & (tau > 0.0), reach)
     else:
-        C, met = shaded_emission(a, ua, ub, l, (x0, v0, m), tau, T_end, inv_allow, active & (tau > 0.0), light)
+        C, met = shaded_emission(piece, tau, T_end, inv_allow, active & (tau > 0.0), light)
     return acc.then(tau, [dr.select(tau > 0.0, c, 0.0) for c in C], met, T_p=T_end)
 
 
-def emission_ends(a, ua, ub, interval, T_end):
+def emission_ends(piece: Piece, T_end):
     """The exact terms c(ua) - c(ub) T(ub) of a piece's emission by parts (r, g, b; T_end: the
     piece's transmittance T(ub))."""
-    x0, v0, m = interval
-    sa, sb = cubic(a, ua), cubic(a, ub)
+    x0, v0, m = piece.interval
+    sa, sb = cubic(piece.a, piece.ua), cubic(piece.a, piece.ub)
     return [dr.fma(m[i], sa - x0, v0[i]) - dr.fma(m[i], sb - x0, v0[i]) * T_end for i in range(3)]
 
 
-def piece_panels(a, ua, ub, l, interval, tau, T_end, inv_allow, active, reach=None):
+def piece_panels(piece: Piece, tau, T_end, inv_allow, active, reach=None):
     """(panels, met) of a piece's emission integral (:func:`panels_for`, the piece's bound; the
     extinction's largest value at an end of ``reach``, the data's range on the piece, its ends'
     values where None; T_end = exp(-tau))."""
-    x0, v0, m = interval
+    a, ua, ub, l, (x0, v0, m) = piece
     sa, sb = (cubic(a, ua), cubic(a, ub)) if reach is None else reach
     sig_max = dr.maximum(dr.fma(m[3], sa - x0, v0[3]), dr.fma(m[3], sb - x0, v0[3]))
     pb = PieceBound(a, ua, ub - ua, l, m[3], dr.maximum(sig_max, 0.0))
@@ -353,13 +378,14 @@ def panel_sum(a, ua, width, start, l, interval):
 
 
 @dr.syntax
-def piece_emission(a, ua, ub, l, interval, tau, T_end, inv_allow, active, reach=None):
+def piece_emission(piece: Piece, tau, T_end, inv_allow, active, reach=None):
     """(C rgb, bound met): the emission of a piece of optical depth tau (T_end = exp(-tau)) seen
     from its front, by parts, c(ua) - c(ub) T(ub) + int c'(u) T(u) du with c' = m_c s'(u), the
     integral on the panels of :func:`panels_for` (``interval``: the transfer function's linear
     piece, x0, its values v0 and slopes m, extinction scaled)."""
-    C = emission_ends(a, ua, ub, interval, T_end)
-    panels, met = piece_panels(a, ua, ub, l, interval, tau, T_end, inv_allow, active, reach)
+    a, ua, ub, l, interval = piece
+    C = emission_ends(piece, T_end)
+    panels, met = piece_panels(piece, tau, T_end, inv_allow, active, reach)
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
     j = mi.UInt32(0)
@@ -392,11 +418,11 @@ class NodeShading:
                 None if G is None else real(G))
 
 
-def shaded_panel(a, ua, width, start, l, interval, light, active, nodes=GL_NODES, weights=GL_WEIGHTS):
+def shaded_panel(piece: Piece, width, start, light, active, nodes=GL_NODES, weights=GL_WEIGHTS):
     """Gauss-Legendre (``nodes``, ``weights`` on [0, 1]) of the shaded emission
-    c(s) F sigma(s) T l on the panel [start, start + width] of a piece that starts at ua (T from
-    ua; r, g, b)."""
-    x0, v0, m = interval
+    c(s) F sigma(s) T l on the panel [start, start + width] of the piece (T from its start ua;
+    r, g, b)."""
+    a, ua, _, l, (x0, v0, m) = piece
     out = [real(0.0)] * 3
     for node, w in zip(nodes, weights):
         u = dr.fma(node, width, start)
@@ -409,14 +435,15 @@ def shaded_panel(a, ua, width, start, l, interval, light, active, nodes=GL_NODES
 
 
 @dr.syntax
-def shaded_sum(a, ua, ub, l, interval, light, panels, active, nodes=GL_NODES, weights=GL_WEIGHTS):
+def shaded_sum(piece: Piece, light, panels, active, nodes=GL_NODES, weights=GL_WEIGHTS):
     """Gauss-Legendre sums (:func:`shaded_panel`, r, g, b) of a piece's shaded emission on
     ``panels`` equal panels."""
+    ua, ub = piece.ua, piece.ub
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = [real(0.0)] * 3
     j = mi.UInt32(0)
     while dr.hint(active & (j < panels), label="dvr: split shaded panels"):
-        p = shaded_panel(a, ua, width, dr.fma(real(j), width, ua), l, interval, light, active, nodes, weights)
+        p = shaded_panel(piece, width, dr.fma(real(j), width, ua), light, active, nodes, weights)
         g = [g[c] + p[c] for c in range(3)]
         j += 1
     return g
@@ -429,7 +456,7 @@ def sums_gap(g, h, inv_allow):
 
 
 @dr.syntax
-def shaded_emission(a, ua, ub, l, interval, tau, T_end, inv_allow, active, light: NodeShading):
+def shaded_emission(piece: Piece, tau, T_end, inv_allow, active, light: NodeShading):
     """(C rgb, estimate met): a piece's emission with the shading at the quadrature nodes,
     int c(s) F(u) sigma(s) T(u) l du (F: ``light``), where the lighting is not a polynomial (and
     has kinks: where N . L or R . V changes sign, where the gradient falls below the flat
@@ -442,13 +469,12 @@ def shaded_emission(a, ua, ub, l, interval, tau, T_end, inv_allow, active, light
     :func:`piece_emission`."""
     room = piece_room(tau, T_end)
     panels = mi.UInt32(1)
-    g = shaded_sum(a, ua, ub, l, interval, light, panels, active)
-    over = active & (sums_gap(g, shaded_sum(a, ua, ub, l, interval, light, panels, active, GL2_NODES, GL2_WEIGHTS),
-                              inv_allow) > room)
+    g = shaded_sum(piece, light, panels, active)
+    over = active & (sums_gap(g, shaded_sum(piece, light, panels, active, GL2_NODES, GL2_WEIGHTS), inv_allow) > room)
     met = ~over
     while dr.hint(over, label="dvr: split shaded panel count"):
         panels *= 2
-        finer = shaded_sum(a, ua, ub, l, interval, light, panels, over)
+        finer = shaded_sum(piece, light, panels, over)
         met = sums_gap(finer, g, inv_allow) <= room
         g = finer
         over &= ~met & (panels < MAX_SHADED_PANELS)
@@ -476,14 +502,14 @@ GL_INTEGRATION = _integration_matrix(GL_NODES)
 
 
 @dr.syntax
-def modulated_sums(a, ua, ub, l, interval, light, panels, active):
+def modulated_sums(piece: Piece, light, panels, active):
     """(tau, C rgb) of a piece whose extinction the gradient opacity scales at the nodes,
     sigma(s) G(u), on ``panels`` equal panels: per panel 4-point Gauss-Legendre of sigma G for
     its optical depth and of c(s) F sigma G T for its emission, the depth from the panel's start
     to each node from the degree-3 interpolant of sigma G at the nodes (:data:`GL_INTEGRATION`,
     as the reference integrator does), T from the piece's start; F 1 where the mode does not
     light."""
-    x0, v0, m = interval
+    a, ua, ub, l, (x0, v0, m) = piece
     width = (ub - ua) / real(dr.maximum(panels, 1))
     tau, C, T0 = real(0.0), [real(0.0)] * 3, real(1.0)
     j = mi.UInt32(0)
@@ -513,7 +539,7 @@ def modulated_sums(a, ua, ub, l, interval, light, panels, active):
 
 
 @dr.syntax
-def modulated_piece(a, ua, ub, l, interval, inv_allow, active, light: NodeShading):
+def modulated_piece(piece: Piece, inv_allow, active, light: NodeShading):
     """(tau, C rgb, estimate met) of a piece with gradient opacity at the nodes
     (:func:`modulated_sums`): neither its depth nor its emission is exact now, so both are
     summed on P = 1, 2, 4, ... panels until two successive sums differ by no more than the
@@ -522,12 +548,12 @@ def modulated_piece(a, ua, ub, l, interval, inv_allow, active, light: NodeShadin
     changes what lies behind by that relative amount), at most :data:`MAX_SHADED_PANELS`; the
     finer sums are returned. An estimate, not a bound."""
     panels = mi.UInt32(1)
-    tau, C = modulated_sums(a, ua, ub, l, interval, light, panels, active)
+    tau, C = modulated_sums(piece, light, panels, active)
     over = mi.Bool(active)
     met = mi.Bool(True)
     while dr.hint(over, label="dvr: split modulated panel count"):
         panels *= 2
-        tau_f, C_f = modulated_sums(a, ua, ub, l, interval, light, panels, over)
+        tau_f, C_f = modulated_sums(piece, light, panels, over)
         room = piece_room(tau_f)
         met = (sums_gap(C_f, C, inv_allow) <= room) & (dr.abs(tau_f - tau) * inv_allow[3] <= room)
         tau, C = tau_f, C_f
@@ -536,8 +562,8 @@ def modulated_piece(a, ua, ub, l, interval, inv_allow, active, light: NodeShadin
 
 
 @dr.syntax
-def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay: Replay, reach=None) -> StepSum:
-    """The adjoint side of :func:`integrate_piece` (as :func:`dvr_mi.rules.compositing.over_adjoint` is
+def replay_piece(stretch: Stretch, i, ua, ub, acc: StepSum, active, reach=None) -> StepSum:
+    """The adjoint side of :func:`integrate_piece` (interval ``i`` of the stretch's table) (as :func:`dvr_mi.rules.compositing.over_adjoint` is
     of a step): the piece's emission C and depth tau evaluated again attached to the parameters
     (the crossings ua, ub detached: the transfer function is continuous at its control points, so
     the boundary terms of neighbouring pieces cancel), and its contribution
@@ -545,13 +571,14 @@ def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay
     radiance behind it (the step's rest, less this step's emission up to and including the
     piece). The attached values are formed inside the loop body that propagates them: once per
     panel for the panels' sum (its colour slope detached), once after it for the rest."""
+    table, cell, inv_allow, replay = stretch.table, stretch.cell, stretch.inv_allow, stretch.replay
     l = cell.l
     with dr.suspend_grad():                              # what the primal computed, detached
         a_d = cell.cubic()
         interval_d = table.interval(i)
         x0_d, v0_d, m_d = interval_d
         tau_d = l * linear_extinction_depth(a_d, x0_d, v0_d[3], m_d[3], ua, ub)
-        panels, met = piece_panels(a_d, ua, ub, l, interval_d, tau_d, dr.exp(-tau_d), inv_allow, active, reach)
+        panels, met = piece_panels(Piece(a_d, ua, ub, l, interval_d), tau_d, dr.exp(-tau_d), inv_allow, active, reach)
     T_in = acc.T                                         # in front of the piece, within the step
     width = (ub - ua) / real(dr.maximum(panels, 1))
     g = real(0.0)
@@ -570,7 +597,7 @@ def replay_piece(table, cell, i, ua, ub, inv_allow, acc: StepSum, active, replay
     x0, v0, m = interval
     tau = l * linear_extinction_depth(a, x0, v0[3], m[3], ua, ub)
     T_end = dr.exp(-tau)
-    ends = emission_ends(a, ua, ub, interval, T_end)
+    ends = emission_ends(Piece(a, ua, ub, l, interval), T_end)
     C = [dr.fma(m[c], g, ends[c]) for c in range(3)]
     C_d = [dr.detach(c) for c in C]
     emitted = replay.from_eye([dr.fma(T_in, C_d[c], acc.C[c]) for c in range(3)])
@@ -631,21 +658,20 @@ class PieceWalk:
 
 
 @dr.syntax
-def integrate_cell(table, a, l, inv_allow, acc: StepSum, active, replay=None, cell=None, reach=None,
-                   light=None) -> StepSum:
-    """``acc`` followed by a stretch of length l inside one cell, the data along it the cubic a
+def integrate_cell(stretch: Stretch, acc: StepSum, active, reach=None) -> StepSum:
+    """``acc`` followed by a ``stretch`` inside one cell, the data along it the cubic ``a``
     (detached) in u = t / l in [0, 1], piece by piece in one loop (:class:`PieceWalk`): the
     stretch's monotone sections (between the cubic's turning points) are cut where they cross a
     control point, in the order they cross them (each knot at most once per section: the next
     one is sought past the last one crossed, so the loop ends). ``reach``: (lo, hi), the cell's
     corner range (the trilinear field stays within it); where no control point lies strictly
-    inside it the stretch is one piece, whatever the cubic does. ``light``: the shading at the
-    quadrature nodes (:class:`NodeShading`), None: emission alone."""
+    inside it the stretch is one piece, whatever the cubic does."""
+    table, a = stretch.table, stretch.a
     walk = PieceWalk.start(table, a, reach)
     active = mi.Bool(active)
     while dr.hint(active, label="dvr: split pieces"):
         ub, span, passes, x = walk.piece(table, a, reach)
-        acc = integrate_piece(table, a, walk.u, ub, l, inv_allow, acc, active, replay, cell, span, light)
+        acc = integrate_piece(stretch, walk.u, ub, acc, active, span)
         walk = walk.past(a, ub, passes, x)
         active &= ~walk.done(table)
     return acc

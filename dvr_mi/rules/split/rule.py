@@ -11,7 +11,7 @@ from ...core.constants import SHADOW_DEPTH
 from ..preintegrated.rule import PreintegratedRule
 from ..steps import NO_SAMPLE, Segment, Step, step_optics
 from .pieces import NodeShading
-from .volume import SplitVolume
+from .volume import RaySpan, SplitQuery, SplitVolume
 
 
 def split_medium(adapter, store) -> "SplitMedium":
@@ -43,13 +43,10 @@ class SplitMedium:
     def __init__(self, adapter, volume):
         self.adapter, self.volume = adapter, volume
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, depth_left=None, shading=None):
-        """(tau, C, tangent) of the ray's stretch [lo, hi] (``ends``: lo is the segment's entry,
-        hi its exit), split at cells and control points, each piece within its share of
-        ``allow`` (None: tau alone, C 0), passing over empty macrocells; ``replay``: an adjoint
-        pass; ``depth_left``: the optical depth at which the stretch stops (None: never);
-        ``shading``: the shading at the quadrature nodes (None: emission)."""
-        return self.volume.split(ray, lo, hi, ends, allow, active, replay, self.adapter.grid, depth_left, shading)
+    def split(self, span: RaySpan, query: SplitQuery, active):
+        """(tau, C, tangent) of the ray's ``span``, split at cells and control points as the
+        ``query`` asks (:class:`dvr_mi.rules.split.volume.SplitQuery`), passing over empty macrocells."""
+        return self.volume.split(span, query, active, self.adapter.grid)
 
 
 class SplitRule(PreintegratedRule):
@@ -128,8 +125,9 @@ class SplitRule(PreintegratedRule):
             # and return detached values, a forward-mode tangent returned
             mode, δL = seen.adjoint
             replay = Replay(mode, δL, seen.T, seen.rest)
-        tau, C, tangent = self.split(media, seg, step, self.allowance(seen), active, replay,
-                                     None if seen is None else seen.depth_left, self.shading_at_nodes(seg, seen))
+        query = SplitQuery(self.allowance(seen), replay, None if seen is None else seen.depth_left,
+                           self.shading_at_nodes(seg, seen))
+        tau, C, tangent = self.split(media, seg, step, query, active)
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
@@ -145,13 +143,12 @@ class SplitRule(PreintegratedRule):
                            shade.lit, shade.modulate, ray)
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
-        tau, _, _ = self.split(media, seg, step, None, active, None, SHADOW_DEPTH, None)
+        tau, _, _ = self.split(media, seg, step, SplitQuery(depth_left=SHADOW_DEPTH), active)
         return tau, carry
 
-    def split(self, media, seg: Segment, step: Step, allow, active, replay, depth_left, shading):
+    def split(self, media, seg: Segment, step: Step, query: SplitQuery, active):
         """(tau, C, tangent) of each lane's stretch of the step in its medium, split with each
         piece's error bounded (:meth:`SplitMedium.split`)."""
-        ray, lo, hi, ends = seg.ray, step.lo, step.hi, self.ends(seg, step)
-        return media.each_prepared(seg.idx, active, lambda st, m: st.split(ray, lo, hi, ends, allow, m, replay, depth_left,
-                                                                           shading),
+        span = RaySpan(seg.ray, step.lo, step.hi, self.ends(seg, step))
+        return media.each_prepared(seg.idx, active, lambda st, m: st.split(span, query, m),
                                    (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Spectrum(0.0)))

@@ -8,6 +8,8 @@ segment over the grid's range, so only the cells split the ray and the transmitt
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import drjit as dr
 import mitsuba as mi
@@ -17,7 +19,7 @@ from ...space.geometry import ray_box
 from ...space.grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
 from ...space.skipping import clear_cells
 from ..compositing import to_channels
-from .pieces import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, integrate_cell, integrate_piece, real
+from .pieces import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, Stretch, integrate_cell, integrate_piece, real
 from ...classification.transfer_function import zero_runs
 
 
@@ -31,6 +33,30 @@ def refuse_spectral():
 #: found its cell waits for the others' search, and a lane that found none goes on searching in
 #: the next iteration (3: the fastest of 1, 2, 3 and 6 on the CT head frame).
 SEARCH_CELLS = 3
+
+
+class RaySpan(NamedTuple):
+    """The stretch [lo, hi] of ``ray`` a split integrates; ``ends``: (lo is its segment's entry,
+    hi its exit)."""
+    ray: object
+    lo: object
+    hi: object
+    ends: tuple
+
+
+class SplitQuery(NamedTuple):
+    """What a split stretch is asked for. ``allow``: per channel the error the stretch may make
+    per unit of transmittance share (tolerance x max(L so far, 1e-3)), then the tolerance itself;
+    None: the optical depth alone. ``replay``: an adjoint pass
+    (:class:`dvr_mi.rules.compositing.Replay`), whose pieces propagate their own contributions;
+    None: the primal. ``depth_left``: the walk stops after the cell where the stretch's optical
+    depth reaches it (early ray termination; None: never). ``shading``: the shading at the
+    quadrature nodes (:class:`dvr_mi.rules.split.pieces.NodeShading` of the ray; None: emission
+    alone)."""
+    allow: object = None
+    replay: object = None
+    depth_left: object = None
+    shading: object = None
 
 
 class SplitVolume:
@@ -108,26 +134,20 @@ class SplitVolume:
         hi = dr.select(ends[1] & (dr.abs(hi - t1) <= near), t1, hi)
         return lo, hi
 
-    def split(self, ray, lo, hi, ends, allow, active, replay=None, grid=None, depth_left=None, shading=None):
-        """(tau, C, tangent) over [lo, hi] (its ends on the box's faces in float64:
-        :meth:`box_ends`), in float64: cell by cell (between planes through voxel centres the
-        data along the ray is the cubic of the cell's 8 corners), each split at its turning
-        points and control points (:class:`dvr_mi.rules.split.pieces.PieceWalk`), composited front to
-        back: the primal by :meth:`seen_cells`, an adjoint pass by :meth:`every_cell`.
-        ``allow``: per channel the error the stretch may make per unit of transmittance share
-        (tolerance x max(L so far, 1e-3)), then the tolerance itself; None: the optical depth
-        alone. ``replay``: an adjoint pass (:class:`dvr_mi.rules.compositing.Replay`), whose pieces
-        propagate their own contributions; tangent: the forward-mode image tangent of the
-        stretch (else 0).
-        ``grid``: the medium's macrocells (:class:`dvr_mi.space.skipping.MacrocellGrid`; None: no
-        skipping); ``depth_left``: the walk stops after the cell where the stretch's optical
-        depth reaches it (early ray termination; None: never); ``shading``: the shading at the
-        quadrature nodes (:class:`dvr_mi.rules.split.pieces.NodeShading` of the ray; None: emission
-        alone)."""
+    def split(self, span: RaySpan, query: SplitQuery, active, grid=None):
+        """(tau, C, tangent) over the ``span`` [lo, hi] of its ray (its ends on the box's faces in
+        float64: :meth:`box_ends`), in float64: cell by cell (between planes through voxel
+        centres the data along the ray is the cubic of the cell's 8 corners), each split at its
+        turning points and control points (:class:`dvr_mi.rules.split.pieces.PieceWalk`),
+        composited front to back: the primal by :meth:`seen_cells`, an adjoint pass by
+        :meth:`every_cell`, as the ``query`` asks (:class:`SplitQuery`); tangent: the
+        forward-mode image tangent of the stretch in an adjoint pass (else 0). ``grid``: the
+        medium's macrocells (:class:`dvr_mi.space.skipping.MacrocellGrid`; None: no skipping)."""
+        ray, allow, replay = span.ray, query.allow, query.replay
         inv_allow = None if allow is None else [1.0 / real(v) for v in allow]
-        t, t_end = self.box_ends(ray, lo, hi, ends)
-        walk = CellWalk(self, ray, t, t_end, grid, shading)
-        stop = real(dr.inf) if depth_left is None else real(depth_left)
+        t, t_end = self.box_ends(ray, span.lo, span.hi, span.ends)
+        walk = CellWalk(self, ray, t, t_end, grid, query.shading)
+        stop = real(dr.inf) if query.depth_left is None else real(query.depth_left)
         active = mi.Bool(active) & (t_end > t)
         if replay is None:
             acc = self.seen_cells(walk, t, inv_allow, active, stop)
@@ -168,7 +188,7 @@ class SplitVolume:
             if held:                                  # a lane without a cell adds nothing
                 light = None if walk.shading is None else walk.shading.on(t_cell, l)
                 ub, span, passes, x = pieces.piece(table, a, reach)
-                acc = integrate_piece(table, a, pieces.u, ub, l, inv_allow, acc, held, None, None, span, light)
+                acc = integrate_piece(Stretch(table, a, l, inv_allow, light), pieces.u, ub, acc, held, span)
                 pieces = pieces.past(a, ub, passes, x)
                 done = pieces.done(table)
             t = dr.select(done, end, t)
@@ -214,8 +234,8 @@ class SplitVolume:
             cell, end = walk.cell(t)
             with dr.suspend_grad():
                 corners = cell.corners()
-            acc = integrate_cell(self.table, cell.cubic(corners), cell.l, inv_allow, acc, active, replay, cell,
-                                 corner_range(corners))
+            acc = integrate_cell(Stretch(self.table, cell.cubic(corners), cell.l, inv_allow, None, replay, cell), acc,
+                                 active, corner_range(corners))
             t = end
             active &= (t < walk.t_end) & (acc.tau < stop)
         return acc
