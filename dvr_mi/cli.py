@@ -239,16 +239,16 @@ def cmd_render_distributed(args, defines, move):
         raise SystemExit("dvr-mi: --bricks, --orbit and --workers must be >= 1")
     warnings.showwarning = lambda message, *_: print(f"dvr-mi: note: {message}", file=sys.stderr)
     t0 = time.perf_counter()
-    options = dict(workers=args.workers, scheduler=args.scheduler, spp=args.spp or 0, seed=args.seed,
-                   variant=args.variant, defines=defines)
+    cluster = args.scheduler or args.workers         # an address, else a number of local workers
+    options = dict(spp=args.spp or 0, seed=args.seed, variant=args.variant, defines=defines)
     frames = frame_list(args)
     what = "orbit" if args.orbit else "sweep" if args.sweep else "bricks"
     try:
         with progress_for(what, args) as progress:
             if args.bricks:
-                images = bricked_frames(args, frames, options, move, progress)
+                images = bricked_frames(args, frames, cluster, options, move, progress)
             else:
-                images = render_frames(args.scene, frames, move=move, progress=progress, **options)
+                images = render_frames(args.scene, frames, cluster, move, progress, **options)
     except DistributedRenderError as e:            # one line already; the worker's error is its cause
         if args.verbose:
             traceback.print_exception(e)
@@ -295,17 +295,17 @@ def frame_list(args):
     return [({key.strip(): v}, None) for v in values]
 
 
-def bricked_frames(args, frames, options, move, progress):
+def bricked_frames(args, frames, cluster, options, move, progress):
     """The frames, each rendered in --bricks bricks on one cluster: an orbit loads each brick once
     (the camera turns on the workers), a sweep loads them once per value (a default may change
     anything, the volume file included)."""
     from .distributed.bricked import BrickedRenderer, splittable
-    from .distributed.cluster import dask_client, render_frames
+    from .distributed.cluster import cluster_client, render_frames
     if not splittable(args.scene, options["defines"]):
-        return render_frames(args.scene, frames, move=move, progress=progress, **options)
-    workers, scheduler, defines = options.pop("workers"), options.pop("scheduler"), options.pop("defines")
+        return render_frames(args.scene, frames, cluster, move, progress, **options)
+    defines = options.pop("defines")
     images = []
-    with dask_client(workers, scheduler) as client:
+    with cluster_client(cluster) as client:
         sweeps = [d for d, _ in frames] if args.sweep else [{}]
         for extra in sweeps:
             with BrickedRenderer(args.scene, args.bricks, client, defines={**defines, **extra}, **options) as r:

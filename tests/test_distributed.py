@@ -11,7 +11,7 @@ import mitsuba as mi
 
 from conftest import float32_rtol
 
-from dvr_mi.distributed.bricked import render_bricked
+from dvr_mi.distributed.bricked import BrickedRenderer, render_bricked
 from dvr_mi.render.camera import orbit_angles, orbit_camera
 from dvr_mi.distributed.cluster import DistributedRenderError, composite, dask_client, render_frames
 from dvr_mi.distributed.resident import render_resident
@@ -81,7 +81,7 @@ def client():
 ])
 def test_bricked_equals_single(tmp_path, client, shading, bricks, origin):
     path = write_scene(tmp_path, shading, origin, fov=40 if "30" in origin or "25" in origin else 80)
-    assert_same(render_bricked(path, bricks, client=client), single(path))
+    assert_same(render_bricked(path, bricks, cluster=client), single(path))
 
 
 @pytest.mark.parametrize("bricks, origin", [(5, "30, 20, 25"), (8, "25, 25, 25"), (7, "0.5, 0.7, 0.3")])
@@ -93,10 +93,10 @@ def test_bricked_split_equals_single_split(tmp_path, client, bricks, origin):
     fov = 80 if bricks == 7 else 40
     path = write_scene(tmp_path, "emission", origin, fov=fov)
     defines = {"quadrature": "split"}
-    assert_same(render_bricked(path, bricks, client=client, defines=defines), single(path, **defines))
+    assert_same(render_bricked(path, bricks, cluster=client, defines=defines), single(path, **defines))
     path = write_scene(tmp_path, "phong", origin, fov=fov)
     phong = {**defines, "tolerance": "1e-5"}
-    assert_same(render_bricked(path, bricks, client=client, defines=phong), single(path, **phong), PHONG_RTOL)
+    assert_same(render_bricked(path, bricks, cluster=client, defines=phong), single(path, **phong), PHONG_RTOL)
 
 
 
@@ -116,7 +116,7 @@ def test_composite_worked_numbers():
 def test_orbit_and_sweep_frames_equal_single_renders(tmp_path, client):
     path = write_scene(tmp_path)
     angles = orbit_angles(3)
-    frames = render_frames(path, [({}, a) for a in angles[1:]] + [({"density": "2.5"}, None)], client=client)
+    frames = render_frames(path, [({}, a) for a in angles[1:]] + [({"density": "2.5"}, None)], cluster=client)
     for a, img in zip(angles[1:], frames):
         scene = mi.load_file(path)
         orbit_camera(scene, a)
@@ -135,7 +135,8 @@ def test_a_failing_brick_fails_the_render_by_name(tmp_path, client):
     path = write_scene(tmp_path)
     with pytest.raises(DistributedRenderError, match=r"brick 1 \(voxels \[10, 0, 0\]\.\.\[21, 21, 21\]\), pass 0 "
                                                      r"failed: MemoryError: out of memory \(injected\)"):
-        render_bricked(path, 2, client=client, task=fail_brick_two)
+        with BrickedRenderer(path, 2, client, task=fail_brick_two) as r:
+            r.render()
 
 
 def test_cli_bricks_and_a_corrupt_volume_leave_no_output(tmp_path):
@@ -179,18 +180,18 @@ def test_bricked_preintegrated_equals_single_preintegrated(tmp_path, client, sha
     ghost voxels: the composite is the single render to 1e-5, with jitter off and on."""
     path = write_scene(tmp_path, shading, origin, fov=80 if bricks == 7 else 40)
     defines = {"quadrature": "preintegrated"}
-    assert_same(render_bricked(path, bricks, client=client, defines=defines), single(path, **defines))
+    assert_same(render_bricked(path, bricks, cluster=client, defines=defines), single(path, **defines))
 
 
 def test_rules_a_brick_cannot_take_are_refused_by_name(tmp_path, client):
     path = write_scene(tmp_path)
     with pytest.raises(DistributedRenderError, match="adaptive sub-steps follow a pilot pass over the whole ray"):
-        render_bricked(path, 3, client=client, defines={"quadrature": "adaptive"})
+        render_bricked(path, 3, cluster=client, defines={"quadrature": "adaptive"})
     text = open(path).read().replace('<string name="quadrature" value="$quadrature"/>',
                                      '<string name="quadrature" value="$quadrature"/><float name="step_size" value="2.5"/>')
     long_steps = tmp_path / "long_steps.xml"
     long_steps.write_text(text)
     with pytest.raises(DistributedRenderError, match=r"'preintegrated' with steps of at most 2 voxels \(2: .* "
                                                      r"got step_size = 2.5"):
-        render_bricked(str(long_steps), 3, client=client, defines={"quadrature": "preintegrated"})
+        render_bricked(str(long_steps), 3, cluster=client, defines={"quadrature": "preintegrated"})
 

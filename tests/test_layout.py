@@ -266,3 +266,30 @@ def test_no_module_keeps_state_of_renders():
         found += [f"{rel}:{line}: id() in {sorted(names)}" for (line, _), names in sorted(within.items())
                   if not any((rel, name) in ID_CALLS for name in names)]
     assert not found, "\n".join(found)
+
+
+#: Most parameters of a function (``self`` and ``cls`` not counted; ``*args`` and ``**options``
+#: one each).
+MAX_PARAMETERS = 7
+
+#: Functions whose signature is another library's (and which).
+FOREIGN_SIGNATURES = {
+    ("dvr_mi/render/integrator.py", "sample"): "Mitsuba's ADIntegrator.sample",
+}
+
+
+def test_no_function_takes_more_than_seven_parameters():
+    """What belongs together travels together (a named tuple or a dataclass says what it is)."""
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                a = node.args
+                names = [x.arg for x in a.posonlyargs + a.args + a.kwonlyargs]
+                if names and names[0] in ("self", "cls"):
+                    names = names[1:]
+                n = len(names) + (a.vararg is not None) + (a.kwarg is not None)
+                if n > MAX_PARAMETERS and (rel, node.name) not in FOREIGN_SIGNATURES:
+                    found.append(f"{rel}:{node.lineno}: {node.name} takes {n} parameters")
+    assert not found, "\n".join(found)

@@ -129,3 +129,15 @@ class PropReader:
         raise ParameterError(
             f"{self.plugin}: unknown parameter {', '.join(msgs)}; known parameters: "
             + ", ".join(sorted(set(self.known))))
+
+
+def options_of(cls, caller, options):
+    """``cls(**options)`` (a dataclass of keyword options), an unknown name refused with the
+    ones there are: ``options_of(Serving, "Viewer", {"prot": 1})`` raises TypeError "Viewer:
+    unknown option 'prot'; the options are port, host, ..."."""
+    import dataclasses
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(options) - set(names))
+    if unknown:
+        raise TypeError(f"{caller}: unknown option {', '.join(map(repr, unknown))}; the options are {', '.join(names)}")
+    return cls(**options)

@@ -26,8 +26,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..media.bricks import layout, split_counts
-from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, ScenePlan, gather_named, worker_mitsuba, threads_per_task,
-                          composite, dask_client)
+from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, cluster_client,
+                      composite, gather_named, threads_per_task, worker_mitsuba)
 from ..core.errors import error_line
 from .resident import Frame, render_resident, release, visibility_order
 from ..volumes.files import volume_header
@@ -64,17 +64,18 @@ def xml_param(name, value):
 
 class BrickedRenderer:
     """The bricks of a scene's ``tfmedium`` volume file resident on a Dask cluster (module
-    docstring). ``scene``: a scene XML file (``defines``: its ``<default>`` values);
-    ``client``: a Dask client, else ``scheduler``: a scheduler's address, else a LocalCluster of
-    ``workers`` processes started here and closed by :meth:`close`. ``spp``/``seed``: the
-    defaults of :meth:`render`; ``task``: what runs a brick's frame on a worker
-    (:func:`dvr_mi.distributed.resident.render_resident`; tests wrap it)."""
+    docstring). ``scene``: a scene XML file; ``cluster``: a Dask client, a scheduler's address or
+    a number of worker processes started here and closed by :meth:`close`
+    (:func:`dvr_mi.distributed.cluster.cluster_client`); ``options``: ``defines`` (the scene's
+    ``<default>`` values), ``variant``, and ``spp`` and ``seed``, the defaults of :meth:`render`
+    (:class:`dvr_mi.distributed.cluster.RenderOptions`); ``task``: what runs a brick's frame on
+    a worker (:func:`dvr_mi.distributed.resident.render_resident`; tests wrap it)."""
 
-    def __init__(self, scene, bricks, client=None, scheduler=None, workers=None, defines=None,
-                 variant="llvm_ad_rgb", spp=0, seed=0, task=render_resident):
-        worker_mitsuba(variant, 0)
-        self.variant, self.spp, self.seed, self.task = variant, spp, seed, task
-        self.plan = plan = ScenePlan(scene, defines)
+    def __init__(self, scene, bricks, cluster=None, task=render_resident, **options):
+        options = RenderOptions.of("BrickedRenderer", options)
+        worker_mitsuba(options.variant, 0)
+        self.variant, self.spp, self.seed, self.task = options.variant, options.spp, options.seed, task
+        self.plan = plan = ScenePlan(scene, options.defines)
         plan.integrator()
         plan.volume_medium()
         plan.check_film()
@@ -92,7 +93,7 @@ class BrickedRenderer:
         self.integrator_params = {}
         self.camera, self.angle, self.move, self.tf, self._tf_versions = None, None, None, None, 0
         self._stack = contextlib.ExitStack()
-        self.client = client if client is not None else self._stack.enter_context(dask_client(workers, scheduler))
+        self.client = self._stack.enter_context(cluster_client(cluster))
         self.threads = threads_per_task(self.client)
         self.homes = {}
         try:
@@ -290,15 +291,15 @@ def splittable(scene_path, defines=None):
     return False
 
 
-def render_bricked(scene_path, bricks, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
-                   defines=None, client=None, task=render_resident):
-    """One frame of a scene rendered brick-parallel (:class:`BrickedRenderer`, its bricks
-    dropped after): the (H, W, 3) image. A scene without a ``tfmedium`` volume file is rendered
-    whole, as one task (with a :class:`BrickingWarning`)."""
-    worker_mitsuba(variant, 0)
-    if not splittable(scene_path, defines):
+def render_bricked(scene_path, bricks, cluster=None, **options):
+    """One frame of a scene rendered brick-parallel on ``cluster`` (:class:`BrickedRenderer`, its
+    bricks dropped after; ``options``: ``spp``, ``seed``, ``variant``, ``defines``): the (H, W, 3)
+    image. A scene without a ``tfmedium`` volume file is rendered whole, as one task (with a
+    :class:`BrickingWarning`)."""
+    checked = RenderOptions.of("render_bricked", options)
+    worker_mitsuba(checked.variant, 0)
+    if not splittable(scene_path, checked.defines):
         from .cluster import render_frames
-        return render_frames(scene_path, [({}, None)], workers, scheduler, spp, seed, variant, defines,
-                             client)[0][..., :3]
-    with BrickedRenderer(scene_path, bricks, client, scheduler, workers, defines, variant, spp, seed, task) as r:
+        return render_frames(scene_path, [({}, None)], cluster, **options)[0][..., :3]
+    with BrickedRenderer(scene_path, bricks, cluster, **options) as r:
         return r.render()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import logging
 import os
 import xml.etree.ElementTree as ET
@@ -23,6 +24,7 @@ import numpy as np
 
 from ..render.camera import CameraMove
 from ..core.errors import error_line, innermost
+from ..core.params import options_of
 from ..core.interrupts import forkserver_without_ctrl_c
 
 
@@ -223,13 +225,42 @@ def is_empty_brick(scene):
     return float(np.max(bound)) == 0.0
 
 
-def render_frame(xml_text, variant, seed, search_path, spp=0, angle=None, threads=0, move=None):
+@dataclasses.dataclass(frozen=True)
+class RenderOptions:
+    """What every task of a distributed render renders with: ``spp`` samples per pixel (0: the
+    scene's), the ``seed``, the Mitsuba ``variant`` the workers load, and ``defines``, the scene
+    file's ``<default>`` values to set (names to strings)."""
+    spp: int = 0
+    seed: int = 0
+    variant: str = "llvm_ad_rgb"
+    defines: dict = None
+
+    @classmethod
+    def of(cls, caller, options) -> "RenderOptions":
+        """The options a function takes as keywords (``options``), checked by name."""
+        return options_of(cls, caller, options)
+
+
+@contextlib.contextmanager
+def cluster_client(cluster=None):
+    """A Dask client of ``cluster``: a ``distributed.Client`` (used as it is), a scheduler's
+    address (a string), or a number of worker processes of a LocalCluster started here and
+    closed after (None: the core count; :func:`dask_client`)."""
+    if cluster is not None and not isinstance(cluster, (int, str)):
+        yield cluster
+        return
+    scheduler = cluster if isinstance(cluster, str) else None
+    with dask_client(workers=None if scheduler else cluster, scheduler=scheduler) as client:
+        yield client
+
+
+def render_frame(xml_text, search_path, options: RenderOptions, angle=None, threads=0, move=None):
     """A whole frame (H, W, C) of the scene text; ``move``: a :class:`dvr_mi.render.camera.CameraMove`
     of its camera, ``angle``: then a turntable turn by that many radians."""
-    mi = worker_mitsuba(variant, threads)
+    mi = worker_mitsuba(options.variant, threads)
     scene = load_scene_text(xml_text, search_path)
     (move or CameraMove()).apply(scene, angle or 0.0)
-    img = np.array(mi.render(scene, seed=seed, spp=spp), np.float32)
+    img = np.array(mi.render(scene, seed=options.seed, spp=options.spp), np.float32)
     _release(scene)
     return img
 
@@ -325,17 +356,19 @@ def composite(pieces, background):
     return (L + T[..., None] * np.asarray(background, np.float64)[..., :3]).astype(np.float32)
 
 
-def render_frames(scene_path, frames, workers=None, scheduler=None, spp=0, seed=0, variant="llvm_ad_rgb",
-                  defines=None, client=None, move=None, progress=None):
-    """Frames as Dask tasks: ``frames`` a list of (XML defaults to set, orbit angle or None),
-    each camera moved by ``move`` (a :class:`dvr_mi.render.camera.CameraMove`) before its turn;
-    returns the images in order (``progress(done, total, "frames")`` as they finish)."""
-    worker_mitsuba(variant, 0)
-    plan = ScenePlan(scene_path, defines)
+def render_frames(scene_path, frames, cluster=None, move=None, progress=None, **options):
+    """Frames as Dask tasks on ``cluster`` (:func:`cluster_client`): ``frames`` a list of (XML
+    defaults to set, orbit angle or None), each camera moved by ``move`` (a
+    :class:`dvr_mi.render.camera.CameraMove`) before its turn; ``options``: ``spp``, ``seed``,
+    ``variant``, ``defines`` (:class:`RenderOptions`). Returns the images in order
+    (``progress(done, total, "frames")`` as they finish)."""
+    options = RenderOptions.of("render_frames", options)
+    worker_mitsuba(options.variant, 0)
+    plan = ScenePlan(scene_path, options.defines)
     texts = [plan.text(extra=d) for d, _ in frames]
-    with (contextlib.nullcontext(client) if client is not None else dask_client(workers, scheduler)) as c:
+    with cluster_client(cluster) as c:
         threads = threads_per_task(c)
-        futures = [c.submit(render_frame, t, variant, seed, plan.search_path, spp, angle, threads, move, pure=False)
+        futures = [c.submit(render_frame, t, plan.search_path, options, angle, threads, move, pure=False)
                    for t, (_, angle) in zip(texts, frames)]
         if progress is not None:
             from distributed import as_completed

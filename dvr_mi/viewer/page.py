@@ -12,11 +12,13 @@ import asyncio
 import json
 import os
 import sys
+from dataclasses import dataclass
 
 import numpy as np
 
 from .frames import FrameLoop
 from ..core.outputs import write_image
+from ..core.params import options_of
 from .view import Settings, ViewerError, View, check_folder
 
 #: Degrees of orbit per pixel of drag.
@@ -187,12 +189,14 @@ class Page:
             return
         self._use(doc, f"transfer function file '{name}'")
 
-    def on_settings(self, shading, quadrature, tolerance, step, size, spp, background, light, **_):
+    def on_settings(self, **state):
+        """The render controls changed: the page's ``state`` as :class:`Settings`."""
         try:
-            light_v = tuple(float(c) for c in str(light).replace(",", " ").split())
-            self.view.set_settings(Settings(shading=shading, quadrature=quadrature, tolerance=float(tolerance),
-                                            step=float(step or 0), size=int(size), spp=int(spp),
-                                            background=float(background), light=light_v))
+            light_v = tuple(float(c) for c in str(state["light"]).replace(",", " ").split())
+            self.view.set_settings(Settings(shading=state["shading"], quadrature=state["quadrature"],
+                                            tolerance=float(state["tolerance"]), step=float(state["step"] or 0),
+                                            size=int(state["size"]), spp=int(state["spp"]),
+                                            background=float(state["background"]), light=light_v))
         except (ViewerError, ValueError, TypeError) as e:
             self.state.message = f"settings not used: {e}"
             return
@@ -350,19 +354,31 @@ def serve_view(view, port=0, host="127.0.0.1", open_browser=True, fps=20.0, read
     return 0
 
 
+@dataclass(frozen=True)
+class Serving:
+    """How a :class:`Viewer` serves its page: on ``host``:``port`` (0: a free port), at most ``fps``
+    frames a second while the input moves, in a Jupyter iframe ``height`` pixels high."""
+    port: int = 0
+    host: str = "127.0.0.1"
+    fps: float = 20.0
+    height: int = 720
+
+
 class Viewer:
     """The viewer of ``source`` served from a thread of this process, for Python and Jupyter:
     ``Viewer("head.nii.gz", preset="ct-bone")`` loads (errors raise here), serves on
     127.0.0.1 (a free port, or ``port``) and returns once the page is up; ``viewer.url``;
     in a Jupyter cell the object shows the page (an iframe); :meth:`stop` ends it.
     ``view`` is its :class:`View` (the camera, transfer function and settings, which
-    Python may change too: call ``viewer.frames.changed()`` after)."""
+    Python may change too: call ``viewer.frames.changed()`` after). ``serving``: ``port``,
+    ``host``, ``fps``, ``height`` (:class:`Serving`)."""
 
-    def __init__(self, source, preset=None, defines=None, port=0, host="127.0.0.1", fps=20.0, frame=None,
-                 component=None, height=720):
+    def __init__(self, source, preset=None, defines=None, frame=None, component=None, **serving):
         import threading
+        serving = options_of(Serving, "Viewer", serving)
+        port, host, fps = serving.port, serving.host, serving.fps
         self.view = prepare(source, preset, defines, frame, component)
-        self.height, self.url = height, None
+        self.height, self.url = serving.height, None
         up, failed = threading.Event(), []
 
         def run():

@@ -12,11 +12,27 @@ from __future__ import annotations
 
 import os
 import xml.etree.ElementTree as ET
+from typing import NamedTuple
 
 from ..core.outputs import write_text
 
 #: XML tags of Mitsuba's property values.
 VALUE_TAGS = ("float", "integer", "boolean", "string")
+
+
+class SavedView(NamedTuple):
+    """What :meth:`SceneFile.write` puts in a scene: the sensor's ``to_world`` (4x4), ``fov``, film
+    ``size`` (square) and ``spp``; the ``dvr`` integrator's properties ``integrator`` (replacing
+    its own); the ``tfmedium``'s ``transfer_function`` (a JSON path); the constant emitter's
+    ``background`` (rgb) and the directional emitter's ``light`` direction where given."""
+    to_world: list
+    fov: float
+    size: int
+    spp: int
+    integrator: dict
+    transfer_function: str
+    background: tuple = None
+    light: tuple = None
 
 
 class SceneFileError(ValueError):
@@ -60,13 +76,10 @@ class SceneFile:
                                           "string": str}[child.tag](text)
         return out
 
-    def write(self, path, *, to_world, fov, size, spp, integrator: dict, transfer_function: str,
-              background=None, light=None):
-        """Write the scene to ``path``: the sensor's ``to_world`` (4x4), ``fov``, film ``size``
-        (square) and ``spp``; the ``dvr`` integrator's properties ``integrator`` (replacing its
-        own); the ``tfmedium``'s ``transfer_function`` (a JSON path); the constant emitter's
-        ``background`` and the directional emitter's ``light`` direction where given. Volume
-        and transfer-function paths become absolute (the file may go to another folder)."""
+    def write(self, path, view: SavedView):
+        """Write the scene to ``path`` with the ``view`` (:class:`SavedView`). Volume and
+        transfer-function paths become absolute (the file may go to another folder)."""
+        to_world, fov, size, spp, integrator, transfer_function, background, light = view
         root = ET.fromstring(ET.tostring(self.root))
         for d in root.findall("default"):
             if d.get("name") in self.defines:

@@ -20,7 +20,7 @@ import numpy as np
 from ..render.camera import look_at, rotation, up_axis, volume_centre
 from ..classification.transfer_function import BETWEEN_POINTS, EXTINCTION, TransferFunctionError, from_dict, to_paraview
 from ..core.outputs import write_json
-from .scene_file import SceneFile, SceneFileError
+from .scene_file import SavedView, SceneFile, SceneFileError
 
 SHADINGS = ("emission", "phong")
 RULES = ("riemann", "preintegrated", "split")
@@ -382,9 +382,8 @@ class View:
             s = self.settings
             tf_path = os.path.splitext(os.path.abspath(path))[0] + ".tf.json"
             write_json(tf_path, self.tf_document)
-            self.file.write(path, to_world=self.orbit.matrix().tolist(), fov=self.fov, size=s.size,
-                            spp=int(spp or s.spp), integrator=s.integrator(self.base_integrator),
-                            transfer_function=tf_path, background=[s.background] * 3, light=s.light)
+            self.file.write(path, SavedView(self.orbit.matrix().tolist(), self.fov, s.size, int(spp or s.spp),
+                                            s.integrator(self.base_integrator), tf_path, [s.background] * 3, s.light))
         return path, tf_path
 
     def close(self):

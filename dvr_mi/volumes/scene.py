@@ -80,9 +80,19 @@ def _vec(v):
     return ", ".join(f"{float(x):.9g}" for x in v)
 
 
-def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", res=512, spp=4, series=None, pick=None):
+#: The ``<default>`` values of a volume's scene (:func:`scene_xml`): the film's edge and samples per pixel.
+SCENE_DEFAULTS = {"res": 512, "spp": 4}
+
+
+def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", series=None, pick=None, **defaults):
     """The scene XML text (see the module docstring); ``transfer_function`` is a JSON path,
-    ``series`` a DICOM series UID, ``pick`` a :class:`dvr_mi.volumes.files.Pick` (a frame or component)."""
+    ``series`` a DICOM series UID, ``pick`` a :class:`dvr_mi.volumes.files.Pick` (a frame or
+    component); ``defaults``: its ``<default>`` values (:data:`SCENE_DEFAULTS`, ``res`` and ``spp``)."""
+    unknown = sorted(set(defaults) - set(SCENE_DEFAULTS))
+    if unknown:
+        raise TypeError(f"scene_xml: unknown default {', '.join(map(repr, unknown))}; the defaults are "
+                        f"{', '.join(SCENE_DEFAULTS)}")
+    res, spp = ({**SCENE_DEFAULTS, **defaults}[k] for k in ("res", "spp"))
     chosen = "" if series is None else f"\n        <string name=\"series\" value={quoteattr(series)}/>"
     if pick is not None and pick.frame is not None:
         chosen += f"\n        <integer name=\"frame\" value=\"{pick.frame}\"/>"
