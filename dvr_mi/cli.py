@@ -15,6 +15,7 @@ from .core.outputs import IMAGE_EXTENSIONS, replaced_atomically, srgb8
 from .render.camera import VIEWS
 from .core.interrupts import Interrupts, caused_by_interrupt, interruptible
 from .core.progress import Progress
+import re
 
 
 def progress_for(what, args):
@@ -214,7 +215,6 @@ def named(path, key, value):
     >>> named("out/f.png", "tf", "tf/a b.json")
     'out/f_tf-tf_a_b.json.png'
     """
-    import re
     stem, ext = os.path.splitext(path)
     return f"{stem}_{re.sub(r'[^A-Za-z0-9.+-]', '_', key)}-{re.sub(r'[^A-Za-z0-9.+-]', '_', value)}{ext}"
 

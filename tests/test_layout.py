@@ -293,3 +293,43 @@ def test_no_function_takes_more_than_seven_parameters():
                 if n > MAX_PARAMETERS and (rel, node.name) not in FOREIGN_SIGNATURES:
                     found.append(f"{rel}:{node.lineno}: {node.name} takes {n} parameters")
     assert not found, "\n".join(found)
+
+
+def deferred_imports():
+    """(modules that may be imported inside a function, files that may import the package's own
+    modules there) from docs/model.md's table of deferred imports."""
+    import re
+    text = (ROOT / "docs" / "model.md").read_text()
+    table = text.split("<!-- deferred imports: read by tests/test_layout.py -->", 1)[1].split("<!-- end deferred", 1)[0]
+    modules, own = set(), set()
+    for row in table.strip().splitlines()[2:]:
+        imported, by, _ = [c.strip() for c in row.strip("|").split("|")]
+        if imported == "the package's own modules":
+            own.update(re.findall(r"`([^`]+)`", by))
+        else:
+            modules.update(re.findall(r"`([^`]+)`", imported))
+    return modules, own
+
+
+def test_imports_inside_functions_are_the_deferred_ones_docs_model_names():
+    modules, own = deferred_imports()
+    assert "mitsuba" in modules and "dvr_mi/cli.py" in own
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        package = ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1])
+        for func in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(func, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for n in ast.walk(func):
+                if isinstance(n, ast.ImportFrom) and n.level:
+                    base = package.split(".")[:len(package.split(".")) - n.level + 1]
+                    target = ".".join(base + ([n.module] if n.module else []))
+                    if rel not in own and not any(target == m or target.startswith(m + ".") for m in modules):
+                        found.append(f"{rel}:{n.lineno}: {func.name} imports {target}")
+                elif isinstance(n, (ast.Import, ast.ImportFrom)):
+                    names = [n.module] if isinstance(n, ast.ImportFrom) else [a.name for a in n.names]
+                    for target in names:
+                        if not any(target == m or target.startswith(m + ".") for m in modules):
+                            found.append(f"{rel}:{n.lineno}: {func.name} imports {target}")
+    assert not found, "\n".join(found)

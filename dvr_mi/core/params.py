@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import dataclasses
 
 
 class ParameterError(ValueError):
@@ -135,7 +136,6 @@ def options_of(cls, caller, options):
     """``cls(**options)`` (a dataclass of keyword options), an unknown name refused with the
     ones there are: ``options_of(Serving, "Viewer", {"prot": 1})`` raises TypeError "Viewer:
     unknown option 'prot'; the options are port, host, ..."."""
-    import dataclasses
     names = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(options) - set(names))
     if unknown:

@@ -27,10 +27,11 @@ import numpy as np
 
 from ..media.bricks import layout, split_counts
 from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, cluster_client,
-                      composite, gather_named, threads_per_task, worker_mitsuba)
+                      composite, gather_named, render_frames, threads_per_task, worker_mitsuba)
 from ..core.errors import error_line
 from .resident import Frame, render_resident, release, visibility_order
 from ..volumes.files import volume_header
+from ..classification.transfer_function import load_transfer_function
 
 #: The brick that owns no voxel: its render is the background alone.
 NO_VOXELS = "0 0 0 0 0 0"
@@ -121,7 +122,6 @@ class BrickedRenderer:
         """The transfer function of the next frames: a TransferFunction, a .json file or inline
         text (checked here); None: the scene's own."""
         if tf is not None and not hasattr(tf, "max_sigma"):
-            from ..classification.transfer_function import load_transfer_function
             tf = load_transfer_function(tf, resolve=self.plan.resolve)
         # a new version each time (a worker rebuilds only when the version it holds differs)
         self._tf_versions += 1
@@ -299,7 +299,6 @@ def render_bricked(scene_path, bricks, cluster=None, **options):
     checked = RenderOptions.of("render_bricked", options)
     worker_mitsuba(checked.variant, 0)
     if not splittable(scene_path, checked.defines):
-        from .cluster import render_frames
         return render_frames(scene_path, [({}, None)], cluster, **options)[0][..., :3]
     with BrickedRenderer(scene_path, bricks, cluster, **options) as r:
         return r.render()

@@ -26,6 +26,8 @@ from ..render.camera import CameraMove
 from ..core.errors import error_line, innermost
 from ..core.params import options_of
 from ..core.interrupts import forkserver_without_ctrl_c
+import gc
+from ..space.skipping import max_sigma_over_ranges
 
 
 class DistributedRenderError(RuntimeError):
@@ -207,7 +209,6 @@ def load_scene_text(xml_text, search_path):
 def _release(scene):
     """Free a task's device memory now (Dr.Jit keeps freed blocks for reuse: a worker that
     renders brick after brick would hold the largest ones)."""
-    import gc
     import drjit as dr
     del scene
     gc.collect()
@@ -216,7 +217,6 @@ def _release(scene):
 
 def is_empty_brick(scene):
     """The scene's brick holds no data value with a non-zero extinction."""
-    from ..space.skipping import max_sigma_over_ranges
     medium = next((s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None), None)
     if medium is None or getattr(medium, "owned_box", lambda: None)() is None:
         return False

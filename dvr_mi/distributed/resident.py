@@ -18,6 +18,9 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+import gc
+from ..render.camera import CameraMove
+from .cluster import is_empty_brick, load_scene_text, worker_mitsuba
 
 #: The bricks this worker process holds: key -> :class:`BrickState`.
 RESIDENT = {}
@@ -59,7 +62,6 @@ class BrickState:
 
     def __init__(self, xml_text, search_path):
         import mitsuba as mi
-        from .cluster import load_scene_text
         self.scene = load_scene_text(xml_text, search_path)
         self.sensor = self.scene.sensors()[0]
         self.params = mi.traverse(self.sensor)
@@ -92,8 +94,6 @@ class BrickState:
     def use(self, frame: Frame):
         """Set the frame's camera and transfer function (only what changed is rebuilt)."""
         import mitsuba as mi
-        from ..render.camera import CameraMove
-        from .cluster import is_empty_brick
         if self.camera_key is not None:
             current = self.params[self.camera_key]
             self.params[self.camera_key] = type(current)(self.base_camera) if frame.camera is None else \
@@ -155,7 +155,6 @@ def render_resident(key, xml_text, variant, search_path, threads, frame):
     """A worker's task: the :class:`Piece` of brick ``key`` for ``frame``, the brick loaded from
     ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
     return its data's range, :meth:`BrickState.data_range`)."""
-    from .cluster import worker_mitsuba
     worker_mitsuba(variant, threads)
     state = RESIDENT.get(key)
     if state is None:
@@ -176,7 +175,6 @@ def release(prefix):
     for k in keys:
         del RESIDENT[k]
     if keys:
-        import gc
         import drjit as dr
         gc.collect()
         dr.flush_malloc_cache()

@@ -22,6 +22,7 @@ from .normals import GradientTexture, on_the_fly
 from ..space.geometry import ray_box
 from ..space.grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
 from ..space.skipping import MacrocellGrid, cell_ranges, emptiness, empty_over_ranges
+import warnings
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
@@ -209,7 +210,6 @@ def _warn_bad_extinction(tensor):
     a = np.array(tensor.array, np.float32)
     bad = int(np.sum(~np.isfinite(a) | (a < 0)))
     if bad:
-        import warnings
         msg = (f"dvr: {bad} of {a.size} voxels of a heterogeneous medium's sigma_t are NaN, "
                "infinite or negative; dvr treats them as 0 (empty)")
         warnings.warn(msg, RuntimeWarning, stacklevel=6)

@@ -19,9 +19,10 @@ from ..space.grids import box_to_unit64, texels, trilinear, voxel_size, world_to
 from ..core.params import PropReader
 from ..classification.transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
-from ..volumes.files import Pick, load_volume
+from ..volumes.files import Pick, load_volume, region_reader
 from .handoff import ReadVolume
-from ..volumes.volume import PLACEMENTS, VolumeData, VolumeFileError, placement
+from ..volumes.volume import PLACEMENTS, VolumeData, VolumeFileError, boxed, placement
+from .bricks import parse_spec, read_region, world_box
 
 #: Transfer functions of at most this many (merged) control points are classified in arithmetic
 #: rather than through the table: below 16 knots arithmetic beats the table, and 12 keeps a margin
@@ -536,9 +537,6 @@ def brick_volume(path, spec, to_world, mode="file", series=None, pick=None):
     volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.media.bricks`). The
     placement must take boxes to boxes (:func:`axis_aligned`: bricks are boxes in world space)."""
-    from .bricks import parse_spec, read_region, world_box
-    from ..volumes.files import region_reader
-    from ..volumes.volume import boxed
     header, read = region_reader(path, series, pick)
     to_world = _placed(to_world, header, mode)
     if to_world is not None and not axis_aligned(np.array(to_world.matrix, np.float64)[:3, :3]):

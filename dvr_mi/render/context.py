@@ -18,6 +18,7 @@ from ..core.constants import KernelConstants
 from ..space.geometry import single_box
 from ..media.scene_media import SceneMedia
 from .shading import SHADING_MODES
+from ..media.bricks import GHOST
 
 
 class RenderContext:
@@ -99,7 +100,6 @@ def check_bricked(integrator, media, step):
     GHOST - 1 voxels long) and ``split`` (each part of a ray)."""
     if not media.bricked:
         return
-    from ..media.bricks import GHOST
     if (integrator.quadrature not in ("riemann", "preintegrated", "split") or integrator.compositing != "front_to_back"
             or integrator.shading == "single_scatter" or len(media) != 1):
         raise ValueError(

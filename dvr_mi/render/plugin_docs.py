@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import re
 import sys
+import argparse
 
 _SUBSTITUTIONS = {"|true|": "true", "|false|": "false"}
 _BLOCK = re.compile(r"<!-- parameters: (?P<name>\w+) -->\n.*?<!-- end parameters -->", re.S)
@@ -89,7 +90,6 @@ def refreshed(text, tables):
 
 
 def main(argv=None):
-    import argparse
     import dvr_mi  # noqa: F401  (LLVM check)
     import mitsuba as mi
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -20,6 +20,8 @@ from .frames import FrameLoop
 from ..core.outputs import write_image
 from ..core.params import options_of
 from .view import Settings, ViewerError, View, check_folder
+import threading
+import webbrowser
 
 #: Degrees of orbit per pixel of drag.
 DEGREES_PER_PIXEL = 0.4
@@ -339,7 +341,6 @@ def serve_view(view, port=0, host="127.0.0.1", open_browser=True, fps=20.0, read
             interrupts.rearm()
         (ready or (lambda u: print(f"dvr-mi view: {u} (Ctrl-C ends it)", flush=True)))(url)
         if open_browser:
-            import webbrowser
             webbrowser.open(url)
 
     page = Page(server, view, fps)
@@ -374,7 +375,6 @@ class Viewer:
     ``host``, ``fps``, ``height`` (:class:`Serving`)."""
 
     def __init__(self, source, preset=None, defines=None, frame=None, component=None, **serving):
-        import threading
         serving = options_of(Serving, "Viewer", serving)
         port, host, fps = serving.port, serving.host, serving.fps
         self.view = prepare(source, preset, defines, frame, component)

@@ -16,11 +16,18 @@ import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
+import mitsuba as mi
 
 from ..render.camera import look_at, rotation, up_axis, volume_centre
 from ..classification.transfer_function import BETWEEN_POINTS, EXTINCTION, TransferFunctionError, from_dict, to_paraview
 from ..core.outputs import write_json
 from .scene_file import SavedView, SceneFile, SceneFileError
+from types import SimpleNamespace
+from ..classification import presets
+from ..volumes.files import Pick, load_volume
+from ..volumes.scene import write_scene
+from ..media.handoff import load_scene
+from ..render.frozen import FrozenRenderer
 
 SHADINGS = ("emission", "phong")
 RULES = ("riemann", "preintegrated", "split")
@@ -161,10 +168,6 @@ class View:
     transfer function); the thread that renders applies them and renders under one lock."""
 
     def __init__(self, source, preset=None, defines=None, frame=None, component=None):
-        import mitsuba as mi
-        from ..classification import presets
-        from ..volumes.files import Pick, load_volume
-        from ..volumes.scene import write_scene
         self.lock = threading.RLock()
         self.source = source
         self._folder = tempfile.TemporaryDirectory(prefix="dvr-mi-view-")
@@ -182,7 +185,6 @@ class View:
             xml = os.path.join(self._folder.name, "scene.xml")
             write_scene(source, self.volume, preset or "auto", xml, pick=pick)
             self.file = SceneFile(xml, defines)
-            from ..media.handoff import load_scene
             self.scene = load_scene(xml, self.volume, source, defines)     # the file is not read again
         self.medium = next((s.interior_medium() for s in self.scene.shapes()
                             if s.interior_medium() is not None and hasattr(s.interior_medium(), "set_transfer_function")),
@@ -216,7 +218,6 @@ class View:
 
     # -- the scene's own settings ----------------------------------------------------------------
     def _settings_of_scene(self):
-        import mitsuba as mi
         props = self.file.properties(self.file.element("integrator", "dvr"))
         params = mi.traverse(self.scene)
         env = next((k for k in params.keys() if k.endswith("radiance.value")), None)
@@ -229,7 +230,6 @@ class View:
                         light=tuple(self._light_direction() or (-0.5, -1.0, -0.6)))
 
     def _light_direction(self):
-        import mitsuba as mi
         for e in self.scene.emitters():
             if e.class_name() == "DirectionalEmitter":
                 m = np.array(mi.traverse(e)["to_world"].matrix, np.float64).reshape(4, 4)
@@ -271,8 +271,6 @@ class View:
 
     def preset(self, name):
         """The ParaView document of preset ``name`` for this volume (not yet in use)."""
-        from types import SimpleNamespace
-        from ..classification import presets
         if name not in self.presets:
             raise ViewerError(f"unknown preset '{name}'; choose from {', '.join(self.presets)}")
         # a scene's medium: its data is the volume (for the foreground of a relative preset)
@@ -295,7 +293,6 @@ class View:
             self._lights = lights
 
     def _set_lights(self, settings):
-        import mitsuba as mi
         params = mi.traverse(self.scene)
         for k in params.keys():
             if k.endswith("radiance.value") and k.split(".")[0] in {e.id() for e in self.scene.emitters()
@@ -314,17 +311,14 @@ class View:
     # -- histogram --------------------------------------------------------------------------------
     def histogram(self, bins=BINS):
         """(bin edges, log10(1 + count)) of the data, on a sample of at most 2M voxels."""
-        from ..classification.presets import sample
         data = np.array(self.medium.data_tensor(), np.float32).reshape(-1)
-        values = sample(data)
+        values = presets.sample(data)
         counts, edges = np.histogram(values, bins=bins, range=self.data_range if self.data_range[1] > self.data_range[0]
                                      else None)
         return edges.tolist(), np.log10(1.0 + counts).tolist()
 
     # -- frames -----------------------------------------------------------------------------------
     def _renderer(self, size, spp, settings):
-        import mitsuba as mi
-        from ..render.frozen import FrozenRenderer
         key = (settings.shading, settings.quadrature, settings.tolerance, settings.step)
         if key not in self._integrators:
             try:
@@ -347,7 +341,6 @@ class View:
         function and settings (``quadrature``: another rule for this frame only). ``parts``: in
         that many launches (:meth:`dvr_mi.render.integrator.DVRIntegrator.render_parts`, the same image
         bit for bit), with ``progress(done, total, "tiles")`` after each; None: the frozen frame."""
-        import mitsuba as mi
         with self.lock:
             self._apply()
             settings = self.settings if quadrature is None else replace(self.settings, quadrature=quadrature)

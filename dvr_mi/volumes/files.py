@@ -32,6 +32,8 @@ import numpy as np
 
 from .marschner_lobb import marschner_lobb_grid
 from .volume import VolumeData, VolumeFileError, VolumeHeader, boxed, centred, centred_box, framed
+from .dicom import dicom_slices, is_dicom, load_dicom
+from .formats import load_metaimage, load_nrrd, load_vti
 
 
 SUFFIXES = (".vol", ".npy", ".nii", ".nii.gz", ".inv3", ".zarr", ".dcm", ".nrrd", ".nhdr", ".mha", ".mhd",
@@ -124,7 +126,6 @@ def load_volume(path, series=None, pick=None) -> VolumeData:
     ``SeriesInstanceUID`` to read from a folder of several; ``pick``: a :class:`Pick`, the frame
     or component of a 4-D or multi-component file); raises :class:`VolumeFileError`
     with a clear message on bad input."""
-    from .dicom import load_dicom
     if not isinstance(path, str):
         return _checked(path, lambda p: load_dicom(p, series), pick)
     if path.startswith("marschner-lobb:"):
@@ -150,8 +151,6 @@ def load_volume(path, series=None, pick=None) -> VolumeData:
 
 
 def _loader(path):
-    from .dicom import is_dicom, load_dicom
-    from .formats import load_metaimage, load_nrrd, load_vti
     lower = path.lower()
     if is_zarr(path):
         return _load_zarr
@@ -273,7 +272,6 @@ def region_reader(path: str, series=None, pick=None):
     :func:`volume_header` and :func:`load_region` (``.npy``, ``.vol``, NIfTI, Zarr), the slices'
     headers and then only the region's slices (a DICOM series of single-frame slices,
     :class:`dvr_mi.volumes.dicom.SliceSeries`); other files are read once, whole."""
-    from .dicom import dicom_slices, load_dicom
     if pick is not None and pick.chosen:        # a frame or component of a file: read whole
         vol = load_volume(path, series, pick)
         return vol.header, lambda lo, hi: np.ascontiguousarray(vol.array[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]])

@@ -34,7 +34,9 @@ import drjit as dr
 import mitsuba as mi
 
 from ..compositing import contribute
-from ...core.constants import LUMINANCE
+from ...core.constants import LUMINANCE, KernelConstants, owned_floats
+from fractions import Fraction
+import time
 
 #: 4-point Gauss-Legendre nodes and weights on [0, 1].
 GL_NODES = (0.0694318442029737, 0.3300094782075719, 0.6699905217924281, 0.9305681557970263)
@@ -345,7 +347,6 @@ def table_resolution(knots, lo, hi, minimum=TABLE_MIN, maximum=TABLE_MAX):
     gaps = np.diff(knots)
     need = 2.0 * span / gaps.min() if len(gaps) else 1.0
     cells = int(min(max(math.ceil(need), minimum - 1), maximum - 1))
-    from fractions import Fraction
     grid = 1
     for x in np.concatenate([knots, [lo, hi]]):
         q = Fraction((x - lo) / span).limit_denominator(maximum - 1)
@@ -367,7 +368,6 @@ class PreintegrationTable:
     ``size``, ``nbytes`` and ``build_seconds`` say what it cost."""
 
     def __init__(self, profile64, lo, hi, h, size):
-        import time
         start = time.perf_counter()
         R = self.size = int(size)
         self.lo, self.hi, self.h = float(lo), float(hi), float(h)
@@ -388,7 +388,6 @@ class PreintegrationTable:
         self.nbytes = 16 * R * R
         # texture coordinate of data value s: entries at texel centres (i + 0.5) / R
         k = (R - 1) / (R * (self.hi - self.lo))
-        from ...core.constants import KernelConstants
         self._coeff = KernelConstants([k, 0.5 / R - self.lo * k])
         self.build_seconds = time.perf_counter() - start
 
@@ -414,7 +413,6 @@ class DepthTable:
     sigma(0.5) = 1."""
 
     def __init__(self, sigma, x0, x1, scale_param):
-        from ...core.constants import KernelConstants, owned_floats
         sigma = np.asarray(sigma, np.float64)
         self.n = len(sigma)
         self.dx = (x1 - x0) / (self.n - 1)

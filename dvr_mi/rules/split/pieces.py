@@ -37,7 +37,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ...space.cells import cell_cubic, crossing, cubic, linear_extinction_depth, turning_points
-from ..compositing import Replay, contribute
+from ..compositing import contribute
 from ...core.constants import KernelConstants
 from ...classification.knots import inverse_widths
 from ..preintegrated.tables import GL_NODES, GL_WEIGHTS
