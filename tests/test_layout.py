@@ -221,8 +221,6 @@ def test_no_structured_data_is_read_by_nested_position():
 
 #: Module-level containers that are not caches of what a render prepares, and why.
 MODULE_STATE = {
-    ("dvr_mi/distributed/resident.py", "RESIDENT"): "a Dask worker process's resident bricks, by brick key",
-    ("dvr_mi/distributed/resident.py", "LOADS"): "how often this worker process loaded each brick",
     ("dvr_mi/render/plugins.py", "_registered"): "the variants whose plugins Mitsuba's registry holds",
 }
 

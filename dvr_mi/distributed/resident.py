@@ -14,19 +14,35 @@ A brick returns only the smallest pixel rectangle holding the pixels its rays me
 """
 from __future__ import annotations
 
+import gc
 from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-import gc
+from distributed import WorkerPlugin, get_worker
+
 from ..render.camera import CameraMove
 from .cluster import is_empty_brick, load_scene_text, worker_mitsuba
 
-#: The bricks this worker process holds: key -> :class:`BrickState`.
-RESIDENT = {}
+class ResidentBricks(WorkerPlugin):
+    """The bricks one Dask worker holds (``bricks``: key -> :class:`BrickState`) and how often it
+    loaded each (``loads``): a plugin of the worker, made there by the first task that needs it
+    (:func:`held_by`), so that they live and go with the worker, and a worker that joins later
+    starts with none. (Not registered through the client: a second renderer's registration
+    would replace the first one's bricks.)"""
 
-#: How often this worker process loaded each brick (key -> count).
-LOADS = Counter()
+    name = "dvr-mi-resident-bricks"
+
+    def __init__(self):
+        self.bricks, self.loads = {}, Counter()
+
+
+def held_by(worker) -> ResidentBricks:
+    """The :class:`ResidentBricks` of a Dask ``worker`` (its plugin, made now where it has none)."""
+    held = worker.plugins.get(ResidentBricks.name)
+    if held is None:
+        held = worker.plugins[ResidentBricks.name] = ResidentBricks()
+    return held
 
 
 @dataclass(frozen=True)
@@ -156,24 +172,28 @@ def render_resident(key, xml_text, variant, search_path, threads, frame):
     ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
     return its data's range, :meth:`BrickState.data_range`)."""
     worker_mitsuba(variant, threads)
-    state = RESIDENT.get(key)
+    held = held_by(get_worker())
+    state = held.bricks.get(key)
     if state is None:
-        state = RESIDENT[key] = BrickState(xml_text, search_path)
-        LOADS[key] += 1
+        state = held.bricks[key] = BrickState(xml_text, search_path)
+        held.loads[key] += 1
     return state.data_range() if frame is None else state.render(frame)
 
 
-def loads(prefix):
-    """{key: loads} of this worker's bricks whose keys start with ``prefix``."""
-    return {k: n for k, n in LOADS.items() if k.startswith(prefix)}
+def loads(prefix, dask_worker=None):
+    """{key: loads} of the bricks whose keys start with ``prefix`` that this worker loaded (run
+    by ``client.run``, which passes ``dask_worker``)."""
+    return {k: n for k, n in held_by(dask_worker).loads.items() if k.startswith(prefix)}
 
 
-def release(prefix):
-    """Drop the bricks whose keys start with ``prefix`` (a worker's task at a renderer's close)
-    and free their memory; the number dropped."""
-    keys = [k for k in RESIDENT if k.startswith(prefix)]
+def release(prefix, dask_worker=None):
+    """Drop the bricks whose keys start with ``prefix`` (run on each worker by ``client.run``
+    at a renderer's close, which passes ``dask_worker``) and free their memory; the number
+    dropped."""
+    bricks = held_by(dask_worker).bricks
+    keys = [k for k in bricks if k.startswith(prefix)]
     for k in keys:
-        del RESIDENT[k]
+        del bricks[k]
     if keys:
         import drjit as dr
         gc.collect()
