@@ -181,10 +181,11 @@ def cmd_render_volume(args):
             raise SystemExit(f"dvr-mi: volume file '{args.scene}': {e}")
         if args.save_scene:
             print(f"wrote {xml}")
-        volume, saved, args.scene = args.scene, args.save_scene, xml
-        args.preset = args.placement = args.save_scene = args.series = args.frame = args.component = None
+        volume, saved = args.scene, args.save_scene
+        scene_args = argparse.Namespace(**{**vars(args), "scene": xml, **dict.fromkeys(
+            ("preset", "placement", "save_scene", "series", "frame", "component"))})
         try:
-            return cmd_render(args, (vol, volume))
+            return cmd_render(scene_args, (vol, volume))
         except SystemExit as e:                 # name the volume, not a scene file the user never saw
             raise SystemExit(str(e) if saved else str(e).replace(xml, f"{volume} (in its scene)")) from None
 

@@ -331,3 +331,33 @@ def test_imports_inside_functions_are_the_deferred_ones_docs_model_names():
                         if not any(target == m or target.startswith(m + ".") for m in modules):
                             found.append(f"{rel}:{n.lineno}: {func.name} imports {target}")
     assert not found, "\n".join(found)
+
+
+#: Functions that write into an object they are given, and why that is their job.
+WRITES_INTO_ARGUMENTS = {
+    ("dvr_mi/distributed/resident.py", "held_by"): "makes the worker's plugin that holds its bricks",
+}
+
+
+def test_no_function_writes_its_result_into_an_argument():
+    """A result is returned, not written into an object the caller handed over (``seen.tangent =
+    ...``); a parameter the function rebinds first is its own."""
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        for func in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(func, (ast.FunctionDef, ast.AsyncFunctionDef)) or (rel, func.name) in WRITES_INTO_ARGUMENTS:
+                continue
+            a = func.args
+            params = {x.arg for x in a.posonlyargs + a.args + a.kwonlyargs} - {"self", "cls"}
+            rebound = {n.id for n in ast.walk(func) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store)}
+            for n in ast.walk(func):
+                targets = n.targets if isinstance(n, ast.Assign) else \
+                    [n.target] if isinstance(n, (ast.AugAssign, ast.AnnAssign)) else []
+                for t in targets:
+                    base = t
+                    while isinstance(base, (ast.Attribute, ast.Subscript)):
+                        base = base.value
+                    if t is not base and isinstance(base, ast.Name) and base.id in params - rebound:
+                        found.append(f"{rel}:{n.lineno}: {func.name} writes {ast.unparse(t)}")
+    assert not found, "\n".join(found)

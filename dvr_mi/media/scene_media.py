@@ -22,8 +22,8 @@ class SceneMedia:
         :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone)."""
         self.adjoint = adjoint
         self.store = FrameStore() if store is None else store
-        #: What the render's quadrature rule prepared of each medium (its ``prepare``), in the
-        #: order of the adapters; read per lane through :meth:`each_prepared`.
+        #: What the render's quadrature rule prepared of each medium (:meth:`prepare_rule`), in
+        #: the order of the adapters; read per lane through :meth:`each_prepared`.
         self.prepared = []
         self.media, shapes = [], []
         for shape in scene.shapes():
@@ -89,6 +89,11 @@ class SceneMedia:
             sel = active & (idx == k)
             out = tuple(dr.select(sel, v, o) for v, o in zip(fn(entry, sel), out))
         return out
+
+    def prepare_rule(self, rule, dx):
+        """Build, before tracing, what the quadrature ``rule`` reads of each medium at the step
+        dx (its ``prepare``), and keep it for :meth:`each_prepared`."""
+        self.prepared = rule.prepare(self, dx)
 
     def each_prepared(self, idx, active, fn, zero):
         """The tuple fn(prepared, mask) for the lanes of each medium, ``prepared`` what the

@@ -128,7 +128,7 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     no_stop = integrator.termination >= 1.0 or integrator.compositing == "back_to_front"
     tau_stop = math.inf if no_stop else -math.log1p(-integrator.termination)
     skipping = integrator.skipping and media.prepare_skipping(integrator.macrocell_size)
-    integrator.rule.prepare(media, step)
+    media.prepare_rule(integrator.rule, step)
     check_bricked(integrator, media, step)
     box = single_box(scene, sensor, integrator.store)
     consts = KernelConstants([step, tau_stop] + ([*box[0], *box[1]] if box else []))

@@ -23,11 +23,11 @@ shape per rule.
 * ``split`` (:class:`dvr_mi.rules.split.rule.SplitRule`): each step integrated over the pieces of
   the trilinear cells it crosses, with each piece's error bounded.
 
-A rule builds what it reads of the scene's media in ``prepare(media, dx)``, before tracing, and
-keeps it in ``media.prepared`` (one entry per medium, read per lane through
-:meth:`dvr_mi.media.scene_media.SceneMedia.each_prepared`); what later renders may reuse goes in
-``media.store`` (the integrator's :class:`dvr_mi.core.stores.FrameStore`). :data:`RULES` names
-them for the ``quadrature`` parameter.
+A rule builds what it reads of the scene's media in ``prepare(media, dx)``, before tracing, one
+entry per medium, which the media keep (:meth:`dvr_mi.media.scene_media.SceneMedia.prepare_rule`)
+and hand back per lane (:meth:`dvr_mi.media.scene_media.SceneMedia.each_prepared`); what later
+renders may reuse goes in ``media.store`` (the integrator's :class:`dvr_mi.core.stores.FrameStore`).
+:data:`RULES` names them for the ``quadrature`` parameter.
 """
 from __future__ import annotations
 

@@ -34,8 +34,11 @@ class RiemannRule:
         """Fit the rule to the integrator's ``shading`` mode and whether ``gradient_opacity``
         scales the extinction (nothing: every rule but ``split`` shades a step at a point)."""
 
-    def prepare(self, media, dx):
-        """What the rule needs built before tracing (nothing)."""
+    def prepare(self, media, dx) -> list:
+        """What the rule reads of each medium of ``media``, built before tracing for the step dx,
+        one entry per medium (:meth:`dvr_mi.media.scene_media.SceneMedia.prepare_rule` keeps
+        them): nothing."""
+        return []
 
     def num_steps(self, seg: Segment, max_steps):
         """Number of steps of the segment (0 where it is empty), at most ``max_steps``."""

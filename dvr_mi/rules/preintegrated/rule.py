@@ -171,9 +171,9 @@ class PreintegratedRule(RiemannRule):
     name = "preintegrated"
     differentiable = True
 
-    def prepare(self, media, dx):
-        """Each medium's steps at dx (:func:`steps_of`), for :meth:`dvr_mi.media.scene_media.SceneMedia.each_prepared`."""
-        media.prepared = [steps_of(adapter, dx, media.store) for adapter in media.adapters]
+    def prepare(self, media, dx) -> list:
+        """Each medium's steps at dx (:func:`steps_of`)."""
+        return [steps_of(adapter, dx, media.store) for adapter in media.adapters]
 
     def num_steps(self, seg: Segment, max_steps):
         n = dr.select(seg.b > seg.a, dr.ceil(dr.maximum(seg.b - seg.a, 0.0) / seg.dx + seg.u), 0.0)

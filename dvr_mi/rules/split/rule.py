@@ -77,10 +77,9 @@ class SplitRule(PreintegratedRule):
         self.whole_segments = shading in ("emission", "phong")
         self.node_shading = self.whole_segments and (shading == "phong" or gradient_opacity)
 
-    def prepare(self, media, dx):
-        """What the rule reads of each medium (:func:`split_medium`), for
-        :meth:`dvr_mi.media.scene_media.SceneMedia.each_prepared`."""
-        media.prepared = [split_medium(adapter, media.store) for adapter in media.adapters]
+    def prepare(self, media, dx) -> list:
+        """What the rule reads of each medium (:func:`split_medium`)."""
+        return [split_medium(adapter, media.store) for adapter in media.adapters]
 
     @staticmethod
     def _unjittered(seg: Segment) -> Segment:
