@@ -116,6 +116,16 @@ def check_bricked(integrator, media, step):
             f"step_size = {step:g}")
 
 
+def check_blend(integrator, media):
+    """A projection (``blend`` other than ``composite``) reads the data of one ``tfmedium``, whole."""
+    if integrator.blend == "composite":
+        return
+    if len(media) != 1 or media.adapters[0].transfer_function is None or media.bricked:
+        kinds = ", ".join(f"'{m.class_name()}'" for m in media.media) or "none"
+        raise ValueError(f"dvr: blend '{integrator.blend}' projects the data of one tfmedium (a whole volume, "
+                         f"not a brick); the scene's media: {kinds}")
+
+
 def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderContext:
     """The :class:`RenderContext` of a render of ``scene`` by the ``dvr`` ``integrator``;
     ``adjoint``: the dr.ADMode of an adjoint pass, which skips empty space only where no skipped
@@ -130,6 +140,7 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     skipping = integrator.skipping and media.prepare_skipping(integrator.macrocell_size)
     media.prepare_rule(integrator.rule, step)
     check_bricked(integrator, media, step)
+    check_blend(integrator, media)
     box = single_box(scene, sensor, integrator.store)
     consts = KernelConstants([step, tau_stop] + ([*box[0], *box[1]] if box else []))
     ctx = None

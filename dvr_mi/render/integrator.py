@@ -23,6 +23,7 @@ from .context import RayInputs, RenderContext, prepare_context
 from ..core.stores import FrameStore
 from ..core.params import PropReader
 from ..rules.compositing import Pass
+from ..rules.projection import BLENDS, PROJECTING_RULES
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
@@ -106,6 +107,15 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
        - ``front_to_back`` ('over', with early ray termination) or ``back_to_front`` ('under',
          from the background towards the eye). Both give the same image. (Default:
          ``front_to_back``)
+     * - blend
+       - |string|
+       - What a ray's pixel is, VTK's blend modes: ``composite`` (the emission-absorption
+         integral), or a projection of the data along the ray, ``maximum`` (maximum-intensity
+         projection), ``minimum`` or ``average`` (the data's mean over the ray's length in the
+         volume), whose pixel is the transfer function's colour of that value, the background
+         where the ray meets no data; projections take one ``tfmedium``, ``riemann`` (sampled, as
+         the peers) or ``split`` (exact: each trilinear cell's cubic), and no adjoint pass.
+         (Default: ``composite``)
      * - shading
        - |string|
        - Sample shading: ``emission`` (the classified colour is emitted; classical DVR),
@@ -240,8 +250,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.skipping = r.bool("empty_space_skipping", True)
         self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
         self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
+        self.blend = r.enum("blend", "composite", BLENDS)
         self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
         r.finish()
+        if self.blend != "composite" and self.quadrature not in PROJECTING_RULES:
+            raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
+                                   f"got quadrature '{self.quadrature}'")
         if self.brick_aovs and self.compositing != "front_to_back":
             raise r.error("brick_aovs", "needs compositing 'front_to_back' (the transmittance T is the "
                                         "front-to-back march's), got compositing 'back_to_front'")
@@ -374,7 +388,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         return ray, weight, mi.Vector2f(pos) if film.rfilter().is_box_filter() else pos_f
 
     def check_differentiable(self):
-        """An adjoint pass needs a rule and a shading mode with an adjoint."""
+        """An adjoint pass needs a blend mode, a rule and a shading mode with an adjoint."""
+        if self.blend != "composite":
+            raise NotImplementedError(f"dvr: blend '{self.blend}' is not differentiable (it has no adjoint pass "
+                                      "yet); use blend 'composite' for gradients")
         if not self.rule.differentiable:
             raise NotImplementedError(
                 f"dvr: quadrature '{self.quadrature}' is not differentiable (its sub-steps, chosen "
@@ -416,6 +433,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             adjoint = Pass(mode, mi.Spectrum(δL if δL is not None else 0.0))
             end = walks.front_to_back(ctx, ray, inputs, active, True, adjoint, L=mi.Spectrum(state_in))
             return end.acc.δL, active, [], mi.Spectrum(state_in)
+        if self.blend != "composite":
+            L = self.projected(ctx, ray, inputs, active)
+            return L, active, [mi.Float(0.0)] * len(self.aov_names()), L
         if ctx.rule.pilot is not None:
             inputs.pilot = walks.pilot_radiance(ctx, ray, inputs, active)
         aovs = []
@@ -432,6 +452,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             composited = walks.back_to_front(ctx, ray, inputs, end, active)
             L, steps = composited.L, composited.steps
         return L, active, ([mi.Float(steps)] if self.steps_aov else []) + aovs, L
+
+    def projected(self, ctx, ray, inputs, active):
+        """The pixel radiance of a projection (``blend`` ``maximum``, ``minimum``, ``average``): the
+        transfer function's colour of the projected value where the ray met data, else I0."""
+        acc, I0 = walks.project(ctx, ray, inputs, active)
+        hit = active & acc.hit()
+        _, colour = ctx.media.adapters[0].medium.classify(acc.value(self.blend), ray.wavelengths, hit)
+        return dr.select(hit, colour, I0)
 
     def to_string(self):
         return (f"DVRIntegrator[step_size={self.step_size}, compositing={self.compositing}, "

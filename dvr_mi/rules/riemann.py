@@ -5,6 +5,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from .projection import Projection
 from .steps import NO_SAMPLE, Segment, Step
 
 class RiemannRule:
@@ -93,6 +94,21 @@ class RiemannRule:
         march propagates the step)."""
         sigma, c = media.eval(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)
         return sigma, c, carry, None
+
+    @dr.syntax
+    def project(self, media, seg: Segment, acc: Projection, active, max_steps) -> Projection:
+        """``acc`` and the segment's data, sampled where its steps are (at most ``max_steps``):
+        each sample stands for its step, the extremes are the samples' (the peers' projection)."""
+        n = self.num_steps(seg, max_steps)
+        k = mi.UInt32(0)
+        active = mi.Bool(active) & (k < n)
+        while dr.hint(active, label="dvr: projection (samples)"):
+            step = self.step(seg, k)
+            s = mi.Float64(media.field(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)[0])
+            acc = acc.seen(s, s, s * mi.Float64(step.h), mi.Float64(step.h), active)
+            k += 1
+            active &= k < n
+        return acc
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         """(optical depth of the step, carry): sigma(t_k) h_k."""

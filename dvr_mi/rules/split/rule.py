@@ -141,6 +141,13 @@ class SplitRule(PreintegratedRule):
         return NodeShading(lambda p, active: shade.node_factors(seg.idx, p, -ray.d, ray.wavelengths, active),
                            shade.lit, shade.modulate, ray)
 
+    def project(self, media, seg: Segment, acc, active, max_steps):
+        """``acc`` (:class:`dvr_mi.rules.projection.Projection`) and the segment's data, exactly:
+        each trilinear cell's cubic (:meth:`dvr_mi.rules.split.volume.SplitVolume.project`)."""
+        span = RaySpan(seg.ray, seg.a, seg.b, (mi.Bool(True), mi.Bool(True)))
+        fields = media.each_prepared(seg.idx, active, lambda st, m: st.volume.project(span, acc, m), acc.fields())
+        return type(acc)(*fields)
+
     def depth(self, media, seg: Segment, step: Step, carry, active):
         tau, _, _ = self.split(media, seg, step, SplitQuery(depth_left=SHADOW_DEPTH), active)
         return tau, carry

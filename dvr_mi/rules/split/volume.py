@@ -17,6 +17,7 @@ import mitsuba as mi
 from ...core.constants import KernelConstants, owned_floats, owned_words
 from ...space.geometry import ray_box
 from ...space.grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
+from ...space.cells import cubic, turning_points
 from ...space.skipping import clear_cells
 from ..compositing import to_channels
 from .pieces import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, Stretch, integrate_cell, integrate_piece, real
@@ -158,6 +159,32 @@ class SplitVolume:
         C = to_channels(dr.detach(acc.C))
         return mi.Spectrum(mi.Float(dr.detach(acc.tau))), mi.Spectrum(*[mi.Float(c) for c in C]), \
             dr.detach(acc.tangent)
+
+    @dr.syntax
+    def project(self, span: RaySpan, acc, active):
+        """(vmax, vmin, total, length): ``acc`` (:class:`dvr_mi.rules.projection.Projection`) and
+        the data over the ``span``, exactly, cell by cell in float64: a cell's extremes at its
+        stretch's ends or where its cubic turns (:func:`dvr_mi.space.cells.turning_points`), its
+        integral that of the cubic, l (a0 + a1 / 2 + a2 / 3 + a3 / 4)."""
+        t, t_end = self.box_ends(span.ray, span.lo, span.hi, span.ends)
+        walk = CellWalk(self, span.ray, t, t_end, None)
+        vmax, vmin, total, length = acc.fields()
+        active = mi.Bool(active) & (t_end > t)
+        while dr.hint(active, label="dvr: split projection (cells)"):
+            cell, end = walk.cell(t)
+            a = cell.cubic()
+            e0, e1 = turning_points(a, real(1.0))
+            ends = [cubic(a, real(0.0)), cubic(a, real(1.0)), cubic(a, e0), cubic(a, e1)]
+            hi = dr.maximum(dr.maximum(ends[0], ends[1]), dr.maximum(ends[2], ends[3]))
+            lo = dr.minimum(dr.minimum(ends[0], ends[1]), dr.minimum(ends[2], ends[3]))
+            mean = a[0] + a[1] / 2.0 + a[2] / 3.0 + a[3] / 4.0
+            vmax = dr.select(active, dr.maximum(vmax, hi), vmax)
+            vmin = dr.select(active, dr.minimum(vmin, lo), vmin)
+            total = dr.select(active, dr.fma(mean, cell.l, total), total)
+            length = dr.select(active, length + cell.l, length)
+            t = end
+            active &= t < walk.t_end
+        return vmax, vmin, total, length
 
     @dr.syntax
     def seen_cells(self, walk, t, inv_allow, active, stop) -> StepSum:

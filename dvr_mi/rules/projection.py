@@ -1,0 +1,59 @@
+"""Projections of the data along a ray, ``dvr``'s blend modes besides ``composite`` (VTK's
+meanings): ``maximum`` (maximum-intensity projection), ``minimum`` and ``average`` (the data's
+mean over the ray's length inside the volume). A rule accumulates a ray's segments into a
+:class:`Projection` (``riemann``: its samples, as every peer does; ``split``: each trilinear
+cell's cubic, exactly, :meth:`dvr_mi.rules.split.volume.SplitVolume.project`); the pixel is the
+transfer function's colour of the projected value, the background where the ray meets no data.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+#: The ``blend`` modes of ``dvr``: the emission-absorption integral, then the projections.
+BLENDS = ("composite", "maximum", "minimum", "average")
+
+#: The rules that project: sampled, or exact.
+PROJECTING_RULES = ("riemann", "split")
+
+
+@dataclass
+class Projection:
+    """What a ray has seen of the data so far (Dr.Jit loop state, float64): its largest and
+    smallest value, the integral of the data along the ray and the length that covers.
+
+    Worked numbers: samples 1 and 3, each over 0.5 of the ray: vmax 3, vmin 1, total 2,
+    length 1, so the average is 2."""
+    vmax: mi.Float64
+    vmin: mi.Float64
+    total: mi.Float64
+    length: mi.Float64
+
+    @staticmethod
+    def start() -> "Projection":
+        return Projection(mi.Float64(-dr.inf), mi.Float64(dr.inf), mi.Float64(0.0), mi.Float64(0.0))
+
+    def seen(self, lo, hi, integral, length, active) -> "Projection":
+        """This and a stretch of the ray (where ``active``) whose data lie in [lo, hi], with
+        ``integral`` the data's integral over its ``length``."""
+        return Projection(dr.select(active, dr.maximum(self.vmax, hi), self.vmax),
+                          dr.select(active, dr.minimum(self.vmin, lo), self.vmin),
+                          dr.select(active, self.total + integral, self.total),
+                          dr.select(active, self.length + length, self.length))
+
+    def fields(self) -> tuple:
+        return self.vmax, self.vmin, self.total, self.length
+
+    def value(self, blend):
+        """The projected value of ``blend`` (``maximum``, ``minimum``, ``average``), float32."""
+        if blend == "maximum":
+            return mi.Float(self.vmax)
+        if blend == "minimum":
+            return mi.Float(self.vmin)
+        return mi.Float(self.total / dr.select(self.length > 0.0, self.length, 1.0))
+
+    def hit(self):
+        """Lanes whose ray met data (a stretch of positive length)."""
+        return self.length > 0.0
