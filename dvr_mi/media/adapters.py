@@ -78,6 +78,10 @@ class MediumAdapter(Protocol):
         """The next distance past t where the trilinear field along the ray has a kink (the
         planes through voxel centres; inf for a medium without a grid)."""
 
+    def unit_frame(self):
+        """The world-to-unit transform of the medium's grid (its unit cube: where ``crop`` is
+        given); None for a medium without a grid."""
+
 
 class _GridGradients:
     """Gradient of a scalar grid (a (Z, Y, X, 1) tensor + world_to_unit transform), both modes.
@@ -168,6 +172,9 @@ class TFAdapter:
     def next_kink(self, ray, t):
         m = self.medium
         return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
+
+    def unit_frame(self):
+        return self.medium.world_to_unit()
 
     def owned_box(self):
         return self.medium.owned_box()
@@ -266,6 +273,9 @@ class MitsubaAdapter:
         if self.tensor is None:
             return mi.Float(dr.inf)
         return next_cell_plane(self.world_to_unit, self.resolution, ray, t)
+
+    def unit_frame(self):
+        return None if self.tensor is None else self.world_to_unit
 
     @staticmethod
     def owned(ray):

@@ -16,11 +16,12 @@ from .adapters import MediumAdapter, NO_MEDIUM, adapter_for
 
 # -- the scene's media ------------------------------------------------------------------------
 class SceneMedia:
-    def __init__(self, scene, sensor=None, adjoint=None, store=None):
+    def __init__(self, scene, sensor=None, adjoint=None, store=None, cuts=None):
         """``adjoint``: the dr.ADMode of an adjoint pass (None for a primal render); ``store``:
         where the adapters keep what they build for the next renders (the integrator's
-        :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone)."""
-        self.adjoint = adjoint
+        :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone); ``cuts``:
+        the render's clipping planes and crop box (:class:`dvr_mi.space.cuts.Cuts`; None: none)."""
+        self.adjoint, self.cuts = adjoint, cuts
         self.store = FrameStore() if store is None else store
         #: What the render's quadrature rule prepared of each medium (:meth:`prepare_rule`), in
         #: the order of the adapters; read per lane through :meth:`each_prepared`.
@@ -101,9 +102,12 @@ class SceneMedia:
         return self.each_medium(idx, active, fn, zero, self.prepared)
 
     def clip(self, idx, ray, a, b):
-        """Clip the segment [a, b] of each lane to where its medium can be non-zero."""
+        """Clip the segment [a, b] of each lane to where its medium can be non-zero, and cut
+        it where the render's planes and crop box cut it (exactly: :mod:`dvr_mi.space.cuts`)."""
         for k, adapter in enumerate(self.adapters):
             a2, b2 = adapter.clip(ray, a, b)
+            if self.cuts:
+                a2, b2 = self.cuts.kept(ray, a2, b2, adapter.unit_frame())
             sel = idx == k
             a, b = dr.select(sel, a2, a), dr.select(sel, b2, b)
         return a, b

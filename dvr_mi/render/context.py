@@ -130,7 +130,7 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     """The :class:`RenderContext` of a render of ``scene`` by the ``dvr`` ``integrator``;
     ``adjoint``: the dr.ADMode of an adjoint pass, which skips empty space only where no skipped
     sample has a derivative (:meth:`dvr_mi.media.scene_media.SceneMedia.prepare_skipping`)."""
-    media = SceneMedia(scene, sensor, adjoint, integrator.store)
+    media = SceneMedia(scene, sensor, adjoint, integrator.store, integrator.cuts)
     bbox = scene.bbox()
     diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
     step = step_size(integrator, media, diag)

@@ -21,9 +21,10 @@ from . import walks
 from ..media.bricks import brick_aovs, meets_owned
 from .context import RayInputs, RenderContext, prepare_context
 from ..core.stores import FrameStore
-from ..core.params import PropReader
+from ..core.params import ParameterError, PropReader
 from ..rules.compositing import Pass
 from ..rules.projection import BLENDS, PROJECTING_RULES
+from ..space.cuts import CutError, Cuts, parse_crop, parse_planes
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
@@ -116,6 +117,17 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          where the ray meets no data; projections take one ``tfmedium``, ``riemann`` (sampled, as
          the peers) or ``split`` (exact: each trilinear cell's cubic), and no adjoint pass.
          (Default: ``composite``)
+     * - clip_planes
+       - |string|
+       - Planes that cut the media open, ``"px py pz nx ny nz; ..."`` in world space: a point on
+         each and its normal, which points to the side kept (VTK's clipping planes). A ray's
+         segment is cut where it meets a plane, exactly, for every rule and blend mode.
+         (Default: none)
+     * - crop
+       - |string|
+       - A box that keeps part of each grid medium, ``"x0 y0 z0 x1 y1 z1"`` in fractions of the
+         volume along its own axes (``0 0 0 1 1 1``: all of it), cut exactly as the planes are.
+         (Default: none)
      * - shading
        - |string|
        - Sample shading: ``emission`` (the classified colour is emitted; classical DVR),
@@ -251,8 +263,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
         self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
         self.blend = r.enum("blend", "composite", BLENDS)
+        planes, crop = r.string("clip_planes", None), r.string("crop", None)
         self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
         r.finish()
+        try:
+            self.cuts = Cuts(parse_planes(planes) if planes is not None else (),
+                             parse_crop(crop) if crop is not None else None)
+        except CutError as e:
+            raise ParameterError(f"dvr: {e}") from None
         if self.blend != "composite" and self.quadrature not in PROJECTING_RULES:
             raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
                                    f"got quadrature '{self.quadrature}'")

@@ -1,0 +1,113 @@
+"""dvr's clip_planes and crop: a segment cut exactly where it meets a plane or the crop box."""
+import math
+
+import numpy as np
+import pytest
+import drjit as dr
+import mitsuba as mi
+
+from dvr_mi.validation.rays import render_rays
+from dvr_mi.validation.scenes import grid_volume
+
+SIGMA, COLOUR, BG = 1.3, 0.8, 0.3
+
+
+def constant_cube():
+    """A tfmedium of constant data over [-1, 1]^3: extinction SIGMA, colour COLOUR (grey)."""
+    return mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": BG},
+                         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                  "interior": {"type": "tfmedium", "data": grid_volume(np.full((4, 4, 4), 0.5)),
+                                               "transfer_function": f"0 {COLOUR} {COLOUR} {COLOUR} {SIGMA}; "
+                                                                    f"1 {COLOUR} {COLOUR} {COLOUR} {SIGMA}"}}})
+
+
+def closed_form(length):
+    """Emission-absorption through a constant slab of ``length``, over the background."""
+    T = np.exp(-SIGMA * np.asarray(length))
+    return COLOUR * (1.0 - T) + T * BG
+
+
+def down_rays(n=16):
+    """Rays straight down (-z) through the cube from z = 4, spread over x, y in (-0.9, 0.9)."""
+    x, y = np.meshgrid(np.linspace(-0.9, 0.9, n), np.linspace(-0.9, 0.9, n))
+    o = np.stack([x.ravel(), y.ravel(), np.full(n * n, 4.0)], 1)
+    return o, np.tile([0.0, 0.0, -1.0], (n * n, 1)), x.ravel(), y.ravel()
+
+
+@pytest.mark.parametrize("quadrature", ["riemann", "preintegrated", "split"])
+def test_a_plane_cuts_each_segment_where_it_meets_it(quadrature):
+    """The plane z = 0.5 - 0.25 x, keeping the side below it: each ray's path in the medium runs
+    from the plane down to z = -1, 1.5 - 0.25 x long."""
+    o, d, x, _ = down_rays()
+    integrator = mi.load_dict({"type": "dvr", "quadrature": quadrature, "jitter": False,
+                               "clip_planes": "0 0 0.5 -0.25 0 -1"})
+    got = render_rays(constant_cube(), o, d, integrator=integrator)[:, 0]
+    assert np.allclose(got, closed_form(1.5 - 0.25 * x), rtol=2e-5, atol=0)
+
+
+def test_planes_keep_what_all_of_them_keep_and_a_ray_along_one_keeps_its_side():
+    o, d, x, y = down_rays()
+    integrator = mi.load_dict({"type": "dvr", "jitter": False, "clip_planes": "0 0 0 0 0 1; 0.25 0 0 -1 0 0"})
+    got = render_rays(constant_cube(), o, d, integrator=integrator)[:, 0]
+    # z >= 0 (length 1) where x <= 0.25; nothing beyond it (the rays run parallel to that plane)
+    assert np.allclose(got, np.where(x <= 0.25, closed_form(1.0), BG), rtol=2e-5, atol=0)
+
+
+def test_crop_keeps_a_box_of_the_volume_in_its_own_fractions():
+    """z in the volume's first quarter ([-1, -0.5]) and x in its first half: 0.5 long, else none."""
+    o, d, x, _ = down_rays()
+    integrator = mi.load_dict({"type": "dvr", "jitter": False, "crop": "0 0 0 0.5 1 0.25"})
+    got = render_rays(constant_cube(), o, d, integrator=integrator)[:, 0]
+    assert np.allclose(got, np.where(x < 0.0, closed_form(0.5), BG), rtol=2e-5, atol=0)
+
+
+def test_moving_a_plane_compiles_nothing():
+    """The planes are read from memory: a render with another plane reuses every kernel."""
+    scene = constant_cube()
+    sensor = {"type": "orthographic", "film": {"type": "hdrfilm", "width": 8, "height": 8}}
+    scene = mi.load_dict({"type": "scene", "sensor": sensor, "env": {"type": "constant", "radiance": BG},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": scene.shapes()[0].interior_medium()}})
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for k, offset in enumerate((0.1, 0.3)):
+            integrator = mi.load_dict({"type": "dvr", "clip_planes": f"0 0 {offset} 0 0.2 -1"})
+            dr.kernel_history()
+            dr.eval(mi.render(scene, integrator=integrator, seed=k))
+            history = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+        assert history and all(h["cache_hit"] for h in history)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+
+
+@pytest.mark.parametrize("props, match", [
+    ({"clip_planes": "0 0 0 0 0 0"}, r"parameter 'clip_planes': plane 0 has a zero normal"),
+    ({"clip_planes": "0 0 0 1 0"}, r"parameter 'clip_planes': plane 0: each plane is 'px py pz nx ny nz'"),
+    ({"clip_planes": "0 0 x 1 0 0"}, r"parameter 'clip_planes': each plane is"),
+    ({"clip_planes": "0 0 0 inf 0 0"}, r"parameter 'clip_planes': .*finite numbers"),
+    ({"crop": "0 0 0 0.5 0.5"}, r"parameter 'crop': 'x0 y0 z0 x1 y1 z1'"),
+    ({"crop": "0.5 0 0 0.5 1 1"}, r"parameter 'crop': the box .* is empty, inverted or outside the volume"),
+    ({"crop": "0 0 0 1.5 1 1"}, r"parameter 'crop': the box .* is empty, inverted or outside the volume"),
+])
+def test_bad_cuts_are_refused_by_name(props, match):
+    with pytest.raises(Exception, match=match):
+        mi.load_dict({"type": "dvr", **props})
+
+
+def test_a_cut_projection_is_the_interpolants_over_the_kept_part():
+    """``maximum`` with ``split`` and a plane: the largest value of the data over the kept part
+    of each ray (a linear ramp in z: the value at the plane, or at the volume's far face)."""
+    n = 16
+    z = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+    ramp = np.broadcast_to(z[:, None, None], (n, n, n)).copy()
+    scene = mi.load_dict({"type": "scene", "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                                    "interior": {"type": "tfmedium", "data": grid_volume(ramp),
+                                                                 "transfer_function": "-2 0 0 0 1; 2 1 1 1 1"}}})
+    o, d, x, _ = down_rays(8)
+    integrator = mi.load_dict({"type": "dvr", "blend": "maximum", "quadrature": "split",
+                               "clip_planes": "0 0 0.2 -0.25 0 -1"})
+    value = render_rays(scene, o, d, integrator=integrator)[:, 0] * 4.0 - 2.0
+    # below the plane z = 0.2 - 0.25 x the largest z is the plane's (within the clamped grid's
+    # interior, z < 1 - 1/16)
+    assert np.allclose(value, 0.2 - 0.25 * x, atol=2e-6)
+    assert math.isclose(float(value.max()), 0.2 + 0.25 * 0.9, abs_tol=2e-6)
