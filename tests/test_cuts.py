@@ -111,3 +111,26 @@ def test_a_cut_projection_is_the_interpolants_over_the_kept_part():
     # interior, z < 1 - 1/16)
     assert np.allclose(value, 0.2 - 0.25 * x, atol=2e-6)
     assert math.isclose(float(value.max()), 0.2 + 0.25 * 0.9, abs_tol=2e-6)
+
+
+def test_a_volume_file_renders_cut_and_projected_from_the_command_line(tmp_path):
+    """``dvr-mi render VOLUME -D blend=... -D clip_planes=...``: the volume's scene carries the
+    integrator's blend, quadrature and planes as defaults; a blend its rule cannot take is one line."""
+    import subprocess
+    import sys
+    z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0
+    np.save(tmp_path / "v.npy", np.exp(-8.0 * ((x - 0.5) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2)).astype(np.float32))
+
+    def cli(*defines):
+        return subprocess.run([sys.executable, "-m", "dvr_mi.cli", "render", "v.npy", "-o", "out.exr", "-D", "res=24",
+                               "-D", "spp=1", *[a for d in defines for a in ("-D", d)]],
+                              capture_output=True, text=True, cwd=tmp_path)
+    cut = cli("blend=maximum", "quadrature=split", "clip_planes=0 0 0 0 0 -1")
+    assert cut.returncode == 0, cut.stderr
+    whole = mi.Bitmap(str(tmp_path / "out.exr"))
+    assert cli("blend=maximum", "quadrature=split").returncode == 0
+    assert not np.array_equal(np.array(whole), np.array(mi.Bitmap(str(tmp_path / "out.exr"))))
+    bad = cli("blend=maximum", "quadrature=adaptive")
+    assert bad.returncode == 1 and not (tmp_path / "bad.exr").exists()
+    assert bad.stderr.strip().endswith("parameter 'blend' 'maximum' takes quadrature 'riemann' (sampled) or 'split' "
+                                       "(exact), got quadrature 'adaptive'"), bad.stderr

@@ -122,12 +122,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
        - Planes that cut the media open, ``"px py pz nx ny nz; ..."`` in world space: a point on
          each and its normal, which points to the side kept (VTK's clipping planes). A ray's
          segment is cut where it meets a plane, exactly, for every rule and blend mode.
-         (Default: none)
+         (Default: none, as is an empty string)
      * - crop
        - |string|
        - A box that keeps part of each grid medium, ``"x0 y0 z0 x1 y1 z1"`` in fractions of the
          volume along its own axes (``0 0 0 1 1 1``: all of it), cut exactly as the planes are.
-         (Default: none)
+         (Default: none, as is an empty string)
      * - shading
        - |string|
        - Sample shading: ``emission`` (the classified colour is emitted; classical DVR),
@@ -267,8 +267,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
         r.finish()
         try:
-            self.cuts = Cuts(parse_planes(planes) if planes is not None else (),
-                             parse_crop(crop) if crop is not None else None)
+            self.cuts = Cuts(parse_planes(planes) if planes and planes.strip() else (),
+                             parse_crop(crop) if crop and crop.strip() else None)
         except CutError as e:
             raise ParameterError(f"dvr: {e}") from None
         if self.blend != "composite" and self.quadrature not in PROJECTING_RULES:

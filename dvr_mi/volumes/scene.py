@@ -109,10 +109,16 @@ def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", seri
     <default name="shading" value="emission"/>
     <default name="gradient" value="precomputed"/>
     <default name="termination" value="0.999"/>
+    <default name="quadrature" value="riemann"/>
+    <default name="blend" value="composite"/>
+    <default name="clip_planes" value=""/>
     <integrator type="dvr" id="integrator">
         <string name="shading" value="$shading"/>
         <string name="gradient" value="$gradient"/>
         <float name="termination" value="$termination"/>
+        <string name="quadrature" value="$quadrature"/>
+        <string name="blend" value="$blend"/>
+        <string name="clip_planes" value="$clip_planes"/>
     </integrator>
     <sensor type="perspective" id="sensor">
         <float name="fov" value="{FOV:g}"/>
