@@ -128,3 +128,84 @@ def test_projections_need_one_tfmedium_and_have_no_adjoint():
         integrator.prepare_context(hetero, hetero.sensors()[0])
     with pytest.raises(NotImplementedError, match=r"blend 'maximum' is not differentiable"):
         integrator.check_differentiable()
+
+
+# -- isosurfaces --------------------------------------------------------------------------------
+RADIUS, CENTRE = 0.55, (0.08, -0.05, 0.03)
+
+
+def sphere_distance():
+    """The signed distance to a sphere, sampled at the voxel centres of [-1, 1]^3 (N^3)."""
+    c = (np.arange(N) + 0.5) / N * 2.0 - 1.0
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    return np.sqrt((x - CENTRE[0]) ** 2 + (y - CENTRE[1]) ** 2 + (z - CENTRE[2]) ** 2) - RADIUS
+
+
+def first_root(grid, o, d, iso):
+    """Per ray the first t where the float64 trilinear interpolant reaches ``iso`` (inf: none):
+    between the planes through voxel centres a cubic, fitted through four of its values."""
+    field = GridField(grid, (-1, -1, -1), (1, 1, 1))
+    t0, t1 = box_interval(o, d, field.lo, field.hi)
+    planes = field.planes()
+    out = np.full(len(o), np.inf)
+    for k in range(len(o)):
+        cuts = [t0[k], t1[k]]
+        for a in range(3):
+            if d[k, a] != 0:
+                t = (planes[a] - o[k, a]) / d[k, a]
+                cuts += list(t[(t > t0[k]) & (t < t1[k])])
+        for a, b in zip(*(lambda c: (c[:-1], c[1:]))(np.sort(cuts))):
+            if b <= a:
+                continue
+            ts = np.linspace(a, b, 4)
+            poly = np.polyfit(ts - a, field.value(o[k] + ts[:, None] * d[k]) - iso, 3)
+            roots = sorted(r.real for r in np.roots(poly) if abs(r.imag) < 1e-9 and -1e-12 <= r.real <= b - a + 1e-12)
+            if roots:
+                out[k] = a + roots[0]
+                break
+    return out
+
+
+def iso_distances(quadrature, o, d, iso=0.0, step=None):
+    """Each ray's hit distance (:meth:`dvr_mi.render.integrator.DVRIntegrator.iso_hit`)."""
+    import drjit as dr
+    from dvr_mi.render.context import RayInputs
+    from dvr_mi.validation.rays import as_traced
+    props = {"type": "dvr", "blend": "isosurface", "iso_values": str(iso), "quadrature": quadrature, "jitter": False}
+    if step is not None:
+        props["step_size"] = step
+    integrator, sc = mi.load_dict(props), scene(sphere_distance())
+    ctx = integrator.prepare_context(sc)
+    o32, d32 = as_traced(o, d)
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o32[:, i]) for i in range(3)]), mi.Vector3f(*[mi.Float(d32[:, i]) for i in range(3)]))
+    hit, _ = integrator.iso_hit(ctx, ray, RayInputs(None, dr.zeros(mi.Float, len(o))), mi.Bool(True))
+    return np.array(hit.t, np.float64), o32.astype(np.float64), d32.astype(np.float64)
+
+
+def test_split_finds_the_interpolants_first_root():
+    """The hit of the sphere's distance field (iso 0): within 1e-5 voxels of the float64
+    interpolant's first root along the same (float32) ray; riemann at one voxel, between samples
+    (and missing the grazing rays whose data dip across the value between two samples)."""
+    o, d = rays(300, seed=5)
+    t, o32, d32 = iso_distances("split", o, d)
+    ref = first_root(sphere_distance(), o32, d32, 0.0)
+    voxel = 2.0 / N
+    assert np.array_equal(np.isfinite(t), np.isfinite(ref)) and np.isfinite(ref).sum() > 150
+    hit = np.isfinite(ref)
+    assert np.max(np.abs(t[hit] - ref[hit])) < 1e-5 * voxel
+    sampled, _, _ = iso_distances("riemann", o, d, step=voxel)
+    found = np.isfinite(sampled[hit])               # a grazing ray may dip in and out between samples
+    miss = np.abs(sampled[hit][found] - ref[hit][found]) / voxel
+    assert found.mean() > 0.9 and 1e-4 < miss.max() < 1.0        # a line between samples, a voxel apart
+
+
+def test_isosurface_settings_are_refused_by_name():
+    with pytest.raises(Exception, match=r"parameter 'iso_values' is required with blend 'isosurface'"):
+        mi.load_dict({"type": "dvr", "blend": "isosurface"})
+    with pytest.raises(Exception, match=r"parameter 'iso_values' applies to blend 'isosurface', got blend 'maximum'"):
+        mi.load_dict({"type": "dvr", "blend": "maximum", "iso_values": "0.5"})
+    with pytest.raises(Exception, match=r"parameter 'iso_values': one or more finite data values"):
+        mi.load_dict({"type": "dvr", "blend": "isosurface", "iso_values": "half"})
+    integrator = mi.load_dict({"type": "dvr", "blend": "isosurface", "iso_values": "0 5"})
+    with pytest.raises(ValueError, match=r"parameter 'iso_values': 5 outside the data's range \[-0\.5\d*, "):
+        integrator.prepare_context(scene(sphere_distance()))

@@ -124,6 +124,11 @@ def check_blend(integrator, media):
         kinds = ", ".join(f"'{m.class_name()}'" for m in media.media) or "none"
         raise ValueError(f"dvr: blend '{integrator.blend}' projects the data of one tfmedium (a whole volume, "
                          f"not a brick); the scene's media: {kinds}")
+    lo, hi = media.adapters[0].medium.data_range()
+    outside = [v for v in integrator.iso_values if not lo <= v <= hi]
+    if outside:
+        raise ValueError(f"dvr: parameter 'iso_values': {', '.join(f'{v:g}' for v in outside)} outside the data's "
+                         f"range [{lo:g}, {hi:g}]: no isosurface there")
 
 
 def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderContext:

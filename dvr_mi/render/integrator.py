@@ -23,7 +23,8 @@ from .context import RayInputs, RenderContext, prepare_context
 from ..core.stores import FrameStore
 from ..core.params import ParameterError, PropReader
 from ..rules.compositing import Pass
-from ..rules.projection import BLENDS, PROJECTING_RULES
+from ..core.constants import KernelConstants
+from ..rules.projection import BLENDS, PROJECTING_RULES, IsoHit, Projection, parse_iso_values
 from ..space.cuts import CutError, Cuts, parse_crop, parse_planes
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
@@ -114,9 +115,15 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          integral), or a projection of the data along the ray, ``maximum`` (maximum-intensity
          projection), ``minimum`` or ``average`` (the data's mean over the ray's length in the
          volume), whose pixel is the transfer function's colour of that value, the background
-         where the ray meets no data; projections take one ``tfmedium``, ``riemann`` (sampled, as
-         the peers) or ``split`` (exact: each trilinear cell's cubic), and no adjoint pass.
-         (Default: ``composite``)
+         where the ray meets no data; or ``isosurface``: the first crossing of one of the
+         ``iso_values``, its colour the transfer function's at that value, lit by the Phong model
+         from the data's gradient with shading ``phong``. These take one ``tfmedium``, ``riemann``
+         (sampled, as the peers) or ``split`` (exact: each trilinear cell's cubic, its extremes,
+         its integral, its first root), and no adjoint pass. (Default: ``composite``)
+     * - iso_values
+       - |string|
+       - The data values whose isosurface ``blend`` ``isosurface`` shows, ``"v1 v2 ..."``, inside
+         the data's range. (Required with ``isosurface``)
      * - clip_planes
        - |string|
        - Planes that cut the media open, ``"px py pz nx ny nz; ..."`` in world space: a point on
@@ -264,6 +271,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
         self.blend = r.enum("blend", "composite", BLENDS)
         planes, crop = r.string("clip_planes", None), r.string("crop", None)
+        iso = r.string("iso_values", None)
         self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
         r.finish()
         try:
@@ -271,6 +279,14 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                              parse_crop(crop) if crop and crop.strip() else None)
         except CutError as e:
             raise ParameterError(f"dvr: {e}") from None
+        if (iso is None) == (self.blend == "isosurface"):
+            raise r.error("iso_values", "is required with blend 'isosurface' ('v1 v2 ...', data values)" if iso is None
+                          else f"applies to blend 'isosurface', got blend '{self.blend}'")
+        try:
+            self.iso_values = parse_iso_values(iso) if iso is not None else []
+        except ValueError as e:
+            raise ParameterError(f"dvr: {e}") from None
+        self.isos = KernelConstants(self.iso_values) if self.iso_values else None
         if self.blend != "composite" and self.quadrature not in PROJECTING_RULES:
             raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
                                    f"got quadrature '{self.quadrature}'")
@@ -471,12 +487,31 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             L, steps = composited.L, composited.steps
         return L, active, ([mi.Float(steps)] if self.steps_aov else []) + aovs, L
 
+    def iso_hit(self, ctx, ray, inputs, active):
+        """(each ray's first crossing of the ``iso_values``, :class:`dvr_mi.rules.projection.IsoHit`;
+        the background I0 where it has none)."""
+        rule, media = ctx.rule, ctx.media
+        isos = [self.isos[k] for k in range(len(self.iso_values))]
+        return walks.project(ctx, ray, inputs, active, IsoHit.start(), lambda seg, acc, m: rule.find_iso(
+            media, seg, acc, m, isos, ctx.max_steps))
+
     def projected(self, ctx, ray, inputs, active):
         """The pixel radiance of a projection (``blend`` ``maximum``, ``minimum``, ``average``): the
         transfer function's colour of the projected value where the ray met data, else I0."""
-        acc, I0 = walks.project(ctx, ray, inputs, active)
+        rule, media = ctx.rule, ctx.media
+        medium = media.adapters[0].medium
+        if self.blend == "isosurface":
+            acc, I0 = self.iso_hit(ctx, ray, inputs, active)
+            hit = active & acc.hit()
+            _, colour = medium.classify(mi.Float(acc.value), ray.wavelengths, hit)
+            if getattr(ctx.shade, "lit", False):      # Phong's lighting at the hit, from the gradient
+                F, _ = ctx.shade.lighting(mi.UInt32(0), ray(mi.Float(acc.t)), -ray.d, ray.wavelengths, hit)
+                colour = colour * F
+            return dr.select(hit, colour, I0)
+        acc, I0 = walks.project(ctx, ray, inputs, active, Projection.start(), lambda seg, acc, m: rule.project(
+            media, seg, acc, m, ctx.max_steps))
         hit = active & acc.hit()
-        _, colour = ctx.media.adapters[0].medium.classify(acc.value(self.blend), ray.wavelengths, hit)
+        _, colour = medium.classify(acc.value(self.blend), ray.wavelengths, hit)
         return dr.select(hit, colour, I0)
 
     def to_string(self):

@@ -20,7 +20,6 @@ import drjit as dr
 import mitsuba as mi
 
 from ..rules.compositing import PRIMAL, Pass, least
-from ..rules.projection import Projection
 from ..space.geometry import ray_box
 from ..core.constants import SHADOW_DEPTH
 from .marches import Radiance, march_back_to_front, march_front_to_back, optical_depth, propagate
@@ -255,16 +254,16 @@ def back_to_front(ctx, ray, inputs, end: WalkEnd, active) -> BackToFront:
 
 # -- projections -----------------------------------------------------------------------------------
 @dr.syntax
-def project(ctx, ray, inputs, active):
-    """(the :class:`dvr_mi.rules.projection.Projection` of the ray's data, the background I0):
-    the ray walked from the eye boundary by boundary as :func:`surface_front_to_back` walks it,
-    each stretch in a medium projected by the rule (``blend`` ``maximum``, ``minimum``,
-    ``average``: nothing is skipped or terminated early, every sample may be the extreme)."""
+def project(ctx, ray, inputs, active, acc, visit):
+    """(what ``visit`` made of the ray's data from ``acc`` on, the background I0): the ray
+    walked from the eye boundary by boundary as :func:`surface_front_to_back` walks it, each
+    stretch in a medium handed to ``visit(segment, acc, mask) -> acc`` (a
+    :class:`dvr_mi.rules.projection.Projection`: nothing skipped, every sample may be the
+    extreme; an :class:`dvr_mi.rules.projection.IsoHit`: the walk ends at the first crossing)."""
     scene, media = ctx.scene, ctx.media
     t_far = ray_end(ctx, ray)
     t = mi.Float(0.0)
     idx = mi.UInt32(media.sensor_index())
-    acc = Projection.start()
     I0 = mi.Spectrum(0.0)
     segments = mi.UInt32(0)
     alive = mi.Bool(active)
@@ -275,15 +274,14 @@ def project(ctx, ray, inputs, active):
         boundary = medium_boundary(si, crossing)
         idx = dr.select(boundary, media.index_of(si.target_medium(-query.d)), idx)
         a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
-        acc = ctx.rule.project(media, Segment(ray, idx, a, b, ctx.dx, inputs.u), acc, alive & (idx != NO_MEDIUM),
-                               ctx.max_steps)
+        acc = visit(Segment(ray, idx, a, b, ctx.dx, inputs.u), acc, alive & (idx != NO_MEDIUM))
         escaped = crossing & (t_hit >= t_far * (1.0 - BOUNDARY_OFFSET))
         ends = alive & (~crossing | escaped)
         I0[ends] = emitted_background(ctx, si, query, ends, escaped)
         idx[boundary] = media.index_of(si.target_medium(query.d))
         t[crossing] = t_hit
         segments += 1
-        alive = crossing & ~escaped & (segments < ctx.max_segments)
+        alive = crossing & ~escaped & (segments < ctx.max_segments) & ~acc.done()
     return acc, I0
 
 

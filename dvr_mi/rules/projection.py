@@ -7,13 +7,15 @@ transfer function's colour of the projected value, the background where the ray 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
 
-#: The ``blend`` modes of ``dvr``: the emission-absorption integral, then the projections.
-BLENDS = ("composite", "maximum", "minimum", "average")
+#: The ``blend`` modes of ``dvr``: the emission-absorption integral, the projections, the
+#: isosurface (the first crossing of an iso value, :class:`IsoHit`).
+BLENDS = ("composite", "maximum", "minimum", "average", "isosurface")
 
 #: The rules that project: sampled, or exact.
 PROJECTING_RULES = ("riemann", "split")
@@ -57,3 +59,49 @@ class Projection:
     def hit(self):
         """Lanes whose ray met data (a stretch of positive length)."""
         return self.length > 0.0
+
+    def done(self):
+        """Lanes whose answer is final (none: any sample may be the extreme)."""
+        return mi.Bool(False)
+
+
+@dataclass
+class IsoHit:
+    """Where a ray first crosses one of the iso values (Dr.Jit loop state): ``t`` (float64,
+    inf: not yet) and the value it crosses.
+
+    Worked numbers: iso 0.5 between samples 0.2 at t = 1 and 0.8 at t = 2: t = 1.5."""
+    t: mi.Float64
+    value: mi.Float64
+
+    @staticmethod
+    def start() -> "IsoHit":
+        return IsoHit(mi.Float64(dr.inf), mi.Float64(0.0))
+
+    def first(self, t, value, active) -> "IsoHit":
+        """This or a crossing at t of ``value`` (where ``active``), whichever comes first."""
+        nearer = active & (t < self.t)
+        return IsoHit(dr.select(nearer, t, self.t), dr.select(nearer, value, self.value))
+
+    def fields(self) -> tuple:
+        return self.t, self.value
+
+    def hit(self):
+        return dr.isfinite(self.t)
+
+    def done(self):
+        """Lanes whose answer is final: the first crossing is found."""
+        return self.hit()
+
+
+def parse_iso_values(text) -> list:
+    """The iso values of ``iso_values``: "v1 v2 ..." (data units).
+
+    Worked example: ``parse_iso_values("0.5, 1")`` is [0.5, 1.0]."""
+    try:
+        values = [float(v) for v in str(text).replace(",", " ").split()]
+    except ValueError:
+        values = None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"parameter 'iso_values': one or more finite data values ('v1 v2 ...'), got '{text}'")
+    return values

@@ -5,7 +5,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .projection import Projection
+from .projection import IsoHit, Projection
 from .steps import NO_SAMPLE, Segment, Step
 
 class RiemannRule:
@@ -109,6 +109,28 @@ class RiemannRule:
             k += 1
             active &= k < n
         return acc
+
+    @dr.syntax
+    def find_iso(self, media, seg: Segment, hit: IsoHit, active, isos, max_steps) -> IsoHit:
+        """``hit`` or the segment's first crossing of one of the ``isos`` between two samples
+        (the line through them: what the peers find), the samples where its steps are."""
+        n = self.num_steps(seg, max_steps)
+        k = mi.UInt32(0)
+        s_prev, t_prev = mi.Float64(0.0), mi.Float64(0.0)
+        active = mi.Bool(active) & (k < n) & ~hit.done()
+        while dr.hint(active, label="dvr: isosurface (samples)"):
+            step = self.step(seg, k)
+            t = mi.Float64(step.t)
+            s = mi.Float64(media.field(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)[0])
+            for iso in isos:
+                iso = mi.Float64(iso)
+                crosses = active & (k > 0) & ((s_prev - iso) * (s - iso) <= 0.0) & (s != s_prev)
+                w = (iso - s_prev) / dr.select(s != s_prev, s - s_prev, 1.0)
+                hit = hit.first(dr.fma(w, t - t_prev, t_prev), iso, crosses)
+            s_prev, t_prev = s, t
+            k += 1
+            active &= (k < n) & ~hit.done()
+        return hit
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         """(optical depth of the step, carry): sigma(t_k) h_k."""

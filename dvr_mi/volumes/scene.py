@@ -80,6 +80,21 @@ def _vec(v):
     return ", ".join(f"{float(x):.9g}" for x in v)
 
 
+#: The integrator of a volume's scene, its settings ``<default>`` values that ``-D`` sets.
+INTEGRATOR = """    <default name="termination" value="0.999"/>
+    <default name="quadrature" value="riemann"/>
+    <default name="blend" value="composite"/>
+    <default name="clip_planes" value=""/>
+    <integrator type="dvr" id="integrator">
+        <string name="shading" value="$shading"/>
+        <string name="gradient" value="$gradient"/>
+        <float name="termination" value="$termination"/>
+        <string name="quadrature" value="$quadrature"/>
+        <string name="blend" value="$blend"/>
+        <string name="clip_planes" value="$clip_planes"/>
+    </integrator>
+"""
+
 #: The ``<default>`` values of a volume's scene (:func:`scene_xml`): the film's edge and samples per pixel.
 SCENE_DEFAULTS = {"res": 512, "spp": 4}
 
@@ -108,19 +123,7 @@ def scene_xml(volume_path, vol: VolumeData, transfer_function, mode="file", seri
     <default name="res" value="{res}"/>
     <default name="shading" value="emission"/>
     <default name="gradient" value="precomputed"/>
-    <default name="termination" value="0.999"/>
-    <default name="quadrature" value="riemann"/>
-    <default name="blend" value="composite"/>
-    <default name="clip_planes" value=""/>
-    <integrator type="dvr" id="integrator">
-        <string name="shading" value="$shading"/>
-        <string name="gradient" value="$gradient"/>
-        <float name="termination" value="$termination"/>
-        <string name="quadrature" value="$quadrature"/>
-        <string name="blend" value="$blend"/>
-        <string name="clip_planes" value="$clip_planes"/>
-    </integrator>
-    <sensor type="perspective" id="sensor">
+{INTEGRATOR}    <sensor type="perspective" id="sensor">
         <float name="fov" value="{FOV:g}"/>
         <transform name="to_world">
             <lookat origin="{_vec(eye)}" target="{_vec(target)}" up="{_vec(up_axis(view))}"/>

@@ -148,6 +148,14 @@ class SplitRule(PreintegratedRule):
         fields = media.each_prepared(seg.idx, active, lambda st, m: st.volume.project(span, acc, m), acc.fields())
         return type(acc)(*fields)
 
+    def find_iso(self, media, seg: Segment, hit, active, isos, max_steps):
+        """``hit`` (:class:`dvr_mi.rules.projection.IsoHit`) or the segment's first crossing of one
+        of the ``isos``, exactly: the first root of a cell's cubic less the value
+        (:meth:`dvr_mi.rules.split.volume.SplitVolume.find_iso`)."""
+        span = RaySpan(seg.ray, seg.a, seg.b, (mi.Bool(True), mi.Bool(True)))
+        fields = media.each_prepared(seg.idx, active, lambda st, m: st.volume.find_iso(span, hit, isos, m), hit.fields())
+        return type(hit)(*fields)
+
     def depth(self, media, seg: Segment, step: Step, carry, active):
         tau, _, _ = self.split(media, seg, step, SplitQuery(depth_left=SHADOW_DEPTH), active)
         return tau, carry

@@ -17,7 +17,7 @@ import mitsuba as mi
 from ...core.constants import KernelConstants, owned_floats, owned_words
 from ...space.geometry import ray_box
 from ...space.grids import cell_at, cell_base, corner_range, grid_frame, grid_ray, inverse_direction, next_plane, world_to_unit64
-from ...space.cells import cubic, turning_points
+from ...space.cells import crossing, cubic, turning_points
 from ...space.skipping import clear_cells
 from ..compositing import to_channels
 from .pieces import MAX_SPLIT_KNOTS, Cell, KnotTable, PieceWalk, StepSum, Stretch, integrate_cell, integrate_piece, real
@@ -185,6 +185,37 @@ class SplitVolume:
             t = end
             active &= t < walk.t_end
         return vmax, vmin, total, length
+
+    @dr.syntax
+    def find_iso(self, span: RaySpan, hit, isos, active):
+        """(t, value): ``hit`` (:class:`dvr_mi.rules.projection.IsoHit`) or the ``span``'s first
+        crossing of one of the ``isos``, exactly: cell by cell in float64, the first root of the
+        cell's cubic less the value on its monotone pieces (Marmitt et al. 2004; the root by
+        :func:`dvr_mi.space.cells.crossing`); the walk ends at the cell that holds it."""
+        t, t_end = self.box_ends(span.ray, span.lo, span.hi, span.ends)
+        walk = CellWalk(self, span.ray, t, t_end, None)
+        t_hit, value = hit.fields()
+        active = mi.Bool(active) & (t_end > t) & ~dr.isfinite(t_hit)
+        while dr.hint(active, label="dvr: split isosurface (cells)"):
+            cell, end = walk.cell(t)
+            a = cell.cubic()
+            e0, e1 = turning_points(a, real(1.0))
+            u_first, v_first = real(dr.inf), real(0.0)
+            for iso in isos:
+                iso = real(iso)
+                u_iso = real(dr.inf)
+                for lo, hi in ((e1, real(1.0)), (e0, e1), (real(0.0), e0)):   # the first piece last: it wins
+                    f_lo, f_hi = cubic(a, lo) - iso, cubic(a, hi) - iso
+                    brackets = (hi > lo) & (f_lo * f_hi <= 0.0) & ((f_lo != 0.0) | (f_hi != 0.0))
+                    u_iso = dr.select(brackets, crossing(a, lo, hi, iso), u_iso)
+                nearer = u_iso < u_first
+                u_first, v_first = dr.select(nearer, u_iso, u_first), dr.select(nearer, iso, v_first)
+            found = active & dr.isfinite(u_first)
+            t_hit = dr.select(found, dr.fma(u_first, cell.l, t), t_hit)
+            value = dr.select(found, v_first, value)
+            t = end
+            active &= (t < walk.t_end) & ~found
+        return t_hit, value
 
     @dr.syntax
     def seen_cells(self, walk, t, inv_allow, active, stop) -> StepSum:
