@@ -41,14 +41,12 @@ def rays(n=400, seed=1):
     return target - 3.0 * d, d
 
 
-def reference(grid, o, d):
-    """Per ray (max, min, mean) of the trilinear interpolant along it in the box, in float64:
-    between the planes through voxel centres it is a cubic in t, fitted through four of its
-    values, its extremes at the ends and its derivative's roots, its mean by its integral."""
-    field = GridField(grid, (-1, -1, -1), (1, 1, 1))
+def cubics_along(field, o, d, iso=0.0):
+    """Per ray, its stretches in the box between the planes through voxel centres, front to back,
+    each (start, length, the cubic in t - start that the float64 trilinear interpolant less
+    ``iso`` is there, fitted through four of its values)."""
     t0, t1 = box_interval(o, d, field.lo, field.hi)
     planes = field.planes()
-    out = []
     for k in range(len(o)):
         cuts = [t0[k], t1[k]]
         for a in range(3):
@@ -56,17 +54,28 @@ def reference(grid, o, d):
                 t = (planes[a] - o[k, a]) / d[k, a]
                 cuts += list(t[(t > t0[k]) & (t < t1[k])])
         cuts = np.sort(cuts)
-        hi, lo, total = -np.inf, np.inf, 0.0
+        stretches = []
         for a, b in zip(cuts[:-1], cuts[1:]):
-            if b <= a:
-                continue
-            ts = np.linspace(a, b, 4)
-            poly = np.polyfit(ts - a, field.value(o[k] + ts[:, None] * d[k]), 3)
-            turns = [r.real for r in np.roots(np.polyder(poly)) if abs(r.imag) < 1e-12 and 0 < r.real < b - a]
-            vals = np.polyval(poly, np.array([0.0, b - a] + turns))
+            if b > a:
+                ts = np.linspace(a, b, 4)
+                stretches.append((a, b - a, np.polyfit(ts - a, field.value(o[k] + ts[:, None] * d[k]) - iso, 3)))
+        yield stretches
+
+
+def reference(grid, o, d):
+    """Per ray (max, min, mean) of the trilinear interpolant along it in the box, in float64:
+    a cubic on each stretch (:func:`cubics_along`), its extremes at the ends and its
+    derivative's roots, its mean by its integral."""
+    field = GridField(grid, (-1, -1, -1), (1, 1, 1))
+    out = []
+    for stretches in cubics_along(field, o, d):
+        hi, lo, total, whole = -np.inf, np.inf, 0.0, 0.0
+        for a, length, poly in stretches:
+            turns = [r.real for r in np.roots(np.polyder(poly)) if abs(r.imag) < 1e-12 and 0 < r.real < length]
+            vals = np.polyval(poly, np.array([0.0, length] + turns))
             hi, lo = max(hi, vals.max()), min(lo, vals.min())
-            total += np.polyval(np.polyint(poly), b - a)
-        out.append((hi, lo, total / (t1[k] - t0[k])))
+            total, whole = total + np.polyval(np.polyint(poly), length), whole + length
+        out.append((hi, lo, total / whole))
     return np.array(out)
 
 
@@ -142,24 +151,12 @@ def sphere_distance():
 
 
 def first_root(grid, o, d, iso):
-    """Per ray the first t where the float64 trilinear interpolant reaches ``iso`` (inf: none):
-    between the planes through voxel centres a cubic, fitted through four of its values."""
-    field = GridField(grid, (-1, -1, -1), (1, 1, 1))
-    t0, t1 = box_interval(o, d, field.lo, field.hi)
-    planes = field.planes()
+    """Per ray the first t where the float64 trilinear interpolant reaches ``iso`` (inf: none),
+    the first root of its cubics (:func:`cubics_along`)."""
     out = np.full(len(o), np.inf)
-    for k in range(len(o)):
-        cuts = [t0[k], t1[k]]
-        for a in range(3):
-            if d[k, a] != 0:
-                t = (planes[a] - o[k, a]) / d[k, a]
-                cuts += list(t[(t > t0[k]) & (t < t1[k])])
-        for a, b in zip(*(lambda c: (c[:-1], c[1:]))(np.sort(cuts))):
-            if b <= a:
-                continue
-            ts = np.linspace(a, b, 4)
-            poly = np.polyfit(ts - a, field.value(o[k] + ts[:, None] * d[k]) - iso, 3)
-            roots = sorted(r.real for r in np.roots(poly) if abs(r.imag) < 1e-9 and -1e-12 <= r.real <= b - a + 1e-12)
+    for k, stretches in enumerate(cubics_along(GridField(grid, (-1, -1, -1), (1, 1, 1)), o, d, iso)):
+        for a, length, poly in stretches:
+            roots = sorted(r.real for r in np.roots(poly) if abs(r.imag) < 1e-9 and -1e-12 <= r.real <= length + 1e-12)
             if roots:
                 out[k] = a + roots[0]
                 break

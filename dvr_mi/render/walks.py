@@ -15,6 +15,7 @@ state, and returns named results (:class:`WalkEnd`, :class:`BackToFront`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import drjit as dr
 import mitsuba as mi
@@ -95,6 +96,32 @@ def medium_boundary(si, crossing):
     return crossing & ((si.shape.interior_medium() != None) | (si.shape.exterior_medium() != None))  # noqa: E711
 
 
+class Boundary(NamedTuple):
+    """The next boundary of a walk that stands at t in medium ``before`` (:func:`boundary_from`):
+    the preliminary hit ``pi`` at ``t_hit`` of the ``query`` ray, its surface interaction ``si``,
+    whether the ray ``crossing`` goes on through it, whether that is a medium ``boundary``, and
+    ``idx``, the medium of the stretch up to it (the one on its incoming side where it bounds one)."""
+    pi: object
+    t_hit: object
+    query: object
+    si: object
+    crossing: object
+    boundary: object
+    idx: object
+
+
+def boundary_from(ctx, ray, t, idx, offset, active) -> Boundary:
+    """The walk's next :class:`Boundary` from t in medium ``idx`` (``offset``: t is on a surface).
+    Its one call of ``compute_surface_interaction`` per kernel (:func:`next_boundary`): UV and
+    shading frame only where an emitting surface needs them."""
+    pi, t_hit, query = next_boundary(ctx.scene, ray, t, offset, active)
+    si = pi.compute_surface_interaction(query, ray_flags(ctx), active)
+    crossing = crosses(pi, active)
+    boundary = medium_boundary(si, crossing)
+    idx = dr.select(boundary, ctx.media.index_of(si.target_medium(-query.d)), idx)
+    return Boundary(pi, t_hit, query, si, crossing, boundary, idx)
+
+
 def medium_after(media, idx, pi):
     """Medium index after crossing the hit shape: its exterior medium when the ray was in its
     interior medium (leaving it), else its interior medium (entering it). For closed,
@@ -170,7 +197,7 @@ def surface_front_to_back(ctx, ray, inputs, active, march, pass_: Pass, acc) -> 
     Each stretch is marched when ``march``; the walk ends at an opaque surface, when the ray
     leaves the scene's bounding box, after ``max_segments`` boundaries or where the ray is
     opaque."""
-    scene, media = ctx.scene, ctx.media
+    media = ctx.media
     t_far = ray_end(ctx, ray)
     t_out = t_far * (1.0 + BOUNDARY_OFFSET) + 1e-3 * ctx.diagonal  # clear of every shape
     t = mi.Float(0.0)
@@ -180,12 +207,7 @@ def surface_front_to_back(ctx, ray, inputs, active, march, pass_: Pass, acc) -> 
     segments = mi.UInt32(0)
     alive = mi.Bool(active)
     while dr.hint(alive, label="dvr: media along the ray (front to back)"):
-        pi, t_hit, query = next_boundary(scene, ray, t, segments > 0, alive)
-        # the one call site; UV and shading frame only where an emitting surface needs them
-        si = pi.compute_surface_interaction(query, ray_flags(ctx), alive)
-        crossing = crosses(pi, alive)
-        boundary = medium_boundary(si, crossing)
-        idx = dr.select(boundary, media.index_of(si.target_medium(-query.d)), idx)
+        pi, t_hit, query, si, crossing, boundary, idx = boundary_from(ctx, ray, t, idx, segments > 0, alive)
         if dr.hint(march, mode="scalar"):
             a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
             acc = march_front_to_back(ctx, Segment(ray, idx, a, b, ctx.dx, inputs.u), inputs, acc,
@@ -260,7 +282,7 @@ def project(ctx, ray, inputs, active, acc, visit):
     stretch in a medium handed to ``visit(segment, acc, mask) -> acc`` (a
     :class:`dvr_mi.rules.projection.Projection`: nothing skipped, every sample may be the
     extreme; an :class:`dvr_mi.rules.projection.IsoHit`: the walk ends at the first crossing)."""
-    scene, media = ctx.scene, ctx.media
+    media = ctx.media
     t_far = ray_end(ctx, ray)
     t = mi.Float(0.0)
     idx = mi.UInt32(media.sensor_index())
@@ -268,11 +290,7 @@ def project(ctx, ray, inputs, active, acc, visit):
     segments = mi.UInt32(0)
     alive = mi.Bool(active)
     while dr.hint(alive, label="dvr: media along the ray (projection)"):
-        pi, t_hit, query = next_boundary(scene, ray, t, segments > 0, alive)
-        si = pi.compute_surface_interaction(query, ray_flags(ctx), alive)
-        crossing = crosses(pi, alive)
-        boundary = medium_boundary(si, crossing)
-        idx = dr.select(boundary, media.index_of(si.target_medium(-query.d)), idx)
+        pi, t_hit, query, si, crossing, boundary, idx = boundary_from(ctx, ray, t, idx, segments > 0, alive)
         a, b = media.clip(idx, ray, t, dr.minimum(t_hit, t_far))
         acc = visit(Segment(ray, idx, a, b, ctx.dx, inputs.u), acc, alive & (idx != NO_MEDIUM))
         escaped = crossing & (t_hit >= t_far * (1.0 - BOUNDARY_OFFSET))
