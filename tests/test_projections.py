@@ -206,3 +206,38 @@ def test_isosurface_settings_are_refused_by_name():
     integrator = mi.load_dict({"type": "dvr", "blend": "isosurface", "iso_values": "0 5"})
     with pytest.raises(ValueError, match=r"parameter 'iso_values': 5 outside the data's range \[-0\.5\d*, "):
         integrator.prepare_context(scene(sphere_distance()))
+
+
+# -- additive and the window ----------------------------------------------------------------------
+def test_additive_is_the_background_through_the_optical_depth_and_a_window_greys_it():
+    """A constant cube of extinction 1.3 seen straight through (length 2): the background times
+    exp(-2.6); through the window 0 .. 4, the grey 2.6 / 4. The projections' values grey alike."""
+    cube = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": BACKGROUND},
+                         "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                  "interior": {"type": "tfmedium", "data": grid_volume(np.full((4, 4, 4), 0.5)),
+                                               "transfer_function": "0 0.8 0.8 0.8 1.3; 1 0.8 0.8 0.8 1.3"}}})
+    o = np.array([[0.1, -0.2, 4.0], [0.3, 0.4, 4.0]])
+    d = np.array([[0.0, 0.0, -1.0]] * 2)
+    for quadrature in ("riemann", "split"):
+        xray = render_rays(cube, o, d, integrator=mi.load_dict({"type": "dvr", "blend": "additive",
+                                                                "quadrature": quadrature, "jitter": False}))
+        assert np.allclose(xray, BACKGROUND * np.exp(-2.6), rtol=1e-5, atol=0)
+        windowed = render_rays(cube, o, d, integrator=mi.load_dict({"type": "dvr", "blend": "additive", "window": "0 4",
+                                                                    "quadrature": quadrature, "jitter": False}))
+        assert np.allclose(windowed, 2.6 / 4.0, rtol=1e-5, atol=0)
+    o, d = rays(50)
+    ref = reference(gaussians(), o, d)[:, 0]
+    integrator = mi.load_dict({"type": "dvr", "blend": "maximum", "quadrature": "split", "window": "0 0.8"})
+    got = render_rays(scene(gaussians()), o, d, integrator=integrator)[:, 0]
+    assert np.allclose(got, np.clip(ref / 0.8, 0.0, 1.0), atol=1e-6)
+
+
+@pytest.mark.parametrize("props, match", [
+    ({"blend": "maximum", "window": "1 0"}, r"parameter 'window': 'lo hi', two finite numbers with lo < hi"),
+    ({"blend": "additive", "window": "0"}, r"parameter 'window': 'lo hi'"),
+    ({"window": "0 1"}, r"parameter 'window' applies to blends maximum, minimum, average and additive, "
+                        r"got blend 'composite'"),
+])
+def test_bad_windows_are_refused_by_name(props, match):
+    with pytest.raises(Exception, match=match):
+        mi.load_dict({"type": "dvr", **props})

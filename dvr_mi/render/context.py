@@ -118,7 +118,7 @@ def check_bricked(integrator, media, step):
 
 def check_blend(integrator, media):
     """A projection (``blend`` other than ``composite``) reads the data of one ``tfmedium``, whole."""
-    if integrator.blend == "composite":
+    if integrator.blend in ("composite", "additive"):
         return
     if len(media) != 1 or media.adapters[0].transfer_function is None or media.bricked:
         kinds = ", ".join(f"'{m.class_name()}'" for m in media.media) or "none"
@@ -140,7 +140,8 @@ def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderConte
     diag = float(dr.norm(bbox.extents())) if bbox.valid() else 0.0
     step = step_size(integrator, media, diag)
     # back-to-front never stops early, so neither does the replay of a back-to-front primal
-    no_stop = integrator.termination >= 1.0 or integrator.compositing == "back_to_front"
+    no_stop = integrator.termination >= 1.0 or integrator.compositing == "back_to_front" or \
+        integrator.blend == "additive"
     tau_stop = math.inf if no_stop else -math.log1p(-integrator.termination)
     skipping = integrator.skipping and media.prepare_skipping(integrator.macrocell_size)
     media.prepare_rule(integrator.rule, step)

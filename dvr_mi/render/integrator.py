@@ -24,8 +24,9 @@ from ..core.stores import FrameStore
 from ..core.params import ParameterError, PropReader
 from ..rules.compositing import Pass
 from ..core.constants import KernelConstants
-from ..rules.projection import BLENDS, PROJECTING_RULES, IsoHit, Projection, parse_iso_values
-from ..space.cuts import CutError, Cuts, parse_crop, parse_planes
+from ..rules.projection import (BLENDS, DATA_BLENDS, PROJECTING_RULES, IsoHit, Projection, grey, parse_iso_values,
+                                parse_window)
+from ..space.cuts import Cuts, parse_crop, parse_planes
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
@@ -119,7 +120,15 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          ``iso_values``, its colour the transfer function's at that value, lit by the Phong model
          from the data's gradient with shading ``phong``. These take one ``tfmedium``, ``riemann``
          (sampled, as the peers) or ``split`` (exact: each trilinear cell's cubic, its extremes,
-         its integral, its first root), and no adjoint pass. (Default: ``composite``)
+         its integral, its first root), and no adjoint pass; or ``additive``: the integral of the
+         extinction along the ray, as an X-ray (any rule and medium, no early termination).
+         (Default: ``composite``)
+     * - window
+       - |string|
+       - ``"lo hi"``: a projection's pixel is the grey of its value through this window (lo
+         black, hi white), and ``additive``'s the grey of its optical depth, instead of the
+         transfer function's colour (the background times exp(-depth) for ``additive``).
+         (Default: none)
      * - iso_values
        - |string|
        - The data values whose isosurface ``blend`` ``isosurface`` shows, ``"v1 v2 ..."``, inside
@@ -269,27 +278,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.skipping = r.bool("empty_space_skipping", True)
         self.macrocell_size = r.int("macrocell_size", DEFAULT_BLOCK, minimum=1, maximum=256)
         self.quadrature = r.enum("quadrature", "riemann", tuple(RULES))
+        views = {name: r.string(name, None) for name in ("clip_planes", "crop", "iso_values", "window")}
         self.blend = r.enum("blend", "composite", BLENDS)
-        planes, crop = r.string("clip_planes", None), r.string("crop", None)
-        iso = r.string("iso_values", None)
         self.tolerance = r.float("tolerance", 1e-3, minimum=0.0, exclusive_minimum=True, maximum=0.5)
         r.finish()
-        try:
-            self.cuts = Cuts(parse_planes(planes) if planes and planes.strip() else (),
-                             parse_crop(crop) if crop and crop.strip() else None)
-        except CutError as e:
-            raise ParameterError(f"dvr: {e}") from None
-        if (iso is None) == (self.blend == "isosurface"):
-            raise r.error("iso_values", "is required with blend 'isosurface' ('v1 v2 ...', data values)" if iso is None
-                          else f"applies to blend 'isosurface', got blend '{self.blend}'")
-        try:
-            self.iso_values = parse_iso_values(iso) if iso is not None else []
-        except ValueError as e:
-            raise ParameterError(f"dvr: {e}") from None
-        self.isos = KernelConstants(self.iso_values) if self.iso_values else None
-        if self.blend != "composite" and self.quadrature not in PROJECTING_RULES:
-            raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
-                                   f"got quadrature '{self.quadrature}'")
+        self._use_views(r, **views)
         if self.brick_aovs and self.compositing != "front_to_back":
             raise r.error("brick_aovs", "needs compositing 'front_to_back' (the transmittance T is the "
                                         "front-to-back march's), got compositing 'back_to_front'")
@@ -300,6 +293,27 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         #: What preparing a render builds that the next renders reuse (macrocells, gradients,
         #: tables: :class:`dvr_mi.core.stores.FrameStore`), for as long as this integrator lives.
         self.store = FrameStore()
+
+    def _use_views(self, r, clip_planes, crop, iso_values, window):
+        """The cuts (``clip_planes``, ``crop``), and what the blend mode reads (``iso_values``,
+        ``window``), checked against the blend mode and the rule (``r``: the PropReader)."""
+        iso = iso_values
+        try:
+            self.cuts = Cuts(parse_planes(clip_planes) if clip_planes and clip_planes.strip() else (),
+                             parse_crop(crop) if crop and crop.strip() else None)
+            self.iso_values = parse_iso_values(iso) if iso is not None else []
+            self.window = parse_window(window) if window is not None else None
+        except ValueError as e:                       # CutError too
+            raise ParameterError(f"dvr: {e}") from None
+        if (iso is None) == (self.blend == "isosurface"):
+            raise r.error("iso_values", "is required with blend 'isosurface' ('v1 v2 ...', data values)" if iso is None
+                          else f"applies to blend 'isosurface', got blend '{self.blend}'")
+        if window is not None and self.blend in ("composite", "isosurface"):
+            raise r.error("window", f"applies to blends maximum, minimum, average and additive, got blend '{self.blend}'")
+        if self.blend in DATA_BLENDS and self.quadrature not in PROJECTING_RULES:
+            raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
+                                   f"got quadrature '{self.quadrature}'")
+        self.isos = KernelConstants(self.iso_values) if self.iso_values else None
 
     def aov_names(self):
         return (["steps"] if self.steps_aov else []) + (["T", "t_entry"] if self.brick_aovs else [])
@@ -499,6 +513,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         """The pixel radiance of a projection (``blend`` ``maximum``, ``minimum``, ``average``): the
         transfer function's colour of the projected value where the ray met data, else I0."""
         rule, media = ctx.rule, ctx.media
+        if self.blend == "additive":                    # the optical depth, as an X-ray
+            end = walks.front_to_back(ctx, ray, inputs, active, march=True)
+            tau = mi.Spectrum(end.acc.tau)
+            if self.window is not None:
+                return mi.Spectrum(grey(tau, self.window))
+            return dr.exp(-tau) * end.I0
         medium = media.adapters[0].medium
         if self.blend == "isosurface":
             acc, I0 = self.iso_hit(ctx, ray, inputs, active)
@@ -511,6 +531,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         acc, I0 = walks.project(ctx, ray, inputs, active, Projection.start(), lambda seg, acc, m: rule.project(
             media, seg, acc, m, ctx.max_steps))
         hit = active & acc.hit()
+        if self.window is not None:
+            return dr.select(hit, mi.Spectrum(grey(acc.value(self.blend), self.window)), I0)
         _, colour = medium.classify(acc.value(self.blend), ray.wavelengths, hit)
         return dr.select(hit, colour, I0)
 

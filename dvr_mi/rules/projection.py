@@ -14,8 +14,11 @@ import drjit as dr
 import mitsuba as mi
 
 #: The ``blend`` modes of ``dvr``: the emission-absorption integral, the projections, the
-#: isosurface (the first crossing of an iso value, :class:`IsoHit`).
-BLENDS = ("composite", "maximum", "minimum", "average", "isosurface")
+#: isosurface (the first crossing of an iso value, :class:`IsoHit`), the integral of extinction.
+BLENDS = ("composite", "maximum", "minimum", "average", "isosurface", "additive")
+
+#: The blend modes that read the data of one ``tfmedium`` with a projecting rule.
+DATA_BLENDS = ("maximum", "minimum", "average", "isosurface")
 
 #: The rules that project: sampled, or exact.
 PROJECTING_RULES = ("riemann", "split")
@@ -92,6 +95,26 @@ class IsoHit:
     def done(self):
         """Lanes whose answer is final: the first crossing is found."""
         return self.hit()
+
+
+def parse_window(text) -> tuple:
+    """The (lo, hi) of ``window``: "lo hi", lo < hi, what maps to black and to white.
+
+    Worked example: ``parse_window("0 2")`` is (0.0, 2.0); a value 0.5 is grey 0.25."""
+    try:
+        values = [float(v) for v in str(text).replace(",", " ").split()]
+    except ValueError:
+        values = []
+    if len(values) != 2 or not all(math.isfinite(v) for v in values) or not values[0] < values[1]:
+        raise ValueError(f"parameter 'window': 'lo hi', two finite numbers with lo < hi (what maps to black and "
+                         f"to white), got '{text}'")
+    return values[0], values[1]
+
+
+def grey(value, window):
+    """The grey of ``value`` through the ``window`` (lo, hi), clamped to [0, 1]."""
+    lo, hi = window
+    return dr.clip((value - lo) * (1.0 / (hi - lo)), 0.0, 1.0)
 
 
 def parse_iso_values(text) -> list:
