@@ -241,3 +241,23 @@ def test_additive_is_the_background_through_the_optical_depth_and_a_window_greys
 def test_bad_windows_are_refused_by_name(props, match):
     with pytest.raises(Exception, match=match):
         mi.load_dict({"type": "dvr", **props})
+
+
+def test_the_isosurfaces_normal_is_the_spheres():
+    """At each hit of the sphere's distance field, the normal the shading reads (the negated,
+    normalised gradient of the data: precomputed central differences, trilinearly interpolated)
+    against the sphere's inward normal: within 1 degree on this 20^3 grid (measured 0.42)."""
+    o, d = rays(300, seed=5)
+    t, o32, d32 = iso_distances("split", o, d)
+    hit = np.isfinite(t)
+    p = o32[hit] + t[hit, None] * d32[hit]
+    sc = scene(sphere_distance())
+    ctx = mi.load_dict({"type": "dvr", "blend": "isosurface", "iso_values": "0", "quadrature": "split",
+                        "shading": "phong"}).prepare_context(sc)
+    g, _ = ctx.media.gradient(mi.UInt32(0), mi.Point3f(*[mi.Float(p[:, i]) for i in range(3)]), "precomputed",
+                              mi.Bool(True))
+    normal = -np.stack([np.array(g[i], np.float64) for i in range(3)], 1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    inward = -(p - np.array(CENTRE)) / np.linalg.norm(p - np.array(CENTRE), axis=1, keepdims=True)
+    angle = np.degrees(np.arccos(np.clip(np.sum(normal * inward, axis=1), -1.0, 1.0)))
+    assert hit.sum() > 150 and angle.max() < 1.0, angle.max()
