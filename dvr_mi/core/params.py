@@ -132,6 +132,19 @@ class PropReader:
             + ", ".join(sorted(set(self.known))))
 
 
+def finite_numbers(text):
+    """The numbers of a parameter's string, separated by spaces or commas; None where one of
+    them is not a finite number.
+
+    Worked example: ``finite_numbers("1, 2.5 -3")`` is [1.0, 2.5, -3.0]; ``finite_numbers("1
+    inf")`` is None."""
+    try:
+        values = [float(v) for v in str(text).replace(",", " ").split()]
+    except ValueError:
+        return None
+    return values if all(math.isfinite(v) for v in values) else None
+
+
 def options_of(cls, caller, options):
     """``cls(**options)`` (a dataclass of keyword options), an unknown name refused with the
     ones there are: ``options_of(Serving, "Viewer", {"prot": 1})`` raises TypeError "Viewer:

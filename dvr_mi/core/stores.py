@@ -44,9 +44,6 @@ class FrameStore:
         """The entries of ``kind``, the least recently used first."""
         return [entry[1] for entry in self._kinds.get(kind, {}).values()]
 
-    def __len__(self):
-        return sum(len(entries) for entries in self._kinds.values())
-
     def clear(self):
         """Drop every entry (a large volume's grids and gradients with them)."""
         self._kinds.clear()

@@ -29,6 +29,7 @@ from ..media.bricks import layout, split_counts
 from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, cluster_client,
                       composite, gather_named, render_frames, threads_per_task, worker_mitsuba)
 from ..core.errors import error_line
+from ..core.params import options_of
 from .resident import Frame, render_resident, release, visibility_order
 from ..volumes.files import volume_header
 from ..classification.transfer_function import load_transfer_function
@@ -73,7 +74,7 @@ class BrickedRenderer:
     a worker (:func:`dvr_mi.distributed.resident.render_resident`; tests wrap it)."""
 
     def __init__(self, scene, bricks, cluster=None, task=render_resident, **options):
-        options = RenderOptions.of("BrickedRenderer", options)
+        options = options_of(RenderOptions, "BrickedRenderer", options)
         worker_mitsuba(options.variant, 0)
         self.variant, self.spp, self.seed, self.task = options.variant, options.spp, options.seed, task
         self.plan = plan = ScenePlan(scene, options.defines)
@@ -296,7 +297,7 @@ def render_bricked(scene_path, bricks, cluster=None, **options):
     bricks dropped after; ``options``: ``spp``, ``seed``, ``variant``, ``defines``): the (H, W, 3)
     image. A scene without a ``tfmedium`` volume file is rendered whole, as one task (with a
     :class:`BrickingWarning`)."""
-    checked = RenderOptions.of("render_bricked", options)
+    checked = options_of(RenderOptions, "render_bricked", options)
     worker_mitsuba(checked.variant, 0)
     if not splittable(scene_path, checked.defines):
         return render_frames(scene_path, [({}, None)], cluster, **options)[0][..., :3]

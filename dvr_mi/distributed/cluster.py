@@ -235,11 +235,6 @@ class RenderOptions:
     variant: str = "llvm_ad_rgb"
     defines: dict = None
 
-    @classmethod
-    def of(cls, caller, options) -> "RenderOptions":
-        """The options a function takes as keywords (``options``), checked by name."""
-        return options_of(cls, caller, options)
-
 
 @contextlib.contextmanager
 def cluster_client(cluster=None):
@@ -362,7 +357,7 @@ def render_frames(scene_path, frames, cluster=None, move=None, progress=None, **
     :class:`dvr_mi.render.camera.CameraMove`) before its turn; ``options``: ``spp``, ``seed``,
     ``variant``, ``defines`` (:class:`RenderOptions`). Returns the images in order
     (``progress(done, total, "frames")`` as they finish)."""
-    options = RenderOptions.of("render_frames", options)
+    options = options_of(RenderOptions, "render_frames", options)
     worker_mitsuba(options.variant, 0)
     plan = ScenePlan(scene_path, options.defines)
     texts = [plan.text(extra=d) for d, _ in frames]

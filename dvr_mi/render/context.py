@@ -124,6 +124,8 @@ def check_blend(integrator, media):
         kinds = ", ".join(f"'{m.class_name()}'" for m in media.media) or "none"
         raise ValueError(f"dvr: blend '{integrator.blend}' projects the data of one tfmedium (a whole volume, "
                          f"not a brick); the scene's media: {kinds}")
+    if not integrator.iso_values:               # the data's range is a reduction over the volume
+        return
     lo, hi = media.adapters[0].medium.data_range()
     outside = [v for v in integrator.iso_values if not lo <= v <= hi]
     if outside:

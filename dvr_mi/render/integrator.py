@@ -297,16 +297,16 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
     def _use_views(self, r, clip_planes, crop, iso_values, window):
         """The cuts (``clip_planes``, ``crop``), and what the blend mode reads (``iso_values``,
         ``window``), checked against the blend mode and the rule (``r``: the PropReader)."""
-        iso = iso_values
         try:
             self.cuts = Cuts(parse_planes(clip_planes) if clip_planes and clip_planes.strip() else (),
                              parse_crop(crop) if crop and crop.strip() else None)
-            self.iso_values = parse_iso_values(iso) if iso is not None else []
+            self.iso_values = parse_iso_values(iso_values) if iso_values is not None else []
             self.window = parse_window(window) if window is not None else None
         except ValueError as e:                       # CutError too
             raise ParameterError(f"dvr: {e}") from None
-        if (iso is None) == (self.blend == "isosurface"):
-            raise r.error("iso_values", "is required with blend 'isosurface' ('v1 v2 ...', data values)" if iso is None
+        if (iso_values is None) == (self.blend == "isosurface"):
+            raise r.error("iso_values", "is required with blend 'isosurface' ('v1 v2 ...', data values)"
+                          if iso_values is None
                           else f"applies to blend 'isosurface', got blend '{self.blend}'")
         if window is not None and self.blend in ("composite", "isosurface"):
             raise r.error("window", f"applies to blends maximum, minimum, average and additive, got blend '{self.blend}'")

@@ -7,11 +7,12 @@ transfer function's colour of the projected value, the background where the ray 
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
+
+from ..core.params import finite_numbers
 
 #: The ``blend`` modes of ``dvr``: the emission-absorption integral, the projections, the
 #: isosurface (the first crossing of an iso value, :class:`IsoHit`), the integral of extinction.
@@ -101,11 +102,8 @@ def parse_window(text) -> tuple:
     """The (lo, hi) of ``window``: "lo hi", lo < hi, what maps to black and to white.
 
     Worked example: ``parse_window("0 2")`` is (0.0, 2.0); a value 0.5 is grey 0.25."""
-    try:
-        values = [float(v) for v in str(text).replace(",", " ").split()]
-    except ValueError:
-        values = []
-    if len(values) != 2 or not all(math.isfinite(v) for v in values) or not values[0] < values[1]:
+    values = finite_numbers(text) or []
+    if len(values) != 2 or not values[0] < values[1]:
         raise ValueError(f"parameter 'window': 'lo hi', two finite numbers with lo < hi (what maps to black and "
                          f"to white), got '{text}'")
     return values[0], values[1]
@@ -121,10 +119,7 @@ def parse_iso_values(text) -> list:
     """The iso values of ``iso_values``: "v1 v2 ..." (data units).
 
     Worked example: ``parse_iso_values("0.5, 1")`` is [0.5, 1.0]."""
-    try:
-        values = [float(v) for v in str(text).replace(",", " ").split()]
-    except ValueError:
-        values = None
-    if not values or not all(math.isfinite(v) for v in values):
+    values = finite_numbers(text)
+    if not values:
         raise ValueError(f"parameter 'iso_values': one or more finite data values ('v1 v2 ...'), got '{text}'")
     return values

@@ -11,6 +11,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..core.constants import KernelConstants
+from ..core.params import finite_numbers
 from .geometry import ray_box
 
 
@@ -19,11 +20,8 @@ class CutError(ValueError):
 
 
 def _numbers(text, name, what):
-    try:
-        values = [float(v) for v in str(text).replace(",", " ").split()]
-    except ValueError:
-        raise CutError(f"parameter '{name}': {what}, got '{text}'") from None
-    if not all(math.isfinite(v) for v in values):
+    values = finite_numbers(text)
+    if values is None:
         raise CutError(f"parameter '{name}': {what} (finite numbers), got '{text}'")
     return values
 
