@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import faulthandler
 import os
 import sys
 import tempfile
@@ -333,7 +335,12 @@ def cmd_validate(args):
 
 
 def main(argv=None):
-    """The command line (``argv``: its words, default sys.argv); returns the exit status."""
+    """The command line (``argv``: its words, default sys.argv); returns the exit status. A crash
+    in a library's native code (a segmentation fault) prints the Python stack of every thread on
+    stderr before the process ends, for a bug report."""
+    if not faulthandler.is_enabled() and sys.__stderr__ is not None:
+        with contextlib.suppress(ValueError, OSError):   # no descriptor to write to
+            faulthandler.enable(sys.__stderr__)
     args = parser().parse_args(argv)
     args.interrupts = Interrupts()
     return interruptible(args.func, args, interrupts=args.interrupts)
