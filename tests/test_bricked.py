@@ -18,8 +18,8 @@ from dvr_mi.render.camera import orbit_angles, orbit_camera
 from dvr_mi.distributed.cluster import DistributedRenderError, dask_client
 from dvr_mi.distributed.resident import loads, render_resident
 
-from conftest import dask_cli_cluster
-from test_distributed import assert_same, write_scene
+from conftest import dask_cli_cluster, float32_rtol
+from test_distributed import SAMPLES, assert_same, write_scene
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])     # the wrappers below run in the workers
 
@@ -192,3 +192,45 @@ def test_cli_bricked_orbit_of_a_scene_without_a_volume_file_renders_it_whole(tmp
     assert "no tfmedium volume file to split into bricks" in run.stderr and "rendered whole" in run.stderr
     from dvr_mi.cli import numbered
     assert all(os.path.exists(numbered(str(out), i)) for i in range(2))
+
+
+@pytest.mark.parametrize("quadrature", ["riemann", "split"])
+def test_projections_and_cuts_bricked_equal_single(tmp_path, client, quadrature):
+    """Every blend mode and a clipping plane over 5 bricks: a projection's parts reduce (max, min,
+    sums), the isosurface's first hit and the cut composite's parts composite 'over'; each frame
+    equals the single render to float32 round-off (the average: the data's integral and length
+    summed in another grouping; the colours of the values float64 against float32). Through a
+    window a value's round-off (1e-6 at most for data in [0, 1]) is scaled by 1 / (hi - lo) and
+    compared absolutely: near black the relative error of a grey is that of a difference."""
+    path = write_scene(tmp_path)
+    plane = "10.5 10.5 10.5 1 0.4 -0.2"
+    cases = [dict(blend="maximum"), dict(blend="minimum"), dict(blend="average"),
+             dict(blend="maximum", window="0.2 0.9"), dict(blend="additive"), dict(blend="additive", window="0 3"),
+             dict(blend="isosurface", iso_values="0.5 0.8", shading="phong"),
+             dict(blend="maximum", clip_planes=plane), dict(clip_planes=plane)]
+    with BrickedRenderer(path, 5, client) as r:
+        for case in cases:
+            r.set_integrator(**{**{k: None for k in ("blend", "window", "iso_values", "clip_planes")},
+                                "quadrature": quadrature, "shading": "emission", **case})
+            img, ref = r.render(), reference(path, quadrature=quadrature, **case)
+            if "window" in case:
+                lo, hi = (float(v) for v in case["window"].split())
+                assert np.abs(img - ref).max() <= 1e-6 / (hi - lo), case
+            elif case.get("blend") == "isosurface":
+                # a hit's t is (iso - s0) / (s1 - s0) of two samples, each interpolated in a brick's
+                # own voxel frame: where a ray grazes the surface (s1 - s0 small) their round-off
+                # moves the hit and Phong's highlight (measured 1.4e-4 on 4 of 1280 pixels)
+                err = np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)
+                assert err.max() <= 1e-3 and np.mean(err > float32_rtol(SAMPLES)) <= 0.01, case
+            else:
+                assert_same(img, ref)
+            if case.get("blend") in ("maximum", "average", "isosurface"):
+                assert np.abs(ref - reference(path, quadrature=quadrature)).max() > 0.05    # not the composite
+
+
+def test_bricked_iso_values_checked_against_the_whole_volume(tmp_path, client):
+    path = write_scene(tmp_path)
+    with BrickedRenderer(path, 3, client) as r:
+        r.set_integrator(blend="isosurface", iso_values="0.5 7")
+        with pytest.raises(DistributedRenderError, match=r"'iso_values': 7 outside the data's range \[0.00127327, 0.998882\]"):
+            r.render()

@@ -13,7 +13,8 @@ changed (the camera, the transfer function, the integrator's parameters) and get
 brick's pixel rectangle. A home that is gone (a worker that died) is given to the live worker
 with the fewest bricks before the next frame; a task that was running there is run again
 elsewhere by Dask, which loads the brick for it. The pieces are composited 'over' in visibility
-order (:func:`composite_pieces`): equal to a single render to float32 round-off.
+order (:func:`composite_pieces`), a projection's reduced (``max``, ``min``, sums:
+:mod:`dvr_mi.distributed.blends`): equal to a single render to float32 round-off.
 """
 from __future__ import annotations
 
@@ -26,10 +27,12 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..media.bricks import layout, split_counts
+from .blends import combine, reduces
+from ..rules.projection import BRICK_FIELDS, parse_window
 from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, cluster_client,
                       composite, gather_named, render_frames, threads_per_task, worker_mitsuba)
 from ..core.errors import error_line
-from ..core.params import options_of
+from ..core.params import finite_numbers, options_of
 from .resident import Frame, render_resident, release, visibility_order
 from ..volumes.files import volume_header
 from ..classification.transfer_function import load_transfer_function
@@ -102,8 +105,10 @@ class BrickedRenderer:
             self._rehome()
             # load every brick now, where it lives (the first frame then only compiles); the
             # whole volume's data range, which pre-integration tables span
-            ranges = [r for r in self._run(None, "loading")[0] if r is not None]
+            loaded = self._run(None, "loading")[0]
+            ranges = [r for r, _ in loaded if r is not None]
             self.data_range = (min(r[0] for r in ranges), max(r[1] for r in ranges)) if ranges else None
+            self.scene_tf = loaded[-1][1]             # the background's: the scene's own
         except BaseException:
             self.close()
             raise
@@ -151,13 +156,39 @@ class BrickedRenderer:
         one ray, as in a single render's passes), averaged; ``progress(done, total, "bricks")``
         is called as the bricks' tasks finish."""
         passes = self.pieces(spp, seed, progress)
-        images = [composite_pieces(p[:-1], p[-1], self._grid_index(), self.counts) for p in passes]
-        return np.mean(images, axis=0).astype(np.float32)
+        return np.mean([self.whole(p) for p in passes], axis=0).astype(np.float32)
+
+    def whole(self, pieces):
+        """One pass's frame from its bricks' pieces (the background's last): composited 'over'
+        (:func:`composite_pieces`), or, for a projection, reduced (:func:`dvr_mi.distributed.blends.combine`)."""
+        setting = self.integrator_strings()
+        blend = setting.get("blend", "composite")
+        if blend not in BRICK_FIELDS or not reduces(blend):
+            return composite_pieces(pieces[:-1], pieces[-1], self._grid_index(), self.counts)
+        window = parse_window(setting["window"]) if setting.get("window") is not None else None
+        return combine(pieces[:-1], pieces[-1], blend, window, self.tf[1] if self.tf else self.scene_tf)
+
+    def integrator_strings(self):
+        """The string parameters of the bricks' integrator: {name: value}."""
+        return {e.get("name"): e.get("value") for e in ET.fromstring(self.integrator_text(False)) if e.tag == "string"}
+
+    def check_iso_values(self):
+        """A DistributedRenderError where an iso value lies outside the whole volume's data (a
+        brick checks none: its own data are a part)."""
+        text = self.integrator_strings().get("iso_values")
+        if text is None or self.data_range is None:
+            return
+        lo, hi = self.data_range
+        outside = [v for v in (finite_numbers(text) or []) if not lo <= v <= hi]
+        if outside:
+            raise DistributedRenderError(f"dvr: parameter 'iso_values': {', '.join(f'{v:g}' for v in outside)} "
+                                         f"outside the data's range [{lo:g}, {hi:g}]: no isosurface there")
 
     def pieces(self, spp=None, seed=None, progress=None):
         """The bricks' :class:`dvr_mi.distributed.resident.Piece` s of a frame, per sample pass (the
         background's last): what :meth:`render` composites (the rectangles: the pixels each
         brick traced)."""
+        self.check_iso_values()
         spp = spp or self.spp or self.plan.sample_count()
         seed = self.seed if seed is None else seed
         bricks, background = self.integrator_text(False), self.integrator_text(True)

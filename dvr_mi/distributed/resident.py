@@ -64,7 +64,8 @@ class Frame:
 
 @dataclass
 class Piece:
-    """One brick's part of one pass: ``pixels`` (h, w, 5: L r, g, b, T, t_entry) of the frame's
+    """One brick's part of one pass: ``pixels`` (h, w, 5 + k: L r, g, b, T, t_entry and the k fields
+    of its blend mode, :data:`dvr_mi.rules.projection.BRICK_FIELDS`) of the frame's
     rectangle at ``offset`` (row, column), None where its rays met nothing; ``side``: per axis,
     where the camera lies against the brick's owned box (-1 below, 0 within, +1 above), None for
     a camera whose rays do not all leave one point (:func:`visibility_order` then does not apply)."""
@@ -97,6 +98,11 @@ class BrickState:
     def data_range(self):
         """(lo, hi) of the brick's data (None without a volume medium)."""
         return self.medium.data_range() if hasattr(self.medium, "data_range") else None
+
+    def loaded(self):
+        """What loading tells the renderer: (:meth:`data_range`, the scene's transfer function,
+        None without a ``tfmedium``)."""
+        return self.data_range(), self.base_tf
 
     def integrator(self, text):
         """The integrator of an XML element (loaded once per distinct element, the last 4 kept)."""
@@ -132,7 +138,8 @@ class BrickState:
         side = self.side()
         if self.empty and not integrator.background:
             return Piece((0, 0), None, side)
-        img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)[..., [0, 1, 2, -2, -1]]
+        img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)
+        img = np.concatenate([img[..., :3], img[..., -len(integrator.aov_names()):]], axis=-1)
         if integrator.background:
             return Piece((0, 0), img, side)
         return crop(img, side)
@@ -170,14 +177,14 @@ def crop(img, side):
 def render_resident(key, xml_text, variant, search_path, threads, frame):
     """A worker's task: the :class:`Piece` of brick ``key`` for ``frame``, the brick loaded from
     ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
-    return its data's range, :meth:`BrickState.data_range`)."""
+    return its data's range and transfer function, :meth:`BrickState.loaded`)."""
     worker_mitsuba(variant, threads)
     held = held_by(get_worker())
     state = held.bricks.get(key)
     if state is None:
         state = held.bricks[key] = BrickState(xml_text, search_path)
         held.loads[key] += 1
-    return state.data_range() if frame is None else state.render(frame)
+    return state.loaded() if frame is None else state.render(frame)
 
 
 def loads(prefix, dask_worker=None):

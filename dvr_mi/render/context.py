@@ -117,14 +117,15 @@ def check_bricked(integrator, media, step):
 
 
 def check_blend(integrator, media):
-    """A projection (``blend`` other than ``composite``) reads the data of one ``tfmedium``, whole."""
+    """A projection (``blend`` other than ``composite``) reads the data of one ``tfmedium`` (a brick's
+    iso values are checked against the whole volume's range by :mod:`dvr_mi.distributed.bricked`)."""
     if integrator.blend in ("composite", "additive"):
         return
-    if len(media) != 1 or media.adapters[0].transfer_function is None or media.bricked:
+    if len(media) != 1 or media.adapters[0].transfer_function is None:
         kinds = ", ".join(f"'{m.class_name()}'" for m in media.media) or "none"
-        raise ValueError(f"dvr: blend '{integrator.blend}' projects the data of one tfmedium (a whole volume, "
-                         f"not a brick); the scene's media: {kinds}")
-    if not integrator.iso_values:               # the data's range is a reduction over the volume
+        raise ValueError(f"dvr: blend '{integrator.blend}' projects the data of one tfmedium; the scene's "
+                         f"media: {kinds}")
+    if not integrator.iso_values or media.bricked:   # the data's range is a reduction over the volume
         return
     lo, hi = media.adapters[0].medium.data_range()
     outside = [v for v in integrator.iso_values if not lo <= v <= hi]

@@ -20,12 +20,13 @@ import mitsuba as mi
 from . import walks
 from ..media.bricks import brick_aovs, meets_owned
 from .context import RayInputs, RenderContext, prepare_context
+from .marches import step_range
 from ..core.stores import FrameStore
 from ..core.params import ParameterError, PropReader
 from ..rules.compositing import Pass
 from ..core.constants import KernelConstants
-from ..rules.projection import (BLENDS, DATA_BLENDS, PROJECTING_RULES, IsoHit, Projection, grey, parse_iso_values,
-                                parse_window)
+from ..rules.projection import (BLENDS, BRICK_FIELDS, DATA_BLENDS, PROJECTING_RULES, IsoHit, Projection, grey,
+                                parse_iso_values, parse_window)
 from ..space.cuts import Cuts, parse_crop, parse_planes
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
@@ -221,9 +222,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - brick_aovs
        - |bool|
        - Add AOV channels ``T`` (the ray's transmittance) and ``t_entry`` (where it enters the
-         scene's ``tfmedium`` brick): what sort-last compositing needs
-         (:mod:`dvr_mi.bricked` sets it; a brick's rays that miss its owned box are then not
-         traced, unless ``background`` is on). (Default: |false|)
+         scene's ``tfmedium`` brick), and for a projection its part of the ray (``vmax``,
+         ``vmin``, ``total``, ``length``; ``additive``: ``tau``): what sort-last compositing
+         needs (:mod:`dvr_mi.bricked` sets it; a brick's rays that miss its owned box are then
+         not traced, unless ``background`` is on). (Default: |false|)
      * - steps_aov
        - |bool|
        - Add an AOV channel ``steps``: the number of samples each ray took (a cost map, and the
@@ -316,7 +318,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         self.isos = KernelConstants(self.iso_values) if self.iso_values else None
 
     def aov_names(self):
-        return (["steps"] if self.steps_aov else []) + (["T", "t_entry"] if self.brick_aovs else [])
+        bricks = ["T", "t_entry", *BRICK_FIELDS[self.blend]] if self.brick_aovs else []
+        return (["steps"] if self.steps_aov else []) + bricks
 
     # -- per render ----------------------------------------------------------------------------
     def use_sensor(self, scene, sensor):
@@ -482,8 +485,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             end = walks.front_to_back(ctx, ray, inputs, active, True, adjoint, L=mi.Spectrum(state_in))
             return end.acc.δL, active, [], mi.Spectrum(state_in)
         if self.blend != "composite":
-            L = self.projected(ctx, ray, inputs, active)
-            return L, active, [mi.Float(0.0)] * len(self.aov_names()), L
+            L, tau, fields = self.projected(ctx, ray, inputs, active)
+            aovs = [mi.Float(0.0)] if self.steps_aov else []
+            if dr.hint(self.brick_aovs, mode="scalar"):
+                aovs += brick_aovs(ctx.media, ctx.bricked, ray, tau) + fields
+            return L, active, aovs, L
         if ctx.rule.pilot is not None:
             inputs.pilot = walks.pilot_radiance(ctx, ray, inputs, active)
         aovs = []
@@ -506,19 +512,24 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         the background I0 where it has none)."""
         rule, media = ctx.rule, ctx.media
         isos = [self.isos[k] for k in range(len(self.iso_values))]
-        return walks.project(ctx, ray, inputs, active, IsoHit.start(), lambda seg, acc, m: rule.find_iso(
-            media, seg, acc, m, isos, ctx.max_steps))
+
+        def visit(seg, acc, m):
+            seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
+            return rule.find_iso(media, seg, acc, m, isos, (first, end))
+        return walks.project(ctx, ray, inputs, active, IsoHit.start(), visit)
 
     def projected(self, ctx, ray, inputs, active):
-        """The pixel radiance of a projection (``blend`` ``maximum``, ``minimum``, ``average``): the
-        transfer function's colour of the projected value where the ray met data, else I0."""
+        """(the pixel radiance of a blend mode other than ``composite``, the optical depth a
+        brick's part of the ray stands for in the bricks' 'over' (inf at an isosurface's hit), and
+        its :data:`dvr_mi.rules.projection.BRICK_FIELDS`): for a projection the transfer function's
+        colour of the projected value where the ray met data (or its grey through the window),
+        else I0."""
         rule, media = ctx.rule, ctx.media
         if self.blend == "additive":                    # the optical depth, as an X-ray
             end = walks.front_to_back(ctx, ray, inputs, active, march=True)
             tau = mi.Spectrum(end.acc.tau)
-            if self.window is not None:
-                return mi.Spectrum(grey(tau, self.window))
-            return dr.exp(-tau) * end.I0
+            L = mi.Spectrum(grey(tau, self.window)) if self.window is not None else dr.exp(-tau) * end.I0
+            return L, mi.Spectrum(0.0), [mi.Float(tau[0])]     # a tfmedium's extinction is grey
         medium = media.adapters[0].medium
         if self.blend == "isosurface":
             acc, I0 = self.iso_hit(ctx, ray, inputs, active)
@@ -527,14 +538,18 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             if getattr(ctx.shade, "lit", False):      # Phong's lighting at the hit, from the gradient
                 F, _ = ctx.shade.lighting(mi.UInt32(0), ray(mi.Float(acc.t)), -ray.d, ray.wavelengths, hit)
                 colour = colour * F
-            return dr.select(hit, colour, I0)
-        acc, I0 = walks.project(ctx, ray, inputs, active, Projection.start(), lambda seg, acc, m: rule.project(
-            media, seg, acc, m, ctx.max_steps))
+            return dr.select(hit, colour, I0), dr.select(hit, mi.Spectrum(dr.inf), 0.0), []
+
+        def visit(seg, acc, m):
+            seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
+            return rule.project(media, seg, acc, m, (first, end))
+        acc, I0 = walks.project(ctx, ray, inputs, active, Projection.start(), visit)
         hit = active & acc.hit()
         if self.window is not None:
-            return dr.select(hit, mi.Spectrum(grey(acc.value(self.blend), self.window)), I0)
-        _, colour = medium.classify(acc.value(self.blend), ray.wavelengths, hit)
-        return dr.select(hit, colour, I0)
+            L = dr.select(hit, mi.Spectrum(grey(acc.value(self.blend), self.window)), I0)
+        else:
+            L = dr.select(hit, medium.classify(acc.value(self.blend), ray.wavelengths, hit)[1], I0)
+        return L, mi.Spectrum(0.0), acc.brick_fields()
 
     def to_string(self):
         return (f"DVRIntegrator[step_size={self.step_size}, compositing={self.compositing}, "

@@ -24,6 +24,13 @@ DATA_BLENDS = ("maximum", "minimum", "average", "isosurface")
 #: The rules that project: sampled, or exact.
 PROJECTING_RULES = ("riemann", "split")
 
+#: What a brick's render of a projection (``dvr`` with ``brick_aovs``) adds to its AOVs T and
+#: t_entry: the state of its part of each ray, which the bricks' parts reduce to the whole ray's
+#: (:func:`dvr_mi.distributed.blends.combine`). The isosurface's parts composite 'over' as the
+#: composite's do (a hit is opaque), so it adds nothing.
+BRICK_FIELDS = {"composite": (), "isosurface": (), "additive": ("tau",),
+                **{b: ("vmax", "vmin", "total", "length") for b in ("maximum", "minimum", "average")}}
+
 
 @dataclass
 class Projection:
@@ -51,6 +58,13 @@ class Projection:
 
     def fields(self) -> tuple:
         return self.vmax, self.vmin, self.total, self.length
+
+    def brick_fields(self) -> list:
+        """:data:`BRICK_FIELDS` of this part of a ray (float32; the extremes 0 where it met no
+        data, which its length 0 tells)."""
+        hit = self.hit()
+        return [mi.Float(dr.select(hit, self.vmax, 0.0)), mi.Float(dr.select(hit, self.vmin, 0.0)),
+                mi.Float(self.total), mi.Float(self.length)]
 
     def value(self, blend):
         """The projected value of ``blend`` (``maximum``, ``minimum``, ``average``), float32."""

@@ -96,11 +96,10 @@ class RiemannRule:
         return sigma, c, carry, None
 
     @dr.syntax
-    def project(self, media, seg: Segment, acc: Projection, active, max_steps) -> Projection:
-        """``acc`` and the segment's data, sampled where its steps are (at most ``max_steps``):
-        each sample stands for its step, the extremes are the samples' (the peers' projection)."""
-        n = self.num_steps(seg, max_steps)
-        k = mi.UInt32(0)
+    def project(self, media, seg: Segment, acc: Projection, active, steps) -> Projection:
+        """``acc`` and the segment's data, sampled where its ``steps`` (first, end) are: each
+        sample stands for its step, the extremes are the samples' (the peers' projection)."""
+        k, n = mi.UInt32(steps[0]), mi.UInt32(steps[1])
         active = mi.Bool(active) & (k < n)
         while dr.hint(active, label="dvr: projection (samples)"):
             step = self.step(seg, k)
@@ -111,11 +110,14 @@ class RiemannRule:
         return acc
 
     @dr.syntax
-    def find_iso(self, media, seg: Segment, hit: IsoHit, active, isos, max_steps) -> IsoHit:
+    def find_iso(self, media, seg: Segment, hit: IsoHit, active, isos, steps) -> IsoHit:
         """``hit`` or the segment's first crossing of one of the ``isos`` between two samples
-        (the line through them: what the peers find), the samples where its steps are."""
-        n = self.num_steps(seg, max_steps)
-        k = mi.UInt32(0)
+        (the line through them: what the peers find), the samples where its ``steps`` (first,
+        end) are: a crossing belongs to the step of the later sample (a brick's first crossing
+        starts from the sample before its own first)."""
+        first, n = mi.UInt32(steps[0]), mi.UInt32(steps[1])
+        k = dr.maximum(first, 1) - 1
+        start = mi.UInt32(k)
         s_prev, t_prev = mi.Float64(0.0), mi.Float64(0.0)
         active = mi.Bool(active) & (k < n) & ~hit.done()
         while dr.hint(active, label="dvr: isosurface (samples)"):
@@ -124,7 +126,7 @@ class RiemannRule:
             s = mi.Float64(media.field(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)[0])
             for iso in isos:
                 iso = mi.Float64(iso)
-                crosses = active & (k > 0) & ((s_prev - iso) * (s - iso) <= 0.0) & (s != s_prev)
+                crosses = active & (k > start) & ((s_prev - iso) * (s - iso) <= 0.0) & (s != s_prev)
                 w = (iso - s_prev) / dr.select(s != s_prev, s - s_prev, 1.0)
                 hit = hit.first(dr.fma(w, t - t_prev, t_prev), iso, crosses)
             s_prev, t_prev = s, t

@@ -141,14 +141,14 @@ class SplitRule(PreintegratedRule):
         return NodeShading(lambda p, active: shade.node_factors(seg.idx, p, -ray.d, ray.wavelengths, active),
                            shade.lit, shade.modulate, ray)
 
-    def project(self, media, seg: Segment, acc, active, max_steps):
-        """``acc`` (:class:`dvr_mi.rules.projection.Projection`) and the segment's data, exactly:
-        each trilinear cell's cubic (:meth:`dvr_mi.rules.split.volume.SplitVolume.project`)."""
+    def project(self, media, seg: Segment, acc, active, steps):
+        """``acc`` (:class:`dvr_mi.rules.projection.Projection`) and the segment's data, exactly
+        (a segment is one step: ``steps`` do not apply): each trilinear cell's cubic (:meth:`dvr_mi.rules.split.volume.SplitVolume.project`)."""
         span = RaySpan(seg.ray, seg.a, seg.b, (mi.Bool(True), mi.Bool(True)))
         fields = media.each_prepared(seg.idx, active, lambda st, m: st.volume.project(span, acc, m), acc.fields())
         return type(acc)(*fields)
 
-    def find_iso(self, media, seg: Segment, hit, active, isos, max_steps):
+    def find_iso(self, media, seg: Segment, hit, active, isos, steps):
         """``hit`` (:class:`dvr_mi.rules.projection.IsoHit`) or the segment's first crossing of one
         of the ``isos``, exactly: the first root of a cell's cubic less the value
         (:meth:`dvr_mi.rules.split.volume.SplitVolume.find_iso`)."""
