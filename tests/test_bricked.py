@@ -196,8 +196,9 @@ def test_cli_bricked_orbit_of_a_scene_without_a_volume_file_renders_it_whole(tmp
 
 @pytest.mark.parametrize("quadrature", ["riemann", "split"])
 def test_projections_and_cuts_bricked_equal_single(tmp_path, client, quadrature):
-    """Every blend mode and a clipping plane over 5 bricks: a projection's parts reduce (max, min,
-    sums), the isosurface's first hit and the cut composite's parts composite 'over'; each frame
+    """Every blend mode, a clipping plane and a crop box (in the whole volume's fractions, not a
+    brick's) over 5 bricks: a projection's parts reduce (max, min, sums), the isosurface's first
+    hit and the cut composite's parts composite 'over'; each frame
     equals the single render to float32 round-off (the average: the data's integral and length
     summed in another grouping; the colours of the values float64 against float32). Through a
     window a value's round-off (1e-6 at most for data in [0, 1]) is scaled by 1 / (hi - lo) and
@@ -207,10 +208,11 @@ def test_projections_and_cuts_bricked_equal_single(tmp_path, client, quadrature)
     cases = [dict(blend="maximum"), dict(blend="minimum"), dict(blend="average"),
              dict(blend="maximum", window="0.2 0.9"), dict(blend="additive"), dict(blend="additive", window="0 3"),
              dict(blend="isosurface", iso_values="0.5 0.8", shading="phong"),
-             dict(blend="maximum", clip_planes=plane), dict(clip_planes=plane)]
+             dict(blend="maximum", clip_planes=plane), dict(clip_planes=plane),
+             dict(crop="0.1 0.2 0 0.9 1 0.7"), dict(blend="average", crop="0.1 0.2 0 0.9 1 0.7")]
     with BrickedRenderer(path, 5, client) as r:
         for case in cases:
-            r.set_integrator(**{**{k: None for k in ("blend", "window", "iso_values", "clip_planes")},
+            r.set_integrator(**{**{k: None for k in ("blend", "window", "iso_values", "clip_planes", "crop")},
                                 "quadrature": quadrature, "shading": "emission", **case})
             img, ref = r.render(), reference(path, quadrature=quadrature, **case)
             if "window" in case:

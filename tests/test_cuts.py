@@ -134,3 +134,54 @@ def test_a_volume_file_renders_cut_and_projected_from_the_command_line(tmp_path)
     assert bad.returncode == 1 and not (tmp_path / "bad.exr").exists()
     assert bad.stderr.strip().endswith("parameter 'blend' 'maximum' takes quadrature 'riemann' (sampled) or 'split' "
                                        "(exact), got quadrature 'adaptive'"), bad.stderr
+
+
+def cut_cube(**cuts):
+    """:func:`constant_cube` with the medium's own ``clip_planes`` / ``crop``."""
+    props = {"type": "tfmedium", "data": grid_volume(np.full((4, 4, 4), 0.5)),
+             "transfer_function": f"0 {COLOUR} {COLOUR} {COLOUR} {SIGMA}; 1 {COLOUR} {COLOUR} {COLOUR} {SIGMA}", **cuts}
+    return mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": BG},
+                         "cube": {"type": "cube", "bsdf": {"type": "null"}, "interior": props}})
+
+
+@pytest.mark.parametrize("quadrature", ["riemann", "split"])
+def test_a_mediums_own_cuts_are_the_integrators(quadrature):
+    """tfmedium's ``clip_planes`` and ``crop`` cut dvr's segments as the integrator's do: the same
+    image, bit for bit."""
+    o, _, _, _ = down_rays()
+    d = np.tile(np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0]), (len(o), 1))      # oblique
+    cuts = {"clip_planes": "0 0 0.5 -0.25 0.1 -1", "crop": "0.1 0 0 1 0.8 1"}
+    by_medium = render_rays(cut_cube(**cuts), o, d, integrator=mi.load_dict({"type": "dvr", "quadrature": quadrature,
+                                                                             "jitter": False}))
+    by_integrator = render_rays(constant_cube(), o, d, integrator=mi.load_dict(
+        {"type": "dvr", "quadrature": quadrature, "jitter": False, **cuts}))
+    assert np.array_equal(by_medium, by_integrator)
+    assert np.abs(by_medium - render_rays(constant_cube(), o, d, integrator=mi.load_dict(
+        {"type": "dvr", "quadrature": quadrature, "jitter": False}))).max() > 0.05
+
+
+def test_volpath_sees_a_cut_medium_empty_where_it_is_cut():
+    """volpath through the cut cube, absorption only (black colour): its transmittance per ray is
+    exp(-sigma L) of the kept length (the plane z = 0.5 - 0.25 x: L = 1.5 - 0.25 x). volpath's
+    estimate of T is delta tracking's: each sample 0 or 1, so its mean over N
+    samples has a standard deviation sqrt(T (1 - T) / N); 5 of them allowed per ray, and their
+    mean must be within 4 sigma of 0."""
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": 1.0},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "tfmedium", "data": grid_volume(np.full((4, 4, 4), 0.5)),
+                                                "transfer_function": f"0 0 0 0 {SIGMA}; 1 0 0 0 {SIGMA}",
+                                                "clip_planes": "0 0 0.5 -0.25 0 -1"}}})
+    o, d, x, _ = down_rays(8)
+    N = 4096
+    got = render_rays(scene, o, d, integrator=mi.load_dict({"type": "volpath", "max_depth": 64}), spp=N)[:, 0]
+    T = np.exp(-SIGMA * (1.5 - 0.25 * x))
+    sd = np.sqrt(T * (1 - T) / N)
+    z = (got - T) / sd
+    assert np.abs(z).max() < 5.0 and abs(z.mean()) * np.sqrt(len(z)) < 4.0, (z.max(), z.mean())
+
+
+def test_a_mediums_bad_cuts_are_refused_by_name():
+    with pytest.raises(Exception, match=r"tfmedium: parameter 'clip_planes': plane 0 has a zero normal"):
+        cut_cube(clip_planes="0 0 0 0 0 0")
+    with pytest.raises(Exception, match=r"tfmedium: parameter 'crop': the box .* is empty"):
+        cut_cube(crop="0 0 0 0 1 1")

@@ -41,6 +41,7 @@ class MediumAdapter(Protocol):
 
     adjoint: object              # the dr.ADMode of an adjoint pass, None in a primal one
     medium: object               # the Mitsuba medium
+    cuts: object                 # the medium's own clipping planes and crop box (dvr_mi.space.cuts.Cuts), or None
     #: The medium's classification, where a transfer function gives its extinction and colour
     #: (a ``tfmedium``: the medium itself, whose ``compiled``, ``tf_values`` and ``scale_param``
     #: the rules read); None where they are the medium's own data (Mitsuba's media).
@@ -79,8 +80,8 @@ class MediumAdapter(Protocol):
         planes through voxel centres; inf for a medium without a grid)."""
 
     def unit_frame(self):
-        """The world-to-unit transform of the medium's grid (its unit cube: where ``crop`` is
-        given); None for a medium without a grid."""
+        """The world-to-unit transform of the medium's volume (its unit cube, a brick's whole
+        volume's: where ``crop`` is given); None for a medium without a grid."""
 
 
 class _GridGradients:
@@ -134,6 +135,7 @@ class TFAdapter:
     def __init__(self, medium, shape, store):
         self.medium, self.store = medium, store
         self.transfer_function = medium
+        self.cuts = medium.cuts
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.adjoint = None            # the dr.ADMode of an adjoint pass (set by SceneMedia)
@@ -174,7 +176,7 @@ class TFAdapter:
         return next_cell_plane(m.world_to_unit(), m.volume.resolution(), ray, t)
 
     def unit_frame(self):
-        return self.medium.world_to_unit()
+        return self.medium.volume_to_unit()
 
     def owned_box(self):
         return self.medium.owned_box()
@@ -233,6 +235,7 @@ class MitsubaAdapter:
     def __init__(self, medium, shape, store):
         self.medium, self.shape, self.store = medium, shape, store
         self.transfer_function = None
+        self.cuts = None
         self._grads = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.volume, self.tensor = (None, None) if medium.is_homogeneous() else grid_volume_of(medium)

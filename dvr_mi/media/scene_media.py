@@ -103,11 +103,13 @@ class SceneMedia:
 
     def clip(self, idx, ray, a, b):
         """Clip the segment [a, b] of each lane to where its medium can be non-zero, and cut
-        it where the render's planes and crop box cut it (exactly: :mod:`dvr_mi.space.cuts`)."""
+        it where the render's and the medium's own planes and crop box cut it (exactly:
+        :mod:`dvr_mi.space.cuts`)."""
         for k, adapter in enumerate(self.adapters):
             a2, b2 = adapter.clip(ray, a, b)
-            if self.cuts:
-                a2, b2 = self.cuts.kept(ray, a2, b2, adapter.unit_frame())
+            for cuts in (self.cuts, adapter.cuts):
+                if cuts:
+                    a2, b2 = cuts.kept(ray, a2, b2, adapter.unit_frame())
             sel = idx == k
             a, b = dr.select(sel, a2, a), dr.select(sel, b2, b)
         return a, b

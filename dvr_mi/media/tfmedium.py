@@ -16,7 +16,8 @@ from ..core.constants import LUMINANCE, KernelConstants, owned_floats, owned_ten
 from ..space.geometry import ray_box
 from ..classification.knots import KnotFunction
 from ..space.grids import box_to_unit64, texels, trilinear, voxel_size, world_to_unit, world_to_unit64
-from ..core.params import PropReader
+from ..core.params import ParameterError, PropReader
+from ..space.cuts import CutError, cuts_from
 from ..classification.transfer_function import (TransferFunctionError, compile_transfer_function, from_control_points,
                                 load_transfer_function)
 from ..volumes.files import Pick, load_volume, region_reader
@@ -150,6 +151,16 @@ class TFMedium(mi.Medium):
          ghost voxels around them, :mod:`dvr_mi.media.bricks`) and let ``dvr`` sample only inside them,
          on the whole volume's sample grid (sort-last rendering, :mod:`dvr_mi.bricked`).
          (Default: the whole volume)
+     * - clip_planes
+       - |string|
+       - The medium's own cut, as ``dvr``'s ``clip_planes``: ``"px py pz nx ny nz; ..."`` in
+         world space, the normal towards the side kept. The medium is empty on the other side:
+         ``volpath`` renders the same cut volume as ``dvr``, which cuts its segments there
+         exactly. (Default: none)
+     * - crop
+       - |string|
+       - The medium's own crop box, as ``dvr``'s ``crop``: ``"x0 y0 z0 x1 y1 z1"``, fractions of
+         the volume along its axes; empty outside it. (Default: none)
      * - lut_size
        - |int|
        - Least number of entries of the transfer-function lookup table; more when that puts every
@@ -182,14 +193,19 @@ class TFMedium(mi.Medium):
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
         self.scale_value = r.float("scale", 1.0, minimum=0.0)
         self.lut_size = r.int("lut_size", 4096, minimum=2, maximum=1 << 20)
+        clip_planes, crop = r.string("clip_planes", None), r.string("crop", None)
         r.finish()
+        try:
+            self.cuts = cuts_from(clip_planes, crop)
+        except CutError as e:
+            raise ParameterError(f"tfmedium: {e}") from None
 
         if (data is None) == (filename is None):
             raise r.error("data", "or 'filename' must be given, exactly one of them "
                                   "(a nested volume, or a volume file path)")
         if spec is None:
             raise r.error("transfer_function", "is required: a .json path or 'x r g b a; ...'")
-        unit_to_world, self._owned, global_box, self._voxel, placement64 = None, None, None, None, None
+        unit_to_world, self._owned, global_box, self._voxel, placement64, whole = None, None, None, None, None, None
         if brick is not None and filename is None:
             raise r.error("brick", "applies to 'filename' volumes only (the brick is read from the file)")
         if filename is None and (frame is not None or component is not None):
@@ -197,7 +213,7 @@ class TFMedium(mi.Medium):
         if handed is not None and (filename is None or brick is not None):
             raise r.error("volume", "is handed to a whole 'filename' volume only (the file it was read from)")
         if filename is not None:
-            data, unit_to_world, placement64, global_box, self._owned, self._voxel = _file_volume(
+            data, unit_to_world, placement64, global_box, self._owned, self._voxel, whole = _file_volume(
                 r, FileVolume(filename, to_world, mode, series, frame, component, brick, handed))
         elif to_world is not None or mode != "file":
             raise r.error("to_world" if to_world is not None else "placement",
@@ -215,6 +231,8 @@ class TFMedium(mi.Medium):
         self._bbox = mi.ScalarBoundingBox3f(bb.min, bb.max)
         # nested volumes: placed as Mitsuba places them, rotated ones too (dvr_mi.space.grids)
         self._unit_to_world = unit_to_world or world_to_unit(data).inverse()
+        # the whole volume's unit cube (a brick's grid is a part of it): where ``crop`` is given
+        self._volume_to_world = whole or self._unit_to_world
         # a file's rotated or sheared grid fills a box its bounding box is larger than: its medium
         # is that box (the grid's unit cube), not the bounding box, where the clamped grid would
         # repeat its faces. A nested volume keeps Mitsuba's semantics (its bounding box, as
@@ -350,6 +368,11 @@ class TFMedium(mi.Medium):
     def world_to_unit(self):
         return self._unit_to_world.inverse()
 
+    def volume_to_unit(self):
+        """World to the whole volume's unit cube (a brick's :meth:`world_to_unit` is its own
+        grid's): the frame of ``crop``."""
+        return self._volume_to_world.inverse()
+
     def world_to_unit64(self):
         """:meth:`world_to_unit` in float64 (a 4x4 array): a file's placement composed and
         inverted in float64 (:func:`gridvolume_from`), a nested volume's from its bounding box
@@ -426,6 +449,10 @@ class TFMedium(mi.Medium):
         return ray_box(ray.o, ray.d, self._bbox.min, self._bbox.max)
 
     def get_scattering_coefficients(self, mei, active=True):
+        """Zero outside what the medium's own ``clip_planes`` and ``crop`` keep (``dvr`` cuts
+        its segments there instead)."""
+        if self.cuts:
+            active = mi.Bool(active) & self.cuts.contains(mei.p, self.volume_to_unit())
         sigma_t, colour = self.eval_optics(mei.p, mei.wavelengths, active)
         sigma_n = dr.maximum(mi.Spectrum(self._majorant) - sigma_t, 0.0)
         return sigma_t * colour, sigma_n, sigma_t
@@ -511,7 +538,8 @@ class FileVolume:
 
 def _file_volume(r, f: FileVolume):
     """(gridvolume, its unit-to-world transform, world-to-unit float64 array, the whole volume's
-    world box or None, the owned world box or None, the voxel size) of tfmedium's ``filename``
+    world box or None, the owned world box or None, the voxel size, the whole volume's unit-to-world
+    transform or None) of tfmedium's ``filename``
     (its ``brick`` only, where given); errors name the parameter (``r``: the PropReader)."""
     path = f.filename if f.filename.startswith("marschner-lobb:") else resolve_path(f.filename)
     try:
@@ -523,7 +551,7 @@ def _file_volume(r, f: FileVolume):
             vol = load_volume(path, f.series, pick) if f.handed is None else f.handed.volume
             placed = _placed(f.to_world, vol, f.mode)
             data, unit_to_world, placement64 = gridvolume_from(vol, placed)
-            return data, unit_to_world, placement64, None, None, _placed_voxel(vol.voxel_size, placed)
+            return data, unit_to_world, placement64, None, None, _placed_voxel(vol.voxel_size, placed), None
         return brick_volume(path, f.brick, f.to_world, f.mode, f.series, pick)
     except VolumeFileError as e:
         raise VolumeFileError(f"tfmedium: parameter 'filename': {e}") from None
@@ -533,8 +561,8 @@ def _file_volume(r, f: FileVolume):
 
 def brick_volume(path, spec, to_world, mode="file", series=None, pick=None):
     """(gridvolume of the brick's voxels and ghost, its unit-to-world transform and world-to-unit
-    float64 array, the whole
-    volume's world box, the owned world box, the voxel size) of the ``brick`` "x0 y0 z0 x1 y1 z1"
+    float64 array, the whole volume's world box, the owned world box, the voxel size, the whole
+    volume's unit-to-world transform) of the ``brick`` "x0 y0 z0 x1 y1 z1"
     of a volume file: only the brick and its ghost voxels are read (:mod:`dvr_mi.media.bricks`). The
     placement must take boxes to boxes (:func:`axis_aligned`: bricks are boxes in world space)."""
     header, read = region_reader(path, series, pick)
@@ -557,8 +585,9 @@ def brick_volume(path, spec, to_world, mode="file", series=None, pick=None):
             box.expand(to_world @ mi.ScalarPoint3f(q) if to_world is not None else mi.ScalarPoint3f(q))
         return box
     voxel = [(b - a) / n for a, b, n in zip(bmin, bmax, res)]
+    whole = mi.ScalarTransform4f().translate(list(bmin)).scale([b - a for a, b in zip(bmin, bmax)])
     return volume, unit_to_world, placement64, placed(bmin, bmax), placed(*world_box(lo, hi, res, bmin, bmax)), \
-        _placed_voxel(voxel, to_world)
+        _placed_voxel(voxel, to_world), whole if to_world is None else to_world @ whole
 
 
 def _transform(reader, name):

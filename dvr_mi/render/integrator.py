@@ -27,7 +27,7 @@ from ..rules.compositing import Pass
 from ..core.constants import KernelConstants
 from ..rules.projection import (BLENDS, BRICK_FIELDS, DATA_BLENDS, PROJECTING_RULES, IsoHit, Projection, grey,
                                 parse_iso_values, parse_window)
-from ..space.cuts import Cuts, parse_crop, parse_planes
+from ..space.cuts import cuts_from
 from ..rules.quadrature import RULES
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
@@ -300,8 +300,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         """The cuts (``clip_planes``, ``crop``), and what the blend mode reads (``iso_values``,
         ``window``), checked against the blend mode and the rule (``r``: the PropReader)."""
         try:
-            self.cuts = Cuts(parse_planes(clip_planes) if clip_planes and clip_planes.strip() else (),
-                             parse_crop(crop) if crop and crop.strip() else None)
+            self.cuts = cuts_from(clip_planes, crop)
             self.iso_values = parse_iso_values(iso_values) if iso_values is not None else []
             self.window = parse_window(window) if window is not None else None
         except ValueError as e:                       # CutError too

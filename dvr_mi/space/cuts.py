@@ -63,6 +63,14 @@ def parse_crop(text) -> tuple:
     return lo, hi
 
 
+def cuts_from(clip_planes=None, crop=None) -> "Cuts":
+    """The :class:`Cuts` of the ``clip_planes`` and ``crop`` parameters' text (None or blank: none).
+
+    Worked example: ``bool(cuts_from(None, " "))`` is False; ``cuts_from("0 0 0 1 0 0").count`` is 1."""
+    return Cuts(parse_planes(clip_planes) if clip_planes and clip_planes.strip() else (),
+                parse_crop(crop) if crop and crop.strip() else None)
+
+
 class Cuts:
     """The planes (:func:`parse_planes`) and the crop box (:func:`parse_crop`, None: none) of a
     render, read from memory in the kernels (moving a plane or the box compiles nothing)."""
@@ -75,6 +83,21 @@ class Cuts:
 
     def __bool__(self):
         return self.count > 0 or self.cropped
+
+    def contains(self, p, world_to_unit=None):
+        """Lanes whose world point p every plane keeps and the crop box holds (in the medium's
+        unit cube, ``world_to_unit``; None: not cropped): where a medium with these cuts may
+        extinguish, as ``volpath`` reads it."""
+        v, inside = self.values, mi.Bool(True)
+        for k in range(self.count):
+            p0, n = [v[6 * k + i] for i in range(3)], [v[6 * k + 3 + i] for i in range(3)]
+            inside &= dr.fma(p[0] - p0[0], n[0], dr.fma(p[1] - p0[1], n[1], (p[2] - p0[2]) * n[2])) >= 0.0
+        if self.cropped and world_to_unit is not None:
+            base = 6 * self.count
+            u = mi.Transform4f(world_to_unit) @ mi.Point3f(p)
+            for i in range(3):
+                inside &= (u[i] >= v[base + i]) & (u[i] <= v[base + 3 + i])
+        return inside
 
     def kept(self, ray, a, b, world_to_unit=None):
         """[a, b] of ``ray`` cut to what every plane keeps, and to the crop box in the medium's

@@ -1,7 +1,8 @@
 """Study: the same scene gives the same answer with ``volpath`` and ``dvr``, wherever the grid sits.
 
 Mitsuba's media are empty outside their grid's bounding box and clamp to the edge values inside
-it; a medium is seen only inside its bounding shape. Smoke and simulation grids are routinely
+it; a medium is seen only inside its bounding shape; a ``tfmedium`` is empty where its own
+``clip_planes`` and ``crop`` cut it (``dvr`` cuts its segments there). Smoke and simulation grids are routinely
 placed inside a larger shape, across one, rotated or scaled. Each placement below is rendered
 with ``volpath`` and with a converged ``dvr`` (empty-space skipping on, its default), changing
 only the integrator, for a ``heterogeneous`` medium and a ``tfmedium`` on the same grid,
@@ -55,6 +56,7 @@ class Body:
     n: int = 32                  # grid resolution (Marschner-Lobb)
     scale: float = 1.0           # the medium's ``scale``
     inside_of: int = None        # index of the body this one sits in (its exterior medium)
+    cuts: dict = None            # a tfmedium's own clip_planes / crop (a heterogeneous medium has none)
 
 
 def placements():
@@ -74,6 +76,8 @@ def placements():
                                             Body({"type": "sphere", "radius": 0.55}, box([-0.5] * 3, [0.5] * 3),
                                                  n=16, scale=3.0, inside_of=0)],
         "scale 4": [Body({"type": "cube"}, box([-0.8] * 3, [1.2] * 3), scale=4.0)],
+        "cut by a plane and cropped": [Body({"type": "cube"}, box([-1] * 3, [1] * 3), scale=1.5,
+                                            cuts={"clip_planes": "0.1 0 0 -1 0.3 0.2", "crop": "0 0.15 0 1 1 0.8"})],
     }
 
 
@@ -117,7 +121,7 @@ class PlacementCase:
             return {"type": "heterogeneous", "albedo": 0.0 if absorbing else 0.8, "scale": body.scale,
                     "sigma_t": grid}
         return {"type": "tfmedium", "data": grid, "scale": body.scale,
-                "transfer_function": BLACK_TF if absorbing else COLOURED_TF}
+                "transfer_function": BLACK_TF if absorbing else COLOURED_TF, **(body.cuts or {})}
 
     def voxel(self):
         """The smallest voxel edge of the scene's grids."""
@@ -156,13 +160,17 @@ def mean_t_z(s):
 
 
 def cases(mode=None, only=None):
-    """Every placement x medium kind x physics (or only the placements named in ``only``). The
-    quick run takes each placement once, the (kind, physics) pairs in turn, so that every
-    placement, both kinds and both physics are tested (9 cases of the full run's 36)."""
+    """Every placement x medium kind x physics (or only the placements named in ``only``; a cut
+    placement with ``tfmedium`` alone, whose cuts ``volpath`` sees as empty space). The quick run
+    takes each placement once, the (kind, physics) pairs in turn, so that every placement, both
+    kinds and both physics are tested (10 cases of the full run's 38)."""
     names = list(only or placements())
+    cut = {p for p, bodies in placements().items() if any(b.cuts for b in bodies)}     # tfmedium only
     if mode == FULL or only:
-        return [PlacementCase(p, k, ph) for p in names for k in KINDS for ph in PHYSICS]
-    return [PlacementCase(p, KINDS[i % 2], PHYSICS[(i // 2) % 2]) for i, p in enumerate(names)]
+        return [PlacementCase(p, k, ph) for p in names for k in KINDS for ph in PHYSICS
+                if p not in cut or k == "tfmedium"]
+    return [PlacementCase(p, "tfmedium" if p in cut else KINDS[i % 2], PHYSICS[(i // 2) % 2])
+            for i, p in enumerate(names)]
 
 
 def run(mode, progress=None, out_dir=None, only=None):
