@@ -193,12 +193,8 @@ class TFMedium(mi.Medium):
         unit = r.float("opacity_unit_distance", 1.0, minimum=0.0, exclusive_minimum=True)
         self.scale_value = r.float("scale", 1.0, minimum=0.0)
         self.lut_size = r.int("lut_size", 4096, minimum=2, maximum=1 << 20)
-        clip_planes, crop = r.string("clip_planes", None), r.string("crop", None)
+        self.cuts = _cuts(r)
         r.finish()
-        try:
-            self.cuts = cuts_from(clip_planes, crop)
-        except CutError as e:
-            raise ParameterError(f"tfmedium: {e}") from None
 
         if (data is None) == (filename is None):
             raise r.error("data", "or 'filename' must be given, exactly one of them "
@@ -588,6 +584,15 @@ def brick_volume(path, spec, to_world, mode="file", series=None, pick=None):
     whole = mi.ScalarTransform4f().translate(list(bmin)).scale([b - a for a, b in zip(bmin, bmax)])
     return volume, unit_to_world, placement64, placed(bmin, bmax), placed(*world_box(lo, hi, res, bmin, bmax)), \
         _placed_voxel(voxel, to_world), whole if to_world is None else to_world @ whole
+
+
+def _cuts(r):
+    """The medium's own ``clip_planes`` and ``crop`` (:class:`dvr_mi.space.cuts.Cuts`) from the
+    PropReader ``r``; a bad one is a ParameterError naming it."""
+    try:
+        return cuts_from(r.string("clip_planes", None), r.string("crop", None))
+    except CutError as e:
+        raise ParameterError(f"tfmedium: {e}") from None
 
 
 def _transform(reader, name):
