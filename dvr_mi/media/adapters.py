@@ -21,11 +21,15 @@ import mitsuba as mi
 from .normals import GradientTexture, on_the_fly
 from ..space.geometry import ray_box
 from ..space.grids import grid_volume_of, next_cell_plane, voxel_size, world_to_unit
-from ..space.skipping import MacrocellGrid, cell_ranges, emptiness, empty_over_ranges
+from ..space.skipping import MacrocellGrid, RangeGrid, cell_ranges, emptiness, empty_over_ranges
 import warnings
 
 #: Index of "no medium" (vacuum between media).
 NO_MEDIUM = 0xFFFFFFFF
+
+#: Relative widening of a macrocell's data range for the projections' skipping: a float32
+#: trilinear sample lies within a few units in the last place (6e-8) of its corners' range.
+RANGE_ROUND_OFF = 1e-6
 
 
 def has_own_optics(medium) -> bool:
@@ -197,6 +201,15 @@ class TFAdapter:
                                          lambda p, active: m.eval_data(p, active))
         return self._grads
 
+    def cell_ranges(self, block):
+        """The data range of each macrocell of ``block``^3 voxels (:func:`dvr_mi.space.skipping.cell_ranges`):
+        of the data only, so a new transfer function reuses them (a kind of their own in the
+        store: a run of edits must not push them out)."""
+        m = self.medium
+        tensor = m.data_tensor()
+        return self.store.get("cell ranges", (m, tensor.array.index, block), lambda: cell_ranges(
+            np.array(tensor.array).reshape(tensor.shape[:3]), block), hold=(tensor,))
+
     def macrocells(self, block):
         m = self.medium
         tensor = m.data_tensor()
@@ -204,13 +217,24 @@ class TFAdapter:
         key = (m, tensor.array.index, emptiness(m.compiled, m.scale_value), block)
 
         def build():
-            # the data ranges depend on the data only: a new transfer function reuses them
-            # (a kind of their own: a run of edits must not push them out)
-            lo, hi = self.store.get("cell ranges", (m, tensor.array.index, block), lambda: cell_ranges(
-                np.array(tensor.array).reshape(tensor.shape[:3]), block), hold=(tensor,))
+            lo, hi = self.cell_ranges(block)
             return MacrocellGrid(empty_over_ranges(m.compiled, lo, hi, m.scale_value),
                                  m.world_to_unit(), tensor.shape[2::-1], block)
         return self.store.get("macrocells", key, build, hold=(tensor,))
+
+    def range_grid(self, block):
+        """The macrocells of ``block``^3 voxels with their data ranges, what projections skip by
+        (:class:`dvr_mi.space.skipping.RangeGrid`), each range widened by float32's
+        interpolation round-off (a trilinear sample of 8 equal values may differ from them in
+        its last bits)."""
+        m = self.medium
+        tensor = m.data_tensor()
+
+        def build():
+            lo, hi = self.cell_ranges(block)
+            pad = RANGE_ROUND_OFF * np.maximum(np.abs(lo), np.abs(hi))
+            return RangeGrid(lo - pad, hi + pad, m.world_to_unit(), tensor.shape[2::-1], block)
+        return self.store.get("range grids", (m, tensor.array.index, block), build, hold=(tensor,))
 
 
 def _warn_bad_extinction(tensor):

@@ -29,6 +29,7 @@ from ..rules.projection import (BLENDS, BRICK_FIELDS, DATA_BLENDS, PROJECTING_RU
                                 parse_iso_values, parse_window)
 from ..space.cuts import cuts_from
 from ..rules.quadrature import RULES
+from ..rules.steps import StepRange
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
 from ..space.skipping import DEFAULT_BLOCK
@@ -514,7 +515,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
         def visit(seg, acc, m):
             seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
-            return rule.find_iso(media, seg, acc, m, isos, (first, end))
+            return rule.find_iso(media, seg, acc, m, isos, StepRange(first, end, ctx.projection_skip))
         return walks.project(ctx, ray, inputs, active, IsoHit.start(), visit)
 
     def projected(self, ctx, ray, inputs, active):
@@ -541,7 +542,7 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
         def visit(seg, acc, m):
             seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
-            return rule.project(media, seg, acc, m, (first, end))
+            return rule.project(media, seg, acc, m, StepRange(first, end, ctx.projection_skip))
         acc, I0 = walks.project(ctx, ray, inputs, active, Projection.start(), visit)
         hit = active & acc.hit()
         if self.window is not None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from ..core.constants import KernelConstants
 from ..core.params import finite_numbers
 
 #: The ``blend`` modes of ``dvr``: the emission-absorption integral, the projections, the
@@ -110,6 +111,72 @@ class IsoHit:
     def done(self):
         """Lanes whose answer is final: the first crossing is found."""
         return self.hit()
+
+
+@dataclass
+class Jumper:
+    """A projection's skipping along one segment (Dr.Jit loop state): the segment's ray in the
+    macrocell grid's unit cube, and the ray parameter of the next macrocell lookup."""
+    unit_ray: object
+    t_check: mi.Float
+
+
+#: The blend modes whose march skips macrocells: the isosurface (a cell whose range holds no iso
+#: value). A maximum's skipping of the cells that cannot beat the ray's maximum so far was
+#: measured slower than none on the CT head (docs/speed.md): its rays reach their maximum late.
+SKIPPING_BLENDS = ("isosurface",)
+
+
+class ProjectionSkipping:
+    """What a projection's march leaves out. ``grid`` (a :class:`dvr_mi.space.skipping.RangeGrid`,
+    or None): a macrocell whose data range holds none of the ``isos`` adds nothing to the ray,
+    and the march goes on from its last sample before the cell's exit. The sample where the cell
+    is looked up is taken, and so is that last one, so the crossings between two samples are those
+    of a march without skipping (two samples in one such cell lie on one side of every iso value):
+    the image is the same, bit for bit. ``final`` (or None): the value past which a ``maximum``
+    (below which a ``minimum``) gives the same pixel, the end of the transfer function's colours
+    or the window's, where the ray's march ends (early ray termination: the same image).
+
+    Worked numbers: iso 0.5 and a cell whose values lie in [0.1, 0.3] (widened by float32's
+    interpolation round-off): 8 samples of the cell at one voxel's half, 2 taken; a window
+    "0 1000" and a ray whose maximum so far is 1200: nothing more is sampled."""
+
+    def __init__(self, grid, blend, isos=(), final=None):
+        self.grid, self.blend, self.isos = grid, blend, list(isos)
+        self.final_value = None if final is None else KernelConstants([final])[0]
+
+    def start(self, ray) -> Jumper:
+        return Jumper(self.grid.unit_ray(ray), mi.Float(-dr.inf)) if self.grid is not None else None
+
+    def adds_nothing(self, acc, lo, hi):
+        """Lanes where a cell of data range [lo, hi] holds none of the iso values."""
+        none = mi.Bool(True)
+        for iso in self.isos:
+            none &= (iso < lo) | (iso > hi)
+        return none
+
+    def final(self, acc):
+        """Lanes whose pixel no further value changes (past ``final_value``)."""
+        if self.final_value is None:
+            return mi.Bool(False)
+        if self.blend == "maximum":
+            return acc.vmax >= mi.Float64(self.final_value)
+        return acc.vmin <= mi.Float64(self.final_value)
+
+    @dr.syntax
+    def next_step(self, rule, seg, step, acc, jumper: Jumper, active):
+        """(the index of the step after ``step``, the jumper): the next one, or, where the
+        macrocell at the step's sample adds nothing (:meth:`adds_nothing`), the last one before
+        the cell's exit; the cell is looked up where a sample lies past the last lookup's exit."""
+        k_next = step.k + 1
+        t_check = jumper.t_check
+        if active & (step.t >= t_check):
+            inside, lo, hi, t_exit = self.grid.range_exit(jumper.unit_ray, step.t, active)
+            useless = inside & self.adds_nothing(acc, lo, hi)
+            last = rule.index_past(seg, t_exit - 1e-3 * seg.dx) - 1.0
+            k_next = dr.select(useless, dr.maximum(k_next, mi.UInt32(dr.clip(last, 0.0, 4294967040.0))), k_next)
+            t_check = dr.select(inside, t_exit, t_check)
+        return k_next, Jumper(jumper.unit_ray, t_check)
 
 
 def parse_window(text) -> tuple:

@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .projection import IsoHit, Projection
-from .steps import NO_SAMPLE, Segment, Step
+from .steps import NO_SAMPLE, Segment, Step, StepRange
 
 class RiemannRule:
     """The classical Riemann sum: steps of length dx from a, the last one clipped to b, each sampled
@@ -96,29 +96,35 @@ class RiemannRule:
         return sigma, c, carry, None
 
     @dr.syntax
-    def project(self, media, seg: Segment, acc: Projection, active, steps) -> Projection:
-        """``acc`` and the segment's data, sampled where its ``steps`` (first, end) are: each
-        sample stands for its step, the extremes are the samples' (the peers' projection)."""
-        k, n = mi.UInt32(steps[0]), mi.UInt32(steps[1])
+    def project(self, media, seg: Segment, acc: Projection, active, steps: StepRange) -> Projection:
+        """``acc`` and the segment's data, sampled where its ``steps`` are (until the pixel is
+        final, where they say so): each sample stands for its step, the extremes are the
+        samples' (the peers' projection)."""
+        k, n, skip = mi.UInt32(steps.first), mi.UInt32(steps.end), steps.skip
         active = mi.Bool(active) & (k < n)
+        if dr.hint(skip is not None, mode="scalar"):
+            active &= ~skip.final(acc)
         while dr.hint(active, label="dvr: projection (samples)"):
             step = self.step(seg, k)
             s = mi.Float64(media.field(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)[0])
             acc = acc.seen(s, s, s * mi.Float64(step.h), mi.Float64(step.h), active)
             k += 1
             active &= k < n
+            if dr.hint(skip is not None, mode="scalar"):
+                active &= ~skip.final(acc)
         return acc
 
     @dr.syntax
-    def find_iso(self, media, seg: Segment, hit: IsoHit, active, isos, steps) -> IsoHit:
+    def find_iso(self, media, seg: Segment, hit: IsoHit, active, isos, steps: StepRange) -> IsoHit:
         """``hit`` or the segment's first crossing of one of the ``isos`` between two samples
-        (the line through them: what the peers find), the samples where its ``steps`` (first,
-        end) are: a crossing belongs to the step of the later sample (a brick's first crossing
-        starts from the sample before its own first)."""
-        first, n = mi.UInt32(steps[0]), mi.UInt32(steps[1])
+        (the line through them: what the peers find), the samples where its ``steps`` are (as
+        :meth:`project`'s): a crossing belongs to the step of the later sample (a brick's first
+        crossing starts from the sample before its own first)."""
+        first, n, skip = mi.UInt32(steps.first), mi.UInt32(steps.end), steps.skip
         k = dr.maximum(first, 1) - 1
         start = mi.UInt32(k)
         s_prev, t_prev = mi.Float64(0.0), mi.Float64(0.0)
+        jumper = skip.start(seg.ray) if skip is not None else None
         active = mi.Bool(active) & (k < n) & ~hit.done()
         while dr.hint(active, label="dvr: isosurface (samples)"):
             step = self.step(seg, k)
@@ -130,7 +136,10 @@ class RiemannRule:
                 w = (iso - s_prev) / dr.select(s != s_prev, s - s_prev, 1.0)
                 hit = hit.first(dr.fma(w, t - t_prev, t_prev), iso, crosses)
             s_prev, t_prev = s, t
-            k += 1
+            k_next = k + 1
+            if dr.hint(jumper is not None, mode="scalar"):
+                k_next, jumper = skip.next_step(self, seg, step, hit, jumper, active)
+            k = k_next
             active &= (k < n) & ~hit.done()
         return hit
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import drjit as dr
 import mitsuba as mi
@@ -26,6 +27,15 @@ class Segment:
     def at(self, t):
         """The world point at ray parameter t."""
         return self.ray(t)
+
+
+class StepRange(NamedTuple):
+    """The steps of a segment a projection marches, [``first``, ``end``) (a brick's own, or all),
+    and ``skip``, how it skips macrocells (a :class:`dvr_mi.rules.projection.ProjectionSkipping`;
+    None: every step)."""
+    first: object
+    end: object
+    skip: object = None
 
 
 @dataclass

@@ -191,20 +191,16 @@ def signed_distance(empty, cap=MAX_DISTANCE):
     return np.where(empty, chebyshev_distance(empty, cap), -chebyshev_distance(~empty, cap))
 
 
-class MacrocellGrid:
-    """Which cells are empty (``empty``, bools (Mz, My, Mx): no extinction anywhere in the
-    cell), kept as the signed distances of :func:`signed_distance` in a flat array over the
-    grid's unit cube. ``resolution``: the voxel grid's (X, Y, Z); ``block``: voxels per cell
-    edge (the last cell of an axis may be partial)."""
+class _CellGrid:
+    """A grid of macrocells over a volume's unit cube: ``resolution`` the voxel grid's (X, Y, Z),
+    ``block`` voxels per cell edge (the last cell of an axis may be partial), ``shape`` the
+    cells' (Mz, My, Mx), read from memory (another volume must not recompile the kernel)."""
 
-    def __init__(self, empty, world_to_unit, resolution, block):
-        # opaque: another volume or transfer function must not recompile the kernel
-        shape = np.asarray(empty).shape                                        # (Mz, My, Mx)
+    def __init__(self, shape, world_to_unit, resolution, block):
         c = KernelConstants([r / block for r in resolution])
         self.per_unit = [c[i] for i in range(3)]                               # cells per unit
-        m = KernelConstants(shape[::-1], mi.UInt32)
+        m = KernelConstants(tuple(shape)[::-1], mi.UInt32)
         self.cells = [m[i] for i in range(3)]                                  # (Mx, My, Mz)
-        self.values = owned_floats(signed_distance(np.asarray(empty, bool)))
         self.world_to_unit = opaque_transform(world_to_unit)
 
     def unit_ray(self, ray):
@@ -212,26 +208,67 @@ class MacrocellGrid:
         W = self.world_to_unit
         return W @ mi.Point3f(ray.o), W @ mi.Vector3f(ray.d)
 
-    def empty_exit(self, unit_ray, t, active=True):
-        """(empty, t_exit): whether the point at ray parameter t lies in an empty cell, and the
-        ray parameter where the ray leaves the empty block around that cell (or, for a cell
-        that is not empty, the cell itself)."""
+    def cell_at(self, unit_ray, t, active=True):
+        """(inside, cell, index): whether the point at ray parameter t lies in the grid, its
+        cell's float coordinates per axis and the cell's flat index (clamped into the grid)."""
         ou, du = unit_ray
         up = dr.fma(du, t, ou)
         inside = mi.Bool(active) & dr.all((up >= 0.0) & (up < 1.0))
         cell = [dr.floor(up[i] * self.per_unit[i]) for i in range(3)]
         ci = [dr.minimum(mi.UInt32(dr.maximum(cell[i], 0.0)), self.cells[i] - 1) for i in range(3)]
-        d = dr.gather(mi.Float, self.values, dr.fma(dr.fma(ci[2], self.cells[1], ci[1]), self.cells[0], ci[0]), inside)
-        reach = dr.maximum(dr.abs(d), 1.0)              # cells to the block's far face
+        return inside, cell, dr.fma(dr.fma(ci[2], self.cells[1], ci[1]), self.cells[0], ci[0])
+
+    def exit(self, unit_ray, cell, reach):
+        """The ray parameter where the ray leaves the block of cells within ``reach`` - 1 of
+        ``cell`` (reach 1: the cell itself), clipped to the grid (outside it the medium may
+        not be empty: Mitsuba's grids clamp)."""
+        ou, du = unit_ray
         t_exit = mi.Float(dr.inf)
         for i in range(3):
             s = self.per_unit[i]
-            # clipped to the grid: outside it the medium may not be empty (Mitsuba's grids clamp)
             bound = dr.select(du[i] > 0, dr.minimum((cell[i] + reach) / s, 1.0),
                               dr.maximum((cell[i] - reach + 1.0) / s, 0.0))
             t_i = dr.select(du[i] != 0, (bound - ou[i]) / du[i], dr.inf)
             t_exit = dr.minimum(t_exit, t_i)
-        return inside & (d > 0.0), dr.select(inside, t_exit, t)
+        return t_exit
+
+
+class RangeGrid(_CellGrid):
+    """The data range (``lo``, ``hi``: (Mz, My, Mx), :func:`cell_ranges`) of each macrocell: what a
+    projection skips by (a cell whose largest value cannot beat a ray's maximum so far adds
+    nothing to it, nor one whose range holds no iso value to an isosurface)."""
+
+    def __init__(self, lo, hi, world_to_unit, resolution, block):
+        super().__init__(np.shape(lo), world_to_unit, resolution, block)
+        self.values = owned_floats(np.stack([np.ravel(lo), np.ravel(hi)], axis=1).ravel())
+
+    def range_exit(self, unit_ray, t, active=True):
+        """(inside, lo, hi, t_exit) of the cell at ray parameter t: whether it lies in the grid,
+        the data range there and where the ray leaves the cell (t itself outside the grid)."""
+        inside, cell, index = self.cell_at(unit_ray, t, active)
+        lo = dr.gather(mi.Float, self.values, 2 * index, inside)
+        hi = dr.gather(mi.Float, self.values, 2 * index + 1, inside)
+        return inside, lo, hi, dr.select(inside, self.exit(unit_ray, cell, 1.0), t)
+
+
+class MacrocellGrid(_CellGrid):
+    """Which cells are empty (``empty``, bools (Mz, My, Mx): no extinction anywhere in the
+    cell), kept as the signed distances of :func:`signed_distance` in a flat array over the
+    grid's unit cube. ``resolution``: the voxel grid's (X, Y, Z); ``block``: voxels per cell
+    edge (the last cell of an axis may be partial)."""
+
+    def __init__(self, empty, world_to_unit, resolution, block):
+        super().__init__(np.asarray(empty).shape, world_to_unit, resolution, block)
+        self.values = owned_floats(signed_distance(np.asarray(empty, bool)))
+
+    def empty_exit(self, unit_ray, t, active=True):
+        """(empty, t_exit): whether the point at ray parameter t lies in an empty cell, and the
+        ray parameter where the ray leaves the empty block around that cell (or, for a cell
+        that is not empty, the cell itself)."""
+        inside, cell, index = self.cell_at(unit_ray, t, active)
+        d = dr.gather(mi.Float, self.values, index, inside)
+        reach = dr.maximum(dr.abs(d), 1.0)              # cells to the block's far face
+        return inside & (d > 0.0), dr.select(inside, self.exit(unit_ray, cell, reach), t)
 
 
 #: Cell layers (along z) of :func:`clear_cells` built at a time (bounds its temporaries).
