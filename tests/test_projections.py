@@ -263,21 +263,16 @@ def test_the_isosurfaces_normal_is_the_spheres():
     assert hit.sum() > 150 and angle.max() < 1.0, angle.max()
 
 
-def test_what_a_projection_leaves_out_changes_no_pixel(monkeypatch):
-    """riemann's isosurface skips the macrocells whose data range holds no iso value, and a
-    maximum or minimum stops where its pixel is final (the window's end, the transfer function's
-    last colour point): the images with and without are the same, bit for bit (macrocells of 2
-    voxels, so that most rays cross cells without the iso values before their hit)."""
-    from dvr_mi.rules.projection import ProjectionSkipping
+def test_the_isosurfaces_skipping_changes_no_pixel():
+    """The isosurface skips the macrocells whose data range holds no iso value (riemann: from the
+    cell's last sample on, split: to just before the cell's exit): the image
+    with and without is the same, bit for bit (macrocells of 2 voxels, so that most rays cross
+    cells without the iso values before their hit)."""
     o, d = rays(600)
 
-    def render(props, grid):
-        return render_rays(scene(grid), o, d, integrator=mi.load_dict({"type": "dvr", "jitter": False, **props}))
-    iso = {"blend": "isosurface", "iso_values": "0 0.3", "macrocell_size": 2}
-    assert np.array_equal(render(iso, sphere_distance()), render({**iso, "empty_space_skipping": False},
-                                                                  sphere_distance()))
-    cases = [{"blend": "maximum", "window": "-0.2 0.5"}, {"blend": "minimum", "window": "-0.1 0.9"}]
-    skipped = [render(c, gaussians()) for c in cases]
-    monkeypatch.setattr(ProjectionSkipping, "final", lambda self, acc: mi.Bool(False))
-    assert all(np.array_equal(a, render(c, gaussians())) for a, c in zip(skipped, cases))
-    assert np.mean(skipped[0] == 1.0) > 0.1             # rays that were final (white) before their end
+    def render(props):
+        return render_rays(scene(sphere_distance()), o, d, integrator=mi.load_dict({"type": "dvr", "jitter": False,
+                                                                                    **props}))
+    for quadrature in ("riemann", "split"):
+        iso = {"blend": "isosurface", "iso_values": "0 0.3", "macrocell_size": 2, "quadrature": quadrature}
+        assert np.array_equal(render(iso), render({**iso, "empty_space_skipping": False})), quadrature

@@ -40,7 +40,7 @@ class RenderContext:
       environment emitter, ``area_emitters``: some shape emits;
     * ``skipping``: macrocells exist, ``grey``: every medium's extinction is grey (optical depth
       is one Float), ``bricked``: a medium owns only part of its samples (a brick);
-      ``projection_skip``: how a projection skips macrocells
+      ``projection_skip``: how an isosurface skips macrocells
       (:class:`dvr_mi.rules.projection.ProjectionSkipping`; None: it samples every step);
     * ``max_steps``, ``max_segments``: the integrator's limits, ``count_steps``: count the
       samples (the ``steps`` AOV).
@@ -120,33 +120,13 @@ def check_bricked(integrator, media, step):
 
 
 def projection_skipping(integrator, media):
-    """What a projection leaves out (:class:`dvr_mi.rules.projection.ProjectionSkipping`), with
-    ``riemann`` (``split`` walks each trilinear cell): the macrocells of medium 0's
-    :meth:`dvr_mi.media.adapters.TFAdapter.range_grid` that hold no iso value (where skipping is
-    on), and what a maximum or minimum samples after its pixel is final; else None."""
-    blend = integrator.blend
-    if integrator.quadrature != "riemann" or blend not in SKIPPING_BLENDS + ("maximum", "minimum"):
+    """How an isosurface skips macrocells (:class:`dvr_mi.rules.projection.ProjectionSkipping`
+    over medium 0's :meth:`dvr_mi.media.adapters.TFAdapter.range_grid`), where skipping is on;
+    else None."""
+    if not (integrator.skipping and integrator.blend in SKIPPING_BLENDS):
         return None
-    grid = media.adapters[0].range_grid(integrator.macrocell_size) \
-        if integrator.skipping and blend in SKIPPING_BLENDS else None
-    isos = [integrator.isos[k] for k in range(len(integrator.iso_values))] if integrator.iso_values else []
-    return ProjectionSkipping(grid, blend, isos, final_value(integrator, media.adapters[0].medium))
-
-
-def final_value(integrator, medium):
-    """The value past which a ``maximum`` (below which a ``minimum``) gives the same pixel: the
-    window's white (black) end, or the transfer function's last (first) colour point, beyond which
-    its colour is constant; None for the other blend modes.
-
-    Worked numbers: a maximum through the window "0 1000" is final at 1000; through a transfer
-    function with colour points at -1000, 0 and 3000, at 3000."""
-    if integrator.blend not in ("maximum", "minimum"):
-        return None
-    top = integrator.blend == "maximum"
-    if integrator.window is not None:
-        return integrator.window[1 if top else 0]
-    xs = medium.tf.color_x
-    return float(xs[-1] if top else xs[0])
+    return ProjectionSkipping(media.adapters[0].range_grid(integrator.macrocell_size),
+                              [integrator.isos[k] for k in range(len(integrator.iso_values))])
 
 
 def check_blend(integrator, media):

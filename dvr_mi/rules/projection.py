@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
-from ..core.constants import KernelConstants
 from ..core.params import finite_numbers
 
 #: The ``blend`` modes of ``dvr``: the emission-absorption integral, the projections, the
@@ -122,49 +121,38 @@ class Jumper:
 
 
 #: The blend modes whose march skips macrocells: the isosurface (a cell whose range holds no iso
-#: value). A maximum's skipping of the cells that cannot beat the ray's maximum so far was
-#: measured slower than none on the CT head (docs/speed.md): its rays reach their maximum late.
+#: value). Two accelerations of a maximum were measured slower than none on the CT head and left
+#: out (docs/speed.md): skipping the cells that cannot beat the ray's maximum so far, and ending
+#: the march where the pixel is final (its rays reach their maximum late).
 SKIPPING_BLENDS = ("isosurface",)
 
 
 class ProjectionSkipping:
-    """What a projection's march leaves out. ``grid`` (a :class:`dvr_mi.space.skipping.RangeGrid`,
-    or None): a macrocell whose data range holds none of the ``isos`` adds nothing to the ray,
+    """What an isosurface's march leaves out: a macrocell whose data range (``grid``, a
+    :class:`dvr_mi.space.skipping.RangeGrid`) holds none of the ``isos`` adds nothing to the ray,
     and the march goes on from its last sample before the cell's exit. The sample where the cell
     is looked up is taken, and so is that last one, so the crossings between two samples are those
     of a march without skipping (two samples in one such cell lie on one side of every iso value):
-    the image is the same, bit for bit. ``final`` (or None): the value past which a ``maximum``
-    (below which a ``minimum``) gives the same pixel, the end of the transfer function's colours
-    or the window's, where the ray's march ends (early ray termination: the same image).
+    the image is the same, bit for bit.
 
     Worked numbers: iso 0.5 and a cell whose values lie in [0.1, 0.3] (widened by float32's
-    interpolation round-off): 8 samples of the cell at one voxel's half, 2 taken; a window
-    "0 1000" and a ray whose maximum so far is 1200: nothing more is sampled."""
+    interpolation round-off): of the 8 samples a ray takes through the cell at half a voxel, 2."""
 
-    def __init__(self, grid, blend, isos=(), final=None):
-        self.grid, self.blend, self.isos = grid, blend, list(isos)
-        self.final_value = None if final is None else KernelConstants([final])[0]
+    def __init__(self, grid, isos):
+        self.grid, self.isos = grid, list(isos)
 
     def start(self, ray) -> Jumper:
-        return Jumper(self.grid.unit_ray(ray), mi.Float(-dr.inf)) if self.grid is not None else None
+        return Jumper(self.grid.unit_ray(ray), mi.Float(-dr.inf))
 
-    def adds_nothing(self, acc, lo, hi):
+    def adds_nothing(self, lo, hi):
         """Lanes where a cell of data range [lo, hi] holds none of the iso values."""
         none = mi.Bool(True)
         for iso in self.isos:
             none &= (iso < lo) | (iso > hi)
         return none
 
-    def final(self, acc):
-        """Lanes whose pixel no further value changes (past ``final_value``)."""
-        if self.final_value is None:
-            return mi.Bool(False)
-        if self.blend == "maximum":
-            return acc.vmax >= mi.Float64(self.final_value)
-        return acc.vmin <= mi.Float64(self.final_value)
-
     @dr.syntax
-    def next_step(self, rule, seg, step, acc, jumper: Jumper, active):
+    def next_step(self, rule, seg, step, jumper: Jumper, active):
         """(the index of the step after ``step``, the jumper): the next one, or, where the
         macrocell at the step's sample adds nothing (:meth:`adds_nothing`), the last one before
         the cell's exit; the cell is looked up where a sample lies past the last lookup's exit."""
@@ -172,7 +160,7 @@ class ProjectionSkipping:
         t_check = jumper.t_check
         if active & (step.t >= t_check):
             inside, lo, hi, t_exit = self.grid.range_exit(jumper.unit_ray, step.t, active)
-            useless = inside & self.adds_nothing(acc, lo, hi)
+            useless = inside & self.adds_nothing(lo, hi)
             last = rule.index_past(seg, t_exit - 1e-3 * seg.dx) - 1.0
             k_next = dr.select(useless, dr.maximum(k_next, mi.UInt32(dr.clip(last, 0.0, 4294967040.0))), k_next)
             t_check = dr.select(inside, t_exit, t_check)

@@ -97,21 +97,16 @@ class RiemannRule:
 
     @dr.syntax
     def project(self, media, seg: Segment, acc: Projection, active, steps: StepRange) -> Projection:
-        """``acc`` and the segment's data, sampled where its ``steps`` are (until the pixel is
-        final, where they say so): each sample stands for its step, the extremes are the
-        samples' (the peers' projection)."""
-        k, n, skip = mi.UInt32(steps.first), mi.UInt32(steps.end), steps.skip
+        """``acc`` and the segment's data, sampled where its ``steps`` are: each sample stands
+        for its step, the extremes are the samples' (the peers' projection)."""
+        k, n = mi.UInt32(steps.first), mi.UInt32(steps.end)
         active = mi.Bool(active) & (k < n)
-        if dr.hint(skip is not None, mode="scalar"):
-            active &= ~skip.final(acc)
         while dr.hint(active, label="dvr: projection (samples)"):
             step = self.step(seg, k)
             s = mi.Float64(media.field(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)[0])
             acc = acc.seen(s, s, s * mi.Float64(step.h), mi.Float64(step.h), active)
             k += 1
             active &= k < n
-            if dr.hint(skip is not None, mode="scalar"):
-                active &= ~skip.final(acc)
         return acc
 
     @dr.syntax
@@ -138,7 +133,7 @@ class RiemannRule:
             s_prev, t_prev = s, t
             k_next = k + 1
             if dr.hint(jumper is not None, mode="scalar"):
-                k_next, jumper = skip.next_step(self, seg, step, hit, jumper, active)
+                k_next, jumper = skip.next_step(self, seg, step, jumper, active)
             k = k_next
             active &= (k < n) & ~hit.done()
         return hit

@@ -234,9 +234,8 @@ class _CellGrid:
 
 
 class RangeGrid(_CellGrid):
-    """The data range (``lo``, ``hi``: (Mz, My, Mx), :func:`cell_ranges`) of each macrocell: what a
-    projection skips by (a cell whose largest value cannot beat a ray's maximum so far adds
-    nothing to it, nor one whose range holds no iso value to an isosurface)."""
+    """The data range (``lo``, ``hi``: (Mz, My, Mx), :func:`cell_ranges`) of each macrocell: what an
+    isosurface skips by (a cell whose range holds no iso value adds no crossing)."""
 
     def __init__(self, lo, hi, world_to_unit, resolution, block):
         super().__init__(np.shape(lo), world_to_unit, resolution, block)

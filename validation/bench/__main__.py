@@ -36,6 +36,7 @@ BENCHMARKS = (
     ("cli", "cli", ["--json", "{out}/cli.json"]),
     ("viewer", "viewer", ["--json", "{out}/viewer.json"]),
     ("compare_vtk", "compare_vtk", ["--out", "{out}"]),
+    ("blends", "blends", ["--json", "{out}/blends.json"]),
 )
 
 

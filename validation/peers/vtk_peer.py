@@ -31,10 +31,12 @@ def available():
 
 
 def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, background,
-           shading=None, light_direction=None, light_intensity=1.0, repeats=3, unit=None):
+           shading=None, light_direction=None, light_intensity=1.0, repeats=3, unit=None, blend="composite"):
     """Render with VTK. ``volume``: dvr_mi.volumes.files.VolumeData; ``tf``: TransferFunction;
-    ``shading``: None or dict(ambient, diffuse, specular, power). Returns (linear RGB image
-    (H, W, 3) float, median seconds per frame after a first untimed frame)."""
+    ``shading``: None or dict(ambient, diffuse, specular, power); ``blend``: the mapper's blend
+    mode, ``composite``, ``maximum``, ``minimum`` (opacity 1: the pixel is the colour of the
+    value, as ``dvr``'s) or ``additive``. Returns (linear RGB image (H, W, 3) float, median
+    seconds per frame after a first untimed frame)."""
     import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL backend)
     import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
     from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
@@ -63,7 +65,7 @@ def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, bac
     x0, x1 = tf.x_range
     xs = np.unique(np.concatenate([np.linspace(x0, x1, 2048), tf.sigma_x]))
     for x, s in zip(xs, tf.evaluate(xs)[1]):
-        opacity.AddPoint(float(x), float(-np.expm1(-s * unit)))
+        opacity.AddPoint(float(x), 1.0 if blend in ("maximum", "minimum") else float(-np.expm1(-s * unit)))
     prop = vtkVolumeProperty()
     prop.SetColor(colour)
     prop.SetScalarOpacity(opacity)
@@ -83,6 +85,8 @@ def render(volume, tf, *, origin, target, up, fov_deg, res, sample_distance, bac
     mapper.SetAutoAdjustSampleDistances(False)
     mapper.SetSampleDistance(sample_distance)
     mapper.SetImageSampleDistance(1.0)
+    {"composite": mapper.SetBlendModeToComposite, "maximum": mapper.SetBlendModeToMaximumIntensity,
+     "minimum": mapper.SetBlendModeToMinimumIntensity, "additive": mapper.SetBlendModeToAdditive}[blend]()
     vol = vtkVolume()
     vol.SetMapper(mapper)
     vol.SetProperty(prop)

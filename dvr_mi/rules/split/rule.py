@@ -151,9 +151,11 @@ class SplitRule(PreintegratedRule):
     def find_iso(self, media, seg: Segment, hit, active, isos, steps):
         """``hit`` (:class:`dvr_mi.rules.projection.IsoHit`) or the segment's first crossing of one
         of the ``isos``, exactly: the first root of a cell's cubic less the value
-        (:meth:`dvr_mi.rules.split.volume.SplitVolume.find_iso`)."""
+        (:meth:`dvr_mi.rules.split.volume.SplitVolume.find_iso`; skipping the macrocells without
+        one where ``steps`` say so)."""
         span = RaySpan(seg.ray, seg.a, seg.b, (mi.Bool(True), mi.Bool(True)))
-        fields = media.each_prepared(seg.idx, active, lambda st, m: st.volume.find_iso(span, hit, isos, m), hit.fields())
+        fields = media.each_prepared(seg.idx, active, lambda st, m: st.volume.find_iso(span, hit, isos, m, steps.skip),
+                                     hit.fields())
         return type(hit)(*fields)
 
     def depth(self, media, seg: Segment, step: Step, carry, active):

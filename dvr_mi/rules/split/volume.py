@@ -187,16 +187,28 @@ class SplitVolume:
         return vmax, vmin, total, length
 
     @dr.syntax
-    def find_iso(self, span: RaySpan, hit, isos, active):
+    def find_iso(self, span: RaySpan, hit, isos, active, skip=None):
         """(t, value): ``hit`` (:class:`dvr_mi.rules.projection.IsoHit`) or the ``span``'s first
         crossing of one of the ``isos``, exactly: cell by cell in float64, the first root of the
         cell's cubic less the value on its monotone pieces (Marmitt et al. 2004; the root by
-        :func:`dvr_mi.space.cells.crossing`); the walk ends at the cell that holds it."""
+        :func:`dvr_mi.space.cells.crossing`); the walk ends at the cell that holds it. ``skip``
+        (:class:`dvr_mi.rules.projection.ProjectionSkipping`, None: none): a macrocell whose data
+        range holds no iso value is jumped over to just before its exit (looked up once t passes
+        the last lookup's exit), where the cells take over."""
         t, t_end = self.box_ends(span.ray, span.lo, span.hi, span.ends)
-        walk = CellWalk(self, span.ray, t, t_end, None)
+        walk = CellWalk(self, span.ray, t, t_end, None if skip is None else skip.grid)
         t_hit, value = hit.fields()
+        t_check = real(-dr.inf)
         active = mi.Bool(active) & (t_end > t) & ~dr.isfinite(t_hit)
         while dr.hint(active, label="dvr: split isosurface (cells)"):
+            if dr.hint(skip is not None, mode="scalar"):
+                look = active & (t >= t_check)
+                if look:
+                    inside, lo, hi, t_exit = walk.grid.range_exit(walk.unit_ray, mi.Float(t), look)
+                    exit64 = real(t_exit)
+                    useless = inside & skip.adds_nothing(lo, hi)
+                    t = dr.select(useless, dr.minimum(dr.maximum(t, exit64 - walk.margin(exit64)), walk.t_end), t)
+                    t_check = dr.select(inside, exit64, t_check)
             cell, end = walk.cell(t)
             a = cell.cubic()
             e0, e1 = turning_points(a, real(1.0))
