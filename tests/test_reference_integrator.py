@@ -110,3 +110,52 @@ def test_dvr_approaches_the_reference_on_the_ct_head():
     tf = "-1024 0 0 0 0; -400 0 0 0 0; -100 0.8 0.5 0.4 0.02; 200 0.8 0.6 0.5 0.0; 600 0.9 0.9 0.8 0.3; 3000 1 1 1 0.5"
     rmse, err = _dvr_vs_reference(sub, lo, hi, tf, o, d, min(v.voxel_size) * 4 / 16)
     assert err < 1e-7 and rmse < 1e-3
+
+
+def plane_keep(point, normal):
+    """The ``keep`` of :func:`reference_radiance` for one clipping plane (the side the normal
+    points to), in float64."""
+    p, n = np.asarray(point, np.float64), np.asarray(normal, np.float64) / np.linalg.norm(normal)
+
+    def keep(o, d, t0, t1):
+        s0, sd = (o - p) @ n, d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = -s0 / sd
+        t0 = np.where(sd > 0, np.maximum(t0, t), t0)
+        t1 = np.where(sd < 0, np.minimum(t1, t), t1)
+        t1 = np.where((sd == 0) & (s0 < 0), t0, t1)
+        return t0, t1
+    return keep
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_a_plane_through_the_ct_head_is_the_reference_over_the_cut_segments():
+    """An oblique plane through the CT head (quarter resolution), parallel rays jitter off:
+    ``split`` (tolerance 1e-6, no early termination) against the float64 reference integrated
+    over each ray's part on the kept side, within 1e-5 of the pixel (measured 1.1e-6; 4e-7 uncut); the
+    plane does cut (the uncut image differs)."""
+    from dvr_mi.volumes.files import load_volume
+    v = load_volume(CT_HEAD)
+    sub = np.ascontiguousarray(v.array[::4, ::4, ::4])
+    lo, hi = v.bbox_min, v.bbox_max
+    rng = np.random.default_rng(8)
+    o = np.stack([rng.uniform(-80, 80, 96), np.full(96, -400.0), rng.uniform(-50, 50, 96)], 1)
+    d = np.tile(np.array([0.1, 1.0, -0.05]) / np.linalg.norm([0.1, 1.0, -0.05]), (96, 1))
+    tf_text = "-1024 0 0 0 0; -400 0 0 0 0; -100 0.8 0.5 0.4 0.02; 200 0.8 0.6 0.5 0.0; 600 0.9 0.9 0.8 0.3; 3000 1 1 1 0.5"
+    point, normal = (0.0, 10.0, 0.0), (0.3, -1.0, 0.2)               # keeps the half nearer the eye
+    vol = {"type": "gridvolume", "data": mi.TensorXf(sub.astype(np.float32)[..., None]),
+           "to_world": mi.ScalarTransform4f().translate(list(lo)).scale([h - l for l, h in zip(lo, hi)])}
+    scene = mi.load_dict({"type": "scene", "env": {"type": "constant", "radiance": 0.3},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "to_world": mi.ScalarTransform4f().scale(float(max(np.abs(lo).max(), np.abs(hi).max()))),
+                                   "interior": {"type": "tfmedium", "data": vol, "transfer_function": tf_text}}})
+    planes = " ".join(str(c) for c in (*point, *normal))
+    cut = render_rays(scene, o, d, integrator=mi.load_dict({"type": "dvr", "quadrature": "split", "tolerance": 1e-6,
+                                                            "jitter": False, "termination": 1.0, "clip_planes": planes}))
+    ref, _, err = reference_radiance(GridField(sub, lo, hi), TFOptics(parse_inline(tf_text)), o, d, 0.3,
+                                     keep=plane_keep(point, normal))
+    assert err < 1e-8
+    rel = np.abs(cut - ref) / np.maximum(np.abs(ref), 1e-3)
+    assert rel.max() < 1e-5, rel.max()
+    whole = render_rays(scene, o, d, integrator=mi.load_dict({"type": "dvr", "quadrature": "split", "jitter": False}))
+    assert np.abs(whole - cut).max() > 0.05

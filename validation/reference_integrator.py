@@ -150,11 +150,15 @@ def _tf_crossings(field, kinks, o, d, ray, a, b, iterations=60):
     return r, 0.5 * (lo + hi)
 
 
-def _radiance_once(field, optics, o, d, bg, k, m):
-    """One quadrature pass with k sub-intervals per piece: (L (R, 3), tau (R,))."""
+def _radiance_once(field, optics, rays, k, m):
+    """One quadrature pass with k sub-intervals per piece over ``rays`` (o, d, bg, keep: as
+    :func:`reference_radiance`'s): (L (R, 3), tau (R,))."""
+    o, d, bg, keep = rays
     x, w, W = _gauss_rule(m)
     R = len(o)
     t0, t1 = box_interval(o, d, field.lo, field.hi)
+    if keep is not None:
+        t0, t1 = keep(o, d, t0, t1)
     t1 = np.maximum(t1, t0)
     pts = _cut_points(field, o, d, t0, t1)
     frac = np.linspace(0, 1, k + 1)[:-1]
@@ -193,10 +197,12 @@ def _radiance_once(field, optics, o, d, bg, k, m):
 
 
 def reference_radiance(field, optics, o, d, bg=0.0, rtol=1e-8, m=6, k0=1, kmax=64,
-                       max_evals=3_000_000):
+                       max_evals=3_000_000, keep=None):
     """Radiance along rays (o, d: (R, 3); bg: scalar, (3,) or (R, 3)) through ``field`` under the
     emission-absorption model. Returns (L (R, 3), tau (R,), error estimate): k is doubled until
-    the result changes by at most rtol relative to max |L|; the estimate is the last change."""
+    the result changes by at most rtol relative to max |L|; the estimate is the last change.
+    ``keep``: None, or (o, d, t0, t1) -> (t0, t1), each ray's interval in the field's box cut to
+    what a clipping plane or a crop box keeps (one interval: a convex cut)."""
     o = np.asarray(o, np.float64).reshape(-1, 3)
     d = np.asarray(d, np.float64).reshape(-1, 3)
     d = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -208,7 +214,7 @@ def reference_radiance(field, optics, o, d, bg=0.0, rtol=1e-8, m=6, k0=1, kmax=6
         chunk = max(1, int(max_evals // (pieces * k * m)))
         for s in range(0, len(o), chunk):
             sl = slice(s, s + chunk)
-            L_all[sl], tau_all[sl] = _radiance_once(field, optics, o[sl], d[sl], bg[sl], k, m)
+            L_all[sl], tau_all[sl] = _radiance_once(field, optics, (o[sl], d[sl], bg[sl], keep), k, m)
         if L_prev is not None:
             err = float(np.max(np.abs(L_all - L_prev)) / max(np.max(np.abs(L_all)), 1e-300))
             if err <= rtol or k >= kmax:
