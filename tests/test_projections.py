@@ -127,7 +127,7 @@ def test_bad_blend_settings_are_refused_by_name(props, match):
         mi.load_dict({"type": "dvr", **props})
 
 
-def test_projections_need_one_tfmedium_and_have_no_adjoint():
+def test_projections_need_one_tfmedium_and_the_others_have_no_adjoint():
     hetero = mi.load_dict({"type": "scene", "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4,
                                                                                         "height": 4}},
                            "cube": {"type": "cube", "bsdf": {"type": "null"},
@@ -135,8 +135,11 @@ def test_projections_need_one_tfmedium_and_have_no_adjoint():
     integrator = mi.load_dict({"type": "dvr", "blend": "maximum"})
     with pytest.raises(ValueError, match=r"blend 'maximum' projects the data of one tfmedium.*'HomogeneousMedium'"):
         integrator.prepare_context(hetero, hetero.sensors()[0])
-    with pytest.raises(NotImplementedError, match=r"blend 'maximum' is not differentiable"):
-        integrator.check_differentiable()
+    integrator.check_differentiable()                               # the maximum has its adjoint
+    for blend, extra in (("average", {}), ("additive", {}), ("isosurface", {"iso_values": "0.5"})):
+        with pytest.raises(NotImplementedError, match=rf"blend '{blend}' is not differentiable \(it has no adjoint "
+                                                      r"pass\); gradients: blend 'composite', 'maximum' or 'minimum'"):
+            mi.load_dict({"type": "dvr", "blend": blend, **extra}).check_differentiable()
 
 
 # -- isosurfaces --------------------------------------------------------------------------------
@@ -164,7 +167,7 @@ def first_root(grid, o, d, iso):
 
 
 def iso_distances(quadrature, o, d, iso=0.0, step=None):
-    """Each ray's hit distance (:meth:`dvr_mi.render.integrator.DVRIntegrator.iso_hit`)."""
+    """Each ray's hit distance (:meth:`dvr_mi.render.projections.Projector.iso_hit`)."""
     import drjit as dr
     from dvr_mi.render.context import RayInputs
     from dvr_mi.validation.rays import as_traced
@@ -175,7 +178,7 @@ def iso_distances(quadrature, o, d, iso=0.0, step=None):
     ctx = integrator.prepare_context(sc)
     o32, d32 = as_traced(o, d)
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o32[:, i]) for i in range(3)]), mi.Vector3f(*[mi.Float(d32[:, i]) for i in range(3)]))
-    hit, _ = integrator.iso_hit(ctx, ray, RayInputs(None, dr.zeros(mi.Float, len(o))), mi.Bool(True))
+    hit, _ = integrator.projector.iso_hit(ctx, ray, RayInputs(None, dr.zeros(mi.Float, len(o))), mi.Bool(True))
     return np.array(hit.t, np.float64), o32.astype(np.float64), d32.astype(np.float64)
 
 

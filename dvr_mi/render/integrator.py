@@ -20,22 +20,23 @@ import mitsuba as mi
 from . import walks
 from ..media.bricks import brick_aovs, meets_owned
 from .context import RayInputs, RenderContext, prepare_context
-from .marches import step_range
+from .projections import Projector
 from ..core.stores import FrameStore
 from ..core.params import ParameterError, PropReader
 from ..rules.compositing import Pass
 from ..core.constants import KernelConstants
-from ..rules.projection import (BLENDS, BRICK_FIELDS, DATA_BLENDS, PROJECTING_RULES, IsoHit, Projection, grey,
-                                parse_iso_values, parse_window)
+from ..rules.projection import BLENDS, BRICK_FIELDS, DATA_BLENDS, PROJECTING_RULES, parse_iso_values, parse_window
 from ..space.cuts import cuts_from
 from ..rules.quadrature import RULES
-from ..rules.steps import StepRange
 from .pixels import tiled_pixels
 from ..media.normals import GRADIENT_MODES
 from ..space.skipping import DEFAULT_BLOCK
 from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
 
 COMPOSITING = ("front_to_back", "back_to_front")
+
+#: The projections with an adjoint pass (:meth:`dvr_mi.render.projections.Projector.adjoint`).
+DIFFERENTIABLE_PROJECTIONS = ("maximum", "minimum")
 
 #: Samples (lanes) a part of :meth:`DVRIntegrator.render_parts` holds at least, and the most
 #: parts of a frame: each part traces the march again (about 10 ms) and sets up the whole
@@ -122,7 +123,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
          ``iso_values``, its colour the transfer function's at that value, lit by the Phong model
          from the data's gradient with shading ``phong``. These take one ``tfmedium``, ``riemann``
          (sampled, as the peers) or ``split`` (exact: each trilinear cell's cubic, its extremes,
-         its integral, its first root), and no adjoint pass; or ``additive``: the integral of the
+         its integral, its first root); ``maximum`` and ``minimum`` are differentiable (the
+         data's derivative at the extreme's point). Or ``additive``: the integral of the
          extinction along the ray, as an X-ray (any rule and medium, no early termination).
          (Default: ``composite``)
      * - window
@@ -316,6 +318,8 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
                                    f"got quadrature '{self.quadrature}'")
         self.isos = KernelConstants(self.iso_values) if self.iso_values else None
+        #: The pixel of a blend mode other than ``composite`` (:class:`dvr_mi.render.projections.Projector`).
+        self.projector = Projector(self.blend, self.window, self.isos, len(self.iso_values))
 
     def aov_names(self):
         bricks = ["T", "t_entry", *BRICK_FIELDS[self.blend]] if self.brick_aovs else []
@@ -440,9 +444,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     def check_differentiable(self):
         """An adjoint pass needs a blend mode, a rule and a shading mode with an adjoint."""
+        if self.blend in DIFFERENTIABLE_PROJECTIONS:
+            return
         if self.blend != "composite":
-            raise NotImplementedError(f"dvr: blend '{self.blend}' is not differentiable (it has no adjoint pass "
-                                      "yet); use blend 'composite' for gradients")
+            raise NotImplementedError(f"dvr: blend '{self.blend}' is not differentiable (it has no adjoint pass); "
+                                      "gradients: blend 'composite', 'maximum' or 'minimum'")
         if not self.rule.differentiable:
             raise NotImplementedError(
                 f"dvr: quadrature '{self.quadrature}' is not differentiable (its sub-steps, chosen "
@@ -482,10 +488,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         if not primal:
             inputs.primal = mi.Spectrum(state_in)
             adjoint = Pass(mode, mi.Spectrum(δL if δL is not None else 0.0))
+            if self.blend != "composite":
+                return self.projector.adjoint(ctx, ray, inputs, active, adjoint), active, [], mi.Spectrum(state_in)
             end = walks.front_to_back(ctx, ray, inputs, active, True, adjoint, L=mi.Spectrum(state_in))
             return end.acc.δL, active, [], mi.Spectrum(state_in)
         if self.blend != "composite":
-            L, tau, fields = self.projected(ctx, ray, inputs, active)
+            L, tau, fields = self.projector.pixel(ctx, ray, inputs, active)
             aovs = [mi.Float(0.0)] if self.steps_aov else []
             if dr.hint(self.brick_aovs, mode="scalar"):
                 aovs += brick_aovs(ctx.media, ctx.bricked, ray, tau) + fields
@@ -506,50 +514,6 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             composited = walks.back_to_front(ctx, ray, inputs, end, active)
             L, steps = composited.L, composited.steps
         return L, active, ([mi.Float(steps)] if self.steps_aov else []) + aovs, L
-
-    def iso_hit(self, ctx, ray, inputs, active):
-        """(each ray's first crossing of the ``iso_values``, :class:`dvr_mi.rules.projection.IsoHit`;
-        the background I0 where it has none)."""
-        rule, media = ctx.rule, ctx.media
-        isos = [self.isos[k] for k in range(len(self.iso_values))]
-
-        def visit(seg, acc, m):
-            seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
-            return rule.find_iso(media, seg, acc, m, isos, StepRange(first, end, ctx.projection_skip))
-        return walks.project(ctx, ray, inputs, active, IsoHit.start(), visit)
-
-    def projected(self, ctx, ray, inputs, active):
-        """(the pixel radiance of a blend mode other than ``composite``, the optical depth a
-        brick's part of the ray stands for in the bricks' 'over' (inf at an isosurface's hit), and
-        its :data:`dvr_mi.rules.projection.BRICK_FIELDS`): for a projection the transfer function's
-        colour of the projected value where the ray met data (or its grey through the window),
-        else I0."""
-        rule, media = ctx.rule, ctx.media
-        if self.blend == "additive":                    # the optical depth, as an X-ray
-            end = walks.front_to_back(ctx, ray, inputs, active, march=True)
-            tau = mi.Spectrum(end.acc.tau)
-            L = mi.Spectrum(grey(tau, self.window)) if self.window is not None else dr.exp(-tau) * end.I0
-            return L, mi.Spectrum(0.0), [mi.Float(tau[0])]     # a tfmedium's extinction is grey
-        medium = media.adapters[0].medium
-        if self.blend == "isosurface":
-            acc, I0 = self.iso_hit(ctx, ray, inputs, active)
-            hit = active & acc.hit()
-            _, colour = medium.classify(mi.Float(acc.value), ray.wavelengths, hit)
-            if getattr(ctx.shade, "lit", False):      # Phong's lighting at the hit, from the gradient
-                F, _ = ctx.shade.lighting(mi.UInt32(0), ray(mi.Float(acc.t)), -ray.d, ray.wavelengths, hit)
-                colour = colour * F
-            return dr.select(hit, colour, I0), dr.select(hit, mi.Spectrum(dr.inf), 0.0), []
-
-        def visit(seg, acc, m):
-            seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
-            return rule.project(media, seg, acc, m, StepRange(first, end, ctx.projection_skip))
-        acc, I0 = walks.project(ctx, ray, inputs, active, Projection.start(), visit)
-        hit = active & acc.hit()
-        if self.window is not None:
-            L = dr.select(hit, mi.Spectrum(grey(acc.value(self.blend), self.window)), I0)
-        else:
-            L = dr.select(hit, medium.classify(acc.value(self.blend), ray.wavelengths, hit)[1], I0)
-        return L, mi.Spectrum(0.0), acc.brick_fields()
 
     def to_string(self):
         return (f"DVRIntegrator[step_size={self.step_size}, compositing={self.compositing}, "

@@ -35,7 +35,8 @@ BRICK_FIELDS = {"composite": (), "isosurface": (), "additive": ("tau",),
 @dataclass
 class Projection:
     """What a ray has seen of the data so far (Dr.Jit loop state, float64): its largest and
-    smallest value, the integral of the data along the ray and the length that covers.
+    smallest value, the integral of the data along the ray and the length that covers, and where
+    along the ray (t) the extremes are (what an adjoint pass differentiates).
 
     Worked numbers: samples 1 and 3, each over 0.5 of the ray: vmax 3, vmin 1, total 2,
     length 1, so the average is 2."""
@@ -43,21 +44,30 @@ class Projection:
     vmin: mi.Float64
     total: mi.Float64
     length: mi.Float64
+    tmax: mi.Float64
+    tmin: mi.Float64
 
     @staticmethod
     def start() -> "Projection":
-        return Projection(mi.Float64(-dr.inf), mi.Float64(dr.inf), mi.Float64(0.0), mi.Float64(0.0))
+        return Projection(mi.Float64(-dr.inf), mi.Float64(dr.inf), mi.Float64(0.0), mi.Float64(0.0),
+                          mi.Float64(0.0), mi.Float64(0.0))
 
-    def seen(self, lo, hi, integral, length, active) -> "Projection":
-        """This and a stretch of the ray (where ``active``) whose data lie in [lo, hi], with
-        ``integral`` the data's integral over its ``length``."""
-        return Projection(dr.select(active, dr.maximum(self.vmax, hi), self.vmax),
-                          dr.select(active, dr.minimum(self.vmin, lo), self.vmin),
+    def seen(self, lo, hi, integral, length, active, at) -> "Projection":
+        """This and a stretch of the ray (where ``active``) whose data lie in [lo, hi], reached
+        at ``at`` = (t of lo, t of hi), with ``integral`` the data's integral over its ``length``
+        (the first extreme of equal ones kept)."""
+        more, less = active & (hi > self.vmax), active & (lo < self.vmin)
+        return Projection(dr.select(more, hi, self.vmax), dr.select(less, lo, self.vmin),
                           dr.select(active, self.total + integral, self.total),
-                          dr.select(active, self.length + length, self.length))
+                          dr.select(active, self.length + length, self.length),
+                          dr.select(more, at[1], self.tmax), dr.select(less, at[0], self.tmin))
 
     def fields(self) -> tuple:
-        return self.vmax, self.vmin, self.total, self.length
+        return self.vmax, self.vmin, self.total, self.length, self.tmax, self.tmin
+
+    def extreme_at(self, blend):
+        """t along the ray of the ``maximum``'s or ``minimum``'s value."""
+        return self.tmax if blend == "maximum" else self.tmin
 
     def brick_fields(self) -> list:
         """:data:`BRICK_FIELDS` of this part of a ray (float32; the extremes 0 where it met no

@@ -104,7 +104,8 @@ class RiemannRule:
         while dr.hint(active, label="dvr: projection (samples)"):
             step = self.step(seg, k)
             s = mi.Float64(media.field(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)[0])
-            acc = acc.seen(s, s, s * mi.Float64(step.h), mi.Float64(step.h), active)
+            t = mi.Float64(step.t)
+            acc = acc.seen(s, s, s * mi.Float64(step.h), mi.Float64(step.h), active, (t, t))
             k += 1
             active &= k < n
         return acc

@@ -162,29 +162,28 @@ class SplitVolume:
 
     @dr.syntax
     def project(self, span: RaySpan, acc, active):
-        """(vmax, vmin, total, length): ``acc`` (:class:`dvr_mi.rules.projection.Projection`) and
-        the data over the ``span``, exactly, cell by cell in float64: a cell's extremes at its
-        stretch's ends or where its cubic turns (:func:`dvr_mi.space.cells.turning_points`), its
-        integral that of the cubic, l (a0 + a1 / 2 + a2 / 3 + a3 / 4)."""
+        """``acc`` (:class:`dvr_mi.rules.projection.Projection`) and the data over the ``span``,
+        exactly, cell by cell in float64: a cell's extremes at its stretch's ends or where its
+        cubic turns (:func:`dvr_mi.space.cells.turning_points`), its integral that of the cubic,
+        l (a0 + a1 / 2 + a2 / 3 + a3 / 4); its fields."""
         t, t_end = self.box_ends(span.ray, span.lo, span.hi, span.ends)
         walk = CellWalk(self, span.ray, t, t_end, None)
-        vmax, vmin, total, length = acc.fields()
         active = mi.Bool(active) & (t_end > t)
         while dr.hint(active, label="dvr: split projection (cells)"):
             cell, end = walk.cell(t)
             a = cell.cubic()
             e0, e1 = turning_points(a, real(1.0))
-            ends = [cubic(a, real(0.0)), cubic(a, real(1.0)), cubic(a, e0), cubic(a, e1)]
-            hi = dr.maximum(dr.maximum(ends[0], ends[1]), dr.maximum(ends[2], ends[3]))
-            lo = dr.minimum(dr.minimum(ends[0], ends[1]), dr.minimum(ends[2], ends[3]))
+            us = [real(0.0), real(1.0), e0, e1]
+            u_lo, u_hi, lo, hi = us[0], us[0], cubic(a, us[0]), cubic(a, us[0])
+            for u in us[1:]:
+                v = cubic(a, u)
+                u_lo, lo = dr.select(v < lo, u, u_lo), dr.minimum(lo, v)
+                u_hi, hi = dr.select(v > hi, u, u_hi), dr.maximum(hi, v)
             mean = a[0] + a[1] / 2.0 + a[2] / 3.0 + a[3] / 4.0
-            vmax = dr.select(active, dr.maximum(vmax, hi), vmax)
-            vmin = dr.select(active, dr.minimum(vmin, lo), vmin)
-            total = dr.select(active, dr.fma(mean, cell.l, total), total)
-            length = dr.select(active, length + cell.l, length)
+            acc = acc.seen(lo, hi, mean * cell.l, cell.l, active, (dr.fma(u_lo, cell.l, t), dr.fma(u_hi, cell.l, t)))
             t = end
             active &= t < walk.t_end
-        return vmax, vmin, total, length
+        return acc.fields()
 
     @dr.syntax
     def find_iso(self, span: RaySpan, hit, isos, active, skip=None):
