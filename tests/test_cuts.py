@@ -115,7 +115,8 @@ def test_a_cut_projection_is_the_interpolants_over_the_kept_part():
 
 def test_a_volume_file_renders_cut_and_projected_from_the_command_line(tmp_path):
     """``dvr-mi render VOLUME -D blend=... -D clip_planes=...``: the volume's scene carries the
-    integrator's blend, quadrature and planes as defaults; a blend its rule cannot take is one line."""
+    integrator's blend, quadrature, window, iso values and planes as defaults; a blend its rule
+    cannot take is one line."""
     import subprocess
     import sys
     z, y, x = np.mgrid[0:16, 0:16, 0:16] / 15.0
@@ -130,6 +131,11 @@ def test_a_volume_file_renders_cut_and_projected_from_the_command_line(tmp_path)
     whole = mi.Bitmap(str(tmp_path / "out.exr"))
     assert cli("blend=maximum", "quadrature=split").returncode == 0
     assert not np.array_equal(np.array(whole), np.array(mi.Bitmap(str(tmp_path / "out.exr"))))
+    assert cli("blend=maximum", "window=0.2 0.9").returncode == 0
+    grey = np.array(mi.Bitmap(str(tmp_path / "out.exr")))
+    assert np.allclose(grey[..., 0], grey[..., 1]) and grey.max() > 0.5        # a grey through the window
+    iso = cli("blend=isosurface", "iso_values=0.5", "shading=phong")
+    assert iso.returncode == 0, iso.stderr
     bad = cli("blend=maximum", "quadrature=adaptive")
     assert bad.returncode == 1 and not (tmp_path / "bad.exr").exists()
     assert bad.stderr.strip().endswith("parameter 'blend' 'maximum' takes quadrature 'riemann' (sampled) or 'split' "

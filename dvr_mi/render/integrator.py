@@ -301,7 +301,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
 
     def _use_views(self, r, clip_planes, crop, iso_values, window):
         """The cuts (``clip_planes``, ``crop``), and what the blend mode reads (``iso_values``,
-        ``window``), checked against the blend mode and the rule (``r``: the PropReader)."""
+        ``window``), checked against the blend mode and the rule (``r``: the PropReader); a blank
+        one is none (what a scene's empty ``<default>`` gives)."""
+        iso_values, window = (None if v is None or not v.strip() else v for v in (iso_values, window))
         try:
             self.cuts = cuts_from(clip_planes, crop)
             self.iso_values = parse_iso_values(iso_values) if iso_values is not None else []

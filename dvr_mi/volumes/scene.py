@@ -85,6 +85,8 @@ INTEGRATOR = """    <default name="termination" value="0.999"/>
     <default name="quadrature" value="riemann"/>
     <default name="blend" value="composite"/>
     <default name="clip_planes" value=""/>
+    <default name="window" value=""/>
+    <default name="iso_values" value=""/>
     <integrator type="dvr" id="integrator">
         <string name="shading" value="$shading"/>
         <string name="gradient" value="$gradient"/>
@@ -92,6 +94,8 @@ INTEGRATOR = """    <default name="termination" value="0.999"/>
         <string name="quadrature" value="$quadrature"/>
         <string name="blend" value="$blend"/>
         <string name="clip_planes" value="$clip_planes"/>
+        <string name="window" value="$window"/>
+        <string name="iso_values" value="$iso_values"/>
     </integrator>
 """
 
