@@ -191,3 +191,25 @@ def test_a_mediums_bad_cuts_are_refused_by_name():
         cut_cube(clip_planes="0 0 0 0 0 0")
     with pytest.raises(Exception, match=r"tfmedium: parameter 'crop': the box .* is empty"):
         cut_cube(crop="0 0 0 0 1 1")
+
+
+def test_another_iso_value_or_window_compiles_nothing():
+    """Iso values and a window are read from memory, as the planes are: a render with others
+    reuses every kernel."""
+    sensor = {"type": "orthographic", "film": {"type": "hdrfilm", "width": 8, "height": 8}}
+    scene = mi.load_dict({"type": "scene", "sensor": sensor, "env": {"type": "constant", "radiance": BG},
+                          "cube": {"type": "cube", "bsdf": {"type": "null"},
+                                   "interior": {"type": "tfmedium", "data": grid_volume(np.linspace(0, 1, 64).reshape(4, 4, 4)),
+                                                "transfer_function": "0 0 0 0 1; 1 1 1 1 1"}}})
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        for props in ({"blend": "isosurface", "iso_values": "0.3"}, {"blend": "maximum", "window": "0 1"}):
+            for k, value in enumerate(("0.3", "0.6") if "iso_values" in props else ("0 1", "0.2 0.5")):
+                key = "iso_values" if "iso_values" in props else "window"
+                integrator = mi.load_dict({"type": "dvr", **props, key: value})
+                dr.kernel_history()
+                dr.eval(mi.render(scene, integrator=integrator, seed=k))
+                history = [h for h in dr.kernel_history() if h["type"] == dr.KernelType.JIT]
+            assert history and all(h["cache_hit"] for h in history), props
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)

@@ -321,7 +321,10 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
                                    f"got quadrature '{self.quadrature}'")
         self.isos = KernelConstants(self.iso_values) if self.iso_values else None
         #: The pixel of a blend mode other than ``composite`` (:class:`dvr_mi.render.projections.Projector`).
-        self.projector = Projector(self.blend, self.window, self.isos, len(self.iso_values))
+        # the window read from memory, as the iso values: another one compiles nothing
+        window = None if self.window is None else KernelConstants(list(self.window))
+        self.projector = Projector(self.blend, None if window is None else (window[0], window[1]), self.isos,
+                                   len(self.iso_values))
 
     def aov_names(self):
         bricks = ["T", "t_entry", *BRICK_FIELDS[self.blend]] if self.brick_aovs else []

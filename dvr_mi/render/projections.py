@@ -15,9 +15,9 @@ from ..rules.steps import StepRange
 
 
 class Projector:
-    """What the ``dvr`` integrator's ``blend`` mode makes of a ray: ``blend``, ``window`` (lo, hi)
-    or None, the ``iso_count`` iso values read from memory (``isos``: KernelConstants, None
-    without)."""
+    """What the ``dvr`` integrator's ``blend`` mode makes of a ray: ``blend``, ``window`` (lo, hi,
+    read from memory) or None, the ``iso_count`` iso values read from memory (``isos``:
+    KernelConstants, None without)."""
 
     def __init__(self, blend, window, isos, iso_count):
         self.blend, self.window, self.isos, self.iso_count = blend, window, isos, iso_count
