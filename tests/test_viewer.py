@@ -175,6 +175,47 @@ def test_split_converges_to_a_certified_frame_then_phong_is_estimated(browser, v
     page.close()
 
 
+def test_the_blend_menu_a_dragged_plane_and_the_crop_box(browser, viewer, tmp_path):
+    """A MIP from the blend menu, a plane normal to y dragged along its slider, a crop range
+    dragged: each a new still frame that differs from the one before; a bad iso value is a
+    message and the page goes on. A screenshot of the page with the cut MIP is kept."""
+    _, url, _ = viewer
+    page = open_page(browser, url)
+    shots = [image(page)]
+    settle(page, version=acted(page, lambda: choose(page, "#blend", "maximum")))
+    shots.append(image(page))
+    settle(page, version=acted(page, lambda: choose(page, "#clip", "y")))
+    shots.append(image(page))
+    slider = page.locator("#clip-at").locator("xpath=ancestor::div[contains(@class, 'v-slider')][1]")
+    box = slider.bounding_box()
+    settle(page, version=acted(page, lambda: slider.click(position={"x": box["width"] * 0.2, "y": box["height"] / 2})))
+    assert state(page, "clip_at") < 0.4
+    shots.append(image(page))
+    def crop_top():                                    # the range's upper thumb dragged a third to the left
+        rng = page.locator("#crop-z_stop").locator("xpath=ancestor::div[contains(@class, 'v-range-slider')][1]")
+        thumb = rng.locator(".v-slider-thumb").nth(1).bounding_box()
+        width = rng.bounding_box()["width"]
+        x, y = thumb["x"] + thumb["width"] / 2, thumb["y"] + thumb["height"] / 2
+        page.mouse.move(x, y)
+        page.mouse.down()
+        for i in range(1, 11):
+            page.mouse.move(x - width * 0.3 * i / 10, y)
+        page.mouse.up()
+    settle(page, version=acted(page, crop_top))
+    assert state(page, "crop_z")[1] < 0.8
+    shots.append(image(page))
+    for before, after in zip(shots, shots[1:]):
+        assert np.abs(after - before).mean() > 0.5                  # each control changed the frame
+    page.screenshot(path=str(tmp_path / "cut_mip.png"))
+    choose(page, "#blend", "isosurface")
+    page.fill("#iso", "bone")
+    wait_for_message(page, "settings not used: iso value must be a number, got 'bone'")
+    settle(page, version=acted(page, lambda: page.fill("#iso", "400")))
+    assert not state(page, "message")
+    assert not page.errors, page.errors
+    page.close()
+
+
 BAD = {
     "non-monotone": (lambda d: d[0]["Points"].__setitem__(12, 100.0), "sorted by x"),
     "too many points": (lambda d: d[0].__setitem__("Points", [v for i in range(10000) for v in (i, 0.1, 0.5, 0)]),

@@ -40,6 +40,10 @@ def test_orbit_turns_about_up_without_roll():
     (dict(spp=0), "samples per pixel must be from 1 to 1024"),
     (dict(background=float("nan")), "background must be a number"),
     (dict(light=(0, 0, 0)), "light direction must be three finite numbers, not all 0"),
+    (dict(blend="xray"), "blend must be one of composite, maximum, minimum, average, isosurface, additive"),
+    (dict(clip="w"), "clipping plane must be one of none, x, y, z"),
+    (dict(clip_at=1.5), "clipping plane position must be a number from 0 to 1"),
+    (dict(crop=(0.5, 0, 0, 0.4, 1, 1)), "crop box must keep part of each axis (from < to, fractions from 0 to 1)"),
 ])
 def test_settings_name_what_is_wrong(bad, says):
     with pytest.raises(ViewerError, match=re.escape(says)):
@@ -117,6 +121,38 @@ def test_a_frame_equals_mi_render_of_the_same_scene(view):
     medium.set_transfer_function(from_dict([{**view.tf_document[0], BETWEEN_POINTS: "extinction"}]))
     ref = np.array(mi.render(scene, spp=2, seed=0), np.float32)[..., :3]
     assert np.max(np.abs(ours - ref)) <= 1e-6 * max(1.0, float(ref.max()))
+
+
+@pytest.mark.needs_data(CT_HEAD)
+def test_a_frame_of_a_blend_mode_a_plane_and_a_crop_box_is_mi_renders(view):
+    """The viewer's blend menu, its plane along an axis and its crop box are ``dvr``'s ``blend``,
+    ``clip_planes`` (the plane through the volume's box at the slider's fraction, normal along the
+    axis) and ``crop``: the frame equals ``mi.render`` with that integrator; each control changes it."""
+    view.orbit = view.home
+    view.set_transfer_function(view.tf_document)
+    base = Settings(**{**view.settings.__dict__, "size": 48, "spp": 2})
+    lo, hi = view.box
+    y = lo[1] + 0.4 * (hi[1] - lo[1])
+    cases = [(dict(blend="maximum"), {"blend": "maximum"}),
+             (dict(clip="y", clip_at=0.4, clip_flip=True), {"clip_planes": f"{(lo[0] + hi[0]) / 2:.9g} {y:.9g} "
+                                                                           f"{(lo[2] + hi[2]) / 2:.9g} 0 -1 0"}),
+             (dict(crop=(0.0, 0.0, 0.0, 1.0, 1.0, 0.6)), {"crop": "0 0 0 1 1 0.6"}),
+             (dict(blend="isosurface", iso=400.0, shading="phong"), {"blend": "isosurface", "iso_values": "400",
+                                                                     "shading": "phong"})]
+    scene = mi.load_file(scene_path("ct_head.xml"), res="48", spp="2")
+    medium = next(s.interior_medium() for s in scene.shapes() if s.interior_medium() is not None)
+    medium.set_transfer_function(from_dict([{**view.tf_document[0], BETWEEN_POINTS: "extinction"}]))
+    props = {k: v for k, v in view.base_integrator.items()}
+    plain = np.array(mi.render(scene, integrator=mi.load_dict({"type": "dvr", **props, "shading": base.shading}),
+                               spp=2, seed=0), np.float32)[..., :3]
+    for settings, extra in cases:
+        view.set_settings(Settings(**{**base.__dict__, **settings}))
+        ours = view.render(48, 2, 0)
+        ref = np.array(mi.render(scene, integrator=mi.load_dict({"type": "dvr", **props, "shading": base.shading,
+                                                                 **extra}), spp=2, seed=0), np.float32)[..., :3]
+        assert np.max(np.abs(ours - ref)) <= 1e-6 * max(1.0, float(ref.max())), settings
+        assert np.abs(ours - plain).max() > 0.05, settings
+    view.set_settings(base)
 
 
 @pytest.mark.needs_data(CT_HEAD)

@@ -19,7 +19,7 @@ import numpy as np
 from .frames import FrameLoop
 from ..core.outputs import write_image
 from ..core.params import options_of
-from .view import Settings, ViewerError, View, check_folder
+from .view import CLIP_AXES, VIEW_BLENDS, Settings, ViewerError, View, check_folder
 import threading
 import webbrowser
 
@@ -105,6 +105,8 @@ class Page:
             "shading": s.shading, "quadrature": s.quadrature, "tolerance": s.tolerance, "step": s.step,
             "size": s.size, "spp": s.spp, "background": round(s.background, 6),
             "light": ", ".join(f"{c:.3g}" for c in s.light),
+            "blend": s.blend, "iso": f"{s.iso:.6g}", "clip": s.clip, "clip_at": s.clip_at, "clip_flip": s.clip_flip,
+            "crop_x": [s.crop[0], s.crop[3]], "crop_y": [s.crop[1], s.crop[4]], "crop_z": [s.crop[2], s.crop[5]],
             "status": "loading...", "message": "", "busy": "", "busy_percent": -1, "frame_id": 0, "frame_version": 0, "frame_stage": "",
             "frame_final": False, "frame_input_time": 0.0, "input_version": 0,
             "save_scene_path": os.path.abspath("view.xml"), "save_image_path": os.path.abspath("view.png"),
@@ -150,8 +152,8 @@ class Page:
         ctrl.trigger("save_image")(self.save_image)
         state.change("preset")(self.on_preset)
         state.change("tf_file")(self.on_tf_file)
-        state.change("shading", "quadrature", "tolerance", "step", "size", "spp", "background", "light")(
-            self.on_settings)
+        state.change("shading", "quadrature", "tolerance", "step", "size", "spp", "background", "light", "blend", "iso",
+                     "clip", "clip_at", "clip_flip", "crop_x", "crop_y", "crop_z")(self.on_settings)
 
     def _use(self, doc, what, dragging=False):
         """Use the transfer function ``doc`` (``what`` names it in a message); True if used."""
@@ -195,11 +197,15 @@ class Page:
         """The render controls changed: the page's ``state`` as :class:`Settings`."""
         try:
             light_v = tuple(float(c) for c in str(state["light"]).replace(",", " ").split())
+            crop = [float(state[f"crop_{a}"][i]) for i in (0, 1) for a in "xyz"]
             self.view.set_settings(Settings(shading=state["shading"], quadrature=state["quadrature"],
                                             tolerance=float(state["tolerance"]), step=float(state["step"] or 0),
                                             size=int(state["size"]), spp=int(state["spp"]),
-                                            background=float(state["background"]), light=light_v))
-        except (ViewerError, ValueError, TypeError) as e:
+                                            background=float(state["background"]), light=light_v,
+                                            blend=state["blend"], iso=_number("iso value", state["iso"]),
+                                            clip=state["clip"], clip_at=float(state["clip_at"]),
+                                            clip_flip=bool(state["clip_flip"]), crop=tuple(crop)))
+        except (ViewerError, ValueError, TypeError, IndexError) as e:
             self.state.message = f"settings not used: {e}"
             return
         self.state.message = ""
@@ -296,6 +302,18 @@ def _controls(html, v):
     v.VTextField(label="split tolerance", v_model=("tolerance",), v_show="quadrature === 'split'",
                  density="compact", id="tolerance")
     v.VTextField(label="Step (0: the integrator's default)", v_model=("step",), density="compact", id="step")
+    v.VSelect(label="Blend", v_model=("blend",), items=(repr(list(VIEW_BLENDS)),), density="compact", id="blend")
+    v.VTextField(label="Iso value", v_model=("iso",), v_show="blend === 'isosurface'", density="compact", id="iso")
+    v.VSelect(label="Clipping plane (normal to)", v_model=("clip",), items=(repr(list(CLIP_AXES)),), density="compact",
+              id="clip")
+    with html.Div(v_show="clip !== 'none'", classes="d-flex align-center"):
+        v.VSlider(v_model=("clip_at",), min=0, max=1, step=0.01, density="compact", hide_details=True, id="clip-at",
+                  thumb_label=True)
+        v.VCheckbox(label="flip", v_model=("clip_flip",), density="compact", hide_details=True, id="clip-flip")
+    html.Div("Crop box (fractions of the volume)", classes="text-caption")
+    for axis in "xyz":
+        v.VRangeSlider(v_model=(f"crop_{axis}",), min=0, max=1, step=0.01, density="compact", hide_details=True,
+                       label=axis, id=f"crop-{axis}", strict=True)
     v.VTextField(label="Light direction (x, y, z)", v_model=("light",), density="compact", id="light")
     v.VTextField(label="Background (linear grey)", v_model=("background",), density="compact", id="background")
     v.VSelect(label="Image size", v_model=("size",), items=("[256, 384, 512, 768, 1024]",), density="compact",
@@ -307,6 +325,14 @@ def _controls(html, v):
            classes="mb-2")
     v.VTextField(label="Image file (.png, .exr)", v_model=("save_image_path",), density="compact", id="image-path")
     v.VBtn("Save image", id="save-image", click="trame.trigger('save_image', [save_image_path])", variant="tonal")
+
+
+def _number(name, text):
+    """The number a text field holds, or a ViewerError naming the field."""
+    try:
+        return float(str(text).strip())
+    except ValueError:
+        raise ViewerError(f"{name} must be a number, got '{text}'") from None
 
 
 def save_still(frames, path):

@@ -32,6 +32,18 @@ from ..render.frozen import FrozenRenderer
 SHADINGS = ("emission", "phong")
 RULES = ("riemann", "preintegrated", "split")
 
+#: The blend modes of the viewer's menu (``dvr``'s ``blend``).
+VIEW_BLENDS = ("composite", "maximum", "minimum", "average", "isosurface", "additive")
+
+#: The axes a clipping plane of the viewer is normal to (``none``: no plane).
+CLIP_AXES = ("none", "x", "y", "z")
+
+#: The crop box that keeps the whole volume.
+WHOLE = (0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+
+#: Renderers (and integrators) kept: a plane dragged through the volume makes one per position.
+MAX_RENDERERS = 8
+
 #: Histogram bins of the editor.
 BINS = 128
 
@@ -49,7 +61,11 @@ class Settings:
     preintegrated, split), ``tolerance`` (split's per-ray bound, relative), ``step`` (world
     units; 0: the integrator's default), ``size`` (the still frame's edge in pixels),
     ``spp`` (the still frame's samples per pixel), ``background`` (linear grey of the
-    environment), ``light`` (the direction the light travels, world axes)."""
+    environment), ``light`` (the direction the light travels, world axes); ``blend`` (``dvr``'s
+    blend mode) and ``iso`` (the isosurface's value, data units); ``clip`` (the axis a clipping
+    plane is normal to, ``none``: none), ``clip_at`` (where along it, a fraction of the volume's
+    box), ``clip_flip`` (keep the side below the plane instead of above); ``crop`` (x0, y0, z0,
+    x1, y1, z1, fractions of the volume: ``dvr``'s crop box)."""
     shading: str = "emission"
     quadrature: str = "riemann"
     tolerance: float = 1e-3
@@ -58,6 +74,12 @@ class Settings:
     spp: int = 4
     background: float = 0.02
     light: tuple = (-0.5, -1.0, -0.6)
+    blend: str = "composite"
+    iso: float = 0.0
+    clip: str = "none"
+    clip_at: float = 0.5
+    clip_flip: bool = False
+    crop: tuple = WHOLE
 
     def checked(self):
         """These settings, or a :class:`ViewerError` naming the first that is wrong."""
@@ -75,12 +97,46 @@ class Settings:
         light = np.asarray(self.light, np.float64)
         if light.shape != (3,) or not np.all(np.isfinite(light)) or np.linalg.norm(light) == 0:
             raise ViewerError(f"light direction must be three finite numbers, not all 0, got {list(self.light)}")
+        if self.blend not in VIEW_BLENDS:
+            raise ViewerError(f"blend must be one of {', '.join(VIEW_BLENDS)}, got '{self.blend}'")
+        _finite("iso value", self.iso, -1e30, 1e30)
+        if self.clip not in CLIP_AXES:
+            raise ViewerError(f"clipping plane must be one of {', '.join(CLIP_AXES)}, got '{self.clip}'")
+        _finite("clipping plane position", self.clip_at, 0.0, 1.0)
+        crop = np.asarray(self.crop, np.float64)
+        if crop.shape != (6,) or not np.all(np.isfinite(crop)) or not all(0 <= crop[i] < crop[i + 3] <= 1 for i in range(3)):
+            raise ViewerError(f"crop box must keep part of each axis (from < to, fractions from 0 to 1), "
+                              f"got {list(self.crop)}")
         return self
 
-    def integrator(self, base=None) -> dict:
-        """The ``dvr`` integrator's properties for these settings (over ``base``, the scene's)."""
+    def cuts(self, box):
+        """(``clip_planes``, ``crop``) of ``dvr`` for these settings in the volume's world ``box``
+        (lo, hi), None where there is none."""
+        plane = None
+        if self.clip != "none":
+            axis = "xyz".index(self.clip)
+            lo, hi = np.asarray(box[0], np.float64), np.asarray(box[1], np.float64)
+            point = (lo + hi) / 2
+            point[axis] = lo[axis] + self.clip_at * (hi[axis] - lo[axis])
+            normal = np.zeros(3)
+            normal[axis] = -1.0 if self.clip_flip else 1.0
+            plane = " ".join(f"{v:.9g}" for v in (*point, *normal))
+        crop = None if tuple(self.crop) == WHOLE else " ".join(f"{v:.9g}" for v in self.crop)
+        return plane, crop
+
+    def integrator(self, base=None, box=None) -> dict:
+        """The ``dvr`` integrator's properties for these settings (over ``base``, the scene's; its
+        own clipping planes kept beside the viewer's; ``box``: the volume's world box, where the
+        viewer's plane is placed)."""
         props = dict(base or {})
-        props.update(shading=self.shading, quadrature=self.quadrature)
+        props.update(shading=self.shading, quadrature=self.quadrature, blend=self.blend)
+        if self.blend == "isosurface":
+            props["iso_values"] = repr(float(self.iso))
+        plane, crop = self.cuts(box) if box is not None else (None, None)
+        if plane is not None:
+            props["clip_planes"] = "; ".join(p for p in (props.get("clip_planes", "").strip(), plane) if p)
+        if crop is not None:
+            props["crop"] = crop
         if self.quadrature == "split":
             props["tolerance"] = float(self.tolerance)
         else:
@@ -90,6 +146,15 @@ class Settings:
         else:
             props.pop("step_size", None)
         return props
+
+
+def _bound(kept, most=MAX_RENDERERS):
+    """Drop the oldest entries of the dict ``kept`` beyond ``most``; the recordings they made."""
+    dropped = 0
+    while len(kept) > most:
+        old = kept.pop(next(iter(kept)))
+        dropped += getattr(old, "n_recordings", 0)
+    return dropped
 
 
 def check_folder(path):
@@ -198,15 +263,16 @@ class View:
                                  f"'{self.scene.integrator().class_name()}'")
         self.units = getattr(self.volume, "units", "") or ""
         self.base_integrator = {k: v for k, v in self.file.properties(self.file.element("integrator", "dvr")).items()
-                                if k not in ("shading", "quadrature", "tolerance", "step_size")}
+                                if k not in ("shading", "quadrature", "tolerance", "step_size", "blend", "iso_values")
+                                and not (k in ("clip_planes", "crop", "window") and not str(v).strip())}
         sensor = self.scene.sensors()[0]
         sp = mi.traverse(sensor)
         self.fov = float(sp["x_fov"][0]) if "x_fov" in sp else 30.0
         m = np.array(sp["to_world"].matrix, np.float64).reshape(4, 4)
         self.home = Orbit.of(m, volume_centre(self.scene))
         self.orbit = self.home
-        self.settings = self._settings_of_scene()
         self.data_range = self.medium.data_range()
+        self.settings = self._settings_of_scene()
         self.presets = presets.names() if self.volume is not None else [n for n in presets.names() if n != "auto"]
         if self.volume is not None:
             self.tf_document = presets.document_for(preset or "auto", self.volume)
@@ -215,6 +281,10 @@ class View:
         self._pending_tf, self._lights = None, (self.settings.background, self.settings.light)
         self.set_transfer_function(self.tf_document)
         self._sensors, self._renderers, self._integrators, self._sensor_params = {}, {}, {}, {}
+        self.retired_recordings = 0
+        #: The volume's world box (lo, hi): where the viewer's clipping plane is placed.
+        bbox = self.medium.bbox()
+        self.box = (list(bbox.min), list(bbox.max))
 
     # -- the scene's own settings ----------------------------------------------------------------
     def _settings_of_scene(self):
@@ -224,10 +294,13 @@ class View:
         background = float(np.mean(np.array(params[env]))) if env else 0.02
         film = self.scene.sensors()[0].film()
         spp = self.scene.sensors()[0].sampler().sample_count()
+        isos = str(props.get("iso_values", "")).replace(",", " ").split()
         return Settings(shading=props.get("shading", "emission"), quadrature=props.get("quadrature", "riemann"),
                         tolerance=float(props.get("tolerance", 1e-3)), step=float(props.get("step_size", 0.0)),
                         size=int(film.size()[0]), spp=int(spp), background=background,
-                        light=tuple(self._light_direction() or (-0.5, -1.0, -0.6)))
+                        light=tuple(self._light_direction() or (-0.5, -1.0, -0.6)),
+                        blend=props.get("blend", "composite"),
+                        iso=float(isos[0]) if isos else float(np.mean(self.data_range)))
 
     def _light_direction(self):
         for e in self.scene.emitters():
@@ -319,12 +392,14 @@ class View:
 
     # -- frames -----------------------------------------------------------------------------------
     def _renderer(self, size, spp, settings):
-        key = (settings.shading, settings.quadrature, settings.tolerance, settings.step)
+        key = replace(settings, size=0, spp=0, background=0.0, light=(0.0, 0.0, 1.0))   # what the integrator reads
         if key not in self._integrators:
             try:
-                self._integrators[key] = mi.load_dict({"type": "dvr", **settings.integrator(self.base_integrator)})
+                self._integrators[key] = mi.load_dict({"type": "dvr", **settings.integrator(self.base_integrator,
+                                                                                            self.box)})
             except Exception as e:                   # noqa: BLE001 (the plugin's message says which parameter)
                 raise ViewerError(str(e).splitlines()[-1]) from None
+            _bound(self._integrators)
         if size not in self._sensors:
             self._sensors[size] = mi.load_dict({
                 "type": "perspective", "fov": self.fov, "to_world": mi.ScalarTransform4f(self.orbit.matrix().tolist()),
@@ -334,6 +409,7 @@ class View:
         rkey = (key, size, spp)
         if rkey not in self._renderers:
             self._renderers[rkey] = FrozenRenderer(self.scene, self._sensors[size], spp, self._integrators[key])
+            self.retired_recordings += _bound(self._renderers)
         return self._renderers[rkey], self._sensors[size]
 
     def render(self, size=None, spp=1, seed=0, quadrature=None, parts=None, progress=None):
@@ -359,8 +435,9 @@ class View:
 
     @property
     def recordings(self):
-        """Frozen recordings made so far (each renderer's), for the kernel-reuse checks."""
-        return sum(r.n_recordings for r in self._renderers.values())
+        """Frozen recordings made so far (each renderer's, those dropped included), for the
+        kernel-reuse checks."""
+        return self.retired_recordings + sum(r.n_recordings for r in self._renderers.values())
 
     # -- saving -----------------------------------------------------------------------------------
     def save_scene(self, path, spp=None, seed=0):
@@ -376,7 +453,8 @@ class View:
             tf_path = os.path.splitext(os.path.abspath(path))[0] + ".tf.json"
             write_json(tf_path, self.tf_document)
             self.file.write(path, SavedView(self.orbit.matrix().tolist(), self.fov, s.size, int(spp or s.spp),
-                                            s.integrator(self.base_integrator), tf_path, [s.background] * 3, s.light))
+                                            s.integrator(self.base_integrator, self.box), tf_path, [s.background] * 3,
+                                            s.light))
         return path, tf_path
 
     def close(self):
