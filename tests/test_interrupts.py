@@ -31,6 +31,9 @@ def on_terminal(args, cwd, interrupt_after=None, timeout=300):
     pid, fd = pty.fork()
     if pid == 0:                                   # the child: the command, its terminal the pty
         os.chdir(cwd)
+        # Ctrl-C as a shell leaves it for a command in the foreground (a test run started in
+        # the background of a script has SIGINT ignored, and ignoring is inherited)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         os.execv(args[0], args)
     out, start, sent, family = b"", time.monotonic(), None, []
     try:

@@ -182,15 +182,22 @@ def test_the_blend_menu_a_dragged_plane_and_the_crop_box(browser, viewer, tmp_pa
     _, url, _ = viewer
     page = open_page(browser, url)
     shots = [image(page)]
+
+    def shown():
+        """The image once the still frame's picture has reached the page (its state comes first)."""
+        deadline = time.monotonic() + 10
+        while np.abs(image(page) - shots[-1]).mean() <= 0.5 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return image(page)
     settle(page, version=acted(page, lambda: choose(page, "#blend", "maximum")))
-    shots.append(image(page))
+    shots.append(shown())
     settle(page, version=acted(page, lambda: choose(page, "#clip", "y")))
-    shots.append(image(page))
+    shots.append(shown())
     slider = page.locator("#clip-at").locator("xpath=ancestor::div[contains(@class, 'v-slider')][1]")
     box = slider.bounding_box()
     settle(page, version=acted(page, lambda: slider.click(position={"x": box["width"] * 0.2, "y": box["height"] / 2})))
     assert state(page, "clip_at") < 0.4
-    shots.append(image(page))
+    shots.append(shown())
     def crop_top():                                    # the range's upper thumb dragged a third to the left
         rng = page.locator("#crop-z_stop").locator("xpath=ancestor::div[contains(@class, 'v-range-slider')][1]")
         thumb = rng.locator(".v-slider-thumb").nth(1).bounding_box()
@@ -203,7 +210,7 @@ def test_the_blend_menu_a_dragged_plane_and_the_crop_box(browser, viewer, tmp_pa
         page.mouse.up()
     settle(page, version=acted(page, crop_top))
     assert state(page, "crop_z")[1] < 0.8
-    shots.append(image(page))
+    shots.append(shown())
     for before, after in zip(shots, shots[1:]):
         assert np.abs(after - before).mean() > 0.5                  # each control changed the frame
     page.screenshot(path=str(tmp_path / "cut_mip.png"))
