@@ -182,6 +182,7 @@ def test_the_blend_menu_a_dragged_plane_and_the_crop_box(browser, viewer, tmp_pa
     _, url, _ = viewer
     page = open_page(browser, url)
     shots = [image(page)]
+    assert not page.locator("#clip-row").is_visible()         # the plane's slider only with a plane
 
     def shown():
         """The image once the still frame's picture has reached the page (its state comes first)."""
@@ -193,6 +194,7 @@ def test_the_blend_menu_a_dragged_plane_and_the_crop_box(browser, viewer, tmp_pa
     shots.append(shown())
     settle(page, version=acted(page, lambda: choose(page, "#clip", "y")))
     shots.append(shown())
+    assert page.locator("#clip-row").is_visible()
     slider = page.locator("#clip-at").locator("xpath=ancestor::div[contains(@class, 'v-slider')][1]")
     box = slider.bounding_box()
     settle(page, version=acted(page, lambda: slider.click(position={"x": box["width"] * 0.2, "y": box["height"] / 2})))

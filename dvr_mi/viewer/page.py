@@ -306,7 +306,8 @@ def _controls(html, v):
     v.VTextField(label="Iso value", v_model=("iso",), v_show="blend === 'isosurface'", density="compact", id="iso")
     v.VSelect(label="Clipping plane (normal to)", v_model=("clip",), items=(repr(list(CLIP_AXES)),), density="compact",
               id="clip")
-    with html.Div(v_show="clip !== 'none'", classes="d-flex align-center"):
+    # (v-show on the row itself would lose to d-flex's display: flex !important)
+    with html.Div(v_show="clip !== 'none'", id="clip-row"), html.Div(classes="d-flex align-center"):
         v.VSlider(v_model=("clip_at",), min=0, max=1, step=0.01, density="compact", hide_details=True, id="clip-at",
                   thumb_label=True)
         v.VCheckbox(label="flip", v_model=("clip_flip",), density="compact", hide_details=True, id="clip-flip")
