@@ -15,8 +15,9 @@ A brick returns only the smallest pixel rectangle holding the pixels its rays me
 from __future__ import annotations
 
 import gc
+import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from distributed import WorkerPlugin, get_worker
@@ -68,10 +69,12 @@ class Piece:
     of its blend mode, :data:`dvr_mi.rules.projection.BRICK_FIELDS`) of the frame's
     rectangle at ``offset`` (row, column), None where its rays met nothing; ``side``: per axis,
     where the camera lies against the brick's owned box (-1 below, 0 within, +1 above), None for
-    a camera whose rays do not all leave one point (:func:`visibility_order` then does not apply)."""
+    a camera whose rays do not all leave one point (:func:`visibility_order` then does not apply);
+    ``seconds``: the brick's render on its worker (what a cost model of the bricks is fitted on)."""
     offset: tuple
     pixels: object
     side: tuple
+    seconds: float = 0.0
 
 
 class BrickState:
@@ -138,11 +141,12 @@ class BrickState:
         side = self.side()
         if self.empty and not integrator.background:
             return Piece((0, 0), None, side)
+        start = time.perf_counter()
         img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)
+        seconds = time.perf_counter() - start
         img = np.concatenate([img[..., :3], img[..., -len(integrator.aov_names()):]], axis=-1)
-        if integrator.background:
-            return Piece((0, 0), img, side)
-        return crop(img, side)
+        piece = Piece((0, 0), img, side) if integrator.background else crop(img, side)
+        return replace(piece, seconds=seconds)
 
     def side(self):
         """Where the camera lies against the owned box, per axis of the volume's grid (its unit

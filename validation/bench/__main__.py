@@ -33,6 +33,7 @@ BENCHMARKS = (
     ("gradients-split", "gradients", ["--quadrature", "split", "--json", "{out}/gradients_split.json"]),
     ("interactive", "interactive", ["--json", "{out}/interactive.json"]),
     ("bricks", "bricks", ["--json", "{out}/bricks.json"]),
+    ("bricks-one-thread", "bricks", ["--threads", "1", "--json", "{out}/bricks_threads1.json"]),
     ("cli", "cli", ["--json", "{out}/cli.json"]),
     ("viewer", "viewer", ["--json", "{out}/viewer.json"]),
     ("compare_vtk", "compare_vtk", ["--out", "{out}"]),

@@ -14,6 +14,7 @@ A benchmark, not a test: prints a table and writes JSON with --json.
 
     python -m dvr_mi.validation.bench.bricks [--size 512] [--res 512] [--bricks 8] [--frames 5] [--json out.json]
     python -m dvr_mi.validation.bench.bricks --size 864 --zarr --workers 8 --bricks 48 --limit-mib 1230
+    python -m dvr_mi.validation.bench.bricks --threads 1      (scaling as on cores of their own, and the cost model)
 """
 from __future__ import annotations
 
@@ -53,6 +54,8 @@ def child(argv):
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     import dvr_mi.render.plugins  # noqa: F401  (registers dvr and tfmedium)
+    if len(argv) > 2 and int(argv[2]):
+        dr.set_thread_count(int(argv[2]))
     scene = mi.load_file(argv[0])
     img = mi.render(scene); dr.eval(img); dr.sync_thread()
     t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
@@ -107,15 +110,27 @@ def peak_mib(client):
 
 
 def warm_frames(renderer, frames, spent):
-    """Median seconds of ``frames`` warm frames, the camera turned a little before each (a
-    camera move on resident bricks), and the compositing seconds among them."""
-    times, spent["composite"] = [], 0.0
+    """(median seconds of ``frames`` warm frames, the camera turned a little before each (a
+    camera move on resident bricks), the compositing seconds among them, what the cost model is
+    fitted on: each brick's (traced pixels, seconds), each frame's (seconds, its bricks' seconds
+    summed per worker, its composite's seconds, its traced pixels, its bricks))."""
+    times, spent["composite"], bricks, records = [], 0.0, [], []
     for i in range(frames):
         renderer.set_camera(angle=0.02 * (i + 1))
+        before = spent["composite"]
         t0 = time.perf_counter()
-        renderer.render()
+        (pieces,) = renderer.pieces()
+        renderer.whole(pieces)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times)), spent["composite"] / frames
+        per_worker, traced = {}, 0
+        for k, p in enumerate(pieces[:-1]):
+            pixels = 0 if p.pixels is None else p.pixels.shape[0] * p.pixels.shape[1]
+            bricks.append((pixels, p.seconds))
+            traced += pixels
+            home = renderer.homes.get(k)
+            per_worker[home] = per_worker.get(home, 0.0) + p.seconds
+        records.append((times[-1], list(per_worker.values()), spent["composite"] - before, traced, len(pieces) - 1))
+    return float(np.median(times)), spent["composite"] / frames, bricks, records
 
 
 def main(argv=None):
@@ -127,6 +142,9 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--limit-mib", type=int, default=0, help="each worker's memory_limit (default: Dask's)")
     ap.add_argument("--zarr", action="store_true", help="store the volume as a chunked, compressed Zarr array")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="Dr.Jit threads of every process, the single one's and each worker's (default: the cores "
+                         "shared out); with 1, workers scale as processes on cores of their own would")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     import mitsuba as mi
@@ -146,7 +164,7 @@ def main(argv=None):
         f.write(SCENE.format(res=args.res, half=args.size / 2, volume=volume, tf=TF))
 
     ref_path = os.path.join(folder, "single.npy")
-    single = fresh_process_json(MODULE, scene, ref_path)
+    single = fresh_process_json(MODULE, scene, ref_path, args.threads)
     ref = np.load(ref_path)[..., :3]
     print(f"single process: {single['seconds']:.2f} s a warm frame, peak {single['peak_mib']:.0f} MiB")
 
@@ -154,6 +172,7 @@ def main(argv=None):
                      "bricks": args.bricks, "single": single, "memory_limit_mib": args.limit_mib or None,
                      "stored_as": os.path.basename(volume), "stored_mib": stored_mib(volume)}
     spent = {"composite": 0.0}
+    measured = {}
     original = B.composite_pieces
 
     def timed_composite(*a):
@@ -169,12 +188,15 @@ def main(argv=None):
                 started = set(client.scheduler_info()["workers"])
                 t0 = time.perf_counter()
                 with B.BrickedRenderer(scene, args.bricks, client) as r:
+                    if args.threads:
+                        r.threads = args.threads
                     load_s = time.perf_counter() - t0
                     t0 = time.perf_counter()
                     img = r.render()                                     # compiles in every worker
                     first_s = time.perf_counter() - t0
                     err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
-                    seconds, comp = warm_frames(r, args.frames, spent)
+                    seconds, comp, bricks, records = warm_frames(r, args.frames, spent)
+                    measured[workers] = (bricks, records)
                     (pieces,) = r.pieces()
                     traced = sum(p.pixels.shape[0] * p.pixels.shape[1] for p in pieces[:-1] if p.pixels is not None)
                     peaks = peak_mib(client)
@@ -202,9 +224,38 @@ def main(argv=None):
     limit = f", each worker's memory_limit {args.limit_mib} MiB" if args.limit_mib else ""
     print(f"single process {single['seconds']:.2f} s (volume {volume_mib:.0f} MiB{limit}); "
           + "; ".join(f"{k.replace('_', ' ')} = {v:.2f}" for k, v in out.items() if k.endswith(("_single", "_workers"))))
+    out["model"] = model_table(measured, times, args)
     if args.json:
         write_json(args.json, out)
     return out
+
+
+def model_table(measured, times, args):
+    """The cost model (:mod:`dvr_mi.validation.bench.brick_model`) fitted on every measured frame,
+    its prediction for the measured worker counts beside the measurement, and for 16 and 64
+    workers (a brick each) on machines of those cores; printed, and returned for the JSON."""
+    from dvr_mi.media.bricks import layout
+    from . import brick_model
+    frame_pixels = args.res * args.res
+    model = brick_model.fit([b for bricks, _ in measured.values() for b in bricks],
+                            [f for _, records in measured.values() for f in records], frame_pixels)
+    n = args.size
+    box = ([-n / 2] * 3, [n / 2] * 3)
+    camera = ((820, 610, 820), (0, 0, 0), (0, 0, 1), 35.0)
+    rows = []
+    for workers in sorted(set(measured) | {16, 64}):
+        count = args.bricks if workers in measured else workers
+        pixels = brick_model.rectangles([(b, (n, n, n)) for b in layout(count, (n, n, n))], box, camera, args.res)
+        rows.append({"workers": workers, "bricks": count, "predicted_s": model.frame(pixels, workers, frame_pixels),
+                     "measured_s": times.get(workers)})
+    print(f"\ncost model (one thread a worker{'' if args.threads == 1 else ': NOT the run above'}): brick "
+          f"{model.a * 1e3:.1f} ms + {model.b * 1e9:.1f} ns a traced pixel; composite {model.c * 1e9:.1f} ns a "
+          f"pixel; {model.t * 1e3:.1f} ms a task")
+    for r in rows:
+        m = r["measured_s"]
+        print(f"  {r['workers']:>3} workers, {r['bricks']:>3} bricks: predicted {r['predicted_s']:.3f} s"
+              + (f", measured {m:.3f} s ({100 * (r['predicted_s'] / m - 1):+.0f} %)" if m else ""))
+    return {"constants": model.__dict__, "rows": rows}
 
 
 if __name__ == "__main__":
