@@ -157,11 +157,12 @@ def hoard_memory(*args):
 
 def test_a_brick_over_every_workers_memory_fails_instead_of_waiting_forever(tmp_path):
     """Each frame task outgrows its worker's memory_limit, so nannies restart the workers: the
-    frame fails naming a brick and the cause (left to Dask, the pinned tasks waited forever)."""
+    frame fails naming a brick (or the background, whichever task lost its worker a fourth time
+    first) and the cause (left to Dask, the pinned tasks waited forever)."""
     path = write_scene(tmp_path)
     with dask_client(workers=2, memory_limit="400MiB") as c, BrickedRenderer(path, 2, c, task=hoard_memory) as r:
-        with pytest.raises(DistributedRenderError, match=r"brick \d .*, pass 0: its worker died 4 times \(a worker "
-                                                         r"over its memory_limit is restarted"):
+        with pytest.raises(DistributedRenderError, match=r"(brick \d .*|the background), pass 0: its worker died 4 "
+                                                         r"times \(a worker over its memory_limit is restarted"):
             r.render()
 
 
