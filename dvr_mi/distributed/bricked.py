@@ -28,7 +28,7 @@ import numpy as np
 
 from ..media.bricks import layout, split_counts
 from .blends import combine, reduces
-from ..rules.projection import BRICK_FIELDS, parse_window
+from ..rules.projection import BRICK_FIELDS, iso_values_outside, parse_window
 from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, cluster_client,
                       composite, gather_named, render_frames, threads_per_task, worker_mitsuba)
 from ..core.errors import error_line
@@ -178,11 +178,9 @@ class BrickedRenderer:
         text = self.integrator_strings().get("iso_values")
         if text is None or self.data_range is None:
             return
-        lo, hi = self.data_range
-        outside = [v for v in (finite_numbers(text) or []) if not lo <= v <= hi]
-        if outside:
-            raise DistributedRenderError(f"dvr: parameter 'iso_values': {', '.join(f'{v:g}' for v in outside)} "
-                                         f"outside the data's range [{lo:g}, {hi:g}]: no isosurface there")
+        complaint = iso_values_outside(finite_numbers(text) or [], self.data_range)
+        if complaint:
+            raise DistributedRenderError(complaint)
 
     def pieces(self, spp=None, seed=None, progress=None):
         """The bricks' :class:`dvr_mi.distributed.resident.Piece` s of a frame, per sample pass (the

@@ -19,7 +19,7 @@ from ..space.geometry import single_box
 from ..media.scene_media import SceneMedia
 from .shading import SHADING_MODES
 from ..media.bricks import GHOST
-from ..rules.projection import SKIPPING_BLENDS, ProjectionSkipping
+from ..rules.projection import SKIPPING_BLENDS, ProjectionSkipping, iso_values_outside
 
 
 class RenderContext:
@@ -140,11 +140,9 @@ def check_blend(integrator, media):
                          f"media: {kinds}")
     if not integrator.iso_values or media.bricked:   # the data's range is a reduction over the volume
         return
-    lo, hi = media.adapters[0].medium.data_range()
-    outside = [v for v in integrator.iso_values if not lo <= v <= hi]
-    if outside:
-        raise ValueError(f"dvr: parameter 'iso_values': {', '.join(f'{v:g}' for v in outside)} outside the data's "
-                         f"range [{lo:g}, {hi:g}]: no isosurface there")
+    complaint = iso_values_outside(integrator.iso_values, media.adapters[0].medium.data_range())
+    if complaint:
+        raise ValueError(complaint)
 
 
 def prepare_context(integrator, scene, sensor=None, adjoint=None) -> RenderContext:

@@ -320,9 +320,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             raise r.error("blend", f"'{self.blend}' takes quadrature 'riemann' (sampled) or 'split' (exact), "
                                    f"got quadrature '{self.quadrature}'")
         self.isos = KernelConstants(self.iso_values) if self.iso_values else None
-        #: The pixel of a blend mode other than ``composite`` (:class:`dvr_mi.render.projections.Projector`).
         # the window read from memory, as the iso values: another one compiles nothing
         window = None if self.window is None else KernelConstants(list(self.window))
+        #: The pixel of a blend mode other than ``composite`` (:class:`dvr_mi.render.projections.Projector`).
         self.projector = Projector(self.blend, None if window is None else (window[0], window[1]), self.isos,
                                    len(self.iso_values))
 

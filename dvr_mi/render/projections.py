@@ -25,12 +25,11 @@ class Projector:
     def iso_hit(self, ctx, ray, inputs, active):
         """(each ray's first crossing of the ``iso_values``, :class:`dvr_mi.rules.projection.IsoHit`;
         the background I0 where it has none)."""
-        rule, media = ctx.rule, ctx.media
         isos = [self.isos[k] for k in range(self.iso_count)]
 
         def visit(seg, acc, m):
-            seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
-            return rule.find_iso(media, seg, acc, m, isos, StepRange(first, end, ctx.projection_skip))
+            seg, steps = owned(ctx, seg)
+            return ctx.rule.find_iso(ctx.media, seg, acc, m, isos, steps)
         return walks.project(ctx, ray, inputs, active, IsoHit.start(), visit)
 
     def pixel(self, ctx, ray, inputs, active):
@@ -65,11 +64,9 @@ class Projector:
 
     def projection(self, ctx, ray, inputs, active):
         """(each ray's :class:`dvr_mi.rules.projection.Projection`, the background I0)."""
-        rule, media = ctx.rule, ctx.media
-
         def visit(seg, acc, m):
-            seg, first, end = step_range(ctx, seg)          # a brick's own part of the segment
-            return rule.project(media, seg, acc, m, StepRange(first, end, ctx.projection_skip))
+            seg, steps = owned(ctx, seg)
+            return ctx.rule.project(ctx.media, seg, acc, m, steps)
         return walks.project(ctx, ray, inputs, active, Projection.start(), visit)
 
     def adjoint(self, ctx, ray, inputs, active, adjoint: Pass):
@@ -91,3 +88,10 @@ class Projector:
                 colour = medium.classify(s, ray.wavelengths, hit, expand=True)[1]
             return propagate(adjoint.mode, adjoint.δL, colour, hit, mi.Spectrum(0.0))
 
+
+
+def owned(ctx, seg):
+    """(the segment, its :class:`dvr_mi.rules.steps.StepRange`) a projection marches: a brick's
+    own part of it (:func:`dvr_mi.render.marches.step_range`), skipping as the render does."""
+    seg, first, end = step_range(ctx, seg)
+    return seg, StepRange(first, end, ctx.projection_skip)

@@ -202,3 +202,18 @@ def parse_iso_values(text) -> list:
     if not values:
         raise ValueError(f"parameter 'iso_values': one or more finite data values ('v1 v2 ...'), got '{text}'")
     return values
+
+
+def iso_values_outside(values, data_range):
+    """The complaint about the iso ``values`` outside ``data_range`` (lo, hi), where no isosurface
+    can be, or None where every one lies inside.
+
+    >>> iso_values_outside([0.5, 7.0], (0.0, 1.0))
+    "dvr: parameter 'iso_values': 7 outside the data's range [0, 1]: no isosurface there"
+    """
+    lo, hi = data_range
+    outside = [v for v in values if not lo <= v <= hi]
+    if not outside:
+        return None
+    return (f"dvr: parameter 'iso_values': {', '.join(f'{v:g}' for v in outside)} outside the data's range "
+            f"[{lo:g}, {hi:g}]: no isosurface there")

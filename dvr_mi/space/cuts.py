@@ -84,39 +84,53 @@ class Cuts:
     def __bool__(self):
         return self.count > 0 or self.cropped
 
+    def plane(self, k):
+        """(point, normal) of plane k, read from memory."""
+        v = self.values
+        return [v[6 * k + i] for i in range(3)], [v[6 * k + 3 + i] for i in range(3)]
+
+    def crop_box(self):
+        """(lo, hi) of the crop box in the unit cube, read from memory."""
+        v, base = self.values, 6 * self.count
+        return [v[base + i] for i in range(3)], [v[base + 3 + i] for i in range(3)]
+
     def contains(self, p, world_to_unit=None):
         """Lanes whose world point p every plane keeps and the crop box holds (in the medium's
         unit cube, ``world_to_unit``; None: not cropped): where a medium with these cuts may
         extinguish, as ``volpath`` reads it."""
-        v, inside = self.values, mi.Bool(True)
+        inside = mi.Bool(True)
         for k in range(self.count):
-            p0, n = [v[6 * k + i] for i in range(3)], [v[6 * k + 3 + i] for i in range(3)]
-            inside &= dr.fma(p[0] - p0[0], n[0], dr.fma(p[1] - p0[1], n[1], (p[2] - p0[2]) * n[2])) >= 0.0
+            p0, n = self.plane(k)
+            inside &= dot([p[i] - p0[i] for i in range(3)], n) >= 0.0
         if self.cropped and world_to_unit is not None:
-            base = 6 * self.count
+            lo, hi = self.crop_box()
             u = mi.Transform4f(world_to_unit) @ mi.Point3f(p)
             for i in range(3):
-                inside &= (u[i] >= v[base + i]) & (u[i] <= v[base + 3 + i])
+                inside &= (u[i] >= lo[i]) & (u[i] <= hi[i])
         return inside
 
     def kept(self, ray, a, b, world_to_unit=None):
         """[a, b] of ``ray`` cut to what every plane keeps, and to the crop box in the medium's
         unit cube (``world_to_unit``: its transform; None: a medium without a grid, not cropped).
         An interval cut away is empty (b = a)."""
-        v = self.values
         for k in range(self.count):
-            p, n = [v[6 * k + i] for i in range(3)], [v[6 * k + 3 + i] for i in range(3)]
-            s0 = dr.fma(ray.o[0] - p[0], n[0], dr.fma(ray.o[1] - p[1], n[1], (ray.o[2] - p[2]) * n[2]))
-            sd = dr.fma(ray.d[0], n[0], dr.fma(ray.d[1], n[1], ray.d[2] * n[2]))
+            p, n = self.plane(k)
+            s0 = dot([ray.o[i] - p[i] for i in range(3)], n)
+            sd = dot([ray.d[i] for i in range(3)], n)
             t = -s0 / dr.select(sd != 0.0, sd, 1.0)
             a = dr.select(sd > 0.0, dr.maximum(a, t), a)
             b = dr.select(sd < 0.0, dr.minimum(b, t), b)
             b = dr.select((sd == 0.0) & (s0 < 0.0), a, b)
         if self.cropped and world_to_unit is not None:
-            base = 6 * self.count
             m = mi.Transform4f(world_to_unit)
             o, d = m @ mi.Point3f(ray.o), m @ mi.Vector3f(ray.d)
-            hit, t0, t1 = ray_box(o, d, [v[base + i] for i in range(3)], [v[base + 3 + i] for i in range(3)])
+            hit, t0, t1 = ray_box(o, d, *self.crop_box())
             a = dr.select(hit, dr.maximum(a, t0), a)
             b = dr.select(hit, dr.minimum(b, t1), a)
         return a, dr.maximum(a, b)
+
+
+def dot(a, n):
+    """a . n of two 3-vectors (lists of components), as two fused multiply-adds: the plane's signed
+    distance of a point less its point, or a direction's rate along its normal."""
+    return dr.fma(a[0], n[0], dr.fma(a[1], n[1], a[2] * n[2]))

@@ -28,12 +28,13 @@ from ..volumes.files import Pick, load_volume
 from ..volumes.scene import write_scene
 from ..media.handoff import load_scene
 from ..render.frozen import FrozenRenderer
+from ..rules.projection import BLENDS
 
 SHADINGS = ("emission", "phong")
 RULES = ("riemann", "preintegrated", "split")
 
-#: The blend modes of the viewer's menu (``dvr``'s ``blend``).
-VIEW_BLENDS = ("composite", "maximum", "minimum", "average", "isosurface", "additive")
+#: The blend modes of the viewer's menu: ``dvr``'s ``blend``.
+VIEW_BLENDS = BLENDS
 
 #: The axes a clipping plane of the viewer is normal to (``none``: no plane).
 CLIP_AXES = ("none", "x", "y", "z")

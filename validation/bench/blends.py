@@ -24,9 +24,8 @@ import mitsuba as mi
 
 from ..metrics import mean_ciede2000
 from ..peers import vtk_peer
-from ..scenes import SCENES_DIR
 from ..timing import machine_info, timed
-from .compare_vtk import CAMERA, CT, SCENE
+from .compare_vtk import CAMERA, CT, SCENE, ct_head
 
 #: (name, dvr parameters, the same frame without what the case leaves out (None: nothing to
 #: leave), VTK's blend mode or None).
@@ -54,11 +53,7 @@ def main(argv=None):
         print("CT head absent: apt-get install invesalius-examples")
         return 0
     mi.set_variant("llvm_ad_rgb")
-    from dvr_mi.classification.transfer_function import load_transfer_function
-    from dvr_mi.volumes.files import load_volume
-    vol = load_volume(CT)
-    tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "ct_bone_skin.json"))
-    step = 0.5 * min(vol.voxel_size)
+    vol, tf, step = ct_head()
     scene = mi.load_file(SCENE, spp="1", res=str(args.res))
     seeds = iter(range(10_000))
 

@@ -34,6 +34,15 @@ LIGHT = (-0.4, -1.0, -0.6)
 PHONG = dict(ambient=0.1, diffuse=0.7, specular=0.2, power=10)
 
 
+def ct_head():
+    """(the CT head's volume, the scene's transfer function, half its smallest voxel edge: the
+    step both renderers take), in the current variant."""
+    from dvr_mi.classification.transfer_function import load_transfer_function
+    from dvr_mi.volumes.files import load_volume
+    vol = load_volume(CT)
+    return vol, load_transfer_function(os.path.join(SCENES_DIR, "tf", "ct_bone_skin.json")), 0.5 * min(vol.voxel_size)
+
+
 def time_dvr(scene, integ, repeats):
     """(traced s/frame, frozen s/frame, image) of dvr: ``mi.render`` and a frozen frame
     (the same image, checked), medians of ``repeats`` after a first frame."""
@@ -61,11 +70,7 @@ def main(argv=None):
         print("VTK absent: pip install -e '.[bench]'")
         return 0
     mi.set_variant("llvm_ad_rgb")
-    from dvr_mi.classification.transfer_function import load_transfer_function
-    from dvr_mi.volumes.files import load_volume
-    vol = load_volume(CT)
-    tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "ct_bone_skin.json"))
-    step = 0.5 * min(vol.voxel_size)
+    vol, tf, step = ct_head()
     os.makedirs(args.out, exist_ok=True)
     rows = []
     for shading in ("emission", "phong"):
@@ -84,6 +89,7 @@ def main(argv=None):
         rows.append({"shading": shading, "dvr_s": t_dvr, "dvr_frozen_s": t_frozen, "vtk_s": t_vtk,
                      "vtk_over_dvr": t_vtk / t_dvr, "vtk_over_frozen": t_vtk / t_frozen, "mean_ciede2000": de})
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
+    from dvr_mi.classification.transfer_function import load_transfer_function
     from dvr_mi.volumes.files import load_volume
     ml = load_volume("marschner-lobb:256")   # the generated signal filling [-1, 1]^3
     ml_tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "marschner_lobb.json"))
