@@ -148,3 +148,37 @@ def test_a_volume_file_seen_from_its_patients_right(tmp_path):
     assert np.allclose(m[:3, 0], [0, -1, 0], atol=1e-6)           # the image's left: posterior
     assert np.allclose(m[:3, 1], [0, 0, 1], atol=1e-6)            # its up: superior
     assert np.array_equal(np.array(mi.Bitmap(str(out)), np.float64), np.array(mi.render(scene), np.float64)[..., :3])
+
+
+@pytest.mark.parametrize("origin, target, fov, size", [
+    ((3.0, 2.0, 2.5), (0.1, 0.0, -0.2), 40.0, (48, 48)),
+    ((0.3, -2.5, 0.6), (0.0, 0.0, 0.0), 70.0, (64, 40)),
+    ((1.2, 1.1, 0.9), (0.0, 0.0, 0.0), 25.0, (33, 57))])
+def test_a_box_projects_to_a_rectangle_holding_every_pixel_whose_ray_meets_it(origin, target, fov, size):
+    """pixel_rectangle against the rays themselves: every pixel whose ray (at 9 x 9 points of its
+    square) meets the box lies in the rectangle, and the rectangle is no more than its margin
+    wider than those pixels' extent."""
+    from dvr_mi.render.camera import pixel_rectangle
+    mi.set_variant("llvm_ad_rgb")
+    lo, hi = np.array([-0.4, -0.2, -0.3]), np.array([0.1, 0.5, 0.2])
+    sensor = mi.load_dict({"type": "perspective", "fov": fov, "fov_axis": "x",
+                           "to_world": mi.ScalarTransform4f().look_at(origin, target, [0, 0, 1]),
+                           "film": {"type": "hdrfilm", "width": size[0], "height": size[1]}})
+    W, H = size
+    sub = (np.arange(9) + 0.5) / 9
+    px, py, sx, sy = np.meshgrid(np.arange(W), np.arange(H), sub, sub, indexing="ij")
+    u, v = ((px + sx) / W).ravel(), ((py + sy) / H).ravel()
+    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+    o, d = np.array(ray.o, np.float64).reshape(3, -1).T, np.array(ray.d, np.float64).reshape(3, -1).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - o) / d, (hi - o) / d
+    near, far = np.minimum(t0, t1).max(axis=1), np.maximum(t0, t1).min(axis=1)
+    hit = (near <= far) & (far > 0)
+    rows, cols = py.ravel()[hit], px.ravel()[hit]
+    m = np.array(sensor.world_transform().matrix, np.float64)
+    corners = [[hi[i] if c >> i & 1 else lo[i] for i in range(3)] for c in range(8)]
+    r0, c0, h, w = pixel_rectangle(m, fov, size, corners)
+    assert rows.size > 0
+    assert r0 <= rows.min() and rows.max() < r0 + h and c0 <= cols.min() and cols.max() < c0 + w
+    assert rows.min() - r0 <= 2 and r0 + h - rows.max() <= 3 and cols.min() - c0 <= 2 and c0 + w - cols.max() <= 3
+    assert 0 < h * w < W * H

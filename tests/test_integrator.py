@@ -423,3 +423,23 @@ def test_a_frame_in_parts_is_the_frame(shading, quadrature, compositing, counts)
         assert np.array_equal(np.array(img), ref), parts
     assert seen[-1] == (counts[-1], counts[-1], "tiles") and len(seen) == sum(counts)
     assert part_count(6 * 6 * 3) == 1 and part_count(2048 * 2048 * 4) == 8
+
+
+@pytest.mark.parametrize("props", [
+    {"shading": "phong", "jitter": True},
+    {"quadrature": "split", "steps_aov": True},
+    {"blend": "maximum", "jitter": True}])
+def test_a_rectangle_of_a_frame_is_that_rectangle_of_the_frame(props):
+    """render_rectangle (a brick's pixels) traces only its rectangle's rays, each with the numbers
+    its pixel draws in a whole render (pixel and step jitter): the whole render's pixels there,
+    bit for bit, radiance and AOVs; rectangles of a sliver, one pixel, a band's last rows (a
+    SIMD packet's lanes past the end) and the whole frame."""
+    scene = mi.load_file(scene_path("demo.xml"), res="21", spp="1", n="24")
+    integrator = mi.load_dict({"type": "dvr", **props})
+    whole = np.array(mi.render(scene, integrator=integrator, seed=7), np.float32)
+    whole = np.concatenate([whole[..., :3], whole[..., whole.shape[-1] - len(integrator.aov_names()):]], axis=-1)
+    for row, col, h, w in [(3, 5, 9, 7), (20, 0, 1, 21), (10, 10, 1, 1), (17, 2, 4, 13), (0, 0, 21, 21)]:
+        part = integrator.render_rectangle(scene, scene.sensors()[0], 7, (row, col, h, w))
+        assert part.shape == (h, w, whole.shape[-1])
+        assert np.array_equal(part, whole[row:row + h, col:col + w]), (row, col, h, w)
+    assert integrator.render_rectangle(scene, scene.sensors()[0], 7, (4, 4, 0, 3)).shape == (0, 3, whole.shape[-1])

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from distributed import WorkerPlugin, get_worker
 
-from ..render.camera import CameraMove
+from ..render.camera import CameraMove, pixel_rectangle
 from .cluster import is_empty_brick, load_scene_text, worker_mitsuba
 
 class ResidentBricks(WorkerPlugin):
@@ -142,11 +142,29 @@ class BrickState:
         if self.empty and not integrator.background:
             return Piece((0, 0), None, side)
         start = time.perf_counter()
-        img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)
-        seconds = time.perf_counter() - start
-        img = np.concatenate([img[..., :3], img[..., -len(integrator.aov_names()):]], axis=-1)
-        piece = Piece((0, 0), img, side) if integrator.background else crop(img, side)
-        return replace(piece, seconds=seconds)
+        if integrator.background:
+            img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)
+            img = np.concatenate([img[..., :3], img[..., -len(integrator.aov_names()):]], axis=-1)
+            return Piece((0, 0), img, side, time.perf_counter() - start)
+        rect = self.rectangle()
+        img = integrator.render_rectangle(self.scene, self.sensor, frame.seed, rect)
+        piece = crop(img, side)
+        if piece.pixels is not None:
+            piece = replace(piece, offset=(piece.offset[0] + rect[0], piece.offset[1] + rect[1]))
+        return replace(piece, seconds=time.perf_counter() - start)
+
+    def rectangle(self):
+        """(row, column, height, width) of the pixels whose rays can meet the owned box
+        (:func:`dvr_mi.render.camera.pixel_rectangle`; the whole frame for a camera other than a
+        pinhole one, or one that has the box beside or behind it)."""
+        width, height = (int(v) for v in self.sensor.film().crop_size())
+        box = self.medium.owned_box() if self.medium is not None else None
+        if box is None or self.sensor.class_name() != "PerspectiveCamera" or "x_fov" not in self.params:
+            return 0, 0, height, width
+        corners = [[box.max[i] if c >> i & 1 else box.min[i] for i in range(3)] for c in range(8)]
+        m = np.array(self.sensor.world_transform().matrix, np.float64).reshape(4, 4)
+        rect = pixel_rectangle(m, float(self.params["x_fov"][0]), (width, height), corners)
+        return (0, 0, height, width) if rect is None else rect
 
     def side(self):
         """Where the camera lies against the owned box, per axis of the volume's grid (its unit

@@ -192,3 +192,39 @@ def orbit_camera(scene, angle):
 def orbit_angles(frames):
     """Turntable angles: ``frames`` steps of 2 pi / frames, the first the scene's own camera."""
     return [2.0 * math.pi * i / frames for i in range(frames)]
+
+
+def pixel_rectangle(to_world, x_fov, size, corners, margin=1):
+    """The pixels a pinhole camera's rays can meet a convex body through: (row, column, height,
+    width) of the smallest pixel rectangle of a ``size`` (width, height) frame holding the
+    projection of the body's ``corners`` (n x 3, world), grown by ``margin`` pixels (float32
+    rays round), clipped to the frame; None where a corner is not in front of the camera
+    (the body's projection is then unbounded: the whole frame). ``to_world``: the camera's 4x4
+    camera-to-world matrix (Mitsuba's: x left, y up, looking along +z), ``x_fov``: its
+    horizontal field of view in degrees. A pixel's ray leaves from a point of its square, so
+    the rectangle holds every pixel whose square the projection touches.
+
+    Worked numbers: a camera at the origin looking along +z with a 90 degree field of view on a
+    10 x 10 frame sees the point (-1, 0, 2) at column 7.5 (x is the camera's left) and row 5;
+    the square x, y in [0.5, 1], z = 2 spans columns and rows 2.5 to 3.75: with no margin, rows
+    and columns 2 and 3, (2, 2, 2, 2).
+
+    >>> m = np.eye(4)
+    >>> sq = [[x, y, 2.0] for x in (0.5, 1.0) for y in (0.5, 1.0)]
+    >>> pixel_rectangle(m, 90.0, (10, 10), sq, margin=0)
+    (2, 2, 2, 2)
+    >>> pixel_rectangle(m, 90.0, (10, 10), [[0.0, 0.0, -1.0]]) is None
+    True
+    """
+    m = np.asarray(to_world, np.float64).reshape(4, 4)
+    p = (np.asarray(corners, np.float64) - m[:3, 3]) @ m[:3, :3]        # camera space (orthonormal axes)
+    p = p / np.linalg.norm(m[:3, :3], axis=0)
+    if np.any(p[:, 2] <= 1e-9 * max(1.0, float(np.abs(p).max()))):
+        return None
+    width, height = int(size[0]), int(size[1])
+    scale = 1.0 / math.tan(math.radians(x_fov) / 2)
+    u = (0.5 - 0.5 * scale * p[:, 0] / p[:, 2]) * width
+    v = (0.5 - 0.5 * scale * (width / height) * p[:, 1] / p[:, 2]) * height
+    c0, c1 = max(0, math.floor(u.min()) - margin), min(width, math.ceil(u.max()) + margin)
+    r0, r1 = max(0, math.floor(v.min()) - margin), min(height, math.ceil(v.max()) + margin)
+    return r0, c0, max(0, r1 - r0), max(0, c1 - c0)

@@ -16,6 +16,7 @@ import time
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import walks
 from ..media.bricks import brick_aovs, meets_owned
@@ -28,7 +29,7 @@ from ..core.constants import KernelConstants
 from ..rules.projection import BLENDS, BRICK_FIELDS, DATA_BLENDS, PROJECTING_RULES, parse_iso_values, parse_window
 from ..space.cuts import cuts_from
 from ..rules.quadrature import RULES
-from .pixels import tiled_pixels
+from .pixels import frame_lane, tiled_pixels
 from ..media.normals import GRADIENT_MODES
 from ..space.skipping import DEFAULT_BLOCK
 from .shading import SHADING_MODES, ShadingParams, parse_gradient_opacity
@@ -395,6 +396,45 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
         dr.eval()
         dr.sync_thread()                         # launches are asynchronous: the part is done here
 
+    def render_rectangle(self, scene, sensor, seed, rect):
+        """The pixels of ``rect`` (row, column, height, width) of a one-sample frame of ``sensor``,
+        (height, width, 3 + AOVs) float32 numpy: the radiance then :meth:`aov_names`, as
+        :meth:`render` gives them there, bit for bit. Only the rectangle's rays are traced: the
+        sampler is seeded and drawn for the whole frame (what a ray's pixel, lens and step jitter
+        come from), and each of the rectangle's pixels takes its whole-frame lane's numbers
+        (:func:`dvr_mi.render.pixels.frame_lane`). A brick of a sort-last frame traces so the pixels its
+        box can cover (:mod:`dvr_mi.distributed.resident`). Needs a box filter, one sample a pixel."""
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        self.use_sensor(scene, sensor)
+        film = check_film(sensor.film())
+        if not film.rfilter().is_box_filter() or sensor.sampler().sample_count() != 1:
+            raise ValueError("dvr: a rectangle of a frame renders with a box filter at one sample a pixel")
+        width, height = (int(v) for v in film.crop_size())
+        row, col, h, w = (int(v) for v in rect)
+        channels = 3 + len(self.aov_names())
+        if h <= 0 or w <= 0:
+            return np.zeros((max(h, 0), max(w, 0), channels), np.float32)
+        with dr.suspend_grad(), self.prepared(self._prepared or self.prepare_context(scene, sensor)):
+            sampler, _ = self.prepare(sensor=sensor, seed=seed, spp=1, aovs=self.aov_names())
+            ray, weight, _ = self.sample_rays(scene, sensor, sampler)
+            ray = mi.Ray3f(ray)
+            u = sampler.next_1d() if self.jitter else mi.Float(0.0)
+            dr.eval(ray, weight, u)
+            mine = tiled_pixels(dr.arange(mi.UInt32, w * h), w, h)           # the rectangle's own tiles
+            lane = frame_lane(mine.x + col, mine.y + row, width, height)
+            ray = mi.Ray3f(dr.gather(mi.Point3f, ray.o, lane), dr.gather(mi.Vector3f, ray.d, lane),
+                           dr.gather(mi.Float, ray.maxt, lane), dr.gather(mi.Float, ray.time, lane),
+                           dr.gather(type(ray.wavelengths), ray.wavelengths, lane))
+            L, _, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray, δL=None,
+                                        state_in=None, active=mi.Bool(True), jitter=dr.gather(mi.Float, u, lane))
+            L = L * dr.gather(type(weight), weight, lane)
+            dr.eval(L, aovs, mine)                                           # one kernel
+            values = np.stack([np.broadcast_to(np.array(c, np.float32), (w * h,))      # a constant is one value
+                               for c in (L[0], L[1], L[2], *aovs)], axis=-1)
+            img = np.empty((h, w, channels), np.float32)
+            img[np.array(mine.y), np.array(mine.x)] = values
+            return img
+
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         self.use_sensor(scene, sensor)
         return super().render_forward(scene, params, sensor, seed, spp)
@@ -487,7 +527,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             ctx = self.prepare_context(scene, self._sensor, adjoint=None if primal else mode)
         ray = mi.Ray3f(dr.detach(ray))
         active = mi.Bool(active)
-        inputs = RayInputs(sampler, sampler.next_1d(active) if self.jitter else mi.Float(0.0))
+        jitter = kwargs.get("jitter")                  # drawn already (render_rectangle), else now
+        inputs = RayInputs(sampler, jitter if jitter is not None else
+                           sampler.next_1d(active) if self.jitter else mi.Float(0.0))
         if ctx.bricked and not self.background:
             active &= meets_owned(ctx.media, ray)      # after the draws: the same jitter as a whole render
         if not primal:

@@ -24,6 +24,20 @@ def tiled_pixels(idx, width: int, height: int, rows: int = TILE_ROWS):
     band = idx // (rows * width)
     y0 = band * rows
     r = idx - y0 * width
-    hb = dr.minimum(height - y0, rows)                       # rows in this band
+    # rows in this band (at least 1: a SIMD packet's lanes past the end compute too, and an
+    # integer division by 0 there stops the process with SIGFPE)
+    hb = dr.maximum(dr.minimum(height - y0, rows), 1)
     x = r // hb
     return mi.Vector2u(x, y0 + r - x * hb)
+
+
+def frame_lane(x, y, width: int, height: int, rows: int = TILE_ROWS):
+    """The wavefront lane of pixel (x, y): the inverse of :func:`tiled_pixels` (a part of a
+    frame traced alone finds there the whole frame's lane of each of its pixels, and so the
+    sampler's numbers a whole render draws for it).
+
+    Worked numbers: width 3, height 5, rows 4: pixel (0, 4) is lane 12 and (2, 4) lane 14."""
+    x, y = mi.UInt32(x), mi.UInt32(y)
+    y0 = (y // rows) * rows
+    hb = dr.minimum(height - y0, rows)
+    return y0 * width + x * hb + (y - y0)
