@@ -371,6 +371,15 @@ def parser():
     return ap
 
 
+def add_cluster_options(parser, bricks_help):
+    """--bricks (``bricks_help``), --workers and --scheduler: where a command runs on Dask."""
+    parser.add_argument("--bricks", type=int, default=0, metavar="N", help=bricks_help)
+    parser.add_argument("--workers", type=int, default=0, metavar="K",
+                        help="worker processes of the local Dask cluster (default: the core count)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="a running Dask scheduler to use instead of a local cluster")
+
+
 def add_view(sub):
     """The ``view`` command's arguments."""
     w = sub.add_parser("view", help="the browser viewer: orbit, edit the transfer function, converge to a "
@@ -388,6 +397,8 @@ def add_view(sub):
     w.add_argument("--no-browser", action="store_true", help="print the URL only; do not open a browser")
     w.add_argument("--fps", type=float, default=20.0, help="the frame rate to hold while dragging (default 20)")
     w.add_argument("--variant", default="llvm_ad_rgb")
+    add_cluster_options(w, "keep the volume in N bricks resident on Dask workers, each frame composited from their "
+                           "pixel rectangles (a volume larger than one process's memory)")
     add_volume_choice(w)
     w.set_defaults(func=cmd_view)
 
@@ -409,14 +420,19 @@ def cmd_view(args):
             presets.known(args.preset)
         except TransferFunctionError as e:
             raise SystemExit(f"dvr-mi: {e}")
+    if args.bricks < 0 or args.workers < 0 or ((args.workers or args.scheduler) and not args.bricks):
+        raise SystemExit("dvr-mi: --bricks N must be >= 1; --workers K (>= 1) and --scheduler apply with --bricks N "
+                         "(the viewer on resident bricks)")
     use_variant(args.variant)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"dvr-mi: warning: serving on {args.host}: anyone who can reach this address can use the viewer "
               "(it has no authentication) and write files where it runs", file=sys.stderr)
     from .viewer.page import prepare, serve_view
+    from .viewer.sources import Bricks
+    bricks = Bricks(args.bricks, args.scheduler or args.workers or None) if args.bricks else None
     try:
         view = prepare(args.scene, preset=args.preset, defines=_defines(args.define), frame=args.frame,
-                          component=args.component)
+                       component=args.component, bricks=bricks)
     except (VolumeFileError, SceneFileError, ViewerError, TransferFunctionError) as e:
         raise SystemExit(f"dvr-mi: {e}")
     except Exception as e:                          # noqa: BLE001 (Mitsuba's load errors: their one line)
@@ -453,17 +469,12 @@ def add_render(sub):
                    help="turn the camera about the up axis by DEG degrees (counter-clockwise seen from above)")
     c.add_argument("--zoom", type=float, default=1.0, metavar="F",
                    help="move the camera F times closer to the volume's centre (F < 1: farther)")
-    r.add_argument("--bricks", type=int, default=0, metavar="N",
-                   help="render the scene's tfmedium volume file in N bricks on Dask (sort-last, each brick "
-                        "loaded once on its worker; with --orbit or --sweep)")
+    add_cluster_options(r, "render the scene's tfmedium volume file in N bricks on Dask (sort-last, each brick "
+                           "loaded once on its worker; with --orbit or --sweep)")
     r.add_argument("--orbit", type=int, default=0, metavar="N",
                    help="render a turntable of N frames on Dask (numbered images and a .gif)")
     r.add_argument("--sweep", default=None, metavar="KEY=V1,V2,...",
                    help="render one frame per value of the XML default KEY on Dask")
-    r.add_argument("--workers", type=int, default=0, metavar="K",
-                   help="worker processes of the local Dask cluster (default: the core count)")
-    r.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="a running Dask scheduler to use instead of a local cluster")
     r.add_argument("--preset", default=None, metavar="NAME",
                    help="a volume's transfer function: auto (from its histogram, the default), ct-bone, "
                         "ct-soft-tissue, ct-lung, ct-skin, mr-default")

@@ -29,11 +29,12 @@ import numpy as np
 from ..media.bricks import layout, split_counts
 from .blends import combine, reduces
 from ..rules.projection import BRICK_FIELDS, iso_values_outside, parse_window
-from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, cluster_client,
-                      composite, gather_named, render_frames, threads_per_task, worker_mitsuba)
+from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, TaskError,
+                      cluster_client, composite, render_frames, run_each, task_failure, threads_per_task,
+                      worker_mitsuba)
 from ..core.errors import error_line
 from ..core.params import finite_numbers, options_of
-from .resident import Frame, render_resident, release, visibility_order
+from .resident import Frame, Sample, render_resident, release, visibility_order
 from ..volumes.files import volume_header
 from ..classification.transfer_function import load_transfer_function
 
@@ -89,6 +90,7 @@ class BrickedRenderer:
         except Exception as e:                      # noqa: BLE001: reported as a single render reports it
             local = plan.diagnose()
             raise DistributedRenderError(error_line(local if local is not None else e)) from e
+        self.resolution = tuple(int(v) for v in resolution)
         self.bricks = layout(int(bricks), resolution)
         self.counts = split_counts(int(bricks), resolution)
         self.texts = [plan.text(BRICK_PARAMS, {"brick": ("string", b.spec)}, samples=1) for b in self.bricks] + \
@@ -97,6 +99,9 @@ class BrickedRenderer:
         self.prefix = f"dvr-{uuid.uuid4().hex}-"
         self.integrator_params = {}
         self.camera, self.angle, self.move, self.tf, self._tf_versions = None, None, None, None, 0
+        self.lights = None
+        #: (brick name, the worker it left, its new home) of each brick given a new home
+        self.moves = []
         self._stack = contextlib.ExitStack()
         self.client = self._stack.enter_context(cluster_client(cluster))
         self.threads = threads_per_task(self.client)
@@ -142,6 +147,15 @@ class BrickedRenderer:
             else:
                 self.integrator_params[name] = xml_param(name, value)
 
+    def set_lights(self, background, direction):
+        """The lights of the next frames: the constant environment's grey ``background`` and the
+        directional lights' ``direction`` (:func:`dvr_mi.render.lights.set_lights`)."""
+        self.lights = (float(background), tuple(float(v) for v in direction))
+
+    def reset_integrator(self):
+        """Drop every :meth:`set_integrator` setting: the scene's integrator again."""
+        self.integrator_params = {}
+
     def integrator_text(self, background):
         """The dvr integrator's XML element for a brick (``background``: the background's)."""
         root = ET.fromstring(self.plan.text({**self.integrator_params, **BRICK_PARAMS,
@@ -151,11 +165,12 @@ class BrickedRenderer:
         return ET.tostring(node, encoding="unicode")
 
     # -- frames --------------------------------------------------------------------------------
-    def render(self, spp=None, seed=None, progress=None):
+    def render(self, spp=None, seed=None, progress=None, size=None):
         """One frame (H, W, 3) float32: a composite per sample pass (box filter: a pass's pixel is
         one ray, as in a single render's passes), averaged; ``progress(done, total, "bricks")``
-        is called as the bricks' tasks finish."""
-        passes = self.pieces(spp, seed, progress)
+        is called as the bricks' tasks finish; ``size``: (width, height) of a frame of another
+        size than the scene's film (:class:`dvr_mi.distributed.resident.Frame`)."""
+        passes = self.pieces(spp, seed, progress, size)
         return np.mean([self.whole(p) for p in passes], axis=0).astype(np.float32)
 
     def whole(self, pieces):
@@ -182,7 +197,7 @@ class BrickedRenderer:
         if complaint:
             raise DistributedRenderError(complaint)
 
-    def pieces(self, spp=None, seed=None, progress=None):
+    def pieces(self, spp=None, seed=None, progress=None, size=None):
         """The bricks' :class:`dvr_mi.distributed.resident.Piece` s of a frame, per sample pass (the
         background's last): what :meth:`render` composites (the rectangles: the pixels each
         brick traced)."""
@@ -190,9 +205,21 @@ class BrickedRenderer:
         spp = spp or self.spp or self.plan.sample_count()
         seed = self.seed if seed is None else seed
         bricks, background = self.integrator_text(False), self.integrator_text(True)
+        size = None if size is None else (int(size[0]), int(size[1]))
         frames = [[Frame(background if i == len(self.texts) - 1 else bricks, seed * spp + p, self.camera, self.angle,
-                         self.tf, self.data_range, self.move) for i in range(len(self.texts))] for p in range(spp)]
+                         self.tf, self.data_range, self.move, size, self.lights) for i in range(len(self.texts))]
+                  for p in range(spp)]
         return self._run(frames, "pass", progress)
+
+    def data_sample(self, count=2_000_000):
+        """About ``count`` values of the whole volume's voxels, a regular subsample of each brick's
+        own (float32): what a histogram of the volume is drawn from without the volume in this
+        process."""
+        n = max(1, sum(int(np.prod([h - l for l, h in zip(b.lo, b.hi)])) for b in self.bricks))
+        requests = [Sample(b.lo, b.hi, self.resolution, int(np.ceil(count * np.prod([h - l for l, h in zip(b.lo, b.hi)])
+                                                                       / n))) for b in self.bricks]
+        values = self._run([requests + [Sample((0, 0, 0), (0, 0, 0), self.resolution, 0)]], "sample")[0]
+        return np.concatenate(values).astype(np.float32)
 
     def _grid_index(self):
         a, b, _ = self.counts
@@ -208,58 +235,83 @@ class BrickedRenderer:
         if not live:
             raise DistributedRenderError("the Dask cluster has no workers (none came within 60 s)")
         load = {w: 0 for w in live}
+        left = {}
         for k, w in list(self.homes.items()):
             if w in load:
                 load[w] += 1
             else:
-                del self.homes[k]
+                left[k] = self.homes.pop(k)
         for k in range(len(self.texts)):
             if k not in self.homes:
                 self.homes[k] = min(live, key=lambda w: (load[w], live.index(w)))
                 load[self.homes[k]] += 1
+                if k in left:
+                    self.moves.append((self.names[k], left[k], self.homes[k]))
 
     def _run(self, frames, what, progress=None):
-        """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home:
-        [[Piece of each brick] per pass]. A task whose home dies is sent to the brick's new home
-        (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at most
-        :data:`dvr_mi.distributed.cluster.MAX_LOST_WORKERS` times a brick."""
+        """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home, in one
+        Dask task a worker (:func:`dvr_mi.distributed.cluster.run_each`: its bricks, every pass):
+        [[result of each brick] per pass]. The bricks of a task whose home dies are sent to their
+        new homes (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at
+        most :data:`dvr_mi.distributed.cluster.MAX_LOST_WORKERS` times a brick."""
         from distributed import wait
         self._rehome()
         n = len(self.texts)
         passes = frames if frames is not None else [[None] * n]
         jobs = [(p, k) for p in range(len(passes)) for k in range(n)]
-        futures = {(p, k): self._submit(k, passes[p][k]) for p, k in jobs}
+        tasks = self._send(jobs, passes)
         lost = Counter()
         while True:
             try:
-                wait(list(futures.values()), timeout=0.25 if progress else 1.0)
+                wait(list(tasks), timeout=0.25 if progress else 1.0)
                 break
             except TimeoutError:
                 if progress is not None:
-                    progress(sum(f.done() for f in futures.values()), len(futures), "bricks")
+                    progress(sum(len(js) for f, js in tasks.items() if f.done()), len(jobs), "bricks")
             live = set(self.client.scheduler_info()["workers"])
             gone = {k for k, w in self.homes.items() if w not in live}
             if not gone:
                 continue
             self._rehome()
-            for (p, k), fut in futures.items():
-                if k in gone and fut.status == "pending":
-                    lost[k] += 1
-                    if lost[k] > MAX_LOST_WORKERS:
-                        for f in futures.values():
-                            f.cancel()
-                        raise DistributedRenderError(f"{self.names[k]}, {what} {p}: its worker died {lost[k]} times "
-                                                     f"({MEMORY_HINT})")
+            again = []
+            for fut, js in list(tasks.items()):
+                if fut.status == "pending" and any(k in gone for _, k in js):
+                    for p, k in js:
+                        lost[k] += k in gone
+                        if lost[k] > MAX_LOST_WORKERS:
+                            for f in tasks:
+                                f.cancel()
+                            raise DistributedRenderError(f"{self.names[k]}, {what} {p}: its worker died {lost[k]} "
+                                                         f"times ({MEMORY_HINT})")
                     fut.cancel()
-                    futures[(p, k)] = self._submit(k, passes[p][k])
-        names = [f"{self.names[k]}, {what} {p}" for p, k in jobs]
-        flat = gather_named(self.client, [futures[j] for j in jobs], names, lambda i: self.plan.diagnose())
-        return [flat[p * n:(p + 1) * n] for p in range(len(passes))]
+                    again += tasks.pop(fut)
+            tasks.update(self._send(again, passes))
+        return self._gather(tasks, what, len(passes))
 
-    def _submit(self, k, frame):
-        """Brick k's task for ``frame`` at its home (another worker where it is gone)."""
-        return self.client.submit(self.task, self.prefix + str(k), self.texts[k], self.variant, self.plan.search_path,
-                                  self.threads, frame, workers=[self.homes[k]], allow_other_workers=True, pure=False)
+    def _send(self, jobs, passes):
+        """Submit the (pass, brick) ``jobs``, one task for each home's: {future: its jobs}."""
+        by_home, tasks = {}, {}
+        for p, k in jobs:
+            by_home.setdefault(self.homes[k], []).append((p, k))
+        for home, mine in by_home.items():
+            calls = [(self.prefix + str(k), self.texts[k], self.variant, self.plan.search_path, self.threads,
+                      passes[p][k]) for p, k in mine]
+            tasks[self.client.submit(run_each, self.task, calls, workers=[home], allow_other_workers=True,
+                                     pure=False)] = mine
+        return tasks
+
+    def _gather(self, tasks, what, count):
+        """The results of ``tasks`` per pass and brick; a failure names the brick and pass."""
+        out = {}
+        for fut, js in tasks.items():
+            try:
+                out.update(zip(js, fut.result()))
+            except Exception as e:                  # noqa: BLE001 (the reason is reported)
+                for f in tasks:
+                    f.cancel()
+                p, k = js[e.index] if isinstance(e, TaskError) else js[0]
+                raise task_failure(f"{self.names[k]}, {what} {p}", e, self.plan.diagnose()) from e
+        return [[out[(p, k)] for k in range(len(self.texts))] for p in range(count)]
 
     def close(self):
         """Drop the bricks from the workers (and close a cluster started here)."""

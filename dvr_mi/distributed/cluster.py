@@ -321,12 +321,42 @@ def gather_named(client, futures, names, diagnose=None):
         except Exception as e:                      # noqa: BLE001 (the reason is reported)
             for f in futures:
                 f.cancel()
-            local = diagnose(i) if diagnose is not None else None
-            if local is not None:
-                raise DistributedRenderError(error_line(local)) from e
-            kind = type(innermost(e)).__name__
-            hint = f" ({MEMORY_HINT})" if kind == "KilledWorker" else ""
-            raise DistributedRenderError(f"{name} failed: {kind}: {error_line(e)}{hint}") from e
+            raise task_failure(name, e, diagnose(i) if diagnose is not None else None) from e
+    return out
+
+
+def task_failure(name, e, local=None):
+    """The :class:`DistributedRenderError` of task ``name`` that raised ``e``: the scene's own load
+    error ``local`` where loading it here fails the same way, else the task's name and reason
+    (``e`` a :class:`TaskError`: the reason its worker gave)."""
+    if local is not None:
+        return DistributedRenderError(error_line(local))
+    kind, text = (e.kind, e.text) if isinstance(e, TaskError) else (type(innermost(e)).__name__, error_line(e))
+    hint = f" ({MEMORY_HINT})" if kind == "KilledWorker" else ""
+    return DistributedRenderError(f"{name} failed: {kind}: {text}{hint}")
+
+
+class TaskError(Exception):
+    """What failed in a task that runs several (its ``index``-th), the exception's ``kind`` and
+    its one line ``text``: the args only, which is what survives the trip back to the client."""
+
+    def __init__(self, index, kind, text):
+        super().__init__(index, kind, text)
+        self.index, self.kind, self.text = index, kind, text
+
+    def __str__(self):
+        return f"{self.kind}: {self.text}"
+
+
+def run_each(task, calls):
+    """A worker's task that runs ``task(*args)`` for each args of ``calls`` in turn (the bricks one
+    worker holds, in one task a frame): their results; the first failure a :class:`TaskError`."""
+    out = []
+    for i, args in enumerate(calls):
+        try:
+            out.append(task(*args))
+        except Exception as e:                      # noqa: BLE001 (reported by index)
+            raise TaskError(i, type(innermost(e)).__name__, error_line(e)) from e
     return out
 
 

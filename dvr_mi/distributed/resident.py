@@ -22,7 +22,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from distributed import WorkerPlugin, get_worker
 
+from ..media.bricks import read_region
 from ..render.camera import CameraMove, pixel_rectangle
+from ..render.lights import set_lights
 from .cluster import is_empty_brick, load_scene_text, worker_mitsuba
 
 class ResidentBricks(WorkerPlugin):
@@ -53,7 +55,10 @@ class Frame:
     None: the scene's own; then ``move``: a :class:`dvr_mi.render.camera.CameraMove` of it, None: none;
     then ``angle``: a turntable turn in radians, :func:`dvr_mi.render.camera.orbit_camera`), the transfer function (``transfer_function``:
     (version, TransferFunction), None: the scene's own) and the whole volume's ``data_range``
-    (lo, hi), which pre-integration tables span."""
+    (lo, hi), which pre-integration tables span; ``size``: the frame's (width, height), rendered
+    by a pinhole camera like the viewer's of that size with the scene camera's field of view
+    and transform (None: the scene's own sensor); ``lights``: (background grey, light
+    direction) as :func:`dvr_mi.render.lights.set_lights` sets them (None: the scene's)."""
     integrator: str
     seed: int
     camera: tuple = None
@@ -61,6 +66,19 @@ class Frame:
     transfer_function: tuple = None
     data_range: tuple = None
     move: object = None
+    size: tuple = None
+    lights: tuple = None
+
+
+@dataclass(frozen=True)
+class Sample:
+    """What a brick's task asks for instead of a frame: about ``count`` of the values of the voxels
+    [``lo``, ``hi``) the brick owns (a regular subsample) in a grid of ``resolution`` (what the
+    viewer's histogram and relative presets read without the whole volume in one process)."""
+    lo: tuple
+    hi: tuple
+    resolution: tuple
+    count: int
 
 
 @dataclass
@@ -97,6 +115,8 @@ class BrickState:
         self.tf_version = None
         self.empty = None
         self.integrators = {}
+        self.lights = None
+        self.sensors = {}
 
     def data_range(self):
         """(lo, hi) of the brick's data (None without a volume medium)."""
@@ -133,37 +153,79 @@ class BrickState:
             self.empty = is_empty_brick(self.scene)
         if self.medium is not None and hasattr(self.medium, "set_table_range"):
             self.medium.set_table_range(frame.data_range)
+        if frame.lights is not None and frame.lights != self.lights:
+            set_lights(self.scene, *frame.lights)
+            self.lights = frame.lights
+
+    def sized(self, size):
+        """The sensor of a frame of ``size`` (:class:`Frame`), its camera the scene sensor's."""
+        import mitsuba as mi
+        if size is None:
+            return self.sensor
+        if "x_fov" not in self.params:
+            raise ValueError(f"a frame of another size needs a perspective camera; the scene's is "
+                             f"'{self.sensor.class_name()}'")
+        size = (int(size[0]), int(size[1]))
+        if size not in self.sensors:
+            if len(self.sensors) >= 8:
+                self.sensors.pop(next(iter(self.sensors)))
+            self.sensors[size] = mi.load_dict({
+                "type": "perspective", "fov": float(self.params["x_fov"][0]),
+                "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
+                         "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": 1}})
+        sensor = self.sensors[size]
+        params = mi.traverse(sensor)
+        params["to_world"] = self.sensor.world_transform()
+        params.update()
+        return sensor
+
+    def sample(self, request: Sample):
+        """About ``request.count`` values of the brick's owned voxels (:class:`Sample`), float32."""
+        if self.medium is None or not hasattr(self.medium, "data_tensor") or request.count <= 0:
+            return np.zeros(0, np.float32)
+        start = read_region(request.lo, request.hi, request.resolution)[0]
+        lo = [a - s for a, s in zip(request.lo, start)]
+        hi = [b - s for b, s in zip(request.hi, start)]
+        owned = int(np.prod([b - a for a, b in zip(lo, hi)]))
+        if owned <= 0:
+            return np.zeros(0, np.float32)
+        step = max(1, int(np.ceil((owned / request.count) ** (1 / 3))))
+        data = np.array(self.medium.data_tensor(), np.float32)              # (z, y, x, 1)
+        return np.ascontiguousarray(data[lo[2]:hi[2]:step, lo[1]:hi[1]:step, lo[0]:hi[0]:step].reshape(-1))
 
     def render(self, frame: Frame) -> Piece:
         import mitsuba as mi
         self.use(frame)
         integrator = self.integrator(frame.integrator)
+        sensor = self.sized(frame.size)
         side = self.side()
         if self.empty and not integrator.background:
             return Piece((0, 0), None, side)
         start = time.perf_counter()
         if integrator.background:
-            img = np.array(mi.render(self.scene, integrator=integrator, seed=frame.seed), np.float32)
+            img = np.array(mi.render(self.scene, sensor=sensor, integrator=integrator, seed=frame.seed), np.float32)
             img = np.concatenate([img[..., :3], img[..., -len(integrator.aov_names()):]], axis=-1)
             return Piece((0, 0), img, side, time.perf_counter() - start)
-        rect = self.rectangle()
-        img = integrator.render_rectangle(self.scene, self.sensor, frame.seed, rect)
+        rect = self.rectangle(sensor)
+        img = integrator.render_rectangle(self.scene, sensor, frame.seed, rect)
         piece = crop(img, side)
         if piece.pixels is not None:
             piece = replace(piece, offset=(piece.offset[0] + rect[0], piece.offset[1] + rect[1]))
         return replace(piece, seconds=time.perf_counter() - start)
 
-    def rectangle(self):
-        """(row, column, height, width) of the pixels whose rays can meet the owned box
-        (:func:`dvr_mi.render.camera.pixel_rectangle`; the whole frame for a camera other than a
-        pinhole one, or one that has the box beside or behind it)."""
-        width, height = (int(v) for v in self.sensor.film().crop_size())
+    def rectangle(self, sensor):
+        """(row, column, height, width) of the pixels of ``sensor`` whose rays can meet the owned
+        box (:func:`dvr_mi.render.camera.pixel_rectangle`; the whole frame for a camera other than
+        a pinhole one, or one that has the box beside or behind it)."""
+        import mitsuba as mi
+        width, height = (int(v) for v in sensor.film().crop_size())
         box = self.medium.owned_box() if self.medium is not None else None
-        if box is None or self.sensor.class_name() != "PerspectiveCamera" or "x_fov" not in self.params:
+        if box is None or sensor.class_name() != "PerspectiveCamera" or "x_fov" not in self.params:
             return 0, 0, height, width
         corners = [[box.max[i] if c >> i & 1 else box.min[i] for i in range(3)] for c in range(8)]
-        m = np.array(self.sensor.world_transform().matrix, np.float64).reshape(4, 4)
-        rect = pixel_rectangle(m, float(self.params["x_fov"][0]), (width, height), corners)
+        m = np.array(sensor.world_transform().matrix, np.float64).reshape(4, 4)
+        rect = pixel_rectangle(m, float(mi.traverse(sensor)["x_fov"][0]), (width, height), corners)
         return (0, 0, height, width) if rect is None else rect
 
     def side(self):
@@ -199,14 +261,17 @@ def crop(img, side):
 def render_resident(key, xml_text, variant, search_path, threads, frame):
     """A worker's task: the :class:`Piece` of brick ``key`` for ``frame``, the brick loaded from
     ``xml_text`` where this worker does not hold it yet (``frame`` None: load it, render nothing,
-    return its data's range and transfer function, :meth:`BrickState.loaded`)."""
+    return its data's range and transfer function, :meth:`BrickState.loaded`; a :class:`Sample`:
+    its voxels' values, :meth:`BrickState.sample`)."""
     worker_mitsuba(variant, threads)
     held = held_by(get_worker())
     state = held.bricks.get(key)
     if state is None:
         state = held.bricks[key] = BrickState(xml_text, search_path)
         held.loads[key] += 1
-    return state.loaded() if frame is None else state.render(frame)
+    if frame is None:
+        return state.loaded()
+    return state.sample(frame) if isinstance(frame, Sample) else state.render(frame)
 
 
 def loads(prefix, dask_worker=None):

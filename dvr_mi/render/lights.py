@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 
 class SceneLights:
@@ -40,3 +41,23 @@ class SceneLights:
         it.wavelengths = wavelengths
         ds, weight = light.sample_direction(it, mi.Point2f(0.5, 0.5), active)
         return ds.d, ds.dist, mi.Spectrum(weight)
+
+
+def set_lights(scene, background, direction):
+    """Set the scene's constant environment to the linear grey ``background`` and point its
+    directional lights along ``direction`` (the way the light travels, world axes; normalised
+    here): what the viewer's background and light controls change, in its own scene and in
+    each brick's."""
+    params = mi.traverse(scene)
+    constant = {e.id() for e in scene.emitters() if e.class_name() == "ConstantBackgroundEmitter"}
+    for k in params.keys():
+        if k.endswith("radiance.value") and k.split(".")[0] in constant:
+            params[k] = type(params[k])(background)
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    other = [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0]
+    for e in scene.emitters():
+        key = f"{e.id()}.to_world"
+        if e.class_name() == "DirectionalEmitter" and key in params:
+            params[key] = mi.Transform4f(mi.ScalarTransform4f().look_at([0, 0, 0], d.tolist(), other))
+    params.update()

@@ -126,6 +126,9 @@ class Page:
             state.frame_version, state.frame_stage = frame.version, frame.stage
             state.frame_input_time = frame.input_time
             state.frame_final = frame.final and frame.version == self.frames.version
+            notice = self.view.notice()                  # a brick's worker lost, its bricks moved
+            if notice:
+                state.message = notice
         # one encoding per frame, at the quality of its stage: trame-rca's own second, finer
         # encoding waits for its period's end, which a frame that comes sooner would wait for too
         quality = INTERACTIVE_QUALITY if frame.stage == "interactive" else STILL_QUALITY
@@ -348,9 +351,10 @@ def save_still(frames, path):
     return path
 
 
-def prepare(source, preset=None, defines=None, frame=None, component=None):
-    """The :class:`View` of ``source``: load errors raise here, before any server starts."""
-    return View(source, preset=preset, defines=defines, frame=frame, component=component)
+def prepare(source, preset=None, defines=None, frame=None, component=None, bricks=None):
+    """The :class:`View` of ``source``: load errors raise here, before any server starts
+    (``bricks``: a :class:`dvr_mi.viewer.sources.Bricks`, the frames from resident bricks)."""
+    return View(source, preset=preset, defines=defines, frame=frame, component=component, bricks=bricks)
 
 
 def serve_view(view, port=0, host="127.0.0.1", open_browser=True, fps=20.0, ready=None, interrupts=None):

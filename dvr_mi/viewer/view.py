@@ -4,8 +4,9 @@ It holds the scene (loaded once), the camera (:class:`Orbit`: a turntable about 
 centre and the scene's up axis, no roll), the transfer function (a ParaView preset document,
 what the editor edits and Save scene writes, read with the extinction linear between its
 points: :data:`dvr_mi.classification.transfer_function.BETWEEN_POINTS`), the render settings (:class:`Settings`), and
-one :class:`dvr_mi.render.frozen.FrozenRenderer` per (settings, image size, samples): a camera move or a
-transfer-function edit replays recorded kernels, and only a new setting or size records.
+where its frames come from (:mod:`dvr_mi.viewer.sources`): the scene in this process, one frozen
+renderer per (settings, image size, samples), so that a camera move or a transfer-function edit
+replays recorded kernels; or the scene's volume in bricks resident on a Dask cluster.
 """
 from __future__ import annotations
 
@@ -27,8 +28,9 @@ from ..classification import presets
 from ..volumes.files import Pick, load_volume
 from ..volumes.scene import write_scene
 from ..media.handoff import load_scene
-from ..render.frozen import FrozenRenderer
+from ..render.lights import set_lights
 from ..rules.projection import BLENDS
+from .sources import BrickFrames, FrozenFrames
 
 SHADINGS = ("emission", "phong")
 RULES = ("riemann", "preintegrated", "split")
@@ -41,9 +43,6 @@ CLIP_AXES = ("none", "x", "y", "z")
 
 #: The crop box that keeps the whole volume.
 WHOLE = (0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
-
-#: Renderers (and integrators) kept: a plane dragged through the volume makes one per position.
-MAX_RENDERERS = 8
 
 #: Histogram bins of the editor.
 BINS = 128
@@ -149,15 +148,6 @@ class Settings:
         return props
 
 
-def _bound(kept, most=MAX_RENDERERS):
-    """Drop the oldest entries of the dict ``kept`` beyond ``most``; the recordings they made."""
-    dropped = 0
-    while len(kept) > most:
-        old = kept.pop(next(iter(kept)))
-        dropped += getattr(old, "n_recordings", 0)
-    return dropped
-
-
 def check_folder(path):
     """A file the page asks to write goes to a folder that exists (the viewer makes none)."""
     folder = os.path.dirname(os.path.abspath(path))
@@ -233,7 +223,7 @@ class View:
     Mitsuba's own. The page's thread only sets values (the camera, the settings, a checked
     transfer function); the thread that renders applies them and renders under one lock."""
 
-    def __init__(self, source, preset=None, defines=None, frame=None, component=None):
+    def __init__(self, source, preset=None, defines=None, frame=None, component=None, bricks=None):
         self.lock = threading.RLock()
         self.source = source
         self._folder = tempfile.TemporaryDirectory(prefix="dvr-mi-view-")
@@ -244,14 +234,19 @@ class View:
             if not os.path.isfile(source):
                 raise SceneFileError(f"scene file '{source}' not found")
             self.file = SceneFile(source, defines)
-            self.scene = mi.load_file(source, **(defines or {}))
+            xml = source
         else:
             pick = Pick.of(frame, component)
             self.volume = load_volume(source, None, pick)
             xml = os.path.join(self._folder.name, "scene.xml")
             write_scene(source, self.volume, preset or "auto", xml, pick=pick)
             self.file = SceneFile(xml, defines)
-            self.scene = load_scene(xml, self.volume, source, defines)     # the file is not read again
+        if bricks is not None:
+            self.frames = BrickFrames(xml, defines, bricks)
+            self.scene = self.frames.scene
+        else:
+            self.scene = mi.load_file(xml, **(defines or {})) if self.volume is None else \
+                load_scene(xml, self.volume, source, defines)             # the file is not read again
         self.medium = next((s.interior_medium() for s in self.scene.shapes()
                             if s.interior_medium() is not None and hasattr(s.interior_medium(), "set_transfer_function")),
                            None)
@@ -272,7 +267,9 @@ class View:
         m = np.array(sp["to_world"].matrix, np.float64).reshape(4, 4)
         self.home = Orbit.of(m, volume_centre(self.scene))
         self.orbit = self.home
-        self.data_range = self.medium.data_range()
+        self.data_range = self.frames.data_range if bricks is not None else self.medium.data_range()
+        if bricks is None:
+            self.frames = FrozenFrames(self.scene, self.fov)
         self.settings = self._settings_of_scene()
         self.presets = presets.names() if self.volume is not None else [n for n in presets.names() if n != "auto"]
         if self.volume is not None:
@@ -281,8 +278,6 @@ class View:
             self.tf_document = to_paraview(self.medium.tf, "scene")
         self._pending_tf, self._lights = None, (self.settings.background, self.settings.light)
         self.set_transfer_function(self.tf_document)
-        self._sensors, self._renderers, self._integrators, self._sensor_params = {}, {}, {}, {}
-        self.retired_recordings = 0
         #: The volume's world box (lo, hi): where the viewer's clipping plane is placed.
         bbox = self.medium.bbox()
         self.box = (list(bbox.min), list(bbox.max))
@@ -348,7 +343,7 @@ class View:
         if name not in self.presets:
             raise ViewerError(f"unknown preset '{name}'; choose from {', '.join(self.presets)}")
         # a scene's medium: its data is the volume (for the foreground of a relative preset)
-        volume = self.volume or SimpleNamespace(array=np.array(self.medium.data_tensor(), np.float32))
+        volume = self.volume or SimpleNamespace(array=self.frames.values(self.medium))
         return presets.document_for(name, volume)
 
     def set_settings(self, settings: Settings):
@@ -363,82 +358,48 @@ class View:
             self.medium.set_transfer_function(tf)
         lights = (self.settings.background, self.settings.light)
         if lights != self._lights:
-            self._set_lights(self.settings)
+            set_lights(self.scene, self.settings.background, self.settings.light)
             self._lights = lights
-
-    def _set_lights(self, settings):
-        params = mi.traverse(self.scene)
-        for k in params.keys():
-            if k.endswith("radiance.value") and k.split(".")[0] in {e.id() for e in self.scene.emitters()
-                                                                       if e.class_name() == "ConstantBackgroundEmitter"}:
-                params[k] = type(params[k])(settings.background)
-        for e in self.scene.emitters():
-            if e.class_name() == "DirectionalEmitter":
-                key = f"{e.id()}.to_world"
-                if key in params:
-                    d = np.asarray(settings.light, np.float64)
-                    d = d / np.linalg.norm(d)
-                    other = [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0]
-                    params[key] = mi.Transform4f(mi.ScalarTransform4f().look_at([0, 0, 0], d.tolist(), other))
-        params.update()
 
     # -- histogram --------------------------------------------------------------------------------
     def histogram(self, bins=BINS):
         """(bin edges, log10(1 + count)) of the data, on a sample of at most 2M voxels."""
-        data = np.array(self.medium.data_tensor(), np.float32).reshape(-1)
-        values = presets.sample(data)
+        values = presets.sample(self.frames.values(self.medium))
         counts, edges = np.histogram(values, bins=bins, range=self.data_range if self.data_range[1] > self.data_range[0]
                                      else None)
         return edges.tolist(), np.log10(1.0 + counts).tolist()
 
     # -- frames -----------------------------------------------------------------------------------
-    def _renderer(self, size, spp, settings):
-        key = replace(settings, size=0, spp=0, background=0.0, light=(0.0, 0.0, 1.0))   # what the integrator reads
-        if key not in self._integrators:
-            try:
-                self._integrators[key] = mi.load_dict({"type": "dvr", **settings.integrator(self.base_integrator,
-                                                                                            self.box)})
-            except Exception as e:                   # noqa: BLE001 (the plugin's message says which parameter)
-                raise ViewerError(str(e).splitlines()[-1]) from None
-            _bound(self._integrators)
-        if size not in self._sensors:
-            self._sensors[size] = mi.load_dict({
-                "type": "perspective", "fov": self.fov, "to_world": mi.ScalarTransform4f(self.orbit.matrix().tolist()),
-                "film": {"type": "hdrfilm", "width": size, "height": size, "pixel_format": "rgb",
-                         "rfilter": {"type": "box"}},
-                "sampler": {"type": "independent", "sample_count": spp}})
-        rkey = (key, size, spp)
-        if rkey not in self._renderers:
-            self._renderers[rkey] = FrozenRenderer(self.scene, self._sensors[size], spp, self._integrators[key])
-            self.retired_recordings += _bound(self._renderers)
-        return self._renderers[rkey], self._sensors[size]
+    def integrator_properties(self, settings):
+        """The ``dvr`` integrator's properties of ``settings`` (over the scene's)."""
+        return settings.integrator(self.base_integrator, self.box)
+
+    def integrator_of(self, settings):
+        """The ``dvr`` integrator of ``settings`` (a :class:`ViewerError` names a wrong parameter)."""
+        try:
+            return mi.load_dict({"type": "dvr", **self.integrator_properties(settings)})
+        except Exception as e:                   # noqa: BLE001 (the plugin's message says which parameter)
+            raise ViewerError(str(e).splitlines()[-1]) from None
 
     def render(self, size=None, spp=1, seed=0, quadrature=None, parts=None, progress=None):
         """The frame (float32 numpy (size, size, 3), linear RGB) at the current camera, transfer
-        function and settings (``quadrature``: another rule for this frame only). ``parts``: in
-        that many launches (:meth:`dvr_mi.render.integrator.DVRIntegrator.render_parts`, the same image
-        bit for bit), with ``progress(done, total, "tiles")`` after each; None: the frozen frame."""
+        function and settings (``quadrature``: another rule for this frame only), from
+        :attr:`frames` (:mod:`dvr_mi.viewer.sources`). ``parts``: in that many launches (the same
+        image bit for bit), with ``progress(done, total, unit)`` after each; None: the frozen frame."""
         with self.lock:
             self._apply()
             settings = self.settings if quadrature is None else replace(self.settings, quadrature=quadrature)
-            renderer, sensor = self._renderer(int(size or settings.size), int(spp), settings)
-            params = self._sensor_params.get(sensor)        # by the sensor itself, which the key holds
-            if params is None:
-                params = self._sensor_params[sensor] = mi.traverse(sensor)
-            params["to_world"] = mi.Transform4f(mi.ScalarTransform4f(self.orbit.matrix().tolist()))
-            params.update()
-            if parts:
-                img = renderer.integrator.render_parts(self.scene, sensor, seed=seed, spp=spp, parts=parts,
-                                                       progress=progress)
-            else:
-                img = renderer.render(seed)
-            return np.array(img, np.float32)[..., :3]
+            return self.frames.render(self, settings, int(size or settings.size), int(spp), seed, parts, progress)
+
+    def notice(self):
+        """What the page should say about the frames since the last call ('' : nothing)."""
+        return self.frames.notice()
 
     @property
     def recordings(self):
         """Frozen recordings made so far (each renderer's, those dropped included), for the
         kernel-reuse checks."""
-        return self.retired_recordings + sum(r.n_recordings for r in self._renderers.values())
+        return self.frames.recordings
 
     # -- saving -----------------------------------------------------------------------------------
     def save_scene(self, path, spp=None, seed=0):
@@ -459,5 +420,5 @@ class View:
         return path, tf_path
 
     def close(self):
-        self._renderers.clear()
+        self.frames.close()
         self._folder.cleanup()
