@@ -165,9 +165,10 @@ def error_text(exc):
 
 
 @contextlib.contextmanager
-def dask_cli_cluster(folder, workers=2):
+def dask_cli_cluster(folder, workers=2, processes=None):
     """A Dask cluster started as users start one: `dask scheduler` and ``workers`` `dask worker`
-    processes (one thread each) on 127.0.0.1; yields the scheduler's address, stops them after."""
+    processes (one thread each) on 127.0.0.1; yields the scheduler's address, stops them after
+    (``processes``: a list that gets the `dask worker` processes, for a test that kills one)."""
     import json
     import subprocess
     import sys
@@ -185,6 +186,8 @@ def dask_cli_cluster(folder, workers=2):
             time.sleep(0.1)
         procs += [subprocess.Popen([dask, "worker", "--scheduler-file", str(info), "--nthreads", "1",
                                     "--no-dashboard", "--host", "127.0.0.1"], **quiet) for _ in range(workers)]
+        if processes is not None:
+            processes.extend(procs[1:])
         address = json.loads(info.read_text())["address"]
         with Client(address) as c:
             c.wait_for_workers(workers, timeout=120)
