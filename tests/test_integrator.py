@@ -443,3 +443,20 @@ def test_a_rectangle_of_a_frame_is_that_rectangle_of_the_frame(props):
         assert part.shape == (h, w, whole.shape[-1])
         assert np.array_equal(part, whole[row:row + h, col:col + w]), (row, col, h, w)
     assert integrator.render_rectangle(scene, scene.sensors()[0], 7, (4, 4, 0, 3)).shape == (0, 3, whole.shape[-1])
+
+
+def test_rectangles_of_other_places_and_sizes_compile_nothing():
+    """A brick's rectangle moves and changes size with every camera move: its place and size are
+    opaque, so that a second rectangle replays the first one's kernels (Dr.Jit's kernel history:
+    every kernel a cache hit)."""
+    scene = mi.load_file(scene_path("demo.xml"), res="24", spp="1", n="24")
+    integrator = mi.load_dict({"type": "dvr", "jitter": True})
+    integrator.render_rectangle(scene, scene.sensors()[0], 1, (2, 3, 9, 11))
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        integrator.render_rectangle(scene, scene.sensors()[0], 2, (7, 1, 13, 5))
+        kernels = [k for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert kernels and all(k["cache_hit"] for k in kernels), [k.get("cache_hit") for k in kernels]

@@ -226,7 +226,10 @@ class BrickedRenderer:
         return [(i % a, (i // a) % b, i // (a * b)) for i in range(len(self.bricks))]
 
     def _rehome(self):
-        """Give each brick without a live home the live worker with the fewest bricks."""
+        """Give each brick without a live home the live worker with the fewest bricks, the bricks
+        taken in a checkerboard order (:func:`checkerboard`), so that a worker's bricks lie
+        spread through the volume rather than on one side of it: near and far bricks, which
+        the camera sees at different sizes, shared out."""
         live = sorted(self.client.scheduler_info()["workers"])
         if not live:                                # between a worker's death and its restart
             with contextlib.suppress(TimeoutError):
@@ -241,7 +244,7 @@ class BrickedRenderer:
                 load[w] += 1
             else:
                 left[k] = self.homes.pop(k)
-        for k in range(len(self.texts)):
+        for k in checkerboard(self._grid_index(), len(live)) + [len(self.texts) - 1]:
             if k not in self.homes:
                 self.homes[k] = min(live, key=lambda w: (load[w], live.index(w)))
                 load[self.homes[k]] += 1
@@ -326,6 +329,18 @@ class BrickedRenderer:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def checkerboard(grid_index, workers):
+    """The bricks (their (i, j, k) in ``grid_index``) in the order that deals them out to
+    ``workers`` one at a time as a checkerboard: the n-th brick of each class (i + j + k) mod
+    ``workers`` in turn, so that neighbours go to different workers.
+
+    >>> checkerboard([(i, j, k) for k in (0, 1) for j in (0, 1) for i in (0, 1)], 2)
+    [0, 1, 3, 2, 5, 4, 6, 7]
+    """
+    classes = [[b for b, idx in enumerate(grid_index) if sum(idx) % workers == c] for c in range(workers)]
+    return [c[n] for n in range(max(map(len, classes))) for c in classes if n < len(c)]
 
 
 def composite_pieces(pieces, background, grid_index, counts):

@@ -420,8 +420,11 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             ray = mi.Ray3f(ray)
             u = sampler.next_1d() if self.jitter else mi.Float(0.0)
             dr.eval(ray, weight, u)
-            mine = tiled_pixels(dr.arange(mi.UInt32, w * h), w, h)           # the rectangle's own tiles
-            lane = frame_lane(mine.x + col, mine.y + row, width, height)
+            # the rectangle's own tiles; its place and size opaque, so that every rectangle (a
+            # camera move, another brick) reuses one kernel
+            o = [dr.opaque(mi.UInt32, v) for v in (w, h, col, row, width, height)]
+            mine = tiled_pixels(dr.arange(mi.UInt32, w * h), o[0], o[1])
+            lane = frame_lane(mine.x + o[2], mine.y + o[3], o[4], o[5])
             ray = mi.Ray3f(dr.gather(mi.Point3f, ray.o, lane), dr.gather(mi.Vector3f, ray.d, lane),
                            dr.gather(mi.Float, ray.maxt, lane), dr.gather(mi.Float, ray.time, lane),
                            dr.gather(type(ray.wavelengths), ray.wavelengths, lane))

@@ -36,6 +36,7 @@ BENCHMARKS = (
     ("bricks-one-thread", "bricks", ["--threads", "1", "--json", "{out}/bricks_threads1.json"]),
     ("cli", "cli", ["--json", "{out}/cli.json"]),
     ("viewer", "viewer", ["--json", "{out}/viewer.json"]),
+    ("viewer-bricks", "viewer_bricks", ["--json", "{out}/viewer_bricks.json"]),
     ("compare_vtk", "compare_vtk", ["--out", "{out}"]),
     ("blends", "blends", ["--json", "{out}/blends.json"]),
 )
