@@ -104,7 +104,7 @@ class BrickFrames:
     camera, the transfer function, the integrator's settings and the lights to the bricks, which
     render their pixel rectangles of the frame's size (small while dragging: small frames are
     cheap); the composite is the single render's without early termination. ``scene``: the
-    scene file, ``defines`` its ``-D`` values. :attr:`scene` is the background brick's scene
+    scene file, ``defines`` its ``-D`` values. ``scene`` is the background brick's scene
     (the camera, lights and the volume's box, not its voxels) for the view to read."""
 
     def __init__(self, scene, defines, bricks: Bricks):

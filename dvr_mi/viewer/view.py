@@ -384,7 +384,7 @@ class View:
     def render(self, size=None, spp=1, seed=0, quadrature=None, parts=None, progress=None):
         """The frame (float32 numpy (size, size, 3), linear RGB) at the current camera, transfer
         function and settings (``quadrature``: another rule for this frame only), from
-        :attr:`frames` (:mod:`dvr_mi.viewer.sources`). ``parts``: in that many launches (the same
+        ``frames`` (:mod:`dvr_mi.viewer.sources`). ``parts``: in that many launches (the same
         image bit for bit), with ``progress(done, total, unit)`` after each; None: the frozen frame."""
         with self.lock:
             self._apply()
