@@ -29,7 +29,9 @@ class KernelConstants:
         self.dtype = dtype or mi.Float
         cast = int if self.dtype is mi.UInt32 else float
         self.array = dr.copy(self.dtype([cast(v) for v in values]))
-        dr.eval(self.array)
+        # in memory, not a literal: one value (a single iso value, one medium) would otherwise be
+        # a literal in every kernel that reads it, and another value compiles them all again
+        dr.make_opaque(self.array)
         self.items = [dr.gather(self.dtype, self.array, mi.UInt32(i)) for i in range(len(values))]
 
     def __getitem__(self, i):
