@@ -21,7 +21,7 @@ test: setup
 # the inner loop: the suite less its slowest files (the browser, every shipped scene in every
 # mode, the README's commands, the validator's studies, Dask clusters, Ctrl-C), under 2 minutes
 # on 2 cores; it imports every module of dvr_mi (tests/test_layout.py)
-CHECK_SKIPS := test_readme test_shipped_scenes test_validation_studies test_viewer test_bricked \
+CHECK_SKIPS := test_readme test_shipped_scenes test_validation_studies test_viewer test_viewer_bricks test_bricked \
                test_interrupts test_cli_volumes test_distributed
 check: setup
 	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup $(addprefix --ignore=tests/,$(addsuffix .py,$(CHECK_SKIPS))) tests

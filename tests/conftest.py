@@ -1,4 +1,3 @@
-import contextlib
 import os
 import random
 
@@ -164,39 +163,13 @@ def error_text(exc):
     return "\n".join(parts)
 
 
-@contextlib.contextmanager
 def dask_cli_cluster(folder, workers=2, processes=None):
     """A Dask cluster started as users start one: `dask scheduler` and ``workers`` `dask worker`
     processes (one thread each) on 127.0.0.1; yields the scheduler's address, stops them after
-    (``processes``: a list that gets the `dask worker` processes, for a test that kills one)."""
-    import json
-    import subprocess
-    import sys
-    import time
-    from distributed import Client
-    dask = os.path.join(os.path.dirname(sys.executable), "dask")
-    info = folder / "scheduler.json"
-    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(info)], **quiet)]
-    try:
-        for _ in range(600):
-            if info.exists() and info.stat().st_size:
-                break
-            time.sleep(0.1)
-        procs += [subprocess.Popen([dask, "worker", "--scheduler-file", str(info), "--nthreads", "1",
-                                    "--no-dashboard", "--host", "127.0.0.1"], **quiet) for _ in range(workers)]
-        if processes is not None:
-            processes.extend(procs[1:])
-        address = json.loads(info.read_text())["address"]
-        with Client(address) as c:
-            c.wait_for_workers(workers, timeout=120)
-        yield address
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=60)
+    (``processes``: a list that gets the `dask worker` processes, for a test that kills one):
+    :func:`dvr_mi.validation.bench.viewer_bricks.cli_cluster`."""
+    from dvr_mi.validation.bench.viewer_bricks import cli_cluster
+    return cli_cluster(folder, workers, processes=processes)
 
 
 def write_ct_series(folder, every=2, slices=range(0, 108, 3), tilt=np.radians(20)):

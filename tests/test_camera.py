@@ -159,6 +159,7 @@ def test_a_box_projects_to_a_rectangle_holding_every_pixel_whose_ray_meets_it(or
     square) meets the box lies in the rectangle, and the rectangle is no more than its margin
     wider than those pixels' extent."""
     from dvr_mi.render.camera import pixel_rectangle
+    from dvr_mi.space.geometry import box_corners
     mi.set_variant("llvm_ad_rgb")
     lo, hi = np.array([-0.4, -0.2, -0.3]), np.array([0.1, 0.5, 0.2])
     sensor = mi.load_dict({"type": "perspective", "fov": fov, "fov_axis": "x",
@@ -176,7 +177,7 @@ def test_a_box_projects_to_a_rectangle_holding_every_pixel_whose_ray_meets_it(or
     hit = (near <= far) & (far > 0)
     rows, cols = py.ravel()[hit], px.ravel()[hit]
     m = np.array(sensor.world_transform().matrix, np.float64)
-    corners = [[hi[i] if c >> i & 1 else lo[i] for i in range(3)] for c in range(8)]
+    corners = box_corners(lo, hi)
     r0, c0, h, w = pixel_rectangle(m, fov, size, corners)
     assert rows.size > 0
     assert r0 <= rows.min() and rows.max() < r0 + h and c0 <= cols.min() and cols.max() < c0 + w

@@ -215,9 +215,9 @@ class BrickedRenderer:
         """About ``count`` values of the whole volume's voxels, a regular subsample of each brick's
         own (float32): what a histogram of the volume is drawn from without the volume in this
         process."""
-        n = max(1, sum(int(np.prod([h - l for l, h in zip(b.lo, b.hi)])) for b in self.bricks))
-        requests = [Sample(b.lo, b.hi, self.resolution, int(np.ceil(count * np.prod([h - l for l, h in zip(b.lo, b.hi)])
-                                                                       / n))) for b in self.bricks]
+        voxels = [int(np.prod(np.subtract(b.hi, b.lo))) for b in self.bricks]
+        n = max(1, sum(voxels))
+        requests = [Sample(b.lo, b.hi, self.resolution, int(np.ceil(count * v / n))) for b, v in zip(self.bricks, voxels)]
         values = self._run([requests + [Sample((0, 0, 0), (0, 0, 0), self.resolution, 0)]], "sample")[0]
         return np.concatenate(values).astype(np.float32)
 

@@ -23,7 +23,8 @@ import numpy as np
 from distributed import WorkerPlugin, get_worker
 
 from ..media.bricks import read_region
-from ..render.camera import CameraMove, pixel_rectangle
+from ..render.camera import CameraMove, pinhole, pixel_rectangle
+from ..space.geometry import box_corners
 from ..render.lights import set_lights
 from .cluster import is_empty_brick, load_scene_text, worker_mitsuba
 
@@ -169,13 +170,9 @@ class BrickState:
         if size not in self.sensors:
             if len(self.sensors) >= 8:
                 self.sensors.pop(next(iter(self.sensors)))
-            self.sensors[size] = mi.load_dict({
-                "type": "perspective", "fov": float(self.params["x_fov"][0]),
-                "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
-                         "rfilter": {"type": "box"}},
-                "sampler": {"type": "independent", "sample_count": 1}})
-        sensor = self.sensors[size]
-        params = mi.traverse(sensor)
+            sensor = mi.load_dict(pinhole(self.params["x_fov"][0], *size))
+            self.sensors[size] = sensor, mi.traverse(sensor)
+        sensor, params = self.sensors[size]
         params["to_world"] = self.sensor.world_transform()
         params.update()
         return sensor
@@ -218,14 +215,13 @@ class BrickState:
         """(row, column, height, width) of the pixels of ``sensor`` whose rays can meet the owned
         box (:func:`dvr_mi.render.camera.pixel_rectangle`; the whole frame for a camera other than
         a pinhole one, or one that has the box beside or behind it)."""
-        import mitsuba as mi
         width, height = (int(v) for v in sensor.film().crop_size())
         box = self.medium.owned_box() if self.medium is not None else None
         if box is None or sensor.class_name() != "PerspectiveCamera" or "x_fov" not in self.params:
             return 0, 0, height, width
-        corners = [[box.max[i] if c >> i & 1 else box.min[i] for i in range(3)] for c in range(8)]
         m = np.array(sensor.world_transform().matrix, np.float64).reshape(4, 4)
-        rect = pixel_rectangle(m, float(mi.traverse(sensor)["x_fov"][0]), (width, height), corners)
+        # (a sensor of another size has the scene sensor's field of view: :meth:`sized`)
+        rect = pixel_rectangle(m, float(self.params["x_fov"][0]), (width, height), box_corners(box.min, box.max))
         return (0, 0, height, width) if rect is None else rect
 
     def side(self):
@@ -239,8 +235,7 @@ class BrickState:
         to_unit = self.medium.world_to_unit()
         eye = np.array(self.sensor.world_transform() @ mi.ScalarPoint3f(0.0, 0.0, 0.0)).ravel()
         p = to_unit @ mi.ScalarPoint3f(eye.tolist())
-        corners = np.array([list(to_unit @ mi.ScalarPoint3f([box.max[i] if c >> i & 1 else box.min[i]
-                                                              for i in range(3)])) for c in range(8)])
+        corners = np.array([list(to_unit @ mi.ScalarPoint3f(c.tolist())) for c in box_corners(box.min, box.max)])
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         return tuple(-1 if p[i] < lo[i] else (1 if p[i] > hi[i] else 0) for i in range(3))
 

@@ -194,6 +194,22 @@ def orbit_angles(frames):
     return [2.0 * math.pi * i / frames for i in range(frames)]
 
 
+def pinhole(fov, width, height, spp=1, to_world=None):
+    """The properties of the viewer's camera (``mi.load_dict``): a ``perspective`` sensor of
+    horizontal field of view ``fov`` degrees on a ``width`` x ``height`` RGB film with the box
+    filter, ``spp`` samples a pixel, at ``to_world`` (4x4, None: the identity). The viewer's own
+    frames and a brick's frames of another size than the scene's film use it, so that both
+    trace the same rays."""
+    import mitsuba as mi
+    props = {"type": "perspective", "fov": float(fov),
+             "film": {"type": "hdrfilm", "width": int(width), "height": int(height), "pixel_format": "rgb",
+                      "rfilter": {"type": "box"}},
+             "sampler": {"type": "independent", "sample_count": int(spp)}}
+    if to_world is not None:
+        props["to_world"] = mi.ScalarTransform4f(np.asarray(to_world, np.float64).reshape(4, 4).tolist())
+    return props
+
+
 def pixel_rectangle(to_world, x_fov, size, corners, margin=1):
     """The pixels a pinhole camera's rays can meet a convex body through: (row, column, height,
     width) of the smallest pixel rectangle of a ``size`` (width, height) frame holding the

@@ -12,6 +12,17 @@ import drjit as dr
 import mitsuba as mi
 
 
+def box_corners(lo, hi):
+    """(8, 3) float64: the corners of the box [lo, hi], corner c taking axis i's upper end where
+    bit i of c is set.
+
+    >>> box_corners([0, 0, 0], [1, 2, 3])[[0, 1, 6]].tolist()
+    [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 3.0]]
+    """
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    return np.array([[hi[i] if c >> i & 1 else lo[i] for i in range(3)] for c in range(8)])
+
+
 def ray_box(o, d, lo, hi):
     """(hit, t0, t1): the ray o + t d is inside the box [lo, hi] for t in [t0, t1].
 

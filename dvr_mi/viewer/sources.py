@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import mitsuba as mi
 
+from ..render.camera import pinhole
 from ..render.frozen import FrozenRenderer
 
 #: Renderers (and integrators) kept: a plane dragged through the volume makes one per position.
@@ -36,8 +37,8 @@ class FrozenFrames:
     (settings, image size, samples), so that a camera move or a transfer-function edit replays
     recorded kernels and only a new setting or size records."""
 
-    def __init__(self, scene, fov):
-        self.scene, self.fov = scene, fov
+    def __init__(self, scene):
+        self.scene = scene
         self._sensors, self._renderers, self._integrators, self._sensor_params = {}, {}, {}, {}
         self.retired_recordings = 0
 
@@ -47,11 +48,7 @@ class FrozenFrames:
             self._integrators[key] = view.integrator_of(settings)
             _bound(self._integrators)
         if size not in self._sensors:
-            self._sensors[size] = mi.load_dict({
-                "type": "perspective", "fov": self.fov, "to_world": mi.ScalarTransform4f(view.orbit.matrix().tolist()),
-                "film": {"type": "hdrfilm", "width": size, "height": size, "pixel_format": "rgb",
-                         "rfilter": {"type": "box"}},
-                "sampler": {"type": "independent", "sample_count": spp}})
+            self._sensors[size] = mi.load_dict(pinhole(view.fov, size, size, spp, view.orbit.matrix()))
         rkey = (key, size, spp)
         if rkey not in self._renderers:
             self._renderers[rkey] = FrozenRenderer(self.scene, self._sensors[size], spp, self._integrators[key])
@@ -73,6 +70,10 @@ class FrozenFrames:
         else:
             img = renderer.render(seed)
         return np.array(img, np.float32)[..., :3]
+
+    def data_range(self, medium):
+        """(lo, hi) of the volume's data."""
+        return medium.data_range()
 
     def values(self, medium):
         """The volume's values (what the histogram and relative presets read)."""
@@ -116,7 +117,6 @@ class BrickFrames:
         except BaseException:
             self.renderer.close()
             raise
-        self.data_range = self.renderer.data_range
         self._tf, self._moves = None, 0
 
     def render(self, view, settings, size, spp, seed=0, parts=None, progress=None):
@@ -132,6 +132,10 @@ class BrickFrames:
         r.set_camera(to_world=view.orbit.matrix())
         r.set_lights(settings.background, settings.light)
         return r.render(spp=spp, seed=seed, progress=progress, size=(size, size))
+
+    def data_range(self, medium):
+        """(lo, hi) of the whole volume's data (gathered when the bricks loaded)."""
+        return self.renderer.data_range
 
     def values(self, medium):
         """A regular subsample of the whole volume's values, gathered from the bricks."""

@@ -243,10 +243,18 @@ class View:
             self.file = SceneFile(xml, defines)
         if bricks is not None:
             self.frames = BrickFrames(xml, defines, bricks)
-            self.scene = self.frames.scene
         else:
-            self.scene = mi.load_file(xml, **(defines or {})) if self.volume is None else \
-                load_scene(xml, self.volume, source, defines)             # the file is not read again
+            self.frames = FrozenFrames(mi.load_file(xml, **(defines or {})) if self.volume is None else
+                                       load_scene(xml, self.volume, source, defines))   # the file is not read again
+        self.scene = self.frames.scene
+        try:
+            self._use_scene(source, preset)
+        except BaseException:
+            self.close()                          # a bricked view's cluster goes too
+            raise
+
+    def _use_scene(self, source, preset):
+        """The view of ``scene``: its medium, camera, settings and transfer function."""
         self.medium = next((s.interior_medium() for s in self.scene.shapes()
                             if s.interior_medium() is not None and hasattr(s.interior_medium(), "set_transfer_function")),
                            None)
@@ -267,9 +275,7 @@ class View:
         m = np.array(sp["to_world"].matrix, np.float64).reshape(4, 4)
         self.home = Orbit.of(m, volume_centre(self.scene))
         self.orbit = self.home
-        self.data_range = self.frames.data_range if bricks is not None else self.medium.data_range()
-        if bricks is None:
-            self.frames = FrozenFrames(self.scene, self.fov)
+        self.data_range = self.frames.data_range(self.medium)
         self.settings = self._settings_of_scene()
         self.presets = presets.names() if self.volume is not None else [n for n in presets.names() if n != "auto"]
         if self.volume is not None:

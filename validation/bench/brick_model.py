@@ -22,6 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dvr_mi.render.camera import look_at, pixel_rectangle
+from dvr_mi.space.geometry import box_corners
+
 
 @dataclass(frozen=True)
 class BrickCosts:
@@ -60,23 +63,13 @@ def rectangles(bricks, box, camera, res):
     world ``box`` (lo, hi) with ``resolution``) traces, seen by a pinhole ``camera`` (origin,
     target, up, x field of view in degrees) on a square frame of ``res`` pixels."""
     origin, target, up, fov = camera
-    o, f = np.asarray(origin, np.float64), np.asarray(target, np.float64) - np.asarray(origin, np.float64)
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    scale = 1.0 / np.tan(np.radians(fov) / 2)
+    m = look_at(origin, target, up)
     lo, hi = np.asarray(box[0], np.float64), np.asarray(box[1], np.float64)
     out = []
     for brick, resolution in bricks:
         n = np.asarray(resolution, np.float64)
-        a = lo + (hi - lo) * np.asarray(brick.lo) / n
-        b = lo + (hi - lo) * np.asarray(brick.hi) / n
-        corners = np.array([[b[i] if c >> i & 1 else a[i] for i in range(3)] for c in range(8)]) - o
-        x, y, z = corners @ r, corners @ u, corners @ f
-        px = (0.5 + 0.5 * scale * x / z) * res
-        py = (0.5 - 0.5 * scale * y / z) * res
-        w = max(0.0, min(res, np.ceil(px.max())) - max(0.0, np.floor(px.min())))
-        h = max(0.0, min(res, np.ceil(py.max())) - max(0.0, np.floor(py.min())))
+        corners = box_corners(lo + (hi - lo) * np.asarray(brick.lo) / n, lo + (hi - lo) * np.asarray(brick.hi) / n)
+        rect = pixel_rectangle(m, fov, (res, res), corners, margin=0)
+        h, w = (res, res) if rect is None else rect[2:]
         out.append(w * h)
     return out

@@ -34,21 +34,29 @@ from .viewer import CHROMIUM, PROBE, measure_drag, release_to, settle, start_vie
 
 
 @contextlib.contextmanager
-def cli_cluster(folder, workers, limit_mib):
-    """``dask scheduler`` and ``workers`` ``dask worker`` processes (one thread, ``limit_mib`` each);
-    yields the scheduler's address."""
+def cli_cluster(folder, workers=2, limit_mib=None, processes=None):
+    """A Dask cluster started as users start one: ``dask scheduler`` and ``workers`` ``dask worker``
+    processes (one thread each, each under a ``memory_limit`` of ``limit_mib`` MiB where given) on
+    127.0.0.1, the scheduler's file in ``folder``; yields the scheduler's address, stops them
+    after (``processes``: a list that gets the ``dask worker`` processes, for a test that kills
+    one)."""
     dask = os.path.join(os.path.dirname(sys.executable), "dask")
-    info = os.path.join(folder, "scheduler.json")
+    info = os.path.join(str(folder), "scheduler.json")
     quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    limit = ["--memory-limit", f"{limit_mib}MiB"] if limit_mib else []
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                                "--scheduler-file", info], **quiet)]
     try:
-        while not (os.path.exists(info) and os.path.getsize(info)):
+        for _ in range(600):
+            if os.path.exists(info) and os.path.getsize(info):
+                break
             time.sleep(0.1)
         procs += [subprocess.Popen([dask, "worker", "--scheduler-file", info, "--nthreads", "1", "--no-dashboard",
-                                    "--host", "127.0.0.1", "--memory-limit", f"{limit_mib}MiB"], **quiet)
-                  for _ in range(workers)]
-        address = json.load(open(info))["address"]
+                                    "--host", "127.0.0.1", *limit], **quiet) for _ in range(workers)]
+        if processes is not None:
+            processes.extend(procs[1:])
+        with open(info) as f:
+            address = json.load(f)["address"]
         from distributed import Client
         with Client(address) as c:
             c.wait_for_workers(workers, timeout=300)
