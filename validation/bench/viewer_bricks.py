@@ -3,15 +3,15 @@ dragged (``make bench``'s ``viewer-bricks``).
 
 The benchmark's smooth field (:mod:`dvr_mi.validation.bench.bricks`) at 864^3 float32 (2460 MiB)
 is written as a Zarr array of 64^3 chunks; ``dask scheduler`` and 8 ``dask worker`` processes
-(one thread each, each under a ``memory_limit`` of 1230 MiB) hold it in 48 bricks; ``dvr-mi view
-SCENE --bricks 48 --scheduler ADDRESS`` serves the page, which Chromium shows at 512x512 CSS
+(one thread each, each under a ``memory_limit`` of 1230 MiB) hold it in 16 bricks; ``dvr-mi view
+SCENE --bricks 16 --scheduler ADDRESS`` serves the page, which Chromium shows at 512x512 CSS
 pixels. A script drags on the image for 5 s (an orbit, a mouse event every 10 ms) after a
 warm-up, and measures in the page (as :mod:`dvr_mi.validation.bench.viewer`): frames drawn a
 second while dragging, the time from an input event to its frame drawn, the frame sizes the
 viewer chose, and from the release to the full-size frame drawn; then each worker's peak memory
 and whether any was restarted.
 
-    python -m dvr_mi.validation.bench.viewer_bricks [--size 864] [--workers 8] [--bricks 48] [--limit-mib 1230]
+    python -m dvr_mi.validation.bench.viewer_bricks [--size 864] [--workers 8] [--bricks 16] [--limit-mib 1230]
 """
 from __future__ import annotations
 
@@ -79,7 +79,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=864)
     ap.add_argument("--workers", type=int, default=8)
-    ap.add_argument("--bricks", type=int, default=48)
+    ap.add_argument("--bricks", type=int, default=16)
     ap.add_argument("--limit-mib", type=int, default=1230)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--json", default=None)
