@@ -112,6 +112,46 @@ def test_a_worker_killed_during_an_orbit_leaves_every_frame_exact(tmp_path, clie
     assert os.path.exists(marker)                                  # a worker did die
 
 
+#: Render seconds the next test's bricks report (brick index -> seconds): the two dealt to one
+#: worker cost 30 times the other two.
+SLOW_BRICKS = {0: 0.3, 3: 0.3, 1: 0.01, 2: 0.01}
+
+
+def timed_as_slow(*args):
+    """render_resident, each brick's piece reporting the seconds of :data:`SLOW_BRICKS`."""
+    from dataclasses import replace
+    out = render_resident(*args)
+    if hasattr(out, "seconds"):
+        out = replace(out, seconds=SLOW_BRICKS.get(int(args[0].rsplit("-", 1)[1]), 0.0))
+    return out
+
+
+def held_keys(prefix, dask_worker=None):
+    from dvr_mi.distributed.resident import held_by
+    return sorted(k for k in held_by(dask_worker).bricks if k.startswith(prefix))
+
+
+def test_bricks_swapped_between_workers_by_their_times_keep_frames_exact(tmp_path, client):
+    """The checkerboard deals bricks 0 and 3 to one worker, 1 and 2 to the other: with 0 and 3
+    reported 30 times slower, a swap evens the workers' times (0.31 s each), each worker keeps two
+    bricks and holds only the bricks now homed there, and the frames stay the single renders."""
+    path = write_scene(tmp_path)
+    with BrickedRenderer(path, 4, client, task=timed_as_slow) as r:
+        homes = dict(r.homes)
+        assert homes[0] == homes[3] != homes[1] == homes[2]
+        for angle in (0.0, 0.1, 0.2, 0.3):
+            r.set_camera(angle=angle)
+            assert_same(r.render(), reference(path, angle=angle))
+        assert r.balance_moves == 2
+        by_worker = {}
+        for k, w in r.homes.items():
+            by_worker.setdefault(w, []).append(k)
+        assert sorted(round(sum(SLOW_BRICKS.get(k, 0.0) for k in ks), 6) for ks in by_worker.values()) == [0.31, 0.31]
+        held = client.run(held_keys, r.prefix)                       # (the background, no voxels, may stay)
+        for w, ks in by_worker.items():
+            assert set(held[w]) - {r.prefix + "4"} == {r.prefix + str(k) for k in ks if k != 4}
+
+
 def test_cli_bricked_orbit_on_a_scheduler_and_two_workers(tmp_path):
     """`dask scheduler` and two `dask worker` processes, as users start them: `dvr-mi render
     --bricks 4 --orbit 2 --scheduler ADDRESS` gives the single renders' frames."""

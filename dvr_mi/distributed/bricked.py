@@ -12,21 +12,25 @@ once (:mod:`dvr_mi.distributed.resident`) and where each frame's task for it run
 changed (the camera, the transfer function, the integrator's parameters) and gets back each
 brick's pixel rectangle. A home that is gone (a worker that died) is given to the live worker
 with the fewest bricks before the next frame; a task that was running there is run again
-elsewhere by Dask, which loads the brick for it. The pieces are composited 'over' in visibility
+elsewhere by Dask, which loads the brick for it. Once two frames have been timed, bricks are
+swapped between workers by their measured render times (:mod:`dvr_mi.distributed.balance`), so
+that a frame does not wait on the worker that holds the bricks nearest the camera. The pieces are composited 'over' in visibility
 order (:func:`composite_pieces`), a projection's reduced (``max``, ``min``, sums:
 :mod:`dvr_mi.distributed.blends`): equal to a single render to float32 round-off.
 """
 from __future__ import annotations
 
 import contextlib
+import time
 import uuid
-from collections import Counter
+from collections import Counter, deque
 import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
 from ..media.bricks import layout, split_counts
+from .balance import balanced
 from .blends import combine, reduces
 from ..rules.projection import BRICK_FIELDS, iso_values_outside, parse_window
 from .cluster import (MAX_LOST_WORKERS, MEMORY_HINT, DistributedRenderError, RenderOptions, ScenePlan, TaskError,
@@ -37,6 +41,10 @@ from ..core.params import finite_numbers, options_of
 from .resident import Frame, Sample, render_resident, release, visibility_order
 from ..volumes.files import volume_header
 from ..classification.transfer_function import load_transfer_function
+
+#: A swap of bricks between workers is made where the frames' time it saves repays the two
+#: bricks' reloads within this many frames (small frames while dragging a large volume: none).
+PAYBACK_FRAMES = 20
 
 #: The brick that owns no voxel: its render is the background alone.
 NO_VOXELS = "0 0 0 0 0 0"
@@ -106,11 +114,20 @@ class BrickedRenderer:
         self.client = self._stack.enter_context(cluster_client(cluster))
         self.threads = threads_per_task(self.client)
         self.homes = {}
+        #: each brick's render seconds (a frame's passes summed; the least of its last three
+        #: frames at its home)
+        self.costs = {}
+        self._recent, self._moved, self._timed = {}, set(), 0
+        #: how many bricks were given another home to balance the workers' times
+        self.balance_moves = 0
         try:
             self._rehome()
             # load every brick now, where it lives (the first frame then only compiles); the
             # whole volume's data range, which pre-integration tables span
+            start = time.perf_counter()
             loaded = self._run(None, "loading")[0]
+            # a brick's load, about: the workers load theirs side by side
+            self.load_seconds = (time.perf_counter() - start) * len(set(self.homes.values())) / len(self.texts)
             ranges = [r for r, _ in loaded if r is not None]
             self.data_range = (min(r[0] for r in ranges), max(r[1] for r in ranges)) if ranges else None
             self.scene_tf = loaded[-1][1]             # the background's: the scene's own
@@ -209,7 +226,42 @@ class BrickedRenderer:
         frames = [[Frame(background if i == len(self.texts) - 1 else bricks, seed * spp + p, self.camera, self.angle,
                          self.tf, self.data_range, self.move, size, self.lights) for i in range(len(self.texts))]
                   for p in range(spp)]
-        return self._run(frames, "pass", progress)
+        self._balance()
+        passes = self._run(frames, "pass", progress)
+        for k in range(len(self.texts)):
+            if k in self._moved:                    # its first render there touches its pages afresh
+                self._moved.discard(k)
+                continue
+            recent = self._recent.setdefault(k, deque(maxlen=3))
+            recent.append(sum(p[k].seconds for p in passes))
+            self.costs[k] = min(recent)            # another process's work only ever adds to a time
+        self._timed += 1
+        return passes
+
+    def _balance(self):
+        """Swap bricks between the workers by their measured times (:func:`dvr_mi.distributed.balance.balanced`;
+        the background moves alone), once two frames have been timed (the first compiles), where
+        a swap's gain repays its reloads within :data:`PAYBACK_FRAMES` frames: each brick that
+        moves is dropped from its old home now, before its new home loads it, so that no worker
+        holds more bricks than before."""
+        live = set(self.client.scheduler_info()["workers"])
+        if self._timed < 2 or len(live) < 2 or any(w not in live for w in self.homes.values()):
+            return
+        background = len(self.texts) - 1
+        homes, moves = balanced(self.costs, self.homes, movable={background},
+                                least=max(0.01, self.load_seconds / PAYBACK_FRAMES))
+        drops = {}
+        for k, w in self.homes.items():
+            if homes[k] != w and k != background:
+                drops.setdefault(w, []).append(self.prefix + str(k))
+        for w, keys in drops.items():
+            self.client.run(release, self.prefix, keys, workers=[w], on_error="ignore")
+        moved = {k for k, w in self.homes.items() if homes[k] != w}
+        for k in moved:
+            self._recent.pop(k, None)
+        self._moved |= moved
+        self.balance_moves += len(moved)
+        self.homes = homes
 
     def data_sample(self, count=2_000_000):
         """About ``count`` values of the whole volume's voxels, a regular subsample of each brick's

@@ -275,12 +275,12 @@ def loads(prefix, dask_worker=None):
     return {k: n for k, n in held_by(dask_worker).loads.items() if k.startswith(prefix)}
 
 
-def release(prefix, dask_worker=None):
+def release(prefix, keys=None, dask_worker=None):
     """Drop the bricks whose keys start with ``prefix`` (run on each worker by ``client.run``
-    at a renderer's close, which passes ``dask_worker``) and free their memory; the number
-    dropped."""
+    at a renderer's close, which passes ``dask_worker``), or only those of them in ``keys`` (the
+    bricks given another home), and free their memory; the number dropped."""
     bricks = held_by(dask_worker).bricks
-    keys = [k for k in bricks if k.startswith(prefix)]
+    keys = [k for k in bricks if k.startswith(prefix) and (keys is None or k in keys)]
     for k in keys:
         del bricks[k]
     if keys:

@@ -4,13 +4,14 @@ that predicts the frame time for more workers and machines.
 Assumptions, stated where the numbers are: every worker process runs one Dr.Jit thread on a core
 of its own, as fast as this machine's; a brick's render costs a fixed part and a part per pixel of
 its rectangle (:func:`fit`: least squares over the measured bricks); a worker renders its bricks
-one after the other and the workers in parallel; the client composites per pixel of the pieces it
+one after the other and the workers in parallel, the bricks dealt as the renderer deals them
+(swapped between workers by their times); the client composites per pixel of the pieces it
 receives and of the frame; each task costs the client and the scheduler a fixed time (the rest
 of the measured frame). Transfer over a network, stragglers and the scheduler's own limits at
 many workers are not in it.
 
     brick(P)  = a + b P                    (s; P: the brick's traced pixels)
-    frame(W)  = max over workers of the sum of their bricks' times
+    frame(W)  = max over workers of the sum of their bricks' times (balanced)
                 + c (sum of P + frame pixels) + t (bricks + 1)
 
 Worked numbers: a = 0.01 s, b = 1e-6 s, two bricks of 1e5 pixels each on one worker: 0.22 s of
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dvr_mi.distributed.balance import balanced, worker_loads
 from dvr_mi.render.camera import look_at, pixel_rectangle
 from dvr_mi.space.geometry import box_corners
 
@@ -37,11 +39,12 @@ class BrickCosts:
 
     def frame(self, pixels, workers, frame_pixels):
         """Predicted seconds of a frame whose bricks trace ``pixels`` (one entry a brick), spread
-        over ``workers`` as the renderer spreads them (each to the worker with the fewest)."""
-        load = np.zeros(workers)
-        for k, p in enumerate(pixels):
-            load[k % workers] += self.a + self.b * p
-        return float(load.max() + self.c * (sum(pixels) + frame_pixels) + self.t * (len(pixels) + 1))
+        over ``workers`` as the renderer spreads them: dealt in turn, then swapped by their
+        times (:func:`dvr_mi.distributed.balance.balanced`)."""
+        costs = {k: self.a + self.b * p for k, p in enumerate(pixels)}
+        homes, _ = balanced(costs, {k: k % workers for k in costs})
+        load = max(worker_loads(costs, homes).values())
+        return float(load + self.c * (sum(pixels) + frame_pixels) + self.t * (len(pixels) + 1))
 
 
 def fit(bricks, frames, frame_pixels):

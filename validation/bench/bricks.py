@@ -4,7 +4,8 @@ rendered at 512^2 in bricks on a LocalCluster of 1 and of 2 workers
 fresh process, its second frame). Prints, per cluster: the time to load the bricks, the first frame (compiling in
 every worker), the warm frame (median, the camera turned before each), the compositing share of
 the warm frame, the pixels the bricks traced (in frames), each worker's peak memory and the
-largest difference to the single render; then the ratios to the single process.
+largest difference to the single render, the bricks swapped between workers by their times;
+then the ratios to the single process.
 
 With ``--zarr --workers K --limit-mib L`` the volume is a chunked, compressed Zarr array and each
 of K workers runs under a ``memory_limit`` of L MiB (a worker over it would be restarted by its
@@ -14,7 +15,8 @@ A benchmark, not a test: prints a table and writes JSON with --json.
 
     python -m dvr_mi.validation.bench.bricks [--size 512] [--res 512] [--bricks 8] [--frames 5] [--json out.json]
     python -m dvr_mi.validation.bench.bricks --size 864 --zarr --workers 8 --bricks 48 --limit-mib 1230
-    python -m dvr_mi.validation.bench.bricks --threads 1      (scaling as on cores of their own, and the cost model)
+    python -m dvr_mi.validation.bench.bricks --threads 1      (scaling as on cores of their own, what two
+                                                              one-thread processes at once can give here, the cost model)
 """
 from __future__ import annotations
 
@@ -49,7 +51,8 @@ MODULE = "dvr_mi.validation.bench.bricks"
 
 
 def child(argv):
-    """The single-process render of the scene file, in this (fresh) process: its time and peak memory, the image saved."""
+    """The single-process render of the scene file, in this (fresh) process: its time (the median
+    of argv[3] warm frames, default 1) and peak memory, the image saved."""
     import drjit as dr
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
@@ -58,8 +61,11 @@ def child(argv):
         dr.set_thread_count(int(argv[2]))
     scene = mi.load_file(argv[0])
     img = mi.render(scene); dr.eval(img); dr.sync_thread()
-    t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
-    seconds = time.perf_counter() - t
+    times = []
+    for _ in range(int(argv[3]) if len(argv) > 3 else 1):
+        t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
+        times.append(time.perf_counter() - t)
+    seconds = float(np.median(times))
     np.save(argv[1], np.array(img))
     print(json.dumps({"seconds": seconds, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
     return 0
@@ -107,6 +113,22 @@ def _reset_peak():
 def peak_mib(client):
     """Peak resident memory of each worker process (MiB)."""
     return sorted(client.run(_peak).values())
+
+
+def side_by_side(scene, folder, frames=5):
+    """What two one-thread processes can give on this machine: the single render's warm frame
+    (median of ``frames``) alone, then in two processes at once (they share the memory bus and
+    the last-level cache); printed, and returned: {alone_s, together_s (each's), ceiling (the
+    most two workers can be faster than one: 2 alone / together)}."""
+    from concurrent.futures import ThreadPoolExecutor
+    out = [os.path.join(folder, f"pair{i}.npy") for i in range(3)]
+    alone = fresh_process_json(MODULE, scene, out[0], 1, frames)["seconds"]
+    with ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(lambda o: fresh_process_json(MODULE, scene, o, 1, frames)["seconds"], out[1:]))
+    ceiling = 2 * alone / max(together)
+    print(f"one thread a process, the single render's warm frame: alone {alone:.2f} s, two processes at once "
+          f"{', '.join(f'{t:.2f}' for t in together)} s: two workers can be at most {ceiling:.2f}x faster than one")
+    return {"alone_s": alone, "together_s": together, "ceiling": ceiling}
 
 
 def warm_frames(renderer, frames, spent):
@@ -167,6 +189,8 @@ def main(argv=None):
     single = fresh_process_json(MODULE, scene, ref_path, args.threads)
     ref = np.load(ref_path)[..., :3]
     print(f"single process: {single['seconds']:.2f} s a warm frame, peak {single['peak_mib']:.0f} MiB")
+    if args.threads == 1:
+        single["side_by_side"] = side_by_side(scene, folder)
 
     rows, out = [], {"machine": machine_info(), "volume_mib": volume_mib, "size": args.size, "res": args.res,
                      "bricks": args.bricks, "single": single, "memory_limit_mib": args.limit_mib or None,
@@ -196,6 +220,7 @@ def main(argv=None):
                     first_s = time.perf_counter() - t0
                     err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
                     seconds, comp, bricks, records = warm_frames(r, args.frames, spent)
+                    moves = r.balance_moves
                     measured[workers] = (bricks, records)
                     (pieces,) = r.pieces()
                     traced = sum(p.pixels.shape[0] * p.pixels.shape[1] for p in pieces[:-1] if p.pixels is not None)
@@ -205,8 +230,9 @@ def main(argv=None):
             share = traced / (args.res * args.res)
             out[f"workers_{workers}"] = {"load_s": load_s, "first_frame_s": first_s, "seconds": seconds,
                                          "composite_s": comp, "peak_mib": peaks, "max_rel_diff": err,
-                                         "pixels_traced_frames": share, "workers_restarted": restarted}
-            rows.append((workers, load_s, first_s, seconds, comp / seconds, share, peaks, err, restarted))
+                                         "pixels_traced_frames": share, "workers_restarted": restarted,
+                                         "bricks_swapped": moves}
+            rows.append((workers, load_s, first_s, seconds, comp / seconds, share, peaks, err, restarted, moves))
     finally:
         B.composite_pieces = original
     times = {row[0]: row[3] for row in rows}
@@ -214,13 +240,15 @@ def main(argv=None):
         out["one_worker_over_single"] = times[1] / single["seconds"]
     if 2 in times:
         out["single_over_two_workers"] = single["seconds"] / times[2]
+    if 1 in times and 2 in times:
+        out["one_over_two_workers"] = times[1] / times[2]
     print(f"\n{args.bricks} bricks resident, {args.res}^2 frames, warm frame: median of {args.frames}, "
           f"the camera turned before each")
     print(f"{'workers':>8} {'load s':>7} {'1st frame s':>12} {'warm frame s':>13} {'compositing':>12} "
-          f"{'pixels traced':>14} {'peak MiB per worker':>24} {'max rel diff':>13} {'restarted':>10}")
-    for w, ls, fs, s, c, px, p, e, rs in rows:
+          f"{'pixels traced':>14} {'peak MiB per worker':>24} {'max rel diff':>13} {'restarted':>10} {'swapped':>8}")
+    for w, ls, fs, s, c, px, p, e, rs, mv in rows:
         print(f"{w:>8} {ls:>7.2f} {fs:>12.2f} {s:>13.2f} {100 * c:>11.1f}% {px:>13.2f}x "
-              f"{', '.join(f'{x:.0f}' for x in p):>24} {e:>13.2e} {rs:>10}")
+              f"{', '.join(f'{x:.0f}' for x in p):>24} {e:>13.2e} {rs:>10} {mv:>8}")
     limit = f", each worker's memory_limit {args.limit_mib} MiB" if args.limit_mib else ""
     print(f"single process {single['seconds']:.2f} s (volume {volume_mib:.0f} MiB{limit}); "
           + "; ".join(f"{k.replace('_', ' ')} = {v:.2f}" for k, v in out.items() if k.endswith(("_single", "_workers"))))
