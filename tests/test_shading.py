@@ -132,14 +132,54 @@ def test_phong_matches_the_seed_formula_in_float64(gradient, two_sided):
     assert np.abs(L - flat).max() > 0.05        # shading changes the image
 
 
-def phong_scene(**kw):
+@pytest.mark.parametrize("skipping", [True, False])
+def test_phong_reads_value_and_gradient_in_one_texel_bit_for_bit(monkeypatch, tmp_path, skipping):
+    """A Phong sample reads its data value and its gradient from one 4-channel texel per corner
+    (gx, gy, gz, f): for a volume file (placed by the project's reader) the frame is bit for bit
+    the one that reads the value from the volume and the gradient again in the shading, with
+    and without empty-space skipping; for a gridvolume placed by its own ``to_world`` (a
+    float32 inverse Mitsuba keeps to itself) the sample values agree to float32 rounding. The
+    texels' gradient is the field's central differences."""
+    np.save(tmp_path / "sphere.npy", sphere_field().astype(np.float32))
+    rng = np.random.default_rng(3)
+    o = np.stack([rng.uniform(-0.8, 0.8, 256), rng.uniform(-0.8, 0.8, 256), np.full(256, 4.0)], 1)
+    d = np.tile([0.1, -0.05, -1.0], (256, 1))
+    scenes = {"file": phong_scene(empty_space_skipping=skipping, volume=str(tmp_path / "sphere.npy")),
+              "gridvolume": phong_scene(empty_space_skipping=skipping)}
+    ours = {k: render_rays(sc, o, d) for k, sc in scenes.items()}
+    prepare = SceneMedia.prepare_gradients
+
+    def separately(self, mode):
+        prepare(self, mode)
+        for a in self.adapters:
+            a.texels = None
+        self.texels_everywhere = False
+    monkeypatch.setattr(SceneMedia, "prepare_gradients", separately)
+    theirs = {k: render_rays(sc, o, d) for k, sc in scenes.items()}
+    assert np.array_equal(ours["file"], theirs["file"]) and ours["file"].std() > 0.01
+    assert np.abs(ours["gridvolume"] - theirs["gridvolume"]).max() < 1e-6
+    monkeypatch.undo()
+    media = SceneMedia(scenes["file"])
+    media.prepare_gradients("precomputed")
+    adapter = media.adapters[0]
+    p = mi.Point3f(*[mi.Float(v) for v in rng.uniform(-1.0, 1.0, (3, 500))])
+    g, s = adapter.texels.eval_with_value(p)
+    assert np.array_equal(np.array(s), np.array(adapter.medium.eval_data(p)))
+    g_ref = media.gradient(mi.UInt32(0), p, "on_the_fly", mi.Bool(True))[0]
+    inner = np.all(np.abs(np.array(p)) < 0.8, axis=0)             # on-the-fly differs in the clamped rim
+    assert np.allclose(np.array(g)[:, inner], np.array(g_ref)[:, inner], rtol=0.05, atol=0.05)
+
+
+def phong_scene(volume=None, **kw):
+    """The sphere field's Phong scene (``volume``: a file of it instead of a gridvolume)."""
+    data = {"data": grid_volume(sphere_field())} if volume is None else {"filename": volume}
     return mi.load_dict({
         "type": "scene",
         "integrator": {"type": "dvr", "jitter": False, "termination": 1.0, **{"shading": "phong", **kw}},
         "env": {"type": "constant", "radiance": BG},
         "sun": {"type": "directional", "direction": (-LIGHT_TO).tolist(), "irradiance": IRRADIANCE},
         "cube": {"type": "cube", "bsdf": {"type": "null"},
-                 "interior": {"type": "tfmedium", "data": grid_volume(sphere_field()), "transfer_function": TF}}})
+                 "interior": {"type": "tfmedium", **data, "transfer_function": TF}}})
 
 
 def test_split_shades_phong_at_its_quadrature_nodes():

@@ -141,6 +141,9 @@ class TFAdapter:
         self.transfer_function = medium
         self.cuts = medium.cuts
         self._grads = None
+        #: the precomputed gradients' texels, where a primal pass's shading reads them: the data
+        #: value is then read from them too (set by SceneMedia.prepare_gradients), else None
+        self.texels = None
         self.grid = None               # macrocells, set by SceneMedia.prepare_skipping
         self.adjoint = None            # the dr.ADMode of an adjoint pass (set by SceneMedia)
 
@@ -151,21 +154,36 @@ class TFAdapter:
         with dr.resume_grad():
             return not dr.grad_enabled(self.medium.tf_values.array)
 
-    @dr.syntax
     def optics(self, p, wavelengths, active):
-        """The medium's ``eval_optics``; with empty-space skipping, the lookup table is read
-        only where the data value can have a non-zero extinction (a branch, per packet; not in
-        adjoint passes, which use masks, and whose reverse-mode table lookups accumulate per
-        thread)."""
-        if dr.hint(self.grid is None or self.adjoint is not None, mode="scalar"):
-            return self.medium.eval_optics(p, wavelengths, active, expand=self.adjoint == dr.ADMode.Backward)
+        """(sigma_t, colour) at points p (:meth:`sample`)."""
+        sigma, colour, _ = self.sample(p, wavelengths, active)
+        return sigma, colour
+
+    @dr.syntax
+    def sample(self, p, wavelengths, active):
+        """(sigma_t, colour, gradient) at points p: the medium's ``eval_optics``; with empty-space
+        skipping, the lookup table is read only where the data value can have a non-zero
+        extinction (a branch, per packet; not in adjoint passes, which use masks, and whose
+        reverse-mode table lookups accumulate per thread). Where the shading reads precomputed
+        gradients (``texels``), the data value and the gradient are read together, one
+        packet of the texels a corner (``gradient``; else None): the same value, bit for bit."""
+        if dr.hint((self.grid is None and self.texels is None) or self.adjoint is not None, mode="scalar"):
+            sigma, colour = self.medium.eval_optics(p, wavelengths, active, expand=self.adjoint == dr.ADMode.Backward)
+            return sigma, colour, None
         m = self.medium
         active = mi.Bool(active) & m.contains(p)
-        s = m.eval_data(p, active)
+        g = None
+        if dr.hint(self.texels is None, mode="scalar"):
+            s = m.eval_data(p, active)
+        else:
+            g, s = self.texels.eval_with_value(p, active)
+        if dr.hint(self.grid is None, mode="scalar"):
+            sigma, colour = m.classify(s, wavelengths, active)
+            return sigma, colour, g
         sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
         if active & m.may_extinguish(s):
             sigma, colour = m.classify(s, wavelengths, active)
-        return sigma, colour
+        return sigma, colour, g
 
     def clip(self, ray, a, b):
         hit, t0, t1 = self.medium.intersect_aabb(ray)

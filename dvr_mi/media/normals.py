@@ -51,15 +51,22 @@ def central_differences(array, unit_to_world):
     return out
 
 
-def central_differences_jit(tensor, unit_to_world):
+def gradient_texels(tensor, unit_to_world):
     """:func:`central_differences` computed by Dr.Jit from the volume's own (Z, Y, X, 1) tensor,
-    into a (Z, Y, X, 3) tensor: no numpy copies, so a 512^3 volume needs only its 1.5 GiB
-    of gradients on top of itself."""
+    with the value itself beside each voxel's gradient: a (Z, Y, X, 4) tensor (gx, gy, gz, f),
+    no numpy copies (a 512^3 volume needs its 2 GiB of texels on top of itself). Four channels
+    make a voxel's texel one aligned 16-byte packet, which Dr.Jit gathers in one load (a
+    3-channel one takes three), and the value in it lets a sample read both at once.
+
+    >>> t = gradient_texels(mi.TensorXf(np.arange(4.0, dtype=np.float32), (1, 1, 4, 1)), np.diag([4.0, 1, 1]))
+    >>> np.array(t)[0, 0, :, 0].tolist(), np.array(t)[0, 0, :, 3].tolist()  # slope 1 a world unit; the values
+    ([0.5, 1.0, 1.0, 0.5], [0.0, 1.0, 2.0, 3.0])
+    """
     Z, Y, X = tensor.shape[:3]
     n = X * Y * Z
     data = tensor.array
     M = np.linalg.inv(np.asarray(unit_to_world, np.float64)).T * np.array([X, Y, Z], np.float64)[None, :]
-    out = dr.zeros(mi.Float, 3 * n)
+    out = dr.zeros(mi.Float, 4 * n)
     idx = dr.arange(mi.UInt32, n)
     coords = [idx % X, (idx // X) % Y, idx // (X * Y)]
     strides = [1, X, X * Y]
@@ -72,33 +79,41 @@ def central_differences_jit(tensor, unit_to_world):
         g.append(0.5 * (dr.gather(mi.Float, data, up) - dr.gather(mi.Float, data, down)))
     for i in range(3):
         comp = sum(float(M[i, j]) * g[j] for j in range(3) if M[i, j] != 0.0) if np.any(M[i] != 0) else mi.Float(0.0)
-        dr.scatter(out, comp, idx * 3 + i)
+        dr.scatter(out, comp, idx * 4 + i)
         dr.eval(out)                                          # one component at a time
-    return mi.TensorXf(out, shape=(Z, Y, X, 3))
+    dr.scatter(out, dr.gather(mi.Float, data, idx), idx * 4 + 3)
+    dr.eval(out)
+    return mi.TensorXf(out, shape=(Z, Y, X, 4))
 
 
 class GradientTexture:
-    """A precomputed world-space gradient grid, trilinearly interpolated at world points.
+    """A precomputed world-space gradient grid, trilinearly interpolated at world points, the
+    field's own values beside it (:func:`gradient_texels`).
 
-    The (Z, Y, X, 3) gradients are kept as they are built, in one flat array, and interpolated
-    here (cell-centred, clamped at the border: what ``mi.Texture3f`` does). A 3-channel
-    ``mi.Texture3f`` would pad its storage to 4 channels and copy: 4 GiB more at 512^3
-    (measured), where this keeps the 1.5 GiB of the gradients themselves."""
+    The (Z, Y, X, 4) texels are kept as they are built, in one flat array, and interpolated here
+    (cell-centred, clamped at the border: what ``mi.Texture3f`` does, and bit for bit its values
+    where the fourth channel is read). A ``mi.Texture3f`` of them would copy them: 2 GiB more at
+    512^3."""
 
     def __init__(self, tensor, world_to_unit):
         """``tensor``: the volume's (Z, Y, X, 1) data; ``world_to_unit``: ScalarTransform4f
         mapping world points into the grid's unit cube."""
         lin = np.array(world_to_unit.matrix, np.float64)[:3, :3]
-        grads = central_differences_jit(tensor, np.linalg.inv(lin))
-        self.values = grads.array
-        Z, Y, X = grads.shape[:3]
+        texels = gradient_texels(tensor, np.linalg.inv(lin))
+        self.values = texels.array
+        Z, Y, X = texels.shape[:3]
         # read from memory: a grid of another resolution reuses the kernel
         c = KernelConstants([X, Y, Z], mi.UInt32)
         self.res = [c[i] for i in range(3)]
         self.world_to_unit = world_to_unit
 
+    def eval_with_value(self, p, active=True):
+        """(the gradient, the field's value) at world points p: one packet gather a corner."""
+        v = trilinear(self.values, self.res, self.world_to_unit, p, mi.Vector4f, active)
+        return mi.Vector3f(v.x, v.y, v.z), v.w
+
     def eval(self, p, active=True):
-        return trilinear(self.values, self.res, self.world_to_unit, p, mi.Vector3f, active)
+        return self.eval_with_value(p, active)[0]
 
 
 def on_the_fly(field, p, h, active=True):

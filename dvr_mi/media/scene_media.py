@@ -22,6 +22,9 @@ class SceneMedia:
         :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone); ``cuts``:
         the render's clipping planes and crop box (:class:`dvr_mi.space.cuts.Cuts`; None: none)."""
         self.adjoint, self.cuts = adjoint, cuts
+        #: whether every medium reads its data from precomputed gradient texels (set by
+        #: :meth:`prepare_gradients`): samples then come with their gradients
+        self.texels_everywhere = False
         self.store = FrameStore() if store is None else store
         #: What the render's quadrature rule prepared of each medium (:meth:`prepare_rule`), in
         #: the order of the adapters; read per lane through :meth:`each_prepared`.
@@ -119,6 +122,17 @@ class SceneMedia:
         return self.each_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
+    def eval_with_gradient(self, idx, p, wavelengths, active):
+        """(sigma_t, colour, gradient): :meth:`eval`, and where every medium reads its data from
+        precomputed gradient texels (:meth:`prepare_gradients`) the field's gradient and its flat
+        threshold, read with the data (as :meth:`gradient` gives them); else None."""
+        if not self.texels_everywhere:
+            return (*self.eval(idx, p, wavelengths, active), None)
+        sigma, colour, g, floor = self.each_medium(
+            idx, active, lambda ad, m: (*ad.sample(p, wavelengths, m), mi.Float(ad.gradients().floor)),
+            (mi.Spectrum(0.0), mi.Spectrum(0.0), mi.Vector3f(0.0), mi.Float(1.0)))
+        return sigma, colour, (g, floor)
+
     # -- pre-integrated steps ------------------------------------------------------------------
     @staticmethod
     def no_field():
@@ -161,13 +175,18 @@ class SceneMedia:
     def prepare_gradients(self, mode):
         """Build what gradients need (flat thresholds, precomputed textures) now, before any
         kernel is traced: data created while a symbolic loop is recorded would not outlive it.
-        In an adjoint pass precomputed gradients of grad-enabled data are built attached to it."""
+        In an adjoint pass precomputed gradients of grad-enabled data are built attached to it;
+        in a primal pass a ``tfmedium`` reads its data values from the precomputed texels
+        (the adapter's ``texels``)."""
         for adapter in self.adapters:
             g = adapter.gradients()
             if g is not None and mode == "precomputed":
                 if self.adjoint is not None:
                     g.attach(self.adjoint)
-                g.precomputed()
+                texels = g.precomputed()
+                if self.adjoint is None and hasattr(adapter, "texels"):
+                    adapter.texels = texels
+        self.texels_everywhere = all(getattr(a, "texels", None) is not None for a in self.adapters)
 
     def gradient(self, idx, p, mode, active):
         """(world-space gradient of the medium's scalar field, |gradient| below which it counts

@@ -159,8 +159,9 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
      * - gradient
        - |string|
        - Normals for ``phong``: ``precomputed`` (central differences at the voxel centres,
-         trilinearly interpolated) or ``on_the_fly`` (central differences of the interpolated
-         field at the sample). (Default: ``precomputed``)
+         trilinearly interpolated; 16 bytes a voxel, the value beside its gradient, so that a
+         sample reads both at once) or ``on_the_fly`` (central differences of the interpolated
+         field at the sample: six more lookups, no memory). (Default: ``precomputed``)
      * - ambient
        - |float| or |rgb|
        - Ambient light I_a of ``phong``. (Default: the constant environment's radiance, else 1)

@@ -108,12 +108,12 @@ def seen_at(ctx, L, T, tau, inputs, pass_: Pass) -> Seen:
                 shade=ctx.shade)
 
 
-def shading(ctx, seg, p, sigma, c, active, inputs):
-    """(emitted colour, sigma) of a step: the shading mode's at p, or the colour itself where
-    the rule shaded its own nodes."""
+def shading(ctx, seg, p, optics, active, inputs):
+    """(emitted colour, sigma) of a step (its :class:`dvr_mi.rules.steps.StepOptics`): the shading
+    mode's at p, or the colour itself where the rule shaded its own nodes."""
     if ctx.rule.node_shading:
-        return c, sigma
-    return ctx.shade(seg, p, sigma, c, active, inputs)
+        return optics.colour, optics.sigma
+    return ctx.shade(seg, p, optics.sigma, optics.colour, active, inputs, optics.gradient)
 
 
 @dr.syntax
@@ -148,12 +148,13 @@ def march_front_to_back(ctx, seg, inputs, acc: Radiance, active, pass_: Pass = P
         if evaluate:
             with dr.resume_grad(when=not primal):
                 seen = seen_at(ctx, L, T, tau, inputs, pass_)
-                sigma, c, carry, tangent = rule.optics(media, seg, step, carry, sample, seen=seen)
+                optics = rule.optics(media, seg, step, carry, sample, seen=seen)
+                carry, tangent = optics.carry, optics.tangent
                 # the primal shades only what is seen; the adjoint also what has a derivative
-                shaded = sample & (dr.max(sigma) > 0.0) if primal else sample
+                shaded = sample & (dr.max(optics.sigma) > 0.0) if primal else sample
                 evaluate = shaded if primal else True
                 if evaluate:
-                    Le, sigma = shading(ctx, seg, p, sigma, c, shaded, inputs)
+                    Le, sigma = shading(ctx, seg, p, optics, shaded, inputs)
                     tau_k = (sigma[0] if ctx.grey else sigma) * step.h
                     if dr.hint(primal, mode="scalar"):
                         L, L_comp, tau, tau_comp, T = over(L, L_comp, T, tau, tau_comp, tau_k, Le)
@@ -185,8 +186,9 @@ def march_back_to_front(ctx, seg, inputs, C, active):
         k -= 1
         step = rule.step(seg, k)
         p = seg.at(step.t)
-        sigma, c, carry, _ = rule.optics(media, seg, step, carry, active, forward=False, seen=seen)
-        Le, sigma = shading(ctx, seg, p, sigma, c, active, inputs)
+        optics = rule.optics(media, seg, step, carry, active, forward=False, seen=seen)
+        carry = optics.carry
+        Le, sigma = shading(ctx, seg, p, optics, active, inputs)
         C, comp = under(C, comp, alpha_from_optical_depth(sigma * step.h), Le)
         active &= k > 0
     return compensated(C, comp)

@@ -76,8 +76,10 @@ class Emission:
         if self.modulate or self.needs_gradient:
             media.prepare_gradients(params.gradient)
 
-    def gradient(self, idx, p, active):
-        return self.media.gradient(idx, p, self.params.gradient, active)
+    def gradient(self, idx, p, active, known=None):
+        """(the field's gradient at p, its flat threshold): ``known`` where given (read with the
+        data), else read now."""
+        return known if known is not None else self.media.gradient(idx, p, self.params.gradient, active)
 
     def opacity(self, g):
         """The gradient-opacity factor of the extinction where the field's gradient is g."""
@@ -96,13 +98,14 @@ class Emission:
         g, _ = self.gradient(idx, p, active)
         return None, self.opacity(g)
 
-    def __call__(self, seg, p, sigma, colour, active, inputs=None):
+    def __call__(self, seg, p, sigma, colour, active, inputs=None, gradient=None):
         """(emitted colour, sigma_t) of the sample at the world point p of the segment ``seg``
         (its medium, its ray's direction and wavelengths; :class:`dvr_mi.rules.steps.Segment`)
         whose classification is (sigma, colour); ``inputs``: the ray's
-        :class:`dvr_mi.render.context.RayInputs`."""
+        :class:`dvr_mi.render.context.RayInputs`; ``gradient``: (the field's gradient at p, its
+        flat threshold) where the rule read it with the data (None: read here)."""
         if self.modulate:
-            g, _ = self.gradient(seg.idx, p, active)
+            g, _ = self.gradient(seg.idx, p, active, gradient)
             sigma = self.modulated(sigma, g)
         return colour, sigma
 
@@ -130,15 +133,16 @@ class Phong(Emission):
             return mi.Spectrum(1.0)
         return mi.Spectrum(self.ambient)
 
-    def __call__(self, seg, p, sigma, colour, active, inputs=None):
-        F, g = self.lighting(seg.idx, p, -seg.ray.d, seg.ray.wavelengths, active)
+    def __call__(self, seg, p, sigma, colour, active, inputs=None, gradient=None):
+        F, g = self.lighting(seg.idx, p, -seg.ray.d, seg.ray.wavelengths, active, gradient)
         return colour * F, self.modulated(sigma, g)
 
-    def lighting(self, idx, p, wo, wavelengths, active):
+    def lighting(self, idx, p, wo, wavelengths, active, gradient=None):
         """(F, the field's gradient) at p: the factor the classified colour is multiplied by,
-        k_a I_a + sum_lights I (k_d N . L + k_s (R . V)^n) (ambient only without a normal)."""
+        k_a I_a + sum_lights I (k_d N . L + k_s (R . V)^n) (ambient only without a normal);
+        ``gradient``: as :meth:`Emission.__call__`'s."""
         P = self.params
-        g, floor = self.gradient(idx, p, active)
+        g, floor = self.gradient(idx, p, active, gradient)
         norm = dr.norm(g)
         has_normal = active & (norm > floor) & dr.isfinite(norm)
         N = dr.select(has_normal, -g / dr.maximum(norm, 1e-30), 0.0)
@@ -185,10 +189,10 @@ class SingleScatter(Emission):
             out = dr.select(sel, mi.Float(val[0] if dr.size_v(val) > 0 and not isinstance(val, mi.Float) else val), out)
         return out
 
-    def __call__(self, seg, p, sigma, colour, active, inputs=None):
+    def __call__(self, seg, p, sigma, colour, active, inputs=None, gradient=None):
         idx, wo, wavelengths = seg.idx, -seg.ray.d, seg.ray.wavelengths
         if self.modulate:
-            g, _ = self.gradient(idx, p, active)
+            g, _ = self.gradient(idx, p, active, gradient)
             sigma = self.modulated(sigma, g)
         lit = active & dr.any(colour > 0)
         inscatter = mi.Spectrum(0.0)

@@ -8,7 +8,7 @@ import mitsuba as mi
 
 from .compositing import largest
 from .preintegrated.rule import PreintegratedRule
-from .steps import Seen, Segment, Step, step_optics
+from .steps import Seen, Segment, Step, StepOptics, step_optics
 
 
 class AdaptiveRule(PreintegratedRule):
@@ -56,7 +56,7 @@ class AdaptiveRule(PreintegratedRule):
         tau, C = self.refine(media, seg, step, front, back, seen, active)
         h = step.h
         sigma, colour = step_optics(tau, C, h, 1.0 - dr.exp(-tau))
-        return sigma, colour, carry, None
+        return StepOptics(sigma, colour, carry)
 
     @dr.syntax
     def refine(self, media, seg: Segment, step: Step, front, back, seen: Seen, active):

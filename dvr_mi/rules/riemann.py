@@ -6,7 +6,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .projection import IsoHit, Projection
-from .steps import NO_SAMPLE, Segment, Step, StepRange
+from .steps import NO_SAMPLE, Segment, Step, StepOptics, StepRange
 
 class RiemannRule:
     """The classical Riemann sum: steps of length dx from a, the last one clipped to b, each sampled
@@ -86,14 +86,13 @@ class RiemannRule:
         """The carry before the first step (nothing)."""
         return mi.UInt32(NO_SAMPLE)
 
-    def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None):
-        """(sigma_k, c_k, carry, tangent) of the step: the medium at its sample. ``forward``: the
-        march runs front to back; ``seen``: the :class:`dvr_mi.rules.steps.Seen` state of a front-to-back march (the
-        adaptive rule's tolerance is relative to the radiance). ``tangent``: in an adjoint pass of
-        a rule that propagates the step's own contributions, their forward-mode image (None: the
-        march propagates the step)."""
-        sigma, c = media.eval(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)
-        return sigma, c, carry, None
+    def optics(self, media, seg: Segment, step: Step, carry, active, forward=True, seen=None) -> StepOptics:
+        """The step's :class:`dvr_mi.rules.steps.StepOptics`: the medium at its sample, with the
+        field's gradient there where the media read it with the data. ``forward``: the march
+        runs front to back; ``seen``: the :class:`dvr_mi.rules.steps.Seen` state of a
+        front-to-back march (the adaptive rule's tolerance is relative to the radiance)."""
+        sigma, c, gradient = media.eval_with_gradient(seg.idx, seg.at(step.t), seg.ray.wavelengths, active)
+        return StepOptics(sigma, c, carry, None, gradient)
 
     @dr.syntax
     def project(self, media, seg: Segment, acc: Projection, active, steps: StepRange) -> Projection:

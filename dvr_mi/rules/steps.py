@@ -57,6 +57,22 @@ class Seen:
 
 
 @dataclass
+class StepOptics:
+    """What a rule gives of one step (:meth:`dvr_mi.rules.riemann.RiemannRule.optics`): its
+    extinction ``sigma`` and colour ``colour``, the ``carry`` it hands the next step, ``tangent``
+    (in an adjoint pass of a rule that propagates its own contributions, their forward-mode
+    image; else None) and ``gradient``: (the field's gradient, the magnitude below which it
+    counts as zero) at the step's shading point where the rule read it with the data (the
+    precomputed texels: :meth:`dvr_mi.media.scene_media.SceneMedia.eval_with_gradient`), else
+    None (the shading reads it)."""
+    sigma: object
+    colour: object
+    carry: object
+    tangent: object = None
+    gradient: object = None
+
+
+@dataclass
 class Step:
     """Step k of a segment: shaded at t, of length h, skipped only where [lo, hi] is empty."""
     k: mi.UInt32

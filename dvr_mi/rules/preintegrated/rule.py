@@ -12,7 +12,7 @@ import mitsuba as mi
 
 from ..compositing import Replay
 from ..riemann import RiemannRule
-from ..steps import NO_SAMPLE, Segment, Step
+from ..steps import NO_SAMPLE, Segment, Step, StepOptics
 from .tables import AttachedKnots, LinearEnds, TransferFunctionSegments, segment_integral, segment_replay
 
 
@@ -242,7 +242,7 @@ class PreintegratedRule(RiemannRule):
             ends, h, wavelengths = StepEnds(seg.at(step.lo), seg.at(step.hi), front, back), step.h, seg.ray.wavelengths
             tangent = media.each_prepared(seg.idx, active, lambda st, m: (
                 st.segment_replay(ends, h, wavelengths, replay, m),), (mi.Spectrum(0.0),))[0]
-        return sigma, c, carry, tangent
+        return StepOptics(sigma, c, carry, tangent)
 
     def depth(self, media, seg: Segment, step: Step, carry, active):
         front, back, carry = self.samples(media, seg, step.k, carry, active, True)

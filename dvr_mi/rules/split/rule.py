@@ -9,7 +9,7 @@ import mitsuba as mi
 from ..compositing import Replay, alpha_from_optical_depth
 from ...core.constants import SHADOW_DEPTH
 from ..preintegrated.rule import PreintegratedRule
-from ..steps import NO_SAMPLE, Segment, Step, step_optics
+from ..steps import NO_SAMPLE, Segment, Step, StepOptics, step_optics
 from .pieces import NodeShading
 from .volume import RaySpan, SplitQuery, SplitVolume
 
@@ -130,7 +130,7 @@ class SplitRule(PreintegratedRule):
         # the opacity the compositing applies to this colour (its series for small depths), so
         # that alpha times the colour is C again
         sigma, colour = step_optics(tau, C, step.h, alpha_from_optical_depth(tau))
-        return sigma, colour, carry, tangent if replay is not None else None
+        return StepOptics(sigma, colour, carry, tangent if replay is not None else None)
 
     def shading_at_nodes(self, seg: Segment, seen):
         """The shading at the quadrature nodes along the segment's ray
