@@ -46,27 +46,39 @@ def ct_head():
     return vol, load_transfer_function(os.path.join(SCENES_DIR, "tf", "ct_bone_skin.json")), 0.5 * min(vol.voxel_size)
 
 
-def timed_side_by_side(scene, integ, peer, repeats):
-    """dvr and VTK timed in turn, one frame of each per round (the machine's slow phases hit
-    both alike): {dvr_s (traced with ``mi.render``), dvr_frozen_s (a frozen frame, the same
-    image, checked), vtk_s: medians; vtk_over_frozen: the median of the rounds' ratios, and
-    its least}, the dvr image."""
-    seeds = iter(range(1, 10_000))
-    frames = FrozenRenderer(scene, integrator=integ)
-    for _ in range(2):                         # records (twice: see FrozenRenderer)
-        frames.render(seed=0)
-    rounds = []
-    for _ in range(repeats + 1):               # the first round compiles the traced frame
-        t_traced = seconds(lambda: mi.render(scene, integrator=integ, seed=next(seeds)))
-        rounds.append((t_traced, seconds(lambda: frames.render(seed=0)), peer.frame()))
-    traced = np.array(mi.render(scene, integrator=integ, seed=0), dtype=np.float64)
-    if not np.array_equal(np.array(frames.render(seed=0), dtype=np.float64), traced):
-        raise SystemExit("compare_vtk: the frozen frame differs from the traced one")
-    t = np.array(rounds[1:])
-    ratios = t[:, 2] / t[:, 1]
-    return {"dvr_s": float(np.median(t[:, 0])), "dvr_frozen_s": float(np.median(t[:, 1])),
-            "vtk_s": float(np.median(t[:, 2])), "vtk_over_frozen": float(np.median(ratios)),
-            "vtk_over_frozen_least": float(ratios.min())}, traced
+class Case:
+    """One case of the comparison: the dvr scene and integrator, its frozen frame and VTK's
+    mapper of the same scene, timed a round at a time (:meth:`round`: one frame traced with
+    ``mi.render``, one frozen, one VTK), so that every case's frames alternate with every
+    other's and the machine's slow phases hit them all alike."""
+
+    def __init__(self, name, scene, integ, peer):
+        self.name, self.scene, self.integ, self.peer = name, scene, integ, peer
+        self.frames = FrozenRenderer(scene, integrator=integ)
+        for _ in range(2):                     # records (twice: see FrozenRenderer)
+            self.frames.render(seed=0)
+        seconds(lambda: mi.render(scene, integrator=integ, seed=0))       # compiles the traced frame
+        self.seeds, self.rounds = iter(range(1, 10_000)), []
+
+    def round(self):
+        traced = seconds(lambda: mi.render(self.scene, integrator=self.integ, seed=next(self.seeds)))
+        self.rounds.append((traced, seconds(lambda: self.frames.render(seed=0)), self.peer.frame()))
+
+    def images(self):
+        """(dvr's image, VTK's); dvr's frozen frame checked equal to its traced one."""
+        traced = np.array(mi.render(self.scene, integrator=self.integ, seed=0), dtype=np.float64)
+        if not np.array_equal(np.array(self.frames.render(seed=0), dtype=np.float64), traced):
+            raise SystemExit(f"compare_vtk: the frozen frame of {self.name} differs from the traced one")
+        return traced, self.peer.image()
+
+    def row(self):
+        """{dvr_s, dvr_frozen_s, vtk_s: medians over the rounds; vtk_over_frozen: the median of
+        the rounds' ratios, and its least}."""
+        t = np.array(self.rounds)
+        ratios = t[:, 2] / t[:, 1]
+        return {"dvr_s": float(np.median(t[:, 0])), "dvr_frozen_s": float(np.median(t[:, 1])),
+                "vtk_s": float(np.median(t[:, 2])), "vtk_over_dvr": float(np.median(t[:, 2] / t[:, 0])),
+                "vtk_over_frozen": float(np.median(ratios)), "vtk_over_frozen_least": float(ratios.min())}
 
 
 def seconds(fn):
@@ -93,51 +105,62 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     vol, tf, step = ct_head()
     os.makedirs(args.out, exist_ok=True)
-    rows = []
-
-    def case(name, scene, integ, volume, volume_tf, image, **peer):
-        peer = vtk_peer.VTKPeer(volume, volume_tf, res=args.res, **peer)
-        try:
-            row, ours = timed_side_by_side(scene, integ, peer, args.repeats)
-            theirs = peer.image()
-        finally:
-            peer.close()
-        for who, im in (("dvr", ours), ("vtk", theirs)):
-            mi.util.write_bitmap(os.path.join(args.out, f"{image}_{who}.png"), im.astype(np.float32), write_async=False)
-        rows.append({"shading": name, **row, "vtk_over_dvr": row["vtk_s"] / row["dvr_s"],
-                     "mean_ciede2000": mean_ciede2000(ours, theirs)})
-
+    cases, images = [], {}
     for shading in ("emission", "phong"):
         # 1 spp, jitter off: one deterministic ray per pixel centre, like VTK
         scene = mi.load_file(SCENE, shading=shading, spp="1", res=str(args.res))
         integ = mi.load_dict({"type": "dvr", "shading": shading, "jitter": False, "step_size": step,
                               "termination": 1 - 1 / 255})
-        case(shading, scene, integ, vol, tf, f"ct_{shading}", **CAMERA, sample_distance=step, background=0.02,
-             shading=PHONG if shading == "phong" else None, light_direction=LIGHT, light_intensity=1.3)
+        peer = vtk_peer.VTKPeer(vol, tf, **CAMERA, res=args.res, sample_distance=step, background=0.02,
+                                shading=PHONG if shading == "phong" else None, light_direction=LIGHT,
+                                light_intensity=1.3)
+        cases.append(Case(shading, scene, integ, peer))
+        images[shading] = f"ct_{shading}"
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
     from dvr_mi.classification.transfer_function import load_transfer_function
     from dvr_mi.volumes.files import load_volume
     ml = load_volume("marschner-lobb:256")   # the generated signal filling [-1, 1]^3
     ml_tf = load_transfer_function(os.path.join(SCENES_DIR, "tf", "marschner_lobb.json"))
     ml_step = 0.5 * 2.0 / 256
-    ml_camera = dict(origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35)
     scene = mi.load_file(os.path.join(SCENES_DIR, "demo.xml"), spp="1", res=str(args.res), n="256")
     integ = mi.load_dict({"type": "dvr", "jitter": False, "step_size": ml_step, "termination": 1 - 1 / 255})
-    case("ML 256^3", scene, integ, ml, ml_tf, "ml256", **ml_camera, sample_distance=ml_step,
-         background=(0.02, 0.02, 0.03))
+    peer = vtk_peer.VTKPeer(ml, ml_tf, origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35,
+                            res=args.res, sample_distance=ml_step, background=(0.02, 0.02, 0.03))
+    cases.append(Case("ML 256^3", scene, integ, peer))
+    images["ML 256^3"] = "ml256"
+    try:
+        for _ in range(args.repeats):
+            for c in cases:
+                c.round()
+        rows = []
+        for c in cases:
+            ours, theirs = c.images()
+            for who, im in (("dvr", ours), ("vtk", theirs)):
+                mi.util.write_bitmap(os.path.join(args.out, f"{images[c.name]}_{who}.png"), im.astype(np.float32),
+                                     write_async=False)
+            rows.append({"shading": c.name, **c.row(), "mean_ciede2000": mean_ciede2000(ours, theirs)})
+        emission, phong = (np.array(c.rounds) for c in cases[:2])
+        shading_cost = {"dvr_frozen": float(np.median(phong[:, 1] / emission[:, 1])),
+                        "vtk": float(np.median(phong[:, 2] / emission[:, 2]))}
+    finally:
+        for c in cases:
+            c.peer.close()
     print(f"CT head {vol.resolution} ({step:.4f} mm) and Marschner-Lobb 256^3 ({ml_step:.5f}), "
           f"{args.res}x{args.res}, 1 ray/pixel")
-    print(f"timed in turn, one frame of each per round, {args.repeats} rounds (medians; VTK/frozen: the median "
+    print(f"timed in turn, a frame of each renderer and case per round, {args.repeats} rounds (medians; VTK/frozen: the median "
           f"of the rounds' ratios, and the least)")
     print(f"{'case':10s} {'dvr s/frame':>12s} {'frozen':>8s} {'VTK s/frame':>12s} {'VTK/dvr':>8s} "
           f"{'VTK/frozen':>11s} {'least':>6s} {'mean dE2000':>12s}")
     for r in rows:
         print(f"{r['shading']:10s} {r['dvr_s']:12.3f} {r['dvr_frozen_s']:8.3f} {r['vtk_s']:12.3f} {r['vtk_over_dvr']:8.2f} "
               f"{r['vtk_over_frozen']:11.2f} {r['vtk_over_frozen_least']:6.2f} {r['mean_ciede2000']:12.2f}")
+    print(f"Phong over emission on the CT head (the median of the rounds' ratios): frozen dvr "
+          f"{shading_cost['dvr_frozen']:.2f}x, VTK {shading_cost['vtk']:.2f}x")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"peak resident memory of this benchmark (both renderers): {peak:.0f} MiB")
     with open(os.path.join(args.out, "compare_vtk.json"), "w") as f:
-        json.dump({"machine": machine_info(), "res": args.res, "step": step, "rows": rows, "peak_rss_mib": peak},
+        json.dump({"machine": machine_info(), "res": args.res, "step": step, "rows": rows,
+                   "phong_over_emission": shading_cost, "peak_rss_mib": peak},
                   f, indent=1)
     return 0
 

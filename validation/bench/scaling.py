@@ -80,7 +80,8 @@ def main(argv=None):
         rows = []
         for c in configs:
             r = run(**c)
-            bound = 3 * 4 * c["size"] ** 3 / 2 ** 20 + 1024
+            # the volume and its copies; Phong's precomputed texels are 4 floats a voxel more
+            bound = (3 if c.get("shading", "emission") == "emission" else 5) * 4 * c["size"] ** 3 / 2 ** 20 + 1024
             row = dict(c, **r, bound_mib=bound, ns_per_sample=1e9 * r["median_s"] / max(r["samples"], 1))
             rows.append(row)
             print(f"{c['size']:>6d}^3 {c['res']:>6d} {c.get('step_factor', 0.5):>6.3f} {c.get('shading', 'emission'):>9s} "

@@ -101,6 +101,25 @@ def grid_build_time(sd, integrator):
     return time.perf_counter() - t0
 
 
+def per_core(rows, srows, res, cores):
+    """Rays and samples a second per core of every configuration and scene (a frame's rays: one
+    per pixel; samples: those evaluated, the ``steps`` AOV), the numbers papers quote (Knoll et al.
+    2011: about 1.1 M rays/s a core on a 2048^2 x 1920 volume with empty-space skipping); printed,
+    and returned as rows."""
+    rays = res * res
+    out = [{"case": r["configuration"], "rays_per_s_core": rays / r["median_s"] / cores,
+            "samples_per_s_core": r["samples"] / r["median_s"] / cores} for r in rows]
+    for r in srows:
+        out.append({"case": f"{r['scene']}: skipping and termination", "rays_per_s_core": rays / r["both_s"] / cores,
+                    "samples_per_s_core": r["samples_on"] / r["both_s"] / cores})
+    print(f"\nPer core ({cores} threads; {res}^2 rays a frame, samples evaluated)")
+    header = f"{'case':72s} {'M rays/s/core':>14s} {'M samples/s/core':>17s}"
+    print(header + "\n" + "-" * len(header))
+    for r in out:
+        print(f"{r['case']:72s} {r['rays_per_s_core'] / 1e6:14.2f} {r['samples_per_s_core'] / 1e6:17.1f}")
+    return out
+
+
 @dr.syntax
 def probe_march(tex, o, d, t0, n, dx):
     """The roofline probe: only the trilinear fetches of the march (same points, same count)."""
@@ -210,6 +229,7 @@ def main(argv=None):
               f"{row['speedup_ert']:6.2f} {row['speedup_ess']:6.2f} {row['speedup_both']:7.2f} "
               f"{row['kernel_speedup_both']:9.2f} {row['samples_off']:12.4g} {row['samples_on']:9.4g} {diff:11.2g}")
     out["skipping"] = srows
+    out["per_core"] = per_core(rows, srows, args.res, machine["threads"])
 
     # -- macrocell size ----------------------------------------------------------------------------
     sizes = (4, 8, 16)
