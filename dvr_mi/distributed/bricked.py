@@ -248,7 +248,7 @@ class BrickedRenderer:
         if self._timed < 2 or len(live) < 2 or any(w not in live for w in self.homes.values()):
             return
         background = len(self.texts) - 1
-        homes, moves = balanced(self.costs, self.homes, movable={background},
+        homes, _ = balanced(self.costs, self.homes, movable={background},
                                 least=max(0.01, self.load_seconds / PAYBACK_FRAMES))
         drops = {}
         for k, w in self.homes.items():

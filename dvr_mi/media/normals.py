@@ -91,9 +91,8 @@ class GradientTexture:
     field's own values beside it (:func:`gradient_texels`).
 
     The (Z, Y, X, 4) texels are kept as they are built, in one flat array, and interpolated here
-    (cell-centred, clamped at the border: what ``mi.Texture3f`` does, and bit for bit its values
-    where the fourth channel is read). A ``mi.Texture3f`` of them would copy them: 2 GiB more at
-    512^3."""
+    (cell-centred, clamped at the border: what ``mi.Texture3f`` does, and, where the grid's
+    placement is the volume's own, bit for bit its values in the fourth channel)."""
 
     def __init__(self, tensor, world_to_unit):
         """``tensor``: the volume's (Z, Y, X, 1) data; ``world_to_unit``: ScalarTransform4f
