@@ -2,7 +2,8 @@
 rendered at 512^2 in bricks on a LocalCluster of 1 and of 2 workers
 (:class:`dvr_mi.bricked.BrickedRenderer`), against the single-process render of the same scene (a
 fresh process, its second frame). Prints, per cluster: the time to load the bricks, the first frame (compiling in
-every worker), the warm frame (median, the camera turned before each), the compositing share of
+every worker), the warm frame (median, the camera turned before each; both clusters alive, their frames in
+turn), the compositing share of
 the warm frame, the pixels the bricks traced (in frames), each worker's peak memory and the
 largest difference to the single render, the bricks swapped between workers by their times;
 then the ratios to the single process.
@@ -21,6 +22,7 @@ A benchmark, not a test: prints a table and writes JSON with --json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -131,28 +133,39 @@ def side_by_side(scene, folder, frames=5):
     return {"alone_s": alone, "together_s": together, "ceiling": ceiling}
 
 
-def warm_frames(renderer, frames, spent):
-    """(median seconds of ``frames`` warm frames, the camera turned a little before each (a
-    camera move on resident bricks), the compositing seconds among them, what the cost model is
-    fitted on: each brick's (traced pixels, seconds), each frame's (seconds, its bricks' seconds
-    summed per worker, its composite's seconds, its traced pixels, its bricks))."""
-    times, spent["composite"], bricks, records = [], 0.0, [], []
-    for i in range(frames):
-        renderer.set_camera(angle=0.02 * (i + 1))
-        before = spent["composite"]
+class WarmFrames:
+    """The warm frames of one cluster's renderer, taken one at a time (:meth:`frame`), so that
+    the clusters' frames alternate (the machine's slow phases hit them alike): each frame's
+    seconds, the camera turned a little before each (a camera move on resident bricks), its
+    compositing seconds, and what the cost model is fitted on: each brick's (traced pixels,
+    seconds), each frame's (seconds, its bricks' seconds summed per worker, its composite's
+    seconds, its traced pixels, its bricks)."""
+
+    def __init__(self, renderer, spent):
+        self.renderer, self.spent = renderer, spent
+        self.times, self.composite, self.bricks, self.records = [], 0.0, [], []
+
+    def frame(self, i):
+        r = self.renderer
+        r.set_camera(angle=0.02 * (i + 1))
+        before = self.spent["composite"]
         t0 = time.perf_counter()
-        (pieces,) = renderer.pieces()
-        renderer.whole(pieces)
-        times.append(time.perf_counter() - t0)
+        (pieces,) = r.pieces()
+        r.whole(pieces)
+        self.times.append(time.perf_counter() - t0)
+        composite = self.spent["composite"] - before
+        self.composite += composite
         per_worker, traced = {}, 0
         for k, p in enumerate(pieces[:-1]):
             pixels = 0 if p.pixels is None else p.pixels.shape[0] * p.pixels.shape[1]
-            bricks.append((pixels, p.seconds))
+            self.bricks.append((pixels, p.seconds))
             traced += pixels
-            home = renderer.homes.get(k)
+            home = r.homes.get(k)
             per_worker[home] = per_worker.get(home, 0.0) + p.seconds
-        records.append((times[-1], list(per_worker.values()), spent["composite"] - before, traced, len(pieces) - 1))
-    return float(np.median(times)), spent["composite"] / frames, bricks, records
+        self.records.append((self.times[-1], list(per_worker.values()), composite, traced, len(pieces) - 1))
+
+    def median(self):
+        return float(np.median(self.times))
 
 
 def main(argv=None):
@@ -206,33 +219,39 @@ def main(argv=None):
         return r
     B.composite_pieces = timed_composite
     try:
-        for workers in args.workers:
-            limit = f"{args.limit_mib}MiB" if args.limit_mib else "auto"
-            with dask_client(workers, memory_limit=limit) as client:
+        with contextlib.ExitStack() as stack:
+            runs = []
+            for workers in args.workers:
+                limit = f"{args.limit_mib}MiB" if args.limit_mib else "auto"
+                client = stack.enter_context(dask_client(workers, memory_limit=limit))
                 started = set(client.scheduler_info()["workers"])
                 t0 = time.perf_counter()
-                with B.BrickedRenderer(scene, args.bricks, client) as r:
-                    if args.threads:
-                        r.threads = args.threads
-                    load_s = time.perf_counter() - t0
-                    t0 = time.perf_counter()
-                    img = r.render()                                     # compiles in every worker
-                    first_s = time.perf_counter() - t0
-                    err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
-                    seconds, comp, bricks, records = warm_frames(r, args.frames, spent)
-                    moves = r.balance_moves
-                    measured[workers] = (bricks, records)
-                    (pieces,) = r.pieces()
-                    traced = sum(p.pixels.shape[0] * p.pixels.shape[1] for p in pieces[:-1] if p.pixels is not None)
-                    peaks = peak_mib(client)
-                    # a worker over its memory_limit is restarted by its nanny (a new address)
-                    restarted = len(started - set(client.scheduler_info()["workers"]))
-            share = traced / (args.res * args.res)
-            out[f"workers_{workers}"] = {"load_s": load_s, "first_frame_s": first_s, "seconds": seconds,
-                                         "composite_s": comp, "peak_mib": peaks, "max_rel_diff": err,
-                                         "pixels_traced_frames": share, "workers_restarted": restarted,
-                                         "bricks_swapped": moves}
-            rows.append((workers, load_s, first_s, seconds, comp / seconds, share, peaks, err, restarted, moves))
+                r = stack.enter_context(B.BrickedRenderer(scene, args.bricks, client))
+                if args.threads:
+                    r.threads = args.threads
+                load_s = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                img = r.render()                                     # compiles in every worker
+                first_s = time.perf_counter() - t0
+                err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
+                runs.append((workers, client, r, started, load_s, first_s, err, WarmFrames(r, spent)))
+            for i in range(args.frames):                             # a frame of each cluster in turn
+                for *_, warm in runs:
+                    warm.frame(i)
+            for workers, client, r, started, load_s, first_s, err, warm in runs:
+                measured[workers] = (warm.bricks, warm.records)
+                (pieces,) = r.pieces()
+                traced = sum(p.pixels.shape[0] * p.pixels.shape[1] for p in pieces[:-1] if p.pixels is not None)
+                peaks = peak_mib(client)
+                # a worker over its memory_limit is restarted by its nanny (a new address)
+                restarted = len(started - set(client.scheduler_info()["workers"]))
+                share, seconds, comp = traced / (args.res * args.res), warm.median(), warm.composite / args.frames
+                out[f"workers_{workers}"] = {"load_s": load_s, "first_frame_s": first_s, "seconds": seconds,
+                                             "composite_s": comp, "peak_mib": peaks, "max_rel_diff": err,
+                                             "pixels_traced_frames": share, "workers_restarted": restarted,
+                                             "bricks_swapped": r.balance_moves}
+                rows.append((workers, load_s, first_s, seconds, comp / seconds, share, peaks, err, restarted,
+                             r.balance_moves))
     finally:
         B.composite_pieces = original
     times = {row[0]: row[3] for row in rows}
@@ -243,7 +262,7 @@ def main(argv=None):
     if 1 in times and 2 in times:
         out["one_over_two_workers"] = times[1] / times[2]
     print(f"\n{args.bricks} bricks resident, {args.res}^2 frames, warm frame: median of {args.frames}, "
-          f"the camera turned before each")
+          f"the camera turned before each, the clusters' frames in turn")
     print(f"{'workers':>8} {'load s':>7} {'1st frame s':>12} {'warm frame s':>13} {'compositing':>12} "
           f"{'pixels traced':>14} {'peak MiB per worker':>24} {'max rel diff':>13} {'restarted':>10} {'swapped':>8}")
     for w, ls, fs, s, c, px, p, e, rs, mv in rows:
