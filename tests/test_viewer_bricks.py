@@ -69,7 +69,7 @@ def test_the_bricked_viewer_orbits_edits_and_survives_a_killed_worker(browser, t
             page = open_page(browser, url)
             before = image(page)
             assert before.std() > 5, "the page shows a flat image"
-            assert "128x128, riemann, 1 spp" in state(page, "status")
+            assert "128x128, riemann, 1 spp" in state(page, "status") and "4 bricks on 2 Dask workers" in state(page, "status")
             first = state(page, "frame_id")
             drag(page, "#view", 120, 30)
             last = settle(page, after=first, timeout=60)

@@ -121,7 +121,8 @@ class Page:
         state = self.state
         with state:
             state.busy = ""
-            state.status = frame.status()
+            where = self.view.where()
+            state.status = frame.status() + (f"; {where}" if where else "")
             state.frame_id += 1
             state.frame_version, state.frame_stage = frame.version, frame.stage
             state.frame_input_time = frame.input_time

@@ -88,6 +88,10 @@ class FrozenFrames:
         """What the page should be told since the last call ('' : nothing)."""
         return ""
 
+    def where(self):
+        """Where the frames are rendered ('' : in this process)."""
+        return ""
+
     def close(self):
         self._renderers.clear()
 
@@ -144,6 +148,11 @@ class BrickFrames:
     @property
     def recordings(self):
         return 0
+
+    def where(self):
+        """The bricks and the workers that hold them, e.g. '16 bricks on 8 Dask workers'."""
+        n, workers = len(self.renderer.bricks), len(set(self.renderer.homes.values()))
+        return f"{n} brick{'s' if n > 1 else ''} on {workers} Dask worker{'s' if workers > 1 else ''}"
 
     def notice(self):
         """A line for the page where a brick's worker was lost since the last call ('' : none)."""

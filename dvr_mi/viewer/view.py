@@ -401,6 +401,10 @@ class View:
         """What the page should say about the frames since the last call ('' : nothing)."""
         return self.frames.notice()
 
+    def where(self):
+        """Where the frames are rendered, for the status line ('' : here)."""
+        return self.frames.where()
+
     @property
     def recordings(self):
         """Frozen recordings made so far (each renderer's, those dropped included), for the
