@@ -226,8 +226,7 @@ class BrickedRenderer:
         frames = [[Frame(background if i == len(self.texts) - 1 else bricks, seed * spp + p, self.camera, self.angle,
                          self.tf, self.data_range, self.move, size, self.lights) for i in range(len(self.texts))]
                   for p in range(spp)]
-        self._balance()
-        passes = self._run(frames, "pass", progress)
+        passes = self._run(frames, "pass", progress, balance=True)
         for k in range(len(self.texts)):
             if k in self._moved:                    # its first render there touches its pages afresh
                 self._moved.discard(k)
@@ -243,20 +242,18 @@ class BrickedRenderer:
         the background moves alone), once two frames have been timed (the first compiles), where
         a swap's gain repays its reloads within :data:`PAYBACK_FRAMES` frames: each brick that
         moves is dropped from its old home now, before its new home loads it, so that no worker
-        holds more bricks than before."""
-        live = set(self.client.scheduler_info()["workers"])
-        if self._timed < 2 or len(live) < 2 or any(w not in live for w in self.homes.values()):
+        holds more bricks than before. Called with every home live (:meth:`_rehome`)."""
+        if self._timed < 2:
             return
         background = len(self.texts) - 1
         homes, _ = balanced(self.costs, self.homes, movable={background},
-                                least=max(0.01, self.load_seconds / PAYBACK_FRAMES))
+                            least=max(0.01, self.load_seconds / PAYBACK_FRAMES))
+        moved = {k for k, w in self.homes.items() if homes[k] != w}
         drops = {}
-        for k, w in self.homes.items():
-            if homes[k] != w and k != background:
-                drops.setdefault(w, []).append(self.prefix + str(k))
+        for k in moved - {background}:
+            drops.setdefault(self.homes[k], []).append(self.prefix + str(k))
         for w, keys in drops.items():
             self.client.run(release, self.prefix, keys, workers=[w], on_error="ignore")
-        moved = {k for k, w in self.homes.items() if homes[k] != w}
         for k in moved:
             self._recent.pop(k, None)
         self._moved |= moved
@@ -303,14 +300,17 @@ class BrickedRenderer:
                 if k in left:
                     self.moves.append((self.names[k], left[k], self.homes[k]))
 
-    def _run(self, frames, what, progress=None):
+    def _run(self, frames, what, progress=None, balance=False):
         """Each brick's task of each pass in ``frames`` (None: load the bricks), at its home, in one
         Dask task a worker (:func:`dvr_mi.distributed.cluster.run_each`: its bricks, every pass):
         [[result of each brick] per pass]. The bricks of a task whose home dies are sent to their
         new homes (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at
-        most :data:`dvr_mi.distributed.cluster.MAX_LOST_WORKERS` times a brick."""
+        most :data:`dvr_mi.distributed.cluster.MAX_LOST_WORKERS` times a brick. ``balance``: the
+        bricks balanced between the workers first (:meth:`_balance`)."""
         from distributed import wait
         self._rehome()
+        if balance:
+            self._balance()
         n = len(self.texts)
         passes = frames if frames is not None else [[None] * n]
         jobs = [(p, k) for p in range(len(passes)) for k in range(n)]
