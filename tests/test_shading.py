@@ -153,7 +153,6 @@ def test_phong_reads_value_and_gradient_in_one_texel_bit_for_bit(monkeypatch, tm
         prepare(self, mode)
         for a in self.adapters:
             a.texels = None
-        self.texels_everywhere = False
     monkeypatch.setattr(SceneMedia, "prepare_gradients", separately)
     theirs = {k: render_rays(sc, o, d) for k, sc in scenes.items()}
     assert np.array_equal(ours["file"], theirs["file"]) and ours["file"].std() > 0.01

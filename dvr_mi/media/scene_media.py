@@ -22,9 +22,6 @@ class SceneMedia:
         :class:`dvr_mi.core.stores.FrameStore`; None: a store for this render alone); ``cuts``:
         the render's clipping planes and crop box (:class:`dvr_mi.space.cuts.Cuts`; None: none)."""
         self.adjoint, self.cuts = adjoint, cuts
-        #: whether every medium reads its data from precomputed gradient texels (set by
-        #: :meth:`prepare_gradients`): samples then come with their gradients
-        self.texels_everywhere = False
         self.store = FrameStore() if store is None else store
         #: What the render's quadrature rule prepared of each medium (:meth:`prepare_rule`), in
         #: the order of the adapters; read per lane through :meth:`each_prepared`.
@@ -122,6 +119,12 @@ class SceneMedia:
         return self.each_medium(idx, active, lambda ad, m: ad.optics(p, wavelengths, m),
                                 (mi.Spectrum(0.0), mi.Spectrum(0.0)))
 
+    @property
+    def texels_everywhere(self):
+        """Whether every medium reads its data from precomputed gradient texels (set up by
+        :meth:`prepare_gradients`): samples then come with their gradients."""
+        return all(getattr(a, "texels", None) is not None for a in self.adapters)
+
     def eval_with_gradient(self, idx, p, wavelengths, active):
         """(sigma_t, colour, gradient): :meth:`eval`, and where every medium reads its data from
         precomputed gradient texels (:meth:`prepare_gradients`) the field's gradient and its flat
@@ -186,7 +189,6 @@ class SceneMedia:
                 texels = g.precomputed()
                 if self.adjoint is None and hasattr(adapter, "texels"):
                     adapter.texels = texels
-        self.texels_everywhere = all(getattr(a, "texels", None) is not None for a in self.adapters)
 
     def gradient(self, idx, p, mode, active):
         """(world-space gradient of the medium's scalar field, |gradient| below which it counts
