@@ -121,7 +121,7 @@ class BrickFrames:
         except BaseException:
             self.renderer.close()
             raise
-        self._tf, self._moves = None, 0
+        self._tf, self._moves, self._values = None, 0, None
 
     def render(self, view, settings, size, spp, seed=0, parts=None, progress=None):
         """The frame (float32 (size, size, 3)) composited from the bricks (``progress`` is called
@@ -142,8 +142,11 @@ class BrickFrames:
         return self.renderer.data_range
 
     def values(self, medium):
-        """A regular subsample of the whole volume's values, gathered from the bricks."""
-        return self.renderer.data_sample()
+        """A regular subsample of the whole volume's values, gathered from the bricks once (the
+        histogram and each relative preset read it; the bricks' data do not change)."""
+        if self._values is None:
+            self._values = self.renderer.data_sample()
+        return self._values
 
     @property
     def recordings(self):
