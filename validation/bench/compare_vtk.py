@@ -47,13 +47,13 @@ def ct_head():
 
 
 class Case:
-    """One case of the comparison: the dvr scene and integrator, its frozen frame and VTK's
-    mapper of the same scene, timed a round at a time (:meth:`round`: one frame traced with
-    ``mi.render``, one frozen, one VTK), so that every case's frames alternate with every
-    other's and the machine's slow phases hit them all alike."""
+    """One case of the comparison (``image``: its images' file name stem): the dvr scene and
+    integrator, its frozen frame and VTK's mapper of the same scene, timed a round at a time
+    (:meth:`round`: one frame traced with ``mi.render``, one frozen, one VTK), so that every
+    case's frames alternate with every other's and the machine's slow phases hit them all alike."""
 
-    def __init__(self, name, scene, integ, peer):
-        self.name, self.scene, self.integ, self.peer = name, scene, integ, peer
+    def __init__(self, name, image, scene, integ, peer):
+        self.name, self.image, self.scene, self.integ, self.peer = name, image, scene, integ, peer
         self.frames = FrozenRenderer(scene, integrator=integ)
         for _ in range(2):                     # records (twice: see FrozenRenderer)
             self.frames.render(seed=0)
@@ -105,7 +105,7 @@ def main(argv=None):
     mi.set_variant("llvm_ad_rgb")
     vol, tf, step = ct_head()
     os.makedirs(args.out, exist_ok=True)
-    cases, images = [], {}
+    cases = []
     for shading in ("emission", "phong"):
         # 1 spp, jitter off: one deterministic ray per pixel centre, like VTK
         scene = mi.load_file(SCENE, shading=shading, spp="1", res=str(args.res))
@@ -114,8 +114,7 @@ def main(argv=None):
         peer = vtk_peer.VTKPeer(vol, tf, **CAMERA, res=args.res, sample_distance=step, background=0.02,
                                 shading=PHONG if shading == "phong" else None, light_direction=LIGHT,
                                 light_intensity=1.3)
-        cases.append(Case(shading, scene, integ, peer))
-        images[shading] = f"ct_{shading}"
+        cases.append(Case(shading, f"ct_{shading}", scene, integ, peer))
     # Marschner-Lobb 256^3 through the demo transfer function (emission only)
     from dvr_mi.classification.transfer_function import load_transfer_function
     from dvr_mi.volumes.files import load_volume
@@ -126,8 +125,7 @@ def main(argv=None):
     integ = mi.load_dict({"type": "dvr", "jitter": False, "step_size": ml_step, "termination": 1 - 1 / 255})
     peer = vtk_peer.VTKPeer(ml, ml_tf, origin=(3.2, 2.4, 3.2), target=(0, 0, 0), up=(0, 0, 1), fov_deg=35,
                             res=args.res, sample_distance=ml_step, background=(0.02, 0.02, 0.03))
-    cases.append(Case("ML 256^3", scene, integ, peer))
-    images["ML 256^3"] = "ml256"
+    cases.append(Case("ML 256^3", "ml256", scene, integ, peer))
     try:
         for _ in range(args.repeats):
             for c in cases:
@@ -136,7 +134,7 @@ def main(argv=None):
         for c in cases:
             ours, theirs = c.images()
             for who, im in (("dvr", ours), ("vtk", theirs)):
-                mi.util.write_bitmap(os.path.join(args.out, f"{images[c.name]}_{who}.png"), im.astype(np.float32),
+                mi.util.write_bitmap(os.path.join(args.out, f"{c.image}_{who}.png"), im.astype(np.float32),
                                      write_async=False)
             rows.append({"shading": c.name, **c.row(), "mean_ciede2000": mean_ciede2000(ours, theirs)})
         emission, phong = (np.array(c.rounds) for c in cases[:2])
