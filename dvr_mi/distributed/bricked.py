@@ -404,7 +404,7 @@ def composite_pieces(pieces, background, grid_index, counts):
 
     Worked numbers: as :func:`dvr_mi.distributed.cluster.composite`, two bricks along a ray with
     L = 0.5, T = 0.5 (nearer) and L = 0.2, T = 0.8, background 1: 1.0."""
-    bg = np.asarray(background.pixels, np.float64)
+    bg = background.pixels[..., :3]
     H, W = bg.shape[:2]
     order = visibility_order(grid_index, [p.side for p in pieces], counts)
     if order is None:
@@ -424,10 +424,11 @@ def composite_pieces(pieces, background, grid_index, counts):
         if p.pixels is None:
             continue
         (r, c), (h, w) = p.offset, p.pixels.shape[:2]
-        Tw = T[r:r + h, c:c + w]
-        L[r:r + h, c:c + w] += Tw[..., None] * p.pixels[..., :3]
+        Tw, Lw = T[r:r + h, c:c + w], L[r:r + h, c:c + w]
+        Lw += Tw[..., None] * p.pixels[..., :3]
         Tw *= p.pixels[..., 3]
-    return (L + T[..., None] * bg[..., :3]).astype(np.float32)
+    L += T[..., None] * bg
+    return L.astype(np.float32)
 
 
 def splittable(scene_path, defines=None):

@@ -86,7 +86,8 @@ class Sample:
 class Piece:
     """One brick's part of one pass: ``pixels`` (h, w, 5 + k: L r, g, b, T, t_entry and the k fields
     of its blend mode, :data:`dvr_mi.rules.projection.BRICK_FIELDS`) of the frame's
-    rectangle at ``offset`` (row, column), None where its rays met nothing; ``side``: per axis,
+    rectangle at ``offset`` (row, column), None where its rays met nothing (the background's
+    piece: the whole frame's radiance, (H, W, 3)); ``side``: per axis,
     where the camera lies against the brick's owned box (-1 below, 0 within, +1 above), None for
     a camera whose rays do not all leave one point (:func:`visibility_order` then does not apply);
     ``seconds``: the brick's render on its worker (what a cost model of the bricks is fitted on)."""
@@ -200,10 +201,9 @@ class BrickState:
         if self.empty and not integrator.background:
             return Piece((0, 0), None, side)
         start = time.perf_counter()
-        if integrator.background:
+        if integrator.background:                    # its radiance: all a composite reads of it
             img = np.array(mi.render(self.scene, sensor=sensor, integrator=integrator, seed=frame.seed), np.float32)
-            img = np.concatenate([img[..., :3], img[..., -len(integrator.aov_names()):]], axis=-1)
-            return Piece((0, 0), img, side, time.perf_counter() - start)
+            return Piece((0, 0), np.ascontiguousarray(img[..., :3]), side, time.perf_counter() - start)
         rect = self.rectangle(sensor)
         img = integrator.render_rectangle(self.scene, sensor, frame.seed, rect)
         piece = crop(img, side)

@@ -133,6 +133,36 @@ def side_by_side(scene, folder, frames=5):
     return {"alone_s": alone, "together_s": together, "ceiling": ceiling}
 
 
+class SingleFrames:
+    """The single render's warm frames in this process (its Dr.Jit threads), taken in turn with
+    the clusters' (:class:`WarmFrames`: the same camera turns, set as a brick sets them,
+    :meth:`dvr_mi.distributed.resident.BrickState.use`), so that each ratio of the table is one of
+    frames of the same moments; the first frame, untimed, compiles."""
+
+    def __init__(self, scene):
+        from dvr_mi.distributed.resident import BrickState
+        with open(scene) as f:
+            self.state = BrickState(f.read(), [os.path.dirname(os.path.abspath(scene))])
+        self.times = []
+        self._render(-1)
+
+    def _render(self, i):
+        import drjit as dr
+        import mitsuba as mi
+        from dvr_mi.distributed.resident import Frame
+        self.state.use(Frame("", 0, angle=0.02 * (i + 1)))
+        t0 = time.perf_counter()
+        dr.eval(mi.render(self.state.scene, seed=0))
+        dr.sync_thread()
+        return time.perf_counter() - t0
+
+    def frame(self, i):
+        self.times.append(self._render(i))
+
+    def median(self):
+        return float(np.median(self.times))
+
+
 class WarmFrames:
     """The warm frames of one cluster's renderer, taken one at a time (:meth:`frame`), so that
     the clusters' frames alternate (the machine's slow phases hit them alike): each frame's
@@ -235,9 +265,14 @@ def main(argv=None):
                 first_s = time.perf_counter() - t0
                 err = float(np.max(np.abs(img - ref) / np.maximum(np.abs(ref), 1e-4)))
                 runs.append((workers, client, r, started, load_s, first_s, err, WarmFrames(r, spent)))
-            for i in range(args.frames):                             # a frame of each cluster in turn
-                for *_, warm in runs:
+            if args.threads:
+                import drjit as dr
+                dr.set_thread_count(args.threads)
+            alone = SingleFrames(scene)
+            for i in range(args.frames):                # a frame of the single render and each cluster in turn
+                for warm in [alone] + [run[-1] for run in runs]:
                     warm.frame(i)
+            single["interleaved_s"] = alone.median()
             for workers, client, r, started, load_s, first_s, err, warm in runs:
                 measured[workers] = (warm.bricks, warm.records)
                 (pieces,) = r.pieces()
@@ -256,9 +291,10 @@ def main(argv=None):
         B.composite_pieces = original
     times = {row[0]: row[3] for row in rows}
     if 1 in times:
-        out["one_worker_over_single"] = times[1] / single["seconds"]
+        out["one_worker_over_single"] = times[1] / single["interleaved_s"]
     if 2 in times:
-        out["single_over_two_workers"] = single["seconds"] / times[2]
+        out["two_workers_over_single"] = times[2] / single["interleaved_s"]
+        out["single_over_two_workers"] = single["interleaved_s"] / times[2]
     if 1 in times and 2 in times:
         out["one_over_two_workers"] = times[1] / times[2]
     print(f"\n{args.bricks} bricks resident, {args.res}^2 frames, warm frame: median of {args.frames}, "
@@ -269,7 +305,8 @@ def main(argv=None):
         print(f"{w:>8} {ls:>7.2f} {fs:>12.2f} {s:>13.2f} {100 * c:>11.1f}% {px:>13.2f}x "
               f"{', '.join(f'{x:.0f}' for x in p):>24} {e:>13.2e} {rs:>10} {mv:>8}")
     limit = f", each worker's memory_limit {args.limit_mib} MiB" if args.limit_mib else ""
-    print(f"single process {single['seconds']:.2f} s (volume {volume_mib:.0f} MiB{limit}); "
+    print(f"single process {single['interleaved_s']:.2f} s a warm frame, its frames in turn with the clusters' "
+          f"({single['seconds']:.2f} s in a fresh process before them; volume {volume_mib:.0f} MiB{limit}); "
           + "; ".join(f"{k.replace('_', ' ')} = {v:.2f}" for k, v in out.items() if k.endswith(("_single", "_workers"))))
     out["model"] = model_table(measured, times, args)
     if args.json:
