@@ -432,12 +432,12 @@ class DVRIntegrator(mi.ad.integrators.common.RBIntegrator):
             L, _, aovs, _ = self.sample(mode=dr.ADMode.Primal, scene=scene, sampler=sampler, ray=ray, δL=None,
                                         state_in=None, active=mi.Bool(True), jitter=dr.gather(mi.Float, u, lane))
             L = L * dr.gather(type(weight), weight, lane)
-            # each pixel's channels written where a row-major image holds them: one kernel, one copy
-            img = dr.empty(mi.Float, w * h * channels)
-            at = dr.fma(mine.y, o[0], mine.x) * channels
-            for i, c in enumerate((L[0], L[1], L[2], *aovs)):
-                dr.scatter(img, mi.Float(c), at + i)
-            return np.array(img, np.float32).reshape(h, w, channels)
+            dr.eval(L, aovs, mine)                                           # one kernel
+            values = np.stack([np.broadcast_to(np.array(c, np.float32), (w * h,))      # a constant is one value
+                               for c in (L[0], L[1], L[2], *aovs)], axis=-1)
+            img = np.empty((h, w, channels), np.float32)
+            img[np.array(mine.y), np.array(mine.x)] = values
+            return img
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         self.use_sensor(scene, sensor)
