@@ -15,20 +15,25 @@ import drjit as dr
 import mitsuba as mi
 
 
-def timed(fn, repeats=3):
-    """Median wall time of fn() (which must return Dr.Jit arrays to evaluate) over repeats,
-    after one untimed call that compiles its kernels. Returns (median s, all times, last value)."""
+def timed_once(fn):
+    """(wall seconds, value) of one fn() call (which must return Dr.Jit arrays), its arrays
+    evaluated: the work launched before it finished first, its own finished within the time."""
+    dr.sync_thread()
+    t = time.perf_counter()
     value = fn()
     dr.eval(value)
     dr.sync_thread()
+    return time.perf_counter() - t, value
+
+
+def timed(fn, repeats=3):
+    """Median wall time of fn() (which must return Dr.Jit arrays to evaluate) over repeats,
+    after one untimed call that compiles its kernels. Returns (median s, all times, last value)."""
+    _, value = timed_once(fn)
     times = []
     for _ in range(repeats):
-        dr.sync_thread()
-        t = time.perf_counter()
-        value = fn()
-        dr.eval(value)
-        dr.sync_thread()
-        times.append(time.perf_counter() - t)
+        t, value = timed_once(fn)
+        times.append(t)
     return statistics.median(times), times, value
 
 

@@ -416,7 +416,7 @@ def composite_pieces(pieces, background, grid_index, counts):
                 r, c = p.offset
                 img[r:r + p.pixels.shape[0], c:c + p.pixels.shape[1]] = p.pixels
             full.append(img)
-        return composite(full, bg) if full else bg[..., :3].astype(np.float32)
+        return composite(full, bg) if full else bg.astype(np.float32)
     L = np.zeros((H, W, 3), np.float64)
     T = np.ones((H, W), np.float64)
     for b in order:

@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from ..records import write_json
-from ..timing import fresh_process_json, machine_info
+from ..timing import fresh_process_json, machine_info, timed_once
 
 TF = "0 0 0 0 0; 0.35 0.9 0.5 0.2 0; 0.5 1 0.8 0.4 0.06; 0.65 0.3 0.5 1 0; 1 0 0 0 0"
 
@@ -63,11 +63,11 @@ def child(argv):
     if len(argv) > 2 and int(argv[2]):
         dr.set_thread_count(int(argv[2]))
     scene = mi.load_file(argv[0])
-    img = mi.render(scene); dr.eval(img); dr.sync_thread()
+    timed_once(lambda: mi.render(scene))
     times = []
     for _ in range(int(argv[3]) if len(argv) > 3 else 1):
-        t = time.perf_counter(); img = mi.render(scene, seed=0); dr.eval(img); dr.sync_thread()
-        times.append(time.perf_counter() - t)
+        t, img = timed_once(lambda: mi.render(scene, seed=0))
+        times.append(t)
     seconds = float(np.median(times))
     np.save(argv[1], np.array(img))
     print(json.dumps({"seconds": seconds, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
@@ -148,14 +148,10 @@ class SingleFrames:
         self._render(-1)
 
     def _render(self, i):
-        import drjit as dr
         import mitsuba as mi
         from dvr_mi.distributed.resident import Frame
         self.state.use(Frame("", 0, angle=0.02 * (i + 1)))
-        t0 = time.perf_counter()
-        dr.eval(mi.render(self.state.scene, seed=0))
-        dr.sync_thread()
-        return time.perf_counter() - t0
+        return timed_once(lambda: mi.render(self.state.scene, seed=0))[0]
 
     def frame(self, i):
         self.times.append(self._render(i))

@@ -15,19 +15,17 @@ import argparse
 import json
 import os
 import resource
-import time
 import sys
 
 import numpy as np
 
 import dvr_mi  # noqa: F401
-import drjit as dr
 import mitsuba as mi
 
 from dvr_mi.render.frozen import FrozenRenderer
 from ..peers import vtk_peer
 from ..metrics import mean_ciede2000
-from ..timing import machine_info
+from ..timing import machine_info, timed_once
 from ..scenes import SCENES_DIR
 
 SCENE = os.path.join(SCENES_DIR, "ct_head.xml")
@@ -57,12 +55,12 @@ class Case:
         self.frames = FrozenRenderer(scene, integrator=integ)
         for _ in range(2):                     # records (twice: see FrozenRenderer)
             self.frames.render(seed=0)
-        seconds(lambda: mi.render(scene, integrator=integ, seed=0))       # compiles the traced frame
+        timed_once(lambda: mi.render(scene, integrator=integ, seed=0))    # compiles the traced frame
         self.seeds, self.rounds = iter(range(1, 10_000)), []
 
     def round(self):
-        traced = seconds(lambda: mi.render(self.scene, integrator=self.integ, seed=next(self.seeds)))
-        self.rounds.append((traced, seconds(lambda: self.frames.render(seed=0)), self.peer.frame()))
+        traced, _ = timed_once(lambda: mi.render(self.scene, integrator=self.integ, seed=next(self.seeds)))
+        self.rounds.append((traced, timed_once(lambda: self.frames.render(seed=0))[0], self.peer.frame()))
 
     def images(self):
         """(dvr's image, VTK's); dvr's frozen frame checked equal to its traced one."""
@@ -79,15 +77,6 @@ class Case:
         return {"dvr_s": float(np.median(t[:, 0])), "dvr_frozen_s": float(np.median(t[:, 1])),
                 "vtk_s": float(np.median(t[:, 2])), "vtk_over_dvr": float(np.median(t[:, 2] / t[:, 0])),
                 "vtk_over_frozen": float(np.median(ratios)), "vtk_over_frozen_least": float(ratios.min())}
-
-
-def seconds(fn):
-    """Wall seconds of fn() evaluated."""
-    dr.sync_thread()
-    t = time.perf_counter()
-    dr.eval(fn())
-    dr.sync_thread()
-    return time.perf_counter() - t
 
 
 def main(argv=None):

@@ -12,13 +12,12 @@ import json
 import os
 import resource
 import sys
-import time
 
 
 import numpy as np
 
 from ..records import write_json
-from ..timing import fresh_process_json
+from ..timing import fresh_process_json, timed_once
 from ..scenes import SCENES_DIR
 
 DEMO_TF = os.path.join(SCENES_DIR, "tf", "marschner_lobb.json")
@@ -29,7 +28,6 @@ MODULE = "dvr_mi.validation.bench.scaling"
 def child(argv):
     """One configuration, in this (fresh) process: its median render time, samples and peak memory."""
     import dvr_mi  # noqa: F401  (LLVM check, plugins)
-    import drjit as dr
     import mitsuba as mi
     mi.set_variant("llvm_ad_rgb")
     size, res, step_factor, shading = int(argv[0]), int(argv[1]), float(argv[2]), argv[3]
@@ -45,11 +43,11 @@ def child(argv):
         "env": {"type": "constant", "radiance": 0.1},
         "cube": {"type": "cube", "bsdf": {"type": "null"},
                  "interior": {"type": "tfmedium", "filename": f"marschner-lobb:{size}", "transfer_function": argv[4]}}})
-    img = mi.render(scene); dr.eval(img); dr.sync_thread()
+    timed_once(lambda: mi.render(scene))
     times = []
     for i in range(3):
-        t = time.perf_counter(); img = mi.render(scene, seed=i + 1); dr.eval(img); dr.sync_thread()
-        times.append(time.perf_counter() - t)
+        t, img = timed_once(lambda: mi.render(scene, seed=i + 1))
+        times.append(t)
     samples = float(np.array(img, dtype=np.float64)[..., 3].sum())
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0   # MiB (Linux: KiB)
     print(json.dumps({"median_s": sorted(times)[1], "samples": samples, "peak_mib": peak}))
