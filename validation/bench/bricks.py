@@ -172,6 +172,21 @@ class WarmFrames:
         self.renderer, self.spent = renderer, spent
         self.times, self.composite, self.bricks, self.records = [], 0.0, [], []
 
+    def settle(self, calm=3, most=12):
+        """Untimed frames (the camera turned as the timed ones turn it) until the balancing has
+        moved no brick for ``calm`` frames in a row (at most ``most`` frames): a swap's two
+        reloads, and its bricks' first frames at their new homes, belong to the frames that
+        balance, not to the warm ones. The frames it took."""
+        r, still = self.renderer, 0
+        for n in range(most):
+            before = r.balance_moves
+            r.set_camera(angle=-0.02 * (n + 1))
+            r.whole(r.pieces()[0])
+            still = still + 1 if r.balance_moves == before else 0
+            if still >= calm:
+                break
+        return n + 1
+
     def frame(self, i):
         r = self.renderer
         r.set_camera(angle=0.02 * (i + 1))
@@ -265,6 +280,7 @@ def main(argv=None):
             if args.threads:
                 import drjit as dr
                 dr.set_thread_count(args.threads)
+            settled = {run[0]: run[-1].settle() for run in runs}
             alone = SingleFrames(scene)
             for i in range(args.frames):                # a frame of the single render and each cluster in turn
                 for warm in [alone] + [run[-1] for run in runs]:
@@ -281,7 +297,9 @@ def main(argv=None):
                 out[f"workers_{workers}"] = {"load_s": load_s, "first_frame_s": first_s, "seconds": seconds,
                                              "composite_s": comp, "peak_mib": peaks, "max_rel_diff": err,
                                              "pixels_traced_frames": share, "workers_restarted": restarted,
-                                             "bricks_swapped": r.balance_moves}
+                                             "bricks_swapped": r.balance_moves, "settle_frames": settled[workers],
+                                             "frames": [{"seconds": f[0], "workers_bricks_s": f[1], "composite_s": f[2]}
+                                                        for f in warm.records]}
                 rows.append((workers, load_s, first_s, seconds, comp / seconds, share, peaks, err, restarted,
                              r.balance_moves))
     finally:
