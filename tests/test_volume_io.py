@@ -322,7 +322,10 @@ def test_a_component_of_a_vector_metaimage_and_vti(tmp_path):
 
 
 def test_tfmedium_reads_the_frame_it_is_given(tmp_path):
-    """``frame`` in a scene: the same image as the 3-D file of that frame; a bad one is named."""
+    """``frame`` in a scene: the same image as the 3-D file of that frame; a bad one is named.
+    Box-filtered: each sample lands in its own pixel (a wider filter's splats from neighbouring
+    pixels' lanes add up in the order the threads run them, which can differ in the last bit
+    from one render of the same scene to the next: 4 of 1500 repeated renders under load)."""
     import nibabel
     p = str(tmp_path / "t.nii.gz")
     data = frames_nifti(p)
@@ -332,12 +335,16 @@ def test_tfmedium_reads_the_frame_it_is_given(tmp_path):
         scene = mi.load_string(f'''<scene version="3.0.0"><integrator type="dvr"/>
             <sensor type="perspective"><transform name="to_world"><lookat origin="0, 0, 20" target="0, 0, 0" up="0, 1, 0"/>
             </transform><film type="hdrfilm"><integer name="width" value="12"/><integer name="height" value="12"/>
-            </film></sensor><shape type="cube"><transform name="to_world"><scale value="3"/></transform>
+            <rfilter type="box"/></film></sensor><shape type="cube"><transform name="to_world"><scale value="3"/></transform>
             <bsdf type="null"/><medium type="tfmedium" name="interior"><string name="filename" value="{filename}"/>
             {extra}<string name="placement" value="centred"/>
             <string name="transfer_function" value="0 1 1 1 0; 300 1 0.5 0.2 0.5"/></medium></shape></scene>''')
         return np.array(mi.render(scene, seed=1))
-    assert np.array_equal(render(p, '<integer name="frame" value="1"/>'), render(str(tmp_path / "one.nii.gz")))
+    a, b = render(p, '<integer name="frame" value="1"/>'), render(str(tmp_path / "one.nii.gz"))
+    differ = np.argwhere(a != b)
+    assert len(differ) == 0, (f"{len(differ)} values differ, the first at {differ[:4].tolist()}: "
+                              f"{a[tuple(differ[0])]!r} against {b[tuple(differ[0])]!r}; largest |difference| "
+                              f"{np.abs(a - b).max():.3g} of {np.abs(b).max():.3g}")
     with pytest.raises(Exception, match="parameter 'filename'.*3 frames"):
         render(p)
     with pytest.raises(Exception, match="tfmedium: parameter 'frame' must be an integer >= 0, got -1"):
