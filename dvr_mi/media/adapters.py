@@ -162,9 +162,12 @@ class TFAdapter:
     @dr.syntax
     def sample(self, p, wavelengths, active):
         """(sigma_t, colour, gradient) at points p: the medium's ``eval_optics``; with empty-space
-        skipping, the lookup table is read only where the data value can have a non-zero
-        extinction (a branch, per packet; not in adjoint passes, which use masks, and whose
-        reverse-mode table lookups accumulate per thread). Where the shading reads precomputed
+        skipping and a transfer function read from its lookup table, the table is read only
+        where the data value can have a non-zero extinction (a branch, per packet; not in adjoint
+        passes, which use masks, and whose reverse-mode table lookups accumulate per thread). A
+        transfer function in arithmetic (:meth:`dvr_mi.media.tfmedium.TFMedium.classify`) is
+        evaluated at every sample: there the test and the branch cost what they save (measured
+        in docs/speed.md). Where the shading reads precomputed
         gradients (``texels``), the data value and the gradient are read together, one
         packet of the texels a corner (``gradient``; else None): the same value, bit for bit."""
         if dr.hint((self.grid is None and self.texels is None) or self.adjoint is not None, mode="scalar"):
@@ -177,7 +180,7 @@ class TFAdapter:
             s = m.eval_data(p, active)
         else:
             g, s = self.texels.eval_with_value(p, active)
-        if dr.hint(self.grid is None, mode="scalar"):
+        if dr.hint(self.grid is None or m.knots is not None, mode="scalar"):
             sigma, colour = m.classify(s, wavelengths, active)
             return sigma, colour, g
         sigma, colour = mi.Spectrum(0.0), mi.Spectrum(0.0)
