@@ -306,7 +306,9 @@ class BrickedRenderer:
         [[result of each brick] per pass]. The bricks of a task whose home dies are sent to their
         new homes (:meth:`_rehome`; Dask leaves a pinned task that lost its worker pending), at
         most :data:`dvr_mi.distributed.cluster.MAX_LOST_WORKERS` times a brick. ``balance``: the
-        bricks balanced between the workers first (:meth:`_balance`)."""
+        bricks balanced between the workers first (:meth:`_balance`). Each task's results are
+        fetched as soon as it ends, while the others still run: the first workers' pieces travel
+        while the last one renders."""
         from distributed import wait
         self._rehome()
         if balance:
@@ -315,14 +317,22 @@ class BrickedRenderer:
         passes = frames if frames is not None else [[None] * n]
         jobs = [(p, k) for p in range(len(passes)) for k in range(n)]
         tasks = self._send(jobs, passes)
-        lost = Counter()
+        lost, fetched = Counter(), {}
         while True:
+            running = [f for f in tasks if f not in fetched]
             try:
-                wait(list(tasks), timeout=0.25 if progress else 1.0)
-                break
+                wait(running, timeout=0.25 if progress else 1.0, return_when="FIRST_COMPLETED")
             except TimeoutError:
-                if progress is not None:
-                    progress(sum(len(js) for f, js in tasks.items() if f.done()), len(jobs), "bricks")
+                pass
+            ended = [f for f in running if f.status == "finished"]
+            for f in ended:
+                fetched[f] = f.result()
+            if len(fetched) == len(tasks) or any(f.done() and f.status != "finished" for f in running):
+                break                                   # all in, or one failed (named by _gather)
+            if progress is not None:
+                progress(sum(len(tasks[f]) for f in fetched), len(jobs), "bricks")
+            if ended:
+                continue
             live = set(self.client.scheduler_info()["workers"])
             gone = {k for k, w in self.homes.items() if w not in live}
             if not gone:
@@ -341,7 +351,7 @@ class BrickedRenderer:
                     fut.cancel()
                     again += tasks.pop(fut)
             tasks.update(self._send(again, passes))
-        return self._gather(tasks, what, len(passes))
+        return self._gather(tasks, fetched, what, len(passes))
 
     def _send(self, jobs, passes):
         """Submit the (pass, brick) ``jobs``, one task for each home's: {future: its jobs}."""
@@ -355,12 +365,14 @@ class BrickedRenderer:
                                      pure=False)] = mine
         return tasks
 
-    def _gather(self, tasks, what, count):
-        """The results of ``tasks`` per pass and brick; a failure names the brick and pass."""
+    def _gather(self, tasks, fetched, what, count):
+        """The results of ``tasks`` (those ``fetched`` already: {future: results}) per pass and
+        brick; a failure names the brick and pass."""
         out = {}
-        for fut, js in tasks.items():
+        # a failed task first: the others' results are not waited for
+        for fut, js in sorted(tasks.items(), key=lambda item: item[0].status in ("pending", "finished")):
             try:
-                out.update(zip(js, fut.result()))
+                out.update(zip(js, fetched[fut] if fut in fetched else fut.result()))
             except Exception as e:                  # noqa: BLE001 (the reason is reported)
                 for f in tasks:
                     f.cancel()
