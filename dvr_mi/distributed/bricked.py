@@ -325,8 +325,7 @@ class BrickedRenderer:
             except TimeoutError:
                 pass
             ended = [f for f in running if f.status == "finished"]
-            for f in ended:
-                fetched[f] = f.result()
+            fetched.update(zip(ended, self.client.gather(ended) if ended else ()))
             if len(fetched) == len(tasks) or any(f.done() and f.status != "finished" for f in running):
                 break                                   # all in, or one failed (named by _gather)
             if progress is not None:
