@@ -325,7 +325,7 @@ def test_tfmedium_reads_the_frame_it_is_given(tmp_path):
     """``frame`` in a scene: the same image as the 3-D file of that frame; a bad one is named.
     Box-filtered: each sample lands in its own pixel (a wider filter's splats from neighbouring
     pixels' lanes add up in the order the threads run them, which can differ in the last bit
-    from one render of the same scene to the next: 4 of 1500 repeated renders under load)."""
+    from one render of the same scene to the next: docs/accuracy.md, repeated renders)."""
     import nibabel
     p = str(tmp_path / "t.nii.gz")
     data = frames_nifti(p)

@@ -325,7 +325,10 @@ class BrickedRenderer:
             except TimeoutError:
                 pass
             ended = [f for f in running if f.status == "finished"]
-            fetched.update(zip(ended, self.client.gather(ended) if ended else ()))
+            try:
+                fetched.update(zip(ended, self.client.gather(ended) if ended else ()))
+            except Exception:                           # noqa: BLE001 (_gather names the failure)
+                break
             if len(fetched) == len(tasks) or any(f.done() and f.status != "finished" for f in running):
                 break                                   # all in, or one failed (named by _gather)
             if progress is not None:

@@ -4,7 +4,8 @@ rendered at 512^2 in bricks on a LocalCluster of 1 and of 2 workers
 memory and reference image from a fresh process; its warm frames in this process, taken in turn
 with the clusters': :class:`SingleFrames`). Prints, per cluster: the time to load the bricks, the first
 frame (compiling in every worker), the warm frame (median, the camera turned before each; both
-clusters alive, their frames and the single render's in turn), the compositing share of
+clusters alive, their frames and the single render's in turn, after untimed frames until the
+balancing has moved no brick for three frames: :meth:`WarmFrames.settle`), the compositing share of
 the warm frame, the pixels the bricks traced (in frames), each worker's peak memory and the
 largest difference to the single render, the bricks swapped between workers by their times;
 then the ratios to the single process.
