@@ -12,6 +12,8 @@ this one process. Samples are counted with the integrator's ``steps`` AOV (sampl
   a dense scene (the demo TF), one with nothing to skip (a faint TF, non-zero everywhere: the
   cost of skipping), a sparse one (Marschner-Lobb with a narrow TF) and the CT head with a
   bone-only TF; the images with and without skipping must be identical (max abs difference);
+  each speed-up is the median over the rounds of one round's ratio (the configurations of a
+  scene timed in turn);
 * macrocell size: time per frame for 4^3, 8^3 and 16^3 voxel cells, and the time to rebuild the
   grid after a transfer-function change.
 
@@ -42,20 +44,27 @@ BONE_TF = "-1024 0 0 0 0; 300 0.9 0.8 0.6 0; 700 0.95 0.9 0.8 1.5; 3000 1 1 1 2"
 CT = "/usr/share/doc/invesalius-examples/examples/Cranium.inv3"
 
 
-def measure(sd, integrator, repeats):
-    """(median s, min, max, samples evaluated, image, median s in kernels) of one configuration."""
-    return measure_interleaved([(sd, integrator)], repeats)[0]
-
-
 def measure_interleaved(configs, repeats):
-    """:func:`measure` for several (scene dict function, integrator) configurations, timed in
+    """Per (scene dict function, integrator) configuration, (median s, min, max, samples
+    evaluated, image, median s in kernels, each round's seconds), the configurations timed in
     turn, one render of each per round: the machine's slow phases hit all of them alike, so
-    their ratios are steadier than those of back-to-back series."""
+    the ratios of one round's frames (:func:`round_ratio`) are steadier than those of
+    back-to-back series."""
     out = [samples_and_image(sd, integrator) for sd, integrator in configs]
     scenes = [mi.load_dict(sd(integrator)) for sd, integrator in configs]
     timings = time_in_turn([lambda r, scene=scene: mi.render(scene, seed=r + 2) for scene in scenes], repeats)
-    return [(float(np.median(t)), min(t), max(t), samples, img, float(np.median(k)))
+    return [(float(np.median(t)), min(t), max(t), samples, img, float(np.median(k)), list(t))
             for (t, k), (samples, img) in zip(timings, out)]
+
+
+def round_ratio(a, b):
+    """The median over the rounds of a's seconds over b's (two configurations of
+    :func:`measure_interleaved`, whose rounds pair frames of the same moment).
+
+    >>> round_ratio((0, 0, 0, 0, 0, 0, [2.0, 4.0, 3.0]), (0, 0, 0, 0, 0, 0, [1.0, 1.0, 2.0]))
+    2.0
+    """
+    return float(np.median(np.array(a[6]) / np.array(b[6])))
 
 
 def samples_and_image(sd, integrator):
@@ -203,7 +212,7 @@ def main(argv=None):
         cases.append(("sparse: CT head, bone TF", lambda integ: scene_dict(
             CT, BONE_TF, args.res, integ, camera=((250, 560, 250), (0, 0, 1)), scale=130.0)))
     print(f"\nEmpty-space skipping and early termination ({args.res}^2, 1 spp, jitter off; "
-          "speed-ups against both off; kernel x: the same for the time in JIT kernels)")
+          "speed-ups against both off, the median of the rounds' ratios; kernel x: the medians' ratio for the time in JIT kernels)")
     header = (f"{'scene':40s} {'both off s':>10s} {'ERT':>6s} {'ESS':>6s} {'both':>6s} {'x ERT':>6s} {'x ESS':>6s} "
               f"{'x both':>7s} {'kernel x':>9s} {'samples off':>12s} {'on':>9s} {'max |diff|':>11s}")
     print(header + "\n" + "-" * len(header))
@@ -218,10 +227,11 @@ def main(argv=None):
         row = {"scene": name, "off_s": base, "ert_s": runs[False, True][0], "ess_s": runs[True, False][0],
                "both_s": runs[True, True][0], "samples_off": runs[False, False][3],
                "samples_on": runs[True, True][3], "max_abs_diff": diff}
-        row.update({"speedup_ert": base / row["ert_s"], "speedup_ess": base / row["ess_s"],
-                    "speedup_both": base / row["both_s"],
+        off = runs[False, False]
+        row.update({"speedup_ert": round_ratio(off, runs[False, True]), "speedup_ess": round_ratio(off, runs[True, False]),
+                    "speedup_both": round_ratio(off, runs[True, True]),
                     # skipping alone at the default termination (the image must not change)
-                    "speedup": row["ert_s"] / row["both_s"],
+                    "speedup": round_ratio(runs[False, True], runs[True, True]),
                     "kernel_off_s": runs[False, False][5], "kernel_both_s": runs[True, True][5],
                     "kernel_speedup_both": runs[False, False][5] / runs[True, True][5]})
         srows.append(row)
