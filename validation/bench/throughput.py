@@ -35,7 +35,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..records import write_json
-from ..timing import machine_info
+from ..timing import machine_info, timed_once
 from .probes import DEMO_TF, probe_rays, scene_dict, volume_texture
 
 NARROW_TF = "0 0 0 0 0; 0.47 0 0 0 0; 0.5 1 0.8 0.3 30; 0.53 0 0 0 0; 1 0 0 0 0"
@@ -81,12 +81,8 @@ def time_in_turn(fns, repeats):
     out = [([], []) for _ in fns]
     for r in range(repeats):
         for fn, (wall, kern) in zip(fns, out):
-            dr.sync_thread()
             dr.set_flag(dr.JitFlag.KernelHistory, True)
-            t0 = time.perf_counter()
-            dr.eval(fn(r))
-            dr.sync_thread()
-            wall.append(time.perf_counter() - t0)
+            wall.append(timed_once(lambda: fn(r))[0])
             kern.append(kernel_seconds(dr.kernel_history()))
     return out
 
